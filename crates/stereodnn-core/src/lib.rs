@@ -1,0 +1,21 @@
+//! Core types shared by every stereodnn crate.
+//!
+//! Nothing here depends on a training framework: images, rectified stereo pairs, disparity maps
+//! with an explicit validity mask, and the calibration that turns disparity into metric depth.
+//!
+//! Conventions used everywhere in the project:
+//! - images are planar RGB `f32` in `[0, 1]`, channel-major (`[3, H, W]`);
+//! - disparity is in pixels of the image it belongs to, positive, with
+//!   `left(x, y) ≈ right(x − d_left(x, y), y)`;
+//! - depth is `depth_m = focal_px · baseline_m / (disparity_px + doffs_px)`.
+#![deny(missing_docs)]
+
+mod calib;
+mod disparity;
+mod error;
+mod image;
+
+pub use calib::StereoCalibration;
+pub use disparity::DisparityMap;
+pub use error::CoreError;
+pub use image::{ImageRgb, StereoPair};

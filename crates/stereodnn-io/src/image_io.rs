@@ -1,0 +1,110 @@
+//! Colour images: PNG (8/16 bit) and JPEG in, 8-bit PNG out.
+
+use crate::{atomic, IoError};
+use image::{ImageDecoder, ImageReader};
+use std::path::Path;
+use stereodnn_core::{ImageRgb, StereoPair};
+
+/// Largest image the readers accept, in pixels (about 16k × 16k); a header that claims more is
+/// refused before any allocation.
+pub const MAX_IMAGE_PIXELS: u64 = 1 << 28;
+
+pub(crate) fn open_decoder(
+    path: &Path,
+) -> Result<ImageReader<std::io::BufReader<std::fs::File>>, IoError> {
+    let reader = ImageReader::open(path).map_err(|e| IoError::io(path, e))?;
+    reader.with_guessed_format().map_err(|e| IoError::io(path, e))
+}
+
+pub(crate) fn decode(path: &Path) -> Result<image::DynamicImage, IoError> {
+    let reader = open_decoder(path)?;
+    if reader.format().is_none() {
+        return Err(IoError::Image { path: path.to_path_buf(), message: "unknown image format".into() });
+    }
+    let decoder = reader
+        .into_decoder()
+        .map_err(|e| IoError::Image { path: path.to_path_buf(), message: e.to_string() })?;
+    let (w, h) = decoder.dimensions();
+    if u64::from(w) * u64::from(h) > MAX_IMAGE_PIXELS {
+        return Err(IoError::TooLarge {
+            path: path.to_path_buf(),
+            width: u64::from(w),
+            height: u64::from(h),
+            limit_pixels: MAX_IMAGE_PIXELS,
+        });
+    }
+    if w == 0 || h == 0 {
+        return Err(IoError::format(path, format!("empty image ({w}×{h})")));
+    }
+    image::DynamicImage::from_decoder(decoder)
+        .map_err(|e| IoError::Image { path: path.to_path_buf(), message: e.to_string() })
+}
+
+/// Reads a PNG (8 or 16 bit) or JPEG as RGB in `[0, 1]`; grey images are promoted to three
+/// equal channels, alpha is dropped.
+pub fn read_image(path: &Path) -> Result<ImageRgb, IoError> {
+    let img = decode(path)?;
+    let (w, h) = (img.width() as usize, img.height() as usize);
+    let rgb = img.into_rgb32f();
+    let n = w * h;
+    let mut planar = vec![0.0f32; 3 * n];
+    for (i, px) in rgb.as_raw().chunks_exact(3).enumerate() {
+        for c in 0..3 {
+            planar[c * n + i] = px[c].clamp(0.0, 1.0);
+        }
+    }
+    ImageRgb::from_planar(w, h, planar).map_err(|e| IoError::core(path, e))
+}
+
+/// Reads a left and a right image and checks they have the same size.
+pub fn read_stereo_pair(left: &Path, right: &Path) -> Result<StereoPair, IoError> {
+    let l = read_image(left)?;
+    let r = read_image(right)?;
+    StereoPair::new(l, r).map_err(|e| IoError::core(right, e))
+}
+
+/// Writes interleaved 8-bit RGB (`[H, W, 3]`) as a PNG, atomically.
+pub fn write_rgb_png(path: &Path, width: usize, height: usize, rgb: &[u8]) -> Result<(), IoError> {
+    if rgb.len() != width * height * 3 {
+        return Err(IoError::format(path, format!("RGB buffer of {} bytes for {width}×{height}", rgb.len())));
+    }
+    let mut bytes = Vec::new();
+    let enc = image::codecs::png::PngEncoder::new(&mut bytes);
+    image::ImageEncoder::write_image(enc, rgb, width as u32, height as u32, image::ExtendedColorType::Rgb8)
+        .map_err(|e| IoError::Image { path: path.to_path_buf(), message: e.to_string() })?;
+    atomic::write_atomic(path, &bytes)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn png_round_trip_and_grey_promotion() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("c.png");
+        let rgb: Vec<u8> = (0..4 * 2 * 3).map(|v| (v * 9) as u8).collect();
+        write_rgb_png(&p, 4, 2, &rgb).unwrap();
+        let img = read_image(&p).unwrap();
+        assert_eq!((img.width(), img.height()), (4, 2));
+        assert_eq!(img.to_interleaved_u8(), rgb);
+
+        let g = dir.path().join("g.png");
+        image::GrayImage::from_raw(2, 1, vec![0, 255]).unwrap().save(&g).unwrap();
+        let img = read_image(&g).unwrap();
+        assert_eq!(img.get(0, 1, 0), 1.0);
+        assert_eq!(img.get(2, 1, 0), 1.0);
+        assert_eq!(img.get(1, 0, 0), 0.0);
+    }
+
+    #[test]
+    fn non_image_and_missing_files_name_the_path() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("notes.png");
+        std::fs::write(&p, b"hello, not an image").unwrap();
+        let err = read_image(&p).unwrap_err().to_string();
+        assert!(err.contains("notes.png"), "{err}");
+        let err = read_image(&dir.path().join("missing.png")).unwrap_err().to_string();
+        assert!(err.contains("missing.png"), "{err}");
+    }
+}
