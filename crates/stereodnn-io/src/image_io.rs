@@ -9,9 +9,7 @@ use stereodnn_core::{ImageRgb, StereoPair};
 /// refused before any allocation.
 pub const MAX_IMAGE_PIXELS: u64 = 1 << 28;
 
-pub(crate) fn open_decoder(
-    path: &Path,
-) -> Result<ImageReader<std::io::BufReader<std::fs::File>>, IoError> {
+pub(crate) fn open_decoder(path: &Path) -> Result<ImageReader<std::io::BufReader<std::fs::File>>, IoError> {
     let reader = ImageReader::open(path).map_err(|e| IoError::io(path, e))?;
     reader.with_guessed_format().map_err(|e| IoError::io(path, e))
 }

@@ -8,6 +8,10 @@ use stereodnn_core::DisparityMap;
 /// disparities (use the Middlebury reader with a scale).
 pub fn read_kitti_disparity(path: &Path) -> Result<DisparityMap, IoError> {
     let img = image_io::decode(path)?;
+    kitti_from_image(path, img)
+}
+
+pub(crate) fn kitti_from_image(path: &Path, img: image::DynamicImage) -> Result<DisparityMap, IoError> {
     let luma = match img {
         image::DynamicImage::ImageLuma16(g) => g,
         other => {
@@ -44,8 +48,12 @@ pub fn write_u16_png(path: &Path, width: usize, height: usize, values: &[u16]) -
     if values.len() != width * height {
         return Err(IoError::format(path, format!("{} values for {width}×{height}", values.len())));
     }
-    let buf = image::ImageBuffer::<image::Luma<u16>, Vec<u16>>::from_raw(width as u32, height as u32, values.to_vec())
-        .ok_or_else(|| IoError::format(path, "16-bit buffer does not match its size"))?;
+    let buf = image::ImageBuffer::<image::Luma<u16>, Vec<u16>>::from_raw(
+        width as u32,
+        height as u32,
+        values.to_vec(),
+    )
+    .ok_or_else(|| IoError::format(path, "16-bit buffer does not match its size"))?;
     let mut bytes = std::io::Cursor::new(Vec::new());
     image::DynamicImage::ImageLuma16(buf)
         .write_to(&mut bytes, image::ImageFormat::Png)
@@ -62,8 +70,13 @@ mod tests {
     fn round_trip_keeps_quarter_pixel_values_and_validity() {
         let dir = tempfile::tempdir().unwrap();
         let p = dir.path().join("d.png");
-        let d = DisparityMap::new(3, 2, vec![0.0, 1.5, 100.25, 0.001, 255.99, 7.0], vec![true, true, true, true, true, false])
-            .unwrap();
+        let d = DisparityMap::new(
+            3,
+            2,
+            vec![0.0, 1.5, 100.25, 0.001, 255.99, 7.0],
+            vec![true, true, true, true, true, false],
+        )
+        .unwrap();
         write_kitti_disparity(&p, &d).unwrap();
         let back = read_kitti_disparity(&p).unwrap();
         // Valid zero and tiny values clamp to the smallest code, 1/256 px, so they stay valid.

@@ -5,10 +5,17 @@
 #![deny(missing_docs)]
 
 pub mod atomic;
+pub mod calib;
+pub mod disparity;
 mod error;
 pub mod image_io;
 pub mod kitti_png;
+pub mod masks;
+pub mod middlebury_png;
+pub mod npy;
+pub mod pfm;
 
+pub use disparity::{read_disparity, read_disparity_with_format, DisparityFormat, DisparityHint};
 pub use error::IoError;
 pub use image_io::{read_image, read_stereo_pair, write_rgb_png};
 pub use kitti_png::{read_kitti_disparity, write_kitti_disparity};

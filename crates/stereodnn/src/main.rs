@@ -5,6 +5,8 @@ use clap::{Parser, Subcommand};
 use std::process::ExitCode;
 
 mod cmd;
+mod predict;
+mod progress;
 
 /// Depth from a rectified stereo pair (Smolyanskiy, Kamenev & Birchfield, CVPR-W 2018).
 #[derive(Parser)]

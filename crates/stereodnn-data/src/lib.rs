@@ -1,0 +1,27 @@
+//! Stereo data for stereodnn.
+//!
+//! - [`StereoSample`] and the [`StereoDataset`] trait: one type for every source, with
+//!   optional dense truth of both views, sparse LIDAR of both views, a noc mask, an object map
+//!   and the calibration.
+//! - [`synth`]: a generator of synthetic pairs with dense truth and simulated LIDAR
+//!   ([`synth::generate`], [`synth::SynthDataset`], [`synth::write_dataset`]).
+//! - [`loaders`]: readers of the published layouts (KITTI 2015/2012, KITTI raw with velodyne
+//!   scans, MonoDepth split lists, Middlebury 2014 and MiddEval3, SceneFlow FlyingThings3D,
+//!   folders of rectified pairs, our synthetic sets).
+//! - [`augment`]: crops, scaling, photometric jitter, the paper's preprocessing.
+//! - [`BatchLoader`]: deterministic training batches (a pure function of seed and step) and a
+//!   prefetching iterator on worker threads.
+//!
+//! Conventions: disparity in pixels of the sample's resolution, `left(x, y) ≈ right(x − d, y)`.
+#![deny(missing_docs)]
+
+pub mod augment;
+mod batch;
+mod error;
+pub mod loaders;
+mod sample;
+pub mod synth;
+
+pub use batch::{augment_sample, epoch_permutation, BatchConfig, BatchIter, BatchLoader, Preprocess, TrainBatch};
+pub use error::DataError;
+pub use sample::{InMemoryDataset, StereoDataset, StereoSample};

@@ -1,0 +1,1 @@
+//! Readers of the published dataset layouts, each behind [`crate::StereoDataset`].

@@ -1,0 +1,305 @@
+//! Random scenes in the spirit of FlyingThings3D: a background (a slanted plane, or a road-like
+//! ground with a far backdrop) and many objects at random depths.
+
+use super::geometry::{v3, Frame, Outline, Shape, V3};
+use super::texture::{photos, Material, Pattern};
+use super::SynthConfig;
+use rand::Rng;
+use rand_chacha::ChaCha8Rng;
+use std::f32::consts::PI;
+
+/// Pinhole geometry of the rectified rig (both cameras share it; the right one is shifted by
+/// `baseline_m` along x).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(crate) struct Camera {
+    pub width: usize,
+    pub height: usize,
+    pub focal_px: f32,
+    pub cx_px: f32,
+    pub cy_px: f32,
+    pub baseline_m: f32,
+}
+
+impl Camera {
+    pub fn from_config(cfg: &SynthConfig) -> Self {
+        Self {
+            width: cfg.width,
+            height: cfg.height,
+            focal_px: cfg.focal_ratio * cfg.width as f32,
+            cx_px: 0.5 * cfg.width as f32 - 0.5,
+            cy_px: cfg.principal_row_ratio * cfg.height as f32 - 0.5,
+            baseline_m: cfg.baseline_m,
+        }
+    }
+
+    /// `focal_px · baseline_m`: disparity (px) times depth (m).
+    #[inline]
+    pub fn fb(&self) -> f32 {
+        self.focal_px * self.baseline_m
+    }
+
+    /// Direction (with `z = 1`) of the ray through pixel coordinates `(u, v)`.
+    #[inline]
+    pub fn ray(&self, u: f32, v: f32) -> V3 {
+        v3((u - self.cx_px) / self.focal_px, (v - self.cy_px) / self.focal_px, 1.0)
+    }
+
+    /// Pixel coordinates of a world point seen from a camera at `(origin_x, 0, 0)`.
+    #[inline]
+    pub fn project(&self, p: V3, origin_x: f32) -> Option<(f32, f32)> {
+        (p.z > 1e-6)
+            .then(|| (self.cx_px + self.focal_px * (p.x - origin_x) / p.z, self.cy_px + self.focal_px * p.y / p.z))
+    }
+}
+
+/// One surface with its look; `label` 0 is background (KITTI `obj_map`).
+#[derive(Debug, Clone)]
+pub(crate) struct Object {
+    pub shape: Shape,
+    pub material: Material,
+    pub label: u8,
+}
+
+/// Lighting: ambient plus one directional light, Lambertian and two-sided (the same radiance
+/// from both cameras, so the views agree photometrically).
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct Lighting {
+    pub direction: V3,
+    pub ambient: f32,
+    pub diffuse: f32,
+    pub colour: V3,
+}
+
+/// A scene: background surfaces first (label 0), then objects.
+#[derive(Debug, Clone)]
+pub(crate) struct Scene {
+    pub objects: Vec<Object>,
+    pub lighting: Lighting,
+}
+
+fn log_uniform(rng: &mut ChaCha8Rng, lo: f32, hi: f32) -> f32 {
+    (rng.gen_range(lo.ln()..hi.ln())).exp()
+}
+
+fn random_colour(rng: &mut ChaCha8Rng) -> V3 {
+    if rng.gen_bool(0.25) {
+        let g = rng.gen_range(0.1..0.9);
+        v3(g, g, g) + v3(rng.gen_range(-0.04..0.04), rng.gen_range(-0.04..0.04), rng.gen_range(-0.04..0.04))
+    } else {
+        v3(rng.gen_range(0.05..0.95), rng.gen_range(0.05..0.95), rng.gen_range(0.05..0.95))
+    }
+}
+
+/// A random material for a surface about `size_m` across.
+fn random_material(rng: &mut ChaCha8Rng, cfg: &SynthConfig, size_m: f32) -> Material {
+    let palette = [random_colour(rng), random_colour(rng), random_colour(rng)];
+    let angle = rng.gen_range(0.0..PI);
+    let seed = rng.gen::<u32>();
+    let offset = (rng.gen_range(-50.0..50.0), rng.gen_range(-50.0..50.0));
+    let n_photos = photos().len();
+    let (pattern, freq) = if n_photos > 0 && rng.gen_bool(f64::from(cfg.photo_probability.clamp(0.0, 1.0))) {
+        let index = rng.gen_range(0..n_photos);
+        let covers = size_m * rng.gen_range(0.3..1.5);
+        let texels_per_m = photos()[index].size() as f32 / covers;
+        (Pattern::Photo { index, texels_per_m }, rng.gen_range(1.0..4.0) / size_m)
+    } else {
+        match rng.gen_range(0..10) {
+            0..=3 => (Pattern::Noise { octaves: 6 }, rng.gen_range(1.0..5.0) / size_m),
+            4..=5 => (
+                Pattern::Stripes { duty: rng.gen_range(0.2..0.7), soft: rng.gen_range(0.02..0.3) },
+                rng.gen_range(2.0..14.0) / size_m,
+            ),
+            6 => (Pattern::Checker { soft: rng.gen_range(0.02..0.2) }, rng.gen_range(2.0..10.0) / size_m),
+            _ => (Pattern::Blobs { threshold: rng.gen_range(0.4..0.6) }, rng.gen_range(1.5..6.0) / size_m),
+        }
+    };
+    Material { pattern, palette, freq, rot: (angle.cos(), angle.sin()), offset, seed }
+}
+
+/// A plane from its disparity `d(u, v) = α + β (u − cx) + γ (v − cy)` (px): the plane
+/// `n · P = 1` with `n = (β f, γ f, α) / (f B)`.
+fn plane_from_disparity(cam: &Camera, alpha: f32, beta: f32, gamma: f32) -> Shape {
+    let n = v3(beta * cam.focal_px, gamma * cam.focal_px, alpha) * (1.0 / cam.fb());
+    let len = n.norm();
+    let normal = n * (1.0 / len);
+    let origin = normal * (1.0 / len);
+    let a0 = v3(0.0, 1.0, 0.0).cross(normal).normalized();
+    let a1 = normal.cross(a0);
+    Shape::Plane { origin, frame: Frame { axes: [a0, a1, normal] }, outline: Outline::Infinite }
+}
+
+/// A slanted background plane filling the view, disparity between 1 px and `d_max`.
+fn slanted_background(cam: &Camera, rng: &mut ChaCha8Rng, d_max: f32, margin_px: f32) -> Shape {
+    let (w, h) = (cam.width as f32, cam.height as f32);
+    let (u0, u1, v0, v1) = (-0.5 - cam.cx_px, w - 0.5 - cam.cx_px, -0.5 - cam.cy_px, h - 0.5 - cam.cy_px);
+    for _ in 0..32 {
+        let d_tl = log_uniform(rng, 1.0, d_max);
+        let d_tr = log_uniform(rng, 1.0, d_max);
+        let d_bl = log_uniform(rng, 1.0, d_max);
+        let beta = (d_tr - d_tl) / (u1 - u0);
+        let gamma = (d_bl - d_tl) / (v1 - v0);
+        let alpha = d_tl - beta * u0 - gamma * v0;
+        let d = |u: f32, v: f32| alpha + beta * u + gamma * v;
+        let d_br = d(u1, v1);
+        // The right camera sees up to max disparity beyond the right edge: keep d > 0.5 there.
+        let ext = [d(u0 - margin_px, v0), d(u1 + margin_px, v0), d(u0 - margin_px, v1), d(u1 + margin_px, v1)];
+        if (1.0..=d_max).contains(&d_br) && ext.iter().all(|e| *e > 0.5) {
+            return plane_from_disparity(cam, alpha, beta, gamma);
+        }
+    }
+    plane_from_disparity(cam, log_uniform(rng, 1.0, d_max), 0.0, 0.0)
+}
+
+/// Builds a random scene for one pair.
+pub(crate) fn build_scene(cfg: &SynthConfig, cam: &Camera, rng: &mut ChaCha8Rng) -> Scene {
+    let mut objects = Vec::new();
+    let fb = cam.fb();
+    let d_limit = cfg.max_disp * 0.97;
+    let z_min = fb / d_limit;
+    let bottom_row = cam.height as f32 - 0.5 - cam.cy_px;
+    let road = rng.gen_bool(f64::from(cfg.road_probability.clamp(0.0, 1.0)));
+    // Ground height (y down): KITTI's 1.65 m, raised if the bottom row would exceed 60 % of
+    // the disparity range (ground disparity at row v is B (v − cy) / h).
+    let ground_h = (cam.baseline_m * bottom_row / (0.6 * cfg.max_disp)).max(1.65);
+    if road {
+        let pitch = rng.gen_range(-0.02..0.02);
+        let roll = rng.gen_range(-0.03..0.03);
+        // Ground frame: in-plane axes x (across) and z (along), normal −y (up).
+        let f = Frame::from_euler(0.0, pitch, roll);
+        let (across, along, up) = (f.axes[0], f.axes[2], -f.axes[1]);
+        let frame = Frame { axes: [across, along, up] };
+        let size = 20.0;
+        let mut material = random_material(rng, cfg, size);
+        if rng.gen_bool(0.6) {
+            material.pattern = Pattern::Road;
+            material.rot = (1.0, 0.0);
+            material.offset = (0.0, 0.0);
+        }
+        let lateral = rng.gen_range(-1.5..1.5);
+        objects.push(Object {
+            shape: Shape::Plane { origin: v3(lateral, ground_h, 0.0), frame, outline: Outline::Infinite },
+            material,
+            label: 0,
+        });
+        // Backdrop: a far, nearly fronto-parallel plane (buildings, trees, sky).
+        let d_back = log_uniform(rng, 1.0, 2.5);
+        let yaw = rng.gen_range(-0.3..0.3);
+        let back = plane_from_disparity(cam, d_back, yaw * d_back / cam.width as f32, 0.0);
+        let size = fb / d_back;
+        objects.push(Object { shape: back, material: random_material(rng, cfg, size * 0.3), label: 0 });
+    } else {
+        let d_max = (cfg.max_disp * 0.25).max(3.0).min(d_limit);
+        let shape = slanted_background(cam, rng, d_max, cfg.max_disp);
+        let size = fb / d_max * 2.0;
+        objects.push(Object { shape, material: random_material(rng, cfg, size), label: 0 });
+    }
+
+    let n = rng.gen_range(cfg.min_objects..=cfg.max_objects.max(cfg.min_objects));
+    let (w, h) = (cam.width as f32, cam.height as f32);
+    let mut label: u16 = 1;
+    for _ in 0..n {
+        let d = log_uniform(rng, 1.5_f32.min(d_limit * 0.5), cfg.max_disp * 0.9);
+        let z = fb / d;
+        let u = rng.gen_range(-0.1 * w..1.1 * w);
+        let v = rng.gen_range(-0.1 * h..1.1 * h);
+        let centre = cam.ray(u, v) * z;
+        let px_to_m = z / cam.focal_px;
+        let size_px = w * log_uniform(rng, 0.04, 0.3);
+        let size_m = size_px * px_to_m;
+        let kind = rng.gen_range(0..100);
+        let shape = if kind < 45 {
+            // Slanted planar shape.
+            let frame = Frame::from_euler(rng.gen_range(-1.0..1.0), rng.gen_range(-0.8..0.8), rng.gen_range(0.0..2.0 * PI));
+            let (a, b) = (0.5 * size_m, 0.5 * size_m * rng.gen_range(0.3..1.0));
+            let outline = match rng.gen_range(0..4) {
+                0 => Outline::Rect { hw: a, hh: b },
+                1 => Outline::Ellipse { a, b },
+                2 => {
+                    let p = [(-a, -b), (a, rng.gen_range(-b..b)), (rng.gen_range(-a..a), b)];
+                    // Counter-clockwise in (s, q).
+                    let area = (p[1].0 - p[0].0) * (p[2].1 - p[0].1) - (p[1].1 - p[0].1) * (p[2].0 - p[0].0);
+                    Outline::Triangle { p: if area >= 0.0 { p } else { [p[0], p[2], p[1]] } }
+                }
+                _ => Outline::Star {
+                    r0: 0.7 * a,
+                    amp: rng.gen_range(0.15..0.4),
+                    k: rng.gen_range(3..8) as f32,
+                    phase: rng.gen_range(0.0..2.0 * PI),
+                },
+            };
+            Shape::Plane { origin: centre, frame, outline }
+        } else if kind < 70 {
+            let half = v3(
+                0.5 * size_m * rng.gen_range(0.3..1.0),
+                0.5 * size_m * rng.gen_range(0.3..1.0),
+                0.5 * size_m * rng.gen_range(0.3..1.0),
+            );
+            if road && rng.gen_bool(0.5) {
+                // A box resting on the ground.
+                let frame = Frame::from_euler(rng.gen_range(0.0..PI), 0.0, 0.0);
+                Shape::Cuboid { centre: v3(centre.x, ground_h - half.y, centre.z), frame, half }
+            } else {
+                let frame =
+                    Frame::from_euler(rng.gen_range(0.0..PI), rng.gen_range(-0.6..0.6), rng.gen_range(-0.6..0.6));
+                Shape::Cuboid { centre, frame, half }
+            }
+        } else if kind < 85 {
+            // Thin pole, 1–6 px wide, mostly vertical.
+            let radius = 0.5 * rng.gen_range(1.0..6.0) * px_to_m;
+            let height = h * rng.gen_range(0.3..1.2) * px_to_m;
+            let up = if road { v3(0.0, -1.0, 0.0) } else {
+                v3(rng.gen_range(-0.3..0.3), -1.0, rng.gen_range(-0.3..0.3)).normalized()
+            };
+            let a0 = up.cross(v3(0.0, 0.0, 1.0)).normalized();
+            let a1 = up.cross(a0);
+            let frame = Frame { axes: [a0, a1, up] };
+            let base = if road && rng.gen_bool(0.7) {
+                v3(centre.x, ground_h, centre.z)
+            } else {
+                centre - up * (0.5 * height)
+            };
+            Shape::Cylinder { base, frame, radius, height }
+        } else if kind < 93 {
+            // Fence: slats a few px wide.
+            let hw = 0.5 * size_m * rng.gen_range(1.0..2.5);
+            let hh = 0.5 * size_m * rng.gen_range(0.3..0.8);
+            let period = rng.gen_range(4.0..14.0) * px_to_m;
+            let slat = period * rng.gen_range(0.25..0.6);
+            let rail = hh * rng.gen_range(0.04..0.1);
+            let frame = Frame::from_euler(rng.gen_range(-1.0..1.0), 0.0, 0.0);
+            let origin = if road { v3(centre.x, ground_h - hh, centre.z) } else { centre };
+            Shape::Plane { origin, frame, outline: Outline::Fence { hw, hh, period, slat, rail } }
+        } else {
+            // Thick cylinder (drum, column).
+            let radius = 0.5 * size_m * rng.gen_range(0.2..0.6);
+            let height = size_m * rng.gen_range(0.5..1.5);
+            let frame = Frame::from_euler(rng.gen_range(0.0..PI), rng.gen_range(-PI..PI), rng.gen_range(-PI..PI));
+            Shape::Cylinder { base: centre - frame.axes[2] * (0.5 * height), frame, radius, height }
+        };
+        // Keep every object in front of the nearest allowed depth: scaling about the camera
+        // centre leaves its left image unchanged and multiplies its depths.
+        let Some(corners) = shape.bounding_corners() else { continue };
+        let min_z = corners.iter().map(|c| c.z).fold(f32::INFINITY, f32::min);
+        if min_z <= 0.0 {
+            continue;
+        }
+        let shape = if min_z < z_min { shape.scaled_about_origin(z_min / min_z * 1.001) } else { shape };
+        let material = random_material(rng, cfg, size_m);
+        objects.push(Object { shape, material, label: label.min(255) as u8 });
+        label += 1;
+    }
+
+    let direction = v3(rng.gen_range(-1.0..1.0), rng.gen_range(-1.0..0.3), rng.gen_range(-1.0..-0.2)).normalized();
+    let tint = 0.08;
+    let lighting = Lighting {
+        direction,
+        ambient: rng.gen_range(0.3..0.55),
+        diffuse: rng.gen_range(0.35..0.75),
+        colour: v3(
+            1.0 + rng.gen_range(-tint..tint),
+            1.0 + rng.gen_range(-tint..tint),
+            1.0 + rng.gen_range(-tint..tint),
+        ),
+    };
+    Scene { objects, lighting }
+}

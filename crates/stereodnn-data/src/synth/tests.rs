@@ -1,0 +1,185 @@
+use super::*;
+
+fn small() -> SynthConfig {
+    SynthConfig { width: 128, height: 64, max_disp: 32.0, ..SynthConfig::default() }
+}
+
+/// Keys cubic convolution kernel (a = −0.5, Catmull–Rom).
+fn keys(t: f32) -> f32 {
+    let t = t.abs();
+    if t < 1.0 {
+        1.5 * t * t * t - 2.5 * t * t + 1.0
+    } else if t < 2.0 {
+        -0.5 * t * t * t + 2.5 * t * t - 4.0 * t + 2.0
+    } else {
+        0.0
+    }
+}
+
+/// Mean absolute difference (grey levels, 0–255, all channels) between `left(x, y)` and the
+/// right image interpolated (cubic, along the row) at `x − d(x, y)`, over pixels where `mask`
+/// holds and the warped position has its four taps inside the image.
+pub(crate) fn warp_mae(s: &StereoSample, mask: &[bool]) -> (f64, usize) {
+    let d = s.disp_left.as_ref().unwrap();
+    let (w, h) = (s.width(), s.height());
+    let (mut sum, mut n) = (0.0f64, 0usize);
+    for y in 0..h {
+        for x in 0..w {
+            let Some(dv) = d.get(x, y) else { continue };
+            if !mask[y * w + x] {
+                continue;
+            }
+            let xr = x as f32 - dv;
+            if xr < 1.0 || xr > (w - 3) as f32 {
+                continue;
+            }
+            let x0 = xr.floor() as usize;
+            let t = xr - x0 as f32;
+            for c in 0..3 {
+                let mut r = 0.0;
+                for k in 0..4 {
+                    r += s.right.get(c, x0 + k - 1, y) * keys(t - (k as f32 - 1.0));
+                }
+                sum += f64::from((s.left.get(c, x, y) - r.clamp(0.0, 1.0)).abs()) * 255.0;
+            }
+            n += 1;
+        }
+    }
+    (sum / (3 * n.max(1)) as f64, n)
+}
+
+#[test]
+fn generate_is_deterministic_and_complete() {
+    let cfg = small();
+    let a = generate(&cfg, 5, 3).unwrap();
+    let b = generate(&cfg, 5, 3).unwrap();
+    assert_eq!(a, b);
+    a.validate().unwrap();
+    let c = generate(&cfg, 5, 4).unwrap();
+    assert_ne!(a.left, c.left);
+    assert_ne!(generate(&cfg, 6, 3).unwrap().left, a.left);
+    assert_eq!(a.disp_left.as_ref().unwrap().valid_count(), 128 * 64);
+    assert_eq!(a.disp_right.as_ref().unwrap().valid_count(), 128 * 64);
+    assert_eq!(a.name, "000003_10");
+}
+
+#[test]
+fn disparities_stay_in_range_and_lidar_is_sparse() {
+    let cfg = small();
+    let (mut min, mut max, mut dens, mut noc, mut obj) = (f32::INFINITY, 0.0f32, 0.0f32, 0.0f32, 0.0f32);
+    let k = 6;
+    for i in 0..k {
+        let s = generate(&cfg, 11, i).unwrap();
+        for d in [s.disp_left.as_ref().unwrap(), s.disp_right.as_ref().unwrap()] {
+            max = max.max(d.max_valid().unwrap());
+            min = d.values_px().iter().cloned().fold(min, f32::min);
+        }
+        let n = (s.width() * s.height()) as f32;
+        dens += s.lidar_left.as_ref().unwrap().valid_count() as f32 / n;
+        noc += s.noc_mask.as_ref().unwrap().iter().filter(|v| **v).count() as f32 / n;
+        obj += s.obj_map.as_ref().unwrap().iter().filter(|v| **v > 0).count() as f32 / n;
+        // LIDAR points agree with the dense truth (range noise only, a few px at edges).
+        let (lidar, dense) = (s.lidar_left.as_ref().unwrap(), s.disp_left.as_ref().unwrap());
+        let mut close = 0usize;
+        for y in 0..s.height() {
+            for x in 0..s.width() {
+                if let Some(l) = lidar.get(x, y) {
+                    close += usize::from((l - dense.get(x, y).unwrap()).abs() < 0.5);
+                }
+            }
+        }
+        assert!(close as f32 >= 0.85 * lidar.valid_count() as f32, "{close} of {}", lidar.valid_count());
+    }
+    let kf = k as f32;
+    assert!(max < cfg.max_disp, "max disparity {max}");
+    assert!(min >= 0.5 && min < 3.0, "min disparity {min}");
+    assert!((0.035..0.085).contains(&(dens / kf)), "LIDAR density {}", dens / kf);
+    assert!((0.6..0.99).contains(&(noc / kf)), "noc fraction {}", noc / kf);
+    assert!((0.1..0.95).contains(&(obj / kf)), "object fraction {}", obj / kf);
+}
+
+#[test]
+fn right_disparity_is_consistent_with_left() {
+    // A non-occluded left pixel x lands at x − d in the right view, whose disparity is d too.
+    let s = generate(&small(), 21, 0).unwrap();
+    let (dl, dr, noc) = (s.disp_left.unwrap(), s.disp_right.unwrap(), s.noc_mask.unwrap());
+    let (mut ok, mut n) = (0, 0);
+    for y in 0..64 {
+        for x in 0..128 {
+            if !noc[y * 128 + x] {
+                continue;
+            }
+            let d = dl.get(x, y).unwrap();
+            let xr = (x as f32 - d).round();
+            if xr < 0.0 {
+                continue;
+            }
+            n += 1;
+            ok += usize::from((dr.get(xr as usize, y).unwrap() - d).abs() < 1.0);
+        }
+    }
+    assert!(ok as f32 > 0.95 * n as f32, "{ok} of {n}");
+}
+
+#[test]
+fn warping_the_right_image_with_the_truth_reproduces_the_left() {
+    // Clean pairs (no camera mismatch, no noise): the photometric error on noc pixels is what
+    // interpolation and anti-aliased edges leave, under 2 grey levels.
+    let cfg = small().clean();
+    let mut total = 0.0;
+    let k = 4;
+    for i in 0..k {
+        let s = generate(&cfg, 3, i).unwrap();
+        let noc = s.noc_mask.clone().unwrap();
+        let (mae, n) = warp_mae(&s, &noc);
+        assert!(n > 1000);
+        total += mae;
+        eprintln!("pair {i}: warp MAE on noc pixels {mae:.3} grey levels over {n} px");
+        // Occluded pixels do not match: the check can fail.
+        let occ: Vec<bool> = noc.iter().map(|v| !v).collect();
+        let (mae_occ, n_occ) = warp_mae(&s, &occ);
+        if n_occ > 200 {
+            assert!(mae_occ > mae, "occluded {mae_occ} vs noc {mae}");
+        }
+    }
+    let mean = total / k as f64;
+    assert!(mean < 2.0, "warp MAE {mean:.3} grey levels");
+    // A wrong disparity (off by 2 px) must fail the same check.
+    let mut s = generate(&cfg, 3, 0).unwrap();
+    let noc = s.noc_mask.clone().unwrap();
+    s.disp_left.as_mut().unwrap().scale_values(1.0);
+    let shifted: Vec<f32> = s.disp_left.as_ref().unwrap().values_px().iter().map(|d| d + 2.0).collect();
+    s.disp_left = Some(DisparityMap::from_dense(128, 64, shifted).unwrap());
+    assert!(warp_mae(&s, &noc).0 > 2.0 * mean);
+}
+
+#[test]
+fn zz_diag_warp_breakdown() {
+    let cfg = small().clean();
+    for i in 0..4 {
+        let s = generate(&cfg, 3, i).unwrap();
+        let noc = s.noc_mask.clone().unwrap();
+        let d = s.disp_left.as_ref().unwrap();
+        let (w, h) = (128usize, 64usize);
+        let mut interior = noc.clone();
+        let mut edge = noc.clone();
+        for y in 0..h {
+            for x in 0..w {
+                let mut e = false;
+                for (dx, dy) in [(-1i32, 0i32), (1, 0), (0, -1), (0, 1)] {
+                    let (xx, yy) = (x as i32 + dx, y as i32 + dy);
+                    if xx >= 0 && yy >= 0 && (xx as usize) < w && (yy as usize) < h {
+                        let a = d.get(x, y).unwrap();
+                        let b = d.get(xx as usize, yy as usize).unwrap();
+                        if (a - b).abs() > 0.5 { e = true; }
+                    }
+                }
+                interior[y * w + x] &= !e;
+                edge[y * w + x] &= e;
+            }
+        }
+        let (mi, ni) = warp_mae(&s, &interior);
+        let (me, ne) = warp_mae(&s, &edge);
+        eprintln!("pair {i}: interior {mi:.3} ({ni}), edge {me:.3} ({ne})");
+    }
+}

@@ -1,0 +1,158 @@
+//! The 3D encoder-decoder over the cost volume (paper layers 12–21), with skip additions.
+
+use burn::nn::conv::{Conv3d, ConvTranspose3d};
+use burn::prelude::*;
+
+use crate::layers::{conv3d, deconv3d, elu};
+
+/// One encoder stage s: conv_a, conv_b (stride 1, output kept as skip_s), conv_c (stride 2).
+#[derive(Module, Debug)]
+pub struct DownStage {
+    /// 3×3×3 conv s1, ELU.
+    pub conv_a: Conv3d,
+    /// 3×3×3 conv s1, ELU; output is the skip of this stage.
+    pub conv_b: Conv3d,
+    /// 3×3×3 conv s2, ELU.
+    pub conv_c: Conv3d,
+}
+
+/// The two stride-1 convs at the coarsest level (layers 16, 17).
+#[derive(Module, Debug)]
+pub struct MidStage {
+    /// 3×3×3 conv s1, ELU.
+    pub conv_a: Conv3d,
+    /// 3×3×3 conv s1, ELU.
+    pub conv_b: Conv3d,
+}
+
+/// One decoder stage s: deconv w_{s+1} → w_s, ELU, add skip_s, ELU.
+#[derive(Module, Debug)]
+pub struct UpStage {
+    /// 3×3×3 transposed conv s2 (exact 2×), ELU.
+    pub deconv: ConvTranspose3d,
+}
+
+/// Encoder-decoder with widths `w`: `down.{s}` and `up.{s}` for s < len − 1, then `mid`.
+/// Tensor names `matching.down.{s}.conv_a`, ... (docs/WEIGHTS.md).
+#[derive(Module, Debug)]
+pub struct Bottleneck {
+    /// Encoder stages, finest first.
+    pub down: Vec<DownStage>,
+    /// Coarsest level.
+    pub mid: MidStage,
+    /// Decoder stages; `up[s]` produces the level of `down[s]` (applied coarsest first).
+    pub up: Vec<UpStage>,
+}
+
+impl Bottleneck {
+    /// A randomly initialized encoder-decoder taking `channels_in` volume channels.
+    pub fn new(channels_in: usize, widths: &[usize], device: &Device) -> Self {
+        let stages = widths.len().saturating_sub(1);
+        let down = (0..stages)
+            .map(|s| {
+                let cin = if s == 0 { channels_in } else { widths[s] };
+                DownStage {
+                    conv_a: conv3d(cin, widths[s], 1, device),
+                    conv_b: conv3d(widths[s], widths[s], 1, device),
+                    conv_c: conv3d(widths[s], widths[s + 1], 2, device),
+                }
+            })
+            .collect();
+        let last = widths[stages];
+        let mid_in = if stages == 0 { channels_in } else { last };
+        let mid = MidStage { conv_a: conv3d(mid_in, last, 1, device), conv_b: conv3d(last, last, 1, device) };
+        let up =
+            (0..stages).map(|s| UpStage { deconv: deconv3d(widths[s + 1], widths[s], device) }).collect();
+        Self { down, mid, up }
+    }
+
+    /// The first conv applied to the volume (`down.0.conv_a`, or `mid.conv_a` without stages).
+    pub fn first_conv(&self) -> &Conv3d {
+        self.down.first().map_or(&self.mid.conv_a, |s| &s.conv_a)
+    }
+
+    /// Full encoder-decoder on a volume.
+    ///
+    /// # Shapes
+    /// - volume: `[B, C, P, h, w]` (P, h, w multiples of 2^S) → `[B, w_0, P, h, w]`
+    pub fn forward(&self, volume: Tensor<5>) -> Tensor<5> {
+        let first = elu(self.first_conv().forward(volume));
+        self.forward_after_first(first)
+    }
+
+    /// The encoder-decoder after its first conv + ELU (computed by the caller, e.g. fused).
+    ///
+    /// # Shapes
+    /// - first: `[B, w_0 (w_S without stages), P, h, w]` → `[B, w_0, P, h, w]`
+    pub fn forward_after_first(&self, first: Tensor<5>) -> Tensor<5> {
+        let mut x = first;
+        let mut skips = Vec::with_capacity(self.down.len());
+        for (s, stage) in self.down.iter().enumerate() {
+            if s > 0 {
+                x = elu(stage.conv_a.forward(x)); // [B, w_s, P/2^s, h/2^s, w/2^s]
+            }
+            let b = elu(stage.conv_b.forward(x));
+            skips.push(b.clone());
+            x = elu(stage.conv_c.forward(b)); // [B, w_{s+1}, P/2^{s+1}, ...]
+        }
+        if !self.down.is_empty() {
+            x = elu(self.mid.conv_a.forward(x));
+        }
+        x = elu(self.mid.conv_b.forward(x)); // [B, w_S, P/2^S, h/2^S, w/2^S]
+        for (stage, skip) in self.up.iter().zip(skips).rev() {
+            x = elu(elu(stage.deconv.forward(x)) + skip); // [B, w_s, P/2^s, ...]
+        }
+        x
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use burn::tensor::Distribution;
+
+    #[test]
+    fn shapes_through_stages() {
+        let device = Device::flex();
+        let net = Bottleneck::new(3, &[2, 3, 4], &device);
+        let v = Tensor::<5>::random([1, 3, 4, 8, 12], Distribution::Default, &device);
+        assert_eq!(net.forward(v).dims(), [1, 2, 4, 8, 12]);
+        let flat = Bottleneck::new(3, &[2], &device);
+        let v = Tensor::<5>::random([1, 3, 3, 5, 7], Distribution::Default, &device);
+        assert_eq!(flat.forward(v).dims(), [1, 2, 3, 5, 7]);
+    }
+
+    #[test]
+    fn stride2_conv_and_deconv_sizes() {
+        let device = Device::flex();
+        let down = conv3d(1, 1, 2, &device);
+        let up = deconv3d(1, 1, &device);
+        for n in [2usize, 4, 6, 10] {
+            let x = Tensor::<5>::zeros([1, 1, n, n, 2 * n], &device);
+            let y = down.forward(x);
+            assert_eq!(y.dims(), [1, 1, n / 2, n / 2, n]);
+            assert_eq!(up.forward(y).dims(), [1, 1, n, n, 2 * n]);
+        }
+    }
+
+    /// The deconv places input i at output 2i (padding 1, output padding 1): a unit impulse at
+    /// input i with a kernel that is 1 only at its centre lands exactly at 2i.
+    #[test]
+    fn deconv_alignment() {
+        let device = Device::flex();
+        let mut up = deconv3d(1, 1, &device);
+        let mut k = vec![0.0f32; 27];
+        k[13] = 1.0;
+        up.weight =
+            burn::module::Param::from_data(burn::tensor::TensorData::new(k, [1, 1, 3, 3, 3]), &device);
+        up.bias = None;
+        let mut x = vec![0.0f32; 3 * 3 * 3];
+        x[(2 * 3 + 1) * 3 + 1] = 1.0; // (d, y, x) = (2, 1, 1)
+        let x = Tensor::<5>::from_data(burn::tensor::TensorData::new(x, [1, 1, 3, 3, 3]), &device);
+        let y = up.forward(x).into_data().try_into_vec_as::<f32>().unwrap();
+        assert_eq!(y.len(), 6 * 6 * 6);
+        let at = |d: usize, r: usize, c: usize| y[(d * 6 + r) * 6 + c];
+        assert_eq!(at(4, 2, 2), 1.0);
+        assert_eq!(y.iter().sum::<f32>(), 1.0);
+    }
+}

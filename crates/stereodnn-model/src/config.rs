@@ -1,0 +1,239 @@
+//! Network configuration: the seven presets of the paper as values of one [`StereoNetConfig`].
+
+use std::fmt;
+use std::str::FromStr;
+
+use serde::{Deserialize, Serialize};
+
+use crate::error::ModelError;
+
+/// The network variants of the paper (appendix tables 6–11, Table 3).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Preset {
+    /// Table 6: residual tower, concat volume, 4-stage bottleneck, soft argmax.
+    Baseline,
+    /// Table 7: baseline with the machine-learned argmax.
+    MlArgmax,
+    /// Table 8: baseline with a correlation (1-channel) volume.
+    Correlation,
+    /// Table 9: baseline without the encoder-decoder stages (only layers 16, 17).
+    NoBottleneck,
+    /// Baseline, trained and run on the left view only (no right disparity).
+    SingleTower,
+    /// Table 10: 4 plain 2D convs, 2-stage bottleneck [32, 64, 128].
+    Small,
+    /// Table 11: 4 plain 2D convs, 2-stage bottleneck [16, 32, 64].
+    Tiny,
+}
+
+impl Preset {
+    /// All presets, in the paper's order.
+    pub const ALL: [Preset; 7] = [
+        Preset::Baseline,
+        Preset::MlArgmax,
+        Preset::Correlation,
+        Preset::NoBottleneck,
+        Preset::SingleTower,
+        Preset::Small,
+        Preset::Tiny,
+    ];
+
+    /// The preset's name as used on the command line and in weights metadata.
+    pub fn name(self) -> &'static str {
+        match self {
+            Preset::Baseline => "baseline",
+            Preset::MlArgmax => "ml-argmax",
+            Preset::Correlation => "correlation",
+            Preset::NoBottleneck => "no-bottleneck",
+            Preset::SingleTower => "single-tower",
+            Preset::Small => "small",
+            Preset::Tiny => "tiny",
+        }
+    }
+}
+
+impl fmt::Display for Preset {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+impl FromStr for Preset {
+    type Err = ModelError;
+
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        Preset::ALL.into_iter().find(|p| p.name() == s).ok_or_else(|| ModelError::UnknownPreset {
+            name: s.to_string(),
+            expected: Preset::ALL.map(|p| p.name()).join(", "),
+        })
+    }
+}
+
+/// The 2D feature tower.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum FeatureTowerKind {
+    /// conv1, `blocks` residual blocks (conv_a ELU, conv_b, add, ELU), conv_out (layers 1–10).
+    Residual {
+        /// Number of residual blocks (paper: 8).
+        blocks: usize,
+    },
+    /// conv1 then `convs` plain 3×3 convs with ELU (small, tiny: 4).
+    Plain {
+        /// Number of 3×3 convs after conv1.
+        convs: usize,
+    },
+}
+
+/// How the two feature maps are combined into a volume.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum CostVolumeKind {
+    /// `[f_main(x), f_other(x ∓ d)]`, 2F channels.
+    Concat,
+    /// `sum_c f_main(x) f_other(x ∓ d)`, 1 channel.
+    Correlation,
+}
+
+/// How the cost `[B, D, H, W]` becomes a disparity.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum AggregatorKind {
+    /// `sum_d d · softmax(−cost)_d`.
+    SoftArgmax,
+    /// Table 7: 4 × (conv 3×3 D→D, ELU), conv 3×3 D→1, sigmoid, × D.
+    MlArgmax,
+}
+
+/// Structure of one stereo network. Build with [`StereoNetConfig::preset`], then
+/// [`StereoNetConfig::init`].
+#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub struct StereoNetConfig {
+    /// The preset this configuration came from (stored in weights metadata).
+    pub preset: Preset,
+    /// Maximum disparity D in pixels at input resolution (disparities 0..D−1). Even, ≥ 2.
+    pub max_disp: usize,
+    /// The 2D feature tower.
+    pub features: FeatureTowerKind,
+    /// The cost volume.
+    pub cost_volume: CostVolumeKind,
+    /// Widths of the 3D encoder-decoder; `len − 1` stride-2 stages.
+    pub widths: Vec<usize>,
+    /// The aggregator.
+    pub aggregator: AggregatorKind,
+    /// Whether `forward` also returns the right-view disparity (false for single-tower).
+    pub twin: bool,
+    /// Compute the first 3D conv of a concat volume without building the volume
+    /// (see [`crate::fused`]). Same result; default true.
+    pub fused_first_layer: bool,
+}
+
+impl StereoNetConfig {
+    /// The configuration of a preset at maximum disparity `max_disp` (validated by
+    /// [`StereoNetConfig::validate`] at `init`).
+    pub fn preset(preset: Preset, max_disp: usize) -> Self {
+        let full = vec![32, 64, 64, 64, 128];
+        let residual = FeatureTowerKind::Residual { blocks: 8 };
+        let plain = FeatureTowerKind::Plain { convs: 4 };
+        let (features, cost_volume, widths, aggregator, twin) = match preset {
+            Preset::Baseline => (residual, CostVolumeKind::Concat, full, AggregatorKind::SoftArgmax, true),
+            Preset::MlArgmax => (residual, CostVolumeKind::Concat, full, AggregatorKind::MlArgmax, true),
+            Preset::Correlation => {
+                (residual, CostVolumeKind::Correlation, full, AggregatorKind::SoftArgmax, true)
+            }
+            Preset::NoBottleneck => {
+                (residual, CostVolumeKind::Concat, vec![32], AggregatorKind::SoftArgmax, true)
+            }
+            Preset::SingleTower => {
+                (residual, CostVolumeKind::Concat, full, AggregatorKind::SoftArgmax, false)
+            }
+            Preset::Small => {
+                (plain, CostVolumeKind::Concat, vec![32, 64, 128], AggregatorKind::SoftArgmax, true)
+            }
+            Preset::Tiny => {
+                (plain, CostVolumeKind::Concat, vec![16, 32, 64], AggregatorKind::SoftArgmax, true)
+            }
+        };
+        Self { preset, max_disp, features, cost_volume, widths, aggregator, twin, fused_first_layer: true }
+    }
+
+    /// Same configuration with the fused first layer switched on or off.
+    pub fn with_fused_first_layer(mut self, fused: bool) -> Self {
+        self.fused_first_layer = fused;
+        self
+    }
+
+    /// Checks the values a network cannot be built with.
+    pub fn validate(&self) -> Result<(), ModelError> {
+        if self.max_disp < 2 || self.max_disp % 2 == 1 {
+            return Err(ModelError::InvalidMaxDisp { max_disp: self.max_disp });
+        }
+        if self.widths.is_empty() || self.widths.contains(&0) {
+            return Err(ModelError::InvalidInput {
+                reason: format!("bottleneck widths {:?} must be non-empty and positive", self.widths),
+            });
+        }
+        Ok(())
+    }
+
+    /// Number of stride-2 stages of the 3D encoder-decoder (S).
+    pub fn stages(&self) -> usize {
+        self.widths.len() - 1
+    }
+
+    /// Input channels of the first 3D conv: 2F for concat, 1 for correlation.
+    pub fn volume_channels(&self) -> usize {
+        match self.cost_volume {
+            CostVolumeKind::Concat => 2 * crate::FEATURES,
+            CostVolumeKind::Correlation => 1,
+        }
+    }
+
+    /// H and W of the input are padded to multiples of this (2^(S+1)).
+    pub fn size_multiple(&self) -> usize {
+        1 << (self.stages() + 1)
+    }
+
+    /// Padded input size `(Hp, Wp)` for an input of `height` × `width`.
+    pub fn padded_size(&self, height: usize, width: usize) -> (usize, usize) {
+        let m = self.size_multiple();
+        (height.div_ceil(m) * m, width.div_ceil(m) * m)
+    }
+
+    /// Number of half-resolution disparity planes P of the cost volume: D/2 rounded up to a
+    /// multiple of 2^S.
+    pub fn volume_planes(&self) -> usize {
+        let m = 1 << self.stages();
+        (self.max_disp / 2).div_ceil(m) * m
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn preset_names_round_trip() {
+        for p in Preset::ALL {
+            assert_eq!(p.to_string().parse::<Preset>().unwrap(), p);
+        }
+        let err = "huge".parse::<Preset>().unwrap_err();
+        assert!(err.to_string().contains("huge") && err.to_string().contains("tiny"), "{err}");
+    }
+
+    #[test]
+    fn padding_rules() {
+        let c = StereoNetConfig::preset(Preset::Tiny, 10);
+        assert_eq!(c.size_multiple(), 8);
+        assert_eq!(c.padded_size(33, 64), (40, 64));
+        assert_eq!(c.volume_planes(), 8); // 5 planes padded to a multiple of 4
+        let b = StereoNetConfig::preset(Preset::Baseline, 96);
+        assert_eq!(b.size_multiple(), 32);
+        assert_eq!(b.volume_planes(), 48);
+        assert_eq!(StereoNetConfig::preset(Preset::Baseline, 136).volume_planes(), 80);
+        assert_eq!(StereoNetConfig::preset(Preset::NoBottleneck, 10).volume_planes(), 5);
+        assert!(StereoNetConfig::preset(Preset::Tiny, 7).validate().is_err());
+        assert!(StereoNetConfig::preset(Preset::Tiny, 0).validate().is_err());
+    }
+}

@@ -1,0 +1,126 @@
+//! The 2D feature tower (paper layers 1–10), shared by the left and right images.
+
+use burn::nn::conv::Conv2d;
+use burn::prelude::*;
+
+use crate::config::FeatureTowerKind;
+use crate::layers::{conv2d, elu};
+use crate::FEATURES;
+
+/// Feature maps of both images, `[B, F, H/2, W/2]` each.
+#[derive(Clone, Debug)]
+pub struct FeaturePair {
+    /// Features of the left image.
+    pub left: Tensor<4>,
+    /// Features of the right image.
+    pub right: Tensor<4>,
+}
+
+/// Residual block (layers 2a, 2b): `ELU(x + conv_b(ELU(conv_a(x))))`.
+#[derive(Module, Debug)]
+pub struct ResidualBlock {
+    /// 3×3 conv, ELU.
+    pub conv_a: Conv2d,
+    /// 3×3 conv, no ELU before the addition.
+    pub conv_b: Conv2d,
+}
+
+impl ResidualBlock {
+    fn new(device: &Device) -> Self {
+        Self {
+            conv_a: conv2d(FEATURES, FEATURES, 3, 1, device),
+            conv_b: conv2d(FEATURES, FEATURES, 3, 1, device),
+        }
+    }
+
+    /// # Shapes
+    /// - x: `[B, F, h, w]` → `[B, F, h, w]`
+    pub fn forward(&self, x: Tensor<4>) -> Tensor<4> {
+        let y = elu(self.conv_a.forward(x.clone()));
+        elu(self.conv_b.forward(y) + x)
+    }
+}
+
+/// The feature tower: `features.conv1`, then either residual `blocks` and `conv_out`, or plain
+/// `convs`. Weight names follow docs/WEIGHTS.md.
+#[derive(Module, Debug)]
+pub struct FeatureTower {
+    /// 5×5 stride-2 conv 3→F, ELU (layer 1).
+    pub conv1: Conv2d,
+    /// Residual blocks (residual towers; empty otherwise).
+    pub blocks: Vec<ResidualBlock>,
+    /// Plain 3×3 convs with ELU (small / tiny; empty otherwise).
+    pub convs: Vec<Conv2d>,
+    /// Final 3×3 conv without ELU (layer 10; residual towers only).
+    pub conv_out: Option<Conv2d>,
+}
+
+impl FeatureTower {
+    /// A randomly initialized tower of the given kind.
+    pub fn new(kind: FeatureTowerKind, device: &Device) -> Self {
+        let conv1 = conv2d(3, FEATURES, 5, 2, device);
+        match kind {
+            FeatureTowerKind::Residual { blocks } => Self {
+                conv1,
+                blocks: (0..blocks).map(|_| ResidualBlock::new(device)).collect(),
+                convs: Vec::new(),
+                conv_out: Some(conv2d(FEATURES, FEATURES, 3, 1, device)),
+            },
+            FeatureTowerKind::Plain { convs } => Self {
+                conv1,
+                blocks: Vec::new(),
+                convs: (0..convs).map(|_| conv2d(FEATURES, FEATURES, 3, 1, device)).collect(),
+                conv_out: None,
+            },
+        }
+    }
+
+    /// # Shapes
+    /// - image: `[B, 3, H, W]` (H, W even) → `[B, F, H/2, W/2]`
+    pub fn forward(&self, image: Tensor<4>) -> Tensor<4> {
+        let mut x = elu(self.conv1.forward(image)); // [B, F, H/2, W/2]
+        for block in &self.blocks {
+            x = block.forward(x);
+        }
+        for conv in &self.convs {
+            x = elu(conv.forward(x));
+        }
+        if let Some(conv_out) = &self.conv_out {
+            x = conv_out.forward(x);
+        }
+        x
+    }
+
+    /// Both images through the same weights in one batch.
+    ///
+    /// # Shapes
+    /// - left, right: `[B, 3, H, W]` → [`FeaturePair`] of `[B, F, H/2, W/2]`
+    pub fn forward_pair(&self, left: Tensor<4>, right: Tensor<4>) -> FeaturePair {
+        let batch = left.dims()[0];
+        let both = self.forward(Tensor::cat(vec![left, right], 0)); // [2B, F, h, w]
+        FeaturePair { left: both.clone().narrow(0, 0, batch), right: both.narrow(0, batch, batch) }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn shapes_and_shared_weights() {
+        let device = Device::flex();
+        for kind in [FeatureTowerKind::Residual { blocks: 2 }, FeatureTowerKind::Plain { convs: 4 }] {
+            let tower = FeatureTower::new(kind, &device);
+            let left = Tensor::<4>::random([2, 3, 8, 12], burn::tensor::Distribution::Default, &device);
+            let right = Tensor::<4>::random([2, 3, 8, 12], burn::tensor::Distribution::Default, &device);
+            let pair = tower.forward_pair(left.clone(), right.clone());
+            assert_eq!(pair.left.dims(), [2, FEATURES, 4, 6]);
+            // The pair is the tower applied to each image separately.
+            let l = tower.forward(left);
+            let r = tower.forward(right);
+            let dl = (pair.left - l).abs().max().into_scalar::<f32>();
+            let dr = (pair.right - r).abs().max().into_scalar::<f32>();
+            assert!(dl < 1e-5 && dr < 1e-5, "{dl} {dr}");
+        }
+    }
+}

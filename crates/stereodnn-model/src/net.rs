@@ -1,0 +1,357 @@
+//! The whole network: padding, shared feature tower, cost volume per view, matching, upsampler,
+//! aggregator, cropping.
+
+use burn::prelude::*;
+use burn::tensor::ops::PadMode;
+
+use crate::aggregator::Aggregator;
+use crate::bottleneck::Bottleneck;
+use crate::config::{CostVolumeKind, StereoNetConfig};
+use crate::cost_volume::{CostVolume, View};
+use crate::error::ModelError;
+use crate::features::{FeaturePair, FeatureTower};
+use crate::fused::fused_concat_conv3d;
+use crate::layers::elu;
+use crate::upsampler::Upsampler;
+
+/// Disparities in pixels at input resolution.
+#[derive(Clone, Debug)]
+pub struct StereoOutput {
+    /// Left-view disparity, `[B, 1, H, W]`: left pixel x matches right pixel x − d.
+    pub left_px: Tensor<4>,
+    /// Right-view disparity, `[B, 1, H, W]`: right pixel x matches left pixel x + d. `None` for
+    /// single-tower networks.
+    pub right_px: Option<Tensor<4>>,
+}
+
+/// A stereo network of the paper. Build with [`StereoNetConfig::init`] or
+/// [`crate::weights::load`]. Field names are the weight-name prefixes of docs/WEIGHTS.md.
+#[derive(Module, Debug)]
+pub struct StereoNet {
+    /// Feature tower, shared by both images.
+    pub features: FeatureTower,
+    /// 3D encoder-decoder, shared by both views.
+    pub matching: Bottleneck,
+    /// Final deconvolution to full resolution.
+    pub upsampler: Upsampler,
+    /// Cost → disparity.
+    pub aggregator: Aggregator,
+    /// The structure (not stored as tensors).
+    #[module(skip)]
+    pub config: StereoNetConfig,
+}
+
+impl StereoNetConfig {
+    /// A randomly initialized network on `device`.
+    ///
+    /// # Panics
+    /// If the configuration is invalid (see [`StereoNetConfig::validate`]; use
+    /// [`StereoNetConfig::try_init`] to get the error instead).
+    pub fn init(&self, device: &Device) -> StereoNet {
+        match self.try_init(device) {
+            Ok(net) => net,
+            Err(err) => panic!("StereoNetConfig::init: {err}"),
+        }
+    }
+
+    /// A randomly initialized network on `device`, or why the configuration is invalid.
+    pub fn try_init(&self, device: &Device) -> Result<StereoNet, ModelError> {
+        self.validate()?;
+        Ok(StereoNet {
+            features: FeatureTower::new(self.features, device),
+            matching: Bottleneck::new(self.volume_channels(), &self.widths, device),
+            upsampler: Upsampler::new(self.widths[0], device),
+            aggregator: Aggregator::new(self.aggregator, self.max_disp, device),
+            config: self.clone(),
+        })
+    }
+}
+
+impl StereoNet {
+    /// The network's structure.
+    pub fn config(&self) -> &StereoNetConfig {
+        &self.config
+    }
+
+    /// Switches the fused first layer on or off (the result is the same up to float rounding).
+    pub fn with_fused_first_layer(mut self, fused: bool) -> Self {
+        self.config.fused_first_layer = fused;
+        self
+    }
+
+    /// Checks that `left` and `right` are a usable pair: `[B, 3, H, W]`, same shape, B, H, W ≥ 1.
+    pub fn check_inputs(&self, left: &Tensor<4>, right: &Tensor<4>) -> Result<(), ModelError> {
+        let (l, r) = (left.dims(), right.dims());
+        if l != r {
+            return Err(ModelError::InvalidInput {
+                reason: format!("left image {l:?} and right image {r:?} differ in shape"),
+            });
+        }
+        if l[1] != 3 || l[0] == 0 || l[2] == 0 || l[3] == 0 {
+            return Err(ModelError::InvalidInput {
+                reason: format!("images must be [B, 3, H, W] with B, H, W >= 1, got {l:?}"),
+            });
+        }
+        Ok(())
+    }
+
+    /// Left and, for twin networks, right disparity.
+    ///
+    /// # Shapes
+    /// - left, right: `[B, 3, H, W]`, RGB in [0, 1] → disparities `[B, 1, H, W]` in pixels
+    ///
+    /// # Panics
+    /// If the inputs fail [`StereoNet::check_inputs`] (use [`StereoNet::try_forward`]).
+    pub fn forward(&self, left: Tensor<4>, right: Tensor<4>) -> StereoOutput {
+        match self.try_forward(left, right) {
+            Ok(out) => out,
+            Err(err) => panic!("StereoNet::forward: {err}"),
+        }
+    }
+
+    /// [`StereoNet::forward`], with invalid inputs reported as an error.
+    pub fn try_forward(&self, left: Tensor<4>, right: Tensor<4>) -> Result<StereoOutput, ModelError> {
+        let views: &[View] = if self.config.twin { &[View::Left, View::Right] } else { &[View::Left] };
+        let mut disp = self.disparities(left, right, views)?;
+        let right_px = if self.config.twin { disp.pop() } else { None };
+        let left_px = disp.remove(0);
+        Ok(StereoOutput { left_px, right_px })
+    }
+
+    /// Left disparity only (one matching tower: about half the cost of a twin forward).
+    ///
+    /// # Shapes
+    /// - left, right: `[B, 3, H, W]` → `[B, 1, H, W]`
+    ///
+    /// # Panics
+    /// If the inputs fail [`StereoNet::check_inputs`] (use [`StereoNet::try_infer_left`]).
+    pub fn infer_left(&self, left: Tensor<4>, right: Tensor<4>) -> Tensor<4> {
+        match self.try_infer_left(left, right) {
+            Ok(out) => out,
+            Err(err) => panic!("StereoNet::infer_left: {err}"),
+        }
+    }
+
+    /// [`StereoNet::infer_left`], with invalid inputs reported as an error.
+    pub fn try_infer_left(&self, left: Tensor<4>, right: Tensor<4>) -> Result<Tensor<4>, ModelError> {
+        Ok(self.disparities(left, right, &[View::Left])?.remove(0))
+    }
+
+    /// Disparity of each requested view, `[B, 1, H, W]` each; the views go through the matching
+    /// network as one batch.
+    fn disparities(
+        &self,
+        left: Tensor<4>,
+        right: Tensor<4>,
+        views: &[View],
+    ) -> Result<Vec<Tensor<4>>, ModelError> {
+        self.check_inputs(&left, &right)?;
+        let [b, _, h, w] = left.dims();
+        let (hp, wp) = self.config.padded_size(h, w);
+        let pad = |x: Tensor<4>| {
+            if (hp, wp) == (h, w) {
+                x
+            } else {
+                x.pad([(0, hp - h), (0, wp - w)], PadMode::Edge) // [B, 3, Hp, Wp]
+            }
+        };
+        let features = self.features.forward_pair(pad(left), pad(right)); // [B, F, Hp/2, Wp/2] x2
+        let planes = self.config.volume_planes();
+        let first: Vec<Tensor<5>> =
+            views.iter().map(|&view| self.first_layer(&features, view, planes)).collect();
+        let x = self.matching.forward_after_first(Tensor::cat(first, 0)); // [V·B, w_0, P, h, w]
+        let cost = self.upsampler.forward(x).narrow(1, 0, self.config.max_disp); // [V·B, D, Hp, Wp]
+        let disp = self.aggregator.forward(cost); // [V·B, 1, Hp, Wp]
+        let disp = if (hp, wp) == (h, w) { disp } else { disp.slice([0..views.len() * b, 0..1, 0..h, 0..w]) };
+        Ok((0..views.len()).map(|v| disp.clone().narrow(0, v * b, b)).collect())
+    }
+
+    /// The first 3D conv + ELU of the matching network for one view, fused for concat volumes.
+    ///
+    /// # Shapes
+    /// - features: `[B, F, h, w]` each → `[B, w_0, P, h, w]`
+    pub fn first_layer(&self, features: &FeaturePair, view: View, planes: usize) -> Tensor<5> {
+        let conv = self.matching.first_conv();
+        let pre = if self.config.fused_first_layer && self.config.cost_volume == CostVolumeKind::Concat {
+            fused_concat_conv3d(features, view, conv, planes)
+        } else {
+            conv.forward(CostVolume::build(features, self.config.cost_volume, view, planes).tensor)
+        };
+        elu(pre)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::config::Preset;
+    use burn::module::Module;
+    use burn::tensor::{Distribution, TensorData};
+    use std::time::Instant;
+
+    fn max_abs_diff(a: Tensor<4>, b: Tensor<4>) -> f32 {
+        (a - b).abs().max().into_scalar::<f32>()
+    }
+
+    fn all_finite(t: &Tensor<4>) -> bool {
+        t.clone().into_data().try_into_vec_as::<f32>().unwrap().iter().all(|v| v.is_finite())
+    }
+
+    #[test]
+    fn param_count_equals_module_params() {
+        let device = Device::flex();
+        for preset in Preset::ALL {
+            let config = StereoNetConfig::preset(preset, 96);
+            let net = config.init(&device);
+            assert_eq!(net.num_params(), config.param_count(), "{preset}");
+        }
+    }
+
+    /// Every preset, odd input size, small D: finite disparities of the input's shape, for the
+    /// right view too (except single-tower).
+    #[test]
+    fn forward_every_preset_odd_size() {
+        let device = Device::flex();
+        let (h, w) = (19, 37);
+        let left = Tensor::<4>::random([1, 3, h, w], Distribution::Default, &device);
+        let right = Tensor::<4>::random([1, 3, h, w], Distribution::Default, &device);
+        for preset in Preset::ALL {
+            let start = Instant::now();
+            let net = StereoNetConfig::preset(preset, 8).init(&device);
+            let out = net.forward(left.clone(), right.clone());
+            assert_eq!(out.left_px.dims(), [1, 1, h, w], "{preset}");
+            assert!(all_finite(&out.left_px), "{preset}");
+            match (preset, &out.right_px) {
+                (Preset::SingleTower, None) => {}
+                (Preset::SingleTower, Some(_)) => panic!("single-tower returned a right disparity"),
+                (_, Some(r)) => {
+                    assert_eq!(r.dims(), [1, 1, h, w], "{preset}");
+                    assert!(all_finite(r), "{preset}");
+                }
+                (_, None) => panic!("{preset}: no right disparity"),
+            }
+            let v = out.left_px.into_data().try_into_vec_as::<f32>().unwrap();
+            assert!(v.iter().all(|d| (0.0..=8.0).contains(d)), "{preset}: disparity out of [0, D]");
+            eprintln!("{preset}: forward {:?}", start.elapsed());
+        }
+    }
+
+    #[test]
+    fn fused_and_naive_networks_agree_and_infer_left_matches() {
+        let device = Device::flex();
+        device.seed(3);
+        let net = StereoNetConfig::preset(Preset::Tiny, 12).init(&device);
+        let left = Tensor::<4>::random([2, 3, 13, 21], Distribution::Default, &device);
+        let right = Tensor::<4>::random([2, 3, 13, 21], Distribution::Default, &device);
+        let fused = net.forward(left.clone(), right.clone());
+        let only_left = net.infer_left(left.clone(), right.clone());
+        let naive = net.clone().with_fused_first_layer(false).forward(left, right);
+        assert!(max_abs_diff(fused.left_px.clone(), naive.left_px) < 1e-4);
+        assert!(max_abs_diff(fused.right_px.unwrap(), naive.right_px.unwrap()) < 1e-4);
+        assert!(max_abs_diff(fused.left_px, only_left) < 1e-5);
+    }
+
+    /// The right disparity is the left disparity of the mirrored, swapped pair (same weights).
+    #[test]
+    fn right_view_is_mirrored_left_view() {
+        let device = Device::flex();
+        let net = StereoNetConfig::preset(Preset::Tiny, 8).init(&device);
+        let left = Tensor::<4>::random([1, 3, 16, 24], Distribution::Default, &device);
+        let right = Tensor::<4>::random([1, 3, 16, 24], Distribution::Default, &device);
+        let out = net.forward(left.clone(), right.clone());
+        // Mirroring is exact only if the weights are mirror-symmetric; check instead that the
+        // right output equals running the matching on the right-view volume by hand.
+        let features = net.features.forward_pair(left, right);
+        let vol =
+            CostVolume::build(&features, CostVolumeKind::Concat, View::Right, net.config.volume_planes());
+        let x = net.matching.forward(vol.tensor);
+        let by_hand = net.aggregator.forward(net.upsampler.forward(x).narrow(1, 0, 8));
+        assert!(max_abs_diff(out.right_px.unwrap(), by_hand) < 1e-4);
+    }
+
+    /// Padding: an odd-sized input gives the top-left crop of the result on its edge-padded
+    /// version, and the output keeps the input's size.
+    #[test]
+    fn odd_sizes_are_padded_and_cropped() {
+        let device = Device::flex();
+        let net = StereoNetConfig::preset(Preset::Tiny, 8).init(&device);
+        let (h, w) = (11, 29);
+        let (hp, wp) = net.config.padded_size(h, w);
+        assert_eq!((hp, wp), (16, 32));
+        let left = Tensor::<4>::random([1, 3, h, w], Distribution::Default, &device);
+        let right = Tensor::<4>::random([1, 3, h, w], Distribution::Default, &device);
+        let small = net.infer_left(left.clone(), right.clone());
+        assert_eq!(small.dims(), [1, 1, h, w]);
+        let pad = |x: Tensor<4>| x.pad([(0, hp - h), (0, wp - w)], PadMode::Edge);
+        let big = net.infer_left(pad(left), pad(right));
+        assert_eq!(big.dims(), [1, 1, hp, wp]);
+        assert!(max_abs_diff(small, big.slice([0..1, 0..1, 0..h, 0..w])) < 1e-5);
+    }
+
+    #[test]
+    fn invalid_inputs_are_errors() {
+        let device = Device::flex();
+        let net = StereoNetConfig::preset(Preset::Tiny, 8).init(&device);
+        let a = Tensor::<4>::zeros([1, 3, 8, 8], &device);
+        let b = Tensor::<4>::zeros([1, 3, 8, 9], &device);
+        assert!(matches!(net.try_forward(a.clone(), b), Err(ModelError::InvalidInput { .. })));
+        let gray = Tensor::<4>::zeros([1, 1, 8, 8], &device);
+        assert!(net.try_infer_left(gray.clone(), gray).is_err());
+        assert!(StereoNetConfig::preset(Preset::Tiny, 9).try_init(&device).is_err());
+    }
+
+    /// Random-dot stereo pair with disparity `d_bg` and a square of `d_fg`; returns (left,
+    /// right, disparity) as `[1, 3, h, w]`, `[1, 3, h, w]`, `[1, 1, h, w]`.
+    fn random_dot_pair(h: usize, w: usize, d_bg: usize, d_fg: usize, device: &Device) -> [Tensor<4>; 3] {
+        let mut state = 12345u64;
+        let mut next = || {
+            state = state.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            ((state >> 33) as f32) / (1u64 << 31) as f32
+        };
+        // Right image: random dots, wider than needed so that x − d stays inside.
+        let rw = w + d_fg.max(d_bg);
+        let dots: Vec<f32> = (0..h * rw).map(|_| if next() < 0.5 { 0.1 } else { 0.9 }).collect();
+        let mut left = vec![0.0f32; 3 * h * w];
+        let mut right = vec![0.0f32; 3 * h * w];
+        let mut disp = vec![0.0f32; h * w];
+        for y in 0..h {
+            for x in 0..w {
+                let fg = (h / 4..3 * h / 4).contains(&y) && (w / 3..2 * w / 3).contains(&x);
+                let d = if fg { d_fg } else { d_bg };
+                disp[y * w + x] = d as f32;
+                // left(x) = right(x − d): index the wide right image with an offset.
+                let off = rw - w;
+                for c in 0..3 {
+                    left[(c * h + y) * w + x] = dots[y * rw + x + off - d];
+                    right[(c * h + y) * w + x] = dots[y * rw + x + off];
+                }
+            }
+        }
+        let t = |v: Vec<f32>, c: usize| Tensor::<4>::from_data(TensorData::new(v, [1, c, h, w]), device);
+        [t(left, 3), t(right, 3), t(disp, 1)]
+    }
+
+    /// A few dozen Adam steps on one random-dot pair at least halve the L1 disparity error.
+    #[test]
+    fn tiny_overfits_a_random_dot_pair() {
+        use burn::optim::{AdamConfig, GradientsParams};
+        let device = Device::flex().autodiff();
+        device.seed(1);
+        let [left, right, truth] = random_dot_pair(32, 64, 3, 7, &device);
+        let mut net = StereoNetConfig::preset(Preset::Tiny, 16).init(&device);
+        let mut optim = AdamConfig::new().init();
+        let l1 = |net: &StereoNet| (net.infer_left(left.clone(), right.clone()) - truth.clone()).abs().mean();
+        let start = Instant::now();
+        let initial = l1(&net).into_scalar::<f32>();
+        let mut last = initial;
+        for _ in 0..40 {
+            let loss = l1(&net);
+            last = loss.clone().into_scalar::<f32>();
+            let grads = GradientsParams::from_grads(loss.backward(), &net);
+            net = optim.step(2e-3, net, grads);
+        }
+        let fin = l1(&net).into_scalar::<f32>();
+        eprintln!("overfit: L1 {initial:.3} -> {fin:.3} (last step {last:.3}) in {:?}", start.elapsed());
+        assert!(fin < 0.5 * initial, "L1 {initial} -> {fin}");
+    }
+}

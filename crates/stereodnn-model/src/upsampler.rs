@@ -1,0 +1,28 @@
+//! The final 3D deconvolution to full resolution (paper layer 22).
+
+use burn::nn::conv::ConvTranspose3d;
+use burn::prelude::*;
+
+use crate::layers::deconv3d;
+
+/// `upsampler.deconv`: w_0 → 1 channel, stride 2, no ELU.
+#[derive(Module, Debug)]
+pub struct Upsampler {
+    /// 3×3×3 transposed conv s2 (exact 2×).
+    pub deconv: ConvTranspose3d,
+}
+
+impl Upsampler {
+    /// A randomly initialized upsampler from `channels_in` channels.
+    pub fn new(channels_in: usize, device: &Device) -> Self {
+        Self { deconv: deconv3d(channels_in, 1, device) }
+    }
+
+    /// # Shapes
+    /// - x: `[B, w_0, P, h, w]` → cost `[B, 2P, 2h, 2w]` (plane k = disparity k px)
+    pub fn forward(&self, x: Tensor<5>) -> Tensor<4> {
+        let y = self.deconv.forward(x); // [B, 1, 2P, 2h, 2w]
+        let [b, _, d, h, w] = y.dims();
+        y.reshape([b, d, h, w])
+    }
+}

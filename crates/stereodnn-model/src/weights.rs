@@ -1,0 +1,489 @@
+//! Weights files: safetensors with the tensor names and metadata of docs/WEIGHTS.md.
+
+use std::collections::{BTreeMap, HashMap};
+use std::path::{Path, PathBuf};
+
+use burn::module::{ModuleMapper, ModuleVisitor, Param};
+use burn::prelude::*;
+use burn::tensor::TensorData;
+use safetensors::tensor::{Dtype, SafeTensors, TensorView};
+
+use crate::config::{Preset, StereoNetConfig};
+use crate::error::ModelError;
+use crate::net::StereoNet;
+
+/// Metadata key: format version.
+pub const KEY_FORMAT_VERSION: &str = "stereodnn.format_version";
+/// Metadata key: preset name.
+pub const KEY_PRESET: &str = "stereodnn.preset";
+/// Metadata key: maximum disparity.
+pub const KEY_MAX_DISP: &str = "stereodnn.max_disp";
+/// Metadata key: input normalization.
+pub const KEY_INPUT: &str = "stereodnn.input";
+/// The format version this crate writes and reads.
+pub const FORMAT_VERSION: &str = "1";
+/// Input normalization: RGB planes in [0, 1].
+pub const INPUT_RGB01: &str = "rgb01";
+
+/// What a weights file says about its network.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct WeightsMeta {
+    /// The network structure.
+    pub preset: Preset,
+    /// Maximum disparity D.
+    pub max_disp: usize,
+    /// Input normalization (always [`INPUT_RGB01`] in format 1).
+    pub input: String,
+    /// Other metadata keys (not `stereodnn.*`), e.g. training information; kept as is.
+    pub extra: BTreeMap<String, String>,
+}
+
+impl WeightsMeta {
+    /// Metadata for a network of `config`, no extra keys.
+    pub fn for_config(config: &StereoNetConfig) -> Self {
+        Self {
+            preset: config.preset,
+            max_disp: config.max_disp,
+            input: INPUT_RGB01.to_string(),
+            extra: BTreeMap::new(),
+        }
+    }
+
+    /// The same metadata with one extra key.
+    pub fn with_extra(mut self, key: impl Into<String>, value: impl Into<String>) -> Self {
+        self.extra.insert(key.into(), value.into());
+        self
+    }
+
+    /// The configuration of the network the file holds (fused first layer on).
+    pub fn config(&self) -> StereoNetConfig {
+        StereoNetConfig::preset(self.preset, self.max_disp)
+    }
+
+    fn to_map(&self) -> HashMap<String, String> {
+        let mut map: HashMap<String, String> = self.extra.clone().into_iter().collect();
+        map.insert(KEY_FORMAT_VERSION.into(), FORMAT_VERSION.into());
+        map.insert(KEY_PRESET.into(), self.preset.to_string());
+        map.insert(KEY_MAX_DISP.into(), self.max_disp.to_string());
+        map.insert(KEY_INPUT.into(), self.input.clone());
+        map
+    }
+
+    fn from_map(map: &HashMap<String, String>, path: &Path) -> Result<Self, ModelError> {
+        let bad = |key: &str, reason: String| ModelError::Metadata {
+            path: path.to_path_buf(),
+            key: key.to_string(),
+            reason,
+        };
+        let get = |key: &str| map.get(key).ok_or_else(|| bad(key, "is missing".to_string()));
+        let version = get(KEY_FORMAT_VERSION)?;
+        if version != FORMAT_VERSION {
+            return Err(bad(
+                KEY_FORMAT_VERSION,
+                format!("is {version:?}, this build reads {FORMAT_VERSION:?}"),
+            ));
+        }
+        let preset_name = get(KEY_PRESET)?;
+        let preset =
+            preset_name.parse::<Preset>().map_err(|e| bad(KEY_PRESET, format!("is invalid: {e}")))?;
+        let max_disp_text = get(KEY_MAX_DISP)?;
+        let max_disp = max_disp_text
+            .parse::<usize>()
+            .map_err(|_| bad(KEY_MAX_DISP, format!("is {max_disp_text:?}, not an integer")))?;
+        StereoNetConfig::preset(preset, max_disp)
+            .validate()
+            .map_err(|e| bad(KEY_MAX_DISP, format!("is invalid: {e}")))?;
+        let input = get(KEY_INPUT)?;
+        if input != INPUT_RGB01 {
+            return Err(bad(KEY_INPUT, format!("is {input:?}, this build reads {INPUT_RGB01:?}")));
+        }
+        let extra = map
+            .iter()
+            .filter(|(k, _)| !k.starts_with("stereodnn."))
+            .map(|(k, v)| (k.clone(), v.clone()))
+            .collect();
+        Ok(Self { preset, max_disp, input: input.clone(), extra })
+    }
+}
+
+/// A named float tensor of a network: `(name, shape, values)` in C order.
+pub type NamedTensor = (String, Vec<usize>, Vec<f32>);
+
+struct Collector {
+    path: Vec<String>,
+    tensors: Vec<NamedTensor>,
+}
+
+impl ModuleVisitor for Collector {
+    fn enter_module(&mut self, name: &str, _container_type: &str) {
+        self.path.push(name.to_string());
+    }
+
+    fn exit_module(&mut self, _name: &str, _container_type: &str) {
+        self.path.pop();
+    }
+
+    fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
+        let tensor = param.val();
+        let shape = tensor.dims().to_vec();
+        // Parameters are f32 on every backend we build; convert in case a backend stores another dtype.
+        let values = tensor.into_data().try_into_vec_as::<f32>().unwrap_or_default();
+        self.tensors.push((self.path.join("."), shape, values));
+    }
+}
+
+/// All float parameters of `net` with their weight names (docs/WEIGHTS.md), in module order.
+pub fn named_tensors(net: &StereoNet) -> Vec<NamedTensor> {
+    let mut collector = Collector { path: Vec::new(), tensors: Vec::new() };
+    net.visit(&mut collector);
+    collector.tensors
+}
+
+/// The safetensors bytes of `net` with `meta`.
+pub fn to_bytes(net: &StereoNet, meta: &WeightsMeta) -> Result<Vec<u8>, ModelError> {
+    let config = net.config();
+    let write_err = |reason: String| ModelError::Write { path: PathBuf::from("<memory>"), reason };
+    if meta.preset != config.preset || meta.max_disp != config.max_disp {
+        return Err(write_err(format!(
+            "metadata says {} D={}, the network is {} D={}",
+            meta.preset, meta.max_disp, config.preset, config.max_disp
+        )));
+    }
+    if StereoNetConfig::preset(config.preset, config.max_disp)
+        .with_fused_first_layer(config.fused_first_layer)
+        != *config
+    {
+        return Err(write_err(format!(
+            "the network's structure differs from preset {}; format {FORMAT_VERSION} stores presets only",
+            config.preset
+        )));
+    }
+    let tensors = named_tensors(net);
+    let bytes: Vec<(String, Vec<usize>, Vec<u8>)> = tensors
+        .into_iter()
+        .map(|(name, shape, values)| (name, shape, values.iter().flat_map(|v| v.to_le_bytes()).collect()))
+        .collect();
+    let mut views = Vec::with_capacity(bytes.len());
+    for (name, shape, data) in &bytes {
+        let view = TensorView::new(Dtype::F32, shape.clone(), data)
+            .map_err(|e| write_err(format!("tensor {name}: {e}")))?;
+        views.push((name.clone(), view));
+    }
+    safetensors::serialize(views, Some(meta.to_map())).map_err(|e| write_err(e.to_string()))
+}
+
+/// Writes `net` with `meta` to `path` (atomically: a failed write leaves `path` untouched).
+pub fn save(net: &StereoNet, path: &Path, meta: &WeightsMeta) -> Result<(), ModelError> {
+    let bytes = to_bytes(net, meta).map_err(|e| match e {
+        ModelError::Write { reason, .. } => ModelError::Write { path: path.to_path_buf(), reason },
+        other => other,
+    })?;
+    stereodnn_io::atomic::write_atomic(path, &bytes)
+        .map_err(|e| ModelError::Write { path: path.to_path_buf(), reason: e.to_string() })
+}
+
+fn read_file(path: &Path) -> Result<Vec<u8>, ModelError> {
+    std::fs::read(path).map_err(|source| ModelError::Io { action: "read", path: path.to_path_buf(), source })
+}
+
+fn parse_meta(bytes: &[u8], path: &Path) -> Result<WeightsMeta, ModelError> {
+    let (_, metadata) = SafeTensors::read_metadata(bytes)
+        .map_err(|e| ModelError::Format { path: path.to_path_buf(), reason: e.to_string() })?;
+    let empty = HashMap::new();
+    WeightsMeta::from_map(metadata.metadata().as_ref().unwrap_or(&empty), path)
+}
+
+/// Reads only the metadata of a weights file.
+pub fn read_meta(path: &Path) -> Result<WeightsMeta, ModelError> {
+    parse_meta(&read_file(path)?, path)
+}
+
+struct Loader<'a> {
+    path: Vec<String>,
+    file: &'a SafeTensors<'a>,
+    file_path: &'a Path,
+    preset: String,
+    device: Device,
+    used: Vec<String>,
+    error: Option<ModelError>,
+}
+
+impl Loader<'_> {
+    fn load<const D: usize>(&mut self, name: &str, expected: [usize; D]) -> Result<Tensor<D>, ModelError> {
+        let view = self.file.tensor(name).map_err(|_| ModelError::MissingTensor {
+            path: self.file_path.to_path_buf(),
+            preset: self.preset.clone(),
+            name: name.to_string(),
+        })?;
+        self.used.push(name.to_string());
+        if view.dtype() != Dtype::F32 || view.shape() != expected {
+            return Err(ModelError::TensorMismatch {
+                path: self.file_path.to_path_buf(),
+                name: name.to_string(),
+                found: format!("{:?} {:?}", view.dtype(), view.shape()),
+                expected: format!("F32 {expected:?}"),
+            });
+        }
+        let values: Vec<f32> =
+            view.data().chunks_exact(4).map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]])).collect();
+        let count = values.iter().filter(|v| !v.is_finite()).count();
+        if count > 0 {
+            return Err(ModelError::NonFinite {
+                path: self.file_path.to_path_buf(),
+                name: name.to_string(),
+                count,
+            });
+        }
+        Ok(Tensor::from_data(TensorData::new(values, expected), &self.device))
+    }
+}
+
+impl ModuleMapper for Loader<'_> {
+    fn enter_module(&mut self, name: &str, _container_type: &str) {
+        self.path.push(name.to_string());
+    }
+
+    fn exit_module(&mut self, _name: &str, _container_type: &str) {
+        self.path.pop();
+    }
+
+    fn map_float<const D: usize>(&mut self, param: Param<Tensor<D>>) -> Param<Tensor<D>> {
+        if self.error.is_some() {
+            return param;
+        }
+        let name = self.path.join(".");
+        let expected: [usize; D] = param.val().dims();
+        match self.load(&name, expected) {
+            Ok(tensor) => {
+                let id = param.id;
+                param.transform_for_load(tensor, id)
+            }
+            Err(err) => {
+                self.error = Some(err);
+                param
+            }
+        }
+    }
+}
+
+/// A network from safetensors bytes (`path` is only used in error messages).
+pub fn from_bytes(
+    bytes: &[u8],
+    device: &Device,
+    path: &Path,
+) -> Result<(StereoNet, WeightsMeta), ModelError> {
+    let meta = parse_meta(bytes, path)?;
+    let file = SafeTensors::deserialize(bytes)
+        .map_err(|e| ModelError::Format { path: path.to_path_buf(), reason: e.to_string() })?;
+    let net = meta.config().try_init(device)?;
+    let mut loader = Loader {
+        path: Vec::new(),
+        file: &file,
+        file_path: path,
+        preset: meta.preset.to_string(),
+        device: device.clone(),
+        used: Vec::new(),
+        error: None,
+    };
+    let net = net.map(&mut loader);
+    if let Some(err) = loader.error {
+        return Err(err);
+    }
+    let mut names = file.names();
+    names.sort();
+    if let Some(extra) = names.into_iter().find(|n| !loader.used.iter().any(|u| u == *n)) {
+        return Err(ModelError::UnexpectedTensor {
+            path: path.to_path_buf(),
+            preset: meta.preset.to_string(),
+            name: extra.to_string(),
+        });
+    }
+    Ok((net, meta))
+}
+
+/// Reads a network and its metadata from `path`.
+pub fn load(path: &Path, device: &Device) -> Result<(StereoNet, WeightsMeta), ModelError> {
+    from_bytes(&read_file(path)?, device, path)
+}
+
+/// [`load`], failing with [`ModelError::WrongPreset`] unless the file holds `expected`.
+pub fn load_preset(
+    path: &Path,
+    device: &Device,
+    expected: Preset,
+) -> Result<(StereoNet, WeightsMeta), ModelError> {
+    let bytes = read_file(path)?;
+    let meta = parse_meta(&bytes, path)?;
+    if meta.preset != expected {
+        return Err(ModelError::WrongPreset {
+            path: path.to_path_buf(),
+            expected: expected.to_string(),
+            found: meta.preset.to_string(),
+        });
+    }
+    from_bytes(&bytes, device, path)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use burn::tensor::Distribution;
+
+    fn tmp() -> tempfile::TempDir {
+        tempfile::tempdir().unwrap()
+    }
+
+    #[test]
+    fn names_follow_the_contract() {
+        let device = Device::flex();
+        let names = |p: Preset| -> Vec<String> {
+            named_tensors(&StereoNetConfig::preset(p, 8).init(&device)).into_iter().map(|t| t.0).collect()
+        };
+        let baseline = names(Preset::Baseline);
+        for n in [
+            "features.conv1.weight",
+            "features.blocks.7.conv_b.bias",
+            "features.conv_out.weight",
+            "matching.down.0.conv_a.weight",
+            "matching.down.3.conv_c.weight",
+            "matching.mid.conv_b.bias",
+            "matching.up.3.deconv.weight",
+            "upsampler.deconv.weight",
+        ] {
+            assert!(baseline.iter().any(|x| x == n), "baseline lacks {n}: {baseline:?}");
+        }
+        let tiny = names(Preset::Tiny);
+        assert!(tiny.iter().any(|x| x == "features.convs.3.weight"));
+        assert!(!tiny.iter().any(|x| x.starts_with("features.blocks") || x.starts_with("features.conv_out")));
+        let ml = names(Preset::MlArgmax);
+        assert!(ml.iter().any(|x| x == "aggregator.convs.4.weight"));
+        assert_eq!(names(Preset::NoBottleneck).iter().filter(|x| x.starts_with("matching.")).count(), 4);
+        // Shapes: conv [out, in, k..], deconv [in, out, k..].
+        let net = StereoNetConfig::preset(Preset::Tiny, 8).init(&device);
+        let t = named_tensors(&net);
+        let shape = |n: &str| t.iter().find(|x| x.0 == n).unwrap().1.clone();
+        assert_eq!(shape("matching.down.0.conv_a.weight"), vec![16, 64, 3, 3, 3]);
+        assert_eq!(shape("matching.up.1.deconv.weight"), vec![64, 32, 3, 3, 3]);
+        assert_eq!(shape("upsampler.deconv.weight"), vec![16, 1, 3, 3, 3]);
+    }
+
+    #[test]
+    fn save_load_round_trip_is_exact() {
+        let device = Device::flex();
+        let dir = tmp();
+        let path = dir.path().join("tiny.safetensors");
+        let net = StereoNetConfig::preset(Preset::Tiny, 12).init(&device);
+        let meta = WeightsMeta::for_config(net.config()).with_extra("train.step", "42");
+        save(&net, &path, &meta).unwrap();
+        let (loaded, meta2) = load(&path, &device).unwrap();
+        assert_eq!(meta2, meta);
+        assert_eq!(read_meta(&path).unwrap(), meta);
+        let (a, b) = (named_tensors(&net), named_tensors(&loaded));
+        assert_eq!(a.len(), b.len());
+        for (x, y) in a.iter().zip(&b) {
+            assert_eq!(x.0, y.0);
+            assert_eq!(x.1, y.1);
+            assert!(x.2.iter().zip(&y.2).all(|(p, q)| p.to_bits() == q.to_bits()), "{}", x.0);
+        }
+        let img = Tensor::<4>::random([1, 3, 8, 16], Distribution::Default, &device);
+        let d1 = net.infer_left(img.clone(), img.clone());
+        let d2 = loaded.infer_left(img.clone(), img);
+        assert_eq!((d1 - d2).abs().max().into_scalar::<f32>(), 0.0);
+        assert!(load_preset(&path, &device, Preset::Tiny).is_ok());
+        assert!(matches!(load_preset(&path, &device, Preset::Small), Err(ModelError::WrongPreset { .. })));
+    }
+
+    /// Rewrites a saved file with changed metadata and / or tensors.
+    fn rewrite(
+        bytes: &[u8],
+        meta: impl Fn(&mut HashMap<String, String>),
+        tensors: impl Fn(&mut Vec<NamedTensor>),
+    ) -> Vec<u8> {
+        let file = SafeTensors::deserialize(bytes).unwrap();
+        let (_, m) = SafeTensors::read_metadata(bytes).unwrap();
+        let mut map = m.metadata().clone().unwrap();
+        meta(&mut map);
+        let mut list: Vec<NamedTensor> = file
+            .tensors()
+            .into_iter()
+            .map(|(n, v)| {
+                let vals =
+                    v.data().chunks_exact(4).map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]])).collect();
+                (n, v.shape().to_vec(), vals)
+            })
+            .collect();
+        tensors(&mut list);
+        let data: Vec<(String, Vec<usize>, Vec<u8>)> = list
+            .into_iter()
+            .map(|(n, s, v)| (n, s, v.iter().flat_map(|x| x.to_le_bytes()).collect()))
+            .collect();
+        let views: Vec<(String, TensorView)> = data
+            .iter()
+            .map(|(n, s, d)| (n.clone(), TensorView::new(Dtype::F32, s.clone(), d).unwrap()))
+            .collect();
+        safetensors::serialize(views, Some(map)).unwrap()
+    }
+
+    #[test]
+    fn bad_files_give_typed_errors() {
+        let device = Device::flex();
+        let p = Path::new("x.safetensors");
+        let net = StereoNetConfig::preset(Preset::Tiny, 8).init(&device);
+        let good = to_bytes(&net, &WeightsMeta::for_config(net.config())).unwrap();
+        assert!(from_bytes(&good, &device, p).is_ok());
+
+        // Truncated.
+        let cut = &good[..good.len() - 10];
+        assert!(matches!(from_bytes(cut, &device, p), Err(ModelError::Format { .. })));
+        assert!(matches!(from_bytes(&good[..5], &device, p), Err(ModelError::Format { .. })));
+        assert!(matches!(from_bytes(b"", &device, p), Err(ModelError::Format { .. })));
+
+        // Wrong variant: tiny tensors with metadata claiming small.
+        let claim_small = rewrite(&good, |m| drop(m.insert(KEY_PRESET.into(), "small".into())), |_| {});
+        let err = from_bytes(&claim_small, &device, p).unwrap_err();
+        assert!(matches!(err, ModelError::TensorMismatch { .. } | ModelError::MissingTensor { .. }), "{err}");
+        // Residual preset reading a plain tower: missing tensors.
+        let claim_base = rewrite(&good, |m| drop(m.insert(KEY_PRESET.into(), "baseline".into())), |_| {});
+        assert!(matches!(from_bytes(&claim_base, &device, p), Err(ModelError::MissingTensor { .. })));
+        // Unknown preset, bad max disparity, missing key, other version.
+        let bad = rewrite(&good, |m| drop(m.insert(KEY_PRESET.into(), "huge".into())), |_| {});
+        assert!(matches!(from_bytes(&bad, &device, p), Err(ModelError::Metadata { .. })));
+        let bad = rewrite(&good, |m| drop(m.insert(KEY_MAX_DISP.into(), "7".into())), |_| {});
+        assert!(matches!(from_bytes(&bad, &device, p), Err(ModelError::Metadata { .. })));
+        let bad = rewrite(&good, |m| drop(m.remove(KEY_INPUT)), |_| {});
+        assert!(matches!(from_bytes(&bad, &device, p), Err(ModelError::Metadata { .. })));
+        let bad = rewrite(&good, |m| drop(m.insert(KEY_FORMAT_VERSION.into(), "2".into())), |_| {});
+        assert!(matches!(from_bytes(&bad, &device, p), Err(ModelError::Metadata { .. })));
+
+        // Wrong shape.
+        let bad = rewrite(
+            &good,
+            |_| {},
+            |l| {
+                let t = l.iter_mut().find(|t| t.0 == "features.conv1.bias").unwrap();
+                t.1 = vec![16];
+                t.2.truncate(16);
+            },
+        );
+        assert!(matches!(from_bytes(&bad, &device, p), Err(ModelError::TensorMismatch { .. })));
+        // Missing and extra tensors.
+        let bad = rewrite(&good, |_| {}, |l| l.retain(|t| t.0 != "upsampler.deconv.bias"));
+        assert!(matches!(from_bytes(&bad, &device, p), Err(ModelError::MissingTensor { .. })));
+        let bad =
+            rewrite(&good, |_| {}, |l| l.push(("aggregator.convs.0.weight".into(), vec![1], vec![0.0])));
+        assert!(matches!(from_bytes(&bad, &device, p), Err(ModelError::UnexpectedTensor { .. })));
+        // NaN.
+        let bad = rewrite(&good, |_| {}, |l| l[3].2[0] = f32::NAN);
+        assert!(matches!(from_bytes(&bad, &device, p), Err(ModelError::NonFinite { count: 1, .. })));
+        // Missing file.
+        assert!(matches!(load(Path::new("/nonexistent/x.safetensors"), &device), Err(ModelError::Io { .. })));
+    }
+
+    #[test]
+    fn save_refuses_mismatched_metadata() {
+        let device = Device::flex();
+        let net = StereoNetConfig::preset(Preset::Tiny, 8).init(&device);
+        let meta = WeightsMeta::for_config(&StereoNetConfig::preset(Preset::Small, 8));
+        assert!(matches!(to_bytes(&net, &meta), Err(ModelError::Write { .. })));
+    }
+}

@@ -1,0 +1,489 @@
+//! The ONNX graph of a stereo network (left disparity), following docs/WEIGHTS.md exactly.
+//!
+//! ```text
+//! left, right [1,3,H,W] ─Concat(batch)→ [2,3,H,W] ─Pad(edge)→ [2,3,Hp,Wp]
+//!   ─feature tower (Conv, Elu, Add)→ [2,F,h,w] ─Slice→ f_L, f_R [1,F,h,w]
+//!   ─cost volume: f_R zero-padded on the left by P−1 columns, P Slices, Concat on the plane axis
+//!      → [1,F,P,h,w]; concat: Concat(Expand(f_L), ·) → [1,2F,P,h,w];
+//!      correlation: ReduceSum_c(f_L · ·) → [1,1,P,h,w]
+//!   ─matching (3D Conv, ConvTranspose, Elu, Add) ─upsampler ConvTranspose→ [1,1,2P,Hp,Wp]
+//!   ─Reshape, Slice planes 0..D−1→ cost [1,D,Hp,Wp]
+//!   ─aggregator: soft argmax (Neg, Softmax, Mul, ReduceSum) or ML-argmax (Conv, Elu, Sigmoid, Mul)
+//!   ─Slice (crop)→ disparity [1,1,H,W]
+//! ```
+
+use std::collections::BTreeSet;
+use std::path::Path;
+
+use prost::Message;
+use stereodnn_model::{
+    AggregatorKind, CostVolumeKind, FeatureTowerKind, StereoNet, StereoNetConfig, FEATURES,
+};
+
+use crate::error::OnnxError;
+use crate::graph::{value_info, Attr, GraphBuilder};
+use crate::proto::{ModelProto, OperatorSetIdProto, StringStringEntryProto};
+use crate::weights::{check_weights, read_weights_file, Weights};
+
+/// ONNX operator set the graph is written for.
+pub const OPSET: i64 = 17;
+/// IR version matching [`OPSET`] (ONNX 1.12).
+pub const IR_VERSION: i64 = 8;
+/// Names of the graph inputs (float32 `[1, 3, H, W]`, RGB in [0, 1]).
+pub const INPUT_NAMES: [&str; 2] = ["left", "right"];
+/// Name of the graph output (float32 `[1, 1, H, W]`, left disparity in pixels).
+pub const OUTPUT_NAME: &str = "disparity";
+
+/// Static input size of an exported graph.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct ExportSize {
+    /// Image height H in pixels.
+    pub height: usize,
+    /// Image width W in pixels.
+    pub width: usize,
+}
+
+/// What an export produced.
+#[derive(Clone, Debug)]
+pub struct ExportSummary {
+    /// The network structure that was exported.
+    pub config: StereoNetConfig,
+    /// Input size.
+    pub size: ExportSize,
+    /// Padded size `(Hp, Wp)` inside the graph.
+    pub padded: (usize, usize),
+    /// Half-resolution disparity planes P of the cost volume.
+    pub volume_planes: usize,
+    /// Number of nodes.
+    pub nodes: usize,
+    /// Operator types used, sorted.
+    pub op_types: Vec<String>,
+    /// Number of float parameters (weights + biases).
+    pub parameters: usize,
+    /// Size of the encoded model in bytes.
+    pub bytes: usize,
+}
+
+/// Builds the graph for `config` with `weights` (checked first) at a static input size.
+pub fn build_model(
+    config: &StereoNetConfig,
+    weights: &Weights,
+    size: ExportSize,
+) -> Result<ModelProto, OnnxError> {
+    config.validate().map_err(OnnxError::Config)?;
+    check_weights(config, weights, "in memory")?;
+    let ExportSize { height, width } = size;
+    if height == 0 || width == 0 {
+        return Err(OnnxError::InputSize {
+            height,
+            width,
+            reason: "height and width must be positive".into(),
+        });
+    }
+    if height > 1 << 16 || width > 1 << 16 {
+        return Err(OnnxError::InputSize { height, width, reason: "larger than 65536 pixels".into() });
+    }
+    let mut net = NetBuilder { g: GraphBuilder::default(), weights, added: BTreeSet::new() };
+    let disparity = net.network(config, size);
+    let mut g = net.g;
+    if !g.rename_last_output(&disparity, OUTPUT_NAME) {
+        // Unreachable with the builder above (the crop or the aggregator is always last), kept
+        // so that a future change cannot silently produce a graph without its output.
+        g.node("Identity", &[&disparity], vec![], OUTPUT_NAME);
+    }
+    let image_doc = "RGB, float32 in [0, 1] (8-bit value / 255), planar [1, 3, H, W], rectified";
+    let inputs = INPUT_NAMES
+        .iter()
+        .map(|n| value_info(n, &[1, 3, height, width], &format!("{n} image: {image_doc}")))
+        .collect();
+    let outputs = vec![value_info(
+        OUTPUT_NAME,
+        &[1, 1, height, width],
+        "left disparity in pixels: left pixel x matches right pixel x - d",
+    )];
+    let graph = g.finish(&format!("stereodnn_{}", config.preset), inputs, outputs);
+    let meta = [
+        ("stereodnn.preset", config.preset.to_string()),
+        ("stereodnn.max_disp", config.max_disp.to_string()),
+        ("stereodnn.input", "rgb01".to_string()),
+        ("stereodnn.height", height.to_string()),
+        ("stereodnn.width", width.to_string()),
+    ];
+    Ok(ModelProto {
+        ir_version: Some(IR_VERSION),
+        opset_import: vec![OperatorSetIdProto { domain: Some(String::new()), version: Some(OPSET) }],
+        producer_name: Some("stereodnn".into()),
+        producer_version: Some(env!("CARGO_PKG_VERSION").into()),
+        domain: None,
+        model_version: Some(1),
+        doc_string: Some(format!(
+            "stereodnn {} network (Smolyanskiy et al. 2018), max disparity {} px, input {}x{} (HxW)",
+            config.preset, config.max_disp, height, width
+        )),
+        graph: Some(graph),
+        metadata_props: meta
+            .into_iter()
+            .map(|(k, v)| StringStringEntryProto { key: Some(k.into()), value: Some(v) })
+            .collect(),
+    })
+}
+
+/// Encodes `model` and writes it atomically to `path`; returns the number of bytes.
+pub fn write_model(model: &ModelProto, path: &Path) -> Result<usize, OnnxError> {
+    let bytes = model.encode_to_vec();
+    stereodnn_io::atomic::write_atomic(path, &bytes)
+        .map_err(|source| OnnxError::Write { path: path.to_path_buf(), source })?;
+    Ok(bytes.len())
+}
+
+/// Exports `config` with `weights` to `out` at a static input size.
+pub fn export(
+    config: &StereoNetConfig,
+    weights: &Weights,
+    size: ExportSize,
+    out: &Path,
+) -> Result<ExportSummary, OnnxError> {
+    let model = build_model(config, weights, size)?;
+    let bytes = write_model(&model, out)?;
+    Ok(summarize(config, weights, size, &model, bytes))
+}
+
+/// Exports a Burn network (its configuration and current parameters) to `out`.
+pub fn export_net(net: &StereoNet, size: ExportSize, out: &Path) -> Result<ExportSummary, OnnxError> {
+    export(net.config(), &Weights::from_net(net), size, out)
+}
+
+/// Reads a weights file (preset and max disparity from its metadata) and exports it to `out`.
+pub fn export_file(weights_path: &Path, size: ExportSize, out: &Path) -> Result<ExportSummary, OnnxError> {
+    let file = read_weights_file(weights_path)?;
+    export(&file.config, &file.weights, size, out)
+}
+
+fn summarize(
+    config: &StereoNetConfig,
+    weights: &Weights,
+    size: ExportSize,
+    model: &ModelProto,
+    bytes: usize,
+) -> ExportSummary {
+    let nodes = model.graph.as_ref().map_or(&[][..], |g| &g.node[..]);
+    let op_types: BTreeSet<String> = nodes.iter().filter_map(|n| n.op_type.clone()).collect();
+    ExportSummary {
+        config: config.clone(),
+        size,
+        padded: config.padded_size(size.height, size.width),
+        volume_planes: config.volume_planes(),
+        nodes: nodes.len(),
+        op_types: op_types.into_iter().collect(),
+        parameters: weights.tensors.values().map(|t| t.values.len()).sum(),
+        bytes,
+    }
+}
+
+/// Graph builder with access to the weights; each layer's tensors become initializers named as
+/// in the weights file (`features.conv1.weight`, ...).
+struct NetBuilder<'a> {
+    g: GraphBuilder,
+    weights: &'a Weights,
+    added: BTreeSet<String>,
+}
+
+impl NetBuilder<'_> {
+    fn param(&mut self, name: String) -> String {
+        if self.added.insert(name.clone()) {
+            // `check_weights` ran before building: every name used here is present.
+            if let Some(t) = self.weights.tensors.get(&name) {
+                self.g.f32_const(&name, &t.shape, &t.values);
+            }
+        }
+        name
+    }
+
+    /// Conv (2D or 3D by `spatial`) with symmetric padding `k / 2`; optional ELU.
+    fn conv(&mut self, x: &str, layer: &str, spatial: usize, k: i64, stride: i64, elu: bool) -> String {
+        let w = self.param(format!("{layer}.weight"));
+        let b = self.param(format!("{layer}.bias"));
+        let attrs = vec![
+            ("kernel_shape", Attr::Ints(vec![k; spatial])),
+            ("strides", Attr::Ints(vec![stride; spatial])),
+            ("pads", Attr::Ints(vec![k / 2; 2 * spatial])),
+            ("dilations", Attr::Ints(vec![1; spatial])),
+            ("group", Attr::Int(1)),
+        ];
+        let y = self.g.node("Conv", &[x, &w, &b], attrs, "conv");
+        if elu {
+            self.g.elu(&y)
+        } else {
+            y
+        }
+    }
+
+    /// ConvTranspose 3×3×3, stride 2, padding 1, output padding 1 (exact 2×); optional ELU.
+    fn deconv3d(&mut self, x: &str, layer: &str, elu: bool) -> String {
+        let w = self.param(format!("{layer}.weight"));
+        let b = self.param(format!("{layer}.bias"));
+        let attrs = vec![
+            ("kernel_shape", Attr::Ints(vec![3; 3])),
+            ("strides", Attr::Ints(vec![2; 3])),
+            ("pads", Attr::Ints(vec![1; 6])),
+            ("output_padding", Attr::Ints(vec![1; 3])),
+            ("dilations", Attr::Ints(vec![1; 3])),
+            ("group", Attr::Int(1)),
+        ];
+        let y = self.g.node("ConvTranspose", &[x, &w, &b], attrs, "deconv");
+        if elu {
+            self.g.elu(&y)
+        } else {
+            y
+        }
+    }
+
+    /// The whole network; returns the name of the disparity value `[1, 1, H, W]`.
+    fn network(&mut self, config: &StereoNetConfig, size: ExportSize) -> String {
+        let (height, width) = (size.height, size.width);
+        let (hp, wp) = config.padded_size(height, width);
+        let (h, w) = (hp / 2, wp / 2);
+        let planes = config.volume_planes();
+        let d = config.max_disp;
+
+        // Both images through the shared tower as one batch of 2.
+        let mut x = self.g.node("Concat", &["left", "right"], vec![("axis", Attr::Int(0))], "images"); // [2,3,H,W]
+        if (hp, wp) != (height, width) {
+            let pads =
+                self.g.i64_const("pads", &[0, 0, 0, 0, 0, 0, (hp - height) as i64, (wp - width) as i64]);
+            x = self.g.node("Pad", &[&x, &pads], vec![("mode", Attr::Str("edge"))], "padded");
+            // [2,3,Hp,Wp]
+        }
+        x = self.features(config, &x); // [2,F,h,w]
+        let f_left = self.g.slice(&x, &[0], &[1], &[0], "f_left"); // [1,F,h,w]
+        let f_right = self.g.slice(&x, &[1], &[2], &[0], "f_right"); // [1,F,h,w]
+
+        let volume = self.cost_volume(config.cost_volume, &f_left, &f_right, planes, h, w);
+        let cost = self.matching(config, &volume); // [1,1,2P,Hp,Wp]
+        let shape = self.g.i64_const("shape", &[1, (2 * planes) as i64, hp as i64, wp as i64]);
+        let mut cost = self.g.node("Reshape", &[&cost, &shape], vec![], "cost"); // [1,2P,Hp,Wp]
+        if 2 * planes > d {
+            cost = self.g.slice(&cost, &[0], &[d as i64], &[1], "cost_d"); // [1,D,Hp,Wp]
+        }
+        let disparity = self.aggregator(config, &cost); // [1,1,Hp,Wp]
+        if (hp, wp) != (height, width) {
+            self.g.slice(&disparity, &[0, 0], &[height as i64, width as i64], &[2, 3], "disparity_crop")
+        } else {
+            disparity
+        }
+    }
+
+    /// # Shapes
+    /// - x: `[2, 3, Hp, Wp]` → `[2, F, Hp/2, Wp/2]`
+    fn features(&mut self, config: &StereoNetConfig, x: &str) -> String {
+        let mut x = self.conv(x, "features.conv1", 2, 5, 2, true);
+        match config.features {
+            FeatureTowerKind::Residual { blocks } => {
+                for i in 0..blocks {
+                    let y = self.conv(&x, &format!("features.blocks.{i}.conv_a"), 2, 3, 1, true);
+                    let y = self.conv(&y, &format!("features.blocks.{i}.conv_b"), 2, 3, 1, false);
+                    let sum = self.g.node("Add", &[&y, &x], vec![], "residual");
+                    x = self.g.elu(&sum);
+                }
+                x = self.conv(&x, "features.conv_out", 2, 3, 1, false);
+            }
+            FeatureTowerKind::Plain { convs } => {
+                for i in 0..convs {
+                    x = self.conv(&x, &format!("features.convs.{i}"), 2, 3, 1, true);
+                }
+            }
+        }
+        x
+    }
+
+    /// Left-view volume: plane j pairs `f_L(x)` with `f_R(x − j)` (0 where x < j).
+    ///
+    /// # Shapes
+    /// - f_left, f_right: `[1, F, h, w]` → `[1, 2F, P, h, w]` (concat) or `[1, 1, P, h, w]`
+    fn cost_volume(
+        &mut self,
+        kind: CostVolumeKind,
+        f_left: &str,
+        f_right: &str,
+        planes: usize,
+        h: usize,
+        w: usize,
+    ) -> String {
+        let axis2 = self.g.i64_const("axes", &[2]);
+        let right5 = self.g.node("Unsqueeze", &[f_right, &axis2], vec![], "f_right5"); // [1,F,1,h,w]
+                                                                                       // Zero columns on the left: column P−1+x of `padded` is f_R(x); columns < P−1 are 0.
+        let padded = if planes > 1 {
+            let pads = self.g.i64_const("pads", &[0, 0, 0, 0, (planes - 1) as i64, 0, 0, 0, 0, 0]);
+            self.g.node("Pad", &[&right5, &pads], vec![("mode", Attr::Str("constant"))], "f_right_pad")
+        } else {
+            right5
+        }; // [1,F,1,h,w+P−1]
+        let slid: Vec<String> = (0..planes)
+            .map(|j| {
+                let start = (planes - 1 - j) as i64;
+                self.g.slice(&padded, &[start], &[start + w as i64], &[4], "f_right_shift")
+                // [1,F,1,h,w]
+            })
+            .collect();
+        let slid_refs: Vec<&str> = slid.iter().map(String::as_str).collect();
+        let stack = self.g.node("Concat", &slid_refs, vec![("axis", Attr::Int(2))], "f_right_planes"); // [1,F,P,h,w]
+        let left5 = self.g.node("Unsqueeze", &[f_left, &axis2], vec![], "f_left5"); // [1,F,1,h,w]
+        match kind {
+            CostVolumeKind::Concat => {
+                let shape =
+                    self.g.i64_const("shape", &[1, FEATURES as i64, planes as i64, h as i64, w as i64]);
+                let own = self.g.node("Expand", &[&left5, &shape], vec![], "f_left_planes"); // [1,F,P,h,w]
+                self.g.node("Concat", &[&own, &stack], vec![("axis", Attr::Int(1))], "volume")
+                // [1,2F,P,h,w]
+            }
+            CostVolumeKind::Correlation => {
+                let prod = self.g.node("Mul", &[&left5, &stack], vec![], "corr_prod"); // [1,F,P,h,w]
+                let axis1 = self.g.i64_const("axes", &[1]);
+                self.g.node("ReduceSum", &[&prod, &axis1], vec![("keepdims", Attr::Int(1))], "volume")
+                // [1,1,P,h,w]
+            }
+        }
+    }
+
+    /// 3D encoder-decoder and upsampler.
+    ///
+    /// # Shapes
+    /// - volume: `[1, C, P, h, w]` → cost `[1, 1, 2P, 2h, 2w]`
+    fn matching(&mut self, config: &StereoNetConfig, volume: &str) -> String {
+        let stages = config.stages();
+        let mut x = volume.to_string();
+        let mut skips = Vec::with_capacity(stages);
+        for s in 0..stages {
+            x = self.conv(&x, &format!("matching.down.{s}.conv_a"), 3, 3, 1, true);
+            x = self.conv(&x, &format!("matching.down.{s}.conv_b"), 3, 3, 1, true);
+            skips.push(x.clone()); // [1,w_s,P/2^s,h/2^s,w/2^s]
+            x = self.conv(&x, &format!("matching.down.{s}.conv_c"), 3, 3, 2, true);
+        }
+        x = self.conv(&x, "matching.mid.conv_a", 3, 3, 1, true);
+        x = self.conv(&x, "matching.mid.conv_b", 3, 3, 1, true);
+        for s in (0..stages).rev() {
+            let up = self.deconv3d(&x, &format!("matching.up.{s}.deconv"), true);
+            let sum = self.g.node("Add", &[&up, &skips[s]], vec![], "skip_add");
+            x = self.g.elu(&sum);
+        }
+        self.deconv3d(&x, "upsampler.deconv", false)
+    }
+
+    /// # Shapes
+    /// - cost: `[1, D, Hp, Wp]` → disparity_px `[1, 1, Hp, Wp]`
+    fn aggregator(&mut self, config: &StereoNetConfig, cost: &str) -> String {
+        let d = config.max_disp;
+        match config.aggregator {
+            AggregatorKind::SoftArgmax => {
+                let neg = self.g.node("Neg", &[cost], vec![], "neg_cost");
+                let prob = self.g.node("Softmax", &[&neg], vec![("axis", Attr::Int(1))], "prob"); // [1,D,Hp,Wp]
+                let values: Vec<f32> = (0..d).map(|k| k as f32).collect();
+                let disp_values = self.g.f32_const("aggregator.disparity_values_px", &[1, d, 1, 1], &values);
+                let weighted = self.g.node("Mul", &[&prob, &disp_values], vec![], "weighted");
+                let axis1 = self.g.i64_const("axes", &[1]);
+                self.g.node(
+                    "ReduceSum",
+                    &[&weighted, &axis1],
+                    vec![("keepdims", Attr::Int(1))],
+                    "disparity_px",
+                )
+            }
+            AggregatorKind::MlArgmax => {
+                let mut x = cost.to_string();
+                for i in 0..4 {
+                    x = self.conv(&x, &format!("aggregator.convs.{i}"), 2, 3, 1, true);
+                    // [1,D,Hp,Wp]
+                }
+                x = self.conv(&x, "aggregator.convs.4", 2, 3, 1, false); // [1,1,Hp,Wp]
+                let sig = self.g.node("Sigmoid", &[&x], vec![], "sigmoid");
+                let scale = self.g.f32_const("aggregator.max_disp_px", &[1], &[d as f32]);
+                self.g.node("Mul", &[&sig, &scale], vec![], "disparity_px")
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::weights::{expected_tensors, WeightTensor};
+    use stereodnn_model::Preset;
+
+    fn weights(config: &StereoNetConfig) -> Weights {
+        let tensors = expected_tensors(config)
+            .into_iter()
+            .map(|(name, shape)| {
+                let n = shape.iter().product();
+                (name, WeightTensor { shape, values: (0..n).map(|i| (i % 7) as f32 * 0.01).collect() })
+            })
+            .collect();
+        Weights { tensors }
+    }
+
+    #[test]
+    fn every_preset_builds_with_standard_ops_and_round_trips() {
+        let standard: BTreeSet<&str> = [
+            "Add",
+            "Concat",
+            "Conv",
+            "ConvTranspose",
+            "Elu",
+            "Expand",
+            "Mul",
+            "Neg",
+            "Pad",
+            "ReduceSum",
+            "Reshape",
+            "Sigmoid",
+            "Slice",
+            "Softmax",
+            "Unsqueeze",
+        ]
+        .into();
+        for preset in Preset::ALL {
+            let config = StereoNetConfig::preset(preset, 12);
+            let w = weights(&config);
+            let model = build_model(&config, &w, ExportSize { height: 30, width: 45 }).unwrap();
+            let bytes = model.encode_to_vec();
+            let back = ModelProto::decode(&bytes[..]).unwrap();
+            assert_eq!(back, model, "{preset}");
+            let graph = back.graph.unwrap();
+            // Every parameter is an initializer, plus the soft-argmax disparity values.
+            let inits: BTreeSet<&str> = graph.initializer.iter().filter_map(|t| t.name.as_deref()).collect();
+            for name in w.tensors.keys() {
+                assert!(inits.contains(name.as_str()), "{preset}: {name} not in graph");
+            }
+            // Topological order: each node's inputs are graph inputs, initializers or earlier outputs.
+            let mut known: BTreeSet<String> = inits.iter().map(|s| s.to_string()).collect();
+            known.extend(INPUT_NAMES.iter().map(|s| s.to_string()));
+            for node in &graph.node {
+                let op = node.op_type.as_deref().unwrap();
+                assert!(standard.contains(op), "{preset}: non-standard op {op}");
+                for i in &node.input {
+                    assert!(known.contains(i), "{preset}: {op} reads {i} before it exists");
+                }
+                known.extend(node.output.iter().cloned());
+            }
+            assert_eq!(graph.node.last().unwrap().output, vec![OUTPUT_NAME.to_string()]);
+            assert!(known.contains(OUTPUT_NAME));
+        }
+    }
+
+    #[test]
+    fn volume_has_one_slice_per_plane_and_sizes_need_no_pad() {
+        let config = StereoNetConfig::preset(Preset::Tiny, 10); // P = 8 planes (5 padded to 4k)
+        let w = weights(&config);
+        let model = build_model(&config, &w, ExportSize { height: 16, width: 24 }).unwrap();
+        let graph = model.graph.unwrap();
+        let count = |op: &str| graph.node.iter().filter(|n| n.op_type.as_deref() == Some(op)).count();
+        // 8 plane shifts + 2 feature halves + the cost planes (16 > 10); no crop at a multiple of 8.
+        assert_eq!(count("Slice"), 8 + 2 + 1);
+        // Only the volume's zero padding: 16 x 24 needs no image padding.
+        assert_eq!(count("Pad"), 1);
+        let err = build_model(&config, &w, ExportSize { height: 0, width: 24 }).unwrap_err();
+        assert!(matches!(err, OnnxError::InputSize { .. }), "{err}");
+        let mut bad = w.clone();
+        bad.tensors.remove("features.conv1.bias");
+        assert!(build_model(&config, &bad, ExportSize { height: 16, width: 24 }).is_err());
+    }
+}

@@ -1,0 +1,141 @@
+//! Exported graphs run in ONNX Runtime give the Burn network's left disparity (every preset,
+//! sizes that need image padding, extra cost-volume planes and cropping).
+//!
+//! Needs python3 and PyPI on first use: `scripts/onnx_venv.sh` creates `<repo>/.venv` with
+//! onnxruntime, numpy and onnx. If that fails the test fails (CI installs it first).
+
+use burn::prelude::*;
+use burn::tensor::TensorData;
+use stereodnn_model::weights::{from_bytes, to_bytes, WeightsMeta};
+use stereodnn_model::StereoNet;
+use stereodnn_model::{Preset, StereoNetConfig};
+use stereodnn_onnx::ort::{ensure_python, run_model, Array, RunOptions};
+use stereodnn_onnx::{export_file, ExportSize};
+
+/// Deterministic values in [0, 1) (64-bit LCG), no extra dependency.
+fn uniform(n: usize, seed: u64) -> Vec<f32> {
+    let mut s = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+    (0..n)
+        .map(|_| {
+            s = s.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            (s >> 40) as f32 / (1u64 << 24) as f32
+        })
+        .collect()
+}
+
+fn python() -> std::path::PathBuf {
+    match ensure_python() {
+        Ok(p) => p,
+        Err(e) => panic!(
+            "ONNX Runtime is not available: {e}\n(the test needs python3 and PyPI the first time; \
+             run scripts/onnx_venv.sh, which .ci/run calls before the tests)"
+        ),
+    }
+}
+
+fn max_abs(a: &[f32], b: &[f32]) -> f32 {
+    a.iter().zip(b).map(|(x, y)| (x - y).abs()).fold(0.0, f32::max)
+}
+
+/// A randomly initialized network whose upsampler weights are multiplied by `gain`, so that the
+/// cost has a wide range and the softmax is peaked (a near-uniform softmax would hide errors).
+/// Returns the network and its weights file bytes.
+fn sharpened(preset: Preset, max_disp: usize, gain: f32, device: &Device) -> (StereoNet, Vec<u8>) {
+    let net = StereoNetConfig::preset(preset, max_disp).init(device);
+    let meta = WeightsMeta::for_config(net.config());
+    let bytes = to_bytes(&net, &meta).unwrap();
+    let file = safetensors::SafeTensors::deserialize(&bytes).unwrap();
+    let (_, header) = safetensors::SafeTensors::read_metadata(&bytes).unwrap();
+    let tensors: Vec<(String, Vec<usize>, Vec<u8>)> = file
+        .tensors()
+        .into_iter()
+        .map(|(name, view)| {
+            let scale = if name.starts_with("upsampler.") { gain } else { 1.0 };
+            let data = view
+                .data()
+                .chunks_exact(4)
+                .flat_map(|b| (f32::from_le_bytes([b[0], b[1], b[2], b[3]]) * scale).to_le_bytes())
+                .collect();
+            (name, view.shape().to_vec(), data)
+        })
+        .collect();
+    let views: Vec<(String, safetensors::tensor::TensorView)> = tensors
+        .iter()
+        .map(|(n, s, d)| {
+            (n.clone(), safetensors::tensor::TensorView::new(safetensors::Dtype::F32, s.clone(), d).unwrap())
+        })
+        .collect();
+    let bytes = safetensors::serialize(views, header.metadata()).unwrap();
+    let (net, _) = from_bytes(&bytes, device, "sharpened".as_ref()).unwrap();
+    (net, bytes)
+}
+
+/// Exports `preset` with random weights, runs it in ONNX Runtime and in Burn; returns the max
+/// absolute difference of the left disparity in pixels.
+fn compare(preset: Preset, max_disp: usize, height: usize, width: usize, python: &std::path::Path) -> f32 {
+    let device = Device::flex();
+    let (net, bytes) = sharpened(preset, max_disp, 50.0, &device);
+    let dir = tempfile::tempdir().unwrap();
+    let weights = dir.path().join(format!("{preset}.safetensors"));
+    std::fs::write(&weights, bytes).unwrap();
+    let model = dir.path().join(format!("{preset}.onnx"));
+    let summary = export_file(&weights, ExportSize { height, width }, &model).unwrap();
+    assert!(summary.nodes > 10, "{summary:?}");
+
+    let n = 3 * height * width;
+    let left = uniform(n, 1);
+    // The right image is the left shifted by 3 px (plus noise), so the volume has structure.
+    let right: Vec<f32> = (0..n)
+        .map(|i| {
+            let x = i % width;
+            if x + 3 < width {
+                left[i + 3]
+            } else {
+                left[i]
+            }
+        })
+        .zip(uniform(n, 2))
+        .map(|(v, r)| 0.9 * v + 0.1 * r)
+        .collect();
+    let shape = vec![1, 3, height, width];
+    let burn_out = net.infer_left(
+        Tensor::<4>::from_data(TensorData::new(left.clone(), shape.clone()), &device),
+        Tensor::<4>::from_data(TensorData::new(right.clone(), shape.clone()), &device),
+    );
+    assert_eq!(burn_out.dims(), [1, 1, height, width]);
+    let burn_px = burn_out.into_data().convert::<f32>().try_to_vec::<f32>().unwrap();
+
+    let l = Array { shape: shape.clone(), values: left };
+    let r = Array { shape, values: right };
+    let ort = run_model(python, &model, &[("left", &l), ("right", &r)], &RunOptions::default())
+        .unwrap_or_else(|e| panic!("{preset}: ONNX Runtime failed: {e}"));
+    assert_eq!(ort.shape, vec![1, 1, height, width], "{preset}");
+    assert!(burn_px.iter().all(|v| v.is_finite() && *v >= 0.0 && *v <= max_disp as f32), "{preset}");
+    let err = max_abs(&ort.values, &burn_px);
+    let (lo, hi) = burn_px.iter().fold((f32::MAX, f32::MIN), |(lo, hi), v| (lo.min(*v), hi.max(*v)));
+    eprintln!("{preset} D={max_disp} {height}x{width}: disparity {lo:.2}..{hi:.2} px, max abs difference {err:.2e} px");
+    // A near-constant output would make the comparison weak.
+    assert!(hi - lo > 1.0, "{preset}: output range {lo}..{hi} too narrow for a meaningful test");
+    err
+}
+
+#[test]
+fn tiny_and_ml_argmax_match_burn_in_onnx_runtime() {
+    let python = python();
+    // 30 x 45 is not a multiple of 8 (edge padding + crop); D = 12 gives 6 planes padded to 8.
+    for (preset, d, h, w) in [(Preset::Tiny, 12, 30, 45), (Preset::MlArgmax, 16, 32, 64)] {
+        let err = compare(preset, d, h, w, &python);
+        assert!(err <= 1e-3, "{preset}: max |ONNX Runtime - Burn| = {err} px");
+    }
+}
+
+#[test]
+fn remaining_presets_match_burn_in_onnx_runtime() {
+    let python = python();
+    for preset in
+        [Preset::Baseline, Preset::Correlation, Preset::NoBottleneck, Preset::SingleTower, Preset::Small]
+    {
+        let err = compare(preset, 10, 20, 37, &python);
+        assert!(err <= 1e-3, "{preset}: max |ONNX Runtime - Burn| = {err} px");
+    }
+}

@@ -1,0 +1,178 @@
+//! Timing whole inferences (what `stereodnn bench` reports for the runtime).
+
+use std::time::Instant;
+
+use stereodnn_core::ImageRgb;
+
+use crate::engine::{estimate_peak_bytes, Engine};
+use crate::error::RuntimeError;
+use crate::net::{Network, Preset};
+use crate::simd::Isa;
+
+/// Result of [`time_inference`].
+#[derive(Clone, Debug)]
+pub struct InferenceTiming {
+    /// Network preset.
+    pub preset: Preset,
+    /// Input height (px).
+    pub height: usize,
+    /// Input width (px).
+    pub width: usize,
+    /// Maximum disparity D (px).
+    pub max_disp: usize,
+    /// Timed runs (after warm-up).
+    pub repeats: usize,
+    /// Median wall time per frame (ms).
+    pub median_ms: f64,
+    /// Fastest frame (ms).
+    pub min_ms: f64,
+    /// Multiply-accumulates of the unfused network ([`Preset::macs`]).
+    pub macs: u64,
+    /// Effective GFLOP/s: `2 · macs / median time`.
+    pub effective_gflops: f64,
+    /// Bytes of the engine's workspace.
+    pub workspace_bytes: u64,
+    /// [`estimate_peak_bytes`] for this request.
+    pub estimated_peak_bytes: u64,
+    /// Peak resident memory of the process during the timed runs (Linux `VmHWM` after resetting it;
+    /// `None` where unavailable). Includes everything else the process holds.
+    pub peak_rss_bytes: Option<u64>,
+    /// Instruction set of the kernels.
+    pub isa: Isa,
+    /// Worker threads (rayon pool size).
+    pub threads: usize,
+}
+
+fn reset_peak_rss() {
+    // "5" resets VmHWM to the current RSS (Linux ≥ 4.0); ignore failure elsewhere.
+    let _ = std::fs::write("/proc/self/clear_refs", "5");
+}
+
+fn peak_rss_bytes() -> Option<u64> {
+    let status = std::fs::read_to_string("/proc/self/status").ok()?;
+    let line = status.lines().find(|l| l.starts_with("VmHWM:"))?;
+    let kb: u64 = line.split_whitespace().nth(1)?.parse().ok()?;
+    Some(kb * 1024)
+}
+
+/// Time `repeats` inferences of `engine` on one pair after `warmup` untimed ones (at least one, which
+/// allocates the workspace). Returns the median and the effective GFLOP/s.
+pub fn time_inference(
+    engine: &mut Engine,
+    left: &ImageRgb,
+    right: &ImageRgb,
+    warmup: usize,
+    repeats: usize,
+) -> Result<InferenceTiming, RuntimeError> {
+    if repeats == 0 {
+        return Err(RuntimeError::BadSize("repeats must be ≥ 1".into()));
+    }
+    let (height, width) = (left.height(), left.width());
+    reset_peak_rss();
+    for _ in 0..warmup.max(1) {
+        engine.infer_slice(left, right)?;
+    }
+    let mut times = Vec::with_capacity(repeats);
+    for _ in 0..repeats {
+        let t = Instant::now();
+        engine.infer_slice(left, right)?;
+        times.push(t.elapsed().as_secs_f64() * 1e3);
+    }
+    let peak = peak_rss_bytes();
+    times.sort_by(f64::total_cmp);
+    let median_ms = if repeats % 2 == 1 {
+        times[repeats / 2]
+    } else {
+        0.5 * (times[repeats / 2 - 1] + times[repeats / 2])
+    };
+    let net = engine.network();
+    let macs = net.macs(height, width);
+    Ok(InferenceTiming {
+        preset: net.preset(),
+        height,
+        width,
+        max_disp: net.max_disp(),
+        repeats,
+        median_ms,
+        min_ms: times[0],
+        macs,
+        effective_gflops: 2.0 * macs as f64 / (median_ms * 1e-3) / 1e9,
+        workspace_bytes: engine.workspace_bytes() as u64,
+        estimated_peak_bytes: estimate_peak_bytes(net.preset(), net.max_disp(), height, width)?,
+        peak_rss_bytes: peak,
+        isa: net.isa(),
+        threads: rayon::current_num_threads(),
+    })
+}
+
+/// Deterministic pseudo-random values in `[-1, 1)` (SplitMix64).
+fn splitmix(n: usize, seed: u64) -> Vec<f32> {
+    let mut s = seed.wrapping_mul(0x9E37_79B9_7F4A_7C15).wrapping_add(1);
+    (0..n)
+        .map(|_| {
+            s = s.wrapping_add(0x9E37_79B9_7F4A_7C15);
+            let mut z = s;
+            z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+            z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+            z ^= z >> 31;
+            ((z >> 40) as f32 / (1u64 << 24) as f32) * 2.0 - 1.0
+        })
+        .collect()
+}
+
+/// A network of `preset` with random weights (scaled by fan-in, deterministic in `seed`).
+pub fn random_network(preset: Preset, max_disp: usize, seed: u64) -> Result<Network, RuntimeError> {
+    let mut n = 0u64;
+    Network::from_fn(preset, max_disp, Isa::detect(), |name, shape| {
+        n += 1;
+        let count: usize = shape.iter().product();
+        let fan_in: usize = if shape.len() > 1 { shape[1..].iter().product() } else { 1 };
+        let scale = if name.ends_with(".bias") { 0.1 } else { 1.7 / (fan_in as f32).sqrt() };
+        splitmix(count, seed.wrapping_mul(1000).wrapping_add(n)).into_iter().map(|x| x * scale).collect()
+    })
+}
+
+/// A random RGB image in `[0, 1]`.
+pub fn random_image(width: usize, height: usize, seed: u64) -> Result<ImageRgb, RuntimeError> {
+    let v = splitmix(3 * width * height, seed).into_iter().map(|x| 0.5 + 0.5 * x).collect();
+    ImageRgb::from_planar(width, height, v).map_err(|e| RuntimeError::BadSize(e.to_string()))
+}
+
+/// [`time_inference`] of a random-weights network on random images (no weights file needed).
+pub fn time_random_inference(
+    preset: Preset,
+    max_disp: usize,
+    height: usize,
+    width: usize,
+    warmup: usize,
+    repeats: usize,
+) -> Result<InferenceTiming, RuntimeError> {
+    let mut engine = Engine::new(random_network(preset, max_disp, 1)?);
+    let left = random_image(width, height, 2)?;
+    let right = random_image(width, height, 3)?;
+    time_inference(&mut engine, &left, &right, warmup, repeats)
+}
+
+/// The rows of the paper's Table 5: `(preset, height, width, max_disp)`.
+pub const TABLE5_ROWS: [(Preset, usize, usize, usize); 4] = [
+    (Preset::Tiny, 161, 513, 48),
+    (Preset::Small, 161, 513, 48),
+    (Preset::Small, 321, 1025, 96),
+    (Preset::Baseline, 321, 1025, 136),
+];
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn timing_reports_sane_numbers() {
+        let t = time_random_inference(Preset::Tiny, 8, 16, 24, 1, 3).unwrap();
+        assert_eq!(t.repeats, 3);
+        assert!(t.median_ms > 0.0 && t.min_ms <= t.median_ms);
+        assert!(t.effective_gflops > 0.0);
+        assert_eq!(t.macs, Preset::Tiny.macs(8, 16, 24));
+        assert!(t.workspace_bytes > 0 && t.workspace_bytes <= t.estimated_peak_bytes);
+        assert!(time_random_inference(Preset::Tiny, 8, 16, 24, 0, 0).is_err());
+    }
+}

@@ -1,0 +1,832 @@
+//! 2D/3D convolutions and stride-2 transposed 3D convolutions on [`Volume`]s, with fused bias, ELU and
+//! residual add-then-ELU.
+//!
+//! Every layer is an implicit GEMM over the micro-kernel of [`crate::simd`]: output rows `(d, y)` are
+//! spread over the rayon pool, each row runs all `MR`-position tiles of every `NR`-channel block (the
+//! block's packed weights, at most a few hundred KB, stay in L2 while the row sweeps x), then the row's
+//! epilogue (ELU / residual) runs while the row is still in cache.
+//!
+//! The transposed convolution (stride 2, padding 1, output padding 1: exactly 2× per axis) is split by
+//! output parity: along an axis, even outputs `2j` take tap 1 of input `j`; odd outputs `2j + 1` take
+//! tap 2 of input `j` and tap 0 of input `j + 1`. Each of the 8 parity classes is an ordinary small
+//! convolution (1–8 taps) over the padded input, so no zero-stuffed input and no wasted multiplies.
+
+use rayon::prelude::*;
+
+use crate::error::RuntimeError;
+use crate::simd::{self, Isa, RowJob};
+use crate::volume::{round_up, Volume};
+
+/// Weights packed for the micro-kernel: `[block][tap][ci][nr]`, output channels padded to `nr`.
+#[derive(Clone, Debug)]
+pub(crate) struct Packed {
+    pub isa: Isa,
+    pub nr: usize,
+    pub co_pad: usize,
+    pub data: Vec<f32>,
+    pub bias: Vec<f32>,
+}
+
+impl Packed {
+    /// `weight(tap, ci, co)` gives the multiplier of input channel `ci` at tap `tap` for output `co`.
+    pub fn new(
+        isa: Isa,
+        ntaps: usize,
+        k: usize,
+        co: usize,
+        bias: &[f32],
+        weight: impl Fn(usize, usize, usize) -> f32,
+    ) -> Self {
+        let (_, nr) = isa.tile_for(co);
+        let co_pad = round_up(co, nr);
+        let blocks = co_pad / nr;
+        let mut data = vec![0.0; blocks * ntaps * k * nr];
+        for b in 0..blocks {
+            for t in 0..ntaps {
+                for ci in 0..k {
+                    let base = ((b * ntaps + t) * k + ci) * nr;
+                    for j in 0..nr {
+                        let o = b * nr + j;
+                        if o < co {
+                            data[base + j] = weight(t, ci, o);
+                        }
+                    }
+                }
+            }
+        }
+        let mut bias_pad = vec![0.0; co_pad];
+        bias_pad[..co].copy_from_slice(bias);
+        Packed { isa, nr, co_pad, data, bias: bias_pad }
+    }
+
+    fn blocks(&self) -> usize {
+        self.co_pad / self.nr
+    }
+
+    fn bytes(&self) -> usize {
+        (self.data.len() + self.bias.len()) * 4
+    }
+}
+
+/// Raw pointer that may cross to rayon workers: every row task writes a disjoint part of the output.
+#[derive(Clone, Copy)]
+pub(crate) struct SyncPtr(pub *mut f32);
+// SAFETY: used only for disjoint per-row writes, see the call sites.
+unsafe impl Send for SyncPtr {}
+// SAFETY: as above.
+unsafe impl Sync for SyncPtr {}
+
+impl SyncPtr {
+    /// The pointer (a method, so closures capture the whole `SyncPtr`, not its `!Sync` field).
+    #[inline]
+    pub fn get(self) -> *mut f32 {
+        self.0
+    }
+}
+
+/// What happens after bias: `out = ELU(out)` if `pre_elu`; then `out = ELU(out + residual)` if given.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct Epilogue<'a> {
+    /// Apply ELU to `conv + bias`.
+    pub pre_elu: bool,
+    /// Add this volume (same layout as the output) and apply ELU.
+    pub residual: Option<&'a Volume>,
+}
+
+impl<'a> Epilogue<'a> {
+    /// Bias only.
+    pub const NONE: Epilogue<'static> = Epilogue { pre_elu: false, residual: None };
+    /// `ELU(conv + bias)`.
+    pub const ELU: Epilogue<'static> = Epilogue { pre_elu: true, residual: None };
+}
+
+fn check_residual(out: &Volume, ep: &Epilogue, layer: &str) -> Result<(), RuntimeError> {
+    if let Some(r) = ep.residual {
+        if r.dims() != out.dims() || r.cs != out.cs || r.pad_d != out.pad_d || r.pad_hw != out.pad_hw {
+            return Err(RuntimeError::Shape {
+                what: format!("{layer}: residual"),
+                expected: format!("{:?}", out.dims()),
+                got: format!("{:?}", r.dims()),
+            });
+        }
+    }
+    Ok(())
+}
+
+/// Apply the epilogue to the output row at `row_off` (its `len = w · cs` interior floats are contiguous).
+fn row_epilogue(isa: Isa, out: SyncPtr, len: usize, ep: &Epilogue, row_off: usize) {
+    if !ep.pre_elu && ep.residual.is_none() {
+        return;
+    }
+    // SAFETY: the row `[row_off, row_off + len)` belongs to this task only.
+    let o = unsafe { std::slice::from_raw_parts_mut(out.get().add(row_off), len) };
+    let r = ep.residual.map(|r| &r.data[row_off..row_off + len]);
+    simd::epilogue(isa, o, r, ep.pre_elu);
+}
+
+/// A 2D or 3D convolution (`kd = 1` for 2D), same stride and padding on the spatial axes.
+#[derive(Clone, Debug)]
+pub struct Conv {
+    pub(crate) name: String,
+    pub(crate) kd: usize,
+    pub(crate) kh: usize,
+    pub(crate) kw: usize,
+    pub(crate) stride_d: usize,
+    pub(crate) stride_hw: usize,
+    pub(crate) pad_d: usize,
+    pub(crate) pad_hw: usize,
+    pub(crate) ci: usize,
+    pub(crate) co: usize,
+    pub(crate) packed: Packed,
+}
+
+impl Conv {
+    /// From a PyTorch-layout weight `[co][ci][kd][kh][kw]` (2D: `kd = 1`) and bias `[co]`.
+    #[allow(clippy::too_many_arguments)]
+    pub fn new(
+        isa: Isa,
+        name: &str,
+        (co, ci, kd, kh, kw): (usize, usize, usize, usize, usize),
+        weight: &[f32],
+        bias: &[f32],
+        stride: (usize, usize),
+        pad: (usize, usize),
+    ) -> Self {
+        assert_eq!(weight.len(), co * ci * kd * kh * kw, "{name}: weight length");
+        assert_eq!(bias.len(), co, "{name}: bias length");
+        let ntaps = kd * kh * kw;
+        let packed = Packed::new(isa, ntaps, ci, co, bias, |t, i, o| weight[(o * ci + i) * ntaps + t]);
+        Conv {
+            name: name.to_string(),
+            kd,
+            kh,
+            kw,
+            stride_d: stride.0,
+            stride_hw: stride.1,
+            pad_d: pad.0,
+            pad_hw: pad.1,
+            ci,
+            co,
+            packed,
+        }
+    }
+
+    /// Output grid `(d, h, w)` for an input grid.
+    pub fn out_dims(&self, d: usize, h: usize, w: usize) -> (usize, usize, usize) {
+        let o = |n: usize, k: usize, s: usize, p: usize| (n + 2 * p - k) / s + 1;
+        (
+            o(d, self.kd, self.stride_d, self.pad_d),
+            o(h, self.kh, self.stride_hw, self.pad_hw),
+            o(w, self.kw, self.stride_hw, self.pad_hw),
+        )
+    }
+
+    /// Channel stride the output volume must have.
+    pub fn out_cs(&self) -> usize {
+        self.packed.co_pad
+    }
+
+    /// Output channels.
+    pub fn co(&self) -> usize {
+        self.co
+    }
+
+    /// Multiply-accumulates for an input grid.
+    pub fn macs(&self, d: usize, h: usize, w: usize) -> u64 {
+        let (a, b, c) = self.out_dims(d, h, w);
+        (a * b * c) as u64 * (self.ci * self.co * self.kd * self.kh * self.kw) as u64
+    }
+
+    pub(crate) fn weight_bytes(&self) -> usize {
+        self.packed.bytes()
+    }
+
+    /// A zero output volume for `input` with padding `(pad_d, pad_hw)`.
+    pub fn alloc_out(&self, input: &Volume, pad_d: usize, pad_hw: usize) -> Volume {
+        let (d, h, w) = self.out_dims(input.d, input.h, input.w);
+        Volume::zeros(d, h, w, self.co, self.out_cs(), pad_d, pad_hw)
+    }
+
+    /// `out = epilogue(conv(input) + bias)`. `out` must have the grid of [`Conv::out_dims`], `co`
+    /// channels and channel stride [`Conv::out_cs`]; its border stays untouched (zero).
+    pub fn forward(&self, input: &Volume, out: &mut Volume, ep: Epilogue) -> Result<(), RuntimeError> {
+        let want = self.out_dims(input.d, input.h, input.w);
+        if input.c != self.ci
+            || (out.d, out.h, out.w) != want
+            || input.pad_hw < self.pad_hw
+            || input.pad_d < self.pad_d
+        {
+            return Err(RuntimeError::Shape {
+                what: format!("{}: input/output", self.name),
+                expected: format!(
+                    "input c={} (pad ≥ {}), output {:?}x{}",
+                    self.ci, self.pad_hw, want, self.co
+                ),
+                got: format!("input {:?}, output {:?}", input.dims(), out.dims()),
+            });
+        }
+        let origin = (-(self.pad_d as isize), -(self.pad_hw as isize), -(self.pad_hw as isize));
+        self.forward_window(input, out, ep, origin)
+    }
+
+    /// The general form: output `(od, oy, ox)` at tap `(a, b, c)` reads input
+    /// `origin + (od·sd + a, oy·s + b, ox·s + c)`; the output grid is `out`'s. Reads outside the
+    /// input's grid must fall into its zero padding.
+    pub(crate) fn forward_window(
+        &self,
+        input: &Volume,
+        out: &mut Volume,
+        ep: Epilogue,
+        origin: (isize, isize, isize),
+    ) -> Result<(), RuntimeError> {
+        let fits = |o: isize, n_out: usize, s: usize, k: usize, n_in: usize, pad: usize| {
+            o >= -(pad as isize) && o + (((n_out - 1) * s + k - 1) as isize) < (n_in + pad) as isize
+        };
+        if input.c != self.ci
+            || out.c != self.co
+            || out.cs != self.out_cs()
+            || out.d == 0
+            || out.h == 0
+            || out.w == 0
+            || !fits(origin.0, out.d, self.stride_d, self.kd, input.d, input.pad_d)
+            || !fits(origin.1, out.h, self.stride_hw, self.kh, input.h, input.pad_hw)
+            || !fits(origin.2, out.w, self.stride_hw, self.kw, input.w, input.pad_hw)
+        {
+            return Err(RuntimeError::Shape {
+                what: format!("{}: input/output", self.name),
+                expected: format!(
+                    "input c={}, output c={} cs={} inside the padded input",
+                    self.ci,
+                    self.co,
+                    self.out_cs()
+                ),
+                got: format!(
+                    "input {:?}, output {:?} cs={}, origin {origin:?}",
+                    input.dims(),
+                    out.dims(),
+                    out.cs
+                ),
+            });
+        }
+        check_residual(out, &ep, &self.name)?;
+        let (ps, rs, cs) = (input.plane_stride() as isize, input.row_stride() as isize, input.cs as isize);
+        // A stack array: a stream of frames allocates nothing.
+        let mut tap_buf = [0isize; 27];
+        let mut nt = 0;
+        for a in 0..self.kd as isize {
+            for b in 0..self.kh as isize {
+                for c in 0..self.kw as isize {
+                    tap_buf[nt] = a * ps + b * rs + c * cs;
+                    nt += 1;
+                }
+            }
+        }
+        let taps = &tap_buf[..nt];
+        let a_rs = self.stride_hw * input.cs;
+        let ig = input.geom();
+        let (sd, shw) = (self.stride_d as isize, self.stride_hw as isize);
+        let base = move |od: usize, oy: usize| {
+            ig.offset(origin.0 + od as isize * sd, origin.1 + oy as isize * shw, origin.2)
+        };
+        // Soundness: the furthest read of the last row must stay inside the input allocation.
+        let mr = self.packed.isa.tile_for(self.co).0;
+        let last = base(out.d - 1, out.h - 1)
+            + (round_up(out.w, mr) - 1) * a_rs
+            + *taps.last().unwrap_or(&0) as usize
+            + self.ci;
+        assert!(last <= input.data.len(), "{}: tile reads past the input", self.name);
+        let (oh, ow, ocs) = (out.h, out.w, out.cs);
+        let rows = out.d * oh;
+        let row_len = ow * ocs;
+        let og = out.geom();
+        let out_ptr = SyncPtr(out.data.as_mut_ptr());
+        let in_ptr = input.data.as_ptr() as usize;
+        let p = &self.packed;
+        (0..rows).into_par_iter().for_each(|r| {
+            let (od, oy) = (r / oh, r % oh);
+            let out_off = og.offset(od as isize, oy as isize, 0);
+            let job = RowJob {
+                a: (in_ptr as *const f32).wrapping_add(base(od, oy)),
+                a_rs,
+                taps,
+                k: self.ci,
+                w: p.data.as_ptr(),
+                bias: p.bias.as_ptr(),
+                blocks: p.blocks(),
+                c: out_ptr.get().wrapping_add(out_off),
+                c_rs: ocs,
+                n: ow,
+            };
+            // SAFETY: reads checked above (slack covers the tile overrun), writes go to row r only.
+            unsafe { simd::run_row(p.isa, p.nr, &job) };
+            row_epilogue(p.isa, out_ptr, row_len, &ep, out_off);
+        });
+        Ok(())
+    }
+}
+
+/// One tap of a transposed-convolution parity class: `(kd, ky, kx, input offset (d, y, x))`.
+type ClassTap = (usize, usize, usize, (isize, isize, isize));
+
+/// Per-axis taps of a stride-2 transposed convolution (padding 1, output padding 1) for output parity
+/// `p`: `(kernel index, input offset)` pairs.
+fn parity_taps(p: usize) -> &'static [(usize, isize)] {
+    if p == 0 {
+        &[(1, 0)]
+    } else {
+        &[(2, 0), (0, 1)]
+    }
+}
+
+/// Transposed 3D convolution, 3×3×3, stride 2, padding 1, output padding 1 (output exactly 2× input).
+#[derive(Clone, Debug)]
+pub struct Deconv3d {
+    pub(crate) name: String,
+    pub(crate) ci: usize,
+    pub(crate) co: usize,
+    /// One packed weight set per parity class `(pd·2 + py)·2 + px`.
+    pub(crate) classes: Vec<Packed>,
+}
+
+impl Deconv3d {
+    /// From a PyTorch-layout weight `[ci][co][3][3][3]` and bias `[co]`.
+    pub fn new(isa: Isa, name: &str, (ci, co): (usize, usize), weight: &[f32], bias: &[f32]) -> Self {
+        assert_eq!(weight.len(), ci * co * 27, "{name}: weight length");
+        assert_eq!(bias.len(), co, "{name}: bias length");
+        let mut classes = Vec::with_capacity(8);
+        for class in 0..8 {
+            let (ks, n) = Self::class_taps(class);
+            let packed = Packed::new(isa, n, ci, co, bias, |t, i, o| {
+                let (kd, ky, kx, _) = ks[t];
+                weight[(i * co + o) * 27 + kd * 9 + ky * 3 + kx]
+            });
+            classes.push(packed);
+        }
+        Deconv3d { name: name.to_string(), ci, co, classes }
+    }
+
+    /// Taps `(kd, ky, kx, (od, oy, ox))` of a parity class (the first `n` of the array).
+    fn class_taps(class: usize) -> ([ClassTap; 8], usize) {
+        let (pd, py, px) = (class >> 2, (class >> 1) & 1, class & 1);
+        let mut v = [(0, 0, 0, (0, 0, 0)); 8];
+        let mut n = 0;
+        for &(kd, od) in parity_taps(pd) {
+            for &(ky, oy) in parity_taps(py) {
+                for &(kx, ox) in parity_taps(px) {
+                    v[n] = (kd, ky, kx, (od, oy, ox));
+                    n += 1;
+                }
+            }
+        }
+        (v, n)
+    }
+
+    /// Channel stride the output must have.
+    pub fn out_cs(&self) -> usize {
+        self.classes[0].co_pad
+    }
+
+    /// Output channels.
+    pub fn co(&self) -> usize {
+        self.co
+    }
+
+    /// Multiply-accumulates for an input grid (as a dense transposed convolution: 27 per input).
+    pub fn macs(&self, d: usize, h: usize, w: usize) -> u64 {
+        (d * h * w) as u64 * (self.ci * self.co * 27) as u64
+    }
+
+    pub(crate) fn weight_bytes(&self) -> usize {
+        self.classes.iter().map(Packed::bytes).sum()
+    }
+
+    /// A zero output volume (2× grid) with padding 1.
+    pub fn alloc_out(&self, input: &Volume) -> Volume {
+        Volume::zeros(2 * input.d, 2 * input.h, 2 * input.w, self.co, self.out_cs(), 1, 1)
+    }
+
+    /// `out = epilogue(deconv(input) + bias)`; `out` has grid `2d × 2h × 2w`.
+    pub fn forward(&self, input: &Volume, out: &mut Volume, ep: Epilogue) -> Result<(), RuntimeError> {
+        if input.c != self.ci
+            || (out.d, out.h, out.w) != (2 * input.d, 2 * input.h, 2 * input.w)
+            || out.c != self.co
+            || out.cs != self.out_cs()
+            || input.pad_hw < 1
+            || input.pad_d < 1
+        {
+            return Err(RuntimeError::Shape {
+                what: format!("{}: input/output", self.name),
+                expected: format!("input c={}, output 2x grid with c={}", self.ci, self.co),
+                got: format!("input {:?}, output {:?}", input.dims(), out.dims()),
+            });
+        }
+        check_residual(out, &ep, &self.name)?;
+        let (ps, rs, cs) = (input.plane_stride() as isize, input.row_stride() as isize, input.cs as isize);
+        let mut taps = [([0isize; 8], 0usize); 8];
+        for (c, t) in taps.iter_mut().enumerate() {
+            let (ks, n) = Self::class_taps(c);
+            for (dst, &(_, _, _, (a, b, x))) in t.0.iter_mut().zip(&ks[..n]) {
+                *dst = a * ps + b * rs + x * cs;
+            }
+            t.1 = n;
+        }
+        let isa = self.classes[0].isa;
+        let mr = isa.tile_for(self.co).0;
+        let max_tap = ps + rs + cs;
+        let last = input.offset(input.d as isize - 1, input.h as isize - 1, 0)
+            + (round_up(input.w, mr) - 1) * input.cs
+            + max_tap as usize
+            + self.ci;
+        assert!(last <= input.data.len(), "{}: tile reads past the input", self.name);
+        let (oh, ocs) = (out.h, out.cs);
+        let rows = out.d * oh;
+        let row_len = out.w * ocs;
+        let og = out.geom();
+        let out_off = |od: usize, oy: usize, ox: usize| og.offset(od as isize, oy as isize, ox as isize);
+        let out_ptr = SyncPtr(out.data.as_mut_ptr());
+        let in_ptr = input.data.as_ptr() as usize;
+        (0..rows).into_par_iter().for_each(|r| {
+            let (od, oy) = (r / oh, r % oh);
+            let a =
+                (in_ptr as *const f32).wrapping_add(input.offset((od / 2) as isize, (oy / 2) as isize, 0));
+            for px in 0..2 {
+                let class = ((od & 1) * 2 + (oy & 1)) * 2 + px;
+                let p = &self.classes[class];
+                let job = RowJob {
+                    a,
+                    a_rs: input.cs,
+                    taps: &taps[class].0[..taps[class].1],
+                    k: self.ci,
+                    w: p.data.as_ptr(),
+                    bias: p.bias.as_ptr(),
+                    blocks: p.blocks(),
+                    c: out_ptr.get().wrapping_add(out_off(od, oy, px)),
+                    c_rs: 2 * ocs,
+                    n: input.w,
+                };
+                // SAFETY: reads checked above, writes go to output row r only.
+                unsafe { simd::run_row(isa, p.nr, &job) };
+            }
+            row_epilogue(isa, out_ptr, row_len, &ep, out_off(od, oy, 0));
+        });
+        Ok(())
+    }
+}
+
+/// The upsampler: transposed 3D convolution `ci → 1` (stride 2, padding 1, output padding 1) written
+/// straight into a strided single-channel target, cropped to `(d, h, w)` outputs.
+///
+/// With one output channel a direct kernel would waste the vector width, so it is done as a GEMM with
+/// the 27 taps as output channels, `P[position][tap] = Σ_ci in[position][ci] · w[ci][tap]`, over a few
+/// input planes at a time, followed by a gather `out[2j + p] = Σ_taps P[j + offset][tap]` (+ bias).
+#[derive(Clone, Debug)]
+pub struct Upsampler {
+    pub(crate) name: String,
+    pub(crate) ci: usize,
+    pub(crate) bias: f32,
+    pub(crate) packed: Packed,
+}
+
+/// Where the upsampler writes output `(d, y, x)`: `base + d·sd + y·sy + x·sx`.
+#[derive(Clone, Copy, Debug)]
+pub struct Strided {
+    /// Offset of output (0, 0, 0).
+    pub base: usize,
+    /// Stride between output planes.
+    pub sd: usize,
+    /// Stride between output rows.
+    pub sy: usize,
+    /// Stride between output columns.
+    pub sx: usize,
+}
+
+impl Upsampler {
+    /// From a PyTorch-layout weight `[ci][1][3][3][3]` and bias `[1]`.
+    pub fn new(isa: Isa, name: &str, ci: usize, weight: &[f32], bias: &[f32]) -> Self {
+        assert_eq!(weight.len(), ci * 27, "{name}: weight length");
+        assert_eq!(bias.len(), 1, "{name}: bias length");
+        let zero = [0.0f32; 27];
+        let packed = Packed::new(isa, 1, ci, 27, &zero, |_, i, t| weight[i * 27 + t]);
+        Upsampler { name: name.to_string(), ci, bias: bias[0], packed }
+    }
+
+    /// Multiply-accumulates (dense transposed convolution) for an input grid.
+    pub fn macs(&self, d: usize, h: usize, w: usize) -> u64 {
+        (d * h * w * self.ci * 27) as u64
+    }
+
+    pub(crate) fn weight_bytes(&self) -> usize {
+        self.packed.bytes()
+    }
+
+    /// Scratch for an input grid `d × h × w`: four rolling P rows per input plane.
+    pub fn alloc_scratch(&self, d: usize, _h: usize, w: usize) -> Volume {
+        Volume::zeros(1, 4 * d, w, 27, self.packed.co_pad, 0, 1)
+    }
+
+    pub(crate) fn scratch_len(&self, d: usize, _h: usize, w: usize) -> usize {
+        Volume::stored_len(1, 4 * d, w, self.packed.co_pad, 0, 1)
+    }
+
+    /// Compute outputs `(od, oy, ox)` for `od < crop.0, oy < crop.1, ox < crop.2` (each ≤ 2× input)
+    /// into `target` at `dst`.
+    ///
+    /// One task per input plane `jd` (output planes `2jd`, `2jd + 1`) sweeps the rows `jy`, keeping
+    /// the P rows of planes `jd`, `jd + 1` at rows `jy`, `jy + 1` (four rows, in L2) and emitting the
+    /// output rows `2jy`, `2jy + 1` of both planes.
+    pub fn forward(
+        &self,
+        input: &Volume,
+        scratch: &mut Volume,
+        crop: (usize, usize, usize),
+        target: &mut [f32],
+        dst: Strided,
+    ) -> Result<(), RuntimeError> {
+        let (cd, ch, cw) = crop;
+        if input.c != self.ci
+            || cd == 0
+            || ch == 0
+            || cw == 0
+            || cd > 2 * input.d
+            || ch > 2 * input.h
+            || cw > 2 * input.w
+            || scratch.w != input.w
+            || scratch.h < 4 * cd.div_ceil(2)
+            || scratch.cs != self.packed.co_pad
+            || scratch.pad_hw < 1
+        {
+            return Err(RuntimeError::Shape {
+                what: format!("{}: input/crop", self.name),
+                expected: format!("input c={}, crop within 2x input", self.ci),
+                got: format!("input {:?}, crop {:?}", input.dims(), crop),
+            });
+        }
+        let max_index = dst.base + (cd - 1) * dst.sd + (ch - 1) * dst.sy + (cw - 1) * dst.sx;
+        if max_index >= target.len() {
+            return Err(RuntimeError::Shape {
+                what: format!("{}: target", self.name),
+                expected: format!("at least {} floats", max_index + 1),
+                got: format!("{}", target.len()),
+            });
+        }
+        let p = &self.packed;
+        let pcs = p.co_pad;
+        let mr = p.isa.tile_for(27).0;
+        let last =
+            input.offset(input.d as isize - 1, input.h as isize - 1, 0) + round_up(input.w, mr) * input.cs;
+        assert!(last <= input.data.len(), "{}: tile reads past the input", self.name);
+        let (id, ih, iw) = (input.d, input.h, input.w);
+        let target_ptr = SyncPtr(target.as_mut_ptr());
+        let sg = scratch.geom();
+        let s_ptr = SyncPtr(scratch.data.as_mut_ptr());
+        let s_len = scratch.data.len();
+        let in_ptr = input.data.as_ptr() as usize;
+        let taps = [0isize];
+        let isa = p.isa;
+        let bias = self.bias;
+        let row_floats = (iw + 2) * pcs;
+        (0..cd.div_ceil(2)).into_par_iter().for_each(|jd| {
+            // Slot (pd, parity of jy) → scratch row 4·jd + 2·pd + parity.
+            let slot = |pd: usize, jy: usize| sg.offset(0, (4 * jd + 2 * pd + (jy & 1)) as isize, 0);
+            let compute = |pd: usize, jy: usize| {
+                let o = slot(pd, jy);
+                if jd + pd >= id || jy >= ih {
+                    // SAFETY: the slot row (with its padding) belongs to this task.
+                    unsafe { std::ptr::write_bytes(s_ptr.get().add(o - pcs), 0, row_floats) };
+                    return;
+                }
+                let job = RowJob {
+                    a: (in_ptr as *const f32).wrapping_add(input.offset((jd + pd) as isize, jy as isize, 0)),
+                    a_rs: input.cs,
+                    taps: &taps,
+                    k: self.ci,
+                    w: p.data.as_ptr(),
+                    bias: p.bias.as_ptr(),
+                    blocks: p.blocks(),
+                    c: s_ptr.get().wrapping_add(o),
+                    c_rs: pcs,
+                    n: iw,
+                };
+                // SAFETY: reads checked above, writes go to this task's slot row.
+                unsafe { simd::run_row(isa, p.nr, &job) };
+            };
+            for pd in 0..2 {
+                compute(pd, 0);
+                compute(pd, 1);
+            }
+            for jy in 0..ch.div_ceil(2) {
+                if jy > 0 {
+                    for pd in 0..2 {
+                        compute(pd, jy + 1);
+                    }
+                }
+                for pd in 0..2 {
+                    let od = 2 * jd + pd;
+                    if od >= cd {
+                        continue;
+                    }
+                    for py in 0..2 {
+                        let oy = 2 * jy + py;
+                        if oy >= ch {
+                            continue;
+                        }
+                        let mut srcs = [(0usize, 0usize); 4];
+                        let mut n = 0;
+                        for &(kd, offd) in parity_taps(pd) {
+                            for &(ky, offy) in parity_taps(py) {
+                                srcs[n] = (slot(offd as usize, jy + offy as usize), (kd * 3 + ky) * 3);
+                                n += 1;
+                            }
+                        }
+                        let row = target_ptr.get().wrapping_add(dst.base + od * dst.sd + oy * dst.sy);
+                        // SAFETY: output rows (od, oy) belong to this task (od ∈ {2jd, 2jd+1}); indices
+                        // were checked against `max_index`; slot reads stay inside the scratch.
+                        unsafe { gather_row(s_ptr.get(), s_len, &srcs[..n], cw, bias, row, dst.sx, pcs) };
+                    }
+                }
+            }
+        });
+        Ok(())
+    }
+}
+
+/// One output row of the upsampler from P rows `srcs` = (row offset, first tap of the (kd, ky) pair).
+///
+/// # Safety
+/// `row + ox·sx` for `ox < cw` must be writable by the caller alone; every source row must hold
+/// `cw / 2 + 1` positions of `pcs` floats inside `s[..s_len]`.
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+unsafe fn gather_row(
+    s: *const f32,
+    s_len: usize,
+    srcs: &[(usize, usize)],
+    cw: usize,
+    bias: f32,
+    row: *mut f32,
+    sx: usize,
+    pcs: usize,
+) {
+    let half = cw / 2;
+    debug_assert!(srcs.iter().all(|&(o, t)| o + (half + 1) * pcs + t + 2 <= s_len));
+    let _ = s_len;
+    for jx in 0..half {
+        let mut even = bias;
+        let mut odd = bias;
+        for &(o, t) in srcs {
+            let here = s.add(o + jx * pcs + t);
+            even += *here.add(1);
+            odd += *here.add(2) + *here.add(pcs);
+        }
+        *row.add(2 * jx * sx) = even;
+        *row.add((2 * jx + 1) * sx) = odd;
+    }
+    if cw % 2 == 1 {
+        let jx = half;
+        let mut even = bias;
+        for &(o, t) in srcs {
+            even += *s.add(o + jx * pcs + t + 1);
+        }
+        *row.add(2 * jx * sx) = even;
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::reference;
+    use crate::testutil::{max_abs_diff, rand_vec};
+
+    fn conv3d_case(
+        isa: Isa,
+        (ci, co): (usize, usize),
+        (d, h, w): (usize, usize, usize),
+        stride: usize,
+        seed: u64,
+    ) {
+        let x = rand_vec(ci * d * h * w, seed);
+        let wt = rand_vec(co * ci * 27, seed + 1);
+        let b = rand_vec(co, seed + 2);
+        let res_dims = ((d - 1) / stride + 1, (h - 1) / stride + 1, (w - 1) / stride + 1);
+        let res = rand_vec(co * res_dims.0 * res_dims.1 * res_dims.2, seed + 3);
+        let conv = Conv::new(isa, "t", (co, ci, 3, 3, 3), &wt, &b, (stride, stride), (1, 1));
+        let input = Volume::from_planar(&x, (d, h, w, ci), round_up(ci, 16), 1, 1);
+        let (od, oh, ow) = conv.out_dims(d, h, w);
+        assert_eq!((od, oh, ow), res_dims);
+        let resv = Volume::from_planar(&res, (od, oh, ow, co), conv.out_cs(), 1, 1);
+        for (pre, with_res) in [(true, false), (false, false), (true, true), (false, true)] {
+            let mut out = conv.alloc_out(&input, 1, 1);
+            let ep = Epilogue { pre_elu: pre, residual: if with_res { Some(&resv) } else { None } };
+            conv.forward(&input, &mut out, ep).unwrap();
+            let mut want = reference::conv3d(&x, (ci, d, h, w), &wt, co, &b, stride, 1);
+            reference::epilogue(&mut want, pre, if with_res { Some(&res) } else { None });
+            let err = max_abs_diff(&out.to_planar(), &want);
+            assert!(
+                err < 1e-4,
+                "{isa:?} conv3d {ci}->{co} {d}x{h}x{w} s{stride} pre={pre} res={with_res}: {err}"
+            );
+            assert!(out.border_is_zero(), "border written");
+        }
+    }
+
+    #[test]
+    fn conv3d_matches_reference() {
+        for isa in Isa::available() {
+            conv3d_case(isa, (5, 16), (3, 4, 7), 1, 1);
+            conv3d_case(isa, (16, 32), (4, 5, 29), 1, 2);
+            conv3d_case(isa, (32, 64), (5, 3, 13), 1, 3);
+            conv3d_case(isa, (16, 32), (5, 7, 9), 2, 4);
+            conv3d_case(isa, (32, 16), (4, 6, 27), 2, 5);
+            conv3d_case(isa, (1, 32), (3, 3, 30), 1, 6);
+        }
+    }
+
+    #[test]
+    fn conv2d_matches_reference() {
+        for isa in Isa::available() {
+            for &(ci, co, k, s, p, h, w) in &[
+                (3, 32, 5, 2, 2, 11, 17),
+                (32, 32, 3, 1, 1, 6, 31),
+                (20, 5, 3, 1, 1, 5, 9),
+                (3, 16, 5, 2, 2, 8, 8),
+            ] {
+                let x = rand_vec(ci * h * w, 7);
+                let wt = rand_vec(co * ci * k * k, 8);
+                let b = rand_vec(co, 9);
+                let conv = Conv::new(isa, "t", (co, ci, 1, k, k), &wt, &b, (1, s), (0, p));
+                let input = Volume::from_planar(&x, (1, h, w, ci), ci, 0, p);
+                let mut out = conv.alloc_out(&input, 0, 1);
+                conv.forward(&input, &mut out, Epilogue::ELU).unwrap();
+                let mut want = reference::conv2d(&x, (ci, h, w), &wt, co, k, &b, s, p);
+                reference::epilogue(&mut want, true, None);
+                let err = max_abs_diff(&out.to_planar(), &want);
+                assert!(err < 1e-4, "{isa:?} conv2d {ci}->{co} k{k} s{s} {h}x{w}: {err}");
+                assert!(out.border_is_zero());
+            }
+        }
+    }
+
+    #[test]
+    fn deconv3d_matches_reference() {
+        for isa in Isa::available() {
+            for &(ci, co, d, h, w) in
+                &[(16, 32, 2, 3, 5), (32, 16, 3, 2, 13), (64, 32, 2, 2, 7), (7, 3, 1, 2, 3)]
+            {
+                let x = rand_vec(ci * d * h * w, 11);
+                let wt = rand_vec(ci * co * 27, 12);
+                let b = rand_vec(co, 13);
+                let res = rand_vec(co * 8 * d * h * w, 14);
+                let dc = Deconv3d::new(isa, "t", (ci, co), &wt, &b);
+                let input = Volume::from_planar(&x, (d, h, w, ci), round_up(ci, 16), 1, 1);
+                let resv = Volume::from_planar(&res, (2 * d, 2 * h, 2 * w, co), dc.out_cs(), 1, 1);
+                let mut out = dc.alloc_out(&input);
+                dc.forward(&input, &mut out, Epilogue { pre_elu: true, residual: Some(&resv) }).unwrap();
+                let mut want = reference::deconv3d(&x, (ci, d, h, w), &wt, co, &b);
+                reference::epilogue(&mut want, true, Some(&res));
+                let err = max_abs_diff(&out.to_planar(), &want);
+                assert!(err < 1e-4, "{isa:?} deconv3d {ci}->{co} {d}x{h}x{w}: {err}");
+                assert!(out.border_is_zero());
+            }
+        }
+    }
+
+    #[test]
+    fn upsampler_matches_reference_with_crop() {
+        for isa in Isa::available() {
+            for &(ci, d, h, w, crop) in
+                &[(16, 3, 4, 5, (5, 7, 9)), (32, 6, 3, 7, (12, 6, 14)), (8, 5, 2, 3, (9, 3, 5))]
+            {
+                let x = rand_vec(ci * d * h * w, 21);
+                let wt = rand_vec(ci * 27, 22);
+                let b = [0.3f32];
+                let up = Upsampler::new(isa, "t", ci, &wt, &b);
+                let input = Volume::from_planar(&x, (d, h, w, ci), round_up(ci, 16), 1, 1);
+                let mut scratch = up.alloc_scratch(d, h, w);
+                let (cd, ch, cw) = crop;
+                let mut target = vec![f32::NAN; cd * ch * cw];
+                let dst = Strided { base: 0, sd: ch * cw, sy: cw, sx: 1 };
+                up.forward(&input, &mut scratch, crop, &mut target, dst).unwrap();
+                let full = reference::deconv3d(&x, (ci, d, h, w), &wt, 1, &b);
+                let mut err = 0.0f32;
+                for z in 0..cd {
+                    for y in 0..ch {
+                        for xx in 0..cw {
+                            let want = full[(z * 2 * h + y) * 2 * w + xx];
+                            err = err.max((target[(z * ch + y) * cw + xx] - want).abs());
+                        }
+                    }
+                }
+                assert!(err < 1e-4, "{isa:?} upsampler ci={ci} {d}x{h}x{w}: {err}");
+            }
+        }
+    }
+
+    #[test]
+    fn shape_errors_are_reported() {
+        let isa = Isa::detect();
+        let conv = Conv::new(isa, "x", (16, 4, 3, 3, 3), &[0.0; 16 * 4 * 27], &[0.0; 16], (1, 1), (1, 1));
+        let input = Volume::zeros(2, 3, 4, 5, 16, 1, 1);
+        let mut out = Volume::zeros(2, 3, 4, 16, 16, 1, 1);
+        assert!(matches!(conv.forward(&input, &mut out, Epilogue::NONE), Err(RuntimeError::Shape { .. })));
+    }
+}

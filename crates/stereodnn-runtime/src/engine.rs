@@ -1,0 +1,540 @@
+//! Running a [`Network`] on image pairs with a reusable workspace.
+//!
+//! The [`Engine`] keeps one workspace for the last input size: every activation buffer of the
+//! network is allocated once (zeroed borders included) and reused, so a stream of frames of one size
+//! allocates nothing after the first. Buffers (padded size `Hp × Wp`, features `h × w = Hp/2 × Wp/2`,
+//! `P` planes, widths `w_s`, per stage `s` the grid `P/2^s × h/2^s × w/2^s`):
+//! - two padded input images, three feature temporaries, the left and right feature maps;
+//! - the fused first layer's 2D maps (or the one-channel correlation volume);
+//! - per stage `a_s` (conv_a output, later the decoder output) and `b_s` (conv_b output = skip),
+//!   `x_s` for s ≥ 1 (conv_c output of stage s − 1), the two middle buffers;
+//! - the upsampler's P scratch (a few planes), the cost (`D × H × W`, or the channels-last
+//!   `Hp × Wp × D` volume of the ML-argmax and its two ping-pong buffers) and the disparity.
+//!
+//! The 4D cost volume of the concat presets is never built.
+
+use rayon::prelude::*;
+use stereodnn_core::{DisparityMap, ImageRgb};
+
+use crate::conv::{Conv, Epilogue, Strided, SyncPtr};
+use crate::error::RuntimeError;
+use crate::first_layer::{correlation_volume, FusedScratch};
+use crate::net::{First, Network, Preset, Tower, FEATURES};
+use crate::simd::{self, Isa, Simd};
+use crate::volume::{round_up, Volume};
+
+/// Shape of one volume buffer: `(d, h, w, c, cs, pad_d, pad_hw)`.
+type Shape = (usize, usize, usize, usize, usize, usize, usize);
+
+fn alloc(s: Shape) -> Volume {
+    Volume::zeros(s.0, s.1, s.2, s.3, s.4, s.5, s.6)
+}
+
+fn len(s: Shape) -> usize {
+    Volume::stored_len(s.0, s.1, s.2, s.4, s.5, s.6)
+}
+
+/// Every buffer shape of one inference, in one place for allocation and for the memory estimate.
+struct Plan {
+    height: usize,
+    width: usize,
+    hp: usize,
+    wp: usize,
+    h: usize,
+    w: usize,
+    planes: usize,
+    image: Shape,
+    feature: Shape,
+    corr: Option<Shape>,
+    a: Vec<Shape>,
+    b: Vec<Shape>,
+    x: Vec<Shape>,
+    mid: Shape,
+    ml_in: Option<Shape>,
+    ml_hidden: Option<Shape>,
+    ml_out: Option<Shape>,
+    /// Floats of the soft-argmax cost `D × H × W` (0 for ML-argmax).
+    cost_len: usize,
+}
+
+impl Plan {
+    fn new(net: &Network, height: usize, width: usize) -> Result<Plan, RuntimeError> {
+        if height == 0 || width == 0 {
+            return Err(RuntimeError::BadSize(format!("{width}x{height}: images must not be empty")));
+        }
+        let preset = net.preset;
+        let (hp, wp) = preset.padded_size(height, width);
+        let (h, w) = (hp / 2, wp / 2);
+        let planes = preset.volume_planes(net.max_disp);
+        let widths = preset.widths();
+        let s_count = preset.stages();
+        let f = FEATURES;
+        let image = (1, hp, wp, 3, 3, 0, 2);
+        let feature = (1, h, w, f, net.conv1.out_cs(), 0, 2);
+        let corr = preset.correlation().then_some((planes, h, w, 1, 1, 1, 1));
+        let first_cs = match &net.first {
+            First::Concat(c) => c.out_cs(),
+            First::Correlation(c) => c.out_cs(),
+        };
+        let grid = |s: usize| (planes >> s, h >> s, w >> s);
+        let mut a = Vec::new();
+        let mut b = Vec::new();
+        let mut x = Vec::new();
+        for (s, st) in net.down.iter().enumerate() {
+            let (d_, h_, w_) = grid(s);
+            let cs = if s == 0 { first_cs } else { st.conv_b.out_cs() };
+            a.push((d_, h_, w_, widths[s], cs, 1, 1));
+            b.push((d_, h_, w_, widths[s], st.conv_b.out_cs(), 1, 1));
+            let (d2, h2, w2) = grid(s + 1);
+            x.push((d2, h2, w2, widths[s + 1], st.conv_c.out_cs(), 1, 1));
+        }
+        let (dm, hm, wm) = grid(s_count);
+        let mid = (dm, hm, wm, widths[s_count], net.mid_b.out_cs(), 1, 1);
+        let d = net.max_disp;
+        let (ml_in, ml_hidden, ml_out, cost_len) = if preset.ml_argmax() {
+            let hidden = net.aggregator[0].out_cs();
+            (
+                Some((1, hp, wp, d, round_up(d, 16), 0, 1)),
+                Some((1, hp, wp, d, hidden, 0, 1)),
+                Some((1, hp, wp, 1, net.aggregator[4].out_cs(), 0, 1)),
+                0,
+            )
+        } else {
+            (None, None, None, d * height * width)
+        };
+        Ok(Plan {
+            height,
+            width,
+            hp,
+            wp,
+            h,
+            w,
+            planes,
+            image,
+            feature,
+            corr,
+            a,
+            b,
+            x,
+            mid,
+            ml_in,
+            ml_hidden,
+            ml_out,
+            cost_len,
+        })
+    }
+
+    /// Floats of every buffer together.
+    fn floats(&self, net: &Network) -> usize {
+        let mut n = 2 * len(self.image) + 5 * len(self.feature);
+        n += match &net.first {
+            First::Concat(c) => c.scratch_len(self.h, self.w),
+            First::Correlation(_) => 0,
+        };
+        n += self.corr.map_or(0, len);
+        n += self.a.iter().chain(&self.b).chain(&self.x).map(|s| len(*s)).sum::<usize>();
+        n += 2 * len(self.mid);
+        n += net.upsampler.scratch_len(self.planes, self.h, self.w);
+        n += self.ml_in.map_or(0, len) + 2 * self.ml_hidden.map_or(0, len) + self.ml_out.map_or(0, len);
+        n + self.cost_len + self.height * self.width
+    }
+}
+
+/// All buffers of one input size.
+struct Workspace {
+    plan: Plan,
+    img_l: Volume,
+    img_r: Volume,
+    /// Tower temporaries.
+    t: [Volume; 3],
+    fl: Volume,
+    fr: Volume,
+    fused: Option<FusedScratch>,
+    corr: Option<Volume>,
+    a: Vec<Volume>,
+    b: Vec<Volume>,
+    x: Vec<Volume>,
+    mid_a: Volume,
+    mid_b: Volume,
+    up_scratch: Volume,
+    ml_in: Option<Volume>,
+    ml_h: Option<[Volume; 2]>,
+    ml_out: Option<Volume>,
+    cost: Vec<f32>,
+    disparity: Vec<f32>,
+}
+
+impl Workspace {
+    fn new(net: &Network, height: usize, width: usize) -> Result<Workspace, RuntimeError> {
+        let plan = Plan::new(net, height, width)?;
+        let fused = match &net.first {
+            First::Concat(c) => Some(c.alloc_scratch(plan.h, plan.w)),
+            First::Correlation(_) => None,
+        };
+        Ok(Workspace {
+            img_l: alloc(plan.image),
+            img_r: alloc(plan.image),
+            t: [alloc(plan.feature), alloc(plan.feature), alloc(plan.feature)],
+            fl: alloc(plan.feature),
+            fr: alloc(plan.feature),
+            fused,
+            corr: plan.corr.map(alloc),
+            a: plan.a.iter().map(|s| alloc(*s)).collect(),
+            b: plan.b.iter().map(|s| alloc(*s)).collect(),
+            x: plan.x.iter().map(|s| alloc(*s)).collect(),
+            mid_a: alloc(plan.mid),
+            mid_b: alloc(plan.mid),
+            up_scratch: net.upsampler.alloc_scratch(plan.planes, plan.h, plan.w),
+            ml_in: plan.ml_in.map(alloc),
+            ml_h: plan.ml_hidden.map(|s| [alloc(s), alloc(s)]),
+            ml_out: plan.ml_out.map(alloc),
+            cost: vec![0.0; plan.cost_len],
+            disparity: vec![0.0; plan.height * plan.width],
+            plan,
+        })
+    }
+
+    fn bytes(&self) -> usize {
+        let mut n = self.img_l.bytes() + self.img_r.bytes() + self.fl.bytes() + self.fr.bytes();
+        n += self.t.iter().map(Volume::bytes).sum::<usize>();
+        n += self.corr.as_ref().map_or(0, Volume::bytes);
+        n += self.a.iter().chain(&self.b).chain(&self.x).map(Volume::bytes).sum::<usize>();
+        n += self.mid_a.bytes() + self.mid_b.bytes() + self.up_scratch.bytes();
+        n += self.ml_in.as_ref().map_or(0, Volume::bytes) + self.ml_out.as_ref().map_or(0, Volume::bytes);
+        n += self.ml_h.as_ref().map_or(0, |v| v[0].bytes() + v[1].bytes());
+        n += (self.cost.len() + self.disparity.len()) * 4;
+        n + self.fused.as_ref().map_or(0, FusedScratch::bytes)
+    }
+}
+
+/// Estimated peak bytes of the runtime for one inference of `preset` (max disparity `max_disp`) at
+/// `height × width`: the workspace plus the packed weights (both exact for this CPU's kernels), plus
+/// the input/output images' own copies. Use it to refuse requests that would not fit in memory.
+pub fn estimate_peak_bytes(
+    preset: Preset,
+    max_disp: usize,
+    height: usize,
+    width: usize,
+) -> Result<u64, RuntimeError> {
+    if max_disp < 2 || !max_disp.is_multiple_of(2) {
+        return Err(RuntimeError::BadSize(format!("max disparity {max_disp} must be even and ≥ 2")));
+    }
+    let net = Network::zeros(preset, max_disp, Isa::detect())?;
+    let plan = Plan::new(&net, height, width)?;
+    let io = 2 * 3 * height * width + 2 * height * width;
+    Ok(((plan.floats(&net) + io) * 4 + net.weight_bytes()) as u64)
+}
+
+/// A network plus the workspace of the last input size.
+pub struct Engine {
+    net: Network,
+    ws: Option<Workspace>,
+}
+
+impl Engine {
+    /// Wrap a loaded network.
+    pub fn new(net: Network) -> Engine {
+        Engine { net, ws: None }
+    }
+
+    /// Load a weights file (see [`Network::load`]).
+    pub fn from_file(path: &std::path::Path, expected: Option<Preset>) -> Result<Engine, RuntimeError> {
+        Ok(Engine::new(Network::load(path, expected)?))
+    }
+
+    /// The network.
+    pub fn network(&self) -> &Network {
+        &self.net
+    }
+
+    /// Allocate the workspace for `height × width` inputs (done by the first inference otherwise).
+    pub fn prepare(&mut self, height: usize, width: usize) -> Result<(), RuntimeError> {
+        let same = self.ws.as_ref().is_some_and(|w| (w.plan.height, w.plan.width) == (height, width));
+        if !same {
+            self.ws = None; // free the old one first
+            self.ws = Some(Workspace::new(&self.net, height, width)?);
+        }
+        Ok(())
+    }
+
+    /// Bytes of the current workspace (0 before the first inference).
+    pub fn workspace_bytes(&self) -> usize {
+        self.ws.as_ref().map_or(0, Workspace::bytes)
+    }
+
+    /// Left-view disparity (px) of a rectified pair.
+    pub fn infer(&mut self, left: &ImageRgb, right: &ImageRgb) -> Result<DisparityMap, RuntimeError> {
+        let (w, h) = (left.width(), left.height());
+        let disparity = self.infer_slice(left, right)?;
+        DisparityMap::from_dense(w, h, disparity.to_vec()).map_err(|e| RuntimeError::BadSize(e.to_string()))
+    }
+
+    /// Left-view disparity (px), `[H][W]`, borrowed from the workspace (no allocation after the first
+    /// call at this size).
+    pub fn infer_slice(&mut self, left: &ImageRgb, right: &ImageRgb) -> Result<&[f32], RuntimeError> {
+        if (left.width(), left.height()) != (right.width(), right.height()) {
+            return Err(RuntimeError::BadSize(format!(
+                "left is {}x{}, right is {}x{}",
+                left.width(),
+                left.height(),
+                right.width(),
+                right.height()
+            )));
+        }
+        self.prepare(left.height(), left.width())?;
+        let ws = self.ws.as_mut().ok_or_else(|| RuntimeError::BadSize("no workspace".into()))?;
+        run(&self.net, ws, left.data(), right.data())?;
+        Ok(&ws.disparity)
+    }
+}
+
+/// Copy a planar `[3][H][W]` image into the padded channels-last input, replicating the last row and
+/// column into the padding up to `Hp × Wp`.
+fn load_image(src: &[f32], height: usize, width: usize, dst: &mut Volume) {
+    let (hp, wp) = (dst.h, dst.w);
+    let g = dst.geom();
+    let ptr = SyncPtr(dst.data.as_mut_ptr());
+    (0..hp).into_par_iter().for_each(|y| {
+        let sy = y.min(height - 1);
+        for x in 0..wp {
+            let sx = x.min(width - 1);
+            let o = g.offset(0, y as isize, x as isize);
+            for c in 0..3 {
+                // SAFETY: row y is written by this task only; o + c is inside the volume.
+                unsafe { *ptr.get().add(o + c) = src[(c * height + sy) * width + sx] };
+            }
+        }
+    });
+}
+
+fn tower(net: &Network, img: &Volume, t: &mut [Volume; 3], out: &mut Volume) -> Result<(), RuntimeError> {
+    let [t0, t1, t2] = t;
+    match &net.tower {
+        Tower::Residual { blocks, conv_out } => {
+            net.conv1.forward(img, t0, Epilogue::ELU)?;
+            // x in t0, temp t1, result t2, then swap t0/t2.
+            let (mut x, mut y) = (t0, t2);
+            for (a, b) in blocks {
+                a.forward(x, t1, Epilogue::ELU)?;
+                b.forward(t1, y, Epilogue { pre_elu: false, residual: Some(x) })?;
+                std::mem::swap(&mut x, &mut y);
+            }
+            conv_out.forward(x, out, Epilogue::NONE)?;
+        }
+        Tower::Plain(convs) => {
+            net.conv1.forward(img, t0, Epilogue::ELU)?;
+            let n = convs.len();
+            let (mut x, mut y) = (t0, t1);
+            for (i, c) in convs.iter().enumerate() {
+                if i + 1 == n {
+                    c.forward(x, out, Epilogue::ELU)?;
+                } else {
+                    c.forward(x, y, Epilogue::ELU)?;
+                    std::mem::swap(&mut x, &mut y);
+                }
+            }
+        }
+    }
+    Ok(())
+}
+
+fn conv3(c: &Conv, input: &Volume, out: &mut Volume) -> Result<(), RuntimeError> {
+    c.forward(input, out, Epilogue::ELU)
+}
+
+/// Per-step wall times, printed to stderr when `STEREODNN_PROFILE` is set (development aid).
+struct Profile {
+    on: bool,
+    t: std::time::Instant,
+}
+
+impl Profile {
+    fn new() -> Profile {
+        static ON: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
+        let on = *ON.get_or_init(|| std::env::var_os("STEREODNN_PROFILE").is_some());
+        Profile { on, t: std::time::Instant::now() }
+    }
+
+    fn step(&mut self, name: &str) {
+        if self.on {
+            eprintln!("  {name:<28} {:8.2} ms", self.t.elapsed().as_secs_f64() * 1e3);
+            self.t = std::time::Instant::now();
+        }
+    }
+}
+
+fn run(net: &Network, ws: &mut Workspace, left: &[f32], right: &[f32]) -> Result<(), RuntimeError> {
+    let mut prof = Profile::new();
+    let (height, width) = (ws.plan.height, ws.plan.width);
+    load_image(left, height, width, &mut ws.img_l);
+    load_image(right, height, width, &mut ws.img_r);
+    prof.step("load images");
+    tower(net, &ws.img_l, &mut ws.t, &mut ws.fl)?;
+    tower(net, &ws.img_r, &mut ws.t, &mut ws.fr)?;
+    prof.step("feature towers");
+    let s_count = net.down.len();
+    // First 3D layer → a_0 (or mid_a when S = 0).
+    {
+        let dst = if s_count == 0 { &mut ws.mid_a } else { &mut ws.a[0] };
+        match (&net.first, ws.fused.as_mut(), ws.corr.as_mut()) {
+            (First::Concat(c), Some(scratch), _) => c.forward(&ws.fl, &ws.fr, scratch, dst)?,
+            (First::Correlation(c), _, Some(vol)) => {
+                correlation_volume(&ws.fl, &ws.fr, vol)?;
+                conv3(c, vol, dst)?;
+            }
+            _ => return Err(RuntimeError::BadSize("workspace does not match the network".into())),
+        }
+    }
+    prof.step("first 3D layer");
+    for (s, st) in net.down.iter().enumerate() {
+        if let Some(a) = &st.conv_a {
+            conv3(a, &ws.x[s - 1], &mut ws.a[s])?;
+            prof.step("down conv_a");
+        }
+        conv3(&st.conv_b, &ws.a[s], &mut ws.b[s])?;
+        prof.step("down conv_b");
+        conv3(&st.conv_c, &ws.b[s], &mut ws.x[s])?;
+        prof.step("down conv_c");
+    }
+    if let Some(m) = &net.mid_a {
+        conv3(m, &ws.x[s_count - 1], &mut ws.mid_a)?;
+    }
+    conv3(&net.mid_b, &ws.mid_a, &mut ws.mid_b)?;
+    prof.step("mid");
+    // Decoder: a_s = ELU(ELU(deconv(u_{s+1})) + b_s).
+    for s in (0..s_count).rev() {
+        let (lo, hi) = ws.a.split_at_mut(s + 1);
+        let input = if s + 1 == s_count { &ws.mid_b } else { &hi[0] };
+        net.up[s].forward(input, &mut lo[s], Epilogue { pre_elu: true, residual: Some(&ws.b[s]) })?;
+        prof.step("up deconv");
+    }
+    let u = if s_count == 0 { &ws.mid_b } else { &ws.a[0] };
+    let d = net.max_disp;
+    if net.preset.ml_argmax() {
+        let (Some(ml_in), Some([h0, h1]), Some(ml_out)) =
+            (ws.ml_in.as_mut(), ws.ml_h.as_mut(), ws.ml_out.as_mut())
+        else {
+            return Err(RuntimeError::BadSize("workspace does not match the network".into()));
+        };
+        let (hp, wp) = (ws.plan.hp, ws.plan.wp);
+        let dst = Strided { base: ml_in.offset(0, 0, 0), sd: 1, sy: ml_in.row_stride(), sx: ml_in.cs };
+        net.upsampler.forward(u, &mut ws.up_scratch, (d, hp, wp), &mut ml_in.data, dst)?;
+        let ag = &net.aggregator;
+        conv3(&ag[0], ml_in, h0)?;
+        conv3(&ag[1], h0, h1)?;
+        conv3(&ag[2], h1, h0)?;
+        conv3(&ag[3], h0, h1)?;
+        ag[4].forward(h1, ml_out, Epilogue::NONE)?;
+        let scale = d as f32;
+        for y in 0..height {
+            for x in 0..width {
+                let v = ml_out.get(0, y, x, 0);
+                ws.disparity[y * width + x] = scale / (1.0 + (-v).exp());
+            }
+        }
+    } else {
+        let dst = Strided { base: 0, sd: height * width, sy: width, sx: 1 };
+        net.upsampler.forward(u, &mut ws.up_scratch, (d, height, width), &mut ws.cost, dst)?;
+        prof.step("upsampler");
+        soft_argmax(net.isa, &ws.cost, d, height, width, &mut ws.disparity);
+        prof.step("soft argmax");
+    }
+    Ok(())
+}
+
+/// `out[y][x] = Σ_d d · softmax_d(−cost[d][y][x])` (max-subtracted, so stable for any cost).
+pub fn soft_argmax(isa: Isa, cost: &[f32], planes: usize, height: usize, width: usize, out: &mut [f32]) {
+    assert!(cost.len() >= planes * height * width && out.len() >= height * width, "soft_argmax: sizes");
+    let hw = height * width;
+    out[..hw].par_chunks_mut(width).enumerate().for_each(|(y, row)| match isa {
+        // SAFETY: `isa` was detected on this CPU.
+        #[cfg(target_arch = "x86_64")]
+        Isa::Avx512 => unsafe { soft_argmax_row_avx512(cost, planes, hw, y * width, row) },
+        #[cfg(target_arch = "x86_64")]
+        Isa::Avx2 => unsafe { soft_argmax_row_avx2(cost, planes, hw, y * width, row) },
+        // SAFETY: plain Rust.
+        _ => unsafe { soft_argmax_row::<simd::Portable>(cost, planes, hw, y * width, row) },
+    });
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f,fma")]
+unsafe fn soft_argmax_row_avx512(cost: &[f32], planes: usize, hw: usize, start: usize, row: &mut [f32]) {
+    soft_argmax_row::<simd::x86::Avx512>(cost, planes, hw, start, row)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn soft_argmax_row_avx2(cost: &[f32], planes: usize, hw: usize, start: usize, row: &mut [f32]) {
+    soft_argmax_row::<simd::x86::Avx2>(cost, planes, hw, start, row)
+}
+
+#[inline(always)]
+unsafe fn soft_argmax_row<S: Simd>(cost: &[f32], planes: usize, hw: usize, start: usize, row: &mut [f32]) {
+    let n = row.len();
+    let body = n - n % S::LANES;
+    let c = cost.as_ptr().add(start);
+    let mut x = 0;
+    while x < body {
+        let mut m = S::load(c.add(x));
+        for d in 1..planes {
+            m = S::min(m, S::load(c.add(d * hw + x)));
+        }
+        let (mut s, mut t) = (S::zero(), S::zero());
+        for d in 0..planes {
+            // exp(−cost + min) ≤ 1
+            let e = simd::exp_v::<S>(S::fmadd(S::load(c.add(d * hw + x)), S::splat(-1.0), m));
+            s = S::add(s, e);
+            t = S::fmadd(e, S::splat(d as f32), t);
+        }
+        let mut sv = [0.0f32; 16];
+        let mut tv = [0.0f32; 16];
+        S::store(sv.as_mut_ptr(), s);
+        S::store(tv.as_mut_ptr(), t);
+        for i in 0..S::LANES {
+            row[x + i] = tv[i] / sv[i];
+        }
+        x += S::LANES;
+    }
+    for (x, out) in row.iter_mut().enumerate().skip(body) {
+        let m = (0..planes).map(|d| *c.add(d * hw + x)).fold(f32::INFINITY, f32::min);
+        let (mut s, mut t) = (0.0f32, 0.0f32);
+        for d in 0..planes {
+            let e = simd::exp_neg(m - *c.add(d * hw + x));
+            s += e;
+            t += d as f32 * e;
+        }
+        *out = t / s;
+    }
+}
+
+impl FusedScratch {
+    pub(crate) fn bytes(&self) -> usize {
+        self.volumes().map(Volume::bytes).sum()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::reference;
+    use crate::testutil::{max_abs_diff, rand_vec};
+
+    #[test]
+    fn soft_argmax_matches_reference_and_is_stable() {
+        let (d, h, w) = (9, 3, 21);
+        let mut cost = rand_vec(d * h * w, 51);
+        for v in cost.iter_mut() {
+            *v *= 30.0;
+        }
+        cost[5] = 1e4; // huge costs must not overflow
+        cost[h * w + 5] = -1e4;
+        for isa in Isa::available() {
+            let mut out = vec![0.0; h * w];
+            soft_argmax(isa, &cost, d, h, w, &mut out);
+            let want = reference::soft_argmax(&cost, d, h, w);
+            assert!(max_abs_diff(&out, &want) < 1e-4, "{isa:?}");
+            assert!((out[5] - 1.0).abs() < 1e-4);
+        }
+    }
+}

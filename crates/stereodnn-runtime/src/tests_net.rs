@@ -1,0 +1,256 @@
+//! Whole-network tests: the runtime against a naive planar reference of the network contract
+//! (docs/WEIGHTS.md), weights loading and its errors.
+
+use std::collections::HashMap;
+
+use safetensors::tensor::TensorView;
+use safetensors::Dtype;
+use stereodnn_core::ImageRgb;
+
+use crate::engine::{estimate_peak_bytes, Engine};
+use crate::net::{Network, Preset, FEATURES};
+use crate::reference as r;
+use crate::simd::Isa;
+use crate::testutil::rand_vec;
+use crate::RuntimeError;
+
+/// Random weights for every tensor the runtime asks for, scaled by fan-in.
+pub(crate) fn random_weights(
+    preset: Preset,
+    max_disp: usize,
+    seed: u64,
+) -> HashMap<String, (Vec<usize>, Vec<f32>)> {
+    let mut map = HashMap::new();
+    let mut n = 0u64;
+    Network::from_fn(preset, max_disp, Isa::Portable, |name, shape| {
+        n += 1;
+        let count: usize = shape.iter().product();
+        let fan_in: usize = if shape.len() > 1 { shape[1..].iter().product() } else { 1 };
+        let scale = if name.ends_with(".bias") { 0.1 } else { 1.7 / (fan_in as f32).sqrt() };
+        let v: Vec<f32> = rand_vec(count, seed * 1000 + n).into_iter().map(|x| x * scale).collect();
+        map.insert(name.to_string(), (shape.to_vec(), v.clone()));
+        v
+    })
+    .unwrap();
+    map
+}
+
+pub(crate) fn to_safetensors(
+    weights: &HashMap<String, (Vec<usize>, Vec<f32>)>,
+    preset: &str,
+    max_disp: usize,
+) -> Vec<u8> {
+    let bytes: Vec<(String, Vec<usize>, Vec<u8>)> = weights
+        .iter()
+        .map(|(k, (s, v))| (k.clone(), s.clone(), v.iter().flat_map(|x| x.to_le_bytes()).collect()))
+        .collect();
+    let views: Vec<(String, TensorView)> = bytes
+        .iter()
+        .map(|(k, s, b)| (k.clone(), TensorView::new(Dtype::F32, s.clone(), b).unwrap()))
+        .collect();
+    let meta: HashMap<String, String> = [
+        ("stereodnn.preset", preset.to_string()),
+        ("stereodnn.max_disp", max_disp.to_string()),
+        ("stereodnn.input", "rgb01".to_string()),
+        ("stereodnn.format_version", "1".to_string()),
+    ]
+    .into_iter()
+    .map(|(k, v)| (k.to_string(), v))
+    .collect();
+    safetensors::serialize(views, Some(meta)).unwrap()
+}
+
+fn elu_all(v: &mut [f32]) {
+    r::epilogue(v, true, None);
+}
+
+/// The network contract, naively: planar tensors, f64 sums.
+fn reference_forward(
+    preset: Preset,
+    max_disp: usize,
+    wts: &HashMap<String, (Vec<usize>, Vec<f32>)>,
+    left: &[f32],
+    right: &[f32],
+    height: usize,
+    width: usize,
+) -> Vec<f32> {
+    let wb = |n: &str| (&wts[&format!("{n}.weight")].1, &wts[&format!("{n}.bias")].1);
+    let (hp, wp) = preset.padded_size(height, width);
+    let pad = |img: &[f32]| {
+        let mut o = vec![0.0; 3 * hp * wp];
+        for c in 0..3 {
+            for y in 0..hp {
+                for x in 0..wp {
+                    o[(c * hp + y) * wp + x] =
+                        img[(c * height + y.min(height - 1)) * width + x.min(width - 1)];
+                }
+            }
+        }
+        o
+    };
+    let (h, w) = (hp / 2, wp / 2);
+    let f = FEATURES;
+    let tower = |img: &[f32]| {
+        let (w1, b1) = wb("features.conv1");
+        let mut x = r::conv2d(&pad(img), (3, hp, wp), w1, f, 5, b1, 2, 2);
+        elu_all(&mut x);
+        if preset.residual_tower() {
+            for i in 0..8 {
+                let (wa, ba) = wb(&format!("features.blocks.{i}.conv_a"));
+                let mut t = r::conv2d(&x, (f, h, w), wa, f, 3, ba, 1, 1);
+                elu_all(&mut t);
+                let (wbb, bb) = wb(&format!("features.blocks.{i}.conv_b"));
+                let mut y = r::conv2d(&t, (f, h, w), wbb, f, 3, bb, 1, 1);
+                r::epilogue(&mut y, false, Some(&x));
+                x = y;
+            }
+            let (wo, bo) = wb("features.conv_out");
+            r::conv2d(&x, (f, h, w), wo, f, 3, bo, 1, 1)
+        } else {
+            for i in 0..4 {
+                let (wc, bc) = wb(&format!("features.convs.{i}"));
+                x = r::conv2d(&x, (f, h, w), wc, f, 3, bc, 1, 1);
+                elu_all(&mut x);
+            }
+            x
+        }
+    };
+    let (fl, fr) = (tower(left), tower(right));
+    let planes = preset.volume_planes(max_disp);
+    let (vol, cin) = if preset.correlation() {
+        (r::correlation_volume(&fl, &fr, (f, h, w), planes), 1)
+    } else {
+        (r::concat_volume(&fl, &fr, (f, h, w), planes), 2 * f)
+    };
+    let widths = preset.widths();
+    let s_count = preset.stages();
+    let conv3 = |name: &str, x: &[f32], dims: (usize, usize, usize, usize), co: usize, s: usize| {
+        let (wt, b) = wb(name);
+        let mut y = r::conv3d(x, dims, wt, co, b, s, 1);
+        elu_all(&mut y);
+        y
+    };
+    let grid = |s: usize| (planes >> s, h >> s, w >> s);
+    let mut x = vol;
+    let mut xc = cin;
+    let mut skips = Vec::new();
+    for s in 0..s_count {
+        let (d_, h_, w_) = grid(s);
+        let a = conv3(&format!("matching.down.{s}.conv_a"), &x, (xc, d_, h_, w_), widths[s], 1);
+        let b = conv3(&format!("matching.down.{s}.conv_b"), &a, (widths[s], d_, h_, w_), widths[s], 1);
+        x = conv3(&format!("matching.down.{s}.conv_c"), &b, (widths[s], d_, h_, w_), widths[s + 1], 2);
+        xc = widths[s + 1];
+        skips.push(b);
+    }
+    let (d_, h_, w_) = grid(s_count);
+    let m = conv3("matching.mid.conv_a", &x, (xc, d_, h_, w_), widths[s_count], 1);
+    let mut u = conv3("matching.mid.conv_b", &m, (widths[s_count], d_, h_, w_), widths[s_count], 1);
+    for s in (0..s_count).rev() {
+        let (d_, h_, w_) = grid(s + 1);
+        let (wt, b) = wb(&format!("matching.up.{s}.deconv"));
+        let mut y = r::deconv3d(&u, (widths[s + 1], d_, h_, w_), wt, widths[s], b);
+        r::epilogue(&mut y, true, Some(&skips[s]));
+        u = y;
+    }
+    let (wt, b) = wb("upsampler.deconv");
+    let cost = r::deconv3d(&u, (widths[0], planes, h, w), wt, 1, b);
+    let cost = &cost[..max_disp * hp * wp];
+    let disp_full = if preset.ml_argmax() {
+        let mut x = cost.to_vec();
+        for i in 0..4 {
+            let (wt, b) = wb(&format!("aggregator.convs.{i}"));
+            x = r::conv2d(&x, (max_disp, hp, wp), wt, max_disp, 3, b, 1, 1);
+            elu_all(&mut x);
+        }
+        let (wt, b) = wb("aggregator.convs.4");
+        let y = r::conv2d(&x, (max_disp, hp, wp), wt, 1, 3, b, 1, 1);
+        y.iter().map(|v| max_disp as f32 / (1.0 + (-(*v as f64)).exp() as f32)).collect()
+    } else {
+        r::soft_argmax(cost, max_disp, hp, wp)
+    };
+    let mut out = vec![0.0; height * width];
+    for y in 0..height {
+        out[y * width..(y + 1) * width].copy_from_slice(&disp_full[y * wp..y * wp + width]);
+    }
+    out
+}
+
+fn image(width: usize, height: usize, seed: u64) -> ImageRgb {
+    let v: Vec<f32> = rand_vec(3 * width * height, seed).into_iter().map(|x| 0.5 + 0.5 * x).collect();
+    ImageRgb::from_planar(width, height, v).unwrap()
+}
+
+#[test]
+fn every_preset_matches_the_naive_reference() {
+    for preset in Preset::ALL {
+        // Odd sizes (padding), D/2 not a multiple of 2^S (extra real planes).
+        let (height, width, max_disp) = if preset.stages() >= 4 { (19, 29, 10) } else { (13, 21, 10) };
+        let wts = random_weights(preset, max_disp, 3);
+        let bytes = to_safetensors(&wts, preset.name(), max_disp);
+        let left = image(width, height, 61);
+        // Right = left shifted by 2 px plus noise, so the costs are not flat.
+        let right = image(width, height, 62);
+        let want = reference_forward(preset, max_disp, &wts, left.data(), right.data(), height, width);
+        for isa in Isa::available() {
+            let net = Network::from_bytes_with_isa(&bytes, Some(preset), isa).unwrap();
+            let mut engine = Engine::new(net);
+            let got = engine.infer(&left, &right).unwrap();
+            let err = got.values_px().iter().zip(&want).map(|(a, b)| (a - b).abs()).fold(0.0, f32::max);
+            let spread =
+                want.iter().cloned().fold(f32::MIN, f32::max) - want.iter().cloned().fold(f32::MAX, f32::min);
+            assert!(err < 1e-3, "{preset} {isa:?}: max abs error {err} px (output spread {spread})");
+            assert!(spread > 0.05, "{preset}: degenerate output, spread {spread}");
+            // A second frame through the same workspace gives the same answer.
+            let again = engine.infer(&left, &right).unwrap();
+            assert_eq!(again.values_px(), got.values_px(), "{preset}: workspace carries state");
+        }
+    }
+}
+
+#[test]
+fn loading_errors_are_typed() {
+    let preset = Preset::Tiny;
+    let wts = random_weights(preset, 8, 5);
+    let ok = to_safetensors(&wts, "tiny", 8);
+    assert!(Network::from_bytes(&ok, Some(Preset::Tiny)).is_ok());
+    assert!(matches!(Network::from_bytes(&ok, Some(Preset::Small)), Err(RuntimeError::WrongVariant { .. })));
+    let mut missing = wts.clone();
+    missing.remove("matching.mid.conv_b.bias");
+    let e = Network::from_bytes(&to_safetensors(&missing, "tiny", 8), None).unwrap_err();
+    assert!(matches!(&e, RuntimeError::MissingTensor(n) if n == "matching.mid.conv_b.bias"), "{e}");
+    let mut shape = wts.clone();
+    shape.insert("features.conv1.weight".into(), (vec![32, 3, 3, 3], vec![0.0; 32 * 27]));
+    let e = Network::from_bytes(&to_safetensors(&shape, "tiny", 8), None).unwrap_err();
+    assert!(matches!(e, RuntimeError::TensorShape { .. }), "{e}");
+    let mut nan = wts.clone();
+    nan.get_mut("upsampler.deconv.weight").unwrap().1[3] = f32::NAN;
+    let e = Network::from_bytes(&to_safetensors(&nan, "tiny", 8), None).unwrap_err();
+    assert!(matches!(e, RuntimeError::NonFinite { index: 3, .. }), "{e}");
+    let mut extra = wts.clone();
+    extra.insert("features.conv_out.weight".into(), (vec![1], vec![0.0]));
+    let e = Network::from_bytes(&to_safetensors(&extra, "tiny", 8), None).unwrap_err();
+    assert!(matches!(e, RuntimeError::Format { .. }), "{e}");
+    let e = Network::from_bytes(&to_safetensors(&wts, "huge", 8), None).unwrap_err();
+    assert!(matches!(e, RuntimeError::UnknownPreset(_)), "{e}");
+    let e = Network::from_bytes(&to_safetensors(&wts, "tiny", 7), None).unwrap_err();
+    assert!(matches!(e, RuntimeError::Metadata { .. }), "{e}");
+    let e = Network::from_bytes(b"not a safetensors file", None).unwrap_err();
+    assert!(matches!(e, RuntimeError::Format { .. }), "{e}");
+}
+
+#[test]
+fn bad_inputs_are_reported_and_memory_is_estimated() {
+    let wts = random_weights(Preset::Tiny, 8, 6);
+    let net = Network::from_bytes(&to_safetensors(&wts, "tiny", 8), None).unwrap();
+    let mut engine = Engine::new(net);
+    let e = engine.infer(&image(8, 8, 1), &image(9, 8, 2)).unwrap_err();
+    assert!(matches!(e, RuntimeError::BadSize(_)));
+    engine.prepare(13, 21).unwrap();
+    let est = estimate_peak_bytes(Preset::Tiny, 8, 13, 21).unwrap();
+    let ws = engine.workspace_bytes() as u64;
+    assert!(ws > 0 && ws <= est && est < ws + 4 * 1024 * 1024, "workspace {ws} vs estimate {est}");
+    // The paper's largest row stays within a few GB.
+    let big = estimate_peak_bytes(Preset::Baseline, 136, 321, 1025).unwrap();
+    assert!(big < 4 << 30, "{big}");
+    assert!(estimate_peak_bytes(Preset::Tiny, 7, 10, 10).is_err());
+}

@@ -1,0 +1,187 @@
+//! The one activation layout of the runtime: a zero-padded, channels-last volume.
+//!
+//! A `Volume` holds `c` channels over a `d × h × w` grid (2D maps have `d = 1`, `pad_d = 0`) stored as
+//! `[d + 2·pad_d][h + 2·pad_hw][w + 2·pad_hw][cs]` (row-major, channels fastest, `cs ≥ c` a multiple of
+//! the kernel tile width; channels `c..cs` stay zero). The border is zero and never written by the
+//! kernels, so a 3×3×3 convolution with padding 1 reads its zero padding straight from memory and a tap
+//! is just a pointer offset. The allocation carries [`slack`] extra zeros at the end because kernel
+//! tiles may read a few positions past the end of the last row.
+
+use crate::simd::MAX_MR;
+
+/// Padded channels-last activation volume (see the module docs for the layout).
+#[derive(Clone, Debug)]
+pub struct Volume {
+    pub(crate) d: usize,
+    pub(crate) h: usize,
+    pub(crate) w: usize,
+    pub(crate) c: usize,
+    pub(crate) cs: usize,
+    pub(crate) pad_d: usize,
+    pub(crate) pad_hw: usize,
+    pub(crate) data: Vec<f32>,
+}
+
+/// Extra zero floats at the end of every volume for tiles that read past the last position.
+pub(crate) fn slack(cs: usize) -> usize {
+    // A tile reads ≤ MAX_MR positions at stride ≤ 2·cs past the last output plus up to 2 taps per axis.
+    (MAX_MR + 4) * 2 * cs.max(32)
+}
+
+impl Volume {
+    /// A zero volume of `c` logical channels (stored `cs`) over `d × h × w`, with the given padding.
+    pub fn zeros(d: usize, h: usize, w: usize, c: usize, cs: usize, pad_d: usize, pad_hw: usize) -> Self {
+        let len = Self::stored_len(d, h, w, cs, pad_d, pad_hw);
+        Volume { d, h, w, c, cs, pad_d, pad_hw, data: vec![0.0; len] }
+    }
+
+    /// Floats a volume of this shape allocates.
+    pub(crate) fn stored_len(d: usize, h: usize, w: usize, cs: usize, pad_d: usize, pad_hw: usize) -> usize {
+        (d + 2 * pad_d) * (h + 2 * pad_hw) * (w + 2 * pad_hw) * cs + slack(cs)
+    }
+
+    /// `(d, h, w, c)`.
+    pub fn dims(&self) -> (usize, usize, usize, usize) {
+        (self.d, self.h, self.w, self.c)
+    }
+
+    /// Stored row length (floats between consecutive y).
+    pub(crate) fn row_stride(&self) -> usize {
+        (self.w + 2 * self.pad_hw) * self.cs
+    }
+
+    /// Stored plane length (floats between consecutive d).
+    pub(crate) fn plane_stride(&self) -> usize {
+        (self.h + 2 * self.pad_hw) * self.row_stride()
+    }
+
+    /// Offset of interior position `(d, y, x)`, channel 0. Coordinates may be negative down to `-pad`.
+    #[inline]
+    pub(crate) fn offset(&self, d: isize, y: isize, x: isize) -> usize {
+        self.geom().offset(d, y, x)
+    }
+
+    /// The addressing of this volume, detached from its data.
+    pub(crate) fn geom(&self) -> Geom {
+        Geom {
+            pad_d: self.pad_d as isize,
+            pad_hw: self.pad_hw as isize,
+            plane: self.plane_stride(),
+            row: self.row_stride(),
+            cs: self.cs,
+        }
+    }
+
+    /// Value at interior position `(d, y, x)`, channel `c`.
+    pub fn get(&self, d: usize, y: usize, x: usize, c: usize) -> f32 {
+        self.data[self.offset(d as isize, y as isize, x as isize) + c]
+    }
+
+    /// Set interior position `(d, y, x)`, channel `c`.
+    pub(crate) fn set(&mut self, d: usize, y: usize, x: usize, c: usize, v: f32) {
+        let o = self.offset(d as isize, y as isize, x as isize) + c;
+        self.data[o] = v;
+    }
+
+    /// Build from a planar `[c][d][h][w]` array, channel stride `cs ≥ c`, the given zero padding.
+    pub fn from_planar(
+        planar: &[f32],
+        (d, h, w, c): (usize, usize, usize, usize),
+        cs: usize,
+        pad_d: usize,
+        pad_hw: usize,
+    ) -> Self {
+        let mut v = Volume::zeros(d, h, w, c, cs, pad_d, pad_hw);
+        for ci in 0..c {
+            for z in 0..d {
+                for y in 0..h {
+                    for x in 0..w {
+                        v.set(z, y, x, ci, planar[((ci * d + z) * h + y) * w + x]);
+                    }
+                }
+            }
+        }
+        v
+    }
+
+    /// Copy out as planar `[c][d][h][w]`.
+    pub fn to_planar(&self) -> Vec<f32> {
+        let (d, h, w, c) = self.dims();
+        let mut out = vec![0.0; c * d * h * w];
+        for ci in 0..c {
+            for z in 0..d {
+                for y in 0..h {
+                    for x in 0..w {
+                        out[((ci * d + z) * h + y) * w + x] = self.get(z, y, x, ci);
+                    }
+                }
+            }
+        }
+        out
+    }
+
+    /// Bytes held.
+    pub(crate) fn bytes(&self) -> usize {
+        self.data.len() * 4
+    }
+
+    /// Whether every padding position (border, padded channels, slack) is still zero (tests).
+    #[cfg(test)]
+    pub(crate) fn border_is_zero(&self) -> bool {
+        let mut inside = vec![false; self.data.len()];
+        for z in 0..self.d {
+            for y in 0..self.h {
+                for x in 0..self.w {
+                    let o = self.offset(z as isize, y as isize, x as isize);
+                    for c in 0..self.c {
+                        inside[o + c] = true;
+                    }
+                }
+            }
+        }
+        self.data.iter().zip(&inside).all(|(v, i)| *i || *v == 0.0)
+    }
+}
+
+/// Strides of a [`Volume`] (copyable, so parallel tasks can address a volume they write through a
+/// raw pointer).
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct Geom {
+    pub pad_d: isize,
+    pub pad_hw: isize,
+    pub plane: usize,
+    pub row: usize,
+    pub cs: usize,
+}
+
+impl Geom {
+    /// Offset of interior position `(d, y, x)`, channel 0.
+    #[inline]
+    pub(crate) fn offset(&self, d: isize, y: isize, x: isize) -> usize {
+        let dd = (d + self.pad_d) as usize;
+        let yy = (y + self.pad_hw) as usize;
+        let xx = (x + self.pad_hw) as usize;
+        dd * self.plane + yy * self.row + xx * self.cs
+    }
+}
+
+/// Round `n` up to a multiple of `m`.
+pub(crate) fn round_up(n: usize, m: usize) -> usize {
+    n.div_ceil(m) * m
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn planar_round_trip_and_padding() {
+        let dims = (2, 3, 5, 3);
+        let planar: Vec<f32> = (0..90).map(|i| i as f32 + 1.0).collect();
+        let v = Volume::from_planar(&planar, dims, 16, 1, 1);
+        assert_eq!(v.to_planar(), planar);
+        assert!(v.border_is_zero());
+        assert_eq!(v.get(1, 2, 4, 2), planar[((2 * 2 + 1) * 3 + 2) * 5 + 4]);
+        assert_eq!(v.data[v.offset(-1, -1, -1)], 0.0);
+    }
+}

@@ -1,0 +1,142 @@
+//! Timing of training steps per stage (for `stereodnn bench --train` and the criterion bench).
+
+use crate::config::RunConfig;
+use crate::data::BatchTensors;
+use crate::loss::Supervision;
+use crate::trainer::{optimizer, train_step, StageTimes};
+use crate::TrainError;
+use burn::tensor::{Device, Tensor, TensorData};
+use serde::Serialize;
+use stereodnn_model::{Preset, StereoNetConfig};
+
+/// What one training-step benchmark measured.
+#[derive(Clone, Debug, Serialize)]
+pub struct TrainStepTiming {
+    /// Preset.
+    pub preset: String,
+    /// Input width, px.
+    pub width: usize,
+    /// Input height, px.
+    pub height: usize,
+    /// D, px.
+    pub max_disp: usize,
+    /// Loss preset used (`lidar+photo`: every term, both views).
+    pub loss: String,
+    /// Timed steps (after one warm-up step).
+    pub steps: usize,
+    /// Mean stage times (data is 0: batches are prepared beforehand).
+    pub mean: StageTimes,
+    /// Fastest whole step, s.
+    pub min_step_s: f64,
+    /// Steps per second (1 / mean step time).
+    pub steps_per_s: f64,
+    /// Peak resident memory of the process during the measurement, bytes (Linux; `None` elsewhere).
+    pub peak_rss_bytes: Option<u64>,
+}
+
+/// Resets the kernel's peak-RSS counter of this process (Linux ≥ 4.0); false if unsupported.
+pub fn reset_peak_rss() -> bool {
+    std::fs::write("/proc/self/clear_refs", "5").is_ok()
+}
+
+/// Peak resident set size of this process, bytes (`VmHWM`, Linux).
+pub fn peak_rss_bytes() -> Option<u64> {
+    let status = std::fs::read_to_string("/proc/self/status").ok()?;
+    let line = status.lines().find(|l| l.starts_with("VmHWM:"))?;
+    let kb: u64 = line.split_whitespace().nth(1)?.parse().ok()?;
+    Some(kb * 1024)
+}
+
+fn pseudo_random(n: usize, seed: u64) -> Vec<f32> {
+    let mut s = seed | 1;
+    (0..n)
+        .map(|_| {
+            s ^= s << 13;
+            s ^= s >> 7;
+            s ^= s << 17;
+            (s >> 40) as f32 / (1u64 << 24) as f32
+        })
+        .collect()
+}
+
+/// A batch of 1 at `width × height`: random images, 5 % of the pixels with a LIDAR target.
+pub fn synthetic_batch(width: usize, height: usize, max_disp: usize, device: &Device) -> BatchTensors {
+    let n = width * height;
+    let t = |v: Vec<f32>, c: usize| Tensor::<4>::from_data(TensorData::new(v, [1, c, height, width]), device);
+    let target = |seed: u64| {
+        let u = pseudo_random(n, seed);
+        let mask: Vec<f32> = u.iter().map(|v| if *v < 0.05 { 1.0 } else { 0.0 }).collect();
+        let disp: Vec<f32> = u.iter().map(|v| v * (max_disp - 1) as f32).collect();
+        Supervision { disparity_px: t(disp, 1), mask: t(mask, 1) }
+    };
+    BatchTensors {
+        left: t(pseudo_random(3 * n, 1), 3),
+        right: t(pseudo_random(3 * n, 2), 3),
+        target_left: Some(target(3)),
+        target_right: Some(target(4)),
+    }
+}
+
+/// Times `steps` training steps (after one warm-up step) of `preset` at `width × height`, D =
+/// `max_disp`, batch 1, the `lidar+photo` loss (every term, both views), Adam, on `device` (`cpu` or
+/// `cuda`).
+pub fn train_step_timing(
+    preset: Preset,
+    max_disp: usize,
+    width: usize,
+    height: usize,
+    steps: usize,
+    device: &str,
+) -> Result<TrainStepTiming, TrainError> {
+    let toml = format!(
+        "[model]\npreset = \"{preset}\"\nmax_disp = {max_disp}\n[data.train]\nkind = \"synthetic\"\ncount = 1\n\
+         [data.val]\nkind = \"synthetic\"\ncount = 1\n[batch]\ncrop_width = {width}\ncrop_height = {height}\n\
+         [run]\ndevice = \"{device}\"\nprogress = false\n"
+    );
+    let cfg = RunConfig::from_toml_str(&toml)?;
+    let device = crate::trainer::training_device(&cfg)?;
+    device.seed(1);
+    let mut net = StereoNetConfig::preset(preset, max_disp)
+        .try_init(&device)
+        .map_err(|e| TrainError::Model(e.to_string()))?;
+    let mut optim = optimizer(&cfg);
+    let batch = synthetic_batch(width, height, max_disp, &device);
+    let lr = cfg.optim.lr;
+    let (warm, _, _) = train_step(net, &mut optim, &batch, &cfg, lr, &device)?;
+    net = warm;
+    let tracked = reset_peak_rss();
+    let mut sum = StageTimes::default();
+    let mut min_step_s = f64::INFINITY;
+    for _ in 0..steps.max(1) {
+        let (next, _, t) = train_step(net, &mut optim, &batch, &cfg, lr, &device)?;
+        net = next;
+        min_step_s = min_step_s.min(t.step_s);
+        sum.data_s += t.data_s;
+        sum.forward_s += t.forward_s;
+        sum.loss_s += t.loss_s;
+        sum.backward_s += t.backward_s;
+        sum.optim_s += t.optim_s;
+        sum.step_s += t.step_s;
+    }
+    let k = steps.max(1) as f64;
+    let mean = StageTimes {
+        data_s: sum.data_s / k,
+        forward_s: sum.forward_s / k,
+        loss_s: sum.loss_s / k,
+        backward_s: sum.backward_s / k,
+        optim_s: sum.optim_s / k,
+        step_s: sum.step_s / k,
+    };
+    Ok(TrainStepTiming {
+        preset: preset.to_string(),
+        width,
+        height,
+        max_disp,
+        loss: "lidar+photo".into(),
+        steps: steps.max(1),
+        steps_per_s: 1.0 / mean.step_s,
+        mean,
+        min_step_s,
+        peak_rss_bytes: if tracked { peak_rss_bytes() } else { None },
+    })
+}

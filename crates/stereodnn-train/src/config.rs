@@ -1,0 +1,613 @@
+//! The run configuration: one TOML file, overridable from the command line with `--set key=value`,
+//! saved as `config.toml` beside every checkpoint.
+//!
+//! ```toml
+//! [model]
+//! preset = "tiny"        # baseline, ml-argmax, correlation, no-bottleneck, single-tower, small, tiny
+//! max_disp = 32          # D, px
+//!
+//! [data.train]
+//! kind = "synthetic"     # synthetic (rendered on the fly), synthetic-dir, kitti2015, kitti2012, folder
+//! count = 64             # synthetic: number of pairs
+//! width = 128            # synthetic: image size
+//! height = 64
+//! seed = 1               # synthetic: generator seed
+//! # path = "data/kitti"  # for the directory sources
+//! # holdout = 0.1        # fraction of the set kept out of training for validation
+//!
+//! [data.val]             # optional: a separate held-out set (otherwise the holdout of data.train)
+//! kind = "synthetic"
+//! count = 8
+//! width = 128
+//! height = 64
+//! seed = 1001
+//!
+//! [batch]
+//! size = 1
+//! crop_width = 128
+//! crop_height = 64
+//!
+//! [loss]
+//! preset = "lidar+photo" # lidar, photo, lidar+photo, kitti-submission; or image/lidar/lr/smooth = λ
+//!
+//! [optim]
+//! lr = 1e-4
+//! schedule = "step"      # constant, step, cosine
+//!
+//! [run]
+//! steps = 300
+//! seed = 42
+//! device = "cpu"         # cpu (Burn flex) or cuda (feature `cuda`)
+//! ```
+
+use crate::loss::{LossPreset, LossWeights};
+use crate::TrainError;
+use serde::{Deserialize, Serialize};
+use std::path::{Path, PathBuf};
+
+/// A whole training run.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RunConfig {
+    /// The network.
+    pub model: ModelSection,
+    /// Training and validation data.
+    pub data: DataSection,
+    /// Batching and augmentation.
+    #[serde(default)]
+    pub batch: BatchSection,
+    /// The loss weights.
+    #[serde(default)]
+    pub loss: LossSection,
+    /// Adam and its learning-rate schedule.
+    #[serde(default)]
+    pub optim: OptimSection,
+    /// Steps, intervals, seed, device, output.
+    #[serde(default)]
+    pub run: RunSection,
+}
+
+/// `[model]`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ModelSection {
+    /// Preset name (see the network contract).
+    pub preset: String,
+    /// Maximum disparity D, px (even).
+    pub max_disp: usize,
+    /// Start from these weights (safetensors) instead of a random initialisation.
+    #[serde(default)]
+    pub init_weights: Option<PathBuf>,
+}
+
+/// `[data]`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DataSection {
+    /// The training set.
+    pub train: DataSource,
+    /// A separate validation set; without it, the `holdout` of the training set is used.
+    #[serde(default)]
+    pub val: Option<DataSource>,
+    /// Validation pairs used at most (the first ones of the held-out set).
+    #[serde(default = "default_val_count")]
+    pub val_max_samples: usize,
+}
+
+fn default_val_count() -> usize {
+    16
+}
+
+/// Where samples come from.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DataSource {
+    /// `synthetic`, `synthetic-dir`, `kitti2015`, `kitti2012` or `folder`.
+    pub kind: String,
+    /// Root directory of a directory source.
+    #[serde(default)]
+    pub path: Option<PathBuf>,
+    /// Sub-split of a directory source (e.g. `training`), where the loader knows one.
+    #[serde(default)]
+    pub split: Option<String>,
+    /// Synthetic: number of pairs.
+    #[serde(default)]
+    pub count: Option<usize>,
+    /// Synthetic: image width, px.
+    #[serde(default)]
+    pub width: Option<usize>,
+    /// Synthetic: image height, px.
+    #[serde(default)]
+    pub height: Option<usize>,
+    /// Synthetic: generator seed (use different seeds for training and validation).
+    #[serde(default)]
+    pub seed: Option<u64>,
+    /// Synthetic: photometrically ideal pairs (no gain, bias or noise between the views).
+    #[serde(default)]
+    pub clean: bool,
+    /// Fraction of the samples (the last ones) kept out of training, used for validation when
+    /// `[data.val]` is absent.
+    #[serde(default)]
+    pub holdout: f32,
+    /// Keep decoded samples in memory (synthetic sources are cached when small).
+    #[serde(default)]
+    pub cache: Option<bool>,
+}
+
+/// `[batch]`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct BatchSection {
+    /// Samples per step.
+    pub size: usize,
+    /// Crop width, px.
+    pub crop_width: usize,
+    /// Crop height, px.
+    pub crop_height: usize,
+    /// Smallest random scale before cropping.
+    pub scale_min: f32,
+    /// Largest random scale before cropping.
+    pub scale_max: f32,
+    /// Photometric jitter per camera.
+    pub photometric: bool,
+    /// Resize every sample to the paper's 1024×320 first (KITTI runs).
+    pub paper_preprocess: bool,
+}
+
+impl Default for BatchSection {
+    fn default() -> Self {
+        Self {
+            size: 1,
+            crop_width: 512,
+            crop_height: 256,
+            scale_min: 1.0,
+            scale_max: 1.0,
+            photometric: false,
+            paper_preprocess: false,
+        }
+    }
+}
+
+/// `[loss]`: a preset, explicit weights, or a preset with some weights replaced.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct LossSection {
+    /// `lidar`, `photo`, `lidar+photo` or `kitti-submission`; `None` with all four λ given.
+    pub preset: Option<String>,
+    /// λ1 (photometric), replaces the preset's.
+    pub image: Option<f32>,
+    /// λ2 (LIDAR), replaces the preset's.
+    pub lidar: Option<f32>,
+    /// λ3 (left-right consistency), replaces the preset's.
+    pub lr: Option<f32>,
+    /// λ4 (smoothness), replaces the preset's.
+    pub smooth: Option<f32>,
+    /// The target of `E_lidar`: `lidar` (sparse LIDAR of the data) or `dense` (dense truth, when the
+    /// data has it — synthetic sets; the paper's runs use LIDAR).
+    pub supervision: String,
+}
+
+impl Default for LossSection {
+    fn default() -> Self {
+        Self {
+            preset: Some("lidar+photo".into()),
+            image: None,
+            lidar: None,
+            lr: None,
+            smooth: None,
+            supervision: "lidar".into(),
+        }
+    }
+}
+
+/// The learning-rate schedule.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Schedule {
+    /// `lr` throughout.
+    Constant,
+    /// `lr · gamma^⌊step / step_every⌋`.
+    Step,
+    /// Cosine from `lr` to `lr · min_factor` over the run.
+    Cosine,
+}
+
+/// `[optim]`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct OptimSection {
+    /// Initial learning rate (paper: 1e-4).
+    pub lr: f64,
+    /// `constant`, `step` or `cosine`.
+    pub schedule: String,
+    /// Step schedule: decay every this many steps (0: half of the run).
+    pub step_every: u64,
+    /// Step schedule: factor per decay.
+    pub gamma: f64,
+    /// Cosine schedule: final learning rate as a fraction of `lr`.
+    pub min_factor: f64,
+    /// Adam β1.
+    pub beta1: f32,
+    /// Adam β2.
+    pub beta2: f32,
+    /// Adam ε.
+    pub epsilon: f32,
+}
+
+impl Default for OptimSection {
+    fn default() -> Self {
+        Self {
+            lr: 1e-4,
+            schedule: "step".into(),
+            step_every: 0,
+            gamma: 0.5,
+            min_factor: 0.01,
+            beta1: 0.9,
+            beta2: 0.999,
+            epsilon: 1e-8,
+        }
+    }
+}
+
+/// `[run]`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RunSection {
+    /// Total optimisation steps.
+    pub steps: u64,
+    /// Seed of the weight initialisation and of the data order.
+    pub seed: u64,
+    /// `cpu` (Burn flex) or `cuda`.
+    pub device: String,
+    /// Data worker threads (0: batches made in the training thread).
+    pub workers: usize,
+    /// Validate every this many steps (0: only at the end).
+    pub val_every: u64,
+    /// Write a checkpoint every this many steps (0: only at the end and on Ctrl-C).
+    pub checkpoint_every: u64,
+    /// Checkpoints kept (the oldest are deleted).
+    pub keep_checkpoints: usize,
+    /// Output directory (log, plot, checkpoints, best weights).
+    pub out: PathBuf,
+    /// Show a progress bar (off when stderr is not a terminal).
+    pub progress: bool,
+}
+
+impl Default for RunSection {
+    fn default() -> Self {
+        Self {
+            steps: 1000,
+            seed: 42,
+            device: "cpu".into(),
+            workers: 1,
+            val_every: 100,
+            checkpoint_every: 100,
+            keep_checkpoints: 3,
+            out: PathBuf::from("runs/train"),
+            progress: true,
+        }
+    }
+}
+
+fn bad(key: &str, reason: impl Into<String>) -> TrainError {
+    TrainError::Config { key: key.into(), reason: reason.into() }
+}
+
+impl RunConfig {
+    /// Parses a TOML document.
+    pub fn from_toml_str(text: &str) -> Result<Self, TrainError> {
+        let value: toml::Value = toml::from_str(text).map_err(|e| bad("<toml>", e.to_string()))?;
+        Self::from_value(value)
+    }
+
+    /// Reads a TOML file and applies `overrides` (`key=value`, dotted keys, TOML values; a value that is
+    /// not valid TOML is taken as a string).
+    pub fn load(path: &Path, overrides: &[String]) -> Result<Self, TrainError> {
+        let text = std::fs::read_to_string(path).map_err(|e| TrainError::io(path, e))?;
+        let mut value: toml::Value = toml::from_str(&text)
+            .map_err(|e| TrainError::ConfigFile { path: path.to_path_buf(), reason: e.to_string() })?;
+        for o in overrides {
+            apply_override(&mut value, o)?;
+        }
+        Self::from_value(value).map_err(|e| match e {
+            TrainError::Config { key, reason } if key == "<toml>" => {
+                TrainError::ConfigFile { path: path.to_path_buf(), reason }
+            }
+            other => other,
+        })
+    }
+
+    /// This config with `overrides` applied.
+    pub fn with_overrides(&self, overrides: &[String]) -> Result<Self, TrainError> {
+        let mut value = toml::Value::try_from(self).map_err(|e| bad("<toml>", e.to_string()))?;
+        for o in overrides {
+            apply_override(&mut value, o)?;
+        }
+        Self::from_value(value)
+    }
+
+    fn from_value(value: toml::Value) -> Result<Self, TrainError> {
+        let cfg: RunConfig = value.try_into().map_err(|e: toml::de::Error| bad("<toml>", e.to_string()))?;
+        cfg.validate()?;
+        Ok(cfg)
+    }
+
+    /// The config as TOML text (what is saved beside every checkpoint).
+    pub fn to_toml_string(&self) -> Result<String, TrainError> {
+        toml::to_string_pretty(self).map_err(|e| bad("<toml>", e.to_string()))
+    }
+
+    /// Checks values and their combinations.
+    pub fn validate(&self) -> Result<(), TrainError> {
+        let d = self.model.max_disp;
+        if d < 2 || !d.is_multiple_of(2) {
+            return Err(bad("model.max_disp", format!("{d} must be an even number of pixels ≥ 2")));
+        }
+        let b = &self.batch;
+        if b.size == 0 {
+            return Err(bad("batch.size", "must be at least 1"));
+        }
+        if b.crop_width < 8 || b.crop_height < 8 {
+            return Err(bad(
+                "batch.crop_width",
+                format!("{}×{} is too small (≥ 8×8)", b.crop_width, b.crop_height),
+            ));
+        }
+        if d >= b.crop_width {
+            return Err(bad(
+                "model.max_disp",
+                format!("{d} px is not smaller than the crop width {}", b.crop_width),
+            ));
+        }
+        if !(b.scale_min > 0.0 && b.scale_min <= b.scale_max && b.scale_max.is_finite()) {
+            return Err(bad(
+                "batch.scale_min",
+                format!("({}, {}) must satisfy 0 < min ≤ max", b.scale_min, b.scale_max),
+            ));
+        }
+        self.loss_weights()?;
+        if !matches!(self.loss.supervision.as_str(), "lidar" | "dense") {
+            return Err(bad(
+                "loss.supervision",
+                format!("{:?}: expected lidar or dense", self.loss.supervision),
+            ));
+        }
+        let o = &self.optim;
+        if !(o.lr.is_finite() && o.lr > 0.0) {
+            return Err(bad("optim.lr", format!("{} must be positive", o.lr)));
+        }
+        self.schedule()?;
+        if !(o.gamma > 0.0 && o.gamma <= 1.0) {
+            return Err(bad("optim.gamma", format!("{} must be in (0, 1]", o.gamma)));
+        }
+        if !(o.min_factor >= 0.0 && o.min_factor <= 1.0) {
+            return Err(bad("optim.min_factor", format!("{} must be in [0, 1]", o.min_factor)));
+        }
+        if self.run.steps == 0 {
+            return Err(bad("run.steps", "must be at least 1"));
+        }
+        if self.run.keep_checkpoints == 0 {
+            return Err(bad("run.keep_checkpoints", "must be at least 1"));
+        }
+        if !matches!(self.run.device.as_str(), "cpu" | "cuda") {
+            return Err(bad("run.device", format!("{:?}: expected cpu or cuda", self.run.device)));
+        }
+        validate_source("data.train", &self.data.train)?;
+        if let Some(v) = &self.data.val {
+            validate_source("data.val", v)?;
+        } else if self.data.train.holdout <= 0.0 {
+            return Err(bad("data.val", "no validation set: give [data.val] or data.train.holdout > 0"));
+        }
+        if self.data.val_max_samples == 0 {
+            return Err(bad("data.val_max_samples", "must be at least 1"));
+        }
+        Ok(())
+    }
+
+    /// λ1..λ4: the preset's, with the explicitly given ones replaced.
+    pub fn loss_weights(&self) -> Result<LossWeights, TrainError> {
+        let l = &self.loss;
+        let base = match &l.preset {
+            Some(p) => p.parse::<LossPreset>()?.weights(),
+            None => {
+                if l.image.is_none() || l.lidar.is_none() || l.lr.is_none() || l.smooth.is_none() {
+                    return Err(bad("loss", "without a preset, give all of image, lidar, lr, smooth"));
+                }
+                LossWeights { image: 0.0, lidar: 0.0, lr: 0.0, smooth: 0.0 }
+            }
+        };
+        let w = LossWeights {
+            image: l.image.unwrap_or(base.image),
+            lidar: l.lidar.unwrap_or(base.lidar),
+            lr: l.lr.unwrap_or(base.lr),
+            smooth: l.smooth.unwrap_or(base.smooth),
+        };
+        for (k, v) in
+            [("loss.image", w.image), ("loss.lidar", w.lidar), ("loss.lr", w.lr), ("loss.smooth", w.smooth)]
+        {
+            if !(v.is_finite() && v >= 0.0) {
+                return Err(bad(k, format!("λ = {v} must be finite and ≥ 0")));
+            }
+        }
+        if w.image + w.lidar + w.lr + w.smooth == 0.0 {
+            return Err(bad("loss", "all λ are 0: nothing to train"));
+        }
+        Ok(w)
+    }
+
+    /// The parsed schedule.
+    pub fn schedule(&self) -> Result<Schedule, TrainError> {
+        match self.optim.schedule.as_str() {
+            "constant" => Ok(Schedule::Constant),
+            "step" => Ok(Schedule::Step),
+            "cosine" => Ok(Schedule::Cosine),
+            other => Err(bad("optim.schedule", format!("{other:?}: expected constant, step or cosine"))),
+        }
+    }
+
+    /// The learning rate of `step` (0-based).
+    pub fn learning_rate(&self, step: u64) -> f64 {
+        let o = &self.optim;
+        match self.schedule().unwrap_or(Schedule::Constant) {
+            Schedule::Constant => o.lr,
+            Schedule::Step => {
+                let every = if o.step_every == 0 { (self.run.steps / 2).max(1) } else { o.step_every };
+                o.lr * o.gamma.powi((step / every).min(i32::MAX as u64) as i32)
+            }
+            Schedule::Cosine => {
+                let t = (step as f64 / self.run.steps.max(1) as f64).min(1.0);
+                let f = o.min_factor + (1.0 - o.min_factor) * 0.5 * (1.0 + (std::f64::consts::PI * t).cos());
+                o.lr * f
+            }
+        }
+    }
+}
+
+fn validate_source(key: &str, s: &DataSource) -> Result<(), TrainError> {
+    match s.kind.as_str() {
+        "synthetic" => {
+            if s.count.unwrap_or(0) == 0 {
+                return Err(bad(&format!("{key}.count"), "a synthetic source needs count ≥ 1"));
+            }
+        }
+        "synthetic-dir" | "kitti2015" | "kitti2012" | "folder" => {
+            if s.path.is_none() {
+                return Err(bad(&format!("{key}.path"), format!("a {} source needs a path", s.kind)));
+            }
+        }
+        other => {
+            return Err(bad(
+                &format!("{key}.kind"),
+                format!("{other:?}: expected synthetic, synthetic-dir, kitti2015, kitti2012 or folder"),
+            ))
+        }
+    }
+    if !(0.0..1.0).contains(&s.holdout) {
+        return Err(bad(&format!("{key}.holdout"), format!("{} must be in [0, 1)", s.holdout)));
+    }
+    Ok(())
+}
+
+/// Applies one `key=value` override to a TOML tree (creating tables on the way).
+pub fn apply_override(root: &mut toml::Value, assignment: &str) -> Result<(), TrainError> {
+    let (key, raw) = assignment
+        .split_once('=')
+        .ok_or_else(|| bad(assignment, "an override must look like key=value (e.g. run.steps=200)"))?;
+    let key = key.trim();
+    let raw = raw.trim();
+    if key.is_empty() || key.split('.').any(str::is_empty) {
+        return Err(bad(assignment, "empty key"));
+    }
+    // A TOML value (number, bool, string in quotes, array); anything else is a bare string.
+    let value = toml::from_str::<toml::Table>(&format!("v = {raw}"))
+        .ok()
+        .and_then(|mut t| t.remove("v"))
+        .unwrap_or_else(|| toml::Value::String(raw.to_string()));
+    let parts: Vec<&str> = key.split('.').collect();
+    let mut node = root;
+    for part in &parts[..parts.len() - 1] {
+        let table = node.as_table_mut().ok_or_else(|| bad(key, format!("{part:?} is not inside a table")))?;
+        node = table.entry(part.to_string()).or_insert_with(|| toml::Value::Table(Default::default()));
+    }
+    let table = node.as_table_mut().ok_or_else(|| bad(key, "the parent is not a table"))?;
+    table.insert(parts[parts.len() - 1].to_string(), value);
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const EXAMPLE: &str = r#"
+[model]
+preset = "tiny"
+max_disp = 32
+
+[data.train]
+kind = "synthetic"
+count = 64
+width = 128
+height = 64
+seed = 1
+
+[data.val]
+kind = "synthetic"
+count = 8
+width = 128
+height = 64
+seed = 1001
+
+[batch]
+crop_width = 128
+crop_height = 64
+
+[run]
+steps = 300
+"#;
+
+    #[test]
+    fn parses_the_example_with_defaults() {
+        let c = RunConfig::from_toml_str(EXAMPLE).unwrap();
+        assert_eq!(c.model.preset, "tiny");
+        assert_eq!(c.batch.size, 1);
+        assert_eq!(c.optim.lr, 1e-4);
+        assert_eq!(c.loss_weights().unwrap(), LossPreset::LidarPhoto.weights());
+        assert_eq!(c.run.device, "cpu");
+        // Round trip through the saved form.
+        let again = RunConfig::from_toml_str(&c.to_toml_string().unwrap()).unwrap();
+        assert_eq!(again, c);
+    }
+
+    #[test]
+    fn overrides_replace_values_and_create_keys() {
+        let c = RunConfig::from_toml_str(EXAMPLE).unwrap();
+        let c = c
+            .with_overrides(&[
+                "run.steps=20".into(),
+                "optim.lr=3e-4".into(),
+                "loss.preset=photo".into(),
+                "loss.smooth=0.5".into(),
+                "run.out=/tmp/x y".into(),
+            ])
+            .unwrap();
+        assert_eq!(c.run.steps, 20);
+        assert_eq!(c.optim.lr, 3e-4);
+        let w = c.loss_weights().unwrap();
+        assert_eq!((w.image, w.lidar, w.lr, w.smooth), (1.0, 0.0, 1.0, 0.5));
+        assert_eq!(c.run.out, PathBuf::from("/tmp/x y"));
+    }
+
+    #[test]
+    fn bad_values_name_the_key() {
+        let c = RunConfig::from_toml_str(EXAMPLE).unwrap();
+        for (o, key) in [
+            ("model.max_disp=31", "model.max_disp"),
+            ("optim.lr=-1", "optim.lr"),
+            ("loss.preset=\"lidar-only\"", "loss.preset"),
+            ("optim.schedule=linear", "optim.schedule"),
+            ("run.device=tpu", "run.device"),
+            ("data.train.kind=kitti2015", "data.train.path"),
+        ] {
+            match c.with_overrides(&[o.into()]) {
+                Err(TrainError::Config { key: k, .. }) => assert_eq!(k, key, "override {o}"),
+                other => panic!("override {o}: expected a config error, got {other:?}"),
+            }
+        }
+        assert!(c.with_overrides(&["run.stepz=3".into()]).is_err(), "unknown keys are refused");
+        assert!(c.with_overrides(&["nonsense".into()]).is_err());
+    }
+
+    #[test]
+    fn schedules_decay_as_documented() {
+        let mut c = RunConfig::from_toml_str(EXAMPLE).unwrap();
+        c.optim.schedule = "step".into();
+        c.optim.step_every = 100;
+        assert_eq!(c.learning_rate(0), 1e-4);
+        assert_eq!(c.learning_rate(99), 1e-4);
+        assert!((c.learning_rate(100) - 5e-5).abs() < 1e-18);
+        assert!((c.learning_rate(250) - 2.5e-5).abs() < 1e-18);
+        c.optim.schedule = "cosine".into();
+        assert!((c.learning_rate(0) - 1e-4).abs() < 1e-18);
+        assert!((c.learning_rate(300) - 1e-6).abs() < 1e-12);
+        assert!(c.learning_rate(150) < 1e-4 && c.learning_rate(150) > 1e-6);
+    }
+}

@@ -1,0 +1,171 @@
+//! From the config's data sources to datasets, and from batches to tensors.
+
+use crate::config::{BatchSection, DataSource, RunConfig};
+use crate::loss::Supervision;
+use crate::TrainError;
+use burn::tensor::{Device, Tensor, TensorData};
+use std::sync::Arc;
+use stereodnn_data::synth::{SynthConfig, SynthDataset};
+use stereodnn_data::{BatchConfig, InMemoryDataset, Preprocess, StereoDataset, StereoSample, TrainBatch};
+
+/// Synthetic sources with at most this many pixels in all are rendered once and kept in memory.
+const CACHE_PIXELS: usize = 64 << 20;
+
+/// A contiguous range of another dataset (training part or held-out part of one source).
+pub struct Subset {
+    name: String,
+    inner: Arc<dyn StereoDataset>,
+    start: usize,
+    len: usize,
+}
+
+impl Subset {
+    /// Samples `start .. start + len` of `inner`.
+    pub fn new(inner: Arc<dyn StereoDataset>, start: usize, len: usize, label: &str) -> Self {
+        let name = format!("{}[{label} {start}..{}]", inner.name(), start + len);
+        Self { name, inner, start, len }
+    }
+}
+
+impl StereoDataset for Subset {
+    fn name(&self) -> &str {
+        &self.name
+    }
+    fn len(&self) -> usize {
+        self.len
+    }
+    fn get(&self, i: usize) -> Result<StereoSample, stereodnn_data::DataError> {
+        if i >= self.len {
+            return Err(stereodnn_data::DataError::OutOfRange {
+                dataset: self.name.clone(),
+                index: i,
+                len: self.len,
+            });
+        }
+        self.inner.get(self.start + i)
+    }
+}
+
+fn data_err(e: impl std::fmt::Display) -> TrainError {
+    TrainError::Data(e.to_string())
+}
+
+/// Opens one source (without holdout).
+pub fn open_source(key: &str, s: &DataSource, max_disp: usize) -> Result<Arc<dyn StereoDataset>, TrainError> {
+    match s.kind.as_str() {
+        "synthetic" => {
+            let count = s.count.unwrap_or(0);
+            let mut cfg = SynthConfig {
+                width: s.width.unwrap_or(SynthConfig::default().width),
+                height: s.height.unwrap_or(SynthConfig::default().height),
+                // Keep the truth inside what the network can output (D − 1 is its largest disparity).
+                max_disp: (max_disp as f32 - 1.0).max(1.0),
+                ..SynthConfig::default()
+            };
+            if s.clean {
+                cfg = cfg.clean();
+            }
+            let ds = SynthDataset::new(cfg.clone(), s.seed.unwrap_or(0), count)
+                .map_err(|e| TrainError::Config { key: key.into(), reason: e.to_string() })?;
+            let small = count * cfg.width * cfg.height <= CACHE_PIXELS;
+            if s.cache.unwrap_or(small) {
+                let samples: Vec<StereoSample> =
+                    (0..count).map(|i| ds.get(i)).collect::<Result<_, _>>().map_err(data_err)?;
+                let name = ds.name().to_string();
+                Ok(Arc::new(InMemoryDataset::new(name, samples).map_err(data_err)?))
+            } else {
+                Ok(Arc::new(ds))
+            }
+        }
+        other => Err(TrainError::Config {
+            key: format!("{key}.kind"),
+            reason: format!("{other:?} sources are not readable by this build's data crate yet"),
+        }),
+    }
+}
+
+/// A shared dataset.
+pub type SharedDataset = Arc<dyn StereoDataset>;
+
+/// The training set and the held-out validation set of a run.
+pub fn open_datasets(cfg: &RunConfig) -> Result<(SharedDataset, SharedDataset), TrainError> {
+    let d = cfg.model.max_disp;
+    let train_all = open_source("data.train", &cfg.data.train, d)?;
+    let n = train_all.len();
+    let held = ((n as f64) * f64::from(cfg.data.train.holdout)).round() as usize;
+    let held = if cfg.data.train.holdout > 0.0 { held.max(1) } else { 0 };
+    if held >= n {
+        return Err(TrainError::Config {
+            key: "data.train.holdout".into(),
+            reason: format!("holds out {held} of {n} samples: nothing left to train on"),
+        });
+    }
+    let train: Arc<dyn StereoDataset> = if held > 0 {
+        Arc::new(Subset::new(train_all.clone(), 0, n - held, "train"))
+    } else {
+        train_all.clone()
+    };
+    let val: Arc<dyn StereoDataset> = match &cfg.data.val {
+        Some(v) => open_source("data.val", v, d)?,
+        None => Arc::new(Subset::new(train_all, n - held, held, "holdout")),
+    };
+    let nv = val.len().min(cfg.data.val_max_samples);
+    let val: Arc<dyn StereoDataset> =
+        if nv < val.len() { Arc::new(Subset::new(val, 0, nv, "val")) } else { val };
+    Ok((train, val))
+}
+
+/// The data crate's batch settings for `[batch]`.
+pub fn batch_config(b: &BatchSection) -> BatchConfig {
+    BatchConfig {
+        batch_size: b.size,
+        crop_width: b.crop_width,
+        crop_height: b.crop_height,
+        scale_range: (b.scale_min, b.scale_max),
+        photometric: b.photometric,
+        preprocess: if b.paper_preprocess {
+            Preprocess::Paper { lidar_only: false }
+        } else {
+            Preprocess::None
+        },
+        ..BatchConfig::default()
+    }
+}
+
+/// A batch as tensors on the training device.
+pub struct BatchTensors {
+    /// `[B, 3, H, W]`.
+    pub left: Tensor<4>,
+    /// `[B, 3, H, W]`.
+    pub right: Tensor<4>,
+    /// Target of the left view (None when the batch has no target pixel).
+    pub target_left: Option<Supervision>,
+    /// Target of the right view.
+    pub target_right: Option<Supervision>,
+}
+
+fn t4(v: &[f32], shape: [usize; 4], device: &Device) -> Tensor<4> {
+    Tensor::from_data(TensorData::new(v.to_vec(), shape), device)
+}
+
+/// Uploads a batch; `dense` picks the dense truth as the target of `E_lidar` instead of LIDAR.
+pub fn batch_tensors(b: &TrainBatch, dense: bool, device: &Device) -> BatchTensors {
+    let (n, h, w) = (b.batch_size, b.height, b.width);
+    let target = |v: &[f32], m: &[f32]| {
+        m.iter().any(|x| *x > 0.0).then(|| Supervision {
+            disparity_px: t4(v, [n, 1, h, w], device),
+            mask: t4(m, [n, 1, h, w], device),
+        })
+    };
+    let (tl, tr) = if dense {
+        (target(&b.disp_left, &b.disp_left_mask), target(&b.disp_right, &b.disp_right_mask))
+    } else {
+        (target(&b.lidar_left, &b.lidar_left_mask), target(&b.lidar_right, &b.lidar_right_mask))
+    };
+    BatchTensors {
+        left: t4(&b.left, [n, 3, h, w], device),
+        right: t4(&b.right, [n, 3, h, w], device),
+        target_left: tl,
+        target_right: tr,
+    }
+}

@@ -1,0 +1,614 @@
+//! The training loop: batches → forward (both views) → loss (Eq. 1–5) → backward → Adam, with a
+//! progress bar, a JSONL log of every term and stage time, validation at intervals, a curves PNG,
+//! atomic checkpoints, best-so-far weights and exact resumption (see [`crate::checkpoint`]).
+
+use crate::checkpoint::{self, BestRecord, TrainState, CHECKPOINT_FORMAT};
+use crate::config::RunConfig;
+use crate::data::{batch_config, batch_tensors, open_datasets};
+use crate::loss::{semi_supervised_loss, LossInputs, LossValues};
+use crate::plot::{write_plot, Curves, COLOURS};
+use crate::validate::{validate, ValMetrics};
+use crate::TrainError;
+use burn::module::Module;
+use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
+use burn::tensor::Device;
+use serde::{Deserialize, Serialize};
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+use std::time::Instant;
+use stereodnn_data::BatchLoader;
+use stereodnn_model::{device_from_name, weights, Preset, StereoNet, StereoNetConfig, WeightsMeta};
+
+/// Name of the log inside the run directory.
+pub const LOG_FILE: &str = "train.jsonl";
+/// Name of the curves plot inside the run directory.
+pub const PLOT_FILE: &str = "curves.png";
+/// Best weights by validation D1, inside the run directory.
+pub const BEST_WEIGHTS: &str = "best.safetensors";
+
+/// Seconds spent in each stage of one step (means when aggregated).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct StageTimes {
+    /// Waiting for the batch and uploading it.
+    pub data_s: f64,
+    /// Network forward, both views.
+    pub forward_s: f64,
+    /// Loss terms (warps, SSIM, …) and reading them back.
+    pub loss_s: f64,
+    /// Backward pass.
+    pub backward_s: f64,
+    /// Gradient collection and the Adam update.
+    pub optim_s: f64,
+    /// The whole step.
+    pub step_s: f64,
+}
+
+impl StageTimes {
+    fn add(&mut self, o: &StageTimes) {
+        self.data_s += o.data_s;
+        self.forward_s += o.forward_s;
+        self.loss_s += o.loss_s;
+        self.backward_s += o.backward_s;
+        self.optim_s += o.optim_s;
+        self.step_s += o.step_s;
+    }
+
+    fn scaled(&self, f: f64) -> StageTimes {
+        StageTimes {
+            data_s: self.data_s * f,
+            forward_s: self.forward_s * f,
+            loss_s: self.loss_s * f,
+            backward_s: self.backward_s * f,
+            optim_s: self.optim_s * f,
+            step_s: self.step_s * f,
+        }
+    }
+}
+
+/// One line of `train.jsonl`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "lowercase")]
+pub enum LogRecord {
+    /// A training step; `step` counts the steps done including this one.
+    Train {
+        /// Steps done.
+        step: u64,
+        /// Learning rate used.
+        lr: f64,
+        /// The loss terms.
+        loss: LossValues,
+        /// Stage times of this step.
+        time: StageTimes,
+        /// Training wall-clock seconds so far (all sessions).
+        elapsed_s: f64,
+    },
+    /// A validation after `step` steps.
+    Val {
+        /// Steps done.
+        step: u64,
+        /// The metrics.
+        metrics: ValMetrics,
+        /// Whether these are the best weights so far (saved to `best.safetensors`).
+        best: bool,
+    },
+}
+
+impl LogRecord {
+    fn step(&self) -> u64 {
+        match self {
+            LogRecord::Train { step, .. } | LogRecord::Val { step, .. } => *step,
+        }
+    }
+}
+
+/// How a run is driven (what is not in the config).
+#[derive(Clone, Debug, Default)]
+pub struct TrainOptions {
+    /// Continue from this checkpoint (a checkpoint, a `checkpoints` folder or a run directory).
+    pub resume: Option<PathBuf>,
+    /// Set (e.g. by a Ctrl-C handler) to stop after the current step, saving a checkpoint.
+    pub stop: Arc<AtomicBool>,
+    /// Override `run.progress`.
+    pub progress: Option<bool>,
+}
+
+/// What a run did.
+#[derive(Clone, Debug)]
+pub struct TrainSummary {
+    /// The run directory.
+    pub out_dir: PathBuf,
+    /// Step the session started at (0, or the resumed checkpoint's).
+    pub start_step: u64,
+    /// Steps done at the end.
+    pub end_step: u64,
+    /// Stopped by the stop flag before `run.steps`.
+    pub interrupted: bool,
+    /// Validation before this session's first step (fresh runs only: the untrained network).
+    pub first_val: Option<ValMetrics>,
+    /// The last validation.
+    pub last_val: Option<ValMetrics>,
+    /// Best validation of the run.
+    pub best: Option<BestRecord>,
+    /// The last checkpoint written.
+    pub last_checkpoint: Option<PathBuf>,
+    /// Mean stage times of this session's steps (the first step excluded when there are several).
+    pub mean_time: StageTimes,
+}
+
+/// The config saved in a checkpoint, with `overrides` applied (for `--resume` without `--config`).
+pub fn resume_config(resume: &Path, overrides: &[String]) -> Result<RunConfig, TrainError> {
+    let dir = checkpoint::find_checkpoint(resume)?;
+    RunConfig::load(&dir.join("config.toml"), overrides)
+}
+
+/// A fresh Adam of the run's settings.
+pub fn optimizer(cfg: &RunConfig) -> ModuleOptimizer {
+    AdamConfig::new()
+        .with_beta_1(cfg.optim.beta1)
+        .with_beta_2(cfg.optim.beta2)
+        .with_epsilon(cfg.optim.epsilon)
+        .init()
+}
+
+/// The training device of `cfg` (autodiff enabled).
+pub fn training_device(cfg: &RunConfig) -> Result<Device, TrainError> {
+    Ok(device_from_name(&cfg.run.device).map_err(|e| TrainError::Model(e.to_string()))?.autodiff())
+}
+
+/// The network of `cfg`, randomly initialised from `run.seed` or read from `model.init_weights`.
+pub fn initial_network(cfg: &RunConfig, device: &Device) -> Result<StereoNet, TrainError> {
+    let preset: Preset = cfg.model.preset.parse().map_err(|e: stereodnn_model::ModelError| {
+        TrainError::Config { key: "model.preset".into(), reason: e.to_string() }
+    })?;
+    if let Some(path) = &cfg.model.init_weights {
+        let (net, meta) = weights::load(path, device).map_err(|e| TrainError::Model(e.to_string()))?;
+        if meta.preset != preset || meta.max_disp != cfg.model.max_disp {
+            return Err(TrainError::Config {
+                key: "model.init_weights".into(),
+                reason: format!(
+                    "{} holds {} with D = {}, the config asks for {} with D = {}",
+                    path.display(),
+                    meta.preset,
+                    meta.max_disp,
+                    preset,
+                    cfg.model.max_disp
+                ),
+            });
+        }
+        return Ok(net);
+    }
+    device.seed(cfg.run.seed);
+    StereoNetConfig::preset(preset, cfg.model.max_disp)
+        .try_init(device)
+        .map_err(|e| TrainError::Model(e.to_string()))
+}
+
+fn sync(device: &Device) {
+    // Stage times need the device to have finished (flex is eager; CUDA is not).
+    let _ = device.sync();
+}
+
+/// One optimisation step on `batch`; returns the updated network, the loss values and stage times
+/// (data time left 0 for the caller).
+pub fn train_step(
+    net: StereoNet,
+    optim: &mut ModuleOptimizer,
+    batch: &crate::data::BatchTensors,
+    cfg: &RunConfig,
+    lr: f64,
+    device: &Device,
+) -> Result<(StereoNet, LossValues, StageTimes), TrainError> {
+    let weights = cfg.loss_weights()?;
+    let mut t = StageTimes::default();
+    let t0 = Instant::now();
+    let out = net
+        .try_forward(batch.left.clone(), batch.right.clone())
+        .map_err(|e| TrainError::Model(e.to_string()))?;
+    sync(device);
+    t.forward_s = t0.elapsed().as_secs_f64();
+
+    let t1 = Instant::now();
+    let inputs = LossInputs {
+        left: batch.left.clone(),
+        right: batch.right.clone(),
+        disp_left_px: out.left_px,
+        disp_right_px: out.right_px,
+        target_left: batch.target_left.clone(),
+        target_right: batch.target_right.clone(),
+        max_disp_px: cfg.model.max_disp as f32,
+    };
+    let terms = semi_supervised_loss(&inputs, &weights);
+    let values = terms.values();
+    t.loss_s = t1.elapsed().as_secs_f64();
+
+    let t2 = Instant::now();
+    let grads = terms.total.backward();
+    sync(device);
+    t.backward_s = t2.elapsed().as_secs_f64();
+
+    let t3 = Instant::now();
+    let grads = GradientsParams::from_grads(grads, &net);
+    let net = optim.step(lr, net, grads);
+    sync(device);
+    t.optim_s = t3.elapsed().as_secs_f64();
+    t.step_s = t.forward_s + t.loss_s + t.backward_s + t.optim_s;
+    Ok((net, values, t))
+}
+
+fn read_log(path: &Path) -> Vec<LogRecord> {
+    // A line cut by a kill is dropped.
+    std::fs::read_to_string(path)
+        .map(|text| text.lines().filter_map(|l| serde_json::from_str(l).ok()).collect())
+        .unwrap_or_default()
+}
+
+fn curves_from(records: &[LogRecord]) -> Curves {
+    let mut total = Vec::new();
+    let (mut image, mut lidar, mut lr, mut smooth) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+    let mut c = Curves::default();
+    for r in records {
+        match r {
+            LogRecord::Train { step, loss, .. } => {
+                let x = *step as f64;
+                total.push((x, f64::from(loss.total)));
+                image.push((x, f64::from(loss.image)));
+                smooth.push((x, f64::from(loss.smooth)));
+                if let Some(v) = loss.lidar {
+                    lidar.push((x, f64::from(v)));
+                }
+                if let Some(v) = loss.lr {
+                    lr.push((x, f64::from(v)));
+                }
+            }
+            LogRecord::Val { step, metrics, .. } => {
+                c.val_epe.push((*step as f64, metrics.epe_px));
+                c.val_d1.push((*step as f64, metrics.d1_pct));
+            }
+        }
+    }
+    c.train = vec![
+        ("total".into(), COLOURS[0], total),
+        ("image".into(), COLOURS[1], image),
+        ("lidar".into(), COLOURS[2], lidar),
+        ("lr".into(), COLOURS[3], lr),
+        ("smooth".into(), COLOURS[4], smooth),
+    ];
+    c
+}
+
+struct Log {
+    path: PathBuf,
+    file: std::fs::File,
+    records: Vec<LogRecord>,
+}
+
+impl Log {
+    /// Opens the log, keeping only records up to `keep_until` steps (a resumed run rewrites what
+    /// came after its checkpoint).
+    fn open(path: &Path, keep_until: Option<u64>) -> Result<Self, TrainError> {
+        let records: Vec<LogRecord> = match keep_until {
+            Some(s) => read_log(path).into_iter().filter(|r| r.step() <= s).collect(),
+            None => Vec::new(),
+        };
+        let mut text = String::new();
+        for r in &records {
+            text.push_str(&serde_json::to_string(r).map_err(|e| TrainError::Data(e.to_string()))?);
+            text.push('\n');
+        }
+        stereodnn_io::atomic::write_atomic(path, text.as_bytes())?;
+        let file =
+            std::fs::OpenOptions::new().append(true).open(path).map_err(|e| TrainError::io(path, e))?;
+        Ok(Self { path: path.to_path_buf(), file, records })
+    }
+
+    fn push(&mut self, r: LogRecord) -> Result<(), TrainError> {
+        let mut line = serde_json::to_string(&r).map_err(|e| TrainError::Data(e.to_string()))?;
+        line.push('\n');
+        self.file.write_all(line.as_bytes()).map_err(|e| TrainError::io(&self.path, e))?;
+        self.records.push(r);
+        Ok(())
+    }
+}
+
+fn progress_bar(total: u64, start: u64, show: bool) -> indicatif::ProgressBar {
+    if !show {
+        return indicatif::ProgressBar::hidden();
+    }
+    let pb = indicatif::ProgressBar::new(total);
+    let style = indicatif::ProgressStyle::with_template(
+        "{elapsed_precise} {wide_bar} {pos}/{len} {per_sec} ETA {eta} {msg}",
+    )
+    .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar());
+    pb.set_style(style);
+    pb.set_position(start);
+    pb.reset_eta();
+    pb
+}
+
+fn fmt_terms(v: &LossValues) -> String {
+    let mut s = format!("L {:.4} img {:.4}", v.total, v.image);
+    if let Some(x) = v.lidar {
+        s.push_str(&format!(" lidar {x:.4}"));
+    }
+    if let Some(x) = v.lr {
+        s.push_str(&format!(" lr {x:.4}"));
+    }
+    s.push_str(&format!(" ds {:.4}", v.smooth));
+    s
+}
+
+fn is_better(m: &ValMetrics, best: &Option<BestRecord>) -> bool {
+    match best {
+        None => true,
+        Some(b) => m.d1_pct < b.d1_pct || (m.d1_pct == b.d1_pct && m.epe_px < b.epe_px),
+    }
+}
+
+fn save_best(out: &Path, net: &StereoNet, step: u64, m: &ValMetrics) -> Result<BestRecord, TrainError> {
+    let meta = WeightsMeta::for_config(net.config())
+        .with_extra("stereodnn.train.step", step.to_string())
+        .with_extra("stereodnn.train.val_d1_pct", format!("{:.4}", m.d1_pct))
+        .with_extra("stereodnn.train.val_epe_px", format!("{:.4}", m.epe_px));
+    weights::save(net, &out.join(BEST_WEIGHTS), &meta).map_err(|e| TrainError::Model(e.to_string()))?;
+    let best = BestRecord { step, d1_pct: m.d1_pct, epe_px: m.epe_px };
+    let json = serde_json::to_vec_pretty(&best).map_err(|e| TrainError::Data(e.to_string()))?;
+    stereodnn_io::atomic::write_atomic(&out.join("best.json"), &json)?;
+    Ok(best)
+}
+
+/// Runs (or continues) a training run; see the module documentation.
+pub fn train(cfg: &RunConfig, opts: &TrainOptions) -> Result<TrainSummary, TrainError> {
+    cfg.validate()?;
+    let out = cfg.run.out.clone();
+    std::fs::create_dir_all(&out).map_err(|e| TrainError::io(&out, e))?;
+    let device = training_device(cfg)?;
+    let plain = device_from_name(&cfg.run.device).map_err(|e| TrainError::Model(e.to_string()))?;
+
+    // Network, optimizer and state: fresh or from a checkpoint.
+    let (mut net, mut optim, state) = match &opts.resume {
+        Some(path) => {
+            let dir = checkpoint::find_checkpoint(path)?;
+            let ck = checkpoint::load_checkpoint(&dir, &device, optimizer(cfg))?;
+            if ck.state.preset != cfg.model.preset || ck.state.max_disp != cfg.model.max_disp {
+                return Err(TrainError::Checkpoint {
+                    path: dir,
+                    reason: format!(
+                        "holds {} with D = {}, the config asks for {} with D = {}",
+                        ck.state.preset, ck.state.max_disp, cfg.model.preset, cfg.model.max_disp
+                    ),
+                });
+            }
+            if ck.state.seed != cfg.run.seed {
+                return Err(TrainError::Checkpoint {
+                    path: dir,
+                    reason: format!(
+                        "was trained with seed {}, the config says {}",
+                        ck.state.seed, cfg.run.seed
+                    ),
+                });
+            }
+            (ck.net, ck.optim, ck.state)
+        }
+        None => {
+            if !checkpoint::list_checkpoints(&out.join(checkpoint::CHECKPOINTS_DIR))?.is_empty() {
+                return Err(TrainError::Config {
+                    key: "run.out".into(),
+                    reason: format!(
+                        "{} already holds checkpoints: resume it or choose another output",
+                        out.display()
+                    ),
+                });
+            }
+            let net = initial_network(cfg, &device)?;
+            let state = TrainState {
+                format_version: CHECKPOINT_FORMAT,
+                step: 0,
+                seed: cfg.run.seed,
+                data_next_step: 0,
+                lr: cfg.learning_rate(0),
+                best: None,
+                elapsed_s: 0.0,
+                preset: cfg.model.preset.clone(),
+                max_disp: cfg.model.max_disp,
+            };
+            (net, optimizer(cfg), state)
+        }
+    };
+    let start_step = state.step;
+    let mut best = state.best;
+    stereodnn_io::atomic::write_atomic(&out.join("config.toml"), cfg.to_toml_string()?.as_bytes())?;
+    let mut log = Log::open(&out.join(LOG_FILE), opts.resume.as_ref().map(|_| start_step))?;
+
+    let (train_set, val_set) = open_datasets(cfg)?;
+    let loader = BatchLoader::new(train_set, batch_config(&cfg.batch), cfg.run.seed, cfg.run.workers)
+        .map_err(|e| TrainError::Data(e.to_string()))?;
+    let dense = cfg.loss.supervision == "dense";
+
+    let run_validation = |net: &StereoNet| validate(&net.valid(), val_set.as_ref(), &plain);
+    let mut first_val = None;
+    let mut last_val = None;
+    if opts.resume.is_none() {
+        let m = run_validation(&net)?;
+        first_val = Some(m);
+        last_val = Some(m);
+        log.push(LogRecord::Val { step: 0, metrics: m, best: false })?;
+    }
+
+    let show = opts.progress.unwrap_or(cfg.run.progress);
+    let pb = progress_bar(cfg.run.steps, start_step, show);
+    let mut batches = loader.iter_from(start_step);
+    let mut sum = StageTimes::default();
+    let mut counted = 0u64;
+    let mut elapsed_s = state.elapsed_s;
+    let mut last_checkpoint = None;
+    let mut step = start_step;
+    let mut interrupted = false;
+    let mut plot_dirty = false;
+
+    let save = |net: &StereoNet, optim: &ModuleOptimizer, step: u64, lr: f64, best, elapsed_s| {
+        let st = TrainState {
+            format_version: CHECKPOINT_FORMAT,
+            step,
+            seed: cfg.run.seed,
+            data_next_step: step,
+            lr,
+            best,
+            elapsed_s,
+            preset: cfg.model.preset.clone(),
+            max_disp: cfg.model.max_disp,
+        };
+        checkpoint::save_checkpoint(&out, net, optim, &st, cfg, cfg.run.keep_checkpoints)
+    };
+
+    while step < cfg.run.steps {
+        let t0 = Instant::now();
+        let batch = match batches.next() {
+            Some(b) => b.map_err(|e| TrainError::Data(e.to_string()))?,
+            None => return Err(TrainError::Data("the batch iterator ended".into())),
+        };
+        let tensors = batch_tensors(&batch, dense, &device);
+        let data_s = t0.elapsed().as_secs_f64();
+        let lr = cfg.learning_rate(step);
+        let (next, values, mut times) = train_step(net, &mut optim, &tensors, cfg, lr, &device)?;
+        net = next;
+        times.data_s = data_s;
+        times.step_s += data_s;
+        step += 1;
+        elapsed_s += times.step_s;
+        if !values.total.is_finite() {
+            return Err(TrainError::Diverged { step, value: values.total });
+        }
+        if step > start_step + 1 || cfg.run.steps - start_step == 1 {
+            sum.add(&times);
+            counted += 1;
+        }
+        log.push(LogRecord::Train { step, lr, loss: values, time: times, elapsed_s })?;
+        pb.set_position(step);
+        pb.set_message(fmt_terms(&values));
+        plot_dirty = true;
+
+        let stop = opts.stop.load(Ordering::SeqCst);
+        let last = step == cfg.run.steps;
+        if (cfg.run.val_every > 0 && step % cfg.run.val_every == 0) || last {
+            let m = run_validation(&net)?;
+            last_val = Some(m);
+            let better = is_better(&m, &best);
+            if better {
+                best = Some(save_best(&out, &net, step, &m)?);
+            }
+            log.push(LogRecord::Val { step, metrics: m, best: better })?;
+            pb.println(format!(
+                "step {step}: val EPE {:.3} px, D1 {:.2} %{}",
+                m.epe_px,
+                m.d1_pct,
+                if better { " (best)" } else { "" }
+            ));
+            write_plot(&out.join(PLOT_FILE), &curves_from(&log.records))?;
+            plot_dirty = false;
+        }
+        if (cfg.run.checkpoint_every > 0 && step % cfg.run.checkpoint_every == 0) || last || stop {
+            last_checkpoint = Some(save(&net, &optim, step, lr, best, elapsed_s)?);
+        }
+        if stop && !last {
+            interrupted = true;
+            pb.println(format!("interrupted: checkpoint written at step {step}"));
+            break;
+        }
+    }
+    drop(batches);
+    pb.finish_and_clear();
+    if plot_dirty {
+        write_plot(&out.join(PLOT_FILE), &curves_from(&log.records))?;
+    }
+    Ok(TrainSummary {
+        out_dir: out,
+        start_step,
+        end_step: step,
+        interrupted,
+        first_val,
+        last_val,
+        best,
+        last_checkpoint,
+        mean_time: if counted > 0 { sum.scaled(1.0 / counted as f64) } else { sum },
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A small synthetic run: tiny preset, 96×48 crops of 96×48 pairs, D = 24.
+    pub(crate) fn small_config(out: &Path, steps: u64) -> RunConfig {
+        let text = format!(
+            r#"
+[model]
+preset = "tiny"
+max_disp = 24
+
+[data.train]
+kind = "synthetic"
+count = 32
+width = 96
+height = 48
+seed = 1
+
+[data.val]
+kind = "synthetic"
+count = 4
+width = 96
+height = 48
+seed = 1001
+
+[batch]
+size = 1
+crop_width = 96
+crop_height = 48
+
+[loss]
+preset = "lidar+photo"
+
+[optim]
+lr = 1e-3
+schedule = "cosine"
+min_factor = 0.1
+
+[run]
+steps = {steps}
+seed = 7
+workers = 1
+val_every = 0
+checkpoint_every = 0
+progress = false
+out = "{}"
+"#,
+            out.display()
+        );
+        RunConfig::from_toml_str(&text).unwrap()
+    }
+
+    #[test]
+    fn short_cpu_run_lowers_validation_epe_by_at_least_30_percent() {
+        let dir = tempfile::tempdir().unwrap();
+        let cfg = small_config(dir.path(), 300);
+        let t = Instant::now();
+        let s = train(&cfg, &TrainOptions::default()).unwrap();
+        let (first, last) = (s.first_val.unwrap(), s.last_val.unwrap());
+        eprintln!(
+            "EPE {:.3} -> {:.3} px, D1 {:.1} -> {:.1} %, {:.1} s, step {:?}",
+            first.epe_px,
+            last.epe_px,
+            first.d1_pct,
+            last.d1_pct,
+            t.elapsed().as_secs_f64(),
+            s.mean_time
+        );
+        assert_eq!(s.end_step, 300);
+        assert!(last.epe_px <= 0.7 * first.epe_px, "EPE {} -> {}", first.epe_px, last.epe_px);
+        assert!(dir.path().join(BEST_WEIGHTS).is_file());
+        assert!(dir.path().join(PLOT_FILE).is_file());
+        let log = read_log(&dir.path().join(LOG_FILE));
+        assert_eq!(log.iter().filter(|r| matches!(r, LogRecord::Train { .. })).count(), 300);
+    }
+}

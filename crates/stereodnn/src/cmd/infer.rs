@@ -1,0 +1,353 @@
+//! `stereodnn infer`: disparity, depth, point cloud and top-down view of rectified pairs.
+
+use crate::predict::{auto_max_disp, EngineKind, ModelSource, Predictor};
+use anyhow::{bail, Context, Result};
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+use stereodnn_core::{DisparityMap, ImageRgb, StereoCalibration};
+
+/// Arguments of `stereodnn infer`.
+#[derive(clap::Args, Debug, Clone)]
+pub struct Args {
+    /// Left image, or a folder of left images (pairs are matched by file name).
+    #[arg(long)]
+    pub left: PathBuf,
+    /// Right image, or a folder of right images.
+    #[arg(long)]
+    pub right: PathBuf,
+    /// Bundled model name or a weights file (.safetensors); default: the embedded default model.
+    #[arg(long)]
+    pub model: Option<String>,
+    /// Maximum disparity in pixels (even); default: picked from the image width, and said.
+    #[arg(long)]
+    pub max_disp: Option<usize>,
+    /// Output folder (created if missing).
+    #[arg(long, default_value = "stereodnn-out")]
+    pub out: PathBuf,
+    /// Calibration file: KITTI calib_cam_to_cam.txt (raw or 2015 per-frame) or Middlebury calib.txt.
+    #[arg(long, conflicts_with_all = ["focal_px", "baseline_m"])]
+    pub calib: Option<PathBuf>,
+    /// Focal length in pixels at the input resolution (with --baseline-m).
+    #[arg(long, requires = "baseline_m")]
+    pub focal_px: Option<f64>,
+    /// Baseline in metres (with --focal-px).
+    #[arg(long, requires = "focal_px")]
+    pub baseline_m: Option<f64>,
+    /// Principal point difference cx_right − cx_left in pixels (Middlebury's doffs).
+    #[arg(long, default_value_t = 0.0)]
+    pub doffs_px: f64,
+    /// Resize the images by this factor before the network (outputs stay at input resolution).
+    #[arg(long, default_value_t = 1.0)]
+    pub scale: f64,
+    /// Which implementation runs the network.
+    #[arg(long, value_enum, default_value_t = EngineKind::Runtime)]
+    pub engine: EngineKind,
+    /// Colour map of disparity_color.png.
+    #[arg(long, value_enum, default_value_t = ColormapArg::Kitti)]
+    pub colormap: ColormapArg,
+    /// Refuse requests whose estimated memory exceeds this many GiB (default: available memory).
+    #[arg(long)]
+    pub mem_limit_gib: Option<f64>,
+}
+
+/// Colour maps on the command line.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum ColormapArg {
+    /// KITTI's devkit colour map.
+    Kitti,
+    /// The paper's KRYGCBMW map.
+    Paper,
+}
+
+impl From<ColormapArg> for stereodnn_viz::Colormap {
+    fn from(c: ColormapArg) -> Self {
+        match c {
+            ColormapArg::Kitti => stereodnn_viz::Colormap::Kitti,
+            ColormapArg::Paper => stereodnn_viz::Colormap::Paper,
+        }
+    }
+}
+
+/// One pair to process and where its outputs go.
+struct Job {
+    name: String,
+    left: PathBuf,
+    right: PathBuf,
+    out_dir: PathBuf,
+}
+
+/// What one inference produced, for summaries and the demo.
+pub struct PairResult {
+    /// Left disparity at input resolution, px.
+    pub disparity: DisparityMap,
+    /// The left image (for colours).
+    pub left: ImageRgb,
+    /// Network time in milliseconds (excluding I/O).
+    pub network_ms: f64,
+}
+
+fn list_images(dir: &Path) -> Result<Vec<(String, PathBuf)>> {
+    let mut out = Vec::new();
+    for entry in std::fs::read_dir(dir).with_context(|| format!("reading folder {}", dir.display()))? {
+        let path = entry.with_context(|| format!("reading folder {}", dir.display()))?.path();
+        let ext = path.extension().and_then(|e| e.to_str()).map(str::to_ascii_lowercase);
+        if matches!(ext.as_deref(), Some("png" | "jpg" | "jpeg")) {
+            let name = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+            out.push((name, path));
+        }
+    }
+    out.sort();
+    Ok(out)
+}
+
+fn jobs(args: &Args) -> Result<Vec<Job>> {
+    match (args.left.is_dir(), args.right.is_dir()) {
+        (false, false) => Ok(vec![Job {
+            name: "pair".into(),
+            left: args.left.clone(),
+            right: args.right.clone(),
+            out_dir: args.out.clone(),
+        }]),
+        (true, true) => {
+            let lefts = list_images(&args.left)?;
+            let rights: std::collections::HashMap<String, PathBuf> =
+                list_images(&args.right)?.into_iter().collect();
+            let mut jobs = Vec::new();
+            for (name, left) in lefts {
+                if let Some(right) = rights.get(&name) {
+                    let stem = Path::new(&name)
+                        .file_stem()
+                        .map(|s| s.to_string_lossy().into_owned())
+                        .unwrap_or(name.clone());
+                    jobs.push(Job { out_dir: args.out.join(&stem), name, left, right: right.clone() });
+                }
+            }
+            if jobs.is_empty() {
+                bail!(
+                    "no pairs: no image in {} has a file of the same name in {}",
+                    args.left.display(),
+                    args.right.display()
+                );
+            }
+            Ok(jobs)
+        }
+        _ => bail!("--left and --right must both be files or both be folders"),
+    }
+}
+
+fn calibration(args: &Args, width: usize, height: usize) -> Result<Option<StereoCalibration>> {
+    if let Some(path) = &args.calib {
+        return Ok(Some(stereodnn_io::calib::read_stereo_calibration(path)?));
+    }
+    match (args.focal_px, args.baseline_m) {
+        (Some(f), Some(b)) => {
+            // Only the point cloud uses the principal point; without a file, the image centre.
+            let (cx, cy) = (width as f64 / 2.0, height as f64 / 2.0);
+            Ok(Some(StereoCalibration::new(f, cx, cy, b, args.doffs_px)?))
+        }
+        _ => Ok(None),
+    }
+}
+
+fn image_dimensions(path: &Path) -> Result<(usize, usize)> {
+    let reader = image::ImageReader::open(path)
+        .and_then(|r| r.with_guessed_format())
+        .with_context(|| format!("opening {}", path.display()))?;
+    let (w, h) =
+        reader.into_dimensions().with_context(|| format!("{}: not a readable image", path.display()))?;
+    Ok((w as usize, h as usize))
+}
+
+/// Memory the system can give us now (`MemAvailable`), in bytes.
+pub fn available_memory_bytes() -> Option<u64> {
+    let text = std::fs::read_to_string("/proc/meminfo").ok()?;
+    let line = text.lines().find(|l| l.starts_with("MemAvailable:"))?;
+    let kib: u64 = line.split_whitespace().nth(1)?.parse().ok()?;
+    Some(kib * 1024)
+}
+
+/// Refuses a request whose estimated peak memory exceeds the limit, naming a way out.
+pub fn check_memory(
+    predictor: &Predictor,
+    height: usize,
+    width: usize,
+    limit_gib: Option<f64>,
+) -> Result<()> {
+    let preset: stereodnn_runtime::Preset = predictor.preset().parse()?;
+    let need = stereodnn_runtime::estimate_peak_bytes(preset, predictor.max_disp(), height, width)?;
+    let limit = match limit_gib {
+        Some(g) => (g * (1u64 << 30) as f64) as u64,
+        None => match available_memory_bytes() {
+            Some(b) => b,
+            None => return Ok(()),
+        },
+    };
+    if need > limit {
+        let gib = |b: u64| b as f64 / (1u64 << 30) as f64;
+        bail!(
+            "{}×{} at max disparity {} needs about {:.1} GiB, more than the {:.1} GiB limit: \
+             use --scale 0.5 or a smaller --max-disp",
+            width,
+            height,
+            predictor.max_disp(),
+            gib(need),
+            gib(limit)
+        );
+    }
+    Ok(())
+}
+
+/// Checks a max disparity against the image width (at network resolution).
+pub fn check_max_disp(max_disp: usize, width: usize) -> Result<()> {
+    if max_disp == 0 || max_disp % 2 != 0 {
+        bail!("--max-disp {max_disp}: must be even and at least 2");
+    }
+    if max_disp > width {
+        bail!("--max-disp {max_disp}: larger than the image width ({width} px at network resolution)");
+    }
+    Ok(())
+}
+
+fn resize(img: &ImageRgb, scale: f64) -> Result<ImageRgb> {
+    if scale == 1.0 {
+        return Ok(img.clone());
+    }
+    let w = ((img.width() as f64 * scale).round() as usize).max(1);
+    let h = ((img.height() as f64 * scale).round() as usize).max(1);
+    Ok(stereodnn_data::augment::resize_image(img, w, h)?)
+}
+
+/// Runs the network on one pair at `scale` and returns the disparity at input resolution.
+pub fn infer_pair(
+    predictor: &mut Predictor,
+    left_path: &Path,
+    right_path: &Path,
+    scale: f64,
+    mem_limit_gib: Option<f64>,
+) -> Result<PairResult> {
+    let pair = stereodnn_io::read_stereo_pair(left_path, right_path)?;
+    let (left, right) = pair.into_parts();
+    let (small_l, small_r) = (resize(&left, scale)?, resize(&right, scale)?);
+    check_max_disp(predictor.max_disp(), small_l.width())?;
+    check_memory(predictor, small_l.height(), small_l.width(), mem_limit_gib)?;
+    let t0 = Instant::now();
+    let disp_small = predictor.predict(&small_l, &small_r)?;
+    let network_ms = t0.elapsed().as_secs_f64() * 1e3;
+    let disparity = if scale == 1.0 {
+        disp_small
+    } else {
+        stereodnn_data::augment::resize_disparity(
+            &disp_small,
+            left.width(),
+            left.height(),
+            stereodnn_data::augment::DisparityResample::Nearest,
+        )?
+    };
+    Ok(PairResult { disparity, left, network_ms })
+}
+
+/// Writes the standard outputs of one pair into `dir`.
+pub fn write_outputs(
+    dir: &Path,
+    result: &PairResult,
+    max_disp: usize,
+    colormap: stereodnn_viz::Colormap,
+    calib: Option<&StereoCalibration>,
+) -> Result<Vec<PathBuf>> {
+    std::fs::create_dir_all(dir).with_context(|| format!("creating output folder {}", dir.display()))?;
+    let d = &result.disparity;
+    let mut written = Vec::new();
+    let p = dir.join("disparity.png");
+    stereodnn_io::write_kitti_disparity(&p, d)?;
+    written.push(p);
+    let p = dir.join("disparity.pfm");
+    stereodnn_io::pfm::write_pfm(&p, d)?;
+    written.push(p);
+    let p = dir.join("disparity_color.png");
+    let rgb = stereodnn_viz::colorize(d, colormap, max_disp as f32);
+    stereodnn_io::write_rgb_png(&p, d.width(), d.height(), &rgb)?;
+    written.push(p);
+    if let Some(calib) = calib {
+        let depth = stereodnn_viz::depth_from_disparity(d, calib);
+        let p = dir.join("depth.png");
+        stereodnn_viz::write_depth_png(&p, d.width(), d.height(), &depth)?;
+        written.push(p);
+        let cloud = stereodnn_viz::point_cloud_from_disparity(d, calib, Some(&result.left), None)?;
+        let p = dir.join("cloud.ply");
+        stereodnn_viz::write_ply(&p, &cloud)?;
+        written.push(p);
+        let view = stereodnn_viz::render_topdown(&cloud, None, &stereodnn_viz::TopDownConfig::default());
+        let p = dir.join("topdown.png");
+        stereodnn_io::write_rgb_png(&p, view.width, view.height, &view.rgb)?;
+        written.push(p);
+    }
+    Ok(written)
+}
+
+/// Resolves the model and the max disparity for an image `width` wide, saying what was picked.
+pub fn load_predictor(
+    model: Option<&str>,
+    engine: EngineKind,
+    max_disp: Option<usize>,
+    width_at_network: usize,
+) -> Result<Predictor> {
+    let source = ModelSource::resolve(model)?;
+    let probe = Predictor::load(&source, engine, max_disp)?;
+    if max_disp.is_some() || !probe.max_disp_is_free() {
+        return Ok(probe);
+    }
+    let auto = auto_max_disp(width_at_network).min(width_at_network / 2 * 2).max(2);
+    if auto == probe.max_disp() {
+        eprintln!("stereodnn: max disparity {auto} px (picked for a width of {width_at_network} px)");
+        return Ok(probe);
+    }
+    eprintln!(
+        "stereodnn: max disparity {auto} px (picked for a width of {width_at_network} px; the model was trained at {}); \
+         set --max-disp to change it",
+        probe.trained_max_disp()
+    );
+    drop(probe);
+    Predictor::load(&source, engine, Some(auto))
+}
+
+/// Runs the subcommand.
+pub fn run(args: Args) -> Result<()> {
+    if !(args.scale > 0.0 && args.scale <= 4.0) {
+        bail!("--scale {}: must be in (0, 4]", args.scale);
+    }
+    let jobs = jobs(&args)?;
+    // The first pair's size picks the max disparity (and the default principal point) for all.
+    let (w0, h0) = image_dimensions(&jobs[0].left)?;
+    let calib = calibration(&args, w0, h0)?;
+    let net_width = ((w0 as f64 * args.scale).round() as usize).max(1);
+    let mut predictor = load_predictor(args.model.as_deref(), args.engine, args.max_disp, net_width)?;
+    eprintln!("stereodnn: model {} ({}), engine {:?}", predictor.label(), predictor.preset(), args.engine);
+
+    let bar = (jobs.len() > 1).then(|| crate::progress::bar(jobs.len() as u64, "infer"));
+    let t_all = Instant::now();
+    let mut network_ms = Vec::with_capacity(jobs.len());
+    for job in &jobs {
+        let result = infer_pair(&mut predictor, &job.left, &job.right, args.scale, args.mem_limit_gib)
+            .with_context(|| format!("pair {}", job.name))?;
+        write_outputs(&job.out_dir, &result, predictor.max_disp(), args.colormap.into(), calib.as_ref())?;
+        network_ms.push(result.network_ms);
+        if let Some(b) = &bar {
+            b.inc(1);
+        }
+    }
+    if let Some(b) = bar {
+        b.finish_and_clear();
+    }
+    let total_s = t_all.elapsed().as_secs_f64();
+    network_ms.sort_by(f64::total_cmp);
+    let median = network_ms[network_ms.len() / 2];
+    eprintln!(
+        "stereodnn: {} pair(s) in {:.2} s ({:.2} pairs/s; network median {:.0} ms) → {}",
+        jobs.len(),
+        total_s,
+        jobs.len() as f64 / total_s,
+        median,
+        args.out.display()
+    );
+    Ok(())
+}

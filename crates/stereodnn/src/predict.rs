@@ -1,0 +1,210 @@
+//! Choosing a model (embedded default, named bundled model, or a weights file) and an engine
+//! (the pure-Rust runtime or the Burn model), and running it on a pair.
+
+use anyhow::{bail, Context, Result};
+use std::path::{Path, PathBuf};
+use stereodnn_core::{DisparityMap, ImageRgb};
+
+/// A trained model compiled into the binary.
+pub struct EmbeddedModel {
+    /// Name accepted by `--model`.
+    pub name: &'static str,
+    /// One line on what it is and how it was trained.
+    pub summary: &'static str,
+    /// The safetensors bytes.
+    pub bytes: &'static [u8],
+}
+
+/// The trained models bundled in this build, default first. Each file under `models/` comes with
+/// its config, training log and the command that reproduces it (see `models/README.md`).
+pub const EMBEDDED: &[EmbeddedModel] = &[];
+
+/// Where a model's weights come from.
+pub enum ModelSource {
+    /// Bundled in the binary.
+    Embedded(&'static EmbeddedModel),
+    /// A weights file on disk.
+    File(PathBuf, Vec<u8>),
+}
+
+impl ModelSource {
+    /// Resolves `--model`: none = the embedded default; a bundled name; otherwise a file path.
+    pub fn resolve(spec: Option<&str>) -> Result<Self> {
+        let names = || EMBEDDED.iter().map(|m| m.name).collect::<Vec<_>>().join(", ");
+        match spec {
+            None => match EMBEDDED.first() {
+                Some(m) => Ok(Self::Embedded(m)),
+                None => bail!("this build has no embedded default model; pass --model FILE.safetensors"),
+            },
+            Some(s) => {
+                if let Some(m) = EMBEDDED.iter().find(|m| m.name == s) {
+                    return Ok(Self::Embedded(m));
+                }
+                let path = Path::new(s);
+                if !path.exists() {
+                    bail!(
+                        "--model {s}: neither a bundled model ({}) nor an existing weights file",
+                        if EMBEDDED.is_empty() { "none in this build".to_string() } else { names() }
+                    );
+                }
+                let bytes =
+                    std::fs::read(path).with_context(|| format!("reading model {}", path.display()))?;
+                Ok(Self::File(path.to_path_buf(), bytes))
+            }
+        }
+    }
+
+    /// Bytes of the safetensors file.
+    pub fn bytes(&self) -> &[u8] {
+        match self {
+            Self::Embedded(m) => m.bytes,
+            Self::File(_, b) => b,
+        }
+    }
+
+    /// Name for messages and reports.
+    pub fn label(&self) -> String {
+        match self {
+            Self::Embedded(m) => format!("{} (embedded)", m.name),
+            Self::File(p, _) => p.display().to_string(),
+        }
+    }
+
+    /// A path for error messages of readers that want one.
+    pub fn path_for_errors(&self) -> PathBuf {
+        match self {
+            Self::Embedded(m) => PathBuf::from(format!("<embedded:{}>", m.name)),
+            Self::File(p, _) => p.clone(),
+        }
+    }
+}
+
+/// Which implementation runs the network.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum EngineKind {
+    /// The pure-Rust runtime (fast; no training framework).
+    Runtime,
+    /// The Burn model (the one training uses), on the CPU.
+    Burn,
+}
+
+enum Inner {
+    Runtime(Box<stereodnn_runtime::Engine>),
+    Burn(Box<stereodnn_model::StereoNet>, burn::prelude::Device),
+}
+
+/// A loaded model ready to predict left disparities.
+pub struct Predictor {
+    inner: Inner,
+    preset: String,
+    max_disp: usize,
+    trained_max_disp: usize,
+    label: String,
+}
+
+impl Predictor {
+    /// Loads `source` for `engine`; `max_disp` overrides the file's maximum disparity (soft-argmax
+    /// presets only: their weights do not depend on it).
+    pub fn load(source: &ModelSource, engine: EngineKind, max_disp: Option<usize>) -> Result<Self> {
+        let label = source.label();
+        match engine {
+            EngineKind::Runtime => {
+                let net = stereodnn_runtime::Network::from_bytes(source.bytes(), None)
+                    .with_context(|| format!("loading model {label}"))?;
+                let trained = net.max_disp();
+                if let Some(d) = max_disp.filter(|d| *d != trained) {
+                    bail!("model {label} was trained at max disparity {trained}; --max-disp {d} is not supported yet");
+                }
+                Ok(Self {
+                    preset: net.preset().to_string(),
+                    max_disp: net.max_disp(),
+                    trained_max_disp: trained,
+                    inner: Inner::Runtime(Box::new(stereodnn_runtime::Engine::new(net))),
+                    label,
+                })
+            }
+            EngineKind::Burn => {
+                let device = stereodnn_model::device_from_name("cpu")?;
+                let (net, meta) =
+                    stereodnn_model::weights::from_bytes(source.bytes(), &device, &source.path_for_errors())
+                        .with_context(|| format!("loading model {label}"))?;
+                let trained = meta.max_disp;
+                if let Some(d) = max_disp.filter(|d| *d != trained) {
+                    bail!("model {label} was trained at max disparity {trained}; --max-disp {d} is not supported yet");
+                }
+                Ok(Self {
+                    preset: net.config().preset.to_string(),
+                    max_disp: net.config().max_disp,
+                    trained_max_disp: trained,
+                    inner: Inner::Burn(Box::new(net), device),
+                    label,
+                })
+            }
+        }
+    }
+
+    /// The preset's name.
+    pub fn preset(&self) -> &str {
+        &self.preset
+    }
+
+    /// Maximum disparity this predictor runs at.
+    pub fn max_disp(&self) -> usize {
+        self.max_disp
+    }
+
+    /// Maximum disparity the weights were trained at.
+    pub fn trained_max_disp(&self) -> usize {
+        self.trained_max_disp
+    }
+
+    /// Whether the maximum disparity can be changed (false for ML-argmax).
+    pub fn max_disp_is_free(&self) -> bool {
+        self.preset != "ml-argmax"
+    }
+
+    /// Model name for messages.
+    pub fn label(&self) -> &str {
+        &self.label
+    }
+
+    /// Left disparity of a rectified pair (same size), in pixels.
+    pub fn predict(&mut self, left: &ImageRgb, right: &ImageRgb) -> Result<DisparityMap> {
+        match &mut self.inner {
+            Inner::Runtime(engine) => Ok(engine.infer(left, right)?),
+            Inner::Burn(net, device) => {
+                use burn::tensor::{Tensor, TensorData};
+                let (w, h) = (left.width(), left.height());
+                let to_tensor = |img: &ImageRgb| {
+                    Tensor::<4>::from_data(TensorData::new(img.data().to_vec(), [1, 3, h, w]), &*device)
+                };
+                let out = net.try_infer_left(to_tensor(left), to_tensor(right))?;
+                let values = out
+                    .into_data()
+                    .to_vec::<f32>()
+                    .map_err(|e| anyhow::anyhow!("reading the Burn model's output: {e:?}"))?;
+                Ok(DisparityMap::from_dense(w, h, values)?)
+            }
+        }
+    }
+}
+
+/// A maximum disparity that fits an image `width` pixels wide when the user gives none: a fifth
+/// of the width (the range of KITTI and Middlebury scenes), rounded up to a multiple of 16, within
+/// [16, 256].
+pub fn auto_max_disp(width: usize) -> usize {
+    (width / 5).div_ceil(16).clamp(1, 16) * 16
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn auto_max_disp_is_a_fifth_of_the_width() {
+        assert_eq!(auto_max_disp(320), 64);
+        assert_eq!(auto_max_disp(1242), 256);
+        assert_eq!(auto_max_disp(40), 16);
+        assert_eq!(auto_max_disp(640), 128);
+    }
+}

@@ -1,0 +1,152 @@
+#!/usr/bin/env python3
+"""Times ONNX Runtime (CPU) on exported stereodnn models: median ms per run and peak memory.
+
+Each model is timed in a fresh Python process, so its peak RSS is its own (Python + numpy +
+ONNX Runtime + the session and its buffers; the RSS before the session was created is reported
+as `base`). Settings: intra-op threads = --threads (default 2, like the Rust runtime bench),
+one inter-op thread, sequential execution, all graph optimizations, CPU provider; inputs are
+uniform random RGB in [0, 1] (seed 0) of the model's static shape. One warm-up run, then at least
+--min-runs timed runs, more while --budget-s seconds of timing are left.
+
+Usage:
+  bench_ort.py --table5 --stereodnn target/release/stereodnn [--workdir runs/onnx]
+      exports the four Table 5 rows (random weights, `stereodnn export-onnx --model NAME`) if
+      their .onnx files are missing, times each, prints a table (and JSON lines with --json).
+  bench_ort.py --model a.onnx [--model b.onnx ...]      times given models, prints a table.
+  bench_ort.py --model a.onnx --json                     one JSON line per model (used by Rust).
+"""
+import argparse
+import json
+import os
+import resource
+import subprocess
+import sys
+import time
+
+# (preset, width, height, max disparity): the rows of the paper's Table 5.
+TABLE5 = [
+    ("tiny", 513, 161, 48),
+    ("small", 513, 161, 48),
+    ("small", 1025, 321, 96),
+    ("baseline", 1025, 321, 136),
+]
+
+
+def rss_mib() -> float:
+    """Current resident set size of this process, MiB (Linux /proc)."""
+    with open("/proc/self/statm") as f:
+        pages = int(f.read().split()[1])
+    return pages * os.sysconf("SC_PAGE_SIZE") / 2**20
+
+
+def time_one(model: str, threads: int, min_runs: int, budget_s: float) -> dict:
+    import numpy as np
+    import onnxruntime as ort
+
+    base = rss_mib()
+    so = ort.SessionOptions()
+    so.intra_op_num_threads = threads
+    so.inter_op_num_threads = 1
+    so.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
+    so.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
+    t0 = time.perf_counter()
+    sess = ort.InferenceSession(model, sess_options=so, providers=["CPUExecutionProvider"])
+    load_ms = (time.perf_counter() - t0) * 1e3
+    rng = np.random.default_rng(0)
+    feeds = {i.name: rng.random(i.shape, dtype=np.float32) for i in sess.get_inputs()}
+    out_name = sess.get_outputs()[0].name
+    sess.run([out_name], feeds)  # warm-up: allocations, kernel selection
+    times = []
+    start = time.perf_counter()
+    while len(times) < min_runs or (time.perf_counter() - start < budget_s and len(times) < 1000):
+        t = time.perf_counter()
+        sess.run([out_name], feeds)
+        times.append((time.perf_counter() - t) * 1e3)
+    times.sort()
+    n = len(times)
+    median = times[n // 2] if n % 2 else 0.5 * (times[n // 2 - 1] + times[n // 2])
+    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024  # KiB on Linux
+    shape = sess.get_inputs()[0].shape
+    return {
+        "model": model,
+        "height": shape[2],
+        "width": shape[3],
+        "median_ms": median,
+        "min_ms": times[0],
+        "runs": n,
+        "load_ms": load_ms,
+        "peak_rss_mib": peak,
+        "base_rss_mib": base,
+        "threads": threads,
+        "onnxruntime": ort.__version__,
+    }
+
+
+def child(model: str, args) -> dict:
+    """Times `model` in a fresh process (isolated peak RSS)."""
+    cmd = [sys.executable, os.path.abspath(__file__), "--json", "--model", model,
+           "--threads", str(args.threads), "--min-runs", str(args.min_runs), "--budget-s", str(args.budget_s)]
+    out = subprocess.run(cmd, check=True, stdout=subprocess.PIPE, text=True).stdout
+    return json.loads(out.strip().splitlines()[-1])
+
+
+def export(stereodnn: str, workdir: str, preset: str, w: int, h: int, d: int) -> str:
+    path = os.path.join(workdir, f"{preset}_{w}x{h}x{d}.onnx")
+    if not os.path.exists(path):
+        os.makedirs(workdir, exist_ok=True)
+        cmd = [stereodnn, "export-onnx", "--model", preset, "--height", str(h), "--width", str(w),
+               "--max-disp", str(d), "--out", path]
+        print("+", " ".join(cmd), file=sys.stderr)
+        subprocess.run(cmd, check=True)
+    return path
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--model", action="append", default=[])
+    ap.add_argument("--table5", action="store_true", help="export and time the four Table 5 rows")
+    ap.add_argument("--stereodnn", default="target/release/stereodnn", help="CLI used to export (--table5)")
+    ap.add_argument("--workdir", default="runs/onnx", help="where --table5 keeps its .onnx files")
+    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--min-runs", type=int, default=3)
+    ap.add_argument("--budget-s", type=float, default=10.0, help="timing budget per model (after min runs)")
+    ap.add_argument("--json", action="store_true", help="print one JSON line per model")
+    args = ap.parse_args()
+
+    if args.json and len(args.model) == 1 and not args.table5:
+        print(json.dumps(time_one(args.model[0], args.threads, args.min_runs, args.budget_s)))
+        return 0
+
+    rows = []  # (label, model path)
+    if args.table5:
+        for preset, w, h, d in TABLE5:
+            rows.append((f"{preset} {w}x{h}x{d}", export(args.stereodnn, args.workdir, preset, w, h, d)))
+    rows += [(os.path.basename(m), m) for m in args.model]
+    if not rows:
+        ap.error("give --model FILE or --table5")
+
+    results = []
+    for label, path in rows:
+        r = child(path, args)
+        r["label"] = label
+        results.append(r)
+        if args.json:
+            print(json.dumps(r), flush=True)
+        else:
+            print(f"  {label}: {r['median_ms']:.1f} ms ({r['runs']} runs)", file=sys.stderr, flush=True)
+    ver = results[0]["onnxruntime"]
+    print(f"\nONNX Runtime {ver}, CPU, intra-op threads {args.threads}")
+    print(f"| model | median ms | min ms | runs | peak RSS MiB | base RSS MiB |")
+    print(f"|---|---:|---:|---:|---:|---:|")
+    for r in results:
+        print(f"| {r['label']} | {r['median_ms']:.1f} | {r['min_ms']:.1f} | {r['runs']} | "
+              f"{r['peak_rss_mib']:.0f} | {r['base_rss_mib']:.0f} |")
+    return 0
+
+
+if __name__ == "__main__":
+    try:
+        sys.exit(main())
+    except subprocess.CalledProcessError as e:
+        print(f"bench_ort.py: error: {e}", file=sys.stderr)
+        sys.exit(1)
