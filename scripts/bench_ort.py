@@ -5,8 +5,8 @@ Each model is timed in a fresh Python process, so its peak RSS is its own (Pytho
 ONNX Runtime + the session and its buffers; the RSS before the session was created is reported
 as `base`). Settings: intra-op threads = --threads (default 2, like the Rust runtime bench),
 one inter-op thread, sequential execution, all graph optimizations, CPU provider; inputs are
-uniform random RGB in [0, 1] (seed 0) of the model's static shape. One warm-up run, then at least
---min-runs timed runs, more while --budget-s seconds of timing are left.
+uniform random RGB in [0, 1] (seed 0) of the model's static shape. --warmup untimed runs (default
+1), then at least --min-runs timed runs, more while --budget-s seconds of timing are left.
 
 Usage:
   bench_ort.py --table5 --stereodnn target/release/stereodnn [--workdir runs/onnx]
@@ -39,7 +39,7 @@ def rss_mib() -> float:
     return pages * os.sysconf("SC_PAGE_SIZE") / 2**20
 
 
-def time_one(model: str, threads: int, min_runs: int, budget_s: float) -> dict:
+def time_one(model: str, threads: int, min_runs: int, budget_s: float, warmup: int = 1) -> dict:
     import numpy as np
     import onnxruntime as ort
 
@@ -55,16 +55,23 @@ def time_one(model: str, threads: int, min_runs: int, budget_s: float) -> dict:
     rng = np.random.default_rng(0)
     feeds = {i.name: rng.random(i.shape, dtype=np.float32) for i in sess.get_inputs()}
     out_name = sess.get_outputs()[0].name
-    sess.run([out_name], feeds)  # warm-up: allocations, kernel selection
-    times = []
+    for _ in range(warmup):  # allocations, kernel selection
+        sess.run([out_name], feeds)
+    times, cpu_times = [], []
     start = time.perf_counter()
     while len(times) < min_runs or (time.perf_counter() - start < budget_s and len(times) < 1000):
-        t = time.perf_counter()
+        t, c = time.perf_counter(), time.process_time()
         sess.run([out_name], feeds)
         times.append((time.perf_counter() - t) * 1e3)
-    times.sort()
+        cpu_times.append((time.process_time() - c) * 1e3)
     n = len(times)
-    median = times[n // 2] if n % 2 else 0.5 * (times[n // 2 - 1] + times[n // 2])
+
+    def median_of(v):
+        v = sorted(v)
+        return v[n // 2] if n % 2 else 0.5 * (v[n // 2 - 1] + v[n // 2])
+
+    median = median_of(times)
+    times.sort()
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024  # KiB on Linux
     shape = sess.get_inputs()[0].shape
     return {
@@ -73,11 +80,15 @@ def time_one(model: str, threads: int, min_runs: int, budget_s: float) -> dict:
         "width": shape[3],
         "median_ms": median,
         "min_ms": times[0],
+        # CPU time of all threads per run: about threads x median_ms on an idle machine; on a
+        # loaded one it shows how much work a run is, whatever the wall time.
+        "median_cpu_ms": median_of(cpu_times),
         "runs": n,
         "load_ms": load_ms,
         "peak_rss_mib": peak,
         "base_rss_mib": base,
         "threads": threads,
+        "warmup": warmup,
         "onnxruntime": ort.__version__,
     }
 
@@ -85,7 +96,8 @@ def time_one(model: str, threads: int, min_runs: int, budget_s: float) -> dict:
 def child(model: str, args) -> dict:
     """Times `model` in a fresh process (isolated peak RSS)."""
     cmd = [sys.executable, os.path.abspath(__file__), "--json", "--model", model,
-           "--threads", str(args.threads), "--min-runs", str(args.min_runs), "--budget-s", str(args.budget_s)]
+           "--threads", str(args.threads), "--min-runs", str(args.min_runs), "--budget-s", str(args.budget_s),
+           "--warmup", str(args.warmup)]
     out = subprocess.run(cmd, check=True, stdout=subprocess.PIPE, text=True).stdout
     return json.loads(out.strip().splitlines()[-1])
 
@@ -110,11 +122,12 @@ def main() -> int:
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--min-runs", type=int, default=3)
     ap.add_argument("--budget-s", type=float, default=10.0, help="timing budget per model (after min runs)")
+    ap.add_argument("--warmup", type=int, default=1, help="untimed runs before timing (default 1)")
     ap.add_argument("--json", action="store_true", help="print one JSON line per model")
     args = ap.parse_args()
 
     if args.json and len(args.model) == 1 and not args.table5:
-        print(json.dumps(time_one(args.model[0], args.threads, args.min_runs, args.budget_s)))
+        print(json.dumps(time_one(args.model[0], args.threads, args.min_runs, args.budget_s, args.warmup)))
         return 0
 
     rows = []  # (label, model path)
@@ -125,6 +138,7 @@ def main() -> int:
     if not rows:
         ap.error("give --model FILE or --table5")
 
+    load_before = os.getloadavg()[0]
     results = []
     for label, path in rows:
         r = child(path, args)
@@ -136,10 +150,11 @@ def main() -> int:
             print(f"  {label}: {r['median_ms']:.1f} ms ({r['runs']} runs)", file=sys.stderr, flush=True)
     ver = results[0]["onnxruntime"]
     print(f"\nONNX Runtime {ver}, CPU, intra-op threads {args.threads}")
-    print(f"| model | median ms | min ms | runs | peak RSS MiB | base RSS MiB |")
-    print(f"|---|---:|---:|---:|---:|---:|")
+    print(f"load average (1 min): {load_before:.2f} before, {os.getloadavg()[0]:.2f} after")
+    print("| model | median ms | min ms | median CPU ms | runs | peak RSS MiB | base RSS MiB |")
+    print("|---|---:|---:|---:|---:|---:|---:|")
     for r in results:
-        print(f"| {r['label']} | {r['median_ms']:.1f} | {r['min_ms']:.1f} | {r['runs']} | "
+        print(f"| {r['label']} | {r['median_ms']:.1f} | {r['min_ms']:.1f} | {r['median_cpu_ms']:.0f} | {r['runs']} | "
               f"{r['peak_rss_mib']:.0f} | {r['base_rss_mib']:.0f} |")
     return 0
 

@@ -15,6 +15,17 @@ if [ -x "$py" ] && "$py" -c "import onnxruntime, numpy, onnx" >/dev/null 2>&1; t
     exit 0
 fi
 
+# Tests may call this script in parallel: one creates the venv, the others wait for it.
+mkdir -p "$venv"
+exec 9>"$venv/.stereodnn.lock"
+if command -v flock >/dev/null 2>&1; then
+    flock 9
+fi
+if [ -x "$py" ] && "$py" -c "import onnxruntime, numpy, onnx" >/dev/null 2>&1; then
+    echo "$py"
+    exit 0
+fi
+
 if ! command -v python3 >/dev/null 2>&1; then
     echo "onnx_venv.sh: error: python3 not found (install python3 and python3-venv)" >&2
     exit 1
@@ -27,7 +38,6 @@ if [ ! -x "$py" ]; then
     }
 fi
 echo "onnx_venv.sh: installing onnxruntime, numpy, onnx into $venv" >&2
-"$py" -m pip install --quiet --disable-pip-version-check --upgrade pip >&2 || true
-"$py" -m pip install --quiet --disable-pip-version-check onnxruntime numpy onnx >&2
+"$py" -m pip install --quiet --disable-pip-version-check "onnxruntime>=1.14" numpy "onnx>=1.13" >&2
 "$py" -c "import onnxruntime, numpy, onnx" >&2
 echo "$py"

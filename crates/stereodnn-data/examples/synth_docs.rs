@@ -63,14 +63,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     for y in 0..h {
         for x in 0..w {
             if let Some(d) = lidar.get(x, y) {
-                let c = kitti_colour(d, max_disp);
-                // 2×2 dots so that the scan lines are visible at page size.
-                for (dx, dy) in [(0, 0), (1, 0), (0, 1), (1, 1)] {
-                    let (xx, yy) = (x + dx, y + dy);
-                    if xx < w && yy < h {
-                        overlay[3 * (yy * w + xx)..3 * (yy * w + xx) + 3].copy_from_slice(&c);
-                    }
-                }
+                overlay[3 * (y * w + x)..3 * (y * w + x) + 3].copy_from_slice(&kitti_colour(d, max_disp));
             }
         }
     }

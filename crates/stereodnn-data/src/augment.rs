@@ -217,7 +217,13 @@ fn crop_vec<T: Copy>(v: &[T], sw: usize, x0: usize, y0: usize, w: usize, h: usiz
     out
 }
 
-fn crop_disparity(m: &DisparityMap, x0: usize, y0: usize, w: usize, h: usize) -> Result<DisparityMap, DataError> {
+fn crop_disparity(
+    m: &DisparityMap,
+    x0: usize,
+    y0: usize,
+    w: usize,
+    h: usize,
+) -> Result<DisparityMap, DataError> {
     let sw = m.width();
     DisparityMap::new(w, h, crop_vec(m.values_px(), sw, x0, y0, w, h), crop_vec(m.valid(), sw, x0, y0, w, h))
         .map_err(|e| DataError::core("cropped disparity", e))
@@ -239,7 +245,8 @@ pub fn crop_sample(
             format!("{width}×{height} at ({x0}, {y0}) does not fit in {sw}×{sh} (sample {})", s.name),
         ));
     }
-    let map = |m: &Option<DisparityMap>| m.as_ref().map(|m| crop_disparity(m, x0, y0, width, height)).transpose();
+    let map =
+        |m: &Option<DisparityMap>| m.as_ref().map(|m| crop_disparity(m, x0, y0, width, height)).transpose();
     Ok(StereoSample {
         name: s.name.clone(),
         left: crop_image(&s.left, x0, y0, width, height)?,

@@ -139,8 +139,7 @@ pub struct TrainBatch {
 impl TrainBatch {
     /// Stacks samples of one size into a batch (no augmentation); used for validation.
     pub fn from_samples(samples: &[StereoSample]) -> Result<Self, DataError> {
-        let first =
-            samples.first().ok_or_else(|| DataError::config("batch", "cannot stack zero samples"))?;
+        let first = samples.first().ok_or_else(|| DataError::config("batch", "cannot stack zero samples"))?;
         let (w, h) = (first.width(), first.height());
         let (n3, n1) = (3 * w * h, w * h);
         let b = samples.len();
@@ -311,7 +310,8 @@ impl BatchLoader {
     pub fn augmented_sample(&self, step: u64, slot: usize) -> Result<StereoSample, DataError> {
         let index = self.sample_indices(step)[slot];
         let sample = self.inner.dataset.get(index)?;
-        let mut rng = ChaCha8Rng::seed_from_u64(derive_seed(self.inner.seed, &[TAG_AUGMENT, step, slot as u64]));
+        let mut rng =
+            ChaCha8Rng::seed_from_u64(derive_seed(self.inner.seed, &[TAG_AUGMENT, step, slot as u64]));
         augment_sample(&sample, &self.inner.config, &mut rng)
     }
 
@@ -536,7 +536,9 @@ mod tests {
     #[test]
     fn refuses_bad_configs() {
         assert!(BatchLoader::new(dataset(1), BatchConfig { batch_size: 0, ..config() }, 0, 0).is_err());
-        assert!(BatchLoader::new(dataset(1), BatchConfig { scale_range: (2.0, 1.0), ..config() }, 0, 0).is_err());
+        assert!(
+            BatchLoader::new(dataset(1), BatchConfig { scale_range: (2.0, 1.0), ..config() }, 0, 0).is_err()
+        );
         let empty: Arc<dyn StereoDataset> = Arc::new(InMemoryDataset::new("e", vec![]).unwrap());
         let err = BatchLoader::new(empty, config(), 0, 0).unwrap_err().to_string();
         assert!(err.contains("no samples"), "{err}");

@@ -17,11 +17,14 @@
 
 pub mod augment;
 mod batch;
+pub mod check;
 mod error;
 pub mod loaders;
 mod sample;
 pub mod synth;
 
-pub use batch::{augment_sample, epoch_permutation, BatchConfig, BatchIter, BatchLoader, Preprocess, TrainBatch};
+pub use batch::{
+    augment_sample, epoch_permutation, BatchConfig, BatchIter, BatchLoader, Preprocess, TrainBatch,
+};
 pub use error::DataError;
 pub use sample::{InMemoryDataset, StereoDataset, StereoSample};

@@ -36,7 +36,8 @@ fn box_reduce(img: &image::RgbImage, w: usize, h: usize) -> Vec<u8> {
                 let mut sum = 0u32;
                 for dy in 0..FACTOR {
                     for dx in 0..FACTOR {
-                        sum += u32::from(img.get_pixel((FACTOR * x + dx) as u32, (FACTOR * y + dy) as u32)[c]);
+                        sum +=
+                            u32::from(img.get_pixel((FACTOR * x + dx) as u32, (FACTOR * y + dy) as u32)[c]);
                     }
                 }
                 let n = (FACTOR * FACTOR) as u32;
@@ -80,7 +81,8 @@ fn main() {
         }
     }
     let disp = DisparityMap::new(w, h, values, valid).unwrap_or_else(|e| fail(e.to_string()));
-    stereodnn_io::write_kitti_disparity(&dst.join("gt_disp.png"), &disp).unwrap_or_else(|e| fail(e.to_string()));
+    stereodnn_io::write_kitti_disparity(&dst.join("gt_disp.png"), &disp)
+        .unwrap_or_else(|e| fail(e.to_string()));
     println!(
         "wrote {}/{{left,right}}.png and gt_disp.png: {w}×{h} (from {fw}×{fh}), {} of {} gt pixels valid, range {:.2}–{:.2} px",
         dst.display(),

@@ -34,7 +34,10 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         }
         let grads = loss.backward();
         let g = net.upsampler.deconv.weight.val().grad(&grads).map(|g| g.abs().sum().into_scalar::<f32>());
-        println!("forward (no autodiff): {forward:?}; forward + backward (both views): {:?} (grad check {g:?})", start.elapsed());
+        println!(
+            "forward (no autodiff): {forward:?}; forward + backward (both views): {:?} (grad check {g:?})",
+            start.elapsed()
+        );
     }
     Ok(())
 }

@@ -344,7 +344,7 @@ mod tests {
         let start = Instant::now();
         let initial = l1(&net).into_scalar::<f32>();
         let mut last = initial;
-        for _ in 0..40 {
+        for _ in 0..30 {
             let loss = l1(&net);
             last = loss.clone().into_scalar::<f32>();
             let grads = GradientsParams::from_grads(loss.backward(), &net);

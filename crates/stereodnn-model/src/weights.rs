@@ -173,7 +173,8 @@ pub fn to_bytes(net: &StereoNet, meta: &WeightsMeta) -> Result<Vec<u8>, ModelErr
 }
 
 /// Writes `net` with `meta` to `path` (atomically: a failed write leaves `path` untouched).
-pub fn save(net: &StereoNet, path: &Path, meta: &WeightsMeta) -> Result<(), ModelError> {
+pub fn save(net: &StereoNet, path: impl AsRef<Path>, meta: &WeightsMeta) -> Result<(), ModelError> {
+    let path = path.as_ref();
     let bytes = to_bytes(net, meta).map_err(|e| match e {
         ModelError::Write { reason, .. } => ModelError::Write { path: path.to_path_buf(), reason },
         other => other,
@@ -194,7 +195,8 @@ fn parse_meta(bytes: &[u8], path: &Path) -> Result<WeightsMeta, ModelError> {
 }
 
 /// Reads only the metadata of a weights file.
-pub fn read_meta(path: &Path) -> Result<WeightsMeta, ModelError> {
+pub fn read_meta(path: impl AsRef<Path>) -> Result<WeightsMeta, ModelError> {
+    let path = path.as_ref();
     parse_meta(&read_file(path)?, path)
 }
 
@@ -302,16 +304,18 @@ pub fn from_bytes(
 }
 
 /// Reads a network and its metadata from `path`.
-pub fn load(path: &Path, device: &Device) -> Result<(StereoNet, WeightsMeta), ModelError> {
+pub fn load(path: impl AsRef<Path>, device: &Device) -> Result<(StereoNet, WeightsMeta), ModelError> {
+    let path = path.as_ref();
     from_bytes(&read_file(path)?, device, path)
 }
 
 /// [`load`], failing with [`ModelError::WrongPreset`] unless the file holds `expected`.
 pub fn load_preset(
-    path: &Path,
+    path: impl AsRef<Path>,
     device: &Device,
     expected: Preset,
 ) -> Result<(StereoNet, WeightsMeta), ModelError> {
+    let path = path.as_ref();
     let bytes = read_file(path)?;
     let meta = parse_meta(&bytes, path)?;
     if meta.preset != expected {

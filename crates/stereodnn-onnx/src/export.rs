@@ -3,9 +3,15 @@
 //! ```text
 //! left, right [1,3,H,W] ─Concat(batch)→ [2,3,H,W] ─Pad(edge)→ [2,3,Hp,Wp]
 //!   ─feature tower (Conv, Elu, Add)→ [2,F,h,w] ─Slice→ f_L, f_R [1,F,h,w]
-//!   ─cost volume: f_R zero-padded on the left by P−1 columns, P Slices, Concat on the plane axis
-//!      → [1,F,P,h,w]; concat: Concat(Expand(f_L), ·) → [1,2F,P,h,w];
-//!      correlation: ReduceSum_c(f_L · ·) → [1,1,P,h,w]
+//!   ─slid right features: f_R zero-padded on the left by P−1 columns, P Slices, Concat on the
+//!      plane axis → [1,F,P,h,w]
+//!   ─cost volume + first 3D conv:
+//!      concat, fused (default, `config.fused_first_layer`): the copied half f_L is the same on
+//!        every plane, so its part of the 3×3×3 conv is three 2D Convs (depth-summed kernels for
+//!        the first, inner and last plane) Gathered to the P planes, plus a 3D Conv of the slid
+//!        half only (F instead of 2F channels) → [1,w_0,P,h,w]; same result, half the MACs;
+//!      concat, unfused: Concat(Expand(f_L), slid) → [1,2F,P,h,w], 3D Conv;
+//!      correlation: ReduceSum_c(f_L · slid) → [1,1,P,h,w], 3D Conv
 //!   ─matching (3D Conv, ConvTranspose, Elu, Add) ─upsampler ConvTranspose→ [1,1,2P,Hp,Wp]
 //!   ─Reshape, Slice planes 0..D−1→ cost [1,D,Hp,Wp]
 //!   ─aggregator: soft argmax (Neg, Softmax, Mul, ReduceSum) or ML-argmax (Conv, Elu, Sigmoid, Mul)
@@ -258,8 +264,15 @@ impl NetBuilder<'_> {
         let f_left = self.g.slice(&x, &[0], &[1], &[0], "f_left"); // [1,F,h,w]
         let f_right = self.g.slice(&x, &[1], &[2], &[0], "f_right"); // [1,F,h,w]
 
-        let volume = self.cost_volume(config.cost_volume, &f_left, &f_right, planes, h, w);
-        let cost = self.matching(config, &volume); // [1,1,2P,Hp,Wp]
+        let stack = self.slid_planes(&f_right, planes, w); // [1,F,P,h,w]
+        let first_layer = if config.stages() == 0 { "matching.mid.conv_a" } else { "matching.down.0.conv_a" };
+        let first = if config.cost_volume == CostVolumeKind::Concat && config.fused_first_layer {
+            self.fused_first_conv(&f_left, &stack, first_layer, planes, (h, w)) // [1,w_0,P,h,w]
+        } else {
+            let volume = self.cost_volume(config.cost_volume, &f_left, &stack, planes, h, w);
+            self.conv(&volume, first_layer, 3, 3, 1, true) // [1,w_0,P,h,w]
+        };
+        let cost = self.matching(config, &first); // [1,1,2P,Hp,Wp]
         let shape = self.g.i64_const("shape", &[1, (2 * planes) as i64, hp as i64, wp as i64]);
         let mut cost = self.g.node("Reshape", &[&cost, &shape], vec![], "cost"); // [1,2P,Hp,Wp]
         if 2 * planes > d {
@@ -296,19 +309,11 @@ impl NetBuilder<'_> {
         x
     }
 
-    /// Left-view volume: plane j pairs `f_L(x)` with `f_R(x − j)` (0 where x < j).
+    /// The right features slid for every plane: plane j holds `f_R(x − j)`, 0 where x < j.
     ///
     /// # Shapes
-    /// - f_left, f_right: `[1, F, h, w]` → `[1, 2F, P, h, w]` (concat) or `[1, 1, P, h, w]`
-    fn cost_volume(
-        &mut self,
-        kind: CostVolumeKind,
-        f_left: &str,
-        f_right: &str,
-        planes: usize,
-        h: usize,
-        w: usize,
-    ) -> String {
+    /// - f_right: `[1, F, h, w]` → `[1, F, P, h, w]`
+    fn slid_planes(&mut self, f_right: &str, planes: usize, w: usize) -> String {
         let axis2 = self.g.i64_const("axes", &[2]);
         let right5 = self.g.node("Unsqueeze", &[f_right, &axis2], vec![], "f_right5"); // [1,F,1,h,w]
                                                                                        // Zero columns on the left: column P−1+x of `padded` is f_R(x); columns < P−1 are 0.
@@ -326,18 +331,36 @@ impl NetBuilder<'_> {
             })
             .collect();
         let slid_refs: Vec<&str> = slid.iter().map(String::as_str).collect();
-        let stack = self.g.node("Concat", &slid_refs, vec![("axis", Attr::Int(2))], "f_right_planes"); // [1,F,P,h,w]
+        self.g.node("Concat", &slid_refs, vec![("axis", Attr::Int(2))], "f_right_planes")
+        // [1,F,P,h,w]
+    }
+
+    /// Left-view volume: plane j pairs `f_L(x)` with `stack` plane j = `f_R(x − j)`.
+    ///
+    /// # Shapes
+    /// - f_left: `[1, F, h, w]`, stack: `[1, F, P, h, w]` → `[1, 2F, P, h, w]` (concat) or
+    ///   `[1, 1, P, h, w]` (correlation)
+    fn cost_volume(
+        &mut self,
+        kind: CostVolumeKind,
+        f_left: &str,
+        stack: &str,
+        planes: usize,
+        h: usize,
+        w: usize,
+    ) -> String {
+        let axis2 = self.g.i64_const("axes", &[2]);
         let left5 = self.g.node("Unsqueeze", &[f_left, &axis2], vec![], "f_left5"); // [1,F,1,h,w]
         match kind {
             CostVolumeKind::Concat => {
                 let shape =
                     self.g.i64_const("shape", &[1, FEATURES as i64, planes as i64, h as i64, w as i64]);
                 let own = self.g.node("Expand", &[&left5, &shape], vec![], "f_left_planes"); // [1,F,P,h,w]
-                self.g.node("Concat", &[&own, &stack], vec![("axis", Attr::Int(1))], "volume")
+                self.g.node("Concat", &[&own, stack], vec![("axis", Attr::Int(1))], "volume")
                 // [1,2F,P,h,w]
             }
             CostVolumeKind::Correlation => {
-                let prod = self.g.node("Mul", &[&left5, &stack], vec![], "corr_prod"); // [1,F,P,h,w]
+                let prod = self.g.node("Mul", &[&left5, stack], vec![], "corr_prod"); // [1,F,P,h,w]
                 let axis1 = self.g.i64_const("axes", &[1]);
                 self.g.node("ReduceSum", &[&prod, &axis1], vec![("keepdims", Attr::Int(1))], "volume")
                 // [1,1,P,h,w]
@@ -345,21 +368,114 @@ impl NetBuilder<'_> {
         }
     }
 
+    /// First 3D conv + ELU of a concat volume without building the volume (same result).
+    ///
+    /// The copied half `f_L` is the same on every plane, so its 3×3×3 conv is a 2D conv with the
+    /// kernel summed over depth, except on the first and last planes where the zero padding of
+    /// the plane axis drops one depth tap: three 2D convs (kernels W_L[1]+W_L[2],
+    /// W_L[0]+W_L[1]+W_L[2], W_L[0]+W_L[1]) gathered to the P planes. The slid half keeps its
+    /// 3D conv, with F instead of 2F input channels.
+    ///
+    /// # Shapes
+    /// - f_left: `[1, F, h, w]`, stack: `[1, F, P, h, w]` → `[1, w_0, P, h, w]`
+    fn fused_first_conv(
+        &mut self,
+        f_left: &str,
+        stack: &str,
+        layer: &str,
+        planes: usize,
+        hw: (usize, usize),
+    ) -> String {
+        let f = FEATURES;
+        let (weight, bias) = match (
+            self.weights.tensors.get(&format!("{layer}.weight")),
+            self.weights.tensors.get(&format!("{layer}.bias")),
+        ) {
+            (Some(w), Some(b)) => (w.clone(), b.clone()),
+            // `check_weights` ran before building; unreachable for checked weights.
+            _ => return stack.to_string(),
+        };
+        let o = weight.shape[0];
+        let at =
+            |oc: usize, c: usize, kd: usize, k: usize| weight.values[((oc * 2 * f + c) * 3 + kd) * 9 + k];
+        // Depth taps of the copied half per piece: first plane, inner planes, last plane.
+        let pieces: Vec<Vec<usize>> =
+            if planes == 1 { vec![vec![1]] } else { vec![vec![1, 2], vec![0, 1, 2], vec![0, 1]] };
+        let n = pieces.len();
+        let mut w_left = Vec::with_capacity(o * n * f * 9); // [O·n, F, 3, 3], row oc·n + piece
+        let mut b_left = Vec::with_capacity(o * n);
+        for oc in 0..o {
+            for taps in &pieces {
+                for c in 0..f {
+                    for k in 0..9 {
+                        w_left.push(taps.iter().map(|&kd| at(oc, c, kd, k)).sum::<f32>());
+                    }
+                }
+                b_left.push(bias.values[oc]);
+            }
+        }
+        let mut w_right = Vec::with_capacity(o * f * 27); // [O, F, 3, 3, 3]
+        for oc in 0..o {
+            for c in f..2 * f {
+                let start = (oc * 2 * f + c) * 27;
+                w_right.extend_from_slice(&weight.values[start..start + 27]);
+            }
+        }
+        let wl = self.g.f32_const(&format!("{layer}.weight.fused_left"), &[o * n, f, 3, 3], &w_left);
+        let bl = self.g.f32_const(&format!("{layer}.bias.fused_left"), &[o * n], &b_left);
+        let wr = self.g.f32_const(&format!("{layer}.weight.fused_right"), &[o, f, 3, 3, 3], &w_right);
+
+        let conv2 = vec![
+            ("kernel_shape", Attr::Ints(vec![3; 2])),
+            ("strides", Attr::Ints(vec![1; 2])),
+            ("pads", Attr::Ints(vec![1; 4])),
+        ];
+        let own = self.g.node("Conv", &[f_left, &wl, &bl], conv2, "fused_left"); // [1,O·n,h,w]
+        let shape = self.g.i64_const("shape", &[1, o as i64, n as i64, hw.0 as i64, hw.1 as i64]);
+        let own = self.g.node("Reshape", &[&own, &shape], vec![], "fused_left5"); // [1,O,n,h,w]
+        let index: Vec<i64> = (0..planes)
+            .map(|j| {
+                if n == 1 || j == 0 {
+                    0
+                } else if j + 1 == planes {
+                    2
+                } else {
+                    1
+                }
+            })
+            .collect();
+        let index = self.g.i64_const("plane_pieces", &index);
+        let own = self.g.node("Gather", &[&own, &index], vec![("axis", Attr::Int(2))], "fused_left_planes"); // [1,O,P,h,w]
+        let conv3 = vec![
+            ("kernel_shape", Attr::Ints(vec![3; 3])),
+            ("strides", Attr::Ints(vec![1; 3])),
+            ("pads", Attr::Ints(vec![1; 6])),
+        ];
+        let slid = self.g.node("Conv", &[stack, &wr], conv3, "fused_right"); // [1,O,P,h,w]
+        let sum = self.g.node("Add", &[&slid, &own], vec![], "fused_first");
+        self.g.elu(&sum)
+    }
+
     /// 3D encoder-decoder and upsampler.
     ///
     /// # Shapes
-    /// - volume: `[1, C, P, h, w]` → cost `[1, 1, 2P, 2h, 2w]`
-    fn matching(&mut self, config: &StereoNetConfig, volume: &str) -> String {
+    /// - first: output of the first 3D conv + ELU (`down.0.conv_a`, or `mid.conv_a` without
+    ///   stages), `[1, w_0, P, h, w]` → cost `[1, 1, 2P, 2h, 2w]`
+    fn matching(&mut self, config: &StereoNetConfig, first: &str) -> String {
         let stages = config.stages();
-        let mut x = volume.to_string();
+        let mut x = first.to_string();
         let mut skips = Vec::with_capacity(stages);
         for s in 0..stages {
-            x = self.conv(&x, &format!("matching.down.{s}.conv_a"), 3, 3, 1, true);
+            if s > 0 {
+                x = self.conv(&x, &format!("matching.down.{s}.conv_a"), 3, 3, 1, true);
+            }
             x = self.conv(&x, &format!("matching.down.{s}.conv_b"), 3, 3, 1, true);
             skips.push(x.clone()); // [1,w_s,P/2^s,h/2^s,w/2^s]
             x = self.conv(&x, &format!("matching.down.{s}.conv_c"), 3, 3, 2, true);
         }
-        x = self.conv(&x, "matching.mid.conv_a", 3, 3, 1, true);
+        if stages > 0 {
+            x = self.conv(&x, "matching.mid.conv_a", 3, 3, 1, true);
+        }
         x = self.conv(&x, "matching.mid.conv_b", 3, 3, 1, true);
         for s in (0..stages).rev() {
             let up = self.deconv3d(&x, &format!("matching.up.{s}.deconv"), true);
@@ -429,6 +545,7 @@ mod tests {
             "ConvTranspose",
             "Elu",
             "Expand",
+            "Gather",
             "Mul",
             "Neg",
             "Pad",
@@ -440,8 +557,11 @@ mod tests {
             "Unsqueeze",
         ]
         .into();
-        for preset in Preset::ALL {
-            let config = StereoNetConfig::preset(preset, 12);
+        let configs = Preset::ALL.into_iter().flat_map(|p| {
+            [true, false].map(|fused| StereoNetConfig::preset(p, 12).with_fused_first_layer(fused))
+        });
+        for config in configs {
+            let preset = config.preset;
             let w = weights(&config);
             let model = build_model(&config, &w, ExportSize { height: 30, width: 45 }).unwrap();
             let bytes = model.encode_to_vec();
@@ -449,9 +569,14 @@ mod tests {
             assert_eq!(back, model, "{preset}");
             let graph = back.graph.unwrap();
             // Every parameter is an initializer, plus the soft-argmax disparity values.
+            // The fused first conv stores its kernels split (`<name>.fused_left` / `.fused_right`).
             let inits: BTreeSet<&str> = graph.initializer.iter().filter_map(|t| t.name.as_deref()).collect();
             for name in w.tensors.keys() {
-                assert!(inits.contains(name.as_str()), "{preset}: {name} not in graph");
+                let fused = format!("{name}.fused_left");
+                assert!(
+                    inits.contains(name.as_str()) || inits.contains(fused.as_str()),
+                    "{preset}: {name} not in graph"
+                );
             }
             // Topological order: each node's inputs are graph inputs, initializers or earlier outputs.
             let mut known: BTreeSet<String> = inits.iter().map(|s| s.to_string()).collect();

@@ -5,8 +5,9 @@
 //! `disparity` (float32 `[1, 1, H, W]`, left disparity in pixels). The padding rules of
 //! docs/WEIGHTS.md (edge padding of H and W, extra cost-volume planes, cropping) are inside the
 //! graph, so any H and W can be exported. Only standard operators are used: Conv, ConvTranspose,
-//! Elu, Add, Concat, Pad, Slice, Unsqueeze, Expand, Mul, ReduceSum, Reshape, Neg, Softmax,
-//! Sigmoid. The protobuf is written with `prost` from messages that mirror `onnx.proto`
+//! Elu, Add, Concat, Pad, Slice, Unsqueeze, Expand, Gather, Mul, ReduceSum, Reshape, Neg,
+//! Softmax, Sigmoid. With `StereoNetConfig::fused_first_layer` (the default) the first 3D conv of
+//! a concat volume is computed without building the copied half of the volume (see [`export`]). The protobuf is written with `prost` from messages that mirror `onnx.proto`
 //! ([`proto`]).
 //!
 //! ```no_run
@@ -24,6 +25,7 @@
 //! (used by the equivalence test and the ONNX Runtime timing).
 #![deny(missing_docs)]
 
+pub mod bench;
 pub mod error;
 pub mod export;
 mod graph;

@@ -166,6 +166,9 @@ pub struct OrtTiming {
     pub median_ms: f64,
     /// Fastest run, milliseconds.
     pub min_ms: f64,
+    /// Median CPU time of one run over all threads, milliseconds (about `threads · median_ms`
+    /// on an idle machine; a load-independent measure of the work).
+    pub median_cpu_ms: f64,
     /// Timed runs (after warm-up).
     pub runs: usize,
     /// Peak resident memory of the timing process, MiB (Python + ONNX Runtime + model).
@@ -212,6 +215,7 @@ pub fn bench_model(
     Ok(OrtTiming {
         median_ms: num("median_ms")?,
         min_ms: num("min_ms")?,
+        median_cpu_ms: num("median_cpu_ms")?,
         runs: num("runs")? as usize,
         peak_rss_mib: num("peak_rss_mib")?,
         base_rss_mib: num("base_rss_mib")?,

@@ -311,7 +311,7 @@ mod tests {
                 .collect();
             let meta = meta.iter().map(|(k, v)| (k.to_string(), v.to_string())).collect();
             let path = dir.path().join(name);
-            safetensors::serialize_to_file(views, &Some(meta), &path).unwrap();
+            safetensors::serialize_to_file(views, Some(meta), &path).unwrap();
             path
         };
         let ok = [

@@ -10,7 +10,7 @@ use stereodnn_model::weights::{from_bytes, to_bytes, WeightsMeta};
 use stereodnn_model::StereoNet;
 use stereodnn_model::{Preset, StereoNetConfig};
 use stereodnn_onnx::ort::{ensure_python, run_model, Array, RunOptions};
-use stereodnn_onnx::{export_file, ExportSize};
+use stereodnn_onnx::{export, read_weights_file, ExportSize};
 
 /// Deterministic values in [0, 1) (64-bit LCG), no extra dependency.
 fn uniform(n: usize, seed: u64) -> Vec<f32> {
@@ -65,21 +65,31 @@ fn sharpened(preset: Preset, max_disp: usize, gain: f32, device: &Device) -> (St
             (n.clone(), safetensors::tensor::TensorView::new(safetensors::Dtype::F32, s.clone(), d).unwrap())
         })
         .collect();
-    let bytes = safetensors::serialize(views, header.metadata()).unwrap();
+    let bytes = safetensors::serialize(views, header.metadata().clone()).unwrap();
     let (net, _) = from_bytes(&bytes, device, "sharpened".as_ref()).unwrap();
     (net, bytes)
 }
 
 /// Exports `preset` with random weights, runs it in ONNX Runtime and in Burn; returns the max
 /// absolute difference of the left disparity in pixels.
-fn compare(preset: Preset, max_disp: usize, height: usize, width: usize, python: &std::path::Path) -> f32 {
+fn compare(
+    preset: Preset,
+    max_disp: usize,
+    height: usize,
+    width: usize,
+    fused: bool,
+    python: &std::path::Path,
+) -> f32 {
     let device = Device::flex();
     let (net, bytes) = sharpened(preset, max_disp, 50.0, &device);
     let dir = tempfile::tempdir().unwrap();
     let weights = dir.path().join(format!("{preset}.safetensors"));
     std::fs::write(&weights, bytes).unwrap();
     let model = dir.path().join(format!("{preset}.onnx"));
-    let summary = export_file(&weights, ExportSize { height, width }, &model).unwrap();
+    let file = read_weights_file(&weights).unwrap();
+    let config = file.config.with_fused_first_layer(fused);
+    let summary = export(&config, &file.weights, ExportSize { height, width }, &model).unwrap();
+    assert_eq!(summary.op_types.contains(&"Gather".to_string()), fused && preset != Preset::Correlation);
     assert!(summary.nodes > 10, "{summary:?}");
 
     let n = 3 * height * width;
@@ -113,9 +123,12 @@ fn compare(preset: Preset, max_disp: usize, height: usize, width: usize, python:
     assert!(burn_px.iter().all(|v| v.is_finite() && *v >= 0.0 && *v <= max_disp as f32), "{preset}");
     let err = max_abs(&ort.values, &burn_px);
     let (lo, hi) = burn_px.iter().fold((f32::MAX, f32::MIN), |(lo, hi), v| (lo.min(*v), hi.max(*v)));
-    eprintln!("{preset} D={max_disp} {height}x{width}: disparity {lo:.2}..{hi:.2} px, max abs difference {err:.2e} px");
+    eprintln!("{preset} fused={fused} D={max_disp} {height}x{width}: disparity {lo:.2}..{hi:.2} px, max abs difference {err:.2e} px");
     // A near-constant output would make the comparison weak.
-    assert!(hi - lo > 1.0, "{preset}: output range {lo}..{hi} too narrow for a meaningful test");
+    assert!(
+        hi - lo > 0.1 * max_disp as f32,
+        "{preset}: output range {lo}..{hi} too narrow for a meaningful test"
+    );
     err
 }
 
@@ -123,8 +136,16 @@ fn compare(preset: Preset, max_disp: usize, height: usize, width: usize, python:
 fn tiny_and_ml_argmax_match_burn_in_onnx_runtime() {
     let python = python();
     // 30 x 45 is not a multiple of 8 (edge padding + crop); D = 12 gives 6 planes padded to 8.
-    for (preset, d, h, w) in [(Preset::Tiny, 12, 30, 45), (Preset::MlArgmax, 16, 32, 64)] {
-        let err = compare(preset, d, h, w, &python);
+    // Tiny also with the literal concat volume (unfused first conv); no-bottleneck with D = 2 has a
+    // single volume plane (the fused first conv's one-piece case).
+    let cases = [
+        (Preset::Tiny, 12, 30, 45, true),
+        (Preset::Tiny, 12, 30, 45, false),
+        (Preset::NoBottleneck, 2, 16, 24, true),
+        (Preset::MlArgmax, 16, 32, 64, true),
+    ];
+    for (preset, d, h, w, fused) in cases {
+        let err = compare(preset, d, h, w, fused, &python);
         assert!(err <= 1e-3, "{preset}: max |ONNX Runtime - Burn| = {err} px");
     }
 }
@@ -135,7 +156,7 @@ fn remaining_presets_match_burn_in_onnx_runtime() {
     for preset in
         [Preset::Baseline, Preset::Correlation, Preset::NoBottleneck, Preset::SingleTower, Preset::Small]
     {
-        let err = compare(preset, 10, 20, 37, &python);
+        let err = compare(preset, 10, 20, 37, true, &python);
         assert!(err <= 1e-3, "{preset}: max |ONNX Runtime - Burn| = {err} px");
     }
 }

@@ -1,7 +1,38 @@
 //! Fast pure-Rust CPU inference for the stereo networks of Smolyanskiy et al. (2018).
 //!
-//! No training framework: weights come from the safetensors files of `stereodnn-model`
-//! (see `docs/WEIGHTS.md`), the network is run with hand-written SIMD kernels.
+//! No training framework: the weights come from the safetensors files written by `stereodnn-model`
+//! (tensor names, shapes, metadata, padding rules: docs/WEIGHTS.md) and the network runs on
+//! hand-written SIMD kernels (AVX-512 or AVX2 chosen at run time, portable fallback), spread over the
+//! rayon pool. Only the left view is computed (inference needs one tower).
+//!
+//! ```no_run
+//! use stereodnn_core::ImageRgb;
+//! use stereodnn_runtime::{Engine, Preset};
+//! # fn main() -> Result<(), Box<dyn std::error::Error>> {
+//! let mut engine = Engine::from_file("tiny.safetensors".as_ref(), Some(Preset::Tiny))?;
+//! let left = ImageRgb::filled(513, 161, [0.5, 0.5, 0.5])?; // planar RGB in [0, 1]
+//! let right = left.clone();
+//! let disparity = engine.infer(&left, &right)?; // px, left view, 513 × 161
+//! # Ok(()) }
+//! ```
+//!
+//! # Layout
+//! Activations are [`Volume`]s: channels-last `[d][h][w][c]` with a zero border (1 voxel for the
+//! 3D volumes, 2 pixels for feature maps) and channels padded to the kernel tile width. A
+//! convolution tap is then a pointer offset and every layer is an implicit GEMM (no im2col).
+//!
+//! # Data flow (one frame, [`Engine::infer`])
+//! 1. Both images are copied into padded channels-last buffers (edge replication to multiples of
+//!    `2^(S+1)`).
+//! 2. Feature towers ([`conv::Conv`], 2D), for the left and the right image.
+//! 3. The first 3D convolution straight from the two feature maps ([`first_layer`]): the 4D concat
+//!    volume is never built. Correlation presets build their one-channel volume directly.
+//! 4. 3D encoder-decoder ([`conv::Conv`], [`conv::Deconv3d`] with fused ELU / skip-add-ELU).
+//! 5. Upsampler ([`conv::Upsampler`]) written cropped into the cost, then soft argmax
+//!    ([`engine::soft_argmax`]) or the ML-argmax convolutions; disparity cropped to the input size.
+//!
+//! Every buffer is allocated once per input size and reused ([`Engine`]);
+//! [`estimate_peak_bytes`] predicts the memory of a request without allocating it.
 #![deny(missing_docs)]
 
 pub mod bench;

@@ -308,3 +308,76 @@ pub fn load_checkpoint(
     let optim = optim.load(&optim_path).map_err(|e| ck_err(&optim_path, format!("optimizer state: {e}")))?;
     Ok(LoadedCheckpoint { dir: dir.to_path_buf(), net, optim, state, config })
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use stereodnn_model::Preset;
+
+    #[test]
+    fn find_checkpoint_ignores_temp_dirs_and_falls_back_when_latest_is_stale() {
+        let dir = tempfile::tempdir().unwrap();
+        let root = dir.path().join(CHECKPOINTS_DIR);
+        for s in [2u64, 4] {
+            let d = root.join(checkpoint_name(s));
+            std::fs::create_dir_all(&d).unwrap();
+            std::fs::write(d.join("state.json"), "{}").unwrap();
+        }
+        // A save killed half-way: no state.json, or a temp name.
+        std::fs::create_dir_all(root.join(checkpoint_name(6))).unwrap();
+        std::fs::create_dir_all(root.join(".tmp-step-00000008-1")).unwrap();
+        assert_eq!(find_checkpoint(dir.path()).unwrap(), root.join(checkpoint_name(4)));
+        std::fs::write(root.join(LATEST), "step-00000002\n").unwrap();
+        assert_eq!(find_checkpoint(dir.path()).unwrap(), root.join(checkpoint_name(2)));
+        std::fs::write(root.join(LATEST), "step-00000006\n").unwrap();
+        assert_eq!(find_checkpoint(&root).unwrap(), root.join(checkpoint_name(4)));
+        assert_eq!(find_checkpoint(&root.join(checkpoint_name(2))).unwrap(), root.join(checkpoint_name(2)));
+        assert!(find_checkpoint(&dir.path().join("nothing")).is_err());
+        let steps: Vec<u64> = list_checkpoints(&root).unwrap().into_iter().map(|(s, _)| s).collect();
+        assert_eq!(steps, vec![2, 4]);
+    }
+
+    #[test]
+    fn param_ids_survive_a_weights_round_trip_and_keep_the_optimizer_state() {
+        use burn::optim::GradientsParams;
+        let device = Device::flex().autodiff();
+        let net = stereodnn_model::StereoNetConfig::preset(Preset::Tiny, 8).init(&device);
+        let left = Tensor::<4>::ones([1, 3, 16, 16], &device);
+        let out = net.forward(left.clone(), left.clone() * 0.5);
+        let grads = GradientsParams::from_grads(out.left_px.mean().backward(), &net);
+        let mut optim = crate::trainer::optimizer(&crate::config::RunConfig::from_toml_str(EXAMPLE).unwrap());
+        let net = optim.step(1e-3, net, grads);
+        let dir = tempfile::tempdir().unwrap();
+        let cfg = crate::config::RunConfig::from_toml_str(EXAMPLE).unwrap();
+        let state = TrainState {
+            format_version: CHECKPOINT_FORMAT,
+            step: 1,
+            seed: 42,
+            data_next_step: 1,
+            lr: 1e-3,
+            best: None,
+            elapsed_s: 0.0,
+            preset: "tiny".into(),
+            max_disp: 8,
+        };
+        for keep in [1, 1] {
+            save_checkpoint(dir.path(), &net, &optim, &state, &cfg, keep).unwrap();
+        }
+        let ck = find_checkpoint(dir.path()).unwrap();
+        let fresh = crate::trainer::optimizer(&cfg);
+        let loaded = load_checkpoint(&ck, &device, fresh).unwrap();
+        assert_eq!(param_ids(&loaded.net), param_ids(&net));
+        assert_eq!(loaded.state, state);
+        assert_eq!(loaded.optim.to_record().len(), optim.to_record().len());
+        assert!(!optim.to_record().is_empty());
+        // Without the ids, the record would not match any parameter of a reloaded network.
+        let (plain, _) = weights::load(&ck.join("weights.safetensors"), &device).unwrap();
+        assert!(param_ids(&plain).iter().all(|id| !param_ids(&net).contains(id)));
+        assert!(restore_param_ids(plain, &[1, 2, 3], &ck).is_err());
+        assert_eq!(list_checkpoints(&dir.path().join(CHECKPOINTS_DIR)).unwrap().len(), 1);
+    }
+
+    const EXAMPLE: &str =
+        "[model]\npreset = \"tiny\"\nmax_disp = 8\n[data.train]\nkind = \"synthetic\"\ncount = 1\n\
+        [data.val]\nkind = \"synthetic\"\ncount = 1\n[batch]\ncrop_width = 16\ncrop_height = 16\n";
+}

@@ -588,6 +588,84 @@ out = "{}"
         RunConfig::from_toml_str(&text).unwrap()
     }
 
+    fn tiny_config(out: &Path, steps: u64, checkpoint_every: u64) -> RunConfig {
+        small_config(out, steps)
+            .with_overrides(&[
+                "model.max_disp=16".into(),
+                "data.train.width=64".into(),
+                "data.train.height=32".into(),
+                "data.train.count=8".into(),
+                "data.val.width=64".into(),
+                "data.val.height=32".into(),
+                "data.val.count=1".into(),
+                "batch.crop_width=48".into(),
+                "batch.crop_height=32".into(),
+                "batch.size=2".into(),
+                format!("run.checkpoint_every={checkpoint_every}"),
+                "run.val_every=2".into(),
+                "run.keep_checkpoints=10".into(),
+            ])
+            .unwrap()
+    }
+
+    fn weights_of(path: &Path) -> Vec<stereodnn_model::weights::NamedTensor> {
+        let (net, _) = weights::load(path, &Device::flex()).unwrap();
+        weights::named_tensors(&net)
+    }
+
+    #[test]
+    fn resumed_run_ends_with_the_same_weights_as_an_uninterrupted_one() {
+        let (a, b) = (tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap());
+        let cfg_a = tiny_config(a.path(), 6, 3);
+        let sa = train(&cfg_a, &TrainOptions::default()).unwrap();
+        assert_eq!(sa.end_step, 6);
+        // Run b: resume a's step-3 checkpoint into another directory.
+        let mut cfg_b = cfg_a.clone();
+        cfg_b.run.out = b.path().to_path_buf();
+        let ck3 = a.path().join("checkpoints").join(checkpoint::checkpoint_name(3));
+        let opts = TrainOptions { resume: Some(ck3), ..Default::default() };
+        let sb = train(&cfg_b, &opts).unwrap();
+        assert_eq!((sb.start_step, sb.end_step), (3, 6));
+        let last =
+            |d: &Path| d.join("checkpoints").join(checkpoint::checkpoint_name(6)).join("weights.safetensors");
+        let (wa, wb) = (weights_of(&last(a.path())), weights_of(&last(b.path())));
+        assert_eq!(wa.len(), wb.len());
+        for ((na, _, va), (nb, _, vb)) in wa.iter().zip(&wb) {
+            assert_eq!(na, nb);
+            assert!(va == vb, "tensor {na} differs after resuming");
+        }
+        // The weights moved at all between step 3 and 6 (the comparison is not vacuous).
+        let w3 = weights_of(
+            &a.path().join("checkpoints").join(checkpoint::checkpoint_name(3)).join("weights.safetensors"),
+        );
+        assert!(w3.iter().zip(&wa).any(|(x, y)| x.2 != y.2));
+        // The resumed log has every step once.
+        let steps: Vec<u64> = read_log(&b.path().join(LOG_FILE))
+            .iter()
+            .filter_map(|r| if let LogRecord::Train { step, .. } = r { Some(*step) } else { None })
+            .collect();
+        assert_eq!(steps, vec![4, 5, 6]);
+        // A fresh run refuses to write over a directory with checkpoints.
+        assert!(matches!(train(&cfg_a, &TrainOptions::default()), Err(TrainError::Config { .. })));
+    }
+
+    #[test]
+    fn the_stop_flag_saves_a_checkpoint_and_returns() {
+        let dir = tempfile::tempdir().unwrap();
+        let cfg = tiny_config(dir.path(), 50, 0);
+        let opts = TrainOptions::default();
+        opts.stop.store(true, Ordering::SeqCst);
+        let s = train(&cfg, &opts).unwrap();
+        assert!(s.interrupted);
+        assert_eq!(s.end_step, 1);
+        let ck = checkpoint::find_checkpoint(dir.path()).unwrap();
+        assert!(ck.ends_with(checkpoint::checkpoint_name(1)));
+        // Resuming with a different preset is refused.
+        let other = cfg.with_overrides(&["model.preset=small".into()]).unwrap();
+        let opts = TrainOptions { resume: Some(dir.path().to_path_buf()), ..Default::default() };
+        assert!(matches!(train(&other, &opts), Err(TrainError::Checkpoint { .. })));
+    }
+
     #[test]
     fn short_cpu_run_lowers_validation_epe_by_at_least_30_percent() {
         let dir = tempfile::tempdir().unwrap();

@@ -8,7 +8,8 @@ use crate::PointCloud;
 /// Layout of a top-down view.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct TopDownConfig {
-    /// Image width in pixels (the height follows from the ranges).
+    /// Largest image side in pixels; one metre has the same length in x and z, so the other
+    /// side follows from the ranges.
     pub width_px: usize,
     /// Lateral range `(min, max)` in metres; `None` = from the points (1st–99th percentile).
     pub x_range_m: Option<(f32, f32)>,
@@ -16,11 +17,13 @@ pub struct TopDownConfig {
     pub z_range_m: Option<(f32, f32)>,
     /// Grid spacing in metres; `None` = a 1-2-5 step giving about 5–10 lines across.
     pub grid_step_m: Option<f32>,
+    /// Each point paints a square of `2r + 1` pixels (0 = single pixels).
+    pub point_radius_px: usize,
 }
 
 impl Default for TopDownConfig {
     fn default() -> Self {
-        Self { width_px: 640, x_range_m: None, z_range_m: None, grid_step_m: None }
+        Self { width_px: 640, x_range_m: None, z_range_m: None, grid_step_m: None, point_radius_px: 1 }
     }
 }
 
@@ -45,7 +48,7 @@ pub struct TopDownView {
 pub const OVERLAY_GREEN: [u8; 3] = [0, 255, 0];
 const GRID: [u8; 3] = [70, 70, 70];
 const GRID_MAJOR: [u8; 3] = [120, 120, 120];
-const MAX_HEIGHT_PX: usize = 4096;
+const MAX_SIDE_PX: usize = 8192;
 
 fn percentile_range(values: &mut [f32], lo: f64, hi: f64) -> Option<(f32, f32)> {
     if values.is_empty() {
@@ -82,9 +85,10 @@ pub fn render_topdown(
         config.z_range_m.unwrap_or_else(|| percentile_range(&mut zs, 0.01, 0.99).map_or((0.0, 10.0), widen));
     let x_span = (x_range.1 - x_range.0).max(1e-3);
     let z_span = (z_range.1 - z_range.0).max(1e-3);
-    let width = config.width_px.clamp(16, 8192);
-    let px_per_m = width as f32 / x_span;
-    let height = ((z_span * px_per_m).round() as usize).clamp(16, MAX_HEIGHT_PX);
+    let side = config.width_px.clamp(16, MAX_SIDE_PX) as f32;
+    let px_per_m = (side / x_span).min(side / z_span);
+    let width = ((x_span * px_per_m).round() as usize).clamp(16, MAX_SIDE_PX);
+    let height = ((z_span * px_per_m).round() as usize).clamp(16, MAX_SIDE_PX);
     let pz_per_m = height as f32 / z_span;
     let step = config
         .grid_step_m
@@ -114,15 +118,22 @@ pub fn render_topdown(
             (0..width).for_each(|x| put(&mut rgb, x, row, c));
         }
     }
-    let cell = |p: &[f32; 3]| -> Option<usize> {
-        let col = (p[0] - x_range.0) * px_per_m;
-        let row = (z_range.1 - p[2]) * pz_per_m;
-        (col >= 0.0 && row >= 0.0 && (col as usize) < width && (row as usize) < height)
-            .then(|| row as usize * width + col as usize)
+    let r = config.point_radius_px.min(16) as i64;
+    // The pixels a point paints: its cell and the square of radius r around it.
+    let cells = |p: &[f32; 3]| {
+        let col = ((p[0] - x_range.0) * px_per_m).floor();
+        let row = ((z_range.1 - p[2]) * pz_per_m).floor();
+        // Non-finite coordinates land far outside the image (saturating casts) and paint nothing.
+        let (col, row) =
+            if col.is_finite() && row.is_finite() { (col as i64, row as i64) } else { (-1000, -1000) };
+        (-r..=r)
+            .flat_map(move |dy| (-r..=r).map(move |dx| (col + dx, row + dy)))
+            .filter(move |&(c, rr)| c >= 0 && rr >= 0 && (c as usize) < width && (rr as usize) < height)
+            .map(move |(c, rr)| rr as usize * width + c as usize)
     };
     let mut sums = vec![[0u32; 4]; width * height];
     for (p, c) in cloud.points_m.iter().zip(&cloud.colors) {
-        if let Some(i) = cell(p) {
+        for i in cells(p) {
             let s = &mut sums[i];
             s[0] += u32::from(c[0]);
             s[1] += u32::from(c[1]);
@@ -139,7 +150,7 @@ pub fn render_topdown(
     }
     if let Some(o) = overlay {
         for p in &o.points_m {
-            if let Some(i) = cell(p) {
+            for i in cells(p) {
                 rgb[3 * i..3 * i + 3].copy_from_slice(&OVERLAY_GREEN);
             }
         }
@@ -157,10 +168,11 @@ mod tests {
             PointCloud { points_m: vec![[0.5, 0.0, 9.5], [-0.5, 0.0, 0.5]], colors: vec![[200, 10, 10]; 2] };
         let gt = PointCloud { points_m: vec![[0.25, 0.0, 5.0]], colors: vec![[0, 0, 0]] };
         let cfg = TopDownConfig {
-            width_px: 100,
+            width_px: 500,
             x_range_m: Some((-1.0, 1.0)),
             z_range_m: Some((0.0, 10.0)),
             grid_step_m: Some(1.0),
+            point_radius_px: 0,
         };
         let v = render_topdown(&cloud, Some(&gt), &cfg);
         assert_eq!((v.width, v.height), (100, 500)); // 50 px per metre both ways

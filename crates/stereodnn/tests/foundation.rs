@@ -317,7 +317,8 @@ fn colorize_writes_all_outputs() {
     let ply_bytes = std::fs::read(&ply).unwrap();
     let header = String::from_utf8_lossy(&ply_bytes[..300.min(ply_bytes.len())]).to_string();
     assert!(header.contains(&format!("element vertex {}", gt.valid_count())), "{header}");
-    assert!(image::open(&top).unwrap().width() == 640);
+    let top = image::open(&top).unwrap();
+    assert_eq!(top.width().max(top.height()), 640);
     let d = stereodnn_io::read_kitti_disparity(&depth).unwrap();
     // depth = 935 · 0.16 / d, stored × 256.
     let z = d.get((i % 320) as usize, i / 320).unwrap();

@@ -55,23 +55,24 @@ fn pair(height: usize, width: usize) -> (Vec<f32>, Vec<f32>) {
 
 /// Saves a random network of `preset`, exports it with the CLI, runs both; returns the max
 /// absolute difference in pixels.
-fn cli_vs_burn(preset: Preset, max_disp: usize, height: usize, width: usize, dir: &Path, py: &Path) -> f32 {
+fn cli_vs_burn(
+    preset: Preset,
+    max_disp: usize,
+    (height, width): (usize, usize),
+    extra: &[&str],
+    dir: &Path,
+    py: &Path,
+) -> f32 {
     let device = Device::flex();
     let net = StereoNetConfig::preset(preset, max_disp).init(&device);
     let weights = dir.join(format!("{preset}.safetensors"));
     save(&net, &weights, &WeightsMeta::for_config(net.config())).unwrap();
     let model = dir.join(format!("{preset}.onnx"));
     let (h, w) = (height.to_string(), width.to_string());
-    let (code, stdout, stderr) = export_onnx(&[
-        "--model",
-        weights.to_str().unwrap(),
-        "--height",
-        &h,
-        "--width",
-        &w,
-        "--out",
-        model.to_str().unwrap(),
-    ]);
+    let mut args = vec!["--model", weights.to_str().unwrap(), "--height", &h, "--width", &w, "--out"];
+    args.push(model.to_str().unwrap());
+    args.extend_from_slice(extra);
+    let (code, stdout, stderr) = export_onnx(&args);
     assert_eq!(code, 0, "{stderr}");
     assert!(stdout.contains("Conv") && stdout.contains("opset 17"), "{stdout}");
 
@@ -100,8 +101,14 @@ fn exported_tiny_and_ml_argmax_match_burn_in_onnx_runtime() {
     let py = python();
     let dir = tempfile::tempdir().unwrap();
     // 64 x 32 needs no padding for tiny (multiple of 8); 61 x 30 needs edge padding and a crop.
-    for (preset, h, w) in [(Preset::Tiny, 32, 64), (Preset::Tiny, 30, 61), (Preset::MlArgmax, 32, 64)] {
-        let err = cli_vs_burn(preset, 16, h, w, dir.path(), &py);
+    let unfused: &[&str] = &["--no-fused-first-layer"];
+    for (preset, h, w, extra) in [
+        (Preset::Tiny, 32, 64, &[][..]),
+        (Preset::Tiny, 30, 61, &[][..]),
+        (Preset::Tiny, 30, 61, unfused),
+        (Preset::MlArgmax, 32, 64, &[][..]),
+    ] {
+        let err = cli_vs_burn(preset, 16, (h, w), extra, dir.path(), &py);
         assert!(err <= 1e-3, "{preset} {w}x{h}: max |ONNX Runtime - Burn| = {err} px > 1e-3");
     }
 }

@@ -96,13 +96,13 @@ impl Frame {
 
     /// World vector of local coordinates.
     #[inline]
-    pub fn to_world(&self, l: V3) -> V3 {
+    pub fn to_world(self, l: V3) -> V3 {
         self.axes[0] * l.x + self.axes[1] * l.y + self.axes[2] * l.z
     }
 
     /// Local coordinates of a world vector.
     #[inline]
-    pub fn to_local(&self, w: V3) -> V3 {
+    pub fn to_local(self, w: V3) -> V3 {
         v3(self.axes[0].dot(w), self.axes[1].dot(w), self.axes[2].dot(w))
     }
 }
@@ -331,7 +331,9 @@ impl Shape {
             Shape::Plane { origin, frame, outline } => {
                 Shape::Plane { origin: *origin * k, frame: *frame, outline: scale_outline(outline) }
             }
-            Shape::Cuboid { centre, frame, half } => Shape::Cuboid { centre: *centre * k, frame: *frame, half: *half * k },
+            Shape::Cuboid { centre, frame, half } => {
+                Shape::Cuboid { centre: *centre * k, frame: *frame, half: *half * k }
+            }
             Shape::Cylinder { base, frame, radius, height } => {
                 Shape::Cylinder { base: *base * k, frame: *frame, radius: radius * k, height: height * k }
             }
@@ -362,11 +364,15 @@ mod tests {
         let o = V3::default();
         let id = Frame::from_euler(0.0, 0.0, 0.0);
         // Fronto-parallel rectangle at z = 5.
-        let plane = Shape::Plane { origin: v3(0.0, 0.0, 5.0), frame: id, outline: Outline::Rect { hw: 1.0, hh: 1.0 } };
+        let plane = Shape::Plane {
+            origin: v3(0.0, 0.0, 5.0),
+            frame: id,
+            outline: Outline::Rect { hw: 1.0, hh: 1.0 },
+        };
         let h = plane.intersect(o, v3(0.1, -0.1, 1.0)).unwrap();
         assert!((h.t - 5.0).abs() < 1e-5 && (h.s - 0.5).abs() < 1e-5 && (h.q + 0.5).abs() < 1e-5);
         assert!(plane.intersect(o, v3(0.3, 0.0, 1.0)).is_none()); // s = 1.5 outside
-        // Unit box centred at z = 4: front face at z = 3.
+                                                                  // Unit box centred at z = 4: front face at z = 3.
         let cube = Shape::Cuboid { centre: v3(0.0, 0.0, 4.0), frame: id, half: v3(1.0, 1.0, 1.0) };
         let h = cube.intersect(o, v3(0.1, 0.0, 1.0)).unwrap();
         assert!((h.t - 3.0).abs() < 1e-5, "{h:?}");
@@ -377,7 +383,7 @@ mod tests {
         let h = pole.intersect(o, v3(0.0, 0.0, 1.0)).unwrap();
         assert!((h.t - 9.5).abs() < 1e-4, "{h:?}");
         assert!(pole.intersect(o, v3(0.0, 0.3, 1.0)).is_none()); // y = 3 at z ≈ 10: above the top
-        // Scaling about the origin keeps the image and scales depth.
+                                                                 // Scaling about the origin keeps the image and scales depth.
         let far = cube.scaled_about_origin(2.0);
         assert!((far.intersect(o, v3(0.1, 0.0, 1.0)).unwrap().t - 6.0).abs() < 1e-4);
     }

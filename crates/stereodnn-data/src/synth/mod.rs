@@ -138,13 +138,22 @@ impl SynthConfig {
     /// Checks that the settings describe a scene that can be rendered.
     pub fn validate(&self) -> Result<(), DataError> {
         if self.width < 8 || self.height < 8 {
-            return Err(DataError::config("synth size", format!("{}×{} is below 8×8", self.width, self.height)));
+            return Err(DataError::config(
+                "synth size",
+                format!("{}×{} is below 8×8", self.width, self.height),
+            ));
         }
         if self.width * self.height > 1 << 26 {
-            return Err(DataError::config("synth size", format!("{}×{} is too large", self.width, self.height)));
+            return Err(DataError::config(
+                "synth size",
+                format!("{}×{} is too large", self.width, self.height),
+            ));
         }
         if !(self.max_disp.is_finite() && self.max_disp >= 4.0) {
-            return Err(DataError::config("max disparity", format!("{} px must be at least 4", self.max_disp)));
+            return Err(DataError::config(
+                "max disparity",
+                format!("{} px must be at least 4", self.max_disp),
+            ));
         }
         if self.supersample == 0 || self.supersample > 8 {
             return Err(DataError::config("supersample", format!("{} must be in 1..=8", self.supersample)));
@@ -162,7 +171,10 @@ impl SynthConfig {
         ];
         for (name, v) in fractions {
             if !(0.0..=1.0).contains(&v) {
-                return Err(DataError::Config { setting: "synth", message: format!("{name} {v} is not in [0, 1]") });
+                return Err(DataError::Config {
+                    setting: "synth",
+                    message: format!("{name} {v} is not in [0, 1]"),
+                });
             }
         }
         let positive = [
@@ -172,7 +184,10 @@ impl SynthConfig {
         ];
         for (name, v) in positive {
             if !(v.is_finite() && v > 0.0) {
-                return Err(DataError::Config { setting: "synth", message: format!("{name} {v} must be > 0") });
+                return Err(DataError::Config {
+                    setting: "synth",
+                    message: format!("{name} {v} must be > 0"),
+                });
             }
         }
         let non_negative = [
@@ -183,7 +198,10 @@ impl SynthConfig {
         ];
         for (name, v) in non_negative {
             if !(v.is_finite() && v >= 0.0) {
-                return Err(DataError::Config { setting: "synth", message: format!("{name} {v} must be ≥ 0") });
+                return Err(DataError::Config {
+                    setting: "synth",
+                    message: format!("{name} {v} must be ≥ 0"),
+                });
             }
         }
         if !(self.lidar.density > 0.0 && self.lidar.density < 1.0) || self.lidar.beams == 0 {
@@ -198,11 +216,13 @@ impl SynthConfig {
     /// The rig's calibration (the right camera is `baseline_m` to the right, `doffs = 0`).
     pub fn calibration(&self) -> StereoCalibration {
         let cam = scene::Camera::from_config(self);
+        // The shortest decimal that round-trips the f32 (0.54, not 0.5400000214576721).
+        let wide = |v: f32| v.to_string().parse::<f64>().unwrap_or(f64::from(v));
         StereoCalibration {
-            focal_px: f64::from(cam.focal_px),
-            cx_px: f64::from(cam.cx_px),
-            cy_px: f64::from(cam.cy_px),
-            baseline_m: f64::from(cam.baseline_m),
+            focal_px: wide(cam.focal_px),
+            cx_px: wide(cam.cx_px),
+            cy_px: wide(cam.cy_px),
+            baseline_m: wide(cam.baseline_m),
             doffs_px: 0.0,
         }
     }
@@ -274,11 +294,8 @@ pub fn generate(cfg: &SynthConfig, seed: u64, index: u64) -> Result<StereoSample
     };
     let disp_left = to_disp(&left.depth_m)?;
     let disp_right = to_disp(&right.depth_m)?;
-    let obj_map: Vec<u8> = left
-        .object
-        .iter()
-        .map(|o| if *o == u16::MAX { 0 } else { sc.objects[*o as usize].label })
-        .collect();
+    let obj_map: Vec<u8> =
+        left.object.iter().map(|o| if *o == u16::MAX { 0 } else { sc.objects[*o as usize].label }).collect();
     let mut lidar_rng = ChaCha8Rng::seed_from_u64(pair_seed(seed, index) ^ 0x4C49_4441_5221);
     let (ll, lv) = render::lidar_scan(&sc, &cam, &left_view, &cfg.lidar, &mut lidar_rng);
     let (rl, rv) = render::lidar_scan(&sc, &cam, &right_view, &cfg.lidar, &mut lidar_rng);
@@ -287,7 +304,7 @@ pub fn generate(cfg: &SynthConfig, seed: u64, index: u64) -> Result<StereoSample
     let (gain_l, bias_l) = camera_response(&mut rng, cfg);
     let (gain_r, bias_r) = camera_response(&mut rng, cfg);
     let sigma = if cfg.noise_sigma_max > 0.0 { rng.gen_range(0.0..cfg.noise_sigma_max) } else { 0.0 };
-    let mut noise_rng = ChaCha8Rng::seed_from_u64(pair_seed(seed, index) ^ 0x4E4F_4953_45);
+    let mut noise_rng = ChaCha8Rng::seed_from_u64(pair_seed(seed, index) ^ 0x004E_4F49_5345);
     let left_img = camera_image(&left.radiance, w, h, gain_l, bias_l, sigma, &mut noise_rng)?;
     let right_img = camera_image(&right.radiance, w, h, gain_r, bias_r, sigma, &mut noise_rng)?;
     Ok(StereoSample {

@@ -47,8 +47,9 @@ impl Camera {
     /// Pixel coordinates of a world point seen from a camera at `(origin_x, 0, 0)`.
     #[inline]
     pub fn project(&self, p: V3, origin_x: f32) -> Option<(f32, f32)> {
-        (p.z > 1e-6)
-            .then(|| (self.cx_px + self.focal_px * (p.x - origin_x) / p.z, self.cy_px + self.focal_px * p.y / p.z))
+        (p.z > 1e-6).then(|| {
+            (self.cx_px + self.focal_px * (p.x - origin_x) / p.z, self.cy_px + self.focal_px * p.y / p.z)
+        })
     }
 }
 
@@ -142,12 +143,32 @@ fn slanted_background(cam: &Camera, rng: &mut ChaCha8Rng, d_max: f32, margin_px:
         let d = |u: f32, v: f32| alpha + beta * u + gamma * v;
         let d_br = d(u1, v1);
         // The right camera sees up to max disparity beyond the right edge: keep d > 0.5 there.
-        let ext = [d(u0 - margin_px, v0), d(u1 + margin_px, v0), d(u0 - margin_px, v1), d(u1 + margin_px, v1)];
+        let ext =
+            [d(u0 - margin_px, v0), d(u1 + margin_px, v0), d(u0 - margin_px, v1), d(u1 + margin_px, v1)];
         if (1.0..=d_max).contains(&d_br) && ext.iter().all(|e| *e > 0.5) {
             return plane_from_disparity(cam, alpha, beta, gamma);
         }
     }
     plane_from_disparity(cam, log_uniform(rng, 1.0, d_max), 0.0, 0.0)
+}
+
+/// Turns a cylinder about its axis so that the seam of its texture coordinates (the angle's
+/// branch cut, opposite `frame.axes[0]`) faces away from the cameras.
+fn seam_away_from_camera(shape: Shape) -> Shape {
+    match shape {
+        Shape::Cylinder { base, frame, radius, height } => {
+            let axis = frame.axes[2];
+            let to_cam = -(base + axis * (0.5 * height));
+            let perp = to_cam - axis * axis.dot(to_cam);
+            if perp.norm() < 1e-6 {
+                return Shape::Cylinder { base, frame, radius, height };
+            }
+            let a0 = perp.normalized();
+            let a1 = axis.cross(a0);
+            Shape::Cylinder { base, frame: Frame { axes: [a0, a1, axis] }, radius, height }
+        }
+        other => other,
+    }
 }
 
 /// Builds a random scene for one pair.
@@ -209,7 +230,11 @@ pub(crate) fn build_scene(cfg: &SynthConfig, cam: &Camera, rng: &mut ChaCha8Rng)
         let kind = rng.gen_range(0..100);
         let shape = if kind < 45 {
             // Slanted planar shape.
-            let frame = Frame::from_euler(rng.gen_range(-1.0..1.0), rng.gen_range(-0.8..0.8), rng.gen_range(0.0..2.0 * PI));
+            let frame = Frame::from_euler(
+                rng.gen_range(-1.0..1.0),
+                rng.gen_range(-0.8..0.8),
+                rng.gen_range(0.0..2.0 * PI),
+            );
             let (a, b) = (0.5 * size_m, 0.5 * size_m * rng.gen_range(0.3..1.0));
             let outline = match rng.gen_range(0..4) {
                 0 => Outline::Rect { hw: a, hh: b },
@@ -239,15 +264,20 @@ pub(crate) fn build_scene(cfg: &SynthConfig, cam: &Camera, rng: &mut ChaCha8Rng)
                 let frame = Frame::from_euler(rng.gen_range(0.0..PI), 0.0, 0.0);
                 Shape::Cuboid { centre: v3(centre.x, ground_h - half.y, centre.z), frame, half }
             } else {
-                let frame =
-                    Frame::from_euler(rng.gen_range(0.0..PI), rng.gen_range(-0.6..0.6), rng.gen_range(-0.6..0.6));
+                let frame = Frame::from_euler(
+                    rng.gen_range(0.0..PI),
+                    rng.gen_range(-0.6..0.6),
+                    rng.gen_range(-0.6..0.6),
+                );
                 Shape::Cuboid { centre, frame, half }
             }
         } else if kind < 85 {
             // Thin pole, 1–6 px wide, mostly vertical.
             let radius = 0.5 * rng.gen_range(1.0..6.0) * px_to_m;
             let height = h * rng.gen_range(0.3..1.2) * px_to_m;
-            let up = if road { v3(0.0, -1.0, 0.0) } else {
+            let up = if road {
+                v3(0.0, -1.0, 0.0)
+            } else {
                 v3(rng.gen_range(-0.3..0.3), -1.0, rng.gen_range(-0.3..0.3)).normalized()
             };
             let a0 = up.cross(v3(0.0, 0.0, 1.0)).normalized();
@@ -273,7 +303,8 @@ pub(crate) fn build_scene(cfg: &SynthConfig, cam: &Camera, rng: &mut ChaCha8Rng)
             // Thick cylinder (drum, column).
             let radius = 0.5 * size_m * rng.gen_range(0.2..0.6);
             let height = size_m * rng.gen_range(0.5..1.5);
-            let frame = Frame::from_euler(rng.gen_range(0.0..PI), rng.gen_range(-PI..PI), rng.gen_range(-PI..PI));
+            let frame =
+                Frame::from_euler(rng.gen_range(0.0..PI), rng.gen_range(-PI..PI), rng.gen_range(-PI..PI));
             Shape::Cylinder { base: centre - frame.axes[2] * (0.5 * height), frame, radius, height }
         };
         // Keep every object in front of the nearest allowed depth: scaling about the camera
@@ -284,12 +315,14 @@ pub(crate) fn build_scene(cfg: &SynthConfig, cam: &Camera, rng: &mut ChaCha8Rng)
             continue;
         }
         let shape = if min_z < z_min { shape.scaled_about_origin(z_min / min_z * 1.001) } else { shape };
+        let shape = seam_away_from_camera(shape);
         let material = random_material(rng, cfg, size_m);
         objects.push(Object { shape, material, label: label.min(255) as u8 });
         label += 1;
     }
 
-    let direction = v3(rng.gen_range(-1.0..1.0), rng.gen_range(-1.0..0.3), rng.gen_range(-1.0..-0.2)).normalized();
+    let direction =
+        v3(rng.gen_range(-1.0..1.0), rng.gen_range(-1.0..0.3), rng.gen_range(-1.0..-0.2)).normalized();
     let tint = 0.08;
     let lighting = Lighting {
         direction,

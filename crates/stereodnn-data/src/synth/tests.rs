@@ -4,48 +4,9 @@ fn small() -> SynthConfig {
     SynthConfig { width: 128, height: 64, max_disp: 32.0, ..SynthConfig::default() }
 }
 
-/// Keys cubic convolution kernel (a = −0.5, Catmull–Rom).
-fn keys(t: f32) -> f32 {
-    let t = t.abs();
-    if t < 1.0 {
-        1.5 * t * t * t - 2.5 * t * t + 1.0
-    } else if t < 2.0 {
-        -0.5 * t * t * t + 2.5 * t * t - 4.0 * t + 2.0
-    } else {
-        0.0
-    }
-}
-
-/// Mean absolute difference (grey levels, 0–255, all channels) between `left(x, y)` and the
-/// right image interpolated (cubic, along the row) at `x − d(x, y)`, over pixels where `mask`
-/// holds and the warped position has its four taps inside the image.
+/// [`crate::check::warp_mae`] over the pixels of `mask`.
 pub(crate) fn warp_mae(s: &StereoSample, mask: &[bool]) -> (f64, usize) {
-    let d = s.disp_left.as_ref().unwrap();
-    let (w, h) = (s.width(), s.height());
-    let (mut sum, mut n) = (0.0f64, 0usize);
-    for y in 0..h {
-        for x in 0..w {
-            let Some(dv) = d.get(x, y) else { continue };
-            if !mask[y * w + x] {
-                continue;
-            }
-            let xr = x as f32 - dv;
-            if xr < 1.0 || xr > (w - 3) as f32 {
-                continue;
-            }
-            let x0 = xr.floor() as usize;
-            let t = xr - x0 as f32;
-            for c in 0..3 {
-                let mut r = 0.0;
-                for k in 0..4 {
-                    r += s.right.get(c, x0 + k - 1, y) * keys(t - (k as f32 - 1.0));
-                }
-                sum += f64::from((s.left.get(c, x, y) - r.clamp(0.0, 1.0)).abs()) * 255.0;
-            }
-            n += 1;
-        }
-    }
-    (sum / (3 * n.max(1)) as f64, n)
+    crate::check::warp_mae(&s.left, &s.right, s.disp_left.as_ref().unwrap(), Some(mask)).unwrap()
 }
 
 #[test]
@@ -92,7 +53,7 @@ fn disparities_stay_in_range_and_lidar_is_sparse() {
     }
     let kf = k as f32;
     assert!(max < cfg.max_disp, "max disparity {max}");
-    assert!(min >= 0.5 && min < 3.0, "min disparity {min}");
+    assert!((0.5..3.0).contains(&min), "min disparity {min}");
     assert!((0.035..0.085).contains(&(dens / kf)), "LIDAR density {}", dens / kf);
     assert!((0.6..0.99).contains(&(noc / kf)), "noc fraction {}", noc / kf);
     assert!((0.1..0.95).contains(&(obj / kf)), "object fraction {}", obj / kf);
@@ -125,7 +86,7 @@ fn right_disparity_is_consistent_with_left() {
 fn warping_the_right_image_with_the_truth_reproduces_the_left() {
     // Clean pairs (no camera mismatch, no noise): the photometric error on noc pixels is what
     // interpolation and anti-aliased edges leave, under 2 grey levels.
-    let cfg = small().clean();
+    let cfg = SynthConfig { width: 256, height: 128, max_disp: 48.0, ..SynthConfig::default() }.clean();
     let mut total = 0.0;
     let k = 4;
     for i in 0..k {
@@ -149,37 +110,6 @@ fn warping_the_right_image_with_the_truth_reproduces_the_left() {
     let noc = s.noc_mask.clone().unwrap();
     s.disp_left.as_mut().unwrap().scale_values(1.0);
     let shifted: Vec<f32> = s.disp_left.as_ref().unwrap().values_px().iter().map(|d| d + 2.0).collect();
-    s.disp_left = Some(DisparityMap::from_dense(128, 64, shifted).unwrap());
+    s.disp_left = Some(DisparityMap::from_dense(256, 128, shifted).unwrap());
     assert!(warp_mae(&s, &noc).0 > 2.0 * mean);
-}
-
-#[test]
-fn zz_diag_warp_breakdown() {
-    let cfg = small().clean();
-    for i in 0..4 {
-        let s = generate(&cfg, 3, i).unwrap();
-        let noc = s.noc_mask.clone().unwrap();
-        let d = s.disp_left.as_ref().unwrap();
-        let (w, h) = (128usize, 64usize);
-        let mut interior = noc.clone();
-        let mut edge = noc.clone();
-        for y in 0..h {
-            for x in 0..w {
-                let mut e = false;
-                for (dx, dy) in [(-1i32, 0i32), (1, 0), (0, -1), (0, 1)] {
-                    let (xx, yy) = (x as i32 + dx, y as i32 + dy);
-                    if xx >= 0 && yy >= 0 && (xx as usize) < w && (yy as usize) < h {
-                        let a = d.get(x, y).unwrap();
-                        let b = d.get(xx as usize, yy as usize).unwrap();
-                        if (a - b).abs() > 0.5 { e = true; }
-                    }
-                }
-                interior[y * w + x] &= !e;
-                edge[y * w + x] &= e;
-            }
-        }
-        let (mi, ni) = warp_mae(&s, &interior);
-        let (me, ne) = warp_mae(&s, &edge);
-        eprintln!("pair {i}: interior {mi:.3} ({ni}), edge {me:.3} ({ne})");
-    }
 }

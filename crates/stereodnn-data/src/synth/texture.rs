@@ -38,7 +38,9 @@ pub(crate) fn band_weight(freq: f32, footprint_m: f32) -> f32 {
 
 #[inline]
 fn hash2(ix: i32, iy: i32, seed: u32) -> f32 {
-    let mut h = (ix as u32).wrapping_mul(0x8DA6_B343) ^ (iy as u32).wrapping_mul(0xD816_3841) ^ seed.wrapping_mul(0xCB1A_B31F);
+    let mut h = (ix as u32).wrapping_mul(0x8DA6_B343)
+        ^ (iy as u32).wrapping_mul(0xD816_3841)
+        ^ seed.wrapping_mul(0xCB1A_B31F);
     h ^= h >> 15;
     h = h.wrapping_mul(0x2C1B_3C6D);
     h ^= h >> 12;
@@ -69,7 +71,8 @@ pub(crate) fn value_noise(x: f32, y: f32, seed: u32) -> f32 {
 pub(crate) fn fbm(x: f32, y: f32, freq: f32, octaves: u32, seed: u32, footprint_m: f32) -> f32 {
     let (mut amp, mut f, mut sum, mut norm) = (1.0f32, freq, 0.0f32, 0.0f32);
     for k in 0..octaves {
-        let w = band_weight(f, footprint_m);
+        // Lattice noise of frequency f carries energy up to about 2f.
+        let w = band_weight(2.0 * f, footprint_m);
         let n = if w > 0.0 { value_noise(x * f, y * f, seed.wrapping_add(k * 7919)) } else { 0.5 };
         sum += amp * (w * n + (1.0 - w) * 0.5);
         norm += amp;
@@ -236,15 +239,17 @@ impl Material {
         let seed = self.seed.wrapping_add(u32::from(face) * 101);
         let fp = footprint_m;
         match self.pattern {
-            Pattern::Noise { octaves } => gradient(&self.palette, fbm(x, y, self.freq, octaves, seed, fp) * 1.6 - 0.3),
+            Pattern::Noise { octaves } => {
+                gradient(&self.palette, fbm(x, y, self.freq, octaves, seed, fp) * 1.6 - 0.3)
+            }
             Pattern::Stripes { duty, soft } => {
-                let w = (self.freq * fp * 1.5).max(soft);
+                let w = (self.freq * fp * 2.5).max(soft);
                 let v = filtered_square(x * self.freq, duty, w);
                 let grain = fbm(x, y, self.freq * 4.0, 3, seed, fp) - 0.5;
                 lerp3(self.palette[0], self.palette[1], v) + v3(grain, grain, grain) * 0.15
             }
             Pattern::Checker { soft } => {
-                let w = (self.freq * fp * 1.5).max(soft);
+                let w = (self.freq * fp * 2.5).max(soft);
                 let a = 2.0 * filtered_square(x * self.freq, 0.5, w) - 1.0;
                 let b = 2.0 * filtered_square(y * self.freq, 0.5, w) - 1.0;
                 let v = 0.5 + 0.5 * a * b;
@@ -254,7 +259,7 @@ impl Material {
             Pattern::Blobs { threshold } => {
                 let n = fbm(x, y, self.freq, 3, seed, fp);
                 // The edge softness grows with the footprint so that blob edges stay band-limited.
-                let e = 0.04 + (self.freq * fp * 2.0).min(0.5);
+                let e = 0.05 + (self.freq * fp * 4.0).min(0.5);
                 let v = smoothstep(threshold - e, threshold + e, n);
                 let fine = fbm(x, y, self.freq * 6.0, 3, seed ^ 0x55, fp);
                 lerp3(self.palette[0], self.palette[1], v) * (0.75 + 0.5 * fine) + self.palette[2] * 0.1
@@ -308,7 +313,9 @@ mod tests {
     fn band_limited_noise_goes_flat_when_far() {
         let near: Vec<f32> = (0..50).map(|i| fbm(i as f32 * 0.37, 1.0, 1.0, 6, 9, 0.01)).collect();
         let far: Vec<f32> = (0..50).map(|i| fbm(i as f32 * 0.37, 1.0, 1.0, 6, 9, 100.0)).collect();
-        let spread = |v: &[f32]| v.iter().cloned().fold(f32::MIN, f32::max) - v.iter().cloned().fold(f32::MAX, f32::min);
+        let spread = |v: &[f32]| {
+            v.iter().cloned().fold(f32::MIN, f32::max) - v.iter().cloned().fold(f32::MAX, f32::min)
+        };
         assert!(spread(&near) > 0.2);
         assert!(spread(&far) < 1e-6);
         assert!(far.iter().all(|v| (v - 0.5).abs() < 1e-6));

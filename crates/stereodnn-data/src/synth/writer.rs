@@ -227,9 +227,15 @@ pub fn write_dataset(
         let n = (s.width() * s.height()) as f64;
         let dl = s.disp_left.as_ref();
         let min = dl.map_or(f32::INFINITY, |d| {
-            d.values_px().iter().zip(d.valid()).filter(|(_, v)| **v).map(|(x, _)| *x).fold(f32::INFINITY, f32::min)
+            d.values_px()
+                .iter()
+                .zip(d.valid())
+                .filter(|(_, v)| **v)
+                .map(|(x, _)| *x)
+                .fold(f32::INFINITY, f32::min)
         });
-        let max = [dl, s.disp_right.as_ref()].iter().flatten().filter_map(|d| d.max_valid()).fold(0.0, f32::max);
+        let max =
+            [dl, s.disp_right.as_ref()].iter().flatten().filter_map(|d| d.max_valid()).fold(0.0, f32::max);
         let noc = s.noc_mask.as_ref().map_or(0.0, |m| m.iter().filter(|v| **v).count() as f64 / n);
         let obj = s.obj_map.as_ref().map_or(0.0, |m| m.iter().filter(|v| **v > 0).count() as f64 / n);
         {

@@ -49,7 +49,7 @@ pub struct Args {
     /// Disparity file whose points are drawn in green over the bird's-eye view (ground truth, LIDAR).
     #[arg(long, requires = "topdown")]
     pub overlay: Option<PathBuf>,
-    /// Width of the bird's-eye view in pixels.
+    /// Longest side of the bird's-eye view in pixels (x and z share one metric scale).
     #[arg(long, default_value_t = 640)]
     pub topdown_width: usize,
     /// Grid spacing of the bird's-eye view in metres (default: a 1-2-5 step).

@@ -29,6 +29,11 @@ pub struct Args {
     /// Output file (.onnx), written atomically.
     #[arg(long)]
     pub out: PathBuf,
+    /// Build the concat cost volume literally and run the first 3D conv on it, as in the paper's
+    /// table. By default the first conv is fused (the copied half of the volume becomes 2D convs):
+    /// same result, about half the first layer's work and memory.
+    #[arg(long)]
+    pub no_fused_first_layer: bool,
 }
 
 /// Runs the subcommand.
@@ -39,7 +44,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let size = ExportSize { height: args.height, width: args.width };
     let path = Path::new(&args.model);
     let summary = if let Ok(preset) = args.model.parse::<Preset>() {
-        let config = StereoNetConfig::preset(preset, args.max_disp.unwrap_or(96));
+        let config = StereoNetConfig::preset(preset, args.max_disp.unwrap_or(96))
+            .with_fused_first_layer(!args.no_fused_first_layer);
         config.validate().with_context(|| format!("--max-disp for preset {preset}"))?;
         let device = burn::prelude::Device::flex();
         let net = config.try_init(&device).with_context(|| format!("initializing preset {preset}"))?;
@@ -56,7 +62,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                 );
             }
         }
-        stereodnn_onnx::export(&file.config, &file.weights, size, &args.out)
+        let config = file.config.with_fused_first_layer(!args.no_fused_first_layer);
+        stereodnn_onnx::export(&config, &file.weights, size, &args.out)
     } else {
         anyhow::bail!(
             "--model {:?} is neither a preset ({}) nor an existing weights file",

@@ -1,10 +1,104 @@
-//! `stereodnn synth`: not available yet in this build.
+//! `stereodnn synth`: writes a synthetic stereo dataset (KITTI 2015 layout plus right-view truth
+//! and simulated LIDAR of both views), deterministic for a seed.
+
+use anyhow::{bail, Context, Result};
+use std::path::PathBuf;
+use stereodnn_data::synth::{write_dataset, SynthConfig};
 
 /// Arguments of `stereodnn synth`.
-#[derive(clap::Args)]
-pub struct Args {}
+#[derive(clap::Args, Debug)]
+pub struct Args {
+    /// Output folder (created; files of an earlier run with the same names are replaced).
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Number of pairs.
+    #[arg(long)]
+    pub count: usize,
+    /// Generator seed: the same seed and settings give the same files.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Image width, px.
+    #[arg(long, default_value_t = 512)]
+    pub width: usize,
+    /// Image height, px.
+    #[arg(long, default_value_t = 256)]
+    pub height: usize,
+    /// Disparities of both views stay below this, px.
+    #[arg(long, default_value_t = 96.0)]
+    pub max_disp: f32,
+    /// Rays per pixel along each axis at edges (2 → 4 rays).
+    #[arg(long, default_value_t = 2)]
+    pub supersample: usize,
+    /// Fraction of pixels with a simulated LIDAR point.
+    #[arg(long, default_value_t = 0.06)]
+    pub lidar_density: f32,
+    /// Render photometrically ideal pairs: no gain/bias mismatch between cameras, no noise.
+    #[arg(long)]
+    pub clean: bool,
+    /// Worker threads (0 = four per core: writing is bound by the fsync of every file).
+    #[arg(long, default_value_t = 0)]
+    pub threads: usize,
+    /// No progress bar.
+    #[arg(long)]
+    pub quiet: bool,
+}
 
 /// Runs the subcommand.
-pub fn run(_args: Args) -> anyhow::Result<()> {
-    anyhow::bail!("`synth` is not available in this build yet")
+pub fn run(args: Args) -> Result<()> {
+    if args.count == 0 {
+        bail!("--count must be at least 1");
+    }
+    let mut config = SynthConfig {
+        width: args.width,
+        height: args.height,
+        max_disp: args.max_disp,
+        supersample: args.supersample,
+        ..SynthConfig::default()
+    };
+    config.lidar.density = args.lidar_density;
+    if args.clean {
+        config = config.clean();
+    }
+    config.validate().context("invalid synth settings")?;
+    std::fs::create_dir_all(&args.out).with_context(|| format!("creating {}", args.out.display()))?;
+
+    let bar = if args.quiet {
+        indicatif::ProgressBar::hidden()
+    } else {
+        let bar = indicatif::ProgressBar::new(args.count as u64);
+        let style = indicatif::ProgressStyle::with_template(
+            "{spinner} synth [{elapsed_precise}] {wide_bar} {pos}/{len} pairs ({per_sec}, eta {eta})",
+        )
+        .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar());
+        bar.set_style(style);
+        bar
+    };
+    let start = std::time::Instant::now();
+    let threads = match args.threads {
+        0 => 4 * std::thread::available_parallelism().map_or(1, |n| n.get()),
+        n => n,
+    };
+    let pool =
+        rayon::ThreadPoolBuilder::new().num_threads(threads).build().context("starting worker threads")?;
+    let manifest = pool
+        .install(|| write_dataset(&args.out, &config, args.seed, args.count, &|| bar.inc(1)))
+        .with_context(|| format!("writing the synthetic dataset to {}", args.out.display()))?;
+    bar.finish_and_clear();
+    let secs = start.elapsed().as_secs_f64();
+    if !args.quiet {
+        eprintln!(
+            "stereodnn synth: {} pairs of {}×{} in {:.1} s ({:.1} pairs/s) → {} (disparity {:.2}–{:.2} px, \
+             LIDAR density {:.2} %)",
+            manifest.count,
+            config.width,
+            config.height,
+            secs,
+            manifest.count as f64 / secs.max(1e-9),
+            args.out.display(),
+            manifest.stats.min_disparity_px,
+            manifest.stats.max_disparity_px,
+            100.0 * manifest.stats.lidar_density_left,
+        );
+    }
+    Ok(())
 }
