@@ -19,6 +19,16 @@ pub enum ModelError {
         /// The value given.
         max_disp: usize,
     },
+    /// A network whose weights depend on D (ML-argmax) cannot change its maximum disparity.
+    #[error("preset {preset} cannot change its max disparity from {current} to {requested}: its aggregator weights depend on D")]
+    FixedMaxDisp {
+        /// The network's preset.
+        preset: String,
+        /// The network's D.
+        current: usize,
+        /// The D asked for.
+        requested: usize,
+    },
     /// An input image pair the network cannot use.
     #[error("invalid input: {reason}")]
     InvalidInput {

@@ -41,7 +41,7 @@ pub(crate) fn deconv3d(channels_in: usize, channels_out: usize, device: &Device)
 /// Written as `relu(x) + exp(min(x, 0)) − 1` rather than with Burn's `activation::elu`, which
 /// evaluates `exp(x)` everywhere: for x ≳ 88 that is infinite and its backward gives
 /// `0 · inf = NaN` (seen in training after a few Adam steps).
-pub(crate) fn elu<const D: usize>(x: Tensor<D>) -> Tensor<D> {
+pub fn elu<const D: usize>(x: Tensor<D>) -> Tensor<D> {
     let negative = x.clone().clamp_max(0.0).exp().sub_scalar(1.0);
     burn::tensor::activation::relu(x) + negative
 }

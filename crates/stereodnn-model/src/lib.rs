@@ -35,6 +35,7 @@ pub use device::device_from_name;
 pub use error::ModelError;
 pub use features::FeaturePair;
 pub use net::{StereoNet, StereoOutput};
+pub use layers::elu;
 pub use weights::WeightsMeta;
 
 /// Number of feature channels of the 2D tower (F in the paper).

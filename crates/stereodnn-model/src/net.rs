@@ -6,7 +6,7 @@ use burn::tensor::ops::PadMode;
 
 use crate::aggregator::Aggregator;
 use crate::bottleneck::Bottleneck;
-use crate::config::{CostVolumeKind, StereoNetConfig};
+use crate::config::{AggregatorKind, CostVolumeKind, StereoNetConfig};
 use crate::cost_volume::{CostVolume, View};
 use crate::error::ModelError;
 use crate::features::{FeaturePair, FeatureTower};
@@ -77,6 +77,32 @@ impl StereoNet {
     pub fn with_fused_first_layer(mut self, fused: bool) -> Self {
         self.config.fused_first_layer = fused;
         self
+    }
+
+    /// The same network (same weights) run at maximum disparity `max_disp`: the cost volume gets
+    /// `max_disp / 2` planes (padded as the stages need) and the aggregator D values.
+    ///
+    /// Soft-argmax networks have no weight that depends on D, so any even D ≥ 2 works and the
+    /// weights file stays the same apart from its `stereodnn.max_disp` metadata. ML-argmax
+    /// networks (aggregator weights `[D, D, 3, 3]`) only accept their own D.
+    ///
+    /// # Errors
+    /// [`ModelError::InvalidMaxDisp`] if `max_disp` is odd or < 2; [`ModelError::FixedMaxDisp`]
+    /// for an ML-argmax network asked for another D.
+    pub fn with_max_disp(mut self, max_disp: usize) -> Result<StereoNet, ModelError> {
+        let mut config = self.config.clone();
+        config.max_disp = max_disp;
+        config.validate()?;
+        if max_disp != self.config.max_disp && self.config.aggregator != AggregatorKind::SoftArgmax {
+            return Err(ModelError::FixedMaxDisp {
+                preset: self.config.preset.to_string(),
+                current: self.config.max_disp,
+                requested: max_disp,
+            });
+        }
+        self.config = config;
+        self.aggregator.max_disp = max_disp;
+        Ok(self)
     }
 
     /// Checks that `left` and `right` are a usable pair: `[B, 3, H, W]`, same shape, B, H, W ≥ 1.
@@ -286,6 +312,40 @@ mod tests {
         let big = net.infer_left(pad(left), pad(right));
         assert_eq!(big.dims(), [1, 1, hp, wp]);
         assert!(max_abs_diff(small, big.slice([0..1, 0..1, 0..h, 0..w])) < 1e-5);
+    }
+
+    /// A soft-argmax network at another D equals a network built at that D with the same weights;
+    /// ML-argmax only keeps its own D; odd or too small D are rejected.
+    #[test]
+    fn with_max_disp_changes_d_only() {
+        let device = Device::flex();
+        device.seed(5);
+        let net8 = StereoNetConfig::preset(Preset::Tiny, 8).init(&device);
+        let left = Tensor::<4>::random([1, 3, 16, 24], Distribution::Default, &device);
+        let right = Tensor::<4>::random([1, 3, 16, 24], Distribution::Default, &device);
+        let net12 = net8.clone().with_max_disp(12).unwrap();
+        assert_eq!(net12.config().max_disp, 12);
+        assert_eq!(net12.config().volume_planes(), 8);
+        assert_eq!(net12.aggregator.max_disp, 12);
+        // Same weights loaded into a network configured for D = 12 from the start.
+        let fresh12 = StereoNetConfig::preset(Preset::Tiny, 12).init(&device).load_record(net8.clone().into_record());
+        let a = net12.forward(left.clone(), right.clone());
+        let b = fresh12.forward(left.clone(), right.clone());
+        assert!(max_abs_diff(a.left_px.clone(), b.left_px) < 1e-6);
+        assert!(max_abs_diff(a.right_px.unwrap(), b.right_px.unwrap()) < 1e-6);
+        let v = a.left_px.into_data().try_into_vec_as::<f32>().unwrap();
+        assert!(v.iter().all(|d| (0.0..=11.0).contains(d)));
+        // Back to D = 8 gives the original network's output.
+        let back = net12.with_max_disp(8).unwrap();
+        let orig = net8.infer_left(left.clone(), right.clone());
+        assert!(max_abs_diff(back.infer_left(left, right), orig) < 1e-6);
+        for bad in [0, 1, 7] {
+            assert!(matches!(net8.clone().with_max_disp(bad), Err(ModelError::InvalidMaxDisp { .. })));
+        }
+        let ml = StereoNetConfig::preset(Preset::MlArgmax, 8).init(&device);
+        assert!(ml.clone().with_max_disp(8).is_ok());
+        let err = ml.with_max_disp(10).unwrap_err();
+        assert!(matches!(err, ModelError::FixedMaxDisp { current: 8, requested: 10, .. }), "{err}");
     }
 
     #[test]

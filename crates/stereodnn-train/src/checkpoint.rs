@@ -371,7 +371,7 @@ mod tests {
         assert_eq!(loaded.optim.to_record().len(), optim.to_record().len());
         assert!(!optim.to_record().is_empty());
         // Without the ids, the record would not match any parameter of a reloaded network.
-        let (plain, _) = weights::load(&ck.join("weights.safetensors"), &device).unwrap();
+        let (plain, _) = weights::load(ck.join("weights.safetensors"), &device).unwrap();
         assert!(param_ids(&plain).iter().all(|id| !param_ids(&net).contains(id)));
         assert!(restore_param_ids(plain, &[1, 2, 3], &ck).is_err());
         assert_eq!(list_checkpoints(&dir.path().join(CHECKPOINTS_DIR)).unwrap().len(), 1);

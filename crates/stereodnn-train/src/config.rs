@@ -7,7 +7,7 @@
 //! max_disp = 32          # D, px
 //!
 //! [data.train]
-//! kind = "synthetic"     # synthetic (rendered on the fly), synthetic-dir, kitti2015, kitti2012, folder
+//! kind = "synthetic"     # synthetic (rendered on the fly), synth, kitti2015, kitti2012, kitti-raw, folder, …
 //! count = 64             # synthetic: number of pairs
 //! width = 128            # synthetic: image size
 //! height = 64
@@ -102,14 +102,16 @@ fn default_val_count() -> usize {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct DataSource {
-    /// `synthetic`, `synthetic-dir`, `kitti2015`, `kitti2012` or `folder`.
+    /// `synthetic` (rendered on the fly), or a layout of `stereodnn_data::loaders::open_dataset`:
+    /// `synth` (a folder written by `stereodnn synth`), `kitti2015`, `kitti2012`, `kitti-raw`,
+    /// `middlebury`, `sceneflow`, `folder`, `auto`.
     pub kind: String,
     /// Root directory of a directory source.
     #[serde(default)]
     pub path: Option<PathBuf>,
-    /// Sub-split of a directory source (e.g. `training`), where the loader knows one.
+    /// `kitti-raw` only: a MonoDepth split list (one `left right` pair per line, relative to `path`).
     #[serde(default)]
-    pub split: Option<String>,
+    pub split: Option<PathBuf>,
     /// Synthetic: number of pairs.
     #[serde(default)]
     pub count: Option<usize>,
@@ -463,23 +465,22 @@ impl RunConfig {
 }
 
 fn validate_source(key: &str, s: &DataSource) -> Result<(), TrainError> {
+    let kinds = || format!("synthetic, auto, {}", stereodnn_data::loaders::DATASET_KINDS.join(", "));
     match s.kind.as_str() {
         "synthetic" => {
             if s.count.unwrap_or(0) == 0 {
                 return Err(bad(&format!("{key}.count"), "a synthetic source needs count ≥ 1"));
             }
         }
-        "synthetic-dir" | "kitti2015" | "kitti2012" | "folder" => {
+        k if k == "auto" || stereodnn_data::loaders::DATASET_KINDS.contains(&k) => {
             if s.path.is_none() {
-                return Err(bad(&format!("{key}.path"), format!("a {} source needs a path", s.kind)));
+                return Err(bad(&format!("{key}.path"), format!("a {k} source needs a path")));
+            }
+            if s.split.is_some() && k != "kitti-raw" {
+                return Err(bad(&format!("{key}.split"), "only kitti-raw sources take a split list"));
             }
         }
-        other => {
-            return Err(bad(
-                &format!("{key}.kind"),
-                format!("{other:?}: expected synthetic, synthetic-dir, kitti2015, kitti2012 or folder"),
-            ))
-        }
+        other => return Err(bad(&format!("{key}.kind"), format!("{other:?}: expected one of {}", kinds()))),
     }
     if !(0.0..1.0).contains(&s.holdout) {
         return Err(bad(&format!("{key}.holdout"), format!("{} must be in [0, 1)", s.holdout)));
@@ -586,6 +587,7 @@ steps = 300
             ("optim.schedule=linear", "optim.schedule"),
             ("run.device=tpu", "run.device"),
             ("data.train.kind=kitti2015", "data.train.path"),
+            ("data.train.kind=imagenet", "data.train.kind"),
         ] {
             match c.with_overrides(&[o.into()]) {
                 Err(TrainError::Config { key: k, .. }) => assert_eq!(k, key, "override {o}"),
@@ -594,6 +596,20 @@ steps = 300
         }
         assert!(c.with_overrides(&["run.stepz=3".into()]).is_err(), "unknown keys are refused");
         assert!(c.with_overrides(&["nonsense".into()]).is_err());
+    }
+
+    #[test]
+    fn the_example_configs_of_the_repository_parse() {
+        let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../configs");
+        let mut n = 0;
+        for entry in std::fs::read_dir(&dir).unwrap() {
+            let path = entry.unwrap().path();
+            if path.extension().is_some_and(|e| e == "toml") {
+                RunConfig::load(&path, &[]).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+                n += 1;
+            }
+        }
+        assert!(n >= 3, "configs/*.toml");
     }
 
     #[test]

@@ -77,10 +77,28 @@ pub fn open_source(key: &str, s: &DataSource, max_disp: usize) -> Result<Arc<dyn
                 Ok(Arc::new(ds))
             }
         }
-        other => Err(TrainError::Config {
-            key: format!("{key}.kind"),
-            reason: format!("{other:?} sources are not readable by this build's data crate yet"),
-        }),
+        kind => {
+            let root = s.path.as_deref().ok_or_else(|| TrainError::Config {
+                key: format!("{key}.path"),
+                reason: format!("a {kind} source needs a path"),
+            })?;
+            let ds: Arc<dyn StereoDataset> = match (&s.split, kind) {
+                (Some(list), "kitti-raw") => {
+                    let list = if list.is_absolute() { list.clone() } else { root.join(list) };
+                    Arc::new(
+                        stereodnn_data::loaders::KittiRaw::from_split_file(root, &list).map_err(data_err)?,
+                    )
+                }
+                _ => stereodnn_data::loaders::open_dataset(kind, root).map_err(data_err)?,
+            };
+            if s.cache.unwrap_or(false) {
+                let samples: Vec<StereoSample> =
+                    (0..ds.len()).map(|i| ds.get(i)).collect::<Result<_, _>>().map_err(data_err)?;
+                Ok(Arc::new(InMemoryDataset::new(ds.name().to_string(), samples).map_err(data_err)?))
+            } else {
+                Ok(ds)
+            }
+        }
     }
 }
 

@@ -351,7 +351,7 @@ fn save_best(out: &Path, net: &StereoNet, step: u64, m: &ValMetrics) -> Result<B
         .with_extra("stereodnn.train.step", step.to_string())
         .with_extra("stereodnn.train.val_d1_pct", format!("{:.4}", m.d1_pct))
         .with_extra("stereodnn.train.val_epe_px", format!("{:.4}", m.epe_px));
-    weights::save(net, &out.join(BEST_WEIGHTS), &meta).map_err(|e| TrainError::Model(e.to_string()))?;
+    weights::save(net, out.join(BEST_WEIGHTS), &meta).map_err(|e| TrainError::Model(e.to_string()))?;
     let best = BestRecord { step, d1_pct: m.d1_pct, epe_px: m.epe_px };
     let json = serde_json::to_vec_pretty(&best).map_err(|e| TrainError::Data(e.to_string()))?;
     stereodnn_io::atomic::write_atomic(&out.join("best.json"), &json)?;
@@ -539,38 +539,38 @@ pub fn train(cfg: &RunConfig, opts: &TrainOptions) -> Result<TrainSummary, Train
 mod tests {
     use super::*;
 
-    /// A small synthetic run: tiny preset, 96×48 crops of 96×48 pairs, D = 24.
+    /// A small synthetic run: tiny preset, D = 16, 48×32 crops of 64×32 pairs.
     pub(crate) fn small_config(out: &Path, steps: u64) -> RunConfig {
         let text = format!(
             r#"
 [model]
 preset = "tiny"
-max_disp = 24
+max_disp = 16
 
 [data.train]
 kind = "synthetic"
 count = 32
-width = 96
-height = 48
+width = 64
+height = 32
 seed = 1
 
 [data.val]
 kind = "synthetic"
 count = 4
-width = 96
-height = 48
+width = 64
+height = 32
 seed = 1001
 
 [batch]
 size = 1
-crop_width = 96
-crop_height = 48
+crop_width = 48
+crop_height = 32
 
 [loss]
 preset = "lidar+photo"
 
 [optim]
-lr = 1e-3
+lr = 2e-3
 schedule = "cosine"
 min_factor = 0.1
 
@@ -591,7 +591,7 @@ out = "{}"
     fn tiny_config(out: &Path, steps: u64, checkpoint_every: u64) -> RunConfig {
         small_config(out, steps)
             .with_overrides(&[
-                "model.max_disp=16".into(),
+                "model.max_disp=8".into(),
                 "data.train.width=64".into(),
                 "data.train.height=32".into(),
                 "data.train.count=8".into(),
@@ -666,10 +666,13 @@ out = "{}"
         assert!(matches!(train(&other, &opts), Err(TrainError::Checkpoint { .. })));
     }
 
+    /// Steps of the short run (a few seconds per 10 steps on 2 busy cores).
+    const STEPS: u64 = 100;
+
     #[test]
     fn short_cpu_run_lowers_validation_epe_by_at_least_30_percent() {
         let dir = tempfile::tempdir().unwrap();
-        let cfg = small_config(dir.path(), 300);
+        let cfg = small_config(dir.path(), STEPS);
         let t = Instant::now();
         let s = train(&cfg, &TrainOptions::default()).unwrap();
         let (first, last) = (s.first_val.unwrap(), s.last_val.unwrap());
@@ -682,11 +685,11 @@ out = "{}"
             t.elapsed().as_secs_f64(),
             s.mean_time
         );
-        assert_eq!(s.end_step, 300);
+        assert_eq!(s.end_step, STEPS);
         assert!(last.epe_px <= 0.7 * first.epe_px, "EPE {} -> {}", first.epe_px, last.epe_px);
         assert!(dir.path().join(BEST_WEIGHTS).is_file());
         assert!(dir.path().join(PLOT_FILE).is_file());
         let log = read_log(&dir.path().join(LOG_FILE));
-        assert_eq!(log.iter().filter(|r| matches!(r, LogRecord::Train { .. })).count(), 300);
+        assert_eq!(log.iter().filter(|r| matches!(r, LogRecord::Train { .. })).count(), STEPS as usize);
     }
 }

@@ -65,7 +65,7 @@ impl ModelSource {
     /// Name for messages and reports.
     pub fn label(&self) -> String {
         match self {
-            Self::Embedded(m) => format!("{} (embedded)", m.name),
+            Self::Embedded(m) => format!("{} (embedded: {})", m.name, m.summary),
             Self::File(p, _) => p.display().to_string(),
         }
     }
@@ -181,7 +181,7 @@ impl Predictor {
                 let out = net.try_infer_left(to_tensor(left), to_tensor(right))?;
                 let values = out
                     .into_data()
-                    .to_vec::<f32>()
+                    .try_to_vec::<f32>()
                     .map_err(|e| anyhow::anyhow!("reading the Burn model's output: {e:?}"))?;
                 Ok(DisparityMap::from_dense(w, h, values)?)
             }

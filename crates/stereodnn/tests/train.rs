@@ -107,7 +107,8 @@ fn sigkill_after_a_checkpoint_then_resume_gives_the_same_weights_as_one_run() {
     run_ok(bin().args(["train", "--quiet", "--config"]).arg(&cfg).arg("--out").arg(&a));
 
     // N/2, SIGKILL as soon as the checkpoint is there, then N/2 more with --resume.
-    let mut child = bin().args(["train", "--quiet", "--config"]).arg(&cfg).arg("--out").arg(&b).spawn().unwrap();
+    let mut child =
+        bin().args(["train", "--quiet", "--config"]).arg(&cfg).arg("--out").arg(&b).spawn().unwrap();
     let t0 = Instant::now();
     while latest(&b).as_deref() != Some("step-00000008") {
         assert!(child.try_wait().unwrap().is_none(), "training ended before its step-8 checkpoint");
@@ -144,7 +145,8 @@ fn sigkill_at_random_moments_never_leaves_a_corrupt_checkpoint() {
     let run = dir.path().join("run");
     // Delays after the first checkpoint, varied from the clock so that kills land in different phases
     // (data, forward, backward, inside a checkpoint write); printed for reproduction.
-    let nanos = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).unwrap().subsec_nanos() as u64;
+    let nanos =
+        std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).unwrap().subsec_nanos() as u64;
     let mut resumed = false;
     for k in 0..3u64 {
         let delay_ms = 5 + (nanos / (k + 1)) % 120;

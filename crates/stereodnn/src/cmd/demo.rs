@@ -1,10 +1,85 @@
-//! `stereodnn demo`: not available yet in this build.
+//! `stereodnn demo`: the default model on the bundled Aloe pair, scored against its ground truth.
+//!
+//! The pair is Middlebury 2006 "Aloe" at quarter resolution (320×277), embedded in the binary so
+//! the demo runs from any folder (see `fixtures/aloe/README.md` for provenance and licence).
+
+use crate::cmd::infer::{infer_pair, load_predictor, write_outputs};
+use crate::predict::EngineKind;
+use anyhow::{Context, Result};
+use std::path::PathBuf;
+
+const ALOE_LEFT: &[u8] = include_bytes!("../../../../fixtures/aloe/left.png");
+const ALOE_RIGHT: &[u8] = include_bytes!("../../../../fixtures/aloe/right.png");
+const ALOE_GT: &[u8] = include_bytes!("../../../../fixtures/aloe/gt_disp.png");
+
+/// Maximum disparity of the demo (the Aloe ground truth spans about 11–53 px at this size).
+const DEMO_MAX_DISP: usize = 64;
 
 /// Arguments of `stereodnn demo`.
-#[derive(clap::Args)]
-pub struct Args {}
+#[derive(clap::Args, Debug)]
+pub struct Args {
+    /// Output folder (created if missing).
+    #[arg(long, default_value = "stereodnn-demo")]
+    pub out: PathBuf,
+    /// Bundled model name or a weights file; default: the embedded default model.
+    #[arg(long)]
+    pub model: Option<String>,
+    /// Which implementation runs the network.
+    #[arg(long, value_enum, default_value_t = EngineKind::Runtime)]
+    pub engine: EngineKind,
+    /// Print the scores as JSON.
+    #[arg(long)]
+    pub json: bool,
+}
 
 /// Runs the subcommand.
-pub fn run(_args: Args) -> anyhow::Result<()> {
-    anyhow::bail!("`demo` is not available in this build yet")
+pub fn run(args: Args) -> Result<()> {
+    let input = args.out.join("input");
+    std::fs::create_dir_all(&input).with_context(|| format!("creating {}", input.display()))?;
+    let (left, right, gt) = (input.join("left.png"), input.join("right.png"), input.join("gt_disp.png"));
+    for (path, bytes) in [(&left, ALOE_LEFT), (&right, ALOE_RIGHT), (&gt, ALOE_GT)] {
+        stereodnn_io::atomic::write_atomic(path, bytes)?;
+    }
+    let mut predictor = load_predictor(args.model.as_deref(), args.engine, Some(DEMO_MAX_DISP), 320)?;
+    let result = infer_pair(&mut predictor, &left, &right, 1.0, None)?;
+    let written =
+        write_outputs(&args.out, &result, predictor.max_disp(), stereodnn_viz::Colormap::Kitti, None)?;
+
+    let gt_disp = stereodnn_io::read_kitti_disparity(&gt)?;
+    let counts = stereodnn_metrics::evaluate_image(
+        "aloe",
+        &result.disparity,
+        &gt_disp,
+        &stereodnn_metrics::EvalMasks::default(),
+        &stereodnn_metrics::EvalConfig::default(),
+    )?;
+    let error_rgb = stereodnn_viz::kitti_error_image(&result.disparity, &gt_disp, None, false);
+    let error_path = args.out.join("error.png");
+    stereodnn_io::write_rgb_png(&error_path, gt_disp.width(), gt_disp.height(), &error_rgb)?;
+    let s = counts.all.summary();
+    let pct = |v: Option<f64>| v.map_or("n/a".to_string(), |v| format!("{v:.2} %"));
+    if args.json {
+        let json = serde_json::json!({
+            "model": predictor.label(),
+            "preset": predictor.preset(),
+            "max_disp": predictor.max_disp(),
+            "network_ms": result.network_ms,
+            "d1_all_pct": s.d1_all_pct,
+            "bad_2_pct": s.mb_bad_2_pct,
+            "epe_px": s.epe_px,
+        });
+        println!("{json}");
+    } else {
+        println!("Aloe (Middlebury 2006, 320×277, max disparity {} px)", predictor.max_disp());
+        println!("model       {} ({})", predictor.label(), predictor.preset());
+        println!("network     {:.0} ms", result.network_ms);
+        println!("D1-all      {}   (KITTI rule, background interpolation)", pct(s.d1_all_pct));
+        println!("bad-2       {}   (Middlebury)", pct(s.mb_bad_2_pct));
+        println!("EPE         {}", s.epe_px.map_or("n/a".to_string(), |v| format!("{v:.3} px")));
+        println!("outputs     {}", args.out.display());
+        for p in written.iter().chain(std::iter::once(&error_path)) {
+            println!("  {}", p.display());
+        }
+    }
+    Ok(())
 }

@@ -88,7 +88,10 @@ pub fn run(args: Args) -> Result<()> {
         eprintln!("step {}: validation EPE {:.3} px, D1 {:.2} %", summary.end_step, v.epe_px, v.d1_pct);
     }
     if let Some(b) = summary.best {
-        eprintln!("best: step {} (D1 {:.2} %, EPE {:.3} px) in {out}/best.safetensors", b.step, b.d1_pct, b.epe_px);
+        eprintln!(
+            "best: step {} (D1 {:.2} %, EPE {:.3} px) in {out}/best.safetensors",
+            b.step, b.d1_pct, b.epe_px
+        );
     }
     let t = summary.mean_time;
     eprintln!(
