@@ -34,9 +34,7 @@ pub mod split;
 
 pub use outputs::{file_stem_for, ImageSink, ImageWriter, KittiSubmission};
 pub use report::{model_slugs, write_report, EvalReport, WORST_SHOWN};
-pub use run::{
-    evaluate, quantize_kitti_png, to_resolution, EvalOptions, ImageResult, ModelReport, Protocol,
-};
+pub use run::{evaluate, quantize_kitti_png, to_resolution, EvalOptions, ImageResult, ModelReport, Protocol};
 
 use std::path::PathBuf;
 pub use stereodnn_data::StereoDataset;

@@ -11,8 +11,7 @@
 
 use std::time::Instant;
 
-use burn::module::AutodiffModule;
-use burn::optim::{AdamConfig, GradientsParams, Optimizer};
+use burn::optim::{AdamConfig, GradientsParams};
 use burn::prelude::*;
 use burn::tensor::Distribution;
 use stereodnn_model::{FeaturePair, Preset, StereoNet, StereoNetConfig, View};

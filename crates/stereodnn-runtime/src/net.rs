@@ -478,6 +478,22 @@ impl Network {
         self.max_disp
     }
 
+    /// The same network run at another maximum disparity. Only soft-argmax presets allow it (their
+    /// weights do not depend on D); the ML-argmax's 2D convs have D channels.
+    pub fn with_max_disp(mut self, max_disp: usize) -> Result<Network, RuntimeError> {
+        if max_disp < 2 || !max_disp.is_multiple_of(2) {
+            return Err(RuntimeError::BadSize(format!("max disparity {max_disp} must be even and ≥ 2")));
+        }
+        if self.preset.ml_argmax() && max_disp != self.max_disp {
+            return Err(RuntimeError::BadSize(format!(
+                "the ml-argmax weights are for max disparity {} only (asked for {max_disp})",
+                self.max_disp
+            )));
+        }
+        self.max_disp = max_disp;
+        Ok(self)
+    }
+
     /// The instruction set the kernels were packed for.
     pub fn isa(&self) -> Isa {
         self.isa

@@ -1,30 +1,37 @@
-//! Training-step throughput of `tiny` and `small` at 256×128 and 512×256, D = 64 (batch 1, both
-//! views, the lidar+photo loss, Adam), on Burn flex.
+//! Training-step throughput (batch 1, both views, the lidar+photo loss, Adam) on Burn flex.
 //!
-//! `cargo bench -p stereodnn-train --bench bench_train_step` first prints the per-stage table from
-//! `stereodnn_train::bench::train_step_timing` (steps: `STEREODNN_BENCH_STEPS`, default 3), then lets
-//! criterion time whole steps. `STEREODNN_BENCH_QUICK=1` runs the table only.
+//! `cargo bench -p stereodnn-train --bench bench_train_step` prints the per-stage table of
+//! `stereodnn_train::bench::train_step_timing` for `tiny` and `small` at 256×128 and 512×256, D = 64
+//! (issue 12's sizes; one warm-up step and `STEREODNN_BENCH_STEPS` timed steps, default 1; pick cases
+//! with `STEREODNN_BENCH_CASES=tiny:256x128,small:512x256`), then lets criterion time whole steps of
+//! `tiny` at 64×32, D = 16 (a quick regression number; `STEREODNN_BENCH_QUICK=1` skips it).
 
 use criterion::{criterion_group, Criterion};
-use std::time::{Duration, Instant};
+use std::time::Duration;
 use stereodnn_model::Preset;
 use stereodnn_train::bench::train_step_timing;
 
-const CASES: [(Preset, usize, usize); 4] = [
-    (Preset::Tiny, 256, 128),
-    (Preset::Small, 256, 128),
-    (Preset::Tiny, 512, 256),
-    (Preset::Small, 512, 256),
-];
+const DEFAULT_CASES: &str = "tiny:256x128,small:256x128,tiny:512x256,small:512x256";
 const MAX_DISP: usize = 64;
 
+fn parse_case(s: &str) -> Option<(Preset, usize, usize)> {
+    let (preset, size) = s.trim().split_once(':')?;
+    let (w, h) = size.split_once('x')?;
+    Some((preset.parse().ok()?, w.parse().ok()?, h.parse().ok()?))
+}
+
 fn table() {
-    let steps = std::env::var("STEREODNN_BENCH_STEPS").ok().and_then(|s| s.parse().ok()).unwrap_or(3);
+    let steps = std::env::var("STEREODNN_BENCH_STEPS").ok().and_then(|s| s.parse().ok()).unwrap_or(1);
+    let cases = std::env::var("STEREODNN_BENCH_CASES").unwrap_or_else(|_| DEFAULT_CASES.to_string());
     println!("preset  size      D   steps/s  step_s  forward  loss    backward  optim   peak_RSS_MB");
-    for (preset, w, h) in CASES {
-        match train_step_timing(preset, MAX_DISP, w, h, steps, "cpu") {
+    for case in cases.split(',') {
+        let Some((preset, w, h)) = parse_case(case) else {
+            println!("{case}: expected PRESET:WxH");
+            continue;
+        };
+        match train_step_timing(preset, MAX_DISP, w, h, 1, steps, "cpu") {
             Ok(t) => println!(
-                "{:<7} {:>4}x{:<4} {:>3} {:>8.3} {:>7.3} {:>8.3} {:>7.3} {:>9.3} {:>7.3} {:>11}",
+                "{:<7} {:>4}x{:<4} {:>3} {:>8.4} {:>7.2} {:>8.2} {:>7.3} {:>9.2} {:>7.3} {:>11}",
                 t.preset,
                 w,
                 h,
@@ -44,23 +51,20 @@ fn table() {
     }
 }
 
-fn bench_steps(c: &mut Criterion) {
+fn bench_small_step(c: &mut Criterion) {
     let mut group = c.benchmark_group("train_step");
-    group.sample_size(10).warm_up_time(Duration::from_millis(1)).measurement_time(Duration::from_secs(1));
-    for (preset, w, h) in CASES {
-        group.bench_function(format!("{preset}_{w}x{h}_d{MAX_DISP}"), |b| {
-            b.iter_custom(|iters| {
-                let start = Instant::now();
-                let t = train_step_timing(preset, MAX_DISP, w, h, iters as usize, "cpu").expect("bench step");
-                let _ = start;
-                Duration::from_secs_f64(t.mean.step_s * iters as f64)
-            })
-        });
-    }
+    group.sample_size(10).warm_up_time(Duration::from_millis(1)).measurement_time(Duration::from_secs(5));
+    group.bench_function("tiny_64x32_d16", |b| {
+        b.iter_custom(|iters| {
+            let t =
+                train_step_timing(Preset::Tiny, 16, 64, 32, 1, iters as usize, "cpu").expect("bench step");
+            Duration::from_secs_f64(t.mean.step_s * iters as f64)
+        })
+    });
     group.finish();
 }
 
-criterion_group!(benches, bench_steps);
+criterion_group!(benches, bench_small_step);
 
 fn main() {
     table();

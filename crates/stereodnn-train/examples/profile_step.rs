@@ -48,6 +48,6 @@ fn main() {
         let tlb = t.elapsed().as_secs_f64();
         println!("net fwd {tf:.3} s, net bwd (mean loss) {tb:.3} s, loss fwd {tl:.4} s, loss bwd {tlb:.4} s");
     }
-    let t = train_step_timing(preset, d, w, h, n, "cpu").unwrap();
+    let t = train_step_timing(preset, d, w, h, 1, n, "cpu").unwrap();
     println!("{t:?}");
 }

@@ -22,7 +22,9 @@ pub struct TrainStepTiming {
     pub max_disp: usize,
     /// Loss preset used (`lidar+photo`: every term, both views).
     pub loss: String,
-    /// Timed steps (after one warm-up step).
+    /// Untimed steps before the timed ones.
+    pub warmup: usize,
+    /// Timed steps.
     pub steps: usize,
     /// Mean stage times (data is 0: batches are prepared beforehand).
     pub mean: StageTimes,
@@ -77,14 +79,15 @@ pub fn synthetic_batch(width: usize, height: usize, max_disp: usize, device: &De
     }
 }
 
-/// Times `steps` training steps (after one warm-up step) of `preset` at `width × height`, D =
+/// Times `steps` training steps (after `warmup` untimed ones) of `preset` at `width × height`, D =
 /// `max_disp`, batch 1, the `lidar+photo` loss (every term, both views), Adam, on `device` (`cpu` or
-/// `cuda`).
+/// `cuda`). The peak RSS covers the timed steps (its counter is reset after the warm-up).
 pub fn train_step_timing(
     preset: Preset,
     max_disp: usize,
     width: usize,
     height: usize,
+    warmup: usize,
     steps: usize,
     device: &str,
 ) -> Result<TrainStepTiming, TrainError> {
@@ -102,8 +105,9 @@ pub fn train_step_timing(
     let mut optim = optimizer(&cfg);
     let batch = synthetic_batch(width, height, max_disp, &device);
     let lr = cfg.optim.lr;
-    let (warm, _, _) = train_step(net, &mut optim, &batch, &cfg, lr, &device)?;
-    net = warm;
+    for _ in 0..warmup {
+        net = train_step(net, &mut optim, &batch, &cfg, lr, &device)?.0;
+    }
     let tracked = reset_peak_rss();
     let mut sum = StageTimes::default();
     let mut min_step_s = f64::INFINITY;
@@ -133,6 +137,7 @@ pub fn train_step_timing(
         height,
         max_disp,
         loss: "lidar+photo".into(),
+        warmup,
         steps: steps.max(1),
         steps_per_s: 1.0 / mean.step_s,
         mean,

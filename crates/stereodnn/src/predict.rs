@@ -112,9 +112,12 @@ impl Predictor {
                 let net = stereodnn_runtime::Network::from_bytes(source.bytes(), None)
                     .with_context(|| format!("loading model {label}"))?;
                 let trained = net.max_disp();
-                if let Some(d) = max_disp.filter(|d| *d != trained) {
-                    bail!("model {label} was trained at max disparity {trained}; --max-disp {d} is not supported yet");
-                }
+                let net = match max_disp {
+                    Some(d) if d != trained => {
+                        net.with_max_disp(d).with_context(|| format!("model {label} at --max-disp {d}"))?
+                    }
+                    _ => net,
+                };
                 Ok(Self {
                     preset: net.preset().to_string(),
                     max_disp: net.max_disp(),

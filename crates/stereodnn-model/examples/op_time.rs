@@ -1,0 +1,76 @@
+//! Times the primitive ops of one 3D conv layer (forward, input gradient, weight gradient, ELU).
+//!
+//! `cargo run -p stereodnn-model --example op_time -- [B] [C_IN] [C_OUT] [D] [H] [W]`
+
+use std::time::Instant;
+
+use burn::prelude::*;
+use burn::tensor::module::{conv3d, conv_transpose3d};
+use burn::tensor::ops::{ConvOptions, ConvTransposeOptions};
+use burn::tensor::Distribution;
+
+fn sync<const D: usize>(t: &Tensor<D>) {
+    let _ = t.device().sync();
+}
+
+fn time<const D: usize>(name: &str, reps: usize, f: impl Fn() -> Tensor<D>) {
+    let mut best = f64::INFINITY;
+    for _ in 0..reps {
+        let t = Instant::now();
+        let y = f();
+        sync(&y);
+        best = best.min(t.elapsed().as_secs_f64());
+    }
+    println!("{name:<40} {best:.4} s");
+}
+
+fn main() {
+    let a: Vec<usize> = std::env::args().skip(1).map(|s| s.parse().expect("number")).collect();
+    let g = |i: usize, d: usize| a.get(i).copied().unwrap_or(d);
+    let (b, ci, co, d, h, w) = (g(0, 2), g(1, 16), g(2, 16), g(3, 32), g(4, 64), g(5, 128));
+    let reps = g(6, 3);
+    let dev = Device::flex();
+    let x = Tensor::<5>::random([b, ci, d, h, w], Distribution::Normal(0.0, 1.0), &dev);
+    let wt = Tensor::<5>::random([co, ci, 3, 3, 3], Distribution::Normal(0.0, 0.1), &dev);
+    let gr = Tensor::<5>::random([b, co, d, h, w], Distribution::Normal(0.0, 1.0), &dev);
+    let macs = (b * ci * co * 27 * d * h * w) as f64;
+    println!("x [{b},{ci},{d},{h},{w}] -> {co} channels: {:.2} GMAC", macs / 1e9);
+    let opt = ConvOptions::new([1; 3], [1; 3], [1; 3], 1);
+    time("conv3d forward", reps, || conv3d(x.clone(), wt.clone(), None, opt.clone()));
+    let topt = ConvTransposeOptions::new([1; 3], [1; 3], [0; 3], [1; 3], 1);
+    time("x grad: conv_transpose3d", reps, || conv_transpose3d(gr.clone(), wt.clone(), None, topt.clone()));
+    time("w grad: conv3d(x^T, g^T) (Burn default)", reps, || {
+        conv3d(x.clone().swap_dims(0, 1), gr.clone().swap_dims(0, 1), None, opt.clone()).swap_dims(0, 1)
+    });
+    time("w grad: 27 matmuls", reps, || {
+        let xp = x.clone().pad([(1, 1), (1, 1), (1, 1)], burn::tensor::ops::PadMode::Constant(0.0));
+        let gm = gr.clone().reshape([b, co, d * h * w]);
+        let mut out = Vec::new();
+        for kd in 0..3 {
+            for kh in 0..3 {
+                for kw in 0..3 {
+                    let xs = xp.clone().slice([0..b, 0..ci, kd..kd + d, kh..kh + h, kw..kw + w]);
+                    let xs = xs.reshape([b, ci, d * h * w]);
+                    out.push(gm.clone().matmul(xs.swap_dims(1, 2)).sum_dim(0)); // [1, co, ci]
+                }
+            }
+        }
+        Tensor::stack::<4>(out, 3).reshape([co, ci, 3, 3, 3])
+    });
+    time("elu (relu + exp(min) - 1)", reps, || stereodnn_model::elu(x.clone()));
+    time("burn activation::elu", reps, || burn::tensor::activation::elu(x.clone(), 1.0));
+    time("x + x", reps, || x.clone() + x.clone());
+    time("x.exp()", reps, || x.clone().exp());
+    let ad = Device::flex().autodiff();
+    let xa = Tensor::<5>::random([b, ci, d, h, w], Distribution::Normal(0.0, 1.0), &ad).require_grad();
+    let ga = Tensor::<5>::random([b, ci, d, h, w], Distribution::Normal(0.0, 1.0), &ad);
+    time("elu autodiff fwd+bwd", reps, || {
+        let y = stereodnn_model::elu(xa.clone());
+        let grads = (y * ga.clone()).sum().backward();
+        xa.grad(&grads).unwrap().unsqueeze::<5>()
+    });
+    time("mul+sum autodiff fwd+bwd (probe only)", reps, || {
+        let grads = (xa.clone() * ga.clone()).sum().backward();
+        xa.grad(&grads).unwrap().unsqueeze::<5>()
+    });
+}
