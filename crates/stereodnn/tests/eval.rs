@@ -1,0 +1,385 @@
+//! End-to-end tests of `stereodnn eval`.
+//!
+//! 1. On a set written by `stereodnn synth`, eval's per-image counts equal those of
+//!    `stereodnn score` run on each saved prediction, and eval's totals and percentages equal the
+//!    score counts summed by hand (ratio of sums).
+//! 2. A KITTI 2015 layout written here goes through `--submit`: the submitted 16-bit PNGs score
+//!    exactly as eval scored the predictions, and a `testing/` split is submitted at each
+//!    image's own size.
+//!
+//! The model is a Tiny network with random weights, saved by `stereodnn_model::weights::save`.
+
+use serde_json::Value;
+use std::path::{Path, PathBuf};
+use std::process::Command;
+use stereodnn_core::DisparityMap;
+
+fn bin() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_stereodnn"))
+}
+
+/// Runs the binary, asserts success, returns stdout.
+fn run_ok(args: &[&str]) -> String {
+    let out = bin().args(args).output().unwrap();
+    assert!(
+        out.status.success(),
+        "stereodnn {args:?} failed:\n{}\n{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    String::from_utf8(out.stdout).unwrap()
+}
+
+/// A Tiny network (max disparity 16) with random weights.
+fn random_model(dir: &Path) -> PathBuf {
+    use stereodnn_model::weights::{save, WeightsMeta};
+    use stereodnn_model::{Preset, StereoNetConfig};
+    let device = stereodnn_model::device_from_name("cpu").unwrap();
+    let net = StereoNetConfig::preset(Preset::Tiny, 16).init(&device);
+    let path = dir.join("tiny-random.safetensors");
+    save(&net, &path, &WeightsMeta::for_config(net.config())).unwrap();
+    path
+}
+
+fn s(p: &Path) -> &str {
+    p.to_str().unwrap()
+}
+
+/// `stereodnn score --json` of one prediction against a KITTI-layout folder's truth.
+fn score(pred: &Path, training: &Path, file: &str) -> Value {
+    let gt = training.join("disp_occ_0").join(file);
+    let noc = training.join("disp_noc_0").join(file);
+    let obj = training.join("obj_map").join(file);
+    let text = run_ok(&[
+        "score",
+        "--pred",
+        s(pred),
+        "--gt",
+        s(&gt),
+        "--noc-mask",
+        s(&noc),
+        "--obj-map",
+        s(&obj),
+        "--json",
+    ]);
+    serde_json::from_str(&text).unwrap()
+}
+
+/// Sums the numeric leaves of counters (`{"kitti": {...}, "middlebury": {...}, "epe": {...}}`).
+fn add_counts(total: &mut Value, c: &Value) {
+    match (total, c) {
+        (Value::Object(t), Value::Object(c)) => {
+            for (k, v) in c {
+                add_counts(t.entry(k.clone()).or_insert(Value::Null), v);
+            }
+        }
+        (Value::Array(t), Value::Array(c)) => {
+            for (t, c) in t.iter_mut().zip(c) {
+                add_counts(t, c);
+            }
+        }
+        (t @ Value::Null, c) => *t = c.clone(),
+        (t, c) => {
+            *t = if let (Some(a), Some(b)) = (t.as_u64(), c.as_u64()) {
+                Value::from(a + b)
+            } else {
+                Value::from(t.as_f64().unwrap() + c.as_f64().unwrap())
+            }
+        }
+    }
+}
+
+fn f(v: &Value, path: &[&str]) -> f64 {
+    path.iter().fold(v, |v, k| &v[*k]).as_f64().unwrap_or_else(|| panic!("{path:?} missing in {v}"))
+}
+
+fn close(a: f64, b: f64) -> bool {
+    (a - b).abs() <= 1e-9 * a.abs().max(1.0)
+}
+
+/// The percentages a region's summed counters give, computed here from the definitions.
+fn check_region(summary: &Value, counts: &Value) {
+    let pct = |num: &[&str], den: &[&str]| 100.0 * f(counts, num) / f(counts, den);
+    let cases = [
+        ("d1_bg_pct", pct(&["kitti", "outliers_bg"], &["kitti", "pixels_bg"])),
+        ("d1_all_pct", pct(&["kitti", "outliers_all"], &["kitti", "pixels_all"])),
+        ("density_pct", pct(&["kitti", "pixels_est"], &["kitti", "pixels_all"])),
+        ("epe_px", f(counts, &["epe", "sum_abs_err_px"]) / f(counts, &["epe", "pixels"])),
+        ("bad_1_pct", pct(&["epe", "bad_1"], &["epe", "pixels"])),
+        ("bad_3_pct", pct(&["epe", "bad_3"], &["epe", "pixels"])),
+    ];
+    for (key, want) in cases {
+        let got = f(summary, &[key]);
+        assert!(close(got, want), "{key}: eval says {got}, the summed score counts give {want}");
+    }
+    if f(counts, &["kitti", "pixels_fg"]) > 0.0 {
+        let want = pct(&["kitti", "outliers_fg"], &["kitti", "pixels_fg"]);
+        assert!(close(f(summary, &["d1_fg_pct"]), want));
+    }
+}
+
+#[test]
+fn eval_equals_score_image_by_image_on_a_synthetic_set() {
+    let dir = tempfile::tempdir().unwrap();
+    let model = random_model(dir.path());
+    let synth = dir.path().join("synth");
+    run_ok(&[
+        "synth",
+        "--out",
+        s(&synth),
+        "--count",
+        "4",
+        "--width",
+        "128",
+        "--height",
+        "64",
+        "--max-disp",
+        "14",
+        "--seed",
+        "5",
+        "--quiet",
+    ]);
+    let out = dir.path().join("out");
+    let text = run_ok(&[
+        "eval",
+        "--dataset",
+        "synthetic",
+        "--root",
+        s(&synth),
+        "--model",
+        s(&model),
+        "--out",
+        s(&out),
+        "--save-pred",
+        "--json",
+    ]);
+    let report: Value = serde_json::from_str(&text).unwrap();
+    let m = &report["models"][0];
+    assert_eq!(m["model"], "tiny-random");
+    assert_eq!(m["images_scored"], 4);
+    let images = m["images"].as_array().unwrap();
+    assert_eq!(images.len(), 4);
+
+    let training = synth.join("training");
+    let (mut all, mut noc) = (Value::Null, Value::Null);
+    for img in images {
+        let name = img["name"].as_str().unwrap();
+        let pred = out.join("tiny-random/pred").join(format!("{name}.pfm"));
+        let scored = score(&pred, &training, &format!("{name}.png"));
+        // Per image: every counter identical (the error sums too: same f32 inputs, same order).
+        assert_eq!(scored["counts"]["all"], img["counts"]["all"], "{name} (all)");
+        assert_eq!(scored["counts"]["noc"], img["counts"]["noc"], "{name} (noc)");
+        assert_eq!(scored["summary"], img["summary"], "{name}");
+        add_counts(&mut all, &scored["counts"]["all"]);
+        add_counts(&mut noc, &scored["counts"]["noc"]);
+    }
+    // Dataset: the hand-summed counts are eval's totals, and its values are their ratios.
+    for (mine, theirs) in [(&all, &m["totals_all"]), (&noc, &m["totals_noc"])] {
+        for key in ["outliers_bg", "pixels_bg", "outliers_fg", "pixels_fg", "outliers_all", "pixels_all"] {
+            assert_eq!(mine["kitti"][key], theirs["kitti"][key], "{key}");
+        }
+        assert_eq!(mine["epe"]["bad_3"], theirs["epe"]["bad_3"]);
+        assert_eq!(mine["middlebury"]["bad"], theirs["middlebury"]["bad"]);
+        assert!(close(f(mine, &["epe", "sum_abs_err_px"]), f(theirs, &["epe", "sum_abs_err_px"])));
+    }
+    check_region(&m["summary"]["all"], &all);
+    check_region(&m["summary"]["noc"], &noc);
+    assert!(f(&all, &["kitti", "pixels_all"]) > 4.0 * 128.0 * 64.0 * 0.9, "the truth should be dense");
+
+    // The --out folder: metrics.json as printed, a CSV row per image, an error map per image, and a
+    // page whose every image exists.
+    let saved: Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("metrics.json")).unwrap()).unwrap();
+    assert_eq!(saved, report);
+    let csv = std::fs::read_to_string(out.join("tiny-random/per_image.csv")).unwrap();
+    assert_eq!(csv.lines().count(), 5);
+    let epe: Vec<f64> = csv.lines().skip(1).map(|l| l.split(',').nth(10).unwrap().parse().unwrap()).collect();
+    assert!(epe.windows(2).all(|w| w[0] >= w[1]), "CSV not sorted worst first: {epe:?}");
+    let html = std::fs::read_to_string(out.join("index.html")).unwrap();
+    let srcs: Vec<&str> = html.split("src=\"").skip(1).map(|t| &t[..t.find('"').unwrap()]).collect();
+    assert_eq!(srcs.len(), 12);
+    for src in srcs {
+        assert!(out.join(src).is_file(), "{src} is missing");
+    }
+
+    // The table: one row for the model, with the EPE of the totals.
+    let table =
+        run_ok(&["eval", "--dataset", "synthetic", "--root", s(&synth), "--model", s(&model), "--quiet"]);
+    let epe = format!("{:.3}", f(&m["summary"]["all"], &["epe_px"]));
+    assert!(table.lines().any(|l| l.starts_with("tiny-random") && l.contains(&epe)), "{table}");
+}
+
+/// Deterministic bytes (64-bit LCG).
+struct Lcg(u64);
+impl Lcg {
+    fn next(&mut self) -> u64 {
+        self.0 = self.0.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+        self.0 >> 33
+    }
+}
+
+/// Writes a KITTI 2015 frame: textured pair with a right view shifted by ~6 px, semi-dense truth
+/// (holes), a noc subset, an object map; `with_truth = false` for `testing/`.
+fn write_frame(split: &Path, id: &str, w: usize, h: usize, seed: u64, with_truth: bool) {
+    let mut rng = Lcg(seed);
+    let tex: Vec<u8> = (0..(w + 8) * h * 3).map(|_| (rng.next() % 256) as u8).collect();
+    let view = |shift: usize| -> Vec<u8> {
+        let mut out = Vec::with_capacity(w * h * 3);
+        for y in 0..h {
+            for x in 0..w {
+                let i = (y * (w + 8) + x + shift) * 3;
+                out.extend_from_slice(&tex[i..i + 3]);
+            }
+        }
+        out
+    };
+    let file = format!("{id}_10.png");
+    for (folder, shift) in [("image_2", 0), ("image_3", 6)] {
+        std::fs::create_dir_all(split.join(folder)).unwrap();
+        stereodnn_io::write_rgb_png(&split.join(folder).join(&file), w, h, &view(shift)).unwrap();
+    }
+    if !with_truth {
+        return;
+    }
+    let (mut values, mut valid, mut noc, mut obj) = (vec![], vec![], vec![], vec![]);
+    for y in 0..h {
+        for x in 0..w {
+            values.push(2.0 + (x as f32 * 0.37 + y as f32 * 0.11) % 12.0);
+            valid.push(rng.next() % 10 < 7);
+            noc.push(x > 4);
+            obj.push(u8::from(y < h / 3 && x > w / 2));
+        }
+    }
+    let occ = DisparityMap::new(w, h, values, valid).unwrap();
+    for (folder, map) in [("disp_occ_0", occ.clone()), ("disp_noc_0", occ.masked(&noc).unwrap())] {
+        std::fs::create_dir_all(split.join(folder)).unwrap();
+        stereodnn_io::write_kitti_disparity(&split.join(folder).join(&file), &map).unwrap();
+    }
+    std::fs::create_dir_all(split.join("obj_map")).unwrap();
+    image::GrayImage::from_raw(w as u32, h as u32, obj)
+        .unwrap()
+        .save(split.join("obj_map").join(&file))
+        .unwrap();
+}
+
+#[test]
+fn kitti_submission_round_trips_through_score() {
+    let dir = tempfile::tempdir().unwrap();
+    let model = random_model(dir.path());
+    let root = dir.path().join("kitti");
+    let training = root.join("training");
+    // KITTI's widths differ from frame to frame: so do these.
+    write_frame(&training, "000000", 100, 40, 1, true);
+    write_frame(&training, "000001", 97, 37, 2, true);
+    write_frame(&root.join("testing"), "000000", 90, 38, 3, false);
+    write_frame(&root.join("testing"), "000001", 101, 41, 4, false);
+
+    let sub = dir.path().join("sub");
+    let text = run_ok(&[
+        "eval",
+        "--dataset",
+        "kitti2015",
+        "--root",
+        s(&root),
+        "--subset",
+        "training",
+        "--model",
+        s(&model),
+        "--submit",
+        s(&sub),
+        "--json",
+    ]);
+    let report: Value = serde_json::from_str(&text).unwrap();
+    let m = &report["models"][0];
+    assert_eq!(m["protocol"], "kitti");
+    assert_eq!(m["quantized_kitti"], true);
+    let images = m["images"].as_array().unwrap();
+    assert_eq!(images.len(), 2);
+    for img in images {
+        let name = img["name"].as_str().unwrap();
+        let png = sub.join("disp_0").join(format!("{name}.png"));
+        let d = stereodnn_io::read_kitti_disparity(&png).unwrap();
+        assert_eq!(
+            (d.width() as u64, d.height() as u64),
+            (img["width"].as_u64().unwrap(), img["height"].as_u64().unwrap())
+        );
+        let scored = score(&png, &training, &format!("{name}.png"));
+        assert_eq!(scored["counts"]["all"], img["counts"]["all"], "{name} (all)");
+        assert_eq!(scored["counts"]["noc"], img["counts"]["noc"], "{name} (noc)");
+        assert!(img["counts"]["all"]["kitti"]["pixels_fg"].as_u64().unwrap() > 0);
+    }
+
+    // Without --subset, --submit takes the testing images (no truth), each at its own size.
+    let sub2 = dir.path().join("sub2");
+    let text = run_ok(&[
+        "eval",
+        "--dataset",
+        "kitti2015",
+        "--root",
+        s(&root),
+        "--model",
+        s(&model),
+        "--submit",
+        s(&sub2),
+        "--json",
+    ]);
+    let report: Value = serde_json::from_str(&text).unwrap();
+    assert_eq!(report["models"][0]["images_scored"], 0);
+    assert_eq!(report["models"][0]["images_run"], 2);
+    for (id, w, h) in [("000000", 90, 38), ("000001", 101, 41)] {
+        let d = stereodnn_io::read_kitti_disparity(&sub2.join(format!("disp_0/{id}_10.png"))).unwrap();
+        assert_eq!((d.width(), d.height()), (w, h));
+        assert!(d.valid_count() > 0);
+    }
+
+    // A split picks frames by id; one naming a frame the set lacks, and --submit on a non-KITTI
+    // set, are errors.
+    let split = dir.path().join("split.txt");
+    std::fs::write(&split, "# val\n000001\n").unwrap();
+    let text = run_ok(&[
+        "eval",
+        "--dataset",
+        "kitti2015",
+        "--root",
+        s(&root),
+        "--model",
+        s(&model),
+        "--split",
+        s(&split),
+        "--json",
+    ]);
+    let report: Value = serde_json::from_str(&text).unwrap();
+    let names: Vec<&Value> =
+        report["models"][0]["images"].as_array().unwrap().iter().map(|i| &i["name"]).collect();
+    assert_eq!(names, [&Value::from("000001_10")]);
+    std::fs::write(&split, "000001\n000042\n").unwrap();
+    for args in [
+        vec![
+            "eval",
+            "--dataset",
+            "kitti2015",
+            "--root",
+            s(&root),
+            "--model",
+            s(&model),
+            "--split",
+            s(&split),
+        ],
+        vec![
+            "eval",
+            "--dataset",
+            "synthetic",
+            "--root",
+            s(&root),
+            "--model",
+            s(&model),
+            "--submit",
+            s(&sub2),
+        ],
+    ] {
+        let out = bin().args(&args).output().unwrap();
+        assert_eq!(out.status.code(), Some(2), "{args:?}");
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(err.contains("000042") || err.contains("--submit"), "{err}");
+    }
+}
