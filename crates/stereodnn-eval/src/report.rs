@@ -56,12 +56,40 @@ fn render(header: &[&str], rows: &[Vec<String>]) -> String {
     out
 }
 
-fn region<'a>(s: &'a Summary, noc: bool) -> Option<&'a RegionSummary> {
+fn region(s: &Summary, noc: bool) -> Option<&RegionSummary> {
     if noc {
         s.noc.as_ref()
     } else {
         Some(&s.all)
     }
+}
+
+/// The cells of one table row, after the model's name.
+type Cells = fn(&RegionSummary) -> Vec<String>;
+
+const MB_HEADER: [&str; 7] = ["model", "bad-0.5%", "bad-1%", "bad-2%", "bad-4%", "invalid%", "avgerr px"];
+
+fn mb_cells(r: &RegionSummary) -> Vec<String> {
+    vec![
+        num(r.mb_bad_0_5_pct, 2),
+        num(r.mb_bad_1_pct, 2),
+        num(r.mb_bad_2_pct, 2),
+        num(r.mb_bad_4_pct, 2),
+        num(r.mb_invalid_pct, 2),
+        num(r.mb_avgerr_px, 3),
+    ]
+}
+
+const DENSE_HEADER: [&str; 6] = ["model", "EPE px", "bad-1%", "bad-3%", "D1-all%", "density%"];
+
+fn dense_cells(r: &RegionSummary) -> Vec<String> {
+    vec![
+        num(r.epe_px, 3),
+        num(r.bad_1_pct, 2),
+        num(r.bad_3_pct, 2),
+        num(r.d1_all_pct, 2),
+        num(r.density_pct, 2),
+    ]
 }
 
 impl EvalReport {
@@ -136,34 +164,12 @@ impl EvalReport {
                         continue;
                     }
                     let label = if noc { "non-occluded pixels" } else { "all pixels" };
-                    let (header, cells): (Vec<&str>, fn(&RegionSummary) -> Vec<String>) = if self.protocol
-                        == Protocol::Middlebury
-                    {
-                        (
-                            vec!["model", "bad-0.5%", "bad-1%", "bad-2%", "bad-4%", "invalid%", "avgerr px"],
-                            |r| {
-                                vec![
-                                    num(r.mb_bad_0_5_pct, 2),
-                                    num(r.mb_bad_1_pct, 2),
-                                    num(r.mb_bad_2_pct, 2),
-                                    num(r.mb_bad_4_pct, 2),
-                                    num(r.mb_invalid_pct, 2),
-                                    num(r.mb_avgerr_px, 3),
-                                ]
-                            },
-                        )
+                    let (header, cells): (&[&str], Cells) = if self.protocol == Protocol::Middlebury {
+                        (&MB_HEADER, mb_cells)
                     } else {
-                        (vec!["model", "EPE px", "bad-1%", "bad-3%", "D1-all%", "density%"], |r| {
-                            vec![
-                                num(r.epe_px, 3),
-                                num(r.bad_1_pct, 2),
-                                num(r.bad_3_pct, 2),
-                                num(r.d1_all_pct, 2),
-                                num(r.density_pct, 2),
-                            ]
-                        })
+                        (&DENSE_HEADER, dense_cells)
                     };
-                    let mut header = header;
+                    let mut header = header.to_vec();
                     header.push("ms/img");
                     let rows: Vec<Vec<String>> = self
                         .models

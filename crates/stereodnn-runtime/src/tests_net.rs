@@ -191,7 +191,9 @@ fn every_preset_matches_the_naive_reference() {
         // Right = left shifted by 2 px plus noise, so the costs are not flat.
         let right = image(width, height, 62);
         let want = reference_forward(preset, max_disp, &wts, left.data(), right.data(), height, width);
-        for isa in Isa::available() {
+        // Every instruction set on the cheapest preset (the kernels test them all), the best elsewhere.
+        let isas = if preset == Preset::Tiny { Isa::available() } else { vec![Isa::detect()] };
+        for isa in isas {
             let net = Network::from_bytes_with_isa(&bytes, Some(preset), isa).unwrap();
             let mut engine = Engine::new(net);
             let got = engine.infer(&left, &right).unwrap();

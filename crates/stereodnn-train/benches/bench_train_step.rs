@@ -23,7 +23,9 @@ fn parse_case(s: &str) -> Option<(Preset, usize, usize)> {
 fn table() {
     let steps = std::env::var("STEREODNN_BENCH_STEPS").ok().and_then(|s| s.parse().ok()).unwrap_or(1);
     let cases = std::env::var("STEREODNN_BENCH_CASES").unwrap_or_else(|_| DEFAULT_CASES.to_string());
-    println!("preset  size      D   steps/s  step_s  forward  loss    backward  optim   peak_RSS_MB");
+    println!(
+        "preset  size      D   steps/s  step_s  forward  loss    backward  optim   cpu_s/step  peak_RSS_MB"
+    );
     for case in cases.split(',') {
         let Some((preset, w, h)) = parse_case(case) else {
             println!("{case}: expected PRESET:WxH");
@@ -31,7 +33,7 @@ fn table() {
         };
         match train_step_timing(preset, MAX_DISP, w, h, 1, steps, "cpu") {
             Ok(t) => println!(
-                "{:<7} {:>4}x{:<4} {:>3} {:>8.4} {:>7.2} {:>8.2} {:>7.3} {:>9.2} {:>7.3} {:>11}",
+                "{:<7} {:>4}x{:<4} {:>3} {:>8.4} {:>7.2} {:>8.2} {:>7.3} {:>9.2} {:>7.3} {:>11} {:>12}",
                 t.preset,
                 w,
                 h,
@@ -42,6 +44,7 @@ fn table() {
                 t.mean.loss_s,
                 t.mean.backward_s,
                 t.mean.optim_s,
+                t.cpu_s_per_step.map(|c| format!("{c:.1}")).unwrap_or_else(|| "-".into()),
                 t.peak_rss_bytes
                     .map(|b| format!("{:.0}", b as f64 / 1048576.0))
                     .unwrap_or_else(|| "-".into()),

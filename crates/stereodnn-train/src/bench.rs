@@ -32,6 +32,9 @@ pub struct TrainStepTiming {
     pub min_step_s: f64,
     /// Steps per second (1 / mean step time).
     pub steps_per_s: f64,
+    /// CPU seconds (user + system, all threads) per timed step (Linux; `None` elsewhere): unlike the
+    /// wall time, it does not grow when other processes share the cores.
+    pub cpu_s_per_step: Option<f64>,
     /// Peak resident memory of the process during the measurement, bytes (Linux; `None` elsewhere).
     pub peak_rss_bytes: Option<u64>,
 }
@@ -39,6 +42,16 @@ pub struct TrainStepTiming {
 /// Resets the kernel's peak-RSS counter of this process (Linux ≥ 4.0); false if unsupported.
 pub fn reset_peak_rss() -> bool {
     std::fs::write("/proc/self/clear_refs", "5").is_ok()
+}
+
+/// CPU seconds (user + system) this process has used (Linux `/proc/self/stat`, 100 ticks/s).
+pub fn process_cpu_s() -> Option<f64> {
+    let stat = std::fs::read_to_string("/proc/self/stat").ok()?;
+    // Fields after the command name in parentheses; utime and stime are fields 14 and 15.
+    let rest = &stat[stat.rfind(')')? + 2..];
+    let f: Vec<&str> = rest.split_whitespace().collect();
+    let ticks: f64 = f.get(11)?.parse::<f64>().ok()? + f.get(12)?.parse::<f64>().ok()?;
+    Some(ticks / 100.0)
 }
 
 /// Peak resident set size of this process, bytes (`VmHWM`, Linux).
@@ -109,6 +122,7 @@ pub fn train_step_timing(
         net = train_step(net, &mut optim, &batch, &cfg, lr, &device)?.0;
     }
     let tracked = reset_peak_rss();
+    let cpu0 = process_cpu_s();
     let mut sum = StageTimes::default();
     let mut min_step_s = f64::INFINITY;
     for _ in 0..steps.max(1) {
@@ -123,6 +137,10 @@ pub fn train_step_timing(
         sum.step_s += t.step_s;
     }
     let k = steps.max(1) as f64;
+    let cpu_s_per_step = match (cpu0, process_cpu_s()) {
+        (Some(a), Some(b)) => Some((b - a) / k),
+        _ => None,
+    };
     let mean = StageTimes {
         data_s: sum.data_s / k,
         forward_s: sum.forward_s / k,
@@ -142,6 +160,23 @@ pub fn train_step_timing(
         steps_per_s: 1.0 / mean.step_s,
         mean,
         min_step_s,
+        cpu_s_per_step,
         peak_rss_bytes: if tracked { peak_rss_bytes() } else { None },
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn times_a_small_step_and_reads_process_counters() {
+        let t = train_step_timing(Preset::Tiny, 8, 32, 16, 1, 1, "cpu").unwrap();
+        assert!(t.mean.step_s > 0.0 && t.mean.forward_s > 0.0 && t.mean.backward_s > 0.0);
+        assert!(t.steps_per_s > 0.0);
+        if cfg!(target_os = "linux") {
+            assert!(t.cpu_s_per_step.is_some());
+            assert!(peak_rss_bytes().unwrap() > 1 << 20);
+        }
+    }
 }

@@ -125,9 +125,15 @@ fn runtime_matches_burn_on_a_real_pair() {
 #[ignore]
 fn table5_timing_burn_vs_runtime() {
     use std::time::Instant;
-    let rows = [(ModelPreset::Tiny, 161, 513, 48), (ModelPreset::Small, 161, 513, 48), (ModelPreset::Small, 321, 1025, 96), (ModelPreset::Baseline, 321, 1025, 136)];
-    let only: Option<Vec<usize>> =
-        std::env::var("STEREODNN_TABLE5_ROWS").ok().map(|s| s.split(',').filter_map(|x| x.parse().ok()).collect());
+    let rows = [
+        (ModelPreset::Tiny, 161, 513, 48),
+        (ModelPreset::Small, 161, 513, 48),
+        (ModelPreset::Small, 321, 1025, 96),
+        (ModelPreset::Baseline, 321, 1025, 136),
+    ];
+    let only: Option<Vec<usize>> = std::env::var("STEREODNN_TABLE5_ROWS")
+        .ok()
+        .map(|s| s.split(',').filter_map(|x| x.parse().ok()).collect());
     let dir = tempfile::tempdir().unwrap();
     let device = Device::flex();
     for (i, &(preset, h, w, d)) in rows.iter().enumerate() {

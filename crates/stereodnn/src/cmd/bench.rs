@@ -1,10 +1,273 @@
-//! `stereodnn bench`: not available yet in this build.
+//! `stereodnn bench`: inference time of the paper's Table 5 rows on the runtime and on the Burn
+//! model (same weights), optionally beside ONNX Runtime, and training-step time (`--train`).
+
+use crate::predict::{ModelSource, Predictor};
+use anyhow::{bail, Context, Result};
+use std::time::Instant;
+use stereodnn_core::ImageRgb;
 
 /// Arguments of `stereodnn bench`.
-#[derive(clap::Args)]
-pub struct Args {}
+#[derive(clap::Args, Debug)]
+pub struct Args {
+    /// A preset name (random weights) or a weights file; default: the Table 5 rows.
+    #[arg(long)]
+    pub model: Option<String>,
+    /// Input height, px (with --width and --max-disp: one row instead of Table 5).
+    #[arg(long, requires_all = ["width", "max_disp"])]
+    pub height: Option<usize>,
+    /// Input width, px.
+    #[arg(long, requires_all = ["height", "max_disp"])]
+    pub width: Option<usize>,
+    /// Maximum disparity, px.
+    #[arg(long)]
+    pub max_disp: Option<usize>,
+    /// Engines to time.
+    #[arg(long, value_enum, default_value_t = BenchEngines::Both)]
+    pub engine: BenchEngines,
+    /// Timed runs per row (after one warm-up run).
+    #[arg(long, default_value_t = 3)]
+    pub repeats: usize,
+    /// Also time ONNX Runtime on the exported graph (same weights' preset, same size, 2 threads).
+    #[arg(long)]
+    pub vs_onnxruntime: bool,
+    /// Time training steps instead (tiny and small at 512×256×64 and 256×128×64).
+    #[arg(long)]
+    pub train: bool,
+    /// One JSON object per row on stdout.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// Which engines a bench times.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum BenchEngines {
+    /// The pure-Rust runtime.
+    Runtime,
+    /// The Burn model.
+    Burn,
+    /// Both, with the speed-up.
+    Both,
+}
+
+struct Row {
+    preset: stereodnn_model::Preset,
+    width: usize,
+    height: usize,
+    max_disp: usize,
+}
+
+const TABLE5: [(stereodnn_model::Preset, usize, usize, usize); 4] = [
+    (stereodnn_model::Preset::Tiny, 513, 161, 48),
+    (stereodnn_model::Preset::Small, 513, 161, 48),
+    (stereodnn_model::Preset::Small, 1025, 321, 96),
+    (stereodnn_model::Preset::Baseline, 1025, 321, 136),
+];
+
+/// A deterministic textured pair (the right view shifted by 8 px) of `width × height`.
+fn bench_pair(width: usize, height: usize) -> Result<(ImageRgb, ImageRgb)> {
+    let value = |x: usize, y: usize, c: usize| {
+        let h = (x as u64).wrapping_mul(0x9E37_79B9) ^ (y as u64).wrapping_mul(0x85EB_CA6B) ^ (c as u64 * 0xC2B2);
+        ((h.wrapping_mul(0x2545_F491_4F6C_DD1D) >> 40) % 256) as f32 / 255.0
+    };
+    let mut l = vec![0.0f32; 3 * width * height];
+    let mut r = vec![0.0f32; 3 * width * height];
+    for c in 0..3 {
+        for y in 0..height {
+            for x in 0..width {
+                let i = (c * height + y) * width + x;
+                l[i] = value(x / 2, y / 2, c);
+                r[i] = value((x + 8) / 2, y / 2, c);
+            }
+        }
+    }
+    Ok((ImageRgb::from_planar(width, height, l)?, ImageRgb::from_planar(width, height, r)?))
+}
+
+fn weights_bytes(model: Option<&str>, row: &Row) -> Result<(Vec<u8>, String)> {
+    if let Some(spec) = model {
+        if spec.parse::<stereodnn_model::Preset>().is_err() {
+            let source = ModelSource::resolve(Some(spec))?;
+            return Ok((source.bytes().to_vec(), source.label()));
+        }
+    }
+    let device = stereodnn_model::device_from_name("cpu")?;
+    let net = stereodnn_model::StereoNetConfig::preset(row.preset, row.max_disp).try_init(&device)?;
+    let meta = stereodnn_model::WeightsMeta::for_config(net.config());
+    Ok((stereodnn_model::weights::to_bytes(&net, &meta)?, "random weights".into()))
+}
+
+fn median(mut v: Vec<f64>) -> f64 {
+    v.sort_by(f64::total_cmp);
+    let n = v.len();
+    if n % 2 == 1 {
+        v[n / 2]
+    } else {
+        0.5 * (v[n / 2 - 1] + v[n / 2])
+    }
+}
+
+fn peak_rss_bytes() -> Option<u64> {
+    let status = std::fs::read_to_string("/proc/self/status").ok()?;
+    let line = status.lines().find(|l| l.starts_with("VmHWM:"))?;
+    Some(line.split_whitespace().nth(1)?.parse::<u64>().ok()? * 1024)
+}
+
+fn reset_peak_rss() {
+    let _ = std::fs::write("/proc/self/clear_refs", "5");
+}
+
+fn time_burn(bytes: &[u8], max_disp: usize, left: &ImageRgb, right: &ImageRgb, repeats: usize) -> Result<(f64, Option<u64>)> {
+    let source = ModelSource::File("bench".into(), bytes.to_vec());
+    let mut p = Predictor::load(&source, crate::predict::EngineKind::Burn, Some(max_disp))?;
+    reset_peak_rss();
+    p.predict(left, right)?;
+    let mut times = Vec::new();
+    for _ in 0..repeats {
+        let t = Instant::now();
+        p.predict(left, right)?;
+        times.push(t.elapsed().as_secs_f64() * 1e3);
+    }
+    Ok((median(times), peak_rss_bytes()))
+}
+
+fn rows(args: &Args) -> Result<Vec<Row>> {
+    if let (Some(height), Some(width), Some(max_disp)) = (args.height, args.width, args.max_disp) {
+        let preset = match args.model.as_deref() {
+            Some(s) => match s.parse() {
+                Ok(p) => p,
+                Err(_) => {
+                    let meta = stereodnn_model::weights::read_meta(std::path::Path::new(s))?;
+                    meta.preset
+                }
+            },
+            None => stereodnn_model::Preset::Tiny,
+        };
+        return Ok(vec![Row { preset, width, height, max_disp }]);
+    }
+    let only = match args.model.as_deref().map(str::parse::<stereodnn_model::Preset>) {
+        Some(Ok(p)) => Some(p),
+        Some(Err(_)) => bail!("--model FILE needs --height, --width and --max-disp"),
+        None => None,
+    };
+    Ok(TABLE5
+        .iter()
+        .filter(|(p, ..)| only.is_none_or(|o| o == *p))
+        .map(|&(preset, width, height, max_disp)| Row { preset, width, height, max_disp })
+        .collect())
+}
+
+fn run_train(args: &Args) -> Result<()> {
+    let sizes = [(512, 256), (256, 128)];
+    let presets = [stereodnn_model::Preset::Tiny, stereodnn_model::Preset::Small];
+    if !args.json {
+        println!("| preset | size | s/step | steps/s | CPU s/step | forward s | backward s | loss s | peak MiB |");
+        println!("|---|---|---:|---:|---:|---:|---:|---:|---:|");
+    }
+    for preset in presets {
+        for (w, h) in sizes {
+            let t = stereodnn_train::bench::train_step_timing(preset, 64, w, h, 1, args.repeats.max(1), "cpu")?;
+            if args.json {
+                println!("{}", serde_json::to_string(&t)?);
+            } else {
+                println!(
+                    "| {} | {}×{}×64 | {:.2} | {:.3} | {} | {:.2} | {:.2} | {:.3} | {} |",
+                    t.preset,
+                    w,
+                    h,
+                    t.mean.step_s,
+                    t.steps_per_s,
+                    t.cpu_s_per_step.map_or("n/a".into(), |c| format!("{c:.2}")),
+                    t.mean.forward_s,
+                    t.mean.backward_s,
+                    t.mean.loss_s,
+                    t.peak_rss_bytes.map_or("n/a".into(), |b| format!("{:.0}", b as f64 / 1048576.0)),
+                );
+            }
+        }
+    }
+    Ok(())
+}
 
 /// Runs the subcommand.
-pub fn run(_args: Args) -> anyhow::Result<()> {
-    anyhow::bail!("`bench` is not available in this build yet")
+pub fn run(args: Args) -> Result<()> {
+    if args.repeats == 0 {
+        bail!("--repeats must be at least 1");
+    }
+    if args.train {
+        return run_train(&args);
+    }
+    let python = if args.vs_onnxruntime {
+        Some(stereodnn_onnx::ort::ensure_python().context("preparing ONNX Runtime (scripts/onnx_venv.sh)")?)
+    } else {
+        None
+    };
+    let onnx_dir = std::env::temp_dir().join(format!("stereodnn-bench-{}", std::process::id()));
+    if !args.json {
+        println!(
+            "| row | runtime ms | runtime GFLOP/s | runtime peak MiB | Burn ms | Burn peak MiB | speed-up | ORT ms | ORT peak MiB | runtime vs ORT |"
+        );
+        println!("|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|");
+    }
+    let mib = |b: Option<u64>| b.map_or("n/a".to_string(), |b| format!("{:.0}", b as f64 / 1048576.0));
+    for row in rows(&args)? {
+        let label = format!("{} {}x{}x{}", row.preset, row.width, row.height, row.max_disp);
+        let (bytes, weights) = weights_bytes(args.model.as_deref(), &row)?;
+        let (left, right) = bench_pair(row.width, row.height)?;
+        let rt = if args.engine != BenchEngines::Burn {
+            let net = stereodnn_runtime::Network::from_bytes(&bytes, None)?.with_max_disp(row.max_disp)?;
+            let mut engine = stereodnn_runtime::Engine::new(net);
+            Some(stereodnn_runtime::bench::time_inference(&mut engine, &left, &right, 1, args.repeats)?)
+        } else {
+            None
+        };
+        let burn = if args.engine != BenchEngines::Runtime {
+            Some(time_burn(&bytes, row.max_disp, &left, &right, args.repeats)?)
+        } else {
+            None
+        };
+        let ort = match &python {
+            Some(py) => {
+                let r = stereodnn_onnx::bench::BenchRow {
+                    preset: row.preset,
+                    width: row.width,
+                    height: row.height,
+                    max_disp: row.max_disp,
+                };
+                Some(stereodnn_onnx::bench::time_row(py, &r, &onnx_dir, 2, args.repeats, 120.0)?)
+            }
+            None => None,
+        };
+        if args.json {
+            let json = serde_json::json!({
+                "row": label,
+                "weights": weights,
+                "runtime_ms": rt.as_ref().map(|t| t.median_ms),
+                "runtime_gflops": rt.as_ref().map(|t| t.effective_gflops),
+                "runtime_peak_bytes": rt.as_ref().and_then(|t| t.peak_rss_bytes),
+                "runtime_isa": rt.as_ref().map(|t| format!("{:?}", t.isa)),
+                "burn_ms": burn.map(|b| b.0),
+                "burn_peak_bytes": burn.and_then(|b| b.1),
+                "ort_ms": ort.as_ref().map(|o| o.median_ms),
+                "ort_peak_mib": ort.as_ref().map(|o| o.peak_rss_mib),
+            });
+            println!("{json}");
+        } else {
+            let f = |v: Option<f64>, p: usize| v.map_or("n/a".to_string(), |v| format!("{v:.p$}"));
+            let rt_ms = rt.as_ref().map(|t| t.median_ms);
+            println!(
+                "| {label} | {} | {} | {} | {} | {} | {} | {} | {} | {} |",
+                f(rt_ms, 0),
+                f(rt.as_ref().map(|t| t.effective_gflops), 1),
+                mib(rt.as_ref().and_then(|t| t.peak_rss_bytes)),
+                f(burn.map(|b| b.0), 0),
+                mib(burn.and_then(|b| b.1)),
+                f(rt_ms.zip(burn.map(|b| b.0)).map(|(r, b)| b / r), 2),
+                f(ort.as_ref().map(|o| o.median_ms), 0),
+                ort.as_ref().map_or("n/a".into(), |o| format!("{:.0}", o.peak_rss_mib)),
+                f(rt_ms.zip(ort.as_ref().map(|o| o.median_ms)).map(|(r, o)| o / r), 2),
+            );
+        }
+    }
+    let _ = std::fs::remove_dir_all(&onnx_dir);
+    Ok(())
 }

@@ -211,7 +211,7 @@ pub fn run(args: Args) -> Result<()> {
     options.downscale = args.downscale;
     options.quantize_kitti = opened.protocol == Protocol::Kitti && !args.no_quantize;
     options.limit = args.limit;
-    options.progress = !args.quiet && !args.json;
+    options.progress = !args.quiet;
     options.max_disp_by_image = opened.ndisp;
     if let Some(path) = &args.split {
         let names = split::read_split(path)?;
@@ -236,6 +236,16 @@ pub fn run(args: Args) -> Result<()> {
         predictors.push(Predictor::load(&source, args.engine, args.max_disp)?);
     }
     let names: Vec<String> = specs.iter().map(|s| model_name(*s)).collect();
+    if let Some((scene, ndisp)) = options.max_disp_by_image.iter().max_by(|a, b| a.1.total_cmp(b.1)) {
+        let reach = predictors.iter().map(|p| p.max_disp()).min().unwrap_or(0) * args.downscale;
+        if *ndisp > reach as f32 {
+            eprintln!(
+                "stereodnn: note: scene {scene} has ndisp {ndisp} but the network reaches {reach} px at \
+                 --downscale {}; a larger --downscale or --max-disp covers it",
+                args.downscale
+            );
+        }
+    }
     let slugs = model_slugs(&names);
     // One colour scale for every model and image: the largest disparity any model can output.
     let colour_max_px =
