@@ -180,9 +180,9 @@ fn image(width: usize, height: usize, seed: u64) -> ImageRgb {
     ImageRgb::from_planar(width, height, v).unwrap()
 }
 
-#[test]
-fn every_preset_matches_the_naive_reference() {
-    for preset in Preset::ALL {
+/// One preset against the naive reference (one test per preset keeps each test short).
+fn preset_matches_the_naive_reference(preset: Preset) {
+    {
         // Odd sizes (padding), D/2 not a multiple of 2^S (extra real planes).
         let (height, width, max_disp) = if preset.stages() >= 4 { (19, 29, 10) } else { (13, 21, 10) };
         let wts = random_weights(preset, max_disp, 3);
@@ -207,6 +207,32 @@ fn every_preset_matches_the_naive_reference() {
             assert_eq!(again.values_px(), got.values_px(), "{preset}: workspace carries state");
         }
     }
+}
+
+macro_rules! preset_tests {
+    ($($name:ident => $preset:expr),* $(,)?) => {
+        $(
+            #[test]
+            fn $name() {
+                preset_matches_the_naive_reference($preset);
+            }
+        )*
+    };
+}
+
+preset_tests! {
+    baseline_matches_the_naive_reference => Preset::Baseline,
+    ml_argmax_matches_the_naive_reference => Preset::MlArgmax,
+    correlation_matches_the_naive_reference => Preset::Correlation,
+    no_bottleneck_matches_the_naive_reference => Preset::NoBottleneck,
+    single_tower_matches_the_naive_reference => Preset::SingleTower,
+    small_matches_the_naive_reference => Preset::Small,
+    tiny_matches_the_naive_reference => Preset::Tiny,
+}
+
+#[test]
+fn every_preset_has_a_test() {
+    assert_eq!(Preset::ALL.len(), 7, "add the new preset to preset_tests!");
 }
 
 #[test]

@@ -199,7 +199,7 @@ pub fn check_memory(
 
 /// Checks a max disparity against the image width (at network resolution).
 pub fn check_max_disp(max_disp: usize, width: usize) -> Result<()> {
-    if max_disp == 0 || max_disp % 2 != 0 {
+    if max_disp == 0 || !max_disp.is_multiple_of(2) {
         bail!("--max-disp {max_disp}: must be even and at least 2");
     }
     if max_disp > width {
