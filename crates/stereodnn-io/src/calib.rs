@@ -127,6 +127,12 @@ fn parse_kitti_cam_to_cam(path: &Path, text: &str) -> Result<KittiCamToCam, IoEr
 pub fn kitti_stereo_calibration(cam: &KittiCamToCam) -> Result<StereoCalibration, IoError> {
     let (p2, p3) = (&cam.p_rect[2], &cam.p_rect[3]);
     let focal_px = p2[0];
+    if !(focal_px > 0.0) || !(p3[0] > 0.0) {
+        return Err(IoError::format(
+            &cam.path,
+            format!("P_rect_02 / P_rect_03: focal length (first entry) must be > 0 px, got {focal_px} and {}", p3[0]),
+        ));
+    }
     let baseline_m = (p2[3] - p3[3]) / focal_px;
     StereoCalibration::new(focal_px, p2[2], p2[6], baseline_m, p3[2] - p2[2])
         .map_err(|e| IoError::core(&cam.path, e))

@@ -137,7 +137,50 @@ pub(crate) fn decode_pfm(path: &Path, bytes: &[u8]) -> Result<PfmImage, IoError>
             };
         }
     }
+    check_byte_order(path, &body[..need], endian)?;
     Ok(PfmImage { width: w, height: h, channels, scale: scale.abs(), endian, data })
+}
+
+/// Whether `v` looks like a value of a real PFM: ±inf (unknown), zero, or a normal float of
+/// magnitude below 1e7. Bytes read in the wrong order mostly give subnormals, NaNs or huge values.
+fn plausible(v: f32) -> bool {
+    v.is_infinite() || v == 0.0 || (v.is_normal() && v.abs() < 1e7)
+}
+
+/// Refuses a file whose scale sign (the byte order) contradicts its data: fewer than half of the
+/// samples plausible as declared while nearly all are in the other order.
+fn check_byte_order(path: &Path, body: &[u8], endian: Endian) -> Result<(), IoError> {
+    let (mut as_declared, mut swapped, mut n) = (0usize, 0usize, 0usize);
+    // Look at up to 4096 samples spread over the file.
+    let samples = body.len() / 4;
+    let step = samples.div_ceil(4096).max(1);
+    for i in (0..samples).step_by(step) {
+        let b = [body[4 * i], body[4 * i + 1], body[4 * i + 2], body[4 * i + 3]];
+        let (le, be) = (f32::from_le_bytes(b), f32::from_be_bytes(b));
+        let (decl, other) = match endian {
+            Endian::Little => (le, be),
+            Endian::Big => (be, le),
+        };
+        as_declared += usize::from(plausible(decl));
+        swapped += usize::from(plausible(other));
+        n += 1;
+    }
+    if n > 0 && 2 * as_declared < n && 10 * swapped >= 9 * n {
+        let (declared, sign, other) = match endian {
+            Endian::Little => ("little-endian (negative scale)", "positive", "big"),
+            Endian::Big => ("big-endian (positive scale)", "negative", "little"),
+        };
+        return Err(IoError::format(
+            path,
+            format!(
+                "PFM byte order: the header says {declared}, but {} of {n} sampled values are only \
+                 plausible as {other}-endian; the writer probably got the scale's sign wrong \
+                 (rewrite the scale as {sign})",
+                swapped
+            ),
+        ));
+    }
+    Ok(())
 }
 
 /// Reads a 1-channel PFM disparity map; `±inf` and NaN are invalid. A 3-channel `PF` file is
@@ -243,6 +286,26 @@ mod tests {
         let img = decode_pfm(Path::new("x.pfm"), &bytes).unwrap();
         let d = pfm_to_disparity(Path::new("x.pfm"), img).unwrap();
         assert_eq!(d.valid_count(), 0);
+    }
+
+    #[test]
+    fn wrong_byte_order_is_refused() {
+        // Scale 1.0 says big-endian, the data is little-endian.
+        let mut bytes = b"Pf\n4 2\n1.0\n".to_vec();
+        for v in [1.0f32, 2.5, 3.0, 47.25, f32::INFINITY, 12.0, 0.5, 100.0] {
+            bytes.extend_from_slice(&v.to_le_bytes());
+        }
+        let err = decode_pfm(Path::new("w.pfm"), &bytes).unwrap_err().to_string();
+        assert!(err.contains("w.pfm") && err.contains("byte order"), "{err}");
+        // The same values big-endian are fine, and so is a file of zeros and infinities.
+        let mut ok = b"Pf\n4 2\n1.0\n".to_vec();
+        for v in [1.0f32, 2.5, 3.0, 47.25, f32::INFINITY, 12.0, 0.5, 100.0] {
+            ok.extend_from_slice(&v.to_be_bytes());
+        }
+        assert!(decode_pfm(Path::new("w.pfm"), &ok).is_ok());
+        let mut zeros = b"Pf\n2 1\n-1\n".to_vec();
+        zeros.extend_from_slice(&[0u8; 8]);
+        assert!(decode_pfm(Path::new("z.pfm"), &zeros).is_ok());
     }
 
     #[test]

@@ -1,7 +1,7 @@
 //! Point clouds from disparity and calibration, written as binary little-endian PLY.
 
 use crate::VizError;
-use std::io::Write;
+
 use std::path::Path;
 use stereodnn_core::{DisparityMap, ImageRgb, StereoCalibration};
 
@@ -78,8 +78,8 @@ fn ply_header(n: usize) -> String {
     )
 }
 
-/// Writes a binary little-endian PLY (`float x y z`, `uchar red green blue`), atomically.
-pub fn write_ply(path: &Path, cloud: &PointCloud) -> Result<(), VizError> {
+/// The bytes of a binary little-endian PLY (`float x y z`, `uchar red green blue`) of `cloud`.
+pub fn encode_ply(cloud: &PointCloud) -> Result<Vec<u8>, VizError> {
     if cloud.colors.len() != cloud.points_m.len() {
         return Err(VizError::Config(format!(
             "point cloud has {} points but {} colours",
@@ -87,16 +87,22 @@ pub fn write_ply(path: &Path, cloud: &PointCloud) -> Result<(), VizError> {
             cloud.colors.len()
         )));
     }
-    stereodnn_io::atomic::write_atomic_with(path, |w| {
-        w.write_all(ply_header(cloud.len()).as_bytes())?;
-        for (p, c) in cloud.points_m.iter().zip(&cloud.colors) {
-            for v in p {
-                w.write_all(&v.to_le_bytes())?;
-            }
-            w.write_all(c)?;
+    let header = ply_header(cloud.len());
+    let mut out = Vec::with_capacity(header.len() + 15 * cloud.len());
+    out.extend_from_slice(header.as_bytes());
+    for (p, c) in cloud.points_m.iter().zip(&cloud.colors) {
+        for v in p {
+            out.extend_from_slice(&v.to_le_bytes());
         }
-        Ok(())
-    })?;
+        out.extend_from_slice(c);
+    }
+    Ok(out)
+}
+
+/// Writes a binary little-endian PLY (`float x y z`, `uchar red green blue`), atomically.
+pub fn write_ply(path: &Path, cloud: &PointCloud) -> Result<(), VizError> {
+    let bytes = encode_ply(cloud)?;
+    stereodnn_io::atomic::write_atomic(path, &bytes)?;
     Ok(())
 }
 

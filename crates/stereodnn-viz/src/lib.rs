@@ -11,9 +11,9 @@ pub mod depth;
 pub mod error_map;
 pub mod topdown;
 
-pub use cloud::{point_cloud_from_disparity, write_ply, PointCloud};
+pub use cloud::{encode_ply, point_cloud_from_disparity, write_ply, PointCloud};
 pub use colormap::{colorize, default_max_disp, kitti_rgb, paper_rgb, Colormap};
-pub use depth::{depth_from_disparity, write_depth_png};
+pub use depth::{depth_from_disparity, encode_depth_values, write_depth_png};
 pub use error_map::kitti_error_image;
 pub use topdown::{render_topdown, TopDownConfig, TopDownView};
 

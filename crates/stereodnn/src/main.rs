@@ -1,7 +1,7 @@
 //! `stereodnn`: the command-line front end. Thin glue: each subcommand parses its arguments,
 //! validates them into a run configuration, and calls the library crates.
 
-use clap::{Parser, Subcommand};
+use clap::{CommandFactory, FromArgMatches, Parser, Subcommand};
 use std::process::ExitCode;
 
 mod cmd;
@@ -42,8 +42,54 @@ enum Command {
     Experiment(cmd::experiment::Args),
 }
 
+/// Parses the command line. Negative numbers are values (`--max-disp -2` reaches the check that
+/// explains it); a usage error is one line on stderr and exit status 2, like every other error.
+fn parse_cli() -> Result<Cli, ExitCode> {
+    let command = Cli::command().mut_subcommands(|s| s.allow_negative_numbers(true));
+    let parsed = command.try_get_matches().and_then(|m| Cli::from_arg_matches(&m));
+    parsed.map_err(|err| {
+        use clap::error::ErrorKind;
+        if matches!(
+            err.kind(),
+            ErrorKind::DisplayHelp | ErrorKind::DisplayVersion | ErrorKind::DisplayHelpOnMissingArgumentOrSubcommand
+        ) {
+            let _ = err.print();
+            return if err.use_stderr() { ExitCode::from(2) } else { ExitCode::SUCCESS };
+        }
+        eprintln!("stereodnn: error: {} (see --help)", clap_first_line(&err.render().to_string()));
+        ExitCode::from(2)
+    })
+}
+
+/// The first line of a rendered clap error, without its `error: ` prefix.
+fn clap_first_line(rendered: &str) -> String {
+    let line = rendered.lines().find(|l| !l.trim().is_empty()).unwrap_or("invalid command line");
+    line.trim().strip_prefix("error:").unwrap_or(line).trim().to_string()
+}
+
+/// `err` and its causes on one line, `a: b: c`, skipping a cause whose text the line already
+/// holds (many library errors print their source in their own message).
+fn one_line(err: &anyhow::Error) -> String {
+    let mut line = String::new();
+    for cause in err.chain() {
+        let text = cause.to_string().replace('\n', " ");
+        let text = text.trim();
+        if text.is_empty() || line.contains(text) {
+            continue;
+        }
+        if !line.is_empty() {
+            line.push_str(": ");
+        }
+        line.push_str(text);
+    }
+    line
+}
+
 fn main() -> ExitCode {
-    let cli = Cli::parse();
+    let cli = match parse_cli() {
+        Ok(cli) => cli,
+        Err(code) => return code,
+    };
     let result = match cli.command {
         Command::Infer(a) => cmd::infer::run(a),
         Command::Demo(a) => cmd::demo::run(a),
@@ -60,9 +106,30 @@ fn main() -> ExitCode {
     match result {
         Ok(()) => ExitCode::SUCCESS,
         Err(err) => {
-            // One line with the whole cause chain: scripts grep it, people read it.
-            eprintln!("stereodnn: error: {err:#}");
+            // One line with the whole cause chain: scripts grep it, people read it. (A panic is a
+            // bug, never an answer to bad input; see docs/ROBUSTNESS.md.)
+            eprintln!("stereodnn: error: {}", one_line(&err));
             ExitCode::from(2)
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn one_line_drops_causes_already_in_the_message() {
+        let io = std::io::Error::new(std::io::ErrorKind::NotFound, "No such file");
+        let err = anyhow::Error::new(io).context("x.txt: No such file").context("reading the calibration");
+        assert_eq!(one_line(&err), "reading the calibration: x.txt: No such file");
+        let err = anyhow::anyhow!("first\nsecond").context("outer");
+        assert_eq!(one_line(&err), "outer: first second");
+    }
+
+    #[test]
+    fn clap_errors_become_one_line() {
+        let r = "error: unexpected argument '-1' found\n\n  tip: use '-- -1'\n\nUsage: stereodnn infer\n";
+        assert_eq!(clap_first_line(r), "unexpected argument '-1' found");
     }
 }

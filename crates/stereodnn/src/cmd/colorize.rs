@@ -4,7 +4,7 @@
 //! Every output is computed before the first one is written, and each is written atomically, so
 //! a bad input leaves no output behind.
 
-use crate::cmd::score::{read_noc, read_scaled};
+use crate::cmd::score::{check_disparity_values, read_noc, read_scaled};
 use anyhow::{bail, Context, Result};
 use std::path::{Path, PathBuf};
 use stereodnn_core::StereoCalibration;
@@ -134,6 +134,7 @@ pub fn run(args: Args) -> Result<()> {
         }
     }
     let (disp, _) = read_scaled(&args.disp, args.disp_scale, "disparity")?;
+    check_disparity_values(&args.disp, &disp, "disparity", false)?;
     let (w, h) = (disp.width(), disp.height());
     let max_disp = args.max_disp.unwrap_or_else(|| colormap::default_max_disp(&disp));
     let mut writes = vec![RgbOutput {
@@ -146,6 +147,7 @@ pub fn run(args: Args) -> Result<()> {
 
     if let (Some(gt_path), Some(err_out)) = (&args.error_vs, &args.error_out) {
         let (gt, _) = read_scaled(gt_path, args.gt_scale, "ground truth")?;
+        check_disparity_values(gt_path, &gt, "ground truth", false)?;
         if (gt.width(), gt.height()) != (w, h) {
             bail!(
                 "{}: ground truth is {}×{} but the disparity is {w}×{h}",
@@ -209,6 +211,7 @@ pub fn run(args: Args) -> Result<()> {
             let overlay = match &args.overlay {
                 Some(p) => {
                     let (o, _) = read_scaled(p, args.gt_scale, "overlay")?;
+                    check_disparity_values(p, &o, "overlay", true)?;
                     if (o.width(), o.height()) != (w, h) {
                         bail!(
                             "{}: overlay is {}×{} but the disparity is {w}×{h}",

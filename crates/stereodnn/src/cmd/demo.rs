@@ -34,13 +34,16 @@ pub struct Args {
 
 /// Runs the subcommand.
 pub fn run(args: Args) -> Result<()> {
+    // Check the output folder and load the model before writing anything: a bad --out or --model
+    // leaves no files behind.
+    crate::cmd::infer::check_out_dir(&args.out)?;
+    let mut predictor = load_predictor(args.model.as_deref(), args.engine, Some(DEMO_MAX_DISP), 320)?;
     let input = args.out.join("input");
     std::fs::create_dir_all(&input).with_context(|| format!("creating {}", input.display()))?;
     let (left, right, gt) = (input.join("left.png"), input.join("right.png"), input.join("gt_disp.png"));
     for (path, bytes) in [(&left, ALOE_LEFT), (&right, ALOE_RIGHT), (&gt, ALOE_GT)] {
         stereodnn_io::atomic::write_atomic(path, bytes)?;
     }
-    let mut predictor = load_predictor(args.model.as_deref(), args.engine, Some(DEMO_MAX_DISP), 320)?;
     let result = infer_pair(&mut predictor, &left, &right, 1.0, None)?;
     let written =
         write_outputs(&args.out, &result, predictor.max_disp(), stereodnn_viz::Colormap::Kitti, None)?;

@@ -166,6 +166,26 @@ pub fn available_memory_bytes() -> Option<u64> {
     Some(kib * 1024)
 }
 
+/// Bytes as a short human number (MiB below 1 GiB, GiB above).
+fn human_bytes(b: u64) -> String {
+    let mib = b as f64 / (1u64 << 20) as f64;
+    if mib < 1024.0 {
+        format!("{mib:.1} MiB")
+    } else {
+        format!("{:.2} GiB", mib / 1024.0)
+    }
+}
+
+/// Checks `--mem-limit-gib`.
+pub fn check_mem_limit(limit_gib: Option<f64>) -> Result<()> {
+    if let Some(g) = limit_gib {
+        if !(g.is_finite() && g > 0.0) {
+            bail!("--mem-limit-gib {g}: must be a positive number of GiB");
+        }
+    }
+    Ok(())
+}
+
 /// Refuses a request whose estimated peak memory exceeds the limit, naming a way out.
 pub fn check_memory(
     predictor: &Predictor,
@@ -175,23 +195,21 @@ pub fn check_memory(
 ) -> Result<()> {
     let preset: stereodnn_runtime::Preset = predictor.preset().parse()?;
     let need = stereodnn_runtime::estimate_peak_bytes(preset, predictor.max_disp(), height, width)?;
-    let limit = match limit_gib {
-        Some(g) => (g * (1u64 << 30) as f64) as u64,
+    let (limit, what) = match limit_gib {
+        Some(g) => ((g * (1u64 << 30) as f64) as u64, "--mem-limit-gib"),
         None => match available_memory_bytes() {
-            Some(b) => b,
+            Some(b) => (b, "available memory"),
             None => return Ok(()),
         },
     };
     if need > limit {
-        let gib = |b: u64| b as f64 / (1u64 << 30) as f64;
         bail!(
-            "{}×{} at max disparity {} needs about {:.1} GiB, more than the {:.1} GiB limit: \
-             use --scale 0.5 or a smaller --max-disp",
-            width,
-            height,
+            "{width}×{height} px (at network resolution) at max disparity {} needs about {} \
+             (cost volume and activations), more than the {} limit ({what}): use --scale 0.5 or a \
+             smaller --max-disp",
             predictor.max_disp(),
-            gib(need),
-            gib(limit)
+            human_bytes(need),
+            human_bytes(limit),
         );
     }
     Ok(())
@@ -228,7 +246,8 @@ pub fn infer_pair(
     let pair = stereodnn_io::read_stereo_pair(left_path, right_path)?;
     let (left, right) = pair.into_parts();
     let (small_l, small_r) = (resize(&left, scale)?, resize(&right, scale)?);
-    check_max_disp(predictor.max_disp(), small_l.width())?;
+    check_max_disp(predictor.max_disp(), small_l.width())
+        .with_context(|| format!("{}: {}×{} px", left_path.display(), left.width(), left.height()))?;
     check_memory(predictor, small_l.height(), small_l.width(), mem_limit_gib)?;
     let t0 = Instant::now();
     let disp_small = predictor.predict(&small_l, &small_r)?;
@@ -246,7 +265,24 @@ pub fn infer_pair(
     Ok(PairResult { disparity, left, network_ms })
 }
 
-/// Writes the standard outputs of one pair into `dir`.
+/// Checks early that `dir` can be an output folder: its nearest existing ancestor must be a folder
+/// (so a bad `--out` fails before the network runs, not after).
+pub fn check_out_dir(dir: &Path) -> Result<()> {
+    let mut p = Some(dir);
+    while let Some(q) = p {
+        let q = if q.as_os_str().is_empty() { Path::new(".") } else { q };
+        match std::fs::metadata(q) {
+            Ok(m) if m.is_dir() => return Ok(()),
+            Ok(_) => bail!("output folder {}: {} is a file, not a folder", dir.display(), q.display()),
+            Err(_) => p = q.parent(),
+        }
+    }
+    Ok(())
+}
+
+/// Writes the standard outputs of one pair into `dir`. Every output is encoded first and each file
+/// is written atomically, so a failure leaves no half-written file (and none at all unless the
+/// failure is in the writing itself).
 pub fn write_outputs(
     dir: &Path,
     result: &PairResult,
@@ -254,31 +290,45 @@ pub fn write_outputs(
     colormap: stereodnn_viz::Colormap,
     calib: Option<&StereoCalibration>,
 ) -> Result<Vec<PathBuf>> {
-    std::fs::create_dir_all(dir).with_context(|| format!("creating output folder {}", dir.display()))?;
     let d = &result.disparity;
-    let mut written = Vec::new();
-    let p = dir.join("disparity.png");
-    stereodnn_io::write_kitti_disparity(&p, d)?;
-    written.push(p);
-    let p = dir.join("disparity.pfm");
-    stereodnn_io::pfm::write_pfm(&p, d)?;
-    written.push(p);
-    let p = dir.join("disparity_color.png");
-    let rgb = stereodnn_viz::colorize(d, colormap, max_disp as f32);
-    stereodnn_io::write_rgb_png(&p, d.width(), d.height(), &rgb)?;
-    written.push(p);
+    let (w, h) = (d.width(), d.height());
+    let encode_png = |rgb: &[u8], w: usize, h: usize, what: &str| -> Result<Vec<u8>> {
+        let mut bytes = Vec::new();
+        let enc = image::codecs::png::PngEncoder::new(&mut bytes);
+        image::ImageEncoder::write_image(enc, rgb, w as u32, h as u32, image::ExtendedColorType::Rgb8)
+            .with_context(|| format!("encoding {what}"))?;
+        Ok(bytes)
+    };
+    let encode_u16 = |values: &[u16], what: &str| -> Result<Vec<u8>> {
+        let buf = image::ImageBuffer::<image::Luma<u16>, Vec<u16>>::from_raw(w as u32, h as u32, values.to_vec())
+            .with_context(|| format!("encoding {what}: buffer does not match {w}×{h}"))?;
+        let mut bytes = std::io::Cursor::new(Vec::new());
+        image::DynamicImage::ImageLuma16(buf)
+            .write_to(&mut bytes, image::ImageFormat::Png)
+            .with_context(|| format!("encoding {what}"))?;
+        Ok(bytes.into_inner())
+    };
+    let mut files: Vec<(&str, Vec<u8>)> = vec![
+        ("disparity.png", encode_u16(&stereodnn_io::kitti_png::encode_kitti_values(d), "disparity.png")?),
+        ("disparity.pfm", stereodnn_io::pfm::encode_pfm(d, stereodnn_io::pfm::Endian::Little)),
+        (
+            "disparity_color.png",
+            encode_png(&stereodnn_viz::colorize(d, colormap, max_disp as f32), w, h, "disparity_color.png")?,
+        ),
+    ];
     if let Some(calib) = calib {
         let depth = stereodnn_viz::depth_from_disparity(d, calib);
-        let p = dir.join("depth.png");
-        stereodnn_viz::write_depth_png(&p, d.width(), d.height(), &depth)?;
-        written.push(p);
+        files.push(("depth.png", encode_u16(&stereodnn_viz::encode_depth_values(&depth), "depth.png")?));
         let cloud = stereodnn_viz::point_cloud_from_disparity(d, calib, Some(&result.left), None)?;
-        let p = dir.join("cloud.ply");
-        stereodnn_viz::write_ply(&p, &cloud)?;
-        written.push(p);
+        files.push(("cloud.ply", stereodnn_viz::encode_ply(&cloud)?));
         let view = stereodnn_viz::render_topdown(&cloud, None, &stereodnn_viz::TopDownConfig::default());
-        let p = dir.join("topdown.png");
-        stereodnn_io::write_rgb_png(&p, view.width, view.height, &view.rgb)?;
+        files.push(("topdown.png", encode_png(&view.rgb, view.width, view.height, "topdown.png")?));
+    }
+    std::fs::create_dir_all(dir).with_context(|| format!("creating output folder {}", dir.display()))?;
+    let mut written = Vec::new();
+    for (name, bytes) in files {
+        let p = dir.join(name);
+        stereodnn_io::atomic::write_atomic(&p, &bytes)?;
         written.push(p);
     }
     Ok(written)
@@ -315,6 +365,8 @@ pub fn run(args: Args) -> Result<()> {
     if !(args.scale > 0.0 && args.scale <= 4.0) {
         bail!("--scale {}: must be in (0, 4]", args.scale);
     }
+    check_mem_limit(args.mem_limit_gib)?;
+    check_out_dir(&args.out)?;
     let jobs = jobs(&args)?;
     // The first pair's size picks the max disparity (and the default principal point) for all.
     let (w0, h0) = image_dimensions(&jobs[0].left)?;
@@ -327,8 +379,9 @@ pub fn run(args: Args) -> Result<()> {
     let t_all = Instant::now();
     let mut network_ms = Vec::with_capacity(jobs.len());
     for job in &jobs {
-        let result = infer_pair(&mut predictor, &job.left, &job.right, args.scale, args.mem_limit_gib)
-            .with_context(|| format!("pair {}", job.name))?;
+        let result = infer_pair(&mut predictor, &job.left, &job.right, args.scale, args.mem_limit_gib);
+        // Name the pair only in folder mode: a single pair's errors already name its files.
+        let result = if jobs.len() > 1 { result.with_context(|| format!("pair {}", job.name))? } else { result? };
         write_outputs(&job.out_dir, &result, predictor.max_disp(), args.colormap.into(), calib.as_ref())?;
         network_ms.push(result.network_ms);
         if let Some(b) = &bar {

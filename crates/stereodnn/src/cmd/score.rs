@@ -60,6 +60,36 @@ pub(crate) fn read_scaled(path: &Path, scale: f32, what: &str) -> Result<(Dispar
     Ok((d, fmt))
 }
 
+/// Refuses a disparity map with negative valid values (a disparity of a rectified pair is ≥ 0;
+/// negatives mean a corrupt or mis-signed file) and, unless `allow_empty`, one with no valid pixel
+/// (NaN and ±inf are the formats' "unknown" and are invalid pixels, not errors).
+pub(crate) fn check_disparity_values(path: &Path, d: &DisparityMap, what: &str, allow_empty: bool) -> Result<()> {
+    let (w, values, valid) = (d.width(), d.values_px(), d.valid());
+    let mut negatives = (0usize, None);
+    for (i, (v, ok)) in values.iter().zip(valid).enumerate() {
+        if *ok && *v < 0.0 {
+            negatives.0 += 1;
+            negatives.1.get_or_insert((i % w, i / w, *v));
+        }
+    }
+    if let (n, Some((x, y, v))) = negatives {
+        bail!(
+            "{}: {what} has {n} negative disparities (first {v} px at x={x}, y={y}); disparities must be \
+             ≥ 0 (NaN or inf mark unknown pixels)",
+            path.display()
+        );
+    }
+    if !allow_empty && d.valid_count() == 0 {
+        bail!(
+            "{}: {what} has no valid pixel ({}×{}, all NaN, inf or 0)",
+            path.display(),
+            d.width(),
+            d.height()
+        );
+    }
+    Ok(())
+}
+
 /// Reads a non-occlusion mask and checks its size.
 pub(crate) fn read_noc(path: &Path, width: usize, height: usize) -> Result<Vec<bool>> {
     let (w, h, m) = masks::read_noc_mask(path).context("reading the non-occlusion mask")?;
@@ -136,6 +166,8 @@ pub fn run(args: Args) -> Result<()> {
         check_scale("--max-disp", m)?;
     }
     let (gt, gt_fmt) = read_scaled(&args.gt, args.gt_scale, "ground truth")?;
+    check_disparity_values(&args.gt, &gt, "ground truth", false)?;
+    // A prediction may be anything: wrong values are what the metrics measure.
     let (pred, pred_fmt) = read_scaled(&args.pred, args.pred_scale, "prediction")?;
     let (w, h) = (gt.width(), gt.height());
     let (pred, upscale) = match_resolution(&pred, w, h).with_context(|| {
