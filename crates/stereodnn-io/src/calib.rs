@@ -109,7 +109,8 @@ pub fn read_kitti_cam_to_cam(path: &Path) -> Result<KittiCamToCam, IoError> {
     parse_kitti_cam_to_cam(path, &text)
 }
 
-fn parse_kitti_cam_to_cam(path: &Path, text: &str) -> Result<KittiCamToCam, IoError> {
+/// [`read_kitti_cam_to_cam`] of text in memory (`path` only names it in messages).
+pub fn parse_kitti_cam_to_cam(path: &Path, text: &str) -> Result<KittiCamToCam, IoError> {
     let map = key_values(text, ':');
     let mut p_rect = [[0.0; 12]; 4];
     for (i, p) in p_rect.iter_mut().enumerate() {
@@ -127,10 +128,13 @@ fn parse_kitti_cam_to_cam(path: &Path, text: &str) -> Result<KittiCamToCam, IoEr
 pub fn kitti_stereo_calibration(cam: &KittiCamToCam) -> Result<StereoCalibration, IoError> {
     let (p2, p3) = (&cam.p_rect[2], &cam.p_rect[3]);
     let focal_px = p2[0];
-    if !(focal_px > 0.0) || !(p3[0] > 0.0) {
+    if !(focal_px.is_finite() && focal_px > 0.0 && p3[0].is_finite() && p3[0] > 0.0) {
         return Err(IoError::format(
             &cam.path,
-            format!("P_rect_02 / P_rect_03: focal length (first entry) must be > 0 px, got {focal_px} and {}", p3[0]),
+            format!(
+                "P_rect_02 / P_rect_03: focal length (first entry) must be > 0 px, got {focal_px} and {}",
+                p3[0]
+            ),
         ));
     }
     let baseline_m = (p2[3] - p3[3]) / focal_px;
@@ -155,7 +159,8 @@ pub fn read_kitti_velo_to_cam(path: &Path) -> Result<KittiVeloToCam, IoError> {
     parse_kitti_velo_to_cam(path, &text)
 }
 
-fn parse_kitti_velo_to_cam(path: &Path, text: &str) -> Result<KittiVeloToCam, IoError> {
+/// [`read_kitti_velo_to_cam`] of text in memory (`path` only names it in messages).
+pub fn parse_kitti_velo_to_cam(path: &Path, text: &str) -> Result<KittiVeloToCam, IoError> {
     let map = key_values(text, ':');
     if !map.contains_key("R") && !map.contains_key("T") {
         if let Some(tr) = optional::<12>(path, &map, "Tr_velo_to_cam")? {
@@ -208,7 +213,8 @@ pub fn read_middlebury_calib(path: &Path) -> Result<MiddleburyCalib, IoError> {
     parse_middlebury_calib(path, &text)
 }
 
-fn parse_middlebury_calib(path: &Path, text: &str) -> Result<MiddleburyCalib, IoError> {
+/// [`read_middlebury_calib`] of text in memory (`path` only names it in messages).
+pub fn parse_middlebury_calib(path: &Path, text: &str) -> Result<MiddleburyCalib, IoError> {
     let map = key_values(text, '=');
     let cam0 = required::<9>(path, &map, &["cam0"])?;
     let cam1 = required::<9>(path, &map, &["cam1"])?;
@@ -235,11 +241,15 @@ fn parse_middlebury_calib(path: &Path, text: &str) -> Result<MiddleburyCalib, Io
 /// Reads any supported calibration file, recognised by its content: a Middlebury `calib.txt`
 /// (has `cam0=`) or a KITTI cam-to-cam file (has `P_rect_02:` or `P2:`).
 pub fn read_stereo_calibration(path: &Path) -> Result<StereoCalibration, IoError> {
-    let text = read_text(path)?;
+    parse_stereo_calibration(path, &read_text(path)?)
+}
+
+/// [`read_stereo_calibration`] of text in memory (`path` only names it in messages).
+pub fn parse_stereo_calibration(path: &Path, text: &str) -> Result<StereoCalibration, IoError> {
     if text.contains("cam0=") || text.contains("cam0 =") {
-        parse_middlebury_calib(path, &text)?.stereo_calibration()
+        parse_middlebury_calib(path, text)?.stereo_calibration()
     } else if text.contains("P_rect_02") || text.lines().any(|l| l.trim_start().starts_with("P2:")) {
-        kitti_stereo_calibration(&parse_kitti_cam_to_cam(path, &text)?)
+        kitti_stereo_calibration(&parse_kitti_cam_to_cam(path, text)?)
     } else {
         Err(IoError::format(
             path,

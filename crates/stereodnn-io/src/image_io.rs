@@ -9,13 +9,76 @@ use stereodnn_core::{ImageRgb, StereoPair};
 /// refused before any allocation.
 pub const MAX_IMAGE_PIXELS: u64 = 1 << 28;
 
-pub(crate) fn open_decoder(path: &Path) -> Result<ImageReader<std::io::BufReader<std::fs::File>>, IoError> {
-    let reader = ImageReader::open(path).map_err(|e| IoError::io(path, e))?;
-    reader.with_guessed_format().map_err(|e| IoError::io(path, e))
+pub(crate) fn decode(path: &Path) -> Result<image::DynamicImage, IoError> {
+    let bytes = std::fs::read(path).map_err(|e| IoError::io(path, e))?;
+    decode_image_bytes(path, &bytes)
 }
 
-pub(crate) fn decode(path: &Path) -> Result<image::DynamicImage, IoError> {
-    let reader = open_decoder(path)?;
+/// Checks that a JPEG's marker structure reaches its end-of-image marker: the JPEG decoder fills a
+/// truncated file's missing part with grey and reports success, which would hide a cut-off file.
+/// Segments are skipped by their lengths (so an EXIF thumbnail's markers are not mistaken for
+/// the image's), entropy-coded data up to the next marker.
+pub fn check_jpeg_complete(bytes: &[u8]) -> Result<(), String> {
+    let n = bytes.len();
+    if n < 2 || bytes[0] != 0xFF || bytes[1] != 0xD8 {
+        return Err("no JPEG start-of-image marker".into());
+    }
+    let truncated =
+        |at: usize| format!("truncated JPEG: no end-of-image marker ({n} bytes, cut at byte {at})");
+    let mut i = 2;
+    loop {
+        if i + 1 >= n {
+            return Err(truncated(n));
+        }
+        if bytes[i] != 0xFF {
+            return Err(format!("corrupt JPEG: expected a marker at byte {i}"));
+        }
+        let marker = bytes[i + 1];
+        match marker {
+            0xFF => i += 1, // fill byte
+            0xD9 => return Ok(()),
+            0x01 | 0xD0..=0xD8 => i += 2,
+            _ => {
+                if i + 3 >= n {
+                    return Err(truncated(i));
+                }
+                let len = usize::from(u16::from_be_bytes([bytes[i + 2], bytes[i + 3]]));
+                if len < 2 {
+                    return Err(format!("corrupt JPEG: segment of length {len} at byte {i}"));
+                }
+                i += 2 + len;
+                if marker == 0xDA {
+                    // Entropy-coded data: runs to the next marker that is not a stuffed 0xFF00 or a
+                    // restart marker.
+                    while i + 1 < n {
+                        if bytes[i] == 0xFF && bytes[i + 1] != 0x00 && !(0xD0..=0xD7).contains(&bytes[i + 1])
+                        {
+                            break;
+                        }
+                        i += 1;
+                    }
+                }
+            }
+        }
+    }
+}
+
+/// Decodes an image held in memory as the file readers do (same size limit and errors); `path`
+/// only names it in messages. For fuzzing and for callers that already hold the bytes.
+pub fn decode_image_bytes(path: &Path, bytes: &[u8]) -> Result<image::DynamicImage, IoError> {
+    let reader = ImageReader::new(std::io::Cursor::new(bytes))
+        .with_guessed_format()
+        .map_err(|e| IoError::io(path, e))?;
+    if reader.format() == Some(image::ImageFormat::Jpeg) {
+        check_jpeg_complete(bytes).map_err(|message| IoError::Image { path: path.to_path_buf(), message })?;
+    }
+    decode_reader(path, reader)
+}
+
+fn decode_reader<R: std::io::BufRead + std::io::Seek>(
+    path: &Path,
+    reader: ImageReader<R>,
+) -> Result<image::DynamicImage, IoError> {
     if reader.format().is_none() {
         return Err(IoError::Image { path: path.to_path_buf(), message: "unknown image format".into() });
     }
@@ -93,6 +156,26 @@ mod tests {
         assert_eq!(img.get(0, 1, 0), 1.0);
         assert_eq!(img.get(2, 1, 0), 1.0);
         assert_eq!(img.get(1, 0, 0), 0.0);
+    }
+
+    #[test]
+    fn truncated_jpeg_is_refused() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("a.jpg");
+        let img = image::RgbImage::from_fn(16, 8, |x, y| image::Rgb([(x * 16) as u8, (y * 30) as u8, 7]));
+        img.save(&p).unwrap();
+        assert_eq!(read_image(&p).unwrap().width(), 16);
+        let bytes = std::fs::read(&p).unwrap();
+        assert!(check_jpeg_complete(&bytes).is_ok());
+        // Trailing bytes after the end marker are allowed.
+        let mut trailing = bytes.clone();
+        trailing.extend_from_slice(b"camera junk");
+        assert!(check_jpeg_complete(&trailing).is_ok());
+        for cut in [bytes.len() - 2, bytes.len() / 2, 4] {
+            std::fs::write(&p, &bytes[..cut]).unwrap();
+            let err = read_image(&p).unwrap_err().to_string();
+            assert!(err.contains("a.jpg") && err.contains("truncated JPEG"), "{cut}: {err}");
+        }
     }
 
     #[test]

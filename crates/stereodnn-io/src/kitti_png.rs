@@ -11,6 +11,11 @@ pub fn read_kitti_disparity(path: &Path) -> Result<DisparityMap, IoError> {
     kitti_from_image(path, img)
 }
 
+/// [`read_kitti_disparity`] of bytes in memory (`path` only names them in messages).
+pub fn decode_kitti_disparity(path: &Path, bytes: &[u8]) -> Result<DisparityMap, IoError> {
+    kitti_from_image(path, image_io::decode_image_bytes(path, bytes)?)
+}
+
 pub(crate) fn kitti_from_image(path: &Path, img: image::DynamicImage) -> Result<DisparityMap, IoError> {
     let luma = match img {
         image::DynamicImage::ImageLuma16(g) => g,

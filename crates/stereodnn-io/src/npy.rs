@@ -79,7 +79,8 @@ pub fn read_npy(path: &Path) -> Result<DisparityMap, IoError> {
     decode_npy(path, &bytes)
 }
 
-pub(crate) fn decode_npy(path: &Path, bytes: &[u8]) -> Result<DisparityMap, IoError> {
+/// [`read_npy`] of bytes in memory (`path` only names them in messages).
+pub fn decode_npy(path: &Path, bytes: &[u8]) -> Result<DisparityMap, IoError> {
     if bytes.len() < 10 || &bytes[..6] != MAGIC {
         return Err(IoError::format(path, "not a NumPy .npy file (magic \\x93NUMPY missing)"));
     }

@@ -65,7 +65,8 @@ pub fn read_pfm_image(path: &Path) -> Result<PfmImage, IoError> {
     decode_pfm(path, &bytes)
 }
 
-pub(crate) fn decode_pfm(path: &Path, bytes: &[u8]) -> Result<PfmImage, IoError> {
+/// [`read_pfm_image`] of bytes in memory (`path` only names them in messages).
+pub fn decode_pfm(path: &Path, bytes: &[u8]) -> Result<PfmImage, IoError> {
     let mut pos = 0usize;
     let magic = token(path, bytes, &mut pos, "magic `Pf`/`PF`")?;
     let channels = match magic {
@@ -190,7 +191,8 @@ pub fn read_pfm(path: &Path) -> Result<DisparityMap, IoError> {
     pfm_to_disparity(path, img)
 }
 
-pub(crate) fn pfm_to_disparity(path: &Path, img: PfmImage) -> Result<DisparityMap, IoError> {
+/// The disparity map of a decoded PFM (1 channel; non-finite values are invalid pixels).
+pub fn pfm_to_disparity(path: &Path, img: PfmImage) -> Result<DisparityMap, IoError> {
     if img.channels != 1 {
         return Err(IoError::format(
             path,

@@ -24,7 +24,44 @@ fn time<const D: usize>(name: &str, reps: usize, f: impl Fn() -> Tensor<D>) {
     println!("{name:<40} {best:.4} s");
 }
 
+fn first_layer(reps: usize) {
+    use stereodnn_model::fused::{fused_concat_conv3d, fused_concat_conv3d_per_plane};
+    use stereodnn_model::{FeaturePair, Preset, StereoNetConfig, View};
+    let a: Vec<usize> = std::env::args().skip(2).map(|s| s.parse().expect("number")).collect();
+    let (h, w, p) =
+        (a.first().copied().unwrap_or(64), a.get(1).copied().unwrap_or(128), a.get(2).copied().unwrap_or(32));
+    for ad in [false, true] {
+        let dev = if ad { Device::flex().autodiff() } else { Device::flex() };
+        let net = StereoNetConfig::preset(Preset::Tiny, 2 * p).init(&dev);
+        let conv = net.matching.first_conv();
+        let grad = |t: Tensor<4>| if ad { t.require_grad() } else { t };
+        let l = grad(Tensor::<4>::random([1, 32, h, w], Distribution::Normal(0.0, 1.0), &dev));
+        let r = grad(Tensor::<4>::random([1, 32, h, w], Distribution::Normal(0.0, 1.0), &dev));
+        let pair = FeaturePair { left: l.clone(), right: r.clone() };
+        let run = |new: bool| {
+            let y = if new {
+                fused_concat_conv3d(&pair, View::Left, conv, p)
+            } else {
+                fused_concat_conv3d_per_plane(&pair, View::Left, conv, p)
+            };
+            if ad {
+                let g = y.sum().backward();
+                l.grad(&g).unwrap().unsqueeze::<5>()
+            } else {
+                y
+            }
+        };
+        let tag = if ad { "fwd+bwd" } else { "fwd" };
+        time(&format!("first layer per-plane {tag}"), reps, || run(false));
+        time(&format!("first layer merged convs {tag}"), reps, || run(true));
+    }
+}
+
 fn main() {
+    if std::env::args().nth(1).as_deref() == Some("first") {
+        first_layer(3);
+        return;
+    }
     let a: Vec<usize> = std::env::args().skip(1).map(|s| s.parse().expect("number")).collect();
     let g = |i: usize, d: usize| a.get(i).copied().unwrap_or(d);
     let (b, ci, co, d, h, w) = (g(0, 2), g(1, 16), g(2, 16), g(3, 32), g(4, 64), g(5, 128));
@@ -69,6 +106,24 @@ fn main() {
         let grads = (y * ga.clone()).sum().backward();
         xa.grad(&grads).unwrap().unsqueeze::<5>()
     });
+    type Elu = fn(Tensor<5>) -> Tensor<5>;
+    let variants: [(&str, Elu); 3] = [
+        ("max_pair(x, expm1(min(x,0)))", |x| x.clone().max_pair(x.clamp_max(0.0).exp().sub_scalar(1.0))),
+        ("mask_where(x<0, expm1(min(x,0)))", |x| {
+            let e = x.clone().clamp_max(0.0).exp().sub_scalar(1.0);
+            x.clone().mask_where(x.lower_elem(0.0), e)
+        }),
+        ("clamp_min + exp(clamp_max) - 1", |x| {
+            x.clone().clamp_min(0.0) + x.clamp_max(0.0).exp().sub_scalar(1.0)
+        }),
+    ];
+    for (name, f) in variants {
+        time(&format!("elu {name} fwd+bwd"), reps, || {
+            let y = f(xa.clone());
+            let grads = (y * ga.clone()).sum().backward();
+            xa.grad(&grads).unwrap().unsqueeze::<5>()
+        });
+    }
     time("mul+sum autodiff fwd+bwd (probe only)", reps, || {
         let grads = (xa.clone() * ga.clone()).sum().backward();
         xa.grad(&grads).unwrap().unsqueeze::<5>()

@@ -121,7 +121,8 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let mut net = StereoNetConfig::preset(preset, max_disp).try_init(&device)?;
     let left = Tensor::<4>::random([1, 3, height, width], Distribution::Default, &device);
     let right = Tensor::<4>::random([1, 3, height, width], Distribution::Default, &device);
-    let target = Tensor::<4>::random([1, 1, height, width], Distribution::Uniform(0.0, max_disp as f64), &device);
+    let target =
+        Tensor::<4>::random([1, 1, height, width], Distribution::Uniform(0.0, max_disp as f64), &device);
     let mask = Tensor::<4>::random([1, 1, height, width], Distribution::Bernoulli(0.05), &device);
     let mut optim = AdamConfig::new().init();
     println!("{preset} {width}x{height} D={max_disp}, {repeats} repeats (min)");
@@ -137,7 +138,8 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         sync(&out.left_px);
         let fwd = t.elapsed().as_secs_f64();
         let t = Instant::now();
-        let l1 = |d: Tensor<4>| ((d - target.clone()).abs() * mask.clone()).sum() / (mask.clone().sum() + 1.0);
+        let l1 =
+            |d: Tensor<4>| ((d - target.clone()).abs() * mask.clone()).sum() / (mask.clone().sum() + 1.0);
         let mut loss = l1(out.left_px);
         if let Some(r) = out.right_px {
             loss = loss + l1(r);

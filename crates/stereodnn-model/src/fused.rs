@@ -64,6 +64,100 @@ fn fused_left(
     let other_p = other.clone().pad([(1, 1), (2, 1)], PadMode::Constant(0.0)); // [B, F, h+2, w+3]
     let other_v = other.pad([(1, 1), (0, 0)], PadMode::Constant(0.0)); // [B, F, h+2, w]
 
+    // All three kernel depths in one conv2d per term: [O, 2F, kd, 3, 3] → [kd·O, 2F, 3, 3], so
+    // output channel kd·O + o is depth offset kd (one big conv is cheaper than three, mostly in
+    // the backward).
+    let wk = weight.permute([2, 0, 1, 3, 4]).reshape([3 * o, c2, 3, 3]);
+    let wl = wk.clone().narrow(1, 0, f);
+    let wr = wk.narrow(1, f, f);
+    let split =
+        |t: Tensor<4>| -> Vec<Tensor<4>> { (0..3).map(|kd| t.clone().narrow(1, kd * o, o)).collect() };
+    let own = split(conv_valid(main_p, wl)); // conv2d(main, W_L[kd]): [B, O, h, w] each
+    let slid = split(conv_valid(other_p, wr.clone())); // conv2d(other, W_R[kd]) at u + 1: [B, O, h, w+1]
+    let edge = split(conv_valid(other_v, wr.narrow(3, 2, 1))); // right tap only, at u: [B, O, h, w]
+
+    // Right-half contribution of kernel depth kd to a plane at shift j.
+    let right_part = |kd: usize, j: usize| -> Option<Tensor<4>> {
+        if j > w {
+            return None; // the slid half is all zero (u = x − j < −1 everywhere)
+        }
+        let start = usize::from(j == 0); // index of u = max(−1, −j) + 1 ... clipped to u ≥ −1
+        let raw = slid[kd].clone().narrow(3, start, w + 1 - j - start); // u ∈ [max(−1,−j), w − j)
+        let raw = if j > 1 { raw.pad([(j - 1, 0)], PadMode::Constant(0.0)) } else { raw }; // [B, O, h, w]
+        if j == 0 {
+            return Some(raw);
+        }
+        // Remove the tap that saw f(w − j) through the volume's zero padding at x = w.
+        let fix = edge[kd].clone().narrow(3, w - j, 1).pad([(w - 1, 0)], PadMode::Constant(0.0));
+        Some(raw - fix)
+    };
+
+    let out: Vec<Tensor<5>> = (0..planes)
+        .map(|d| {
+            let mut acc: Option<Tensor<4>> = None;
+            for (kd, own_kd) in own.iter().enumerate() {
+                let Some(j) = (d + kd).checked_sub(1).filter(|&j| j < planes) else {
+                    continue; // plane outside [0, P): the volume's zero padding along d
+                };
+                let mut term = own_kd.clone();
+                if let Some(r) = right_part(kd, j) {
+                    term = term + r;
+                }
+                acc = Some(match acc {
+                    Some(a) => a + term,
+                    None => term,
+                });
+            }
+            // planes ≥ 1, so at least kd = 1 contributed.
+            acc.unwrap_or_else(|| own[1].zeros_like()).unsqueeze_dim(2) // [B, O, 1, h, w]
+        })
+        .collect();
+    let out = Tensor::cat(out, 2); // [B, O, P, h, w]
+    match bias {
+        Some(b) => out + b.reshape([1, o, 1, 1, 1]),
+        None => out,
+    }
+}
+
+/// The per-plane formulation of [`fused_concat_conv3d`] (the first version: ~15 small ops per
+/// plane); kept for timing comparisons.
+#[doc(hidden)]
+pub fn fused_concat_conv3d_per_plane(
+    features: &FeaturePair,
+    view: View,
+    conv: &Conv3d,
+    planes: usize,
+) -> Tensor<5> {
+    let weight = conv.weight.val();
+    let bias = conv.bias.as_ref().map(|b| b.val());
+    match view {
+        View::Left => {
+            fused_left_per_plane(features.left.clone(), features.right.clone(), weight, bias, planes)
+        }
+        View::Right => {
+            let main = features.right.clone().flip([3]);
+            let other = features.left.clone().flip([3]);
+            fused_left_per_plane(main, other, weight.flip([4]), bias, planes).flip([4])
+        }
+    }
+}
+
+/// Left-view fused conv: `main` is the reference view (copied half), `other` is slid right.
+fn fused_left_per_plane(
+    main: Tensor<4>,
+    other: Tensor<4>,
+    weight: Tensor<5>,
+    bias: Option<Tensor<1>>,
+    planes: usize,
+) -> Tensor<5> {
+    let [o, c2, _, _, _] = weight.dims();
+    let f = c2 / 2;
+    let [_, _, _, w] = main.dims();
+    let main_p = main.pad([(1, 1), (1, 1)], PadMode::Constant(0.0)); // [B, F, h+2, w+2]
+                                                                     // u = x − j ∈ [−1, w): one extra column on the left.
+    let other_p = other.clone().pad([(1, 1), (2, 1)], PadMode::Constant(0.0)); // [B, F, h+2, w+3]
+    let other_v = other.pad([(1, 1), (0, 0)], PadMode::Constant(0.0)); // [B, F, h+2, w]
+
     let mut own = Vec::with_capacity(3); // conv2d(main, W_L[kd]): [B, O, h, w]
     let mut slid = Vec::with_capacity(3); // conv2d(other, W_R[kd]) at u + 1: [B, O, h, w+1]
     let mut edge = Vec::with_capacity(3); // right tap only, at u: [B, O, h, w]
@@ -143,7 +237,16 @@ mod tests {
         let device = Device::flex().autodiff();
         device.seed(7);
         let (b, f, o) = (2, 3, 4);
-        for &(h, w, planes) in &[(3usize, 5usize, 3usize), (2, 7, 1), (4, 5, 8), (3, 1, 2), (1, 6, 6)] {
+        for &(h, w, planes) in &[
+            (3usize, 5usize, 3usize),
+            (2, 7, 1),
+            (4, 5, 8),
+            (3, 1, 2),
+            (1, 6, 6),
+            (2, 4, 2),
+            (3, 6, 5),
+            (2, 3, 4),
+        ] {
             for view in [View::Left, View::Right] {
                 let mut conv = conv3d(2 * f, o, 1, &device);
                 conv.weight = Param::from_tensor(Tensor::random(
@@ -163,6 +266,9 @@ mod tests {
                     conv.forward(CostVolume::build(&pair, CostVolumeKind::Concat, view, planes).tensor);
                 let fused = fused_concat_conv3d(&pair, view, &conv, planes);
                 assert_eq!(fused.dims(), [b, o, planes, h, w]);
+                let per_plane = fused_concat_conv3d_per_plane(&pair, view, &conv, planes);
+                let err = max_abs_diff(per_plane, fused.clone());
+                assert!(err <= 1e-5 * max_abs(naive.clone()).max(1.0), "per-plane vs merged: {err}");
                 let scale = max_abs(naive.clone());
                 let err = max_abs_diff(naive.clone(), fused.clone());
                 assert!(err <= 1e-5 * scale.max(1.0), "{view:?} h{h} w{w} P{planes}: forward error {err}");

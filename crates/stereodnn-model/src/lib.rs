@@ -25,6 +25,7 @@ pub mod error;
 pub mod features;
 pub mod fused;
 mod layers;
+pub mod mono;
 pub mod net;
 pub mod upsampler;
 pub mod weights;
@@ -34,8 +35,8 @@ pub use cost_volume::{CostVolume, View};
 pub use device::device_from_name;
 pub use error::ModelError;
 pub use features::FeaturePair;
-pub use net::{StereoNet, StereoOutput};
 pub use layers::elu;
+pub use net::{StereoNet, StereoOutput};
 pub use weights::WeightsMeta;
 
 /// Number of feature channels of the 2D tower (F in the paper).

@@ -328,7 +328,8 @@ mod tests {
         assert_eq!(net12.config().volume_planes(), 8);
         assert_eq!(net12.aggregator.max_disp, 12);
         // Same weights loaded into a network configured for D = 12 from the start.
-        let fresh12 = StereoNetConfig::preset(Preset::Tiny, 12).init(&device).load_record(net8.clone().into_record());
+        let fresh12 =
+            StereoNetConfig::preset(Preset::Tiny, 12).init(&device).load_record(net8.clone().into_record());
         let a = net12.forward(left.clone(), right.clone());
         let b = fresh12.forward(left.clone(), right.clone());
         assert!(max_abs_diff(a.left_px.clone(), b.left_px) < 1e-6);

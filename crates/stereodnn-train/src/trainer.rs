@@ -666,8 +666,10 @@ out = "{}"
         assert!(matches!(train(&other, &opts), Err(TrainError::Checkpoint { .. })));
     }
 
-    /// Steps of the short run (a few seconds per 10 steps on 2 busy cores).
-    const STEPS: u64 = 100;
+    /// Steps of the short run. A step of `tiny` at 48×32, D = 16 costs 0.13–0.3 s on 2 cores (the
+    /// network's backward pass is 75 % of it), so a few hundred steps would not fit in a test; the
+    /// validation EPE falls by half within 20 steps of this run (4.42 → 2.16 px, 1.77 px at 60).
+    const STEPS: u64 = 60;
 
     #[test]
     fn short_cpu_run_lowers_validation_epe_by_at_least_30_percent() {

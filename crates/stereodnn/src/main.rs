@@ -51,7 +51,9 @@ fn parse_cli() -> Result<Cli, ExitCode> {
         use clap::error::ErrorKind;
         if matches!(
             err.kind(),
-            ErrorKind::DisplayHelp | ErrorKind::DisplayVersion | ErrorKind::DisplayHelpOnMissingArgumentOrSubcommand
+            ErrorKind::DisplayHelp
+                | ErrorKind::DisplayVersion
+                | ErrorKind::DisplayHelpOnMissingArgumentOrSubcommand
         ) {
             let _ = err.print();
             return if err.use_stderr() { ExitCode::from(2) } else { ExitCode::SUCCESS };
@@ -61,10 +63,22 @@ fn parse_cli() -> Result<Cli, ExitCode> {
     })
 }
 
-/// The first line of a rendered clap error, without its `error: ` prefix.
+/// The first paragraph of a rendered clap error on one line, without its `error: ` prefix (the
+/// required-arguments error lists the arguments on the lines after the first).
 fn clap_first_line(rendered: &str) -> String {
-    let line = rendered.lines().find(|l| !l.trim().is_empty()).unwrap_or("invalid command line");
-    line.trim().strip_prefix("error:").unwrap_or(line).trim().to_string()
+    let paragraph: Vec<&str> = rendered
+        .lines()
+        .skip_while(|l| l.trim().is_empty())
+        .take_while(|l| !l.trim().is_empty())
+        .map(str::trim)
+        .collect();
+    let line = paragraph.join(" ");
+    let line = line.strip_prefix("error:").unwrap_or(&line).trim();
+    if line.is_empty() {
+        "invalid command line".to_string()
+    } else {
+        line.to_string()
+    }
 }
 
 /// `err` and its causes on one line, `a: b: c`, skipping a cause whose text the line already
@@ -131,5 +145,7 @@ mod tests {
     fn clap_errors_become_one_line() {
         let r = "error: unexpected argument '-1' found\n\n  tip: use '-- -1'\n\nUsage: stereodnn infer\n";
         assert_eq!(clap_first_line(r), "unexpected argument '-1' found");
+        let r = "error: the following required arguments were not provided:\n  --right <RIGHT>\n\nUsage: x\n";
+        assert_eq!(clap_first_line(r), "the following required arguments were not provided: --right <RIGHT>");
     }
 }

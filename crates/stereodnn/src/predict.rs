@@ -109,8 +109,19 @@ impl Predictor {
         let label = source.label();
         match engine {
             EngineKind::Runtime => {
-                let net = stereodnn_runtime::Network::from_bytes(source.bytes(), None)
-                    .with_context(|| format!("loading model {label}"))?;
+                let net =
+                    stereodnn_runtime::Network::from_bytes(source.bytes(), None).map_err(|e| match e {
+                        // The runtime reads bytes and names them `<memory>`: name the file instead.
+                        stereodnn_runtime::RuntimeError::Format { reason, .. }
+                            if reason.starts_with("unexpected") =>
+                        {
+                            anyhow::anyhow!("loading model {label}: {reason}")
+                        }
+                        stereodnn_runtime::RuntimeError::Format { reason, .. } => {
+                            anyhow::anyhow!("loading model {label}: not a valid safetensors file: {reason}")
+                        }
+                        other => anyhow::Error::new(other).context(format!("loading model {label}")),
+                    })?;
                 let trained = net.max_disp();
                 let net = match max_disp {
                     Some(d) if d != trained => {

@@ -300,8 +300,9 @@ pub fn write_outputs(
         Ok(bytes)
     };
     let encode_u16 = |values: &[u16], what: &str| -> Result<Vec<u8>> {
-        let buf = image::ImageBuffer::<image::Luma<u16>, Vec<u16>>::from_raw(w as u32, h as u32, values.to_vec())
-            .with_context(|| format!("encoding {what}: buffer does not match {w}×{h}"))?;
+        let buf =
+            image::ImageBuffer::<image::Luma<u16>, Vec<u16>>::from_raw(w as u32, h as u32, values.to_vec())
+                .with_context(|| format!("encoding {what}: buffer does not match {w}×{h}"))?;
         let mut bytes = std::io::Cursor::new(Vec::new());
         image::DynamicImage::ImageLuma16(buf)
             .write_to(&mut bytes, image::ImageFormat::Png)
@@ -381,7 +382,8 @@ pub fn run(args: Args) -> Result<()> {
     for job in &jobs {
         let result = infer_pair(&mut predictor, &job.left, &job.right, args.scale, args.mem_limit_gib);
         // Name the pair only in folder mode: a single pair's errors already name its files.
-        let result = if jobs.len() > 1 { result.with_context(|| format!("pair {}", job.name))? } else { result? };
+        let result =
+            if jobs.len() > 1 { result.with_context(|| format!("pair {}", job.name))? } else { result? };
         write_outputs(&job.out_dir, &result, predictor.max_disp(), args.colormap.into(), calib.as_ref())?;
         network_ms.push(result.network_ms);
         if let Some(b) = &bar {

@@ -63,7 +63,12 @@ pub(crate) fn read_scaled(path: &Path, scale: f32, what: &str) -> Result<(Dispar
 /// Refuses a disparity map with negative valid values (a disparity of a rectified pair is ≥ 0;
 /// negatives mean a corrupt or mis-signed file) and, unless `allow_empty`, one with no valid pixel
 /// (NaN and ±inf are the formats' "unknown" and are invalid pixels, not errors).
-pub(crate) fn check_disparity_values(path: &Path, d: &DisparityMap, what: &str, allow_empty: bool) -> Result<()> {
+pub(crate) fn check_disparity_values(
+    path: &Path,
+    d: &DisparityMap,
+    what: &str,
+    allow_empty: bool,
+) -> Result<()> {
     let (w, values, valid) = (d.width(), d.values_px(), d.valid());
     let mut negatives = (0usize, None);
     for (i, (v, ok)) in values.iter().zip(valid).enumerate() {
