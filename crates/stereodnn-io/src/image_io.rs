@@ -72,12 +72,17 @@ pub fn decode_image_bytes(path: &Path, bytes: &[u8]) -> Result<image::DynamicIma
     if reader.format() == Some(image::ImageFormat::Jpeg) {
         check_jpeg_complete(bytes).map_err(|message| IoError::Image { path: path.to_path_buf(), message })?;
     }
-    decode_reader(path, reader)
+    decode_reader(path, reader, bytes.len() as u64)
 }
+
+/// Most bytes of decoded pixels one byte of a PNG or JPEG can give (deflate's limit is about
+/// 1032:1; JPEG's, with 4:2:0 chroma, about 500:1), with margin.
+pub const MAX_EXPANSION: u64 = 2048;
 
 fn decode_reader<R: std::io::BufRead + std::io::Seek>(
     path: &Path,
     reader: ImageReader<R>,
+    file_bytes: u64,
 ) -> Result<image::DynamicImage, IoError> {
     if reader.format().is_none() {
         return Err(IoError::Image { path: path.to_path_buf(), message: "unknown image format".into() });
@@ -96,6 +101,19 @@ fn decode_reader<R: std::io::BufRead + std::io::Seek>(
     }
     if w == 0 || h == 0 {
         return Err(IoError::format(path, format!("empty image ({w}×{h})")));
+    }
+    // A header may claim more pixels than the file can hold: refuse before the decoder allocates
+    // them (a 71-byte PNG asked for 1.5 GB in fuzzing).
+    let decoded = decoder.total_bytes();
+    if decoded > MAX_EXPANSION.saturating_mul(file_bytes).saturating_add(1 << 20) {
+        return Err(IoError::format(
+            path,
+            format!(
+                "header claims {w}×{h} pixels ({:.0} MB decoded) but the file has only {file_bytes} bytes: \
+                 truncated or corrupt",
+                decoded as f64 / 1e6
+            ),
+        ));
     }
     image::DynamicImage::from_decoder(decoder)
         .map_err(|e| IoError::Image { path: path.to_path_buf(), message: e.to_string() })
@@ -156,6 +174,35 @@ mod tests {
         assert_eq!(img.get(0, 1, 0), 1.0);
         assert_eq!(img.get(2, 1, 0), 1.0);
         assert_eq!(img.get(1, 0, 0), 0.0);
+    }
+
+    #[test]
+    fn header_claiming_more_than_the_file_holds_is_refused() {
+        // The fuzzer's find: IHDR of 21×12386307 RGB16 (within the pixel limit, 1.56 GB decoded).
+        let crc = |b: &[u8]| {
+            let mut c = 0xFFFF_FFFFu32;
+            for x in b {
+                c ^= u32::from(*x);
+                for _ in 0..8 {
+                    c = if c & 1 != 0 { (c >> 1) ^ 0xEDB8_8320 } else { c >> 1 };
+                }
+            }
+            !c
+        };
+        let mut ihdr = b"IHDR".to_vec();
+        ihdr.extend_from_slice(&21u32.to_be_bytes());
+        ihdr.extend_from_slice(&12_386_307u32.to_be_bytes());
+        ihdr.extend_from_slice(&[16, 2, 0, 0, 0]);
+        let mut png = b"\x89PNG\r\n\x1a\n".to_vec();
+        png.extend_from_slice(&13u32.to_be_bytes());
+        png.extend_from_slice(&ihdr);
+        png.extend_from_slice(&crc(&ihdr).to_be_bytes());
+        png.extend_from_slice(&[0, 0, 0, 0, b'I', b'E', b'N', b'D', 0xAE, 0x42, 0x60, 0x82]);
+        let err = decode_image_bytes(Path::new("claim.png"), &png).unwrap_err().to_string();
+        assert!(
+            err.contains("claim.png") && err.contains("21×12386307") && err.contains("truncated"),
+            "{err}"
+        );
     }
 
     #[test]

@@ -17,7 +17,11 @@ pub struct EmbeddedModel {
 
 /// The trained models bundled in this build, default first. Each file under `models/` comes with
 /// its config, training log and the command that reproduces it (see `models/README.md`).
-pub const EMBEDDED: &[EmbeddedModel] = &[];
+pub const EMBEDDED: &[EmbeddedModel] = &[EmbeddedModel {
+    name: "tiny-synth-v1",
+    summary: "tiny preset, D = 64, trained on synthetic pairs with lidar+photo (models/tiny-synth-v1)",
+    bytes: include_bytes!("../../../models/tiny-synth-v1/weights.safetensors"),
+}];
 
 /// Where a model's weights come from.
 pub enum ModelSource {

@@ -361,12 +361,15 @@ fn infer_refuses_unwritable_output_folders() {
     let o = infer(&l, &r, &fx("afile"), &[]);
     refused("--out is a file", &o, &["afile", "is a file, not a folder"], None);
     assert_eq!(std::fs::read(fx("afile")).unwrap(), b"a regular file, not a folder\n");
-    // An output name taken by a folder: the rename fails, and no temporary file is left.
-    let out = t.path().join("out");
-    std::fs::create_dir_all(out.join("disparity.png").join("x")).unwrap();
-    let o = infer(&l, &r, &out, &[]);
-    refused("disparity.png is a folder", &o, &["disparity.png"], None);
-    assert!(files_under(&out).is_empty(), "{:?}", files_under(&out));
+    // An output name taken by a folder: the rename fails, no temporary file is left, and the
+    // outputs written before it are taken back (no half set).
+    for name in ["disparity.png", "disparity_color.png"] {
+        let out = t.path().join(format!("out-{name}"));
+        std::fs::create_dir_all(out.join(name).join("x")).unwrap();
+        let o = infer(&l, &r, &out, &[]);
+        refused(&format!("{name} is a folder"), &o, &[name], None);
+        assert!(files_under(&out).is_empty(), "{:?}", files_under(&out));
+    }
 }
 
 // ---------------------------------------------------------------------------------------------

@@ -326,10 +326,16 @@ pub fn write_outputs(
         files.push(("topdown.png", encode_png(&view.rgb, view.width, view.height, "topdown.png")?));
     }
     std::fs::create_dir_all(dir).with_context(|| format!("creating output folder {}", dir.display()))?;
-    let mut written = Vec::new();
+    let mut written: Vec<PathBuf> = Vec::new();
     for (name, bytes) in files {
         let p = dir.join(name);
-        stereodnn_io::atomic::write_atomic(&p, &bytes)?;
+        if let Err(e) = stereodnn_io::atomic::write_atomic(&p, &bytes) {
+            // Leave no half set: take back what this call wrote.
+            for q in &written {
+                let _ = std::fs::remove_file(q);
+            }
+            return Err(e.into());
+        }
         written.push(p);
     }
     Ok(written)
