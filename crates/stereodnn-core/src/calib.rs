@@ -40,7 +40,10 @@ impl StereoCalibration {
             return Err(CoreError::Calibration(format!("non-finite value in {self:?}")));
         }
         if self.focal_px <= 0.0 {
-            return Err(CoreError::Calibration(format!("focal length must be > 0 px, got {}", self.focal_px)));
+            return Err(CoreError::Calibration(format!(
+                "focal length must be > 0 px, got {}",
+                self.focal_px
+            )));
         }
         if self.baseline_m <= 0.0 {
             return Err(CoreError::Calibration(format!("baseline must be > 0 m, got {}", self.baseline_m)));

@@ -25,7 +25,8 @@ impl DisparityMap {
             return Err(CoreError::Empty { what: "disparity map", width, height });
         }
         let expected = width * height;
-        for (what, len) in [("disparity map values", disparity_px.len()), ("disparity map mask", valid.len())] {
+        for (what, len) in [("disparity map values", disparity_px.len()), ("disparity map mask", valid.len())]
+        {
             if len != expected {
                 return Err(CoreError::BufferSize { what, width, height, expected, actual: len });
             }
@@ -116,12 +117,7 @@ impl DisparityMap {
 
     /// Largest valid value, if any.
     pub fn max_valid(&self) -> Option<f32> {
-        self.disparity_px
-            .iter()
-            .zip(&self.valid)
-            .filter(|(_, v)| **v)
-            .map(|(d, _)| *d)
-            .reduce(f32::max)
+        self.disparity_px.iter().zip(&self.valid).filter(|(_, v)| **v).map(|(d, _)| *d).reduce(f32::max)
     }
 
     /// Keeps only pixels where `mask` is true (others become invalid).

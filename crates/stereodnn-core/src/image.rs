@@ -104,11 +104,7 @@ impl ImageRgb {
     /// Luma (ITU-R BT.601 weights), `[H, W]`.
     pub fn luma(&self) -> Vec<f32> {
         let (r, g, b) = (self.plane(0), self.plane(1), self.plane(2));
-        r.iter()
-            .zip(g)
-            .zip(b)
-            .map(|((r, g), b)| 0.299 * r + 0.587 * g + 0.114 * b)
-            .collect()
+        r.iter().zip(g).zip(b).map(|((r, g), b)| 0.299 * r + 0.587 * g + 0.114 * b).collect()
     }
 
     /// Interleaved 8-bit RGB (`[H, W, 3]`), rounding and clamping to `[0, 255]`.

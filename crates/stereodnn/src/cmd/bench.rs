@@ -66,7 +66,8 @@ const TABLE5: [(stereodnn_model::Preset, usize, usize, usize); 4] = [
 /// A deterministic textured pair (the right view shifted by 8 px) of `width × height`.
 fn bench_pair(width: usize, height: usize) -> Result<(ImageRgb, ImageRgb)> {
     let value = |x: usize, y: usize, c: usize| {
-        let h = (x as u64).wrapping_mul(0x9E37_79B9) ^ (y as u64).wrapping_mul(0x85EB_CA6B) ^ (c as u64 * 0xC2B2);
+        let h =
+            (x as u64).wrapping_mul(0x9E37_79B9) ^ (y as u64).wrapping_mul(0x85EB_CA6B) ^ (c as u64 * 0xC2B2);
         ((h.wrapping_mul(0x2545_F491_4F6C_DD1D) >> 40) % 256) as f32 / 255.0
     };
     let mut l = vec![0.0f32; 3 * width * height];
@@ -116,7 +117,13 @@ fn reset_peak_rss() {
     let _ = std::fs::write("/proc/self/clear_refs", "5");
 }
 
-fn time_burn(bytes: &[u8], max_disp: usize, left: &ImageRgb, right: &ImageRgb, repeats: usize) -> Result<(f64, Option<u64>)> {
+fn time_burn(
+    bytes: &[u8],
+    max_disp: usize,
+    left: &ImageRgb,
+    right: &ImageRgb,
+    repeats: usize,
+) -> Result<(f64, Option<u64>)> {
     let source = ModelSource::File("bench".into(), bytes.to_vec());
     let mut p = Predictor::load(&source, crate::predict::EngineKind::Burn, Some(max_disp))?;
     reset_peak_rss();
@@ -160,12 +167,15 @@ fn run_train(args: &Args) -> Result<()> {
     let sizes = [(512, 256), (256, 128)];
     let presets = [stereodnn_model::Preset::Tiny, stereodnn_model::Preset::Small];
     if !args.json {
-        println!("| preset | size | s/step | steps/s | CPU s/step | forward s | backward s | loss s | peak MiB |");
+        println!(
+            "| preset | size | s/step | steps/s | CPU s/step | forward s | backward s | loss s | peak MiB |"
+        );
         println!("|---|---|---:|---:|---:|---:|---:|---:|---:|");
     }
     for preset in presets {
         for (w, h) in sizes {
-            let t = stereodnn_train::bench::train_step_timing(preset, 64, w, h, 1, args.repeats.max(1), "cpu")?;
+            let t =
+                stereodnn_train::bench::train_step_timing(preset, 64, w, h, 1, args.repeats.max(1), "cpu")?;
             if args.json {
                 println!("{}", serde_json::to_string(&t)?);
             } else {
