@@ -197,6 +197,10 @@ mod tests {
         png.extend_from_slice(&13u32.to_be_bytes());
         png.extend_from_slice(&ihdr);
         png.extend_from_slice(&crc(&ihdr).to_be_bytes());
+        let idat = b"IDAT\x78\x9c\x63\x61\x61\x61\x61\x76";
+        png.extend_from_slice(&((idat.len() - 4) as u32).to_be_bytes());
+        png.extend_from_slice(idat);
+        png.extend_from_slice(&crc(idat).to_be_bytes());
         png.extend_from_slice(&[0, 0, 0, 0, b'I', b'E', b'N', b'D', 0xAE, 0x42, 0x60, 0x82]);
         let err = decode_image_bytes(Path::new("claim.png"), &png).unwrap_err().to_string();
         assert!(

@@ -83,6 +83,20 @@ impl ModelSource {
     }
 }
 
+/// The runtime network of `source`, with errors naming the model (the runtime reads bytes and
+/// calls them `<memory>`).
+fn runtime_network(source: &ModelSource, label: &str) -> Result<stereodnn_runtime::Network> {
+    stereodnn_runtime::Network::from_bytes(source.bytes(), None).map_err(|e| match e {
+        stereodnn_runtime::RuntimeError::Format { reason, .. } if reason.starts_with("unexpected") => {
+            anyhow::anyhow!("loading model {label}: {reason}")
+        }
+        stereodnn_runtime::RuntimeError::Format { reason, .. } => {
+            anyhow::anyhow!("loading model {label}: not a valid safetensors file: {reason}")
+        }
+        other => anyhow::Error::new(other).context(format!("loading model {label}")),
+    })
+}
+
 /// Which implementation runs the network.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
 pub enum EngineKind {
@@ -113,19 +127,7 @@ impl Predictor {
         let label = source.label();
         match engine {
             EngineKind::Runtime => {
-                let net =
-                    stereodnn_runtime::Network::from_bytes(source.bytes(), None).map_err(|e| match e {
-                        // The runtime reads bytes and names them `<memory>`: name the file instead.
-                        stereodnn_runtime::RuntimeError::Format { reason, .. }
-                            if reason.starts_with("unexpected") =>
-                        {
-                            anyhow::anyhow!("loading model {label}: {reason}")
-                        }
-                        stereodnn_runtime::RuntimeError::Format { reason, .. } => {
-                            anyhow::anyhow!("loading model {label}: not a valid safetensors file: {reason}")
-                        }
-                        other => anyhow::Error::new(other).context(format!("loading model {label}")),
-                    })?;
+                let net = runtime_network(source, &label)?;
                 let trained = net.max_disp();
                 let net = match max_disp {
                     Some(d) if d != trained => {
@@ -142,6 +144,11 @@ impl Predictor {
                 })
             }
             EngineKind::Burn => {
+                // The Burn reader allocates each parameter at the shape the metadata implies
+                // before comparing it with the file's tensor: an ml-argmax file claiming D = 100000
+                // asks for 360 GB and aborts. The runtime's reader checks names, shapes, dtypes and
+                // values without allocating beyond the file's own tensors: let it vet the file.
+                runtime_network(source, &label)?;
                 let device = stereodnn_model::device_from_name("cpu")?;
                 let (net, meta) =
                     stereodnn_model::weights::from_bytes(source.bytes(), &device, &source.path_for_errors())

@@ -441,6 +441,27 @@ fn infer_refuses_bad_weights() {
             refused(&format!("{name} ({engine})"), &o, &needles, Some(&out));
         }
     }
+    // A complete ml-argmax file whose metadata claims D = 100000: the Burn model's reader would
+    // allocate its 360 GB aggregator before comparing shapes (an abort); it must be a refusal.
+    let device = stereodnn_model::device_from_name("cpu").unwrap();
+    let ml = stereodnn_model::StereoNetConfig::preset(stereodnn_model::Preset::MlArgmax, 16).init(&device);
+    let ml_bytes =
+        stereodnn_model::weights::to_bytes(&ml, &stereodnn_model::WeightsMeta::for_config(ml.config()))
+            .unwrap();
+    let (mut ml_header, ml_data) = split_safetensors(&ml_bytes);
+    ml_header.get_mut("__metadata__").unwrap()["stereodnn.max_disp"] = "100000".into();
+    let big_d = d.join("ml_argmax_d100000.safetensors");
+    std::fs::write(&big_d, join_safetensors(&ml_header, &ml_data)).unwrap();
+    for engine in ["runtime", "burn"] {
+        let out = d.join(format!("out-big-d-{engine}"));
+        let (l, r) = (fx("left.png"), fx("right.png"));
+        let args = ["infer", "--left", p(&l), "--right", p(&r), "--model", p(&big_d), "--engine", engine];
+        let o = run(&[&args[..], &["--out", p(&out)]].concat());
+        let needles =
+            ["ml_argmax_d100000.safetensors", "aggregator.convs.0.weight", "[100000, 100000, 3, 3]"];
+        refused(&format!("ml-argmax D=100000 ({engine})"), &o, &needles, Some(&out));
+    }
+
     let out = d.join("out-missing");
     let nope = d.join("nope.safetensors");
     let (l, r) = (fx("left.png"), fx("right.png"));
