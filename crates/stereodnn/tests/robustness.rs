@@ -662,7 +662,7 @@ fn score_and_colorize_handle_bad_disparity_files() {
     let o = run(&["score", "--pred", p(&small), "--gt", p(&gt_pfm)]);
     refused("score size mismatch", &o, &["small.pfm", "does not match"], None);
     let o = run(&["colorize", "--disp", p(&gt_pfm), "--out", p(&fx("afile").join("c.png"))]);
-    refused("colorize --out under a file", &o, &["afile"], None);
+    refused("colorize --out under a file", &o, &["afile", "is a file, not a folder"], None);
 }
 
 // ---------------------------------------------------------------------------------------------

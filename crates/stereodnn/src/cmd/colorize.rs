@@ -96,6 +96,9 @@ fn check_positive(name: &str, v: f32) -> Result<()> {
 
 fn check_out_dir(path: &Path) -> Result<()> {
     let parent = path.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
+    if parent.exists() && !parent.is_dir() {
+        bail!("{}: {} is a file, not a folder", path.display(), parent.display());
+    }
     if !parent.is_dir() {
         bail!("{}: output folder {} does not exist", path.display(), parent.display());
     }
