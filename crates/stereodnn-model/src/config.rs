@@ -106,6 +106,11 @@ pub enum AggregatorKind {
     MlArgmax,
 }
 
+/// Largest maximum disparity a configuration accepts, px: beyond any real rig at the image sizes
+/// this tool handles, and small enough that a weights file claiming more cannot make the ML-argmax
+/// reader allocate D × D kernels of hundreds of GB.
+pub const MAX_DISP_LIMIT_PX: usize = 2048;
+
 /// Structure of one stereo network. Build with [`StereoNetConfig::preset`], then
 /// [`StereoNetConfig::init`].
 #[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
@@ -166,7 +171,7 @@ impl StereoNetConfig {
 
     /// Checks the values a network cannot be built with.
     pub fn validate(&self) -> Result<(), ModelError> {
-        if self.max_disp < 2 || self.max_disp % 2 == 1 {
+        if self.max_disp < 2 || self.max_disp % 2 == 1 || self.max_disp > MAX_DISP_LIMIT_PX {
             return Err(ModelError::InvalidMaxDisp { max_disp: self.max_disp });
         }
         if self.widths.is_empty() || self.widths.contains(&0) {
@@ -212,6 +217,12 @@ impl StereoNetConfig {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn max_disp_is_bounded() {
+        assert!(StereoNetConfig::preset(Preset::MlArgmax, MAX_DISP_LIMIT_PX).validate().is_ok());
+        assert!(StereoNetConfig::preset(Preset::MlArgmax, 100_000).validate().is_err());
+    }
 
     #[test]
     fn preset_names_round_trip() {

@@ -14,7 +14,7 @@ pub enum ModelError {
         expected: String,
     },
     /// A maximum disparity the network cannot use.
-    #[error("invalid max disparity {max_disp}: must be an even number >= 2")]
+    #[error("invalid max disparity {max_disp}: must be an even number from 2 to 2048")]
     InvalidMaxDisp {
         /// The value given.
         max_disp: usize,
