@@ -8,35 +8,6 @@
 use std::path::PathBuf;
 use stereodnn_data::synth::{generate, SynthConfig};
 
-/// KITTI devkit `writeFalseColors` (io_disp.h): piecewise-linear map over the RGB cube.
-fn kitti_colour(d: f32, max_disp: f32) -> [u8; 3] {
-    const MAP: [[f32; 4]; 8] = [
-        [0.0, 0.0, 0.0, 114.0],
-        [0.0, 0.0, 1.0, 185.0],
-        [1.0, 0.0, 0.0, 114.0],
-        [1.0, 0.0, 1.0, 174.0],
-        [0.0, 1.0, 0.0, 114.0],
-        [0.0, 1.0, 1.0, 185.0],
-        [1.0, 1.0, 0.0, 114.0],
-        [1.0, 1.0, 1.0, 0.0],
-    ];
-    let val = (d / max_disp).clamp(0.0, 1.0);
-    let mut cum = 0.0f32;
-    for i in 0..7 {
-        let w = MAP[i][3] / 1000.0;
-        if val < cum + w || i == 6 {
-            let t = (1.0 - (val - cum) / w).clamp(0.0, 1.0);
-            let mut out = [0u8; 3];
-            for c in 0..3 {
-                out[c] = ((t * MAP[i][c] + (1.0 - t) * MAP[i + 1][c]) * 255.0) as u8;
-            }
-            return out;
-        }
-        cum += w;
-    }
-    [255, 255, 255]
-}
-
 fn main() -> Result<(), Box<dyn std::error::Error>> {
     let args: Vec<String> = std::env::args().collect();
     let out = PathBuf::from(args.get(1).map_or("docs/images", |s| s.as_str()));
@@ -54,7 +25,9 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let mut rgb = Vec::with_capacity(3 * w * h);
     for y in 0..h {
         for x in 0..w {
-            rgb.extend_from_slice(&disp.get(x, y).map_or([0, 0, 0], |d| kitti_colour(d, max_disp)));
+            rgb.extend_from_slice(
+                &disp.get(x, y).map_or([0, 0, 0], |d| stereodnn_viz::kitti_rgb(d / max_disp)),
+            );
         }
     }
     stereodnn_io::write_rgb_png(&out.join("synth_disp_kitti.png"), w, h, &rgb)?;
@@ -63,7 +36,8 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     for y in 0..h {
         for x in 0..w {
             if let Some(d) = lidar.get(x, y) {
-                overlay[3 * (y * w + x)..3 * (y * w + x) + 3].copy_from_slice(&kitti_colour(d, max_disp));
+                overlay[3 * (y * w + x)..3 * (y * w + x) + 3]
+                    .copy_from_slice(&stereodnn_viz::kitti_rgb(d / max_disp));
             }
         }
     }

@@ -4,10 +4,7 @@
 
 use crate::ExperimentError;
 use serde::{Deserialize, Serialize};
-use stereodnn_core::DisparityMap;
 use stereodnn_data::{StereoDataset, StereoSample};
-use stereodnn_metrics::epe::{epe_counts, EpeCounts};
-use stereodnn_metrics::is_d1_outlier;
 
 /// Metrics of one arm on the held-out set.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
@@ -28,37 +25,25 @@ impl From<stereodnn_train::validate::ValMetrics> for Score {
     }
 }
 
-/// Scores `predict` (the dense left disparity, px, row-major `H × W`) on every sample of `val` that has a truth.
+/// Scores `predict` (the dense left disparity, px, row-major `H × W`) on every sample of `val` that
+/// has a truth, with the trainer's validation rules (`stereodnn_train::validate::score_predictions`).
 pub fn score(
     val: &dyn StereoDataset,
     mut predict: impl FnMut(&StereoSample) -> Result<Vec<f32>, ExperimentError>,
 ) -> Result<Score, ExperimentError> {
-    let mut epe = EpeCounts::default();
-    let (mut outliers, mut pixels, mut samples) = (0u64, 0u64, 0usize);
-    for i in 0..val.len() {
-        let s = val.get(i).map_err(|e| ExperimentError::Data(e.to_string()))?;
-        let Some(gt) = s.disp_left.clone().or_else(|| s.lidar_left.clone()) else { continue };
-        let values = predict(&s)?;
-        let est = DisparityMap::from_dense(s.width(), s.height(), values)
-            .map_err(|e| ExperimentError::Data(format!("prediction for {}: {e}", s.name)))?;
-        epe.add(&epe_counts(&est, &gt, None));
-        for (k, ok) in gt.valid().iter().enumerate() {
-            if *ok {
-                pixels += 1;
-                outliers += u64::from(is_d1_outlier(est.values_px()[k], gt.values_px()[k]));
-            }
-        }
-        samples += 1;
+    let mut failure = None;
+    let result = stereodnn_train::validate::score_predictions(val, |s| {
+        predict(s).map_err(|e| {
+            let msg = e.to_string();
+            failure = Some(e);
+            stereodnn_train::TrainError::Model(msg)
+        })
+    });
+    match (result, failure) {
+        (_, Some(e)) => Err(e),
+        (Ok(m), None) => Ok(m.into()),
+        (Err(e), None) => Err(ExperimentError::Data(e.to_string())),
     }
-    if pixels == 0 {
-        return Err(ExperimentError::Data(format!("held-out set {} has no truth pixels", val.name())));
-    }
-    Ok(Score {
-        epe_px: epe.epe_px().unwrap_or(f64::NAN),
-        d1_pct: 100.0 * outliers as f64 / pixels as f64,
-        pixels,
-        samples,
-    })
 }
 
 #[cfg(test)]

@@ -106,7 +106,7 @@ pub fn time_inference(
 }
 
 /// Deterministic pseudo-random values in `[-1, 1)` (SplitMix64).
-fn splitmix(n: usize, seed: u64) -> Vec<f32> {
+pub(crate) fn splitmix(n: usize, seed: u64) -> Vec<f32> {
     let mut s = seed.wrapping_mul(0x9E37_79B9_7F4A_7C15).wrapping_add(1);
     (0..n)
         .map(|_| {

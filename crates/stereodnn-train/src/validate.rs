@@ -9,7 +9,7 @@ use crate::TrainError;
 use burn::tensor::{Device, Tensor, TensorData};
 use serde::{Deserialize, Serialize};
 use stereodnn_core::DisparityMap;
-use stereodnn_data::StereoDataset;
+use stereodnn_data::{StereoDataset, StereoSample};
 use stereodnn_metrics::epe::{epe_counts, EpeCounts};
 use stereodnn_metrics::is_d1_outlier;
 use stereodnn_model::StereoNet;
@@ -31,20 +31,32 @@ pub struct ValMetrics {
 ///
 /// `net` should be a validation copy (`Module::valid`) on a plain device; `device` is where the inputs go.
 pub fn validate(net: &StereoNet, val: &dyn StereoDataset, device: &Device) -> Result<ValMetrics, TrainError> {
+    score_predictions(val, |s| {
+        let (w, h) = (s.width(), s.height());
+        let left = Tensor::<4>::from_data(TensorData::new(s.left.data().to_vec(), [1, 3, h, w]), device);
+        let right = Tensor::<4>::from_data(TensorData::new(s.right.data().to_vec(), [1, 3, h, w]), device);
+        let pred = net.try_infer_left(left, right).map_err(|e| TrainError::Model(e.to_string()))?;
+        pred.into_data()
+            .try_to_vec::<f32>()
+            .map_err(|e| TrainError::Model(format!("reading the prediction: {e:?}")))
+    })
+}
+
+/// Scores any predictor of the dense left disparity (px, row-major `H × W`) on every sample of `val`
+/// that has a truth, with the rules of [`validate`]. Predictors other than a [`StereoNet`] (the
+/// monocular baseline of the experiments) are scored through this too.
+pub fn score_predictions(
+    val: &dyn StereoDataset,
+    mut predict: impl FnMut(&StereoSample) -> Result<Vec<f32>, TrainError>,
+) -> Result<ValMetrics, TrainError> {
     let mut epe = EpeCounts::default();
     let (mut outliers, mut pixels, mut samples) = (0u64, 0u64, 0usize);
     for i in 0..val.len() {
         let s = val.get(i).map_err(|e| TrainError::Data(e.to_string()))?;
         let Some(gt) = s.disp_left.clone().or_else(|| s.lidar_left.clone()) else { continue };
-        let (w, h) = (s.width(), s.height());
-        let left = Tensor::<4>::from_data(TensorData::new(s.left.data().to_vec(), [1, 3, h, w]), device);
-        let right = Tensor::<4>::from_data(TensorData::new(s.right.data().to_vec(), [1, 3, h, w]), device);
-        let pred = net.try_infer_left(left, right).map_err(|e| TrainError::Model(e.to_string()))?;
-        let values: Vec<f32> = pred
-            .into_data()
-            .try_to_vec::<f32>()
-            .map_err(|e| TrainError::Model(format!("reading the prediction: {e:?}")))?;
-        let est = DisparityMap::from_dense(w, h, values).map_err(|e| TrainError::Model(e.to_string()))?;
+        let values = predict(&s)?;
+        let est = DisparityMap::from_dense(s.width(), s.height(), values)
+            .map_err(|e| TrainError::Model(format!("prediction for {}: {e}", s.name)))?;
         epe.add(&epe_counts(&est, &gt, None));
         for (k, ok) in gt.valid().iter().enumerate() {
             if *ok {

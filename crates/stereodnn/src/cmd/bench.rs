@@ -107,16 +107,6 @@ fn median(mut v: Vec<f64>) -> f64 {
     }
 }
 
-fn peak_rss_bytes() -> Option<u64> {
-    let status = std::fs::read_to_string("/proc/self/status").ok()?;
-    let line = status.lines().find(|l| l.starts_with("VmHWM:"))?;
-    Some(line.split_whitespace().nth(1)?.parse::<u64>().ok()? * 1024)
-}
-
-fn reset_peak_rss() {
-    let _ = std::fs::write("/proc/self/clear_refs", "5");
-}
-
 fn time_burn(
     bytes: &[u8],
     max_disp: usize,
@@ -126,7 +116,7 @@ fn time_burn(
 ) -> Result<(f64, Option<u64>)> {
     let source = ModelSource::File("bench".into(), bytes.to_vec());
     let mut p = Predictor::load(&source, crate::predict::EngineKind::Burn, Some(max_disp))?;
-    reset_peak_rss();
+    stereodnn_train::bench::reset_peak_rss();
     p.predict(left, right)?;
     let mut times = Vec::new();
     for _ in 0..repeats {
@@ -134,7 +124,7 @@ fn time_burn(
         p.predict(left, right)?;
         times.push(t.elapsed().as_secs_f64() * 1e3);
     }
-    Ok((median(times), peak_rss_bytes()))
+    Ok((median(times), stereodnn_train::bench::peak_rss_bytes()))
 }
 
 fn rows(args: &Args) -> Result<Vec<Row>> {
