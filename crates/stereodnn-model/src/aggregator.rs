@@ -49,9 +49,10 @@ impl Aggregator {
         };
         let mut x = cost;
         for conv in hidden {
-            x = elu(conv.forward(x)); // [B, D, H, W]
+            x = elu(crate::train_ops::conv2d_module(conv, x)); // [B, D, H, W]
         }
-        sigmoid(last.forward(x)).mul_scalar(self.max_disp as f32) // [B, 1, H, W]
+        sigmoid(crate::train_ops::conv2d_module(last, x)).mul_scalar(self.max_disp as f32)
+        // [B, 1, H, W]
     }
 }
 

@@ -4,6 +4,7 @@ use burn::nn::conv::{Conv3d, ConvTranspose3d};
 use burn::prelude::*;
 
 use crate::layers::{conv3d, deconv3d, elu};
+use crate::train_ops;
 
 /// One encoder stage s: conv_a, conv_b (stride 1, output kept as skip_s), conv_c (stride 2).
 #[derive(Module, Debug)]
@@ -76,7 +77,7 @@ impl Bottleneck {
     /// # Shapes
     /// - volume: `[B, C, P, h, w]` (P, h, w multiples of 2^S) → `[B, w_0, P, h, w]`
     pub fn forward(&self, volume: Tensor<5>) -> Tensor<5> {
-        let first = elu(self.first_conv().forward(volume));
+        let first = elu(train_ops::conv3d(self.first_conv(), volume));
         self.forward_after_first(first)
     }
 
@@ -89,18 +90,18 @@ impl Bottleneck {
         let mut skips = Vec::with_capacity(self.down.len());
         for (s, stage) in self.down.iter().enumerate() {
             if s > 0 {
-                x = elu(stage.conv_a.forward(x)); // [B, w_s, P/2^s, h/2^s, w/2^s]
+                x = elu(train_ops::conv3d(&stage.conv_a, x)); // [B, w_s, P/2^s, h/2^s, w/2^s]
             }
-            let b = elu(stage.conv_b.forward(x));
+            let b = elu(train_ops::conv3d(&stage.conv_b, x));
             skips.push(b.clone());
-            x = elu(stage.conv_c.forward(b)); // [B, w_{s+1}, P/2^{s+1}, ...]
+            x = elu(train_ops::conv3d(&stage.conv_c, b)); // [B, w_{s+1}, P/2^{s+1}, ...]
         }
         if !self.down.is_empty() {
-            x = elu(self.mid.conv_a.forward(x));
+            x = elu(train_ops::conv3d(&self.mid.conv_a, x));
         }
-        x = elu(self.mid.conv_b.forward(x)); // [B, w_S, P/2^S, h/2^S, w/2^S]
+        x = elu(train_ops::conv3d(&self.mid.conv_b, x)); // [B, w_S, P/2^S, h/2^S, w/2^S]
         for (stage, skip) in self.up.iter().zip(skips).rev() {
-            x = elu(elu(stage.deconv.forward(x)) + skip); // [B, w_s, P/2^s, ...]
+            x = elu(elu(train_ops::deconv3d(&stage.deconv, x)) + skip); // [B, w_s, P/2^s, ...]
         }
         x
     }

@@ -18,9 +18,9 @@
 //! The right-view volume `[f_R(x), f_L(x + j)]` is the left-view volume of the x-mirrored features,
 //! so the right view runs the same code on flipped features with a flipped kernel.
 
+use crate::train_ops::conv2d;
 use burn::nn::conv::Conv3d;
 use burn::prelude::*;
-use burn::tensor::module::conv2d;
 use burn::tensor::ops::{ConvOptions, PadMode};
 
 use crate::cost_volume::View;

@@ -27,8 +27,10 @@ pub mod fused;
 mod layers;
 pub mod mono;
 pub mod net;
+pub mod train_ops;
 pub mod upsampler;
 pub mod weights;
+pub mod wgrad;
 
 pub use config::{AggregatorKind, CostVolumeKind, FeatureTowerKind, Preset, StereoNetConfig};
 pub use cost_volume::{CostVolume, View};

@@ -21,7 +21,7 @@ impl Upsampler {
     /// # Shapes
     /// - x: `[B, w_0, P, h, w]` → cost `[B, 2P, 2h, 2w]` (plane k = disparity k px)
     pub fn forward(&self, x: Tensor<5>) -> Tensor<4> {
-        let y = self.deconv.forward(x); // [B, 1, 2P, 2h, 2w]
+        let y = crate::train_ops::deconv3d(&self.deconv, x); // [B, 1, 2P, 2h, 2w]
         let [b, _, d, h, w] = y.dims();
         y.reshape([b, d, h, w])
     }
