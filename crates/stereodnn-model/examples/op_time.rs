@@ -75,6 +75,31 @@ fn main() {
     let opt = ConvOptions::new([1; 3], [1; 3], [1; 3], 1);
     time("conv3d forward", reps, || conv3d(x.clone(), wt.clone(), None, opt.clone()));
     let topt = ConvTransposeOptions::new([1; 3], [1; 3], [0; 3], [1; 3], 1);
+    {
+        let conv = burn::nn::conv::Conv3dConfig::new([ci, co], [3, 3, 3])
+            .with_padding(burn::nn::PaddingConfig3d::Explicit(1, 1, 1))
+            .init(&dev);
+        time("conv3d forward (train_ops, runtime kernel)", reps, || {
+            stereodnn_model::train_ops::conv3d(&conv, x.clone())
+        });
+        let xs = x.clone().into_data().try_into_vec_as::<f32>().expect("f32");
+        let ws = conv.weight.val().into_data().try_into_vec_as::<f32>().expect("f32");
+        let isa = stereodnn_runtime::Isa::detect();
+        time("conv3d forward (runtime ncdhw alone)", reps, || {
+            let (o, od) = stereodnn_runtime::ncdhw::conv(
+                isa,
+                &xs,
+                [b, ci, d, h, w],
+                &ws,
+                [co, ci, 3, 3, 3],
+                None,
+                (1, 1),
+                (1, 1),
+            )
+            .expect("conv");
+            Tensor::<1>::from_data(burn::tensor::TensorData::new(o, [od.iter().product::<usize>()]), &dev)
+        });
+    }
     time("x grad: conv_transpose3d", reps, || conv_transpose3d(gr.clone(), wt.clone(), None, topt.clone()));
     time("w grad: conv3d(x^T, g^T) (Burn default)", reps, || {
         conv3d(x.clone().swap_dims(0, 1), gr.clone().swap_dims(0, 1), None, opt.clone()).swap_dims(0, 1)
@@ -94,6 +119,29 @@ fn main() {
         }
         Tensor::stack::<4>(out, 3).reshape([co, ci, 3, 3, 3])
     });
+    let xs = x.clone().into_data().try_into_vec_as::<f32>().expect("f32");
+    let gs = gr.clone().into_data().try_into_vec_as::<f32>().expect("f32");
+    let geo = stereodnn_model::wgrad::ConvGeometry { kernel: [3; 3], stride: [1; 3], pad: [1; 3] };
+    time("w grad: stereodnn_model::wgrad (ours)", reps, || {
+        let g = stereodnn_model::wgrad::weight_grad(&gs, [b, co, d, h, w], &xs, [b, ci, d, h, w], geo);
+        Tensor::<1>::from_data(burn::tensor::TensorData::new(g, [co * ci * 27]), &dev)
+    });
+    {
+        let ad = Device::flex().autodiff();
+        let conv = burn::nn::conv::Conv3dConfig::new([ci, co], [3, 3, 3])
+            .with_padding(burn::nn::PaddingConfig3d::Explicit(1, 1, 1))
+            .init(&ad);
+        let xa = Tensor::<5>::from_data(x.clone().into_data(), &ad);
+        let ga = Tensor::<5>::from_data(gr.clone().into_data(), &ad);
+        for track_x in [false, true] {
+            let name = format!("autodiff conv3d fwd+bwd (ours), x grad {track_x}");
+            time(&name, reps, || {
+                let xin = if track_x { xa.clone().require_grad() } else { xa.clone() };
+                let grads = (stereodnn_model::train_ops::conv3d(&conv, xin) * ga.clone()).sum().backward();
+                conv.weight.grad(&grads).expect("w grad")
+            });
+        }
+    }
     time("elu (relu + exp(min) - 1)", reps, || stereodnn_model::elu(x.clone()));
     time("burn activation::elu", reps, || burn::tensor::activation::elu(x.clone(), 1.0));
     time("x + x", reps, || x.clone() + x.clone());

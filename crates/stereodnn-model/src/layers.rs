@@ -38,10 +38,19 @@ pub(crate) fn deconv3d(channels_in: usize, channels_out: usize, device: &Device)
 
 /// ELU with α = 1: `x` for x > 0, `exp(x) − 1` otherwise.
 ///
-/// Written as `relu(x) + exp(min(x, 0)) − 1` rather than with Burn's `activation::elu`, which
-/// evaluates `exp(x)` everywhere: for x ≳ 88 that is infinite and its backward gives
-/// `0 · inf = NaN` (seen in training after a few Adam steps).
+/// On flex one fused op ([`crate::train_ops`]) whose backward keeps only the output. Elsewhere
+/// `relu(x) + exp(min(x, 0)) − 1` rather than Burn's `activation::elu`, which evaluates `exp(x)`
+/// everywhere: for x ≳ 88 that is infinite and its backward gives `0 · inf = NaN` (seen in
+/// training after a few Adam steps).
 pub fn elu<const D: usize>(x: Tensor<D>) -> Tensor<D> {
+    if let Some(y) = crate::train_ops::elu(&x) {
+        return y;
+    }
+    elu_composed(x)
+}
+
+/// The composed form of [`elu`], for backends without the fused op.
+pub(crate) fn elu_composed<const D: usize>(x: Tensor<D>) -> Tensor<D> {
     let negative = x.clone().clamp_max(0.0).exp().sub_scalar(1.0);
     burn::tensor::activation::relu(x) + negative
 }
@@ -78,5 +87,21 @@ mod tests {
             let want = if *v > 0.0 { 1.0 } else { v.exp() };
             assert!((g - want).abs() < 1e-6, "elu'({v}) = {g}, want {want}");
         }
+    }
+
+    #[test]
+    fn fused_elu_equals_the_composed_form() {
+        use burn::tensor::Distribution;
+        let device = Device::flex().autodiff();
+        let x = Tensor::<3>::random([3, 17, 29], Distribution::Normal(0.0, 3.0), &device).require_grad();
+        let probe = Tensor::<3>::random([3, 17, 29], Distribution::Normal(0.0, 1.0), &device);
+        let fused = crate::train_ops::elu(&x).expect("flex takes the fused path");
+        let composed = elu_composed(x.clone());
+        let diff = (fused.clone() - composed.clone()).abs().max().into_scalar::<f32>();
+        assert!(diff < 1e-5, "forward differs by {diff}");
+        let gf = x.grad(&(fused * probe.clone()).sum().backward()).expect("grad");
+        let gc = x.grad(&(composed * probe).sum().backward()).expect("grad");
+        let diff = (gf - gc).abs().max().into_scalar::<f32>();
+        assert!(diff < 1e-5, "gradient differs by {diff}");
     }
 }

@@ -23,6 +23,10 @@ use burn::nn::{PaddingConfig2d, PaddingConfig3d};
 use burn::prelude::*;
 use burn::tensor::{DType, Shape, TensorData};
 
+use rayon::prelude::*;
+
+use stereodnn_runtime::{ncdhw, Isa};
+
 use crate::wgrad::{self, ConvGeometry};
 
 /// Convolutions with a fast weight gradient (flex, and autodiff over flex).
@@ -55,6 +59,40 @@ pub trait TrainConvOps: Backend {
         fine: FloatTensor<Self>,
         geometry: ConvGeometry,
     ) -> FloatTensor<Self>;
+    /// Input gradient of [`TrainConvOps::train_conv3d`].
+    fn train_conv3d_x_backward(
+        x: FloatTensor<Self>,
+        weight: FloatTensor<Self>,
+        grad: FloatTensor<Self>,
+        options: ConvOptions<3>,
+    ) -> FloatTensor<Self>;
+    /// Input gradient of [`TrainConvOps::train_conv_transpose3d`].
+    fn train_conv_transpose3d_x_backward(
+        weight: FloatTensor<Self>,
+        grad: FloatTensor<Self>,
+        options: ConvTransposeOptions<3>,
+    ) -> FloatTensor<Self>;
+    /// Input gradient of [`TrainConvOps::train_conv2d`].
+    fn train_conv2d_x_backward(
+        x: FloatTensor<Self>,
+        weight: FloatTensor<Self>,
+        grad: FloatTensor<Self>,
+        options: ConvOptions<2>,
+    ) -> FloatTensor<Self>;
+    /// ELU (α = 1) in one pass; its backward needs only the output.
+    fn train_elu(x: FloatTensor<Self>) -> FloatTensor<Self>;
+    /// `grad · ELU'(x)` from the output `y = ELU(x)`: 1 where y > 0, else y + 1 (= eˣ).
+    fn elu_backward(output: FloatTensor<Self>, grad: FloatTensor<Self>) -> FloatTensor<Self>;
+}
+
+/// ELU with α = 1; `exp_m1` keeps small negative inputs accurate and never overflows.
+#[inline]
+fn elu_value(x: f32) -> f32 {
+    if x > 0.0 {
+        x
+    } else {
+        x.exp_m1()
+    }
 }
 
 fn dims5(t: &impl TensorMetadata) -> [usize; 5] {
@@ -69,7 +107,12 @@ impl TrainConvOps for Flex {
         bias: FloatTensor<Self>,
         options: ConvOptions<3>,
     ) -> FloatTensor<Self> {
-        Self::conv3d(x, weight, Some(bias), options)
+        let fast = rt_geometry(&options).and_then(|(stride, pad)| {
+            let (w, wd) = (contiguous(weight.clone()), dims5(&weight));
+            let b = contiguous(bias.clone());
+            rt_conv(x.clone(), dims5(&x), w.storage::<f32>(), wd, Some(b.storage::<f32>()), stride, pad, None)
+        });
+        fast.unwrap_or_else(|| Self::conv3d(x, weight, Some(bias), options))
     }
 
     fn train_conv_transpose3d(
@@ -78,7 +121,12 @@ impl TrainConvOps for Flex {
         bias: FloatTensor<Self>,
         options: ConvTransposeOptions<3>,
     ) -> FloatTensor<Self> {
-        Self::conv_transpose3d(x, weight, Some(bias), options)
+        let fast = is_deconv2x(&options, &weight).then(|| {
+            let (w, co) = (contiguous(weight.clone()), weight.shape()[1]);
+            let b = contiguous(bias.clone());
+            rt_deconv(x.clone(), w.storage::<f32>(), co, Some(b.storage::<f32>()))
+        });
+        fast.flatten().unwrap_or_else(|| Self::conv_transpose3d(x, weight, Some(bias), options))
     }
 
     fn train_conv2d(
@@ -87,7 +135,54 @@ impl TrainConvOps for Flex {
         bias: FloatTensor<Self>,
         options: ConvOptions<2>,
     ) -> FloatTensor<Self> {
-        Self::conv2d(x, weight, Some(bias), options)
+        let fast = rt_geometry(&lift(&options)).and_then(|(stride, pad)| {
+            let (w, ws) = (contiguous(weight.clone()), weight.shape());
+            let b = contiguous(bias.clone());
+            let xs = x.shape();
+            let xd = [xs[0], xs[1], 1, xs[2], xs[3]];
+            let wd = [ws[0], ws[1], 1, ws[2], ws[3]];
+            rt_conv(x.clone(), xd, w.storage::<f32>(), wd, Some(b.storage::<f32>()), stride, pad, Some(4))
+        });
+        fast.unwrap_or_else(|| Self::conv2d(x, weight, Some(bias), options))
+    }
+
+    fn train_conv3d_x_backward(
+        x: FloatTensor<Self>,
+        weight: FloatTensor<Self>,
+        grad: FloatTensor<Self>,
+        options: ConvOptions<3>,
+    ) -> FloatTensor<Self> {
+        let xd = dims5(&x);
+        conv_x_grad(xd, &weight, dims5(&weight), &grad, dims5(&grad), &options, None)
+            .unwrap_or_else(|| Self::conv3d_x_backward(x, weight, grad, options))
+    }
+
+    fn train_conv_transpose3d_x_backward(
+        weight: FloatTensor<Self>,
+        grad: FloatTensor<Self>,
+        options: ConvTransposeOptions<3>,
+    ) -> FloatTensor<Self> {
+        // The input gradient of the exact-2x transposed convolution is the stride-2 convolution
+        // with the same weight tensor read as [out = its c_in][in = its c_out].
+        let fast = is_deconv2x(&options, &weight).then(|| {
+            let (w, wd) = (contiguous(weight.clone()), dims5(&weight));
+            rt_conv(grad.clone(), dims5(&grad), w.storage::<f32>(), wd, None, (2, 2), (1, 1), None)
+        });
+        fast.flatten().unwrap_or_else(|| Self::conv_transpose3d_x_backward(weight, grad, options))
+    }
+
+    fn train_conv2d_x_backward(
+        x: FloatTensor<Self>,
+        weight: FloatTensor<Self>,
+        grad: FloatTensor<Self>,
+        options: ConvOptions<2>,
+    ) -> FloatTensor<Self> {
+        let (xs, ws, gs) = (x.shape(), weight.shape(), grad.shape());
+        let xd = [xs[0], xs[1], 1, xs[2], xs[3]];
+        let wd = [ws[0], ws[1], 1, ws[2], ws[3]];
+        let gd = [gs[0], gs[1], 1, gs[2], gs[3]];
+        conv_x_grad(xd, &weight, wd, &grad, gd, &lift(&options), Some(4))
+            .unwrap_or_else(|| Self::conv2d_x_backward(x, weight, grad, options))
     }
 
     fn conv_weight_grad(
@@ -103,6 +198,144 @@ impl TrainConvOps for Flex {
         let [k0, k1, k2] = geometry.kernel;
         Self::float_from_data(TensorData::new(grad, [cd[1], fd[1], k0, k1, k2]), &device)
     }
+
+    fn train_elu(x: FloatTensor<Self>) -> FloatTensor<Self> {
+        let (shape, device) = (x.shape(), x.device());
+        let x = Self::float_into_contiguous_f32(x);
+        let out: Vec<f32> =
+            x.storage::<f32>().par_iter().with_min_len(1 << 14).map(|&v| elu_value(v)).collect();
+        Self::float_from_data(TensorData::new(out, shape), &device)
+    }
+
+    fn elu_backward(output: FloatTensor<Self>, grad: FloatTensor<Self>) -> FloatTensor<Self> {
+        let (shape, device) = (grad.shape(), grad.device());
+        let y = Self::float_into_contiguous_f32(output);
+        let g = Self::float_into_contiguous_f32(grad);
+        let out: Vec<f32> = y
+            .storage::<f32>()
+            .par_iter()
+            .zip(g.storage::<f32>().par_iter())
+            .with_min_len(1 << 14)
+            .map(|(&y, &g)| if y > 0.0 { g } else { g * (y + 1.0) })
+            .collect();
+        Self::float_from_data(TensorData::new(out, shape), &device)
+    }
+}
+
+/// Contiguous f32 storage of a flex tensor.
+fn contiguous(t: FloatTensor<Flex>) -> FloatTensor<Flex> {
+    Flex::float_into_contiguous_f32(t)
+}
+
+/// A 2D convolution's options as those of a 3D one over a depth of 1.
+fn lift(o: &ConvOptions<2>) -> ConvOptions<3> {
+    ConvOptions {
+        stride: [1, o.stride[0], o.stride[1]],
+        padding: [(0, 0), o.padding[0], o.padding[1]],
+        dilation: [1, o.dilation[0], o.dilation[1]],
+        groups: o.groups,
+    }
+}
+
+/// `((stride_d, stride_hw), (pad_d, pad_hw))` when the runtime's kernels cover the options: no
+/// groups or dilation, symmetric padding, the same stride and padding on h and w.
+fn rt_geometry(o: &ConvOptions<3>) -> Option<((usize, usize), (usize, usize))> {
+    let p = o.padding;
+    let ok = o.groups == 1
+        && o.dilation == [1; 3]
+        && p.iter().all(|(a, b)| a == b)
+        && o.stride[1] == o.stride[2]
+        && p[1].0 == p[2].0;
+    ok.then_some(((o.stride[0], o.stride[1]), (p[0].0, p[1].0)))
+}
+
+/// Whether a transposed convolution is the runtime's exact-2x one (3x3x3, stride 2, padding 1,
+/// output padding 1) with enough output channels to fill a vector tile.
+fn is_deconv2x(o: &ConvTransposeOptions<3>, weight: &FloatTensor<Flex>) -> bool {
+    let ws = weight.shape();
+    o.groups == 1
+        && o.dilation == [1; 3]
+        && o.stride == [2; 3]
+        && o.padding == [1; 3]
+        && o.padding_out == [1; 3]
+        && (ws[2], ws[3], ws[4]) == (3, 3, 3)
+        && ws[1] >= 8
+}
+
+/// The runtime's convolution of a planar flex tensor; `rank = Some(4)` returns `[n, c, h, w]`.
+#[allow(clippy::too_many_arguments)]
+fn rt_conv(
+    x: FloatTensor<Flex>,
+    xd: [usize; 5],
+    weight: &[f32],
+    wd: [usize; 5],
+    bias: Option<&[f32]>,
+    stride: (usize, usize),
+    pad: (usize, usize),
+    rank: Option<usize>,
+) -> Option<FloatTensor<Flex>> {
+    let device = x.device();
+    let x = contiguous(x);
+    let (out, od) = ncdhw::conv(Isa::detect(), x.storage::<f32>(), xd, weight, wd, bias, stride, pad).ok()?;
+    let shape: Vec<usize> = if rank == Some(4) { vec![od[0], od[1], od[3], od[4]] } else { od.to_vec() };
+    Some(Flex::float_from_data(TensorData::new(out, shape), &device))
+}
+
+/// The runtime's exact-2x transposed convolution of a planar flex tensor.
+fn rt_deconv(
+    x: FloatTensor<Flex>,
+    weight: &[f32],
+    co: usize,
+    bias: Option<&[f32]>,
+) -> Option<FloatTensor<Flex>> {
+    let (device, xd) = (x.device(), dims5(&x));
+    let x = contiguous(x);
+    let (out, od) = ncdhw::deconv2x(Isa::detect(), x.storage::<f32>(), xd, weight, co, bias).ok()?;
+    Some(Flex::float_from_data(TensorData::new(out, od.to_vec()), &device))
+}
+
+/// The input gradient of a convolution with the runtime's kernels: for stride 1, the convolution
+/// of the output gradient with the flipped, transposed kernel and padding `k - 1 - p`; for the
+/// stride-2 3x3x3 padding-1 convolution of an even-sized input, the exact-2x transposed
+/// convolution with the same weight tensor. `None` for anything else (or a size mismatch).
+fn conv_x_grad(
+    xd: [usize; 5],
+    weight: &FloatTensor<Flex>,
+    wd: [usize; 5],
+    grad: &FloatTensor<Flex>,
+    gd: [usize; 5],
+    options: &ConvOptions<3>,
+    rank: Option<usize>,
+) -> Option<FloatTensor<Flex>> {
+    let ((sd, shw), (pd, phw)) = rt_geometry(options)?;
+    let [co, ci, kd, kh, kw] = wd;
+    let w = contiguous(weight.clone());
+    let w = w.storage::<f32>();
+    let out = if (sd, shw) == (1, 1) {
+        if kh != kw || pd >= kd || phw >= kh {
+            return None;
+        }
+        let taps = kd * kh * kw;
+        let mut flipped = vec![0.0f32; w.len()];
+        for o in 0..co {
+            for i in 0..ci {
+                for t in 0..taps {
+                    flipped[(i * co + o) * taps + (taps - 1 - t)] = w[(o * ci + i) * taps + t];
+                }
+            }
+        }
+        let pad = (kd - 1 - pd, kh - 1 - phw);
+        rt_conv(grad.clone(), gd, &flipped, [ci, co, kd, kh, kw], None, (1, 1), pad, rank)?
+    } else if (sd, shw, pd, phw, kd, kh, kw) == (2, 2, 1, 1, 3, 3, 3)
+        && [xd[2], xd[3], xd[4]] == [2 * gd[2], 2 * gd[3], 2 * gd[4]]
+        && ci >= 8
+    {
+        rt_deconv(grad.clone(), w, ci, None)?
+    } else {
+        return None;
+    };
+    let want: Vec<usize> = if rank == Some(4) { vec![xd[0], xd[1], xd[3], xd[4]] } else { xd.to_vec() };
+    (out.shape().to_vec() == want).then_some(out)
 }
 
 /// Flex helpers.
@@ -152,7 +385,7 @@ impl<B: TrainConvOps, C: CheckpointStrategy> TrainConvOps for Autodiff<B, C> {
                 let w = checkpointer.retrieve_node_output::<B::FloatTensorPrimitive>(w_id);
                 let b = checkpointer.retrieve_node_output::<B::FloatTensorPrimitive>(b_id);
                 if let Some(node) = node_x {
-                    let g = B::conv3d_x_backward(x.clone(), w.clone(), grad.clone(), options.clone());
+                    let g = B::train_conv3d_x_backward(x.clone(), w.clone(), grad.clone(), options.clone());
                     grads.register::<B>(node.id, g);
                 }
                 if let Some(node) = node_w {
@@ -216,7 +449,7 @@ impl<B: TrainConvOps, C: CheckpointStrategy> TrainConvOps for Autodiff<B, C> {
                 let w = checkpointer.retrieve_node_output::<B::FloatTensorPrimitive>(w_id);
                 let b = checkpointer.retrieve_node_output::<B::FloatTensorPrimitive>(b_id);
                 if let Some(node) = node_x {
-                    let g = B::conv_transpose3d_x_backward(w.clone(), grad.clone(), options.clone());
+                    let g = B::train_conv_transpose3d_x_backward(w.clone(), grad.clone(), options.clone());
                     grads.register::<B>(node.id, g);
                 }
                 if let Some(node) = node_w {
@@ -282,7 +515,7 @@ impl<B: TrainConvOps, C: CheckpointStrategy> TrainConvOps for Autodiff<B, C> {
                 let w = checkpointer.retrieve_node_output::<B::FloatTensorPrimitive>(w_id);
                 let b = checkpointer.retrieve_node_output::<B::FloatTensorPrimitive>(b_id);
                 if let Some(node) = node_x {
-                    let g = B::conv2d_x_backward(x.clone(), w.clone(), grad.clone(), options.clone());
+                    let g = B::train_conv2d_x_backward(x.clone(), w.clone(), grad.clone(), options.clone());
                     grads.register::<B>(node.id, g);
                 }
                 if let Some(node) = node_w {
@@ -334,6 +567,67 @@ impl<B: TrainConvOps, C: CheckpointStrategy> TrainConvOps for Autodiff<B, C> {
         let out = B::conv_weight_grad(Self::inner(coarse), Self::inner(fine), geometry);
         <Self as AutodiffBackend>::from_inner(out)
     }
+
+    fn train_conv3d_x_backward(
+        x: FloatTensor<Self>,
+        weight: FloatTensor<Self>,
+        grad: FloatTensor<Self>,
+        options: ConvOptions<3>,
+    ) -> FloatTensor<Self> {
+        let g = B::train_conv3d_x_backward(Self::inner(x), Self::inner(weight), Self::inner(grad), options);
+        <Self as AutodiffBackend>::from_inner(g)
+    }
+
+    fn train_conv_transpose3d_x_backward(
+        weight: FloatTensor<Self>,
+        grad: FloatTensor<Self>,
+        options: ConvTransposeOptions<3>,
+    ) -> FloatTensor<Self> {
+        let g = B::train_conv_transpose3d_x_backward(Self::inner(weight), Self::inner(grad), options);
+        <Self as AutodiffBackend>::from_inner(g)
+    }
+
+    fn train_conv2d_x_backward(
+        x: FloatTensor<Self>,
+        weight: FloatTensor<Self>,
+        grad: FloatTensor<Self>,
+        options: ConvOptions<2>,
+    ) -> FloatTensor<Self> {
+        let g = B::train_conv2d_x_backward(Self::inner(x), Self::inner(weight), Self::inner(grad), options);
+        <Self as AutodiffBackend>::from_inner(g)
+    }
+
+    fn train_elu(x: FloatTensor<Self>) -> FloatTensor<Self> {
+        #[derive(Debug)]
+        struct EluBackward;
+
+        impl<B: TrainConvOps> Backward<B, 1> for EluBackward {
+            type State = B::FloatTensorPrimitive;
+
+            fn backward(self, ops: Ops<Self::State, 1>, grads: &mut Gradients, _: &mut Checkpointer) {
+                let [node_x] = ops.parents;
+                let grad = grads.consume::<B>(&ops.node);
+                if let Some(node) = node_x {
+                    grads.register::<B>(node.id, B::elu_backward(ops.state, grad));
+                }
+            }
+        }
+
+        // Keeping the output (which the next layer keeps anyway) instead of the input and the
+        // intermediates of relu + exp − 1 saves both time and activation memory.
+        match EluBackward.prepare::<C>([x.node()]).compute_bound().stateful() {
+            OpsKind::Tracked(prep) => {
+                let out = B::train_elu(x.primitive().clone());
+                prep.finish(out.clone(), out)
+            }
+            OpsKind::UnTracked(prep) => prep.finish(B::train_elu(x.primitive().clone())),
+        }
+    }
+
+    fn elu_backward(output: FloatTensor<Self>, grad: FloatTensor<Self>) -> FloatTensor<Self> {
+        let out = B::elu_backward(Self::inner(output), Self::inner(grad));
+        <Self as AutodiffBackend>::from_inner(out)
+    }
 }
 
 /// Whether `device` is flex (with or without autodiff): the backend the extension is built for.
@@ -343,6 +637,15 @@ fn on_flex(device: &Device) -> bool {
 
 fn is_f32<const D: usize>(x: &Tensor<D>) -> bool {
     x.dtype() == DType::F32
+}
+
+/// ELU (α = 1) in one pass on flex; `None` where the extension does not apply.
+pub(crate) fn elu<const D: usize>(x: &Tensor<D>) -> Option<Tensor<D>> {
+    if !on_flex(&x.device()) || !is_f32(x) {
+        return None;
+    }
+    let out = <burn::backend::Dispatch as TrainConvOps>::train_elu(x.clone().into_dispatch());
+    Some(Tensor::from_dispatch(out))
 }
 
 /// `conv.forward(x)`, with the fast weight gradient where it applies.
@@ -467,21 +770,43 @@ mod tests {
     fn conv3d_equals_the_module_forward_and_backward() {
         let device = Device::flex().autodiff();
         assert!(on_flex(&device), "the comparison must take the extension path");
-        for stride in [1, 2] {
-            let conv = layers::conv3d(3, 4, stride, &device);
-            let x = random([2, 3, 5, 6, 9], 3, &device);
+        // (c_in, c_out, stride, input): the runtime's kernels for the forward and both input
+        // gradients (stride 1: flipped kernel; stride 2 of an even grid with c_in ≥ 8: the 2×
+        // transposed kernel), then the fallbacks (odd grid, few channels).
+        let cases = [
+            (8, 4, 1, [2, 8, 4, 6, 8]),
+            (8, 16, 2, [2, 8, 4, 6, 8]),
+            (3, 4, 1, [1, 3, 5, 6, 9]),
+            (3, 4, 2, [1, 3, 5, 6, 9]),
+        ];
+        for (ci, co, stride, dims) in cases {
+            let conv = layers::conv3d(ci, co, stride, &device);
+            let x = random(dims, 3, &device);
             let b = conv.bias.clone().expect("bias");
             compare(x, &conv.weight, &b, 4, |x| conv3d(&conv, x), |x| conv.forward(x));
+        }
+        // The first two cases do take the runtime's input gradient.
+        let flex = Device::flex();
+        let primitive = |t: Tensor<5>| Flex::float_from_data(t.into_data(), &Default::default());
+        for (ci, co, stride, dims) in &cases[..2] {
+            let w = primitive(random([*co, *ci, 3, 3, 3], 1, &flex));
+            let g_dims = [dims[0], *co, dims[2] / stride, dims[3] / stride, dims[4] / stride];
+            let g = primitive(random(g_dims, 2, &flex));
+            let options = ConvOptions::new([*stride; 3], [1; 3], [1; 3], 1);
+            assert!(conv_x_grad(*dims, &w, dims5(&w), &g, g_dims, &options, None).is_some());
         }
     }
 
     #[test]
     fn deconv3d_equals_the_module_forward_and_backward() {
         let device = Device::flex().autodiff();
-        let deconv = layers::deconv3d(4, 3, &device);
-        let x = random([1, 4, 3, 4, 5], 5, &device);
-        let b = deconv.bias.clone().expect("bias");
-        compare(x, &deconv.weight, &b, 6, |x| deconv3d(&deconv, x), |x| deconv.forward(x));
+        // 4 → 8: the runtime's 2× kernel and its stride-2 input gradient; 4 → 3: flex.
+        for co in [8, 3] {
+            let deconv = layers::deconv3d(4, co, &device);
+            let x = random([2, 4, 2, 3, 4], 5, &device);
+            let b = deconv.bias.clone().expect("bias");
+            compare(x, &deconv.weight, &b, 6, |x| deconv3d(&deconv, x), |x| deconv.forward(x));
+        }
     }
 
     #[test]
@@ -493,6 +818,23 @@ mod tests {
             let b = conv.bias.clone().expect("bias");
             compare(x, &conv.weight, &b, 8, |x| conv2d_module(&conv, x), |x| conv.forward(x));
         }
+    }
+
+    #[test]
+    fn unpadded_conv2d_without_bias_equals_burn() {
+        // The fused first layer's `valid` convolutions: padding 0, no bias (a zero constant).
+        let device = Device::flex().autodiff();
+        let options = ConvOptions::new([1, 1], [0, 0], [1, 1], 1);
+        let x = random([2, 6, 7, 9], 11, &device).require_grad();
+        let w = random([12, 6, 3, 3], 12, &device).require_grad();
+        let probe = random([2, 12, 5, 7], 13, &device);
+        let fast = conv2d(x.clone(), w.clone(), None, options.clone());
+        let reference = burn::tensor::module::conv2d(x.clone(), w.clone(), None, options);
+        assert!(max_diff(fast.clone().detach(), reference.clone().detach()) < 1e-4);
+        let gf = (fast * probe.clone()).sum().backward();
+        let gr = (reference * probe).sum().backward();
+        assert!(max_diff(x.grad(&gf).expect("x"), x.grad(&gr).expect("x")) < 1e-3);
+        assert!(max_diff(w.grad(&gf).expect("w"), w.grad(&gr).expect("w")) < 1e-3);
     }
 
     #[test]

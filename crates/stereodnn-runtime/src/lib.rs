@@ -40,6 +40,7 @@ pub mod conv;
 pub mod engine;
 pub mod error;
 pub mod first_layer;
+pub mod ncdhw;
 pub mod net;
 pub mod reference;
 pub mod simd;

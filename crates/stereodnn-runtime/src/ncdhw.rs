@@ -1,0 +1,309 @@
+//! The runtime's convolution kernels on planar batches `[n][c][d][h][w]` (the layout of training
+//! frameworks), for the training step's custom ops in `stereodnn-model`.
+//!
+//! Each call packs the weights, copies every batch item into a padded channels-last [`Volume`], runs
+//! [`Conv`] / [`Deconv3d`] and copies the result back. The copies are O(elements) against the
+//! O(elements · c_in · taps) of the convolution, and the kernels are several times faster than the
+//! im2col + GEMM of Burn's flex backend (docs/PERF_TRAINING.md), so the round trip pays.
+
+use rayon::prelude::*;
+
+use crate::conv::{Conv, Deconv3d, Epilogue, SyncPtr};
+use crate::error::RuntimeError;
+use crate::simd::Isa;
+use crate::volume::Volume;
+
+/// `[n, c, d, h, w]` of a planar batch (2D maps: `d = 1`).
+pub type Dims5 = [usize; 5];
+
+fn shape_error(what: &str, expected: String, got: String) -> RuntimeError {
+    RuntimeError::Shape { what: what.to_string(), expected, got }
+}
+
+/// Copies batch item `planar` (`[c][d][h][w]`) into a zero volume with the given padding and
+/// channel stride `c`.
+///
+/// One output row `(z, y)` at a time, so the strided writes of all channels land in one row of
+/// a few KB (in L1) and the reads stay contiguous.
+fn to_volume(planar: &[f32], [_, c, d, h, w]: Dims5, pad_d: usize, pad_hw: usize) -> Volume {
+    let mut v = Volume::zeros(d, h, w, c, c, pad_d, pad_hw);
+    let (plane, row) = (v.plane_stride(), v.row_stride());
+    let interior = &mut v.data[pad_d * plane..(pad_d + d) * plane];
+    interior.par_chunks_mut(plane).enumerate().for_each(|(z, dst)| {
+        for y in 0..h {
+            let dst_row = &mut dst[(y + pad_hw) * row + pad_hw * c..][..w * c];
+            for ci in 0..c {
+                let src = &planar[((ci * d + z) * h + y) * w..][..w];
+                for (x, &s) in src.iter().enumerate() {
+                    dst_row[x * c + ci] = s;
+                }
+            }
+        }
+    });
+    v
+}
+
+/// Appends the interior of `v` (its first `v.c` channels) as planar `[c][d][h][w]` to `out`.
+///
+/// Parallel over planes z; each volume row is read from cache once per channel while the writes
+/// go to `c` contiguous output rows.
+fn append_planar(v: &Volume, out: &mut Vec<f32>) {
+    let (d, h, w, c) = v.dims();
+    let start = out.len();
+    out.resize(start + c * d * h * w, 0.0);
+    let g = v.geom();
+    let dst = SyncPtr(out[start..].as_mut_ptr());
+    (0..d).into_par_iter().for_each(|z| {
+        for y in 0..h {
+            let row = &v.data[g.offset(z as isize, y as isize, 0)..][..w * g.cs];
+            for ci in 0..c {
+                // SAFETY: output row (ci, z, y) is written by the task of plane z only, inside the
+                // `c · d · h · w` floats just reserved.
+                let o =
+                    unsafe { std::slice::from_raw_parts_mut(dst.get().add(((ci * d + z) * h + y) * w), w) };
+                for (x, o) in o.iter_mut().enumerate() {
+                    *o = row[x * g.cs + ci];
+                }
+            }
+        }
+    });
+}
+
+/// Convolution `[co][ci][kd][kh][kw]` (2D: `kd = 1`) with stride `(stride_d, stride_hw)` and zero
+/// padding `(pad_d, pad_hw)`, plus `bias` if given, on every item of the batch `x`.
+///
+/// Returns the planar output and its dims.
+#[allow(clippy::too_many_arguments)]
+pub fn conv(
+    isa: Isa,
+    x: &[f32],
+    xd: Dims5,
+    weight: &[f32],
+    [co, ci, kd, kh, kw]: Dims5,
+    bias: Option<&[f32]>,
+    (stride_d, stride_hw): (usize, usize),
+    (pad_d, pad_hw): (usize, usize),
+) -> Result<(Vec<f32>, Dims5), RuntimeError> {
+    let [n, c, d, h, w] = xd;
+    let fits = |len: usize, k: usize, p: usize| len + 2 * p >= k;
+    if c != ci
+        || x.len() != xd.iter().product::<usize>()
+        || weight.len() != co * ci * kd * kh * kw
+        || bias.is_some_and(|b| b.len() != co)
+        || stride_d == 0
+        || stride_hw == 0
+        || !fits(d, kd, pad_d)
+        || !fits(h, kh, pad_hw)
+        || !fits(w, kw, pad_hw)
+    {
+        return Err(shape_error(
+            "ncdhw::conv",
+            format!(
+                "weight [{co},{ci},{kd},{kh},{kw}] with input channels {ci}, kernel inside the padded input"
+            ),
+            format!("input {xd:?} ({} values), weight {} values", x.len(), weight.len()),
+        ));
+    }
+    let zeros;
+    let bias = match bias {
+        Some(b) => b,
+        None => {
+            zeros = vec![0.0; co];
+            &zeros
+        }
+    };
+    let layer = Conv::new(
+        isa,
+        "ncdhw conv",
+        (co, ci, kd, kh, kw),
+        weight,
+        bias,
+        (stride_d, stride_hw),
+        (pad_d, pad_hw),
+    );
+    let (od, oh, ow) = layer.out_dims(d, h, w);
+    let mut out = Vec::with_capacity(n * co * od * oh * ow);
+    let item = c * d * h * w;
+    for b in 0..n {
+        let input = to_volume(&x[b * item..(b + 1) * item], xd, pad_d, pad_hw);
+        let mut y = layer.alloc_out(&input, 0, 0);
+        layer.forward(&input, &mut y, Epilogue::NONE)?;
+        append_planar(&y, &mut out);
+    }
+    Ok((out, [n, co, od, oh, ow]))
+}
+
+/// Transposed convolution 3×3×3, stride 2, padding 1, output padding 1 (output exactly 2× per
+/// axis), weight `[ci][co][3][3][3]`, plus `bias` if given, on every item of the batch `x`.
+pub fn deconv2x(
+    isa: Isa,
+    x: &[f32],
+    xd: Dims5,
+    weight: &[f32],
+    co: usize,
+    bias: Option<&[f32]>,
+) -> Result<(Vec<f32>, Dims5), RuntimeError> {
+    let [n, ci, d, h, w] = xd;
+    if x.len() != xd.iter().product::<usize>()
+        || weight.len() != ci * co * 27
+        || bias.is_some_and(|b| b.len() != co)
+        || d * h * w == 0
+    {
+        return Err(shape_error(
+            "ncdhw::deconv2x",
+            format!("weight [{ci},{co},3,3,3], non-empty input with {ci} channels"),
+            format!("input {xd:?} ({} values), weight {} values", x.len(), weight.len()),
+        ));
+    }
+    let zeros;
+    let bias = match bias {
+        Some(b) => b,
+        None => {
+            zeros = vec![0.0; co];
+            &zeros
+        }
+    };
+    let layer = Deconv3d::new(isa, "ncdhw deconv", (ci, co), weight, bias);
+    let mut out = Vec::with_capacity(n * co * 8 * d * h * w);
+    let item = ci * d * h * w;
+    for b in 0..n {
+        let input = to_volume(&x[b * item..(b + 1) * item], xd, 1, 1);
+        let mut y = layer.alloc_out(&input);
+        layer.forward(&input, &mut y, Epilogue::NONE)?;
+        append_planar(&y, &mut out);
+    }
+    Ok((out, [n, co, 2 * d, 2 * h, 2 * w]))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::bench::splitmix;
+
+    fn values(len: usize, seed: u64) -> Vec<f32> {
+        splitmix(len, seed)
+    }
+
+    /// Direct definition of a (transposed) convolution on one axis-generic grid, f64 sums.
+    #[allow(clippy::too_many_arguments)]
+    fn naive(
+        x: &[f32],
+        [n, ci, d, h, w]: Dims5,
+        weight: &[f32],
+        co: usize,
+        k: [usize; 3],
+        stride: [usize; 3],
+        pad: [usize; 3],
+        out_dims: [usize; 3],
+        transposed: bool,
+    ) -> Vec<f32> {
+        let [od, oh, ow] = out_dims;
+        let mut out = vec![0.0f64; n * co * od * oh * ow];
+        for b in 0..n {
+            for i in 0..ci {
+                for z in 0..d {
+                    for y in 0..h {
+                        for xx in 0..w {
+                            let v = x[(((b * ci + i) * d + z) * h + y) * w + xx] as f64;
+                            for o in 0..co {
+                                for a in 0..k[0] {
+                                    for bb in 0..k[1] {
+                                        for c in 0..k[2] {
+                                            let wv = if transposed {
+                                                weight[(((i * co + o) * k[0] + a) * k[1] + bb) * k[2] + c]
+                                            } else {
+                                                weight[(((o * ci + i) * k[0] + a) * k[1] + bb) * k[2] + c]
+                                            } as f64;
+                                            let pos = [z, y, xx];
+                                            let tap = [a, bb, c];
+                                            let mut q = [0usize; 3];
+                                            let mut ok = true;
+                                            for ax in 0..3 {
+                                                if transposed {
+                                                    let t = (stride[ax] * pos[ax] + tap[ax]) as isize
+                                                        - pad[ax] as isize;
+                                                    ok &= t >= 0 && (t as usize) < out_dims[ax];
+                                                    q[ax] = t.max(0) as usize;
+                                                } else {
+                                                    // Input pos contributes to output q with s·q + tap − pad = pos.
+                                                    let t = pos[ax] as isize + pad[ax] as isize
+                                                        - tap[ax] as isize;
+                                                    ok &= t >= 0 && t % stride[ax] as isize == 0;
+                                                    let qq = t.max(0) as usize / stride[ax];
+                                                    ok &= qq < out_dims[ax];
+                                                    q[ax] = qq;
+                                                }
+                                            }
+                                            if ok {
+                                                out[(((b * co + o) * od + q[0]) * oh + q[1]) * ow + q[2]] +=
+                                                    v * wv;
+                                            }
+                                        }
+                                    }
+                                }
+                            }
+                        }
+                    }
+                }
+            }
+        }
+        out.into_iter().map(|v| v as f32).collect()
+    }
+
+    fn max_err(a: &[f32], b: &[f32]) -> f32 {
+        assert_eq!(a.len(), b.len());
+        a.iter().zip(b).map(|(x, y)| (x - y).abs()).fold(0.0, f32::max)
+    }
+
+    #[test]
+    fn conv3d_batches_match_naive() {
+        let isa = Isa::detect();
+        for (stride, pad) in [(1, 1), (2, 1), (1, 2)] {
+            let xd = [2, 3, 4, 6, 7];
+            let x = values(xd.iter().product(), 1);
+            let w = values(5 * 3 * 27, 2);
+            let (got, od) =
+                conv(isa, &x, xd, &w, [5, 3, 3, 3, 3], None, (stride, stride), (pad, pad)).unwrap();
+            let o = |n: usize| (n + 2 * pad - 3) / stride + 1;
+            assert_eq!(od, [2, 5, o(4), o(6), o(7)]);
+            let want = naive(&x, xd, &w, 5, [3; 3], [stride; 3], [pad; 3], [od[2], od[3], od[4]], false);
+            assert!(max_err(&got, &want) < 1e-4, "stride {stride} pad {pad}");
+        }
+    }
+
+    #[test]
+    fn conv2d_as_depth_one_matches_naive() {
+        let isa = Isa::detect();
+        let xd = [1, 3, 1, 9, 11];
+        let x = values(xd.iter().product(), 3);
+        let w = values(4 * 3 * 25, 4);
+        let b = values(4, 5);
+        let (got, od) = conv(isa, &x, xd, &w, [4, 3, 1, 5, 5], Some(&b), (1, 2), (0, 2)).unwrap();
+        assert_eq!(od, [1, 4, 1, 5, 6]);
+        let mut want = naive(&x, xd, &w, 4, [1, 5, 5], [1, 2, 2], [0, 2, 2], [1, 5, 6], false);
+        for (i, v) in want.iter_mut().enumerate() {
+            *v += b[i / 30];
+        }
+        assert!(max_err(&got, &want) < 1e-4);
+    }
+
+    #[test]
+    fn deconv_matches_naive() {
+        let isa = Isa::detect();
+        let xd = [2, 4, 2, 3, 5];
+        let x = values(xd.iter().product(), 6);
+        let w = values(4 * 3 * 27, 7);
+        let (got, od) = deconv2x(isa, &x, xd, &w, 3, None).unwrap();
+        assert_eq!(od, [2, 3, 4, 6, 10]);
+        let want = naive(&x, xd, &w, 3, [3; 3], [2; 3], [1; 3], [4, 6, 10], true);
+        assert!(max_err(&got, &want) < 1e-4);
+    }
+
+    #[test]
+    fn mismatched_shapes_are_errors() {
+        let isa = Isa::detect();
+        let x = values(2 * 3 * 4 * 4 * 4, 1);
+        assert!(conv(isa, &x, [2, 3, 4, 4, 4], &[0.0; 10], [5, 3, 3, 3, 3], None, (1, 1), (1, 1)).is_err());
+        assert!(deconv2x(isa, &x, [2, 3, 4, 4, 4], &[0.0; 10], 3, None).is_err());
+    }
+}
