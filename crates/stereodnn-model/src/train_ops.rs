@@ -630,6 +630,28 @@ impl<B: TrainConvOps, C: CheckpointStrategy> TrainConvOps for Autodiff<B, C> {
     }
 }
 
+/// Sets flush-to-zero and denormals-are-zero on this thread and every rayon worker (x86-64; a
+/// no-op elsewhere).
+///
+/// A trained network's activations and gradients underflow into denormal floats (ELU tails,
+/// soft-argmax probabilities), which the CPU handles in slow microcode: the same training step took
+/// 1.1 s from random weights and 1.7–2.8 s from trained ones. Values below 1.2e-38 do not matter to
+/// training, so they are flushed.
+pub fn flush_denormals_to_zero() {
+    fn set() {
+        #[cfg(target_arch = "x86_64")]
+        // SAFETY: only the FTZ (bit 15) and DAZ (bit 6) bits of this thread's MXCSR change; both
+        // are supported by every x86-64 CPU with SSE2/SSE3 and affect only sub-normal results.
+        #[allow(deprecated)]
+        unsafe {
+            use std::arch::x86_64::{_mm_getcsr, _mm_setcsr};
+            _mm_setcsr(_mm_getcsr() | 0x8040);
+        }
+    }
+    set();
+    rayon::broadcast(|_| set());
+}
+
 /// Whether `device` is flex (with or without autodiff): the backend the extension is built for.
 fn on_flex(device: &Device) -> bool {
     device.clone().inner() == Device::flex()

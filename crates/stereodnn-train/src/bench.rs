@@ -110,6 +110,7 @@ pub fn train_step_timing(
          [run]\ndevice = \"{device}\"\nprogress = false\n"
     );
     let cfg = RunConfig::from_toml_str(&toml)?;
+    stereodnn_model::train_ops::flush_denormals_to_zero();
     let device = crate::trainer::training_device(&cfg)?;
     device.seed(1);
     let mut net = StereoNetConfig::preset(preset, max_disp)
