@@ -85,16 +85,6 @@ pub trait TrainConvOps: Backend {
     fn elu_backward(output: FloatTensor<Self>, grad: FloatTensor<Self>) -> FloatTensor<Self>;
 }
 
-/// ELU with α = 1; `exp_m1` keeps small negative inputs accurate and never overflows.
-#[inline]
-fn elu_value(x: f32) -> f32 {
-    if x > 0.0 {
-        x
-    } else {
-        x.exp_m1()
-    }
-}
-
 fn dims5(t: &impl TensorMetadata) -> [usize; 5] {
     let s = t.shape();
     [s[0], s[1], s[2], s[3], s[4]]
@@ -202,8 +192,8 @@ impl TrainConvOps for Flex {
     fn train_elu(x: FloatTensor<Self>) -> FloatTensor<Self> {
         let (shape, device) = (x.shape(), x.device());
         let x = Self::float_into_contiguous_f32(x);
-        let out: Vec<f32> =
-            x.storage::<f32>().par_iter().with_min_len(1 << 14).map(|&v| elu_value(v)).collect();
+        let mut out = x.storage::<f32>().to_vec();
+        ncdhw::elu_in_place(Isa::detect(), &mut out);
         Self::float_from_data(TensorData::new(out, shape), &device)
     }
 

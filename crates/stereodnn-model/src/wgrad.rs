@@ -15,8 +15,8 @@
 //! transposed convolution's weight `[c_in][c_out][k]` takes `coarse` = input, `fine` = output
 //! gradient. The coarse positions are cut into runs that are contiguous in memory (one depth plane
 //! of one batch item at a time), so the left GEMM operand is read in place; the right operand is a
-//! small im2col patch `[run][b · taps]` gathered per run. Runs are spread over the rayon pool, each
-//! worker accumulating into its own `[a][b · taps]` matrix.
+//! small im2col patch `[run][b · taps]` gathered per run. The runs are cut into a fixed number of
+//! groups spread over the rayon pool, each accumulating into its own `[a][b · taps]` matrix.
 
 use rayon::prelude::*;
 
@@ -24,6 +24,8 @@ use rayon::prelude::*;
 const PATCH_FLOATS: usize = 64 * 1024;
 /// Shortest run worth a GEMM call.
 const MIN_RUN: usize = 32;
+/// Work groups (independent of the thread count, for reproducible sums).
+const GROUPS: usize = 16;
 
 /// `[n, c, d, h, w]` of a contiguous NCDHW tensor (2D maps: `d = 1`).
 pub type Dims5 = [usize; 5];
@@ -59,26 +61,29 @@ pub fn weight_grad(coarse: &[f32], cd: Dims5, fine: &[f32], fd: Dims5, geo: Conv
     let runs_per_plane = plane.div_ceil(run);
     let items = n * dc * runs_per_plane;
     let ctx = Ctx { coarse, cd, fine, fd, geo, cols, run };
-    (0..items)
+    // A fixed partition of the runs, each group summed in order and the groups added in order:
+    // the result does not depend on scheduling, so training runs (and their resumes) are
+    // reproducible.
+    let groups = GROUPS.min(items);
+    let partials: Vec<Vec<f32>> = (0..groups)
         .into_par_iter()
-        .fold(
-            || (vec![0.0f32; a * cols], vec![0.0f32; cols * run]),
-            |(mut acc, mut patch), item| {
+        .map(|g| {
+            let mut acc = vec![0.0f32; a * cols];
+            let mut patch = vec![0.0f32; cols * run];
+            for item in g * items / groups..(g + 1) * items / groups {
                 let plane_idx = item / runs_per_plane;
                 let start = (item % runs_per_plane) * run;
                 let len = run.min(plane - start);
                 ctx.accumulate(plane_idx / dc, plane_idx % dc, start, len, &mut acc, &mut patch);
-                (acc, patch)
-            },
-        )
-        .map(|(acc, _)| acc)
-        .reduce(
-            || vec![0.0f32; a * cols],
-            |mut x, y| {
-                x.iter_mut().zip(&y).for_each(|(u, v)| *u += v);
-                x
-            },
-        )
+            }
+            acc
+        })
+        .collect();
+    let mut total = vec![0.0f32; a * cols];
+    for part in &partials {
+        total.iter_mut().zip(part).for_each(|(t, p)| *t += p);
+    }
+    total
 }
 
 struct Ctx<'a> {

@@ -41,7 +41,15 @@ fn max_abs(a: &[f32], b: &[f32]) -> f32 {
 /// cost has a wide range and the softmax is peaked (a near-uniform softmax would hide errors).
 /// Returns the network and its weights file bytes.
 fn sharpened(preset: Preset, max_disp: usize, gain: f32, device: &Device) -> (StereoNet, Vec<u8>) {
-    let net = StereoNetConfig::preset(preset, max_disp).init(device);
+    // A fixed seed, taken under a lock (the RNG is global to the device and the tests of this
+    // binary run in parallel): the same weights every run, so the output-range check below cannot
+    // pass or fail by chance.
+    static INIT: std::sync::Mutex<()> = std::sync::Mutex::new(());
+    let net = {
+        let _guard = INIT.lock().unwrap_or_else(|e| e.into_inner());
+        device.seed(max_disp as u64 * 31 + preset.to_string().len() as u64);
+        StereoNetConfig::preset(preset, max_disp).init(device)
+    };
     let meta = WeightsMeta::for_config(net.config());
     let bytes = to_bytes(&net, &meta).unwrap();
     let file = safetensors::SafeTensors::deserialize(&bytes).unwrap();
@@ -124,9 +132,10 @@ fn compare(
     let err = max_abs(&ort.values, &burn_px);
     let (lo, hi) = burn_px.iter().fold((f32::MAX, f32::MIN), |(lo, hi), v| (lo.min(*v), hi.max(*v)));
     eprintln!("{preset} fused={fused} D={max_disp} {height}x{width}: disparity {lo:.2}..{hi:.2} px, max abs difference {err:.2e} px");
-    // A near-constant output would make the comparison weak.
+    // A near-constant output would make the comparison weak (ml-argmax with random weights spreads
+    // its sigmoid over ~10 % of D at most).
     assert!(
-        hi - lo > 0.1 * max_disp as f32,
+        hi - lo > 0.05 * max_disp as f32,
         "{preset}: output range {lo}..{hi} too narrow for a meaningful test"
     );
     err

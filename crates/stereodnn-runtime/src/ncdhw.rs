@@ -175,6 +175,11 @@ pub fn deconv2x(
     Ok((out, [n, co, 2 * d, 2 * h, 2 * w]))
 }
 
+/// In place, ELU (α = 1) with the runtime's vectorized exponential, spread over the rayon pool.
+pub fn elu_in_place(isa: Isa, data: &mut [f32]) {
+    data.par_chunks_mut(1 << 14).for_each(|chunk| crate::simd::epilogue(isa, chunk, None, true));
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -297,6 +302,14 @@ mod tests {
         assert_eq!(od, [2, 3, 4, 6, 10]);
         let want = naive(&x, xd, &w, 3, [3; 3], [2; 3], [1; 3], [4, 6, 10], true);
         assert!(max_err(&got, &want) < 1e-4);
+    }
+
+    #[test]
+    fn elu_in_place_matches_the_definition() {
+        let mut v: Vec<f32> = (0..40_000).map(|i| (i as f32 - 20_000.0) / 1000.0).collect();
+        let want: Vec<f32> = v.iter().map(|&x| if x > 0.0 { x } else { x.exp_m1() }).collect();
+        elu_in_place(Isa::detect(), &mut v);
+        assert!(max_err(&v, &want) < 1e-6);
     }
 
     #[test]
