@@ -38,7 +38,7 @@ pub(crate) fn deconv3d(channels_in: usize, channels_out: usize, device: &Device)
 
 /// ELU with α = 1: `x` for x > 0, `exp(x) − 1` otherwise.
 ///
-/// On flex one fused op ([`crate::train_ops`]) whose backward keeps only the output. Elsewhere
+/// In training on flex one fused op ([`crate::train_ops`]) whose backward keeps only the output. Elsewhere
 /// `relu(x) + exp(min(x, 0)) − 1` rather than Burn's `activation::elu`, which evaluates `exp(x)`
 /// everywhere: for x ≳ 88 that is infinite and its backward gives `0 · inf = NaN` (seen in
 /// training after a few Adam steps).

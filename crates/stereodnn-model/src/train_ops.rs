@@ -7,8 +7,9 @@
 //! Burn's own (flex `conv3d` / `conv_transpose3d`), only the weight gradient is ours. The values
 //! are those of the ordinary modules (tests below compare outputs and all three gradients).
 //!
-//! On other devices (CUDA) and for configurations the kernel does not cover (groups, dilation,
-//! non-explicit padding, no bias on a module) the functions fall back to the module's `forward`.
+//! Only autodiff flex tensors (training) take these ops. Inference on plain flex, other devices
+//! (CUDA) and configurations the kernels do not cover (groups, dilation, non-explicit padding, no
+//! bias on a module) fall back to the module's `forward`.
 
 use burn::backend::autodiff::checkpoint::base::Checkpointer;
 use burn::backend::autodiff::checkpoint::strategy::CheckpointStrategy;
@@ -642,9 +643,10 @@ pub fn flush_denormals_to_zero() {
     rayon::broadcast(|_| set());
 }
 
-/// Whether `device` is flex (with or without autodiff): the backend the extension is built for.
+/// Whether the extension serves `device`: flex with autodiff. Inference on plain flex keeps Burn's
+/// own ops, so that `--engine burn` and the runtime-versus-Burn benchmark stay what they say.
 fn on_flex(device: &Device) -> bool {
-    device.clone().inner() == Device::flex()
+    device.is_autodiff() && device.clone().inner() == Device::flex()
 }
 
 fn is_f32<const D: usize>(x: &Tensor<D>) -> bool {
@@ -852,6 +854,7 @@ mod tests {
     #[test]
     fn without_autodiff_the_ops_are_plain_forwards() {
         let device = Device::flex();
+        assert!(!on_flex(&device));
         let conv = layers::conv3d(2, 3, 2, &device);
         let x = random([1, 2, 4, 6, 8], 9, &device);
         assert!(max_diff(conv3d(&conv, x.clone()), conv.forward(x)) < 1e-5);
