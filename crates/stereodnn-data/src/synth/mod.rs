@@ -85,6 +85,11 @@ pub struct SynthConfig {
     pub max_objects: usize,
     /// Probability of a road-like scene (ground and backdrop) instead of a slanted background.
     pub road_probability: f32,
+    /// Probability of a near, indoor-like scene instead (drawn first): a slanted background at 12–45 %
+    /// of `max_disp` and objects in front of it up to 90 %, as in close-range scenes such as
+    /// Middlebury's. 0 keeps the scene stream of earlier versions byte for byte.
+    #[serde(default)]
+    pub near_probability: f32,
     /// Probability that a surface gets a photograph instead of a procedural texture.
     pub photo_probability: f32,
     /// Focal length as a fraction of the width (KITTI: 721.5 / 1242 = 0.581).
@@ -114,6 +119,7 @@ impl Default for SynthConfig {
             min_objects: 12,
             max_objects: 40,
             road_probability: 0.5,
+            near_probability: 0.0,
             photo_probability: 0.3,
             focal_ratio: 721.5 / 1242.0,
             principal_row_ratio: 0.46,
@@ -166,6 +172,7 @@ impl SynthConfig {
         }
         let fractions = [
             ("road probability", self.road_probability),
+            ("near probability", self.near_probability),
             ("photo probability", self.photo_probability),
             ("LIDAR dropout", self.lidar.dropout),
         ];

@@ -129,14 +129,14 @@ fn plane_from_disparity(cam: &Camera, alpha: f32, beta: f32, gamma: f32) -> Shap
     Shape::Plane { origin, frame: Frame { axes: [a0, a1, normal] }, outline: Outline::Infinite }
 }
 
-/// A slanted background plane filling the view, disparity between 1 px and `d_max`.
-fn slanted_background(cam: &Camera, rng: &mut ChaCha8Rng, d_max: f32, margin_px: f32) -> Shape {
+/// A slanted background plane filling the view, disparity between `d_min` and `d_max`.
+fn slanted_background(cam: &Camera, rng: &mut ChaCha8Rng, d_min: f32, d_max: f32, margin_px: f32) -> Shape {
     let (w, h) = (cam.width as f32, cam.height as f32);
     let (u0, u1, v0, v1) = (-0.5 - cam.cx_px, w - 0.5 - cam.cx_px, -0.5 - cam.cy_px, h - 0.5 - cam.cy_px);
     for _ in 0..32 {
-        let d_tl = log_uniform(rng, 1.0, d_max);
-        let d_tr = log_uniform(rng, 1.0, d_max);
-        let d_bl = log_uniform(rng, 1.0, d_max);
+        let d_tl = log_uniform(rng, d_min, d_max);
+        let d_tr = log_uniform(rng, d_min, d_max);
+        let d_bl = log_uniform(rng, d_min, d_max);
         let beta = (d_tr - d_tl) / (u1 - u0);
         let gamma = (d_bl - d_tl) / (v1 - v0);
         let alpha = d_tl - beta * u0 - gamma * v0;
@@ -145,11 +145,11 @@ fn slanted_background(cam: &Camera, rng: &mut ChaCha8Rng, d_max: f32, margin_px:
         // The right camera sees up to max disparity beyond the right edge: keep d > 0.5 there.
         let ext =
             [d(u0 - margin_px, v0), d(u1 + margin_px, v0), d(u0 - margin_px, v1), d(u1 + margin_px, v1)];
-        if (1.0..=d_max).contains(&d_br) && ext.iter().all(|e| *e > 0.5) {
+        if (d_min..=d_max).contains(&d_br) && ext.iter().all(|e| *e > 0.5) {
             return plane_from_disparity(cam, alpha, beta, gamma);
         }
     }
-    plane_from_disparity(cam, log_uniform(rng, 1.0, d_max), 0.0, 0.0)
+    plane_from_disparity(cam, log_uniform(rng, d_min, d_max), 0.0, 0.0)
 }
 
 /// Turns a cylinder about its axis so that the seam of its texture coordinates (the angle's
@@ -178,7 +178,9 @@ pub(crate) fn build_scene(cfg: &SynthConfig, cam: &Camera, rng: &mut ChaCha8Rng)
     let d_limit = cfg.max_disp * 0.97;
     let z_min = fb / d_limit;
     let bottom_row = cam.height as f32 - 0.5 - cam.cy_px;
-    let road = rng.gen_bool(f64::from(cfg.road_probability.clamp(0.0, 1.0)));
+    // Drawn only when enabled, so that configurations without near scenes keep their streams.
+    let near = cfg.near_probability > 0.0 && rng.gen_bool(f64::from(cfg.near_probability.min(1.0)));
+    let road = !near && rng.gen_bool(f64::from(cfg.road_probability.clamp(0.0, 1.0)));
     // Ground height (y down): KITTI's 1.65 m, raised if the bottom row would exceed 60 % of
     // the disparity range (ground disparity at row v is B (v − cy) / h).
     let ground_h = (cam.baseline_m * bottom_row / (0.6 * cfg.max_disp)).max(1.65);
@@ -208,18 +210,25 @@ pub(crate) fn build_scene(cfg: &SynthConfig, cam: &Camera, rng: &mut ChaCha8Rng)
         let back = plane_from_disparity(cam, d_back, yaw * d_back / cam.width as f32, 0.0);
         let size = fb / d_back;
         objects.push(Object { shape: back, material: random_material(rng, cfg, size * 0.3), label: 0 });
+    } else if near {
+        let (d_min, d_max) = ((cfg.max_disp * 0.12).max(1.0), (cfg.max_disp * 0.45).max(3.0).min(d_limit));
+        let shape = slanted_background(cam, rng, d_min, d_max, cfg.max_disp);
+        let size = fb / d_max * 2.0;
+        objects.push(Object { shape, material: random_material(rng, cfg, size), label: 0 });
     } else {
         let d_max = (cfg.max_disp * 0.25).max(3.0).min(d_limit);
-        let shape = slanted_background(cam, rng, d_max, cfg.max_disp);
+        let shape = slanted_background(cam, rng, 1.0, d_max, cfg.max_disp);
         let size = fb / d_max * 2.0;
         objects.push(Object { shape, material: random_material(rng, cfg, size), label: 0 });
     }
+    // Near scenes: objects between the background and the cameras.
+    let d_objects_min = if near { cfg.max_disp * 0.15 } else { 1.5_f32.min(d_limit * 0.5) };
 
     let n = rng.gen_range(cfg.min_objects..=cfg.max_objects.max(cfg.min_objects));
     let (w, h) = (cam.width as f32, cam.height as f32);
     let mut label: u16 = 1;
     for _ in 0..n {
-        let d = log_uniform(rng, 1.5_f32.min(d_limit * 0.5), cfg.max_disp * 0.9);
+        let d = log_uniform(rng, d_objects_min, cfg.max_disp * 0.9);
         let z = fb / d;
         let u = rng.gen_range(-0.1 * w..1.1 * w);
         let v = rng.gen_range(-0.1 * h..1.1 * h);

@@ -113,3 +113,32 @@ fn warping_the_right_image_with_the_truth_reproduces_the_left() {
     s.disp_left = Some(DisparityMap::from_dense(256, 128, shifted).unwrap());
     assert!(warp_mae(&s, &noc).0 > 2.0 * mean);
 }
+
+/// Median of the left view's dense disparity over `k` pairs of `cfg`.
+fn median_disparity(cfg: &SynthConfig, k: u64) -> f32 {
+    let mut all: Vec<f32> = Vec::new();
+    for i in 0..k {
+        let s = generate(cfg, 21, i).unwrap();
+        let d = s.disp_left.as_ref().unwrap();
+        assert!(d.max_valid().unwrap() < cfg.max_disp);
+        all.extend(d.values_px().iter().copied().filter(|v| v.is_finite()));
+    }
+    all.sort_by(f32::total_cmp);
+    all[all.len() / 2]
+}
+
+#[test]
+fn near_scenes_shift_disparities_up() {
+    let far = small();
+    let near = SynthConfig { near_probability: 1.0, ..small() };
+    let (m_far, m_near) = (median_disparity(&far, 6), median_disparity(&near, 6));
+    // Near scenes: background at 12–45 % of max_disp (3.8–14.4 px here), objects in front.
+    assert!(m_near > 3.8 && m_near > 1.5 * m_far, "median disparity: near {m_near}, default {m_far}");
+}
+
+#[test]
+fn near_probability_zero_keeps_the_default_stream() {
+    let a = generate(&small(), 7, 2).unwrap();
+    let b = generate(&SynthConfig { near_probability: 0.0, ..small() }, 7, 2).unwrap();
+    assert_eq!(a, b);
+}

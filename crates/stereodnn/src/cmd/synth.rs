@@ -32,6 +32,10 @@ pub struct Args {
     /// Fraction of pixels with a simulated LIDAR point.
     #[arg(long, default_value_t = 0.06)]
     pub lidar_density: f32,
+    /// Fraction of near, indoor-like scenes (background at 12–45 % of --max-disp, objects in front
+    /// up to 90 %) instead of road and far-background scenes.
+    #[arg(long, default_value_t = 0.0)]
+    pub near_fraction: f32,
     /// Render photometrically ideal pairs: no gain/bias mismatch between cameras, no noise.
     #[arg(long)]
     pub clean: bool,
@@ -53,6 +57,7 @@ pub fn run(args: Args) -> Result<()> {
         height: args.height,
         max_disp: args.max_disp,
         supersample: args.supersample,
+        near_probability: args.near_fraction,
         ..SynthConfig::default()
     };
     config.lidar.density = args.lidar_density;
