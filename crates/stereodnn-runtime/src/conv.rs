@@ -283,6 +283,8 @@ impl Conv {
         }
         let taps = &tap_buf[..nt];
         let a_rs = self.stride_hw * input.cs;
+        // Taps in x-triples at unit input stride: the input-reusing tile applies.
+        let kw3 = self.kw == 3 && self.stride_hw == 1;
         let ig = input.geom();
         let (sd, shw) = (self.stride_d as isize, self.stride_hw as isize);
         let base = move |od: usize, oy: usize| {
@@ -316,6 +318,7 @@ impl Conv {
                 c: out_ptr.get().wrapping_add(out_off),
                 c_rs: ocs,
                 n: ow,
+                kw3,
             };
             // SAFETY: reads checked above (slack covers the tile overrun), writes go to row r only.
             unsafe { simd::run_row(p.isa, p.nr, &job) };
@@ -463,6 +466,7 @@ impl Deconv3d {
                     c: out_ptr.get().wrapping_add(out_off(od, oy, px)),
                     c_rs: 2 * ocs,
                     n: input.w,
+                    kw3: false,
                 };
                 // SAFETY: reads checked above, writes go to output row r only.
                 unsafe { simd::run_row(isa, p.nr, &job) };
@@ -606,6 +610,7 @@ impl Upsampler {
                     c: s_ptr.get().wrapping_add(o),
                     c_rs: pcs,
                     n: iw,
+                    kw3: false,
                 };
                 // SAFETY: reads checked above, writes go to this task's slot row.
                 unsafe { simd::run_row(isa, p.nr, &job) };

@@ -341,6 +341,9 @@ pub(crate) struct RowJob<'a> {
     pub c: *mut f32,
     pub c_rs: usize,
     pub n: usize,
+    /// The taps come in triples `(t, t + cs, t + 2·cs)` (kernel width 3, stride 1 along x, with
+    /// `a_rs = cs`): a single-register tile then reuses each loaded input for three outputs.
+    pub kw3: bool,
 }
 
 /// Accumulate one `MR × NV·LANES` tile and store it (bias included) at `c` with row stride `c_rs`.
@@ -391,6 +394,51 @@ unsafe fn tile<S: Simd, const MR: usize, const NV: usize, const RS: usize>(
     }
 }
 
+/// [`tile`] for one register of output channels when the taps come in x-triples (see
+/// [`RowJob::kw3`]): input position `p` of a triple feeds output `p` through its first tap, `p − 1`
+/// through the second and `p − 2` through the third, so `MR + 2` broadcasts serve `3·MR` FMAs
+/// instead of `3·MR` broadcasts (the broadcasts, not the FMAs, bound the plain tile at `NV = 1`).
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+unsafe fn tile_kw3<S: Simd, const MR: usize, const RS: usize>(
+    a: *const f32,
+    a_rs: usize,
+    taps: &[isize],
+    k: usize,
+    w: *const f32,
+    bias: *const f32,
+    c: *mut f32,
+    c_rs: usize,
+) {
+    let nr = S::LANES;
+    let a_rs = if RS == 0 { a_rs } else { RS };
+    let b = S::load(bias);
+    let mut acc = [b; MR];
+    for (g, triple) in taps.chunks_exact(3).enumerate() {
+        let at = a.offset(triple[0]);
+        let wg = w.add(3 * g * k * nr);
+        for ci in 0..k {
+            let w0 = S::load(wg.add(ci * nr));
+            let w1 = S::load(wg.add((k + ci) * nr));
+            let w2 = S::load(wg.add((2 * k + ci) * nr));
+            // A sliding window over the inputs: output r takes inputs r, r + 1, r + 2.
+            let mut s0 = S::splat(*at.add(ci));
+            let mut s1 = S::splat(*at.add(a_rs + ci));
+            for (r, acc) in acc.iter_mut().enumerate() {
+                let s2 = S::splat(*at.add((r + 2) * a_rs + ci));
+                *acc = S::fmadd(s0, w0, *acc);
+                *acc = S::fmadd(s1, w1, *acc);
+                *acc = S::fmadd(s2, w2, *acc);
+                s0 = s1;
+                s1 = s2;
+            }
+        }
+    }
+    for (r, x) in acc.iter().enumerate() {
+        S::store(c.add(r * c_rs), *x);
+    }
+}
+
 #[inline(always)]
 unsafe fn row_generic<S: Simd, const MR: usize, const NV: usize, const RS: usize>(job: &RowJob) {
     let nr = NV * S::LANES;
@@ -405,10 +453,19 @@ unsafe fn row_generic<S: Simd, const MR: usize, const NV: usize, const RS: usize
             let m = (job.n - x0).min(MR);
             let a = job.a.add(x0 * job.a_rs);
             let c = job.c.add(x0 * job.c_rs + b * nr);
+            let kw3 = NV == 1 && job.kw3;
             if m == MR {
-                tile::<S, MR, NV, RS>(a, job.a_rs, job.taps, job.k, w, bias, c, job.c_rs);
+                if kw3 {
+                    tile_kw3::<S, MR, RS>(a, job.a_rs, job.taps, job.k, w, bias, c, job.c_rs);
+                } else {
+                    tile::<S, MR, NV, RS>(a, job.a_rs, job.taps, job.k, w, bias, c, job.c_rs);
+                }
             } else {
-                tile::<S, MR, NV, RS>(a, job.a_rs, job.taps, job.k, w, bias, tmp.as_mut_ptr(), nr);
+                if kw3 {
+                    tile_kw3::<S, MR, RS>(a, job.a_rs, job.taps, job.k, w, bias, tmp.as_mut_ptr(), nr);
+                } else {
+                    tile::<S, MR, NV, RS>(a, job.a_rs, job.taps, job.k, w, bias, tmp.as_mut_ptr(), nr);
+                }
                 for r in 0..m {
                     std::ptr::copy_nonoverlapping(tmp.as_ptr().add(r * nr), c.add(r * job.c_rs), nr);
                 }
