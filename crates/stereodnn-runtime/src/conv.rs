@@ -37,7 +37,19 @@ impl Packed {
         bias: &[f32],
         weight: impl Fn(usize, usize, usize) -> f32,
     ) -> Self {
-        let (_, nr) = isa.tile_for(co);
+        Self::with_nr(isa, isa.tile_for(co).1, ntaps, k, co, bias, weight)
+    }
+
+    /// As [`Packed::new`] with an explicit block width `nr` (a multiple of the vector width).
+    pub fn with_nr(
+        isa: Isa,
+        nr: usize,
+        ntaps: usize,
+        k: usize,
+        co: usize,
+        bias: &[f32],
+        weight: impl Fn(usize, usize, usize) -> f32,
+    ) -> Self {
         let co_pad = round_up(co, nr);
         let blocks = co_pad / nr;
         let mut data = vec![0.0; blocks * ntaps * k * nr];
@@ -155,7 +167,12 @@ impl Conv {
         assert_eq!(weight.len(), co * ci * kd * kh * kw, "{name}: weight length");
         assert_eq!(bias.len(), co, "{name}: bias length");
         let ntaps = kd * kh * kw;
-        let packed = Packed::new(isa, ntaps, ci, co, bias, |t, i, o| weight[(o * ci + i) * ntaps + t]);
+        // Stride-1 3-wide kernels on AVX-512 use one-register blocks at any width: the
+        // input-reusing tile (`simd::tile_kw3`) beats the two-register tile (~190 vs ~120 GFLOP/s).
+        let nr =
+            if isa == Isa::Avx512 && kw == 3 && stride.1 == 1 { isa.lanes() } else { isa.tile_for(co).1 };
+        let packed =
+            Packed::with_nr(isa, nr, ntaps, ci, co, bias, |t, i, o| weight[(o * ci + i) * ntaps + t]);
         Conv {
             name: name.to_string(),
             kd,
@@ -291,7 +308,7 @@ impl Conv {
             ig.offset(origin.0 + od as isize * sd, origin.1 + oy as isize * shw, origin.2)
         };
         // Soundness: the furthest read of the last row must stay inside the input allocation.
-        let mr = self.packed.isa.tile_for(self.co).0;
+        let mr = self.packed.isa.mr_for(self.packed.nr);
         let last = base(out.d - 1, out.h - 1)
             + (round_up(out.w, mr) - 1) * a_rs
             + *taps.last().unwrap_or(&0) as usize

@@ -70,6 +70,15 @@ impl Isa {
         }
     }
 
+    /// Tile height the row kernel uses for blocks of `nr` channels.
+    pub(crate) fn mr_for(self, nr: usize) -> usize {
+        if nr <= self.lanes() {
+            self.tile_for(nr).0
+        } else {
+            self.mr_wide()
+        }
+    }
+
     fn mr_wide(self) -> usize {
         match self {
             Isa::Avx512 => 12,
@@ -453,7 +462,8 @@ unsafe fn row_generic<S: Simd, const MR: usize, const NV: usize, const RS: usize
             let m = (job.n - x0).min(MR);
             let a = job.a.add(x0 * job.a_rs);
             let c = job.c.add(x0 * job.c_rs + b * nr);
-            let kw3 = NV == 1 && job.kw3;
+            // AVX-512 only: with 16 registers (AVX2) the window and the accumulators would spill.
+            let kw3 = NV == 1 && S::LANES == 16 && job.kw3;
             if m == MR {
                 if kw3 {
                     tile_kw3::<S, MR, RS>(a, job.a_rs, job.taps, job.k, w, bias, c, job.c_rs);
