@@ -350,6 +350,132 @@ fn reshape<B: Backend>(t: FloatTensor<B>, dims: &[usize]) -> FloatTensor<B> {
     B::float_reshape(t, Shape::from(dims.to_vec()))
 }
 
+/// One convolution-like op of [`TrainConvOps`]: its forward and the three gradients from the saved
+/// input, weight and bias (the shared autodiff plumbing is [`ConvBackward`]).
+trait ConvKind<B: TrainConvOps>: Send + Sync + core::fmt::Debug + 'static {
+    type Options: Clone + Send + core::fmt::Debug + 'static;
+    fn forward(x: FloatTensor<B>, w: FloatTensor<B>, b: FloatTensor<B>, o: Self::Options) -> FloatTensor<B>;
+    fn x_grad(x: FloatTensor<B>, w: FloatTensor<B>, g: FloatTensor<B>, o: Self::Options) -> FloatTensor<B>;
+    fn w_grad(x: FloatTensor<B>, w: FloatTensor<B>, g: FloatTensor<B>, o: &Self::Options) -> FloatTensor<B>;
+    fn b_grad(x: FloatTensor<B>, b: FloatTensor<B>, g: FloatTensor<B>) -> FloatTensor<B>;
+}
+
+#[derive(Debug)]
+struct Conv3dKind;
+#[derive(Debug)]
+struct Deconv3dKind;
+#[derive(Debug)]
+struct Conv2dKind;
+
+impl<B: TrainConvOps> ConvKind<B> for Conv3dKind {
+    type Options = ConvOptions<3>;
+    fn forward(x: FloatTensor<B>, w: FloatTensor<B>, b: FloatTensor<B>, o: Self::Options) -> FloatTensor<B> {
+        B::train_conv3d(x, w, b, o)
+    }
+    fn x_grad(x: FloatTensor<B>, w: FloatTensor<B>, g: FloatTensor<B>, o: Self::Options) -> FloatTensor<B> {
+        B::train_conv3d_x_backward(x, w, g, o)
+    }
+    fn w_grad(x: FloatTensor<B>, w: FloatTensor<B>, g: FloatTensor<B>, o: &Self::Options) -> FloatTensor<B> {
+        let ws = w.shape();
+        let kernel = [ws[2], ws[3], ws[4]];
+        let geometry = ConvGeometry { kernel, stride: o.stride, pad: o.padding.map(|(begin, _)| begin) };
+        B::conv_weight_grad(g, x, geometry)
+    }
+    fn b_grad(x: FloatTensor<B>, b: FloatTensor<B>, g: FloatTensor<B>) -> FloatTensor<B> {
+        B::conv3d_bias_backward(x, b, g)
+    }
+}
+
+impl<B: TrainConvOps> ConvKind<B> for Deconv3dKind {
+    type Options = ConvTransposeOptions<3>;
+    fn forward(x: FloatTensor<B>, w: FloatTensor<B>, b: FloatTensor<B>, o: Self::Options) -> FloatTensor<B> {
+        B::train_conv_transpose3d(x, w, b, o)
+    }
+    fn x_grad(_: FloatTensor<B>, w: FloatTensor<B>, g: FloatTensor<B>, o: Self::Options) -> FloatTensor<B> {
+        B::train_conv_transpose3d_x_backward(w, g, o)
+    }
+    fn w_grad(x: FloatTensor<B>, w: FloatTensor<B>, g: FloatTensor<B>, o: &Self::Options) -> FloatTensor<B> {
+        let ws = w.shape();
+        let geometry = ConvGeometry { kernel: [ws[2], ws[3], ws[4]], stride: o.stride, pad: o.padding };
+        // The transposed convolution's input is the coarse side.
+        B::conv_weight_grad(x, g, geometry)
+    }
+    fn b_grad(x: FloatTensor<B>, b: FloatTensor<B>, g: FloatTensor<B>) -> FloatTensor<B> {
+        B::conv_transpose3d_bias_backward(x, b, g)
+    }
+}
+
+impl<B: TrainConvOps> ConvKind<B> for Conv2dKind {
+    type Options = ConvOptions<2>;
+    fn forward(x: FloatTensor<B>, w: FloatTensor<B>, b: FloatTensor<B>, o: Self::Options) -> FloatTensor<B> {
+        B::train_conv2d(x, w, b, o)
+    }
+    fn x_grad(x: FloatTensor<B>, w: FloatTensor<B>, g: FloatTensor<B>, o: Self::Options) -> FloatTensor<B> {
+        B::train_conv2d_x_backward(x, w, g, o)
+    }
+    fn w_grad(x: FloatTensor<B>, w: FloatTensor<B>, g: FloatTensor<B>, o: &Self::Options) -> FloatTensor<B> {
+        let (ws, xs, gs) = (w.shape(), x.shape(), g.shape());
+        let geometry = ConvGeometry {
+            kernel: [1, ws[2], ws[3]],
+            stride: [1, o.stride[0], o.stride[1]],
+            pad: [0, o.padding[0].0, o.padding[1].0],
+        };
+        // A 2D convolution is a 3D one over a depth of 1.
+        let coarse = reshape::<B>(g, &[gs[0], gs[1], 1, gs[2], gs[3]]);
+        let fine = reshape::<B>(x, &[xs[0], xs[1], 1, xs[2], xs[3]]);
+        reshape::<B>(B::conv_weight_grad(coarse, fine, geometry), &[ws[0], ws[1], ws[2], ws[3]])
+    }
+    fn b_grad(x: FloatTensor<B>, b: FloatTensor<B>, g: FloatTensor<B>) -> FloatTensor<B> {
+        B::conv2d_bias_backward(x, b, g)
+    }
+}
+
+/// The backward step of a [`ConvKind`]: input, weight and bias saved as checkpoints.
+#[derive(Debug)]
+struct ConvBackward<K>(core::marker::PhantomData<K>);
+
+impl<B: TrainConvOps, K: ConvKind<B>> Backward<B, 3> for ConvBackward<K> {
+    type State = (NodeId, NodeId, NodeId, K::Options);
+
+    fn backward(self, ops: Ops<Self::State, 3>, grads: &mut Gradients, checkpointer: &mut Checkpointer) {
+        let [node_x, node_w, node_b] = ops.parents;
+        let grad = grads.consume::<B>(&ops.node);
+        let (x_id, w_id, b_id, options) = ops.state;
+        let x = checkpointer.retrieve_node_output::<B::FloatTensorPrimitive>(x_id);
+        let w = checkpointer.retrieve_node_output::<B::FloatTensorPrimitive>(w_id);
+        let b = checkpointer.retrieve_node_output::<B::FloatTensorPrimitive>(b_id);
+        if let Some(node) = node_x {
+            grads.register::<B>(node.id, K::x_grad(x.clone(), w.clone(), grad.clone(), options.clone()));
+        }
+        if let Some(node) = node_w {
+            grads.register::<B>(node.id, K::w_grad(x.clone(), w, grad.clone(), &options));
+        }
+        if let Some(node) = node_b {
+            grads.register::<B>(node.id, K::b_grad(x, b, grad));
+        }
+    }
+}
+
+/// A [`ConvKind`] on autodiff tensors: the inner forward, with its backward step registered when
+/// any input is tracked.
+fn autodiff_conv<B: TrainConvOps, C: CheckpointStrategy, K: ConvKind<B>>(
+    x: FloatTensor<Autodiff<B, C>>,
+    weight: FloatTensor<Autodiff<B, C>>,
+    bias: FloatTensor<Autodiff<B, C>>,
+    options: K::Options,
+) -> FloatTensor<Autodiff<B, C>> {
+    let op = ConvBackward::<K>(core::marker::PhantomData);
+    let run = |o| K::forward(x.primitive().clone(), weight.primitive().clone(), bias.primitive().clone(), o);
+    match op.prepare::<C>([x.node(), weight.node(), bias.node()]).compute_bound().stateful() {
+        OpsKind::Tracked(mut prep) => {
+            let state =
+                (prep.checkpoint(&x), prep.checkpoint(&weight), prep.checkpoint(&bias), options.clone());
+            prep.finish(state, run(options))
+        }
+        OpsKind::UnTracked(prep) => prep.finish(run(options)),
+    }
+}
+
 impl<B: TrainConvOps, C: CheckpointStrategy> TrainConvOps for Autodiff<B, C> {
     fn train_conv3d(
         x: FloatTensor<Self>,
@@ -357,62 +483,7 @@ impl<B: TrainConvOps, C: CheckpointStrategy> TrainConvOps for Autodiff<B, C> {
         bias: FloatTensor<Self>,
         options: ConvOptions<3>,
     ) -> FloatTensor<Self> {
-        #[derive(Debug)]
-        struct Conv3dBackward;
-
-        impl<B: TrainConvOps> Backward<B, 3> for Conv3dBackward {
-            type State = (NodeId, NodeId, NodeId, ConvOptions<3>);
-
-            fn backward(
-                self,
-                ops: Ops<Self::State, 3>,
-                grads: &mut Gradients,
-                checkpointer: &mut Checkpointer,
-            ) {
-                let [node_x, node_w, node_b] = ops.parents;
-                let grad = grads.consume::<B>(&ops.node);
-                let (x_id, w_id, b_id, options) = ops.state;
-                let x = checkpointer.retrieve_node_output::<B::FloatTensorPrimitive>(x_id);
-                let w = checkpointer.retrieve_node_output::<B::FloatTensorPrimitive>(w_id);
-                let b = checkpointer.retrieve_node_output::<B::FloatTensorPrimitive>(b_id);
-                if let Some(node) = node_x {
-                    let g = B::train_conv3d_x_backward(x.clone(), w.clone(), grad.clone(), options.clone());
-                    grads.register::<B>(node.id, g);
-                }
-                if let Some(node) = node_w {
-                    let ws = w.shape();
-                    let geometry = ConvGeometry {
-                        kernel: [ws[2], ws[3], ws[4]],
-                        stride: options.stride,
-                        pad: options.padding.map(|(begin, _)| begin),
-                    };
-                    grads.register::<B>(node.id, B::conv_weight_grad(grad.clone(), x.clone(), geometry));
-                }
-                if let Some(node) = node_b {
-                    grads.register::<B>(node.id, B::conv3d_bias_backward(x, b, grad));
-                }
-            }
-        }
-
-        match Conv3dBackward.prepare::<C>([x.node(), weight.node(), bias.node()]).compute_bound().stateful() {
-            OpsKind::Tracked(mut prep) => {
-                let state =
-                    (prep.checkpoint(&x), prep.checkpoint(&weight), prep.checkpoint(&bias), options.clone());
-                let out = B::train_conv3d(
-                    x.primitive().clone(),
-                    weight.primitive().clone(),
-                    bias.primitive().clone(),
-                    options,
-                );
-                prep.finish(state, out)
-            }
-            OpsKind::UnTracked(prep) => prep.finish(B::train_conv3d(
-                x.primitive().clone(),
-                weight.primitive().clone(),
-                bias.primitive().clone(),
-                options,
-            )),
-        }
+        autodiff_conv::<B, C, Conv3dKind>(x, weight, bias, options)
     }
 
     fn train_conv_transpose3d(
@@ -421,64 +492,7 @@ impl<B: TrainConvOps, C: CheckpointStrategy> TrainConvOps for Autodiff<B, C> {
         bias: FloatTensor<Self>,
         options: ConvTransposeOptions<3>,
     ) -> FloatTensor<Self> {
-        #[derive(Debug)]
-        struct Deconv3dBackward;
-
-        impl<B: TrainConvOps> Backward<B, 3> for Deconv3dBackward {
-            type State = (NodeId, NodeId, NodeId, ConvTransposeOptions<3>);
-
-            fn backward(
-                self,
-                ops: Ops<Self::State, 3>,
-                grads: &mut Gradients,
-                checkpointer: &mut Checkpointer,
-            ) {
-                let [node_x, node_w, node_b] = ops.parents;
-                let grad = grads.consume::<B>(&ops.node);
-                let (x_id, w_id, b_id, options) = ops.state;
-                let x = checkpointer.retrieve_node_output::<B::FloatTensorPrimitive>(x_id);
-                let w = checkpointer.retrieve_node_output::<B::FloatTensorPrimitive>(w_id);
-                let b = checkpointer.retrieve_node_output::<B::FloatTensorPrimitive>(b_id);
-                if let Some(node) = node_x {
-                    let g = B::train_conv_transpose3d_x_backward(w.clone(), grad.clone(), options.clone());
-                    grads.register::<B>(node.id, g);
-                }
-                if let Some(node) = node_w {
-                    let ws = w.shape();
-                    let geometry = ConvGeometry {
-                        kernel: [ws[2], ws[3], ws[4]],
-                        stride: options.stride,
-                        pad: options.padding,
-                    };
-                    // The transposed convolution's input is the coarse side.
-                    grads.register::<B>(node.id, B::conv_weight_grad(x.clone(), grad.clone(), geometry));
-                }
-                if let Some(node) = node_b {
-                    grads.register::<B>(node.id, B::conv_transpose3d_bias_backward(x, b, grad));
-                }
-            }
-        }
-
-        match Deconv3dBackward.prepare::<C>([x.node(), weight.node(), bias.node()]).compute_bound().stateful()
-        {
-            OpsKind::Tracked(mut prep) => {
-                let state =
-                    (prep.checkpoint(&x), prep.checkpoint(&weight), prep.checkpoint(&bias), options.clone());
-                let out = B::train_conv_transpose3d(
-                    x.primitive().clone(),
-                    weight.primitive().clone(),
-                    bias.primitive().clone(),
-                    options,
-                );
-                prep.finish(state, out)
-            }
-            OpsKind::UnTracked(prep) => prep.finish(B::train_conv_transpose3d(
-                x.primitive().clone(),
-                weight.primitive().clone(),
-                bias.primitive().clone(),
-                options,
-            )),
-        }
+        autodiff_conv::<B, C, Deconv3dKind>(x, weight, bias, options)
     }
 
     fn train_conv2d(
@@ -487,66 +501,7 @@ impl<B: TrainConvOps, C: CheckpointStrategy> TrainConvOps for Autodiff<B, C> {
         bias: FloatTensor<Self>,
         options: ConvOptions<2>,
     ) -> FloatTensor<Self> {
-        #[derive(Debug)]
-        struct Conv2dBackward;
-
-        impl<B: TrainConvOps> Backward<B, 3> for Conv2dBackward {
-            type State = (NodeId, NodeId, NodeId, ConvOptions<2>);
-
-            fn backward(
-                self,
-                ops: Ops<Self::State, 3>,
-                grads: &mut Gradients,
-                checkpointer: &mut Checkpointer,
-            ) {
-                let [node_x, node_w, node_b] = ops.parents;
-                let grad = grads.consume::<B>(&ops.node);
-                let (x_id, w_id, b_id, options) = ops.state;
-                let x = checkpointer.retrieve_node_output::<B::FloatTensorPrimitive>(x_id);
-                let w = checkpointer.retrieve_node_output::<B::FloatTensorPrimitive>(w_id);
-                let b = checkpointer.retrieve_node_output::<B::FloatTensorPrimitive>(b_id);
-                if let Some(node) = node_x {
-                    let g = B::train_conv2d_x_backward(x.clone(), w.clone(), grad.clone(), options.clone());
-                    grads.register::<B>(node.id, g);
-                }
-                if let Some(node) = node_w {
-                    let (ws, xs, gs) = (w.shape(), x.shape(), grad.shape());
-                    let geometry = ConvGeometry {
-                        kernel: [1, ws[2], ws[3]],
-                        stride: [1, options.stride[0], options.stride[1]],
-                        pad: [0, options.padding[0].0, options.padding[1].0],
-                    };
-                    // A 2D convolution is a 3D one over a depth of 1.
-                    let coarse = reshape::<B>(grad.clone(), &[gs[0], gs[1], 1, gs[2], gs[3]]);
-                    let fine = reshape::<B>(x.clone(), &[xs[0], xs[1], 1, xs[2], xs[3]]);
-                    let g = B::conv_weight_grad(coarse, fine, geometry);
-                    grads.register::<B>(node.id, reshape::<B>(g, &[ws[0], ws[1], ws[2], ws[3]]));
-                }
-                if let Some(node) = node_b {
-                    grads.register::<B>(node.id, B::conv2d_bias_backward(x, b, grad));
-                }
-            }
-        }
-
-        match Conv2dBackward.prepare::<C>([x.node(), weight.node(), bias.node()]).compute_bound().stateful() {
-            OpsKind::Tracked(mut prep) => {
-                let state =
-                    (prep.checkpoint(&x), prep.checkpoint(&weight), prep.checkpoint(&bias), options.clone());
-                let out = B::train_conv2d(
-                    x.primitive().clone(),
-                    weight.primitive().clone(),
-                    bias.primitive().clone(),
-                    options,
-                );
-                prep.finish(state, out)
-            }
-            OpsKind::UnTracked(prep) => prep.finish(B::train_conv2d(
-                x.primitive().clone(),
-                weight.primitive().clone(),
-                bias.primitive().clone(),
-                options,
-            )),
-        }
+        autodiff_conv::<B, C, Conv2dKind>(x, weight, bias, options)
     }
 
     fn conv_weight_grad(

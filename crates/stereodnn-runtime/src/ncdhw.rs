@@ -69,6 +69,24 @@ fn append_planar(v: &Volume, out: &mut Vec<f32>) {
     });
 }
 
+/// Runs `layer` on every item of the batch `x` (copied into volumes with padding `pad`) and
+/// collects the outputs as one planar batch of `len` floats.
+fn per_item(
+    x: &[f32],
+    xd: Dims5,
+    (pad_d, pad_hw): (usize, usize),
+    len: usize,
+    layer: impl Fn(&Volume) -> Result<Volume, RuntimeError>,
+) -> Result<Vec<f32>, RuntimeError> {
+    let item = xd[1] * xd[2] * xd[3] * xd[4];
+    let mut out = Vec::with_capacity(len);
+    for b in 0..xd[0] {
+        let input = to_volume(&x[b * item..(b + 1) * item], xd, pad_d, pad_hw);
+        append_planar(&layer(&input)?, &mut out);
+    }
+    Ok(out)
+}
+
 /// Convolution `[co][ci][kd][kh][kw]` (2D: `kd = 1`) with stride `(stride_d, stride_hw)` and zero
 /// padding `(pad_d, pad_hw)`, plus `bias` if given, on every item of the batch `x`.
 ///
@@ -104,32 +122,22 @@ pub fn conv(
             format!("input {xd:?} ({} values), weight {} values", x.len(), weight.len()),
         ));
     }
-    let zeros;
-    let bias = match bias {
-        Some(b) => b,
-        None => {
-            zeros = vec![0.0; co];
-            &zeros
-        }
-    };
+    let bias = bias.map_or_else(|| std::borrow::Cow::Owned(vec![0.0; co]), std::borrow::Cow::Borrowed);
     let layer = Conv::new(
         isa,
         "ncdhw conv",
         (co, ci, kd, kh, kw),
         weight,
-        bias,
+        &bias,
         (stride_d, stride_hw),
         (pad_d, pad_hw),
     );
     let (od, oh, ow) = layer.out_dims(d, h, w);
-    let mut out = Vec::with_capacity(n * co * od * oh * ow);
-    let item = c * d * h * w;
-    for b in 0..n {
-        let input = to_volume(&x[b * item..(b + 1) * item], xd, pad_d, pad_hw);
-        let mut y = layer.alloc_out(&input, 0, 0);
-        layer.forward(&input, &mut y, Epilogue::NONE)?;
-        append_planar(&y, &mut out);
-    }
+    let out = per_item(x, xd, (pad_d, pad_hw), n * co * od * oh * ow, |input| {
+        let mut y = layer.alloc_out(input, 0, 0);
+        layer.forward(input, &mut y, Epilogue::NONE)?;
+        Ok(y)
+    })?;
     Ok((out, [n, co, od, oh, ow]))
 }
 
@@ -155,23 +163,13 @@ pub fn deconv2x(
             format!("input {xd:?} ({} values), weight {} values", x.len(), weight.len()),
         ));
     }
-    let zeros;
-    let bias = match bias {
-        Some(b) => b,
-        None => {
-            zeros = vec![0.0; co];
-            &zeros
-        }
-    };
-    let layer = Deconv3d::new(isa, "ncdhw deconv", (ci, co), weight, bias);
-    let mut out = Vec::with_capacity(n * co * 8 * d * h * w);
-    let item = ci * d * h * w;
-    for b in 0..n {
-        let input = to_volume(&x[b * item..(b + 1) * item], xd, 1, 1);
-        let mut y = layer.alloc_out(&input);
-        layer.forward(&input, &mut y, Epilogue::NONE)?;
-        append_planar(&y, &mut out);
-    }
+    let bias = bias.map_or_else(|| std::borrow::Cow::Owned(vec![0.0; co]), std::borrow::Cow::Borrowed);
+    let layer = Deconv3d::new(isa, "ncdhw deconv", (ci, co), weight, &bias);
+    let out = per_item(x, xd, (1, 1), n * co * 8 * d * h * w, |input| {
+        let mut y = layer.alloc_out(input);
+        layer.forward(input, &mut y, Epilogue::NONE)?;
+        Ok(y)
+    })?;
     Ok((out, [n, co, 2 * d, 2 * h, 2 * w]))
 }
 
