@@ -183,8 +183,8 @@ impl TrainConvOps for Flex {
     ) -> FloatTensor<Self> {
         let (cd, fd) = (dims5(&coarse), dims5(&fine));
         let device = coarse.device();
-        let coarse = Self::float_into_contiguous_f32(coarse);
-        let fine = Self::float_into_contiguous_f32(fine);
+        let coarse = contiguous(coarse);
+        let fine = contiguous(fine);
         let grad = wgrad::weight_grad(coarse.storage::<f32>(), cd, fine.storage::<f32>(), fd, geometry);
         let [k0, k1, k2] = geometry.kernel;
         Self::float_from_data(TensorData::new(grad, [cd[1], fd[1], k0, k1, k2]), &device)
@@ -192,7 +192,7 @@ impl TrainConvOps for Flex {
 
     fn train_elu(x: FloatTensor<Self>) -> FloatTensor<Self> {
         let (shape, device) = (x.shape(), x.device());
-        let x = Self::float_into_contiguous_f32(x);
+        let x = contiguous(x);
         let mut out = x.storage::<f32>().to_vec();
         ncdhw::elu_in_place(Isa::detect(), &mut out);
         Self::float_from_data(TensorData::new(out, shape), &device)
@@ -200,8 +200,8 @@ impl TrainConvOps for Flex {
 
     fn elu_backward(output: FloatTensor<Self>, grad: FloatTensor<Self>) -> FloatTensor<Self> {
         let (shape, device) = (grad.shape(), grad.device());
-        let y = Self::float_into_contiguous_f32(output);
-        let g = Self::float_into_contiguous_f32(grad);
+        let y = contiguous(output);
+        let g = contiguous(grad);
         let out: Vec<f32> = y
             .storage::<f32>()
             .par_iter()
@@ -213,9 +213,18 @@ impl TrainConvOps for Flex {
     }
 }
 
-/// Contiguous f32 storage of a flex tensor.
+fn reshape<B: Backend>(t: FloatTensor<B>, dims: &[usize]) -> FloatTensor<B> {
+    B::float_reshape(t, Shape::from(dims.to_vec()))
+}
+
+/// The tensor as contiguous f32 storage starting at offset 0.
 fn contiguous(t: FloatTensor<Flex>) -> FloatTensor<Flex> {
-    Flex::float_into_contiguous_f32(t)
+    let t = if t.dtype() == DType::F32 { t } else { Flex::float_cast(t, burn::tensor::FloatDType::F32) };
+    if t.is_contiguous() && t.layout().start_offset() == 0 {
+        t
+    } else {
+        t.to_contiguous()
+    }
 }
 
 /// A 2D convolution's options as those of a 3D one over a depth of 1.
@@ -327,27 +336,6 @@ fn conv_x_grad(
     };
     let want: Vec<usize> = if rank == Some(4) { vec![xd[0], xd[1], xd[3], xd[4]] } else { xd.to_vec() };
     (out.shape().to_vec() == want).then_some(out)
-}
-
-/// Flex helpers.
-trait FlexContiguous {
-    /// The tensor as contiguous f32 storage starting at offset 0.
-    fn float_into_contiguous_f32(t: FloatTensor<Flex>) -> FloatTensor<Flex>;
-}
-
-impl FlexContiguous for Flex {
-    fn float_into_contiguous_f32(t: FloatTensor<Flex>) -> FloatTensor<Flex> {
-        let t = if t.dtype() == DType::F32 { t } else { Flex::float_cast(t, burn::tensor::FloatDType::F32) };
-        if t.is_contiguous() && t.layout().start_offset() == 0 {
-            t
-        } else {
-            t.to_contiguous()
-        }
-    }
-}
-
-fn reshape<B: Backend>(t: FloatTensor<B>, dims: &[usize]) -> FloatTensor<B> {
-    B::float_reshape(t, Shape::from(dims.to_vec()))
 }
 
 /// One convolution-like op of [`TrainConvOps`]: its forward and the three gradients from the saved
@@ -692,16 +680,7 @@ mod tests {
     use burn::module::Param;
 
     fn random<const D: usize>(dims: [usize; D], seed: u64, device: &Device) -> Tensor<D> {
-        let n: usize = dims.iter().product();
-        let mut s = seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) | 1;
-        let v: Vec<f32> = (0..n)
-            .map(|_| {
-                s ^= s << 13;
-                s ^= s >> 7;
-                s ^= s << 17;
-                (s % 2001) as f32 / 1000.0 - 1.0
-            })
-            .collect();
+        let v = crate::wgrad::tests::values(dims.iter().product(), seed);
         Tensor::from_data(TensorData::new(v, dims), device)
     }
 

@@ -28,7 +28,7 @@ const MIN_RUN: usize = 32;
 const GROUPS: usize = 16;
 
 /// `[n, c, d, h, w]` of a contiguous NCDHW tensor (2D maps: `d = 1`).
-pub type Dims5 = [usize; 5];
+pub use stereodnn_runtime::ncdhw::Dims5;
 
 /// The geometry of one weight gradient: kernel size, stride and padding per axis (d, h, w).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -201,7 +201,7 @@ fn gather_run(
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
 
     /// The definition, summed in f64.
@@ -250,7 +250,8 @@ mod tests {
         out.into_iter().map(|v| v as f32).collect()
     }
 
-    fn values(len: usize, seed: u64) -> Vec<f32> {
+    /// Deterministic values in [−1, 1] for test inputs.
+    pub(crate) fn values(len: usize, seed: u64) -> Vec<f32> {
         let mut s = seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) | 1;
         (0..len)
             .map(|_| {

@@ -28,20 +28,9 @@ pub(crate) struct Packed {
 }
 
 impl Packed {
-    /// `weight(tap, ci, co)` gives the multiplier of input channel `ci` at tap `tap` for output `co`.
+    /// `weight(tap, ci, co)` gives the multiplier of input channel `ci` at tap `tap` for output `co`;
+    /// blocks of `nr` output channels (a multiple of the vector width; usually `isa.tile_for(co).1`).
     pub fn new(
-        isa: Isa,
-        ntaps: usize,
-        k: usize,
-        co: usize,
-        bias: &[f32],
-        weight: impl Fn(usize, usize, usize) -> f32,
-    ) -> Self {
-        Self::with_nr(isa, isa.tile_for(co).1, ntaps, k, co, bias, weight)
-    }
-
-    /// As [`Packed::new`] with an explicit block width `nr` (a multiple of the vector width).
-    pub fn with_nr(
         isa: Isa,
         nr: usize,
         ntaps: usize,
@@ -171,8 +160,7 @@ impl Conv {
         // input-reusing tile (`simd::tile_kw3`) beats the two-register tile (~190 vs ~120 GFLOP/s).
         let nr =
             if isa == Isa::Avx512 && kw == 3 && stride.1 == 1 { isa.lanes() } else { isa.tile_for(co).1 };
-        let packed =
-            Packed::with_nr(isa, nr, ntaps, ci, co, bias, |t, i, o| weight[(o * ci + i) * ntaps + t]);
+        let packed = Packed::new(isa, nr, ntaps, ci, co, bias, |t, i, o| weight[(o * ci + i) * ntaps + t]);
         Conv {
             name: name.to_string(),
             kd,
@@ -376,7 +364,7 @@ impl Deconv3d {
         let mut classes = Vec::with_capacity(8);
         for class in 0..8 {
             let (ks, n) = Self::class_taps(class);
-            let packed = Packed::new(isa, n, ci, co, bias, |t, i, o| {
+            let packed = Packed::new(isa, isa.tile_for(co).1, n, ci, co, bias, |t, i, o| {
                 let (kd, ky, kx, _) = ks[t];
                 weight[(i * co + o) * 27 + kd * 9 + ky * 3 + kx]
             });
@@ -527,7 +515,7 @@ impl Upsampler {
         assert_eq!(weight.len(), ci * 27, "{name}: weight length");
         assert_eq!(bias.len(), 1, "{name}: bias length");
         let zero = [0.0f32; 27];
-        let packed = Packed::new(isa, 1, ci, 27, &zero, |_, i, t| weight[i * 27 + t]);
+        let packed = Packed::new(isa, isa.tile_for(27).1, 1, ci, 27, &zero, |_, i, t| weight[i * 27 + t]);
         Upsampler { name: name.to_string(), ci, bias: bias[0], packed }
     }
 
