@@ -236,7 +236,7 @@ pub fn run_config(
         // The mono arm uses the config for data, loss and optimiser only; the preset is not built.
         ArmModel::Mono => "tiny".to_string(),
     };
-    let q = |s: &str| toml_string(s);
+    let q = |s: &str| stereodnn_train::config::toml_string(s);
     let data = match &cfg.data {
         DataChoice::Synthetic { train_count, width, height, train_seed, val_seed } => format!(
             "[data.train]\nkind = \"synthetic\"\ncount = {train_count}\nwidth = {width}\nheight = {height}\nseed = {train_seed}\n\n\
@@ -272,21 +272,6 @@ pub fn run_config(
     );
     RunConfig::from_toml_str(&text)
         .map_err(|e| ExperimentError::Config { key: arm.name(), reason: e.to_string() })
-}
-
-/// A TOML basic string.
-fn toml_string(s: &str) -> String {
-    let mut out = String::from("\"");
-    for c in s.chars() {
-        match c {
-            '"' => out.push_str("\\\""),
-            '\\' => out.push_str("\\\\"),
-            c if (c as u32) < 0x20 => out.push_str(&format!("\\u{:04x}", c as u32)),
-            c => out.push(c),
-        }
-    }
-    out.push('"');
-    out
 }
 
 #[cfg(test)]

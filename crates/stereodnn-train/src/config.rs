@@ -514,6 +514,22 @@ pub fn apply_override(root: &mut toml::Value, assignment: &str) -> Result<(), Tr
     Ok(())
 }
 
+/// `s` as a TOML basic string literal (quoted, escaped): for `--set key=value` overrides built
+/// from paths and names.
+pub fn toml_string(s: &str) -> String {
+    let mut out = String::from("\"");
+    for c in s.chars() {
+        match c {
+            '"' => out.push_str("\\\""),
+            '\\' => out.push_str("\\\\"),
+            c if c.is_control() => out.push_str(&format!("\\u{:04X}", c as u32)),
+            c => out.push(c),
+        }
+    }
+    out.push('"');
+    out
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -47,10 +47,10 @@ pub fn run(args: Args) -> Result<()> {
         overrides.push(format!("optim.lr={lr:e}"));
     }
     if let Some(out) = &args.out {
-        overrides.push(format!("run.out={}", toml_string(&out.to_string_lossy())));
+        overrides.push(format!("run.out={}", stereodnn_train::config::toml_string(&out.to_string_lossy())));
     }
     if let Some(d) = &args.device {
-        overrides.push(format!("run.device={}", toml_string(d)));
+        overrides.push(format!("run.device={}", stereodnn_train::config::toml_string(d)));
     }
     let config = match (&args.config, &args.resume) {
         (Some(path), _) => RunConfig::load(path, &overrides)?,
@@ -99,21 +99,6 @@ pub fn run(args: Args) -> Result<()> {
         t.step_s, t.data_s, t.forward_s, t.loss_s, t.backward_s, t.optim_s
     );
     Ok(())
-}
-
-/// A TOML basic string literal.
-fn toml_string(s: &str) -> String {
-    let mut out = String::from("\"");
-    for c in s.chars() {
-        match c {
-            '"' => out.push_str("\\\""),
-            '\\' => out.push_str("\\\\"),
-            c if c.is_control() => out.push_str(&format!("\\u{:04X}", c as u32)),
-            c => out.push(c),
-        }
-    }
-    out.push('"');
-    out
 }
 
 /// The run directory a `--resume` path belongs to (the path itself, or above `checkpoints/step-…`).
