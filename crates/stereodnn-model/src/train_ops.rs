@@ -589,7 +589,14 @@ pub fn flush_denormals_to_zero() {
 /// Whether the extension serves `device`: flex with autodiff. Inference on plain flex keeps Burn's
 /// own ops, so that `--engine burn` and the runtime-versus-Burn benchmark stay what they say.
 fn on_flex(device: &Device) -> bool {
-    device.is_autodiff() && device.clone().inner() == Device::flex()
+    device.is_autodiff() && device.clone().inner() == Device::flex() && !burn_ops_only()
+}
+
+/// `STEREODNN_BURN_OPS=1` trains with Burn's own ops only: the reference to compare a run of
+/// these kernels against (about 2–4× slower).
+fn burn_ops_only() -> bool {
+    static FLAG: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
+    *FLAG.get_or_init(|| std::env::var("STEREODNN_BURN_OPS").is_ok_and(|v| v == "1"))
 }
 
 fn is_f32<const D: usize>(x: &Tensor<D>) -> bool {

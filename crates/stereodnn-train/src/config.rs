@@ -78,6 +78,14 @@ pub struct ModelSection {
     /// Start from these weights (safetensors) instead of a random initialisation.
     #[serde(default)]
     pub init_weights: Option<PathBuf>,
+    /// Compute the first 3D conv of a concat volume without the volume (same values, less memory);
+    /// false builds the volume, as a reference.
+    #[serde(default = "default_true")]
+    pub fused_first_layer: bool,
+}
+
+fn default_true() -> bool {
+    true
 }
 
 /// `[data]`.

@@ -187,3 +187,85 @@ pub fn batch_tensors(b: &TrainBatch, dense: bool, device: &Device) -> BatchTenso
         target_right: tr,
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use stereodnn_data::BatchLoader;
+
+    /// Mean absolute difference between `a(x)` and `b(x + sign · d(x))` over pixels with a target
+    /// whose match lies inside the image (nearest pixel, all channels).
+    fn warp_error(a: &[f32], b: &[f32], d: &[f32], mask: &[f32], (w, h): (usize, usize), sign: f32) -> f32 {
+        let (mut sum, mut n) = (0.0f64, 0usize);
+        for y in 0..h {
+            for x in 0..w {
+                let i = y * w + x;
+                let xs = (x as f32 + sign * d[i]).round();
+                if mask[i] == 0.0 || xs < 0.0 || xs >= w as f32 {
+                    continue;
+                }
+                for c in 0..3 {
+                    let plane = c * w * h;
+                    sum += f64::from((a[plane + i] - b[plane + y * w + xs as usize]).abs());
+                }
+                n += 3;
+            }
+        }
+        (sum / n.max(1) as f64) as f32
+    }
+
+    /// The targets the trainer feeds line up with its images: the left image at `x` is the right
+    /// image at `x − d_left`, the right image at `x` the left one at `x + d_right`, after random
+    /// scale and crop. A target taken from another sample, flipped or off by a few pixels fails.
+    #[test]
+    fn batch_targets_line_up_with_the_images() {
+        let source = DataSource {
+            kind: "synthetic".into(),
+            count: Some(6),
+            width: Some(128),
+            height: Some(64),
+            seed: Some(4),
+            clean: true,
+            path: None,
+            split: None,
+            holdout: 0.0,
+            cache: None,
+        };
+        let train = open_source("data.train", &source, 32).unwrap();
+        let batch = BatchSection {
+            size: 2,
+            crop_width: 64,
+            crop_height: 32,
+            scale_min: 0.7,
+            scale_max: 1.3,
+            photometric: false,
+            ..BatchSection::default()
+        };
+        let loader = BatchLoader::new(train, batch_config(&batch), 1, 0).unwrap();
+        for step in 0..3 {
+            let b = loader.batch(step).unwrap();
+            let (w, h) = (b.width, b.height);
+            let (n3, n1) = (3 * w * h, w * h);
+            for k in 0..b.batch_size {
+                let (l, r) = (&b.left[k * n3..(k + 1) * n3], &b.right[k * n3..(k + 1) * n3]);
+                let (dl, ml) = (&b.disp_left[k * n1..(k + 1) * n1], &b.disp_left_mask[k * n1..(k + 1) * n1]);
+                let (dr, mr) =
+                    (&b.disp_right[k * n1..(k + 1) * n1], &b.disp_right_mask[k * n1..(k + 1) * n1]);
+                // Error as a function of a constant offset added to the target: lowest at 0.
+                let curve = |a: &[f32], b: &[f32], d: &[f32], m: &[f32], sign: f32| -> Vec<f32> {
+                    (-4..=4)
+                        .map(|o| {
+                            let moved: Vec<f32> = d.iter().map(|v| v + o as f32).collect();
+                            warp_error(a, b, &moved, m, (w, h), sign)
+                        })
+                        .collect()
+                };
+                for (view, e) in [("left", curve(l, r, dl, ml, -1.0)), ("right", curve(r, l, dr, mr, 1.0))] {
+                    let best = e.iter().enumerate().min_by(|x, y| x.1.total_cmp(y.1)).map(|(i, _)| i);
+                    assert_eq!(best, Some(4), "step {step}/{k} {view}: error by offset −4..4 {e:?}");
+                    assert!(e[4] < 0.1, "step {step}/{k} {view}: aligned error {}", e[4]);
+                }
+            }
+        }
+    }
+}

@@ -181,6 +181,7 @@ pub fn initial_network(cfg: &RunConfig, device: &Device) -> Result<StereoNet, Tr
     }
     device.seed(cfg.run.seed);
     StereoNetConfig::preset(preset, cfg.model.max_disp)
+        .with_fused_first_layer(cfg.model.fused_first_layer)
         .try_init(device)
         .map_err(|e| TrainError::Model(e.to_string()))
 }
