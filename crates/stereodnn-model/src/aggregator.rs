@@ -6,7 +6,7 @@ use burn::tensor::activation::{sigmoid, softmax};
 use burn::tensor::TensorData;
 
 use crate::config::AggregatorKind;
-use crate::layers::{conv2d, elu};
+use crate::layers::{conv2d, elu, Gain};
 
 /// Soft argmax: `sum_d d · softmax(−cost)_d`, d = 0..D−1.
 ///
@@ -34,9 +34,12 @@ impl Aggregator {
     pub fn new(kind: AggregatorKind, max_disp: usize, device: &Device) -> Self {
         let convs = match kind {
             AggregatorKind::SoftArgmax => Vec::new(),
-            AggregatorKind::MlArgmax => {
-                (0..5).map(|i| conv2d(max_disp, if i < 4 { max_disp } else { 1 }, 3, 1, device)).collect()
-            }
+            AggregatorKind::MlArgmax => (0..5)
+                .map(|i| {
+                    let (out, gain) = if i < 4 { (max_disp, Gain::HE) } else { (1, Gain::LOGITS) };
+                    conv2d(max_disp, out, 3, 1, gain, device)
+                })
+                .collect(),
         };
         Self { convs, max_disp }
     }

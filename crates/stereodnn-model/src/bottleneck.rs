@@ -3,7 +3,7 @@
 use burn::nn::conv::{Conv3d, ConvTranspose3d};
 use burn::prelude::*;
 
-use crate::layers::{conv3d, deconv3d, elu};
+use crate::layers::{conv3d, deconv3d, elu, Gain};
 use crate::train_ops;
 
 /// One encoder stage s: conv_a, conv_b (stride 1, output kept as skip_s), conv_c (stride 2).
@@ -46,24 +46,31 @@ pub struct Bottleneck {
 }
 
 impl Bottleneck {
-    /// A randomly initialized encoder-decoder taking `channels_in` volume channels.
-    pub fn new(channels_in: usize, widths: &[usize], device: &Device) -> Self {
+    /// A randomly initialized encoder-decoder taking `channels_in` volume channels; `volume_scale`
+    /// is the typical magnitude of the volume's values relative to the features' (1 for concat),
+    /// by which the first conv's initial weights are divided.
+    pub fn new(channels_in: usize, volume_scale: f64, widths: &[usize], device: &Device) -> Self {
+        let first = Gain(Gain::HE.0 / volume_scale);
         let stages = widths.len().saturating_sub(1);
         let down = (0..stages)
             .map(|s| {
-                let cin = if s == 0 { channels_in } else { widths[s] };
+                let (cin, gain) = if s == 0 { (channels_in, first) } else { (widths[s], Gain::HE) };
                 DownStage {
-                    conv_a: conv3d(cin, widths[s], 1, device),
-                    conv_b: conv3d(widths[s], widths[s], 1, device),
-                    conv_c: conv3d(widths[s], widths[s + 1], 2, device),
+                    conv_a: conv3d(cin, widths[s], 1, gain, device),
+                    conv_b: conv3d(widths[s], widths[s], 1, Gain::HE, device),
+                    conv_c: conv3d(widths[s], widths[s + 1], 2, Gain::HE, device),
                 }
             })
             .collect();
         let last = widths[stages];
-        let mid_in = if stages == 0 { channels_in } else { last };
-        let mid = MidStage { conv_a: conv3d(mid_in, last, 1, device), conv_b: conv3d(last, last, 1, device) };
-        let up =
-            (0..stages).map(|s| UpStage { deconv: deconv3d(widths[s + 1], widths[s], device) }).collect();
+        let (mid_in, mid_gain) = if stages == 0 { (channels_in, first) } else { (last, Gain::HE) };
+        let mid = MidStage {
+            conv_a: conv3d(mid_in, last, 1, mid_gain, device),
+            conv_b: conv3d(last, last, 1, Gain::HE, device),
+        };
+        let up = (0..stages)
+            .map(|s| UpStage { deconv: deconv3d(widths[s + 1], widths[s], Gain::HE, device) })
+            .collect();
         Self { down, mid, up }
     }
 
@@ -115,10 +122,10 @@ mod tests {
     #[test]
     fn shapes_through_stages() {
         let device = Device::flex();
-        let net = Bottleneck::new(3, &[2, 3, 4], &device);
+        let net = Bottleneck::new(3, 1.0, &[2, 3, 4], &device);
         let v = Tensor::<5>::random([1, 3, 4, 8, 12], Distribution::Default, &device);
         assert_eq!(net.forward(v).dims(), [1, 2, 4, 8, 12]);
-        let flat = Bottleneck::new(3, &[2], &device);
+        let flat = Bottleneck::new(3, 1.0, &[2], &device);
         let v = Tensor::<5>::random([1, 3, 3, 5, 7], Distribution::Default, &device);
         assert_eq!(flat.forward(v).dims(), [1, 2, 3, 5, 7]);
     }
@@ -126,8 +133,8 @@ mod tests {
     #[test]
     fn stride2_conv_and_deconv_sizes() {
         let device = Device::flex();
-        let down = conv3d(1, 1, 2, &device);
-        let up = deconv3d(1, 1, &device);
+        let down = conv3d(1, 1, 2, Gain::HE, &device);
+        let up = deconv3d(1, 1, Gain::HE, &device);
         for n in [2usize, 4, 6, 10] {
             let x = Tensor::<5>::zeros([1, 1, n, n, 2 * n], &device);
             let y = down.forward(x);
@@ -141,7 +148,7 @@ mod tests {
     #[test]
     fn deconv_alignment() {
         let device = Device::flex();
-        let mut up = deconv3d(1, 1, &device);
+        let mut up = deconv3d(1, 1, Gain::HE, &device);
         let mut k = vec![0.0f32; 27];
         k[13] = 1.0;
         up.weight =

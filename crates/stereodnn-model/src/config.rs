@@ -195,6 +195,16 @@ impl StereoNetConfig {
         }
     }
 
+    /// Typical magnitude of the volume's values relative to the features' at initialization: a
+    /// correlation sums F products of roughly independent features, so its spread is about √F
+    /// times theirs (the first 3D conv's initial weights are divided by it).
+    pub fn volume_scale(&self) -> f64 {
+        match self.cost_volume {
+            CostVolumeKind::Concat => 1.0,
+            CostVolumeKind::Correlation => (crate::FEATURES as f64).sqrt(),
+        }
+    }
+
     /// H and W of the input are padded to multiples of this (2^(S+1)).
     pub fn size_multiple(&self) -> usize {
         1 << (self.stages() + 1)

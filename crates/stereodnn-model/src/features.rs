@@ -4,7 +4,7 @@ use burn::nn::conv::Conv2d;
 use burn::prelude::*;
 
 use crate::config::FeatureTowerKind;
-use crate::layers::{conv2d, elu};
+use crate::layers::{conv2d, elu, Gain};
 use crate::train_ops::conv2d_module;
 use crate::FEATURES;
 
@@ -29,8 +29,8 @@ pub struct ResidualBlock {
 impl ResidualBlock {
     fn new(device: &Device) -> Self {
         Self {
-            conv_a: conv2d(FEATURES, FEATURES, 3, 1, device),
-            conv_b: conv2d(FEATURES, FEATURES, 3, 1, device),
+            conv_a: conv2d(FEATURES, FEATURES, 3, 1, Gain::HE, device),
+            conv_b: conv2d(FEATURES, FEATURES, 3, 1, Gain::RESIDUAL, device),
         }
     }
 
@@ -59,18 +59,18 @@ pub struct FeatureTower {
 impl FeatureTower {
     /// A randomly initialized tower of the given kind.
     pub fn new(kind: FeatureTowerKind, device: &Device) -> Self {
-        let conv1 = conv2d(3, FEATURES, 5, 2, device);
+        let conv1 = conv2d(3, FEATURES, 5, 2, Gain::HE, device);
         match kind {
             FeatureTowerKind::Residual { blocks } => Self {
                 conv1,
                 blocks: (0..blocks).map(|_| ResidualBlock::new(device)).collect(),
                 convs: Vec::new(),
-                conv_out: Some(conv2d(FEATURES, FEATURES, 3, 1, device)),
+                conv_out: Some(conv2d(FEATURES, FEATURES, 3, 1, Gain::LINEAR, device)),
             },
             FeatureTowerKind::Plain { convs } => Self {
                 conv1,
                 blocks: Vec::new(),
-                convs: (0..convs).map(|_| conv2d(FEATURES, FEATURES, 3, 1, device)).collect(),
+                convs: (0..convs).map(|_| conv2d(FEATURES, FEATURES, 3, 1, Gain::HE, device)).collect(),
                 conv_out: None,
             },
         }

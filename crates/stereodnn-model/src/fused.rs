@@ -218,7 +218,7 @@ mod tests {
     use super::*;
     use crate::config::CostVolumeKind;
     use crate::cost_volume::CostVolume;
-    use crate::layers::conv3d;
+    use crate::layers::{conv3d, Gain};
     use burn::module::Param;
     use burn::tensor::Distribution;
 
@@ -248,7 +248,7 @@ mod tests {
             (2, 3, 4),
         ] {
             for view in [View::Left, View::Right] {
-                let mut conv = conv3d(2 * f, o, 1, &device);
+                let mut conv = conv3d(2 * f, o, 1, Gain::HE, &device);
                 conv.weight = Param::from_tensor(Tensor::random(
                     [o, 2 * f, 3, 3, 3],
                     Distribution::Normal(0.0, 1.0),

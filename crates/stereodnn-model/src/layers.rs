@@ -1,8 +1,48 @@
-//! Layer constructors with the padding conventions of the network contract (docs/WEIGHTS.md).
+//! Layer constructors with the padding conventions of the network contract (docs/WEIGHTS.md) and
+//! the initialization the network trains from.
+//!
+//! Initialization: weights normal with std `gain · sqrt(2 / fan_in)` (He et al. 2015), biases zero.
+//! Burn's default (PyTorch's: uniform, std `1 / sqrt(3 · fan_in)`) shrinks the signal's variance by
+//! about 6× per ELU layer: through the ~13 layers of `tiny` the disparity at initialization hardly
+//! depended on the images (0.005 px change when the right image was replaced by the left), and even
+//! the correlation variant did not learn random-dot pairs in 300 steps, which it does in 200 with
+//! this one (NOTES.md, session 3). `fan_in` counts the taps that reach one output: for a stride-2
+//! transposed conv 1/8 of the 27, on average.
 
+use burn::module::Param;
 use burn::nn::conv::{Conv2d, Conv2dConfig, Conv3d, Conv3dConfig, ConvTranspose3d, ConvTranspose3dConfig};
-use burn::nn::{PaddingConfig2d, PaddingConfig3d};
+use burn::nn::{Initializer, PaddingConfig2d, PaddingConfig3d};
 use burn::prelude::*;
+
+/// How large a layer's initial weights are, relative to He's `sqrt(2 / fan_in)`.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub(crate) struct Gain(pub f64);
+
+impl Gain {
+    /// Layers followed by ELU.
+    pub const HE: Gain = Gain(1.0);
+    /// The second conv of a residual block: its output is added to the block's input, so a full-size
+    /// branch would double the variance at each of the 8 blocks.
+    pub const RESIDUAL: Gain = Gain(0.5);
+    /// Layers with no activation after them: std `sqrt(1 / fan_in)` keeps the variance (He's
+    /// factor 2 makes up for what a rectifier removes).
+    pub const LINEAR: Gain = Gain(std::f64::consts::FRAC_1_SQRT_2);
+    /// The layer that outputs the matching cost (the soft argmax's logits): small, so that the
+    /// soft argmax starts far from one-hot (a saturated soft argmax has no gradient).
+    pub const LOGITS: Gain = Gain(0.1);
+
+    fn normal(self, fan_in: usize) -> Initializer {
+        Initializer::Normal { mean: 0.0, std: self.0 * (2.0 / fan_in as f64).sqrt() }
+    }
+}
+
+fn zero_bias(
+    bias: Option<Param<Tensor<1>>>,
+    channels_out: usize,
+    device: &Device,
+) -> Option<Param<Tensor<1>>> {
+    bias.map(|_| Initializer::Zeros.init([channels_out], device))
+}
 
 /// 2D conv, square kernel `k`, stride `stride`, symmetric padding `k / 2`, with bias.
 pub(crate) fn conv2d(
@@ -10,30 +50,53 @@ pub(crate) fn conv2d(
     channels_out: usize,
     k: usize,
     stride: usize,
+    gain: Gain,
     device: &Device,
 ) -> Conv2d {
     let p = k / 2;
-    Conv2dConfig::new([channels_in, channels_out], [k, k])
+    let mut conv = Conv2dConfig::new([channels_in, channels_out], [k, k])
         .with_stride([stride, stride])
         .with_padding(PaddingConfig2d::Explicit(p, p, p, p))
-        .init(device)
+        .with_initializer(gain.normal(channels_in * k * k))
+        .init(device);
+    conv.bias = zero_bias(conv.bias, channels_out, device);
+    conv
 }
 
 /// 3D conv 3×3×3, padding 1, stride `stride` on all axes, with bias.
-pub(crate) fn conv3d(channels_in: usize, channels_out: usize, stride: usize, device: &Device) -> Conv3d {
-    Conv3dConfig::new([channels_in, channels_out], [3, 3, 3])
+pub(crate) fn conv3d(
+    channels_in: usize,
+    channels_out: usize,
+    stride: usize,
+    gain: Gain,
+    device: &Device,
+) -> Conv3d {
+    let mut conv = Conv3dConfig::new([channels_in, channels_out], [3, 3, 3])
         .with_stride([stride; 3])
         .with_padding(PaddingConfig3d::Explicit(1, 1, 1))
-        .init(device)
+        .with_initializer(gain.normal(channels_in * 27))
+        .init(device);
+    conv.bias = zero_bias(conv.bias, channels_out, device);
+    conv
 }
 
 /// 3D transposed conv 3×3×3, stride 2, padding 1, output padding 1 (exact 2×), with bias.
-pub(crate) fn deconv3d(channels_in: usize, channels_out: usize, device: &Device) -> ConvTranspose3d {
-    ConvTranspose3dConfig::new([channels_in, channels_out], [3, 3, 3])
+pub(crate) fn deconv3d(
+    channels_in: usize,
+    channels_out: usize,
+    gain: Gain,
+    device: &Device,
+) -> ConvTranspose3d {
+    // Each output voxel receives (3/2)³ = 27/8 taps per input channel on average.
+    let fan_in = (channels_in * 27).div_ceil(8);
+    let mut conv = ConvTranspose3dConfig::new([channels_in, channels_out], [3, 3, 3])
         .with_stride([2; 3])
         .with_padding([1; 3])
         .with_padding_out([1; 3])
-        .init(device)
+        .with_initializer(gain.normal(fan_in))
+        .init(device);
+    conv.bias = zero_bias(conv.bias, channels_out, device);
+    conv
 }
 
 /// ELU with α = 1: `x` for x > 0, `exp(x) − 1` otherwise.

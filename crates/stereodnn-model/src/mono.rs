@@ -23,7 +23,7 @@ use burn::tensor::activation::sigmoid;
 use burn::tensor::ops::PadMode;
 
 use crate::error::ModelError;
-use crate::layers::{conv2d, elu};
+use crate::layers::{conv2d, elu, Gain};
 
 /// Configuration of the monocular network.
 #[derive(Clone, Debug, PartialEq, Eq)]
@@ -66,22 +66,22 @@ impl MonoNetConfig {
         };
         Ok(MonoNet {
             enc_down: vec![
-                conv2d(3, c, 3, 2, device),
-                conv2d(c, 2 * c, 3, 2, device),
-                conv2d(2 * c, 4 * c, 3, 2, device),
+                conv2d(3, c, 3, 2, Gain::HE, device),
+                conv2d(c, 2 * c, 3, 2, Gain::HE, device),
+                conv2d(2 * c, 4 * c, 3, 2, Gain::HE, device),
             ],
             enc_conv: vec![
-                conv2d(c, c, 3, 1, device),
-                conv2d(2 * c, 2 * c, 3, 1, device),
-                conv2d(4 * c, 4 * c, 3, 1, device),
+                conv2d(c, c, 3, 1, Gain::HE, device),
+                conv2d(2 * c, 2 * c, 3, 1, Gain::HE, device),
+                conv2d(4 * c, 4 * c, 3, 1, Gain::HE, device),
             ],
             dec_up: vec![deconv(c, c), deconv(2 * c, c), deconv(4 * c, 2 * c)],
             dec_conv: vec![
-                conv2d(c + 3, c, 3, 1, device),
-                conv2d(2 * c, c, 3, 1, device),
-                conv2d(4 * c, 2 * c, 3, 1, device),
+                conv2d(c + 3, c, 3, 1, Gain::HE, device),
+                conv2d(2 * c, c, 3, 1, Gain::HE, device),
+                conv2d(4 * c, 2 * c, 3, 1, Gain::HE, device),
             ],
-            head: conv2d(c, 2, 3, 1, device),
+            head: conv2d(c, 2, 3, 1, Gain::LINEAR, device),
             max_disp: self.max_disp,
             channels: c,
         })

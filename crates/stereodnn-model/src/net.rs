@@ -59,7 +59,7 @@ impl StereoNetConfig {
         self.validate()?;
         Ok(StereoNet {
             features: FeatureTower::new(self.features, device),
-            matching: Bottleneck::new(self.volume_channels(), &self.widths, device),
+            matching: Bottleneck::new(self.volume_channels(), self.volume_scale(), &self.widths, device),
             upsampler: Upsampler::new(self.widths[0], device),
             aggregator: Aggregator::new(self.aggregator, self.max_disp, device),
             config: self.clone(),
@@ -230,6 +230,31 @@ mod tests {
             let config = StereoNetConfig::preset(preset, 96);
             let net = config.init(&device);
             assert_eq!(net.num_params(), config.param_count(), "{preset}");
+        }
+    }
+
+    /// At initialization the disparity must already depend on the images: otherwise training has no
+    /// matching signal to follow. With Burn's default initialization, replacing the right image
+    /// changed tiny's output by 0.005 px at D = 16, this one by 0.09 px.
+    #[test]
+    fn initial_disparity_depends_on_the_right_image() {
+        let device = Device::flex();
+        device.seed(11);
+        let d = 16;
+        let (h, w) = (32, 64);
+        let left = Tensor::<4>::random([1, 3, h, w], Distribution::Default, &device);
+        let right = Tensor::<4>::random([1, 3, h, w], Distribution::Default, &device);
+        let other = Tensor::<4>::random([1, 3, h, w], Distribution::Default, &device);
+        for preset in [Preset::Tiny, Preset::Small, Preset::Baseline, Preset::MlArgmax] {
+            let net = StereoNetConfig::preset(preset, d).init(&device);
+            let a = net.infer_left(left.clone(), right.clone());
+            let b = net.infer_left(left.clone(), other.clone());
+            let change_px = (a - b).abs().mean().into_scalar::<f32>();
+            eprintln!("{preset}: the right image changes the disparity by {change_px:.3} px");
+            assert!(
+                change_px > 0.003 * d as f32,
+                "{preset}: right image changes the output by {change_px} px"
+            );
         }
     }
 

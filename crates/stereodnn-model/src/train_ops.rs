@@ -735,7 +735,7 @@ mod tests {
             (3, 4, 2, [1, 3, 5, 6, 9]),
         ];
         for (ci, co, stride, dims) in cases {
-            let conv = layers::conv3d(ci, co, stride, &device);
+            let conv = layers::conv3d(ci, co, stride, layers::Gain::HE, &device);
             let x = random(dims, 3, &device);
             let b = conv.bias.clone().expect("bias");
             compare(x, &conv.weight, &b, 4, |x| conv3d(&conv, x), |x| conv.forward(x));
@@ -757,7 +757,7 @@ mod tests {
         let device = Device::flex().autodiff();
         // 4 → 8: the runtime's 2× kernel and its stride-2 input gradient; 4 → 3: flex.
         for co in [8, 3] {
-            let deconv = layers::deconv3d(4, co, &device);
+            let deconv = layers::deconv3d(4, co, layers::Gain::HE, &device);
             let x = random([2, 4, 2, 3, 4], 5, &device);
             let b = deconv.bias.clone().expect("bias");
             compare(x, &deconv.weight, &b, 6, |x| deconv3d(&deconv, x), |x| deconv.forward(x));
@@ -768,7 +768,7 @@ mod tests {
     fn conv2d_equals_the_module_forward_and_backward() {
         let device = Device::flex().autodiff();
         for (k, stride) in [(3, 1), (5, 2)] {
-            let conv = layers::conv2d(3, 5, k, stride, &device);
+            let conv = layers::conv2d(3, 5, k, stride, layers::Gain::HE, &device);
             let x = random([2, 3, 11, 14], 7, &device);
             let b = conv.bias.clone().expect("bias");
             compare(x, &conv.weight, &b, 8, |x| conv2d_module(&conv, x), |x| conv.forward(x));
@@ -796,7 +796,7 @@ mod tests {
     fn without_autodiff_the_ops_are_plain_forwards() {
         let device = Device::flex();
         assert!(!on_flex(&device));
-        let conv = layers::conv3d(2, 3, 2, &device);
+        let conv = layers::conv3d(2, 3, 2, layers::Gain::HE, &device);
         let x = random([1, 2, 4, 6, 8], 9, &device);
         assert!(max_diff(conv3d(&conv, x.clone()), conv.forward(x)) < 1e-5);
     }

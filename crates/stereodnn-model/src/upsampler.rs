@@ -3,7 +3,7 @@
 use burn::nn::conv::ConvTranspose3d;
 use burn::prelude::*;
 
-use crate::layers::deconv3d;
+use crate::layers::{deconv3d, Gain};
 
 /// `upsampler.deconv`: w_0 → 1 channel, stride 2, no ELU.
 #[derive(Module, Debug)]
@@ -15,7 +15,8 @@ pub struct Upsampler {
 impl Upsampler {
     /// A randomly initialized upsampler from `channels_in` channels.
     pub fn new(channels_in: usize, device: &Device) -> Self {
-        Self { deconv: deconv3d(channels_in, 1, device) }
+        // Its output is the matching cost (logits of the soft argmax): no ELU after it.
+        Self { deconv: deconv3d(channels_in, 1, Gain::LOGITS, device) }
     }
 
     /// # Shapes
