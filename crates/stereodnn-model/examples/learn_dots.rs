@@ -1,7 +1,7 @@
 //! Does a preset learn to match? Adam on a fresh random-dot pair every step (so it cannot memorize),
 //! left-view L1 to the true disparity, printed as a running mean.
 //!
-//! `cargo run --release -p stereodnn-model --example learn_dots -- [PRESET] [STEPS] [LR] [concat|correlation]`
+//! `cargo run --release -p stereodnn-model --example learn_dots -- [PRESET] [STEPS] [LR] [concat|correlation] [BATCH]`
 
 use burn::optim::{AdamConfig, GradientsParams};
 use burn::prelude::*;
@@ -50,6 +50,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let preset: Preset = a.first().map_or("tiny", String::as_str).parse()?;
     let steps: usize = a.get(1).map_or(Ok(300), |s| s.parse())?;
     let lr: f64 = a.get(2).map_or(Ok(1e-4), |s| s.parse())?;
+    let batch_size: usize = a.get(4).map_or(Ok(1), |s| s.parse())?;
     let device = Device::flex().autodiff();
     device.seed(1);
     let mut cfg = StereoNetConfig::preset(preset, 16);
@@ -64,7 +65,10 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let mut rng = Lcg(7);
     let mut acc = 0.0f32;
     for step in 1..=steps {
-        let [l, r, t] = pair(&mut rng, 48, 96, 16, &device);
+        let batch: Vec<[Tensor<4>; 3]> =
+            (0..batch_size).map(|_| pair(&mut rng, 48, 96, 16, &device)).collect();
+        let cat = |k: usize| Tensor::cat(batch.iter().map(|p| p[k].clone()).collect(), 0);
+        let (l, r, t) = (cat(0), cat(1), cat(2));
         let loss = (net.infer_left(l, r) - t).abs().mean();
         acc += loss.clone().into_scalar::<f32>();
         let grads = GradientsParams::from_grads(loss.backward(), &net);
@@ -74,6 +78,16 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             acc = 0.0;
         }
     }
+    let mut r2 = Lcg(99);
+    let [l, r, _] = pair(&mut r2, 48, 96, 16, &device);
+    let [l_other, r_other, _] = pair(&mut r2, 48, 96, 16, &device);
+    let base = net.infer_left(l.clone(), r.clone());
+    let change = |x: Tensor<4>| (base.clone() - x).abs().mean().into_scalar::<f32>();
+    eprintln!(
+        "after training: new right image changes the output by {:.4} px, new left image by {:.4} px",
+        change(net.infer_left(l.clone(), r_other)),
+        change(net.infer_left(l_other, r))
+    );
     let rel = |a: Tensor<5>, b: Tensor<5>| {
         ((a.clone() - b).powf_scalar(2.0).mean().sqrt() / a.powf_scalar(2.0).mean().sqrt())
             .into_scalar::<f32>()
