@@ -57,7 +57,24 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     if a.get(3).map(String::as_str) == Some("correlation") {
         cfg.cost_volume = CostVolumeKind::Correlation;
     }
+    if std::env::var("UNFUSED").is_ok() {
+        cfg = cfg.with_fused_first_layer(false);
+    }
     let mut net = cfg.try_init(&device)?;
+    if let Ok(g) = std::env::var("DIFFG") {
+        let g: f32 = g.parse()?;
+        let f = cfg.volume_channels() / 2;
+        let conv = match net.matching.down.first_mut() {
+            Some(s) => &mut s.conv_a,
+            None => &mut net.matching.mid.conv_a,
+        };
+        conv.weight = conv.weight.clone().map(|w| {
+            let r = w.narrow(1, 0, f).mul_scalar(g);
+            let z = r.zeros_like().narrow(2, 0, 1);
+            let r = Tensor::cat(vec![z.clone(), r.narrow(2, 1, 1), z], 2);
+            Tensor::cat(vec![r.clone(), r.neg()], 1).detach().require_grad()
+        });
+    }
     let w0 = net.matching.first_conv().weight.val();
     let f0 = net.features.conv1.weight.val();
     let u0 = net.upsampler.deconv.weight.val();
