@@ -6,7 +6,7 @@
 use burn::optim::{AdamConfig, GradientsParams};
 use burn::prelude::*;
 use burn::tensor::TensorData;
-use stereodnn_model::{CostVolumeKind, Preset, StereoNetConfig};
+use stereodnn_model::{CostVolumeKind, Preset, StereoNet, StereoNetConfig};
 
 struct Lcg(u64);
 impl Lcg {
@@ -45,6 +45,32 @@ fn pair(rng: &mut Lcg, h: usize, w: usize, max_disp: usize, device: &Device) -> 
     [t(left, 3), t(right, 3), t(disp, 1)]
 }
 
+fn train(
+    mut net: StereoNet,
+    steps: usize,
+    lr: f64,
+    batch_size: usize,
+    rng: &mut Lcg,
+    device: &Device,
+) -> StereoNet {
+    let mut optim = AdamConfig::new().init();
+    let mut acc = 0.0f32;
+    for step in 1..=steps {
+        let batch: Vec<[Tensor<4>; 3]> = (0..batch_size).map(|_| pair(rng, 48, 96, 16, device)).collect();
+        let cat = |k: usize| Tensor::cat(batch.iter().map(|p| p[k].clone()).collect(), 0);
+        let (l, r, t) = (cat(0), cat(1), cat(2));
+        let loss = (net.infer_left(l, r) - t).abs().mean();
+        acc += loss.clone().into_scalar::<f32>();
+        let grads = GradientsParams::from_grads(loss.backward(), &net);
+        net = optim.step(lr, net, grads);
+        if step % 25 == 0 {
+            println!("step {step}: L1 {:.3} px", acc / 25.0);
+            acc = 0.0;
+        }
+    }
+    net
+}
+
 fn main() -> Result<(), Box<dyn std::error::Error>> {
     let a: Vec<String> = std::env::args().skip(1).collect();
     let preset: Preset = a.first().map_or("tiny", String::as_str).parse()?;
@@ -78,23 +104,23 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let w0 = net.matching.first_conv().weight.val();
     let f0 = net.features.conv1.weight.val();
     let u0 = net.upsampler.deconv.weight.val();
-    let mut optim = AdamConfig::new().init();
     let mut rng = Lcg(7);
-    let mut acc = 0.0f32;
-    for step in 1..=steps {
-        let batch: Vec<[Tensor<4>; 3]> =
-            (0..batch_size).map(|_| pair(&mut rng, 48, 96, 16, &device)).collect();
-        let cat = |k: usize| Tensor::cat(batch.iter().map(|p| p[k].clone()).collect(), 0);
-        let (l, r, t) = (cat(0), cat(1), cat(2));
-        let loss = (net.infer_left(l, r) - t).abs().mean();
-        acc += loss.clone().into_scalar::<f32>();
-        let grads = GradientsParams::from_grads(loss.backward(), &net);
-        net = optim.step(lr, net, grads);
-        if step % 25 == 0 {
-            println!("step {step}: L1 {:.3} px", acc / 25.0);
-            acc = 0.0;
+    if let Ok(warm) = std::env::var("WARM_STEPS") {
+        // Warm start: train the correlation variant first, then keep everything but the first conv.
+        let mut corr_cfg = cfg.clone();
+        corr_cfg.cost_volume = CostVolumeKind::Correlation;
+        let corr = train(corr_cfg.try_init(&device)?, warm.parse()?, lr, batch_size, &mut rng, &device);
+        net.features = corr.features;
+        net.upsampler = corr.upsampler;
+        let first = net.matching.first_conv().clone();
+        net.matching = corr.matching;
+        match net.matching.down.first_mut() {
+            Some(s) => s.conv_a = first,
+            None => net.matching.mid.conv_a = first,
         }
+        println!("warm start done");
     }
+    let net = train(net, steps, lr, batch_size, &mut rng, &device);
     let mut r2 = Lcg(99);
     let [l, r, _] = pair(&mut r2, 48, 96, 16, &device);
     let [l_other, r_other, _] = pair(&mut r2, 48, 96, 16, &device);
