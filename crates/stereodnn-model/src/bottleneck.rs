@@ -79,6 +79,14 @@ impl Bottleneck {
         self.down.first().map_or(&self.mid.conv_a, |s| &s.conv_a)
     }
 
+    /// The first conv, to replace it.
+    pub(crate) fn first_conv_mut(&mut self) -> &mut Conv3d {
+        match self.down.first_mut() {
+            Some(stage) => &mut stage.conv_a,
+            None => &mut self.mid.conv_a,
+        }
+    }
+
     /// Full encoder-decoder on a volume.
     ///
     /// # Shapes

@@ -73,6 +73,37 @@ impl StereoNet {
         &self.config
     }
 
+    /// This network with every weight taken from `warm`, a network of the same structure but for
+    /// its cost volume, except the first 3D conv, which reads the volume and keeps its own weights.
+    ///
+    /// The concat presets do not learn to match from random weights on the budgets we train with
+    /// (random-dot pairs: none in 4600 steps, here and in an independent PyTorch copy), while the
+    /// same network with a correlation volume learns within a few hundred steps; starting the concat
+    /// network from the correlation network's features and 3D stack, it matches within ~200 more
+    /// (NOTES.md, session 3).
+    pub fn warm_started_from(mut self, warm: StereoNet) -> Result<StereoNet, ModelError> {
+        let (a, b) = (&self.config, &warm.config);
+        if a.preset != b.preset
+            || a.max_disp != b.max_disp
+            || a.widths != b.widths
+            || a.features != b.features
+        {
+            return Err(ModelError::InvalidInput {
+                reason: format!(
+                    "a {} network with D = {} cannot start from a {} network with D = {}",
+                    a.preset, a.max_disp, b.preset, b.max_disp
+                ),
+            });
+        }
+        let first = self.matching.first_conv().clone();
+        self.features = warm.features;
+        self.upsampler = warm.upsampler;
+        self.aggregator = warm.aggregator;
+        self.matching = warm.matching;
+        *self.matching.first_conv_mut() = first;
+        Ok(self)
+    }
+
     /// Switches the fused first layer on or off (the result is the same up to float rounding).
     pub fn with_fused_first_layer(mut self, fused: bool) -> Self {
         self.config.fused_first_layer = fused;
@@ -256,6 +287,31 @@ mod tests {
                 "{preset}: right image changes the output by {change_px} px"
             );
         }
+    }
+
+    /// A warm start keeps every weight of the other network but the first 3D conv, and refuses a
+    /// network of another structure.
+    #[test]
+    fn warm_start_takes_all_but_the_first_conv() {
+        use crate::config::CostVolumeKind;
+        let device = Device::flex();
+        device.seed(21);
+        let mut corr = StereoNetConfig::preset(Preset::Tiny, 8);
+        corr.cost_volume = CostVolumeKind::Correlation;
+        let warm = corr.init(&device);
+        let fresh = StereoNetConfig::preset(Preset::Tiny, 8).init(&device);
+        let first = fresh.matching.first_conv().weight.val();
+        let net = fresh.warm_started_from(warm.clone()).unwrap();
+        assert_eq!(net.config().cost_volume, CostVolumeKind::Concat);
+        let same = |a: Tensor<4>, b: Tensor<4>| max_abs_diff(a, b) == 0.0;
+        assert!(same(net.features.conv1.weight.val(), warm.features.conv1.weight.val()));
+        let first_now = net.matching.first_conv().weight.val();
+        assert_eq!((first_now.clone() - first).abs().max().into_scalar::<f32>(), 0.0);
+        assert_eq!(first_now.dims()[1], 2 * crate::FEATURES);
+        let up = |n: &StereoNet| n.upsampler.deconv.weight.val();
+        assert_eq!((up(&net) - up(&warm)).abs().max().into_scalar::<f32>(), 0.0);
+        let small = StereoNetConfig::preset(Preset::Small, 8).init(&device);
+        assert!(small.warm_started_from(warm).is_err());
     }
 
     /// Every preset, odd input size, small D: finite disparities of the input's shape, for the

@@ -8,7 +8,7 @@ use burn::prelude::*;
 use burn::tensor::TensorData;
 use safetensors::tensor::{Dtype, SafeTensors, TensorView};
 
-use crate::config::{Preset, StereoNetConfig};
+use crate::config::{CostVolumeKind, Preset, StereoNetConfig};
 use crate::error::ModelError;
 use crate::net::StereoNet;
 
@@ -20,6 +20,9 @@ pub const KEY_PRESET: &str = "stereodnn.preset";
 pub const KEY_MAX_DISP: &str = "stereodnn.max_disp";
 /// Metadata key: input normalization.
 pub const KEY_INPUT: &str = "stereodnn.input";
+/// Metadata key, only in files of a training variant: the cost volume, where it is not the
+/// preset's (`correlation` for the warm-up stage of a concat preset, docs/TRAINING.md).
+pub const KEY_COST_VOLUME: &str = "stereodnn.cost_volume";
 /// The format version this crate writes and reads.
 pub const FORMAT_VERSION: &str = "1";
 /// Input normalization: RGB planes in [0, 1].
@@ -34,6 +37,8 @@ pub struct WeightsMeta {
     pub max_disp: usize,
     /// Input normalization (always [`INPUT_RGB01`] in format 1).
     pub input: String,
+    /// The cost volume where it differs from the preset's (a training variant), else `None`.
+    pub cost_volume: Option<CostVolumeKind>,
     /// Other metadata keys (not `stereodnn.*`), e.g. training information; kept as is.
     pub extra: BTreeMap<String, String>,
 }
@@ -45,6 +50,9 @@ impl WeightsMeta {
             preset: config.preset,
             max_disp: config.max_disp,
             input: INPUT_RGB01.to_string(),
+            cost_volume: (config.cost_volume
+                != StereoNetConfig::preset(config.preset, config.max_disp).cost_volume)
+                .then_some(config.cost_volume),
             extra: BTreeMap::new(),
         }
     }
@@ -57,7 +65,11 @@ impl WeightsMeta {
 
     /// The configuration of the network the file holds (fused first layer on).
     pub fn config(&self) -> StereoNetConfig {
-        StereoNetConfig::preset(self.preset, self.max_disp)
+        let mut config = StereoNetConfig::preset(self.preset, self.max_disp);
+        if let Some(kind) = self.cost_volume {
+            config.cost_volume = kind;
+        }
+        config
     }
 
     fn to_map(&self) -> HashMap<String, String> {
@@ -66,6 +78,9 @@ impl WeightsMeta {
         map.insert(KEY_PRESET.into(), self.preset.to_string());
         map.insert(KEY_MAX_DISP.into(), self.max_disp.to_string());
         map.insert(KEY_INPUT.into(), self.input.clone());
+        if let Some(kind) = self.cost_volume {
+            map.insert(KEY_COST_VOLUME.into(), cost_volume_name(kind).into());
+        }
         map
     }
 
@@ -97,12 +112,27 @@ impl WeightsMeta {
         if input != INPUT_RGB01 {
             return Err(bad(KEY_INPUT, format!("is {input:?}, this build reads {INPUT_RGB01:?}")));
         }
+        let cost_volume = match map.get(KEY_COST_VOLUME).map(String::as_str) {
+            None => None,
+            Some("concat") => Some(CostVolumeKind::Concat),
+            Some("correlation") => Some(CostVolumeKind::Correlation),
+            Some(other) => {
+                return Err(bad(KEY_COST_VOLUME, format!("is {other:?}, not \"concat\" or \"correlation\"")))
+            }
+        };
         let extra = map
             .iter()
             .filter(|(k, _)| !k.starts_with("stereodnn."))
             .map(|(k, v)| (k.clone(), v.clone()))
             .collect();
-        Ok(Self { preset, max_disp, input: input.clone(), extra })
+        Ok(Self { preset, max_disp, input: input.clone(), cost_volume, extra })
+    }
+}
+
+fn cost_volume_name(kind: CostVolumeKind) -> &'static str {
+    match kind {
+        CostVolumeKind::Concat => "concat",
+        CostVolumeKind::Correlation => "correlation",
     }
 }
 
@@ -149,10 +179,7 @@ pub fn to_bytes(net: &StereoNet, meta: &WeightsMeta) -> Result<Vec<u8>, ModelErr
             meta.preset, meta.max_disp, config.preset, config.max_disp
         )));
     }
-    if StereoNetConfig::preset(config.preset, config.max_disp)
-        .with_fused_first_layer(config.fused_first_layer)
-        != *config
-    {
+    if meta.config().with_fused_first_layer(config.fused_first_layer) != *config {
         return Err(write_err(format!(
             "the network's structure differs from preset {}; format {FORMAT_VERSION} stores presets only",
             config.preset
@@ -335,6 +362,28 @@ mod tests {
 
     fn tmp() -> tempfile::TempDir {
         tempfile::tempdir().unwrap()
+    }
+
+    /// A training variant (tiny with a correlation volume) keeps its cost volume through a file;
+    /// preset files carry no such key.
+    #[test]
+    fn cost_volume_variant_round_trips() {
+        let device = Device::flex();
+        let mut config = StereoNetConfig::preset(Preset::Tiny, 8);
+        let plain = WeightsMeta::for_config(&config);
+        assert_eq!(plain.cost_volume, None);
+        assert!(!plain.to_map().contains_key(KEY_COST_VOLUME));
+        config.cost_volume = CostVolumeKind::Correlation;
+        let net = config.init(&device);
+        let meta = WeightsMeta::for_config(&config);
+        assert_eq!(meta.cost_volume, Some(CostVolumeKind::Correlation));
+        let bytes = to_bytes(&net, &meta).unwrap();
+        let (back, back_meta) = from_bytes(&bytes, &device, Path::new("variant.safetensors")).unwrap();
+        assert_eq!(back_meta, meta);
+        assert_eq!(back.config().cost_volume, CostVolumeKind::Correlation);
+        // A file that says concat for a correlation network's tensors is refused.
+        let wrong = to_bytes(&net, &WeightsMeta::for_config(&StereoNetConfig::preset(Preset::Tiny, 8)));
+        assert!(wrong.is_err());
     }
 
     #[test]

@@ -82,6 +82,10 @@ pub struct ModelSection {
     /// false builds the volume, as a reference.
     #[serde(default = "default_true")]
     pub fused_first_layer: bool,
+    /// Train the preset with this cost volume instead of its own (`"correlation"` for the warm-up
+    /// stage of a concat preset; its weights then seed a concat run through `init_weights`).
+    #[serde(default)]
+    pub cost_volume: Option<stereodnn_model::CostVolumeKind>,
 }
 
 fn default_true() -> bool {

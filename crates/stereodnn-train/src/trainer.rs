@@ -162,9 +162,24 @@ pub fn initial_network(cfg: &RunConfig, device: &Device) -> Result<StereoNet, Tr
     let preset: Preset = cfg.model.preset.parse().map_err(|e: stereodnn_model::ModelError| {
         TrainError::Config { key: "model.preset".into(), reason: e.to_string() }
     })?;
+    let mut config = StereoNetConfig::preset(preset, cfg.model.max_disp)
+        .with_fused_first_layer(cfg.model.fused_first_layer);
+    if let Some(kind) = cfg.model.cost_volume {
+        config.cost_volume = kind;
+    }
     if let Some(path) = &cfg.model.init_weights {
         let (net, meta) = weights::load(path, device).map_err(|e| TrainError::Model(e.to_string()))?;
-        if meta.preset != preset || meta.max_disp != cfg.model.max_disp {
+        // Soft-argmax weights do not depend on D: a run may start from weights trained at another D
+        // (a curriculum from small, cheap steps); `with_max_disp` refuses it for ML-argmax.
+        let net = if meta.max_disp != cfg.model.max_disp && meta.preset == preset {
+            net.with_max_disp(cfg.model.max_disp).map_err(|e| TrainError::Config {
+                key: "model.init_weights".into(),
+                reason: format!("{}: {e}", path.display()),
+            })?
+        } else {
+            net
+        };
+        if meta.preset != preset {
             return Err(TrainError::Config {
                 key: "model.init_weights".into(),
                 reason: format!(
@@ -177,13 +192,16 @@ pub fn initial_network(cfg: &RunConfig, device: &Device) -> Result<StereoNet, Tr
                 ),
             });
         }
-        return Ok(net);
+        if net.config().cost_volume == config.cost_volume {
+            return Ok(net);
+        }
+        // A warm start across cost volumes: fresh first 3D conv, the rest from the file.
+        device.seed(cfg.run.seed);
+        let fresh = config.try_init(device).map_err(|e| TrainError::Model(e.to_string()))?;
+        return fresh.warm_started_from(net).map_err(|e| TrainError::Model(e.to_string()));
     }
     device.seed(cfg.run.seed);
-    StereoNetConfig::preset(preset, cfg.model.max_disp)
-        .with_fused_first_layer(cfg.model.fused_first_layer)
-        .try_init(device)
-        .map_err(|e| TrainError::Model(e.to_string()))
+    config.try_init(device).map_err(|e| TrainError::Model(e.to_string()))
 }
 
 fn sync(device: &Device) {
