@@ -195,13 +195,15 @@ impl StereoNetConfig {
         }
     }
 
-    /// Typical magnitude of the volume's values relative to the features' at initialization: a
-    /// correlation sums F products of roughly independent features, so its spread is about √F
-    /// times theirs (the first 3D conv's initial weights are divided by it).
+    /// By how much the first 3D conv's initial weights are divided. A correlation sums F products
+    /// of roughly independent features, so its spread is about √F times theirs; dividing by the
+    /// full √F, though, delayed learning on random dots past 800 steps (it starts within ~150
+    /// undivided), while undivided activations put the ONNX equivalence at 1.2e-3 px. 2 keeps
+    /// most of the signal (NOTES.md, session 3).
     pub fn volume_scale(&self) -> f64 {
         match self.cost_volume {
             CostVolumeKind::Concat => 1.0,
-            CostVolumeKind::Correlation => (crate::FEATURES as f64).sqrt(),
+            CostVolumeKind::Correlation => 2.0,
         }
     }
 
