@@ -21,7 +21,7 @@ pub const KEY_MAX_DISP: &str = "stereodnn.max_disp";
 /// Metadata key: input normalization.
 pub const KEY_INPUT: &str = "stereodnn.input";
 /// Metadata key, only in files of a training variant: the cost volume, where it is not the
-/// preset's (`correlation` for the warm-up stage of a concat preset, docs/TRAINING.md).
+/// preset's (`correlation` for the warm-up stage of a concat preset; docs/WEIGHTS.md).
 pub const KEY_COST_VOLUME: &str = "stereodnn.cost_volume";
 /// The format version this crate writes and reads.
 pub const FORMAT_VERSION: &str = "1";
