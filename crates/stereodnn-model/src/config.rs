@@ -96,6 +96,19 @@ pub enum CostVolumeKind {
     Correlation,
 }
 
+impl CostVolumeKind {
+    /// Both kinds.
+    pub const ALL: [CostVolumeKind; 2] = [CostVolumeKind::Concat, CostVolumeKind::Correlation];
+
+    /// The name in configs and weights metadata (as serde writes it).
+    pub fn name(self) -> &'static str {
+        match self {
+            CostVolumeKind::Concat => "concat",
+            CostVolumeKind::Correlation => "correlation",
+        }
+    }
+}
+
 /// How the cost `[B, D, H, W]` becomes a disparity.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]

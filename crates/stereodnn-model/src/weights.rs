@@ -79,7 +79,7 @@ impl WeightsMeta {
         map.insert(KEY_MAX_DISP.into(), self.max_disp.to_string());
         map.insert(KEY_INPUT.into(), self.input.clone());
         if let Some(kind) = self.cost_volume {
-            map.insert(KEY_COST_VOLUME.into(), cost_volume_name(kind).into());
+            map.insert(KEY_COST_VOLUME.into(), kind.name().into());
         }
         map
     }
@@ -112,12 +112,13 @@ impl WeightsMeta {
         if input != INPUT_RGB01 {
             return Err(bad(KEY_INPUT, format!("is {input:?}, this build reads {INPUT_RGB01:?}")));
         }
-        let cost_volume = match map.get(KEY_COST_VOLUME).map(String::as_str) {
+        let cost_volume = match map.get(KEY_COST_VOLUME) {
             None => None,
-            Some("concat") => Some(CostVolumeKind::Concat),
-            Some("correlation") => Some(CostVolumeKind::Correlation),
-            Some(other) => {
-                return Err(bad(KEY_COST_VOLUME, format!("is {other:?}, not \"concat\" or \"correlation\"")))
+            Some(name) => {
+                Some(CostVolumeKind::ALL.into_iter().find(|k| k.name() == name).ok_or_else(|| {
+                    let names = CostVolumeKind::ALL.map(|k| format!("{:?}", k.name())).join(" or ");
+                    bad(KEY_COST_VOLUME, format!("is {name:?}, not {names}"))
+                })?)
             }
         };
         let extra = map
@@ -126,13 +127,6 @@ impl WeightsMeta {
             .map(|(k, v)| (k.clone(), v.clone()))
             .collect();
         Ok(Self { preset, max_disp, input: input.clone(), cost_volume, extra })
-    }
-}
-
-fn cost_volume_name(kind: CostVolumeKind) -> &'static str {
-    match kind {
-        CostVolumeKind::Concat => "concat",
-        CostVolumeKind::Correlation => "correlation",
     }
 }
 
