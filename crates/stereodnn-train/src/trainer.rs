@@ -167,41 +167,40 @@ pub fn initial_network(cfg: &RunConfig, device: &Device) -> Result<StereoNet, Tr
     if let Some(kind) = cfg.model.cost_volume {
         config.cost_volume = kind;
     }
-    if let Some(path) = &cfg.model.init_weights {
-        let (net, meta) = weights::load(path, device).map_err(|e| TrainError::Model(e.to_string()))?;
-        // Soft-argmax weights do not depend on D: a run may start from weights trained at another D
-        // (a curriculum from small, cheap steps); `with_max_disp` refuses it for ML-argmax.
-        let net = if meta.max_disp != cfg.model.max_disp && meta.preset == preset {
-            net.with_max_disp(cfg.model.max_disp).map_err(|e| TrainError::Config {
-                key: "model.init_weights".into(),
-                reason: format!("{}: {e}", path.display()),
-            })?
-        } else {
-            net
-        };
-        if meta.preset != preset {
-            return Err(TrainError::Config {
-                key: "model.init_weights".into(),
-                reason: format!(
-                    "{} holds {} with D = {}, the config asks for {} with D = {}",
-                    path.display(),
-                    meta.preset,
-                    meta.max_disp,
-                    preset,
-                    cfg.model.max_disp
-                ),
-            });
-        }
-        if net.config().cost_volume == config.cost_volume {
-            return Ok(net);
-        }
-        // A warm start across cost volumes: fresh first 3D conv, the rest from the file.
+    let Some(path) = &cfg.model.init_weights else {
         device.seed(cfg.run.seed);
-        let fresh = config.try_init(device).map_err(|e| TrainError::Model(e.to_string()))?;
-        return fresh.warm_started_from(net).map_err(|e| TrainError::Model(e.to_string()));
+        return config.try_init(device).map_err(|e| TrainError::Model(e.to_string()));
+    };
+    let (net, meta) = weights::load(path, device).map_err(|e| TrainError::Model(e.to_string()))?;
+    if meta.preset != preset {
+        return Err(TrainError::Config {
+            key: "model.init_weights".into(),
+            reason: format!(
+                "{} holds {} with D = {}, the config asks for {} with D = {}",
+                path.display(),
+                meta.preset,
+                meta.max_disp,
+                preset,
+                cfg.model.max_disp
+            ),
+        });
     }
+    // Soft-argmax weights do not depend on D: a run may start from weights trained at another D
+    // (a curriculum from small, cheap steps); `with_max_disp` refuses it for ML-argmax.
+    let net = net
+        .with_max_disp(cfg.model.max_disp)
+        .map_err(|e| TrainError::Config {
+            key: "model.init_weights".into(),
+            reason: format!("{}: {e}", path.display()),
+        })?
+        .with_fused_first_layer(cfg.model.fused_first_layer);
+    if net.config().cost_volume == config.cost_volume {
+        return Ok(net);
+    }
+    // A warm start across cost volumes: fresh first 3D conv, the rest from the file.
     device.seed(cfg.run.seed);
-    config.try_init(device).map_err(|e| TrainError::Model(e.to_string()))
+    let fresh = config.try_init(device).map_err(|e| TrainError::Model(e.to_string()))?;
+    fresh.warm_started_from(net).map_err(|e| TrainError::Model(e.to_string()))
 }
 
 fn sync(device: &Device) {
