@@ -110,14 +110,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         let mut corr_cfg = cfg.clone();
         corr_cfg.cost_volume = CostVolumeKind::Correlation;
         let corr = train(corr_cfg.try_init(&device)?, warm.parse()?, lr, batch_size, &mut rng, &device);
-        net.features = corr.features;
-        net.upsampler = corr.upsampler;
-        let first = net.matching.first_conv().clone();
-        net.matching = corr.matching;
-        match net.matching.down.first_mut() {
-            Some(s) => s.conv_a = first,
-            None => net.matching.mid.conv_a = first,
-        }
+        net = net.warm_started_from(corr)?;
         println!("warm start done");
     }
     let net = train(net, steps, lr, batch_size, &mut rng, &device);
