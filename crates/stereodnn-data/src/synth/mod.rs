@@ -14,6 +14,7 @@
 //! Everything is a pure function of `(config, seed, index)`: pair `i` draws from a generator
 //! seeded by `(seed, i)`, so pairs can be made in any order and in parallel.
 
+mod dots;
 mod geometry;
 mod render;
 mod scene;
@@ -366,6 +367,10 @@ impl StereoDataset for SynthDataset {
 }
 
 pub mod writer;
+pub use dots::{
+    render_random_dots, write_random_dots, RandomDotsConfig, RandomDotsManifest, RANDOM_DOTS_FORMAT,
+    RANDOM_DOTS_MANIFEST_FILE,
+};
 pub use writer::{write_dataset, SynthManifest};
 
 #[cfg(test)]

@@ -1,9 +1,10 @@
 //! `stereodnn synth`: writes a synthetic stereo dataset (KITTI 2015 layout plus right-view truth
-//! and simulated LIDAR of both views), deterministic for a seed.
+//! and simulated LIDAR of both views), or with `--random-dots` random-dot pairs in the plain
+//! KITTI 2015 layout; deterministic for a seed.
 
 use anyhow::{bail, Context, Result};
 use std::path::PathBuf;
-use stereodnn_data::synth::{write_dataset, SynthConfig};
+use stereodnn_data::synth::{write_dataset, write_random_dots, RandomDotsConfig, SynthConfig};
 
 /// Arguments of `stereodnn synth`.
 #[derive(clap::Args, Debug)]
@@ -45,6 +46,16 @@ pub struct Args {
     /// No progress bar.
     #[arg(long)]
     pub quiet: bool,
+    /// Random-dot pairs instead (sharp dots, whole-pixel disparities; the curriculum's first
+    /// stages): background 1–6 px and 1–3 rectangles at 4–15 px, in image_2, image_3,
+    /// disp_occ_0 and disp_noc_0. Uses --out, --count, --seed, --width, --height, --threads and
+    /// --quiet; the other flags do not apply.
+    #[arg(long)]
+    pub random_dots: bool,
+    /// Random-dot pairs with blurred dots (σ 0.8 px), a slanted background and sub-pixel
+    /// disparities (implies --random-dots).
+    #[arg(long)]
+    pub soft_dots: bool,
 }
 
 /// Runs the subcommand.
@@ -64,7 +75,16 @@ pub fn run(args: Args) -> Result<()> {
     if args.clean {
         config = config.clean();
     }
-    config.validate().context("invalid synth settings")?;
+    let dots = (args.random_dots || args.soft_dots).then(|| RandomDotsConfig {
+        width: args.width,
+        height: args.height,
+        soft: args.soft_dots,
+        ..RandomDotsConfig::default()
+    });
+    match &dots {
+        Some(dots) => dots.validate().context("invalid random-dot settings")?,
+        None => config.validate().context("invalid synth settings")?,
+    }
     std::fs::create_dir_all(&args.out).with_context(|| format!("creating {}", args.out.display()))?;
 
     let bar = if args.quiet {
@@ -85,6 +105,25 @@ pub fn run(args: Args) -> Result<()> {
     };
     let pool =
         rayon::ThreadPoolBuilder::new().num_threads(threads).build().context("starting worker threads")?;
+    if let Some(dots) = dots {
+        let manifest = pool
+            .install(|| write_random_dots(&args.out, &dots, args.seed, args.count, || bar.inc(1)))
+            .with_context(|| format!("writing random-dot pairs to {}", args.out.display()))?;
+        bar.finish_and_clear();
+        if !args.quiet {
+            eprintln!(
+                "stereodnn synth: {} random-dot pairs of {}×{} in {:.1} s → {} (disparity {:.2}–{:.2} px)",
+                manifest.count,
+                dots.width,
+                dots.height,
+                start.elapsed().as_secs_f64(),
+                args.out.display(),
+                manifest.min_disparity_px,
+                manifest.max_disparity_px,
+            );
+        }
+        return Ok(());
+    }
     let manifest = pool
         .install(|| write_dataset(&args.out, &config, args.seed, args.count, &|| bar.inc(1)))
         .with_context(|| format!("writing the synthetic dataset to {}", args.out.display()))?;
