@@ -25,7 +25,7 @@ fn time<const D: usize>(name: &str, reps: usize, f: impl Fn() -> Tensor<D>) {
 }
 
 fn first_layer(reps: usize) {
-    use stereodnn_model::fused::{fused_concat_conv3d, fused_concat_conv3d_per_plane};
+    use stereodnn_model::fused::fused_concat_conv3d_with;
     use stereodnn_model::{FeaturePair, Preset, StereoNetConfig, View};
     let a: Vec<usize> = std::env::args().skip(2).map(|s| s.parse().expect("number")).collect();
     let (h, w, p) =
@@ -39,11 +39,7 @@ fn first_layer(reps: usize) {
         let r = grad(Tensor::<4>::random([1, 32, h, w], Distribution::Normal(0.0, 1.0), &dev));
         let pair = FeaturePair { left: l.clone(), right: r.clone() };
         let run = |new: bool| {
-            let y = if new {
-                fused_concat_conv3d(&pair, View::Left, conv, p)
-            } else {
-                fused_concat_conv3d_per_plane(&pair, View::Left, conv, p)
-            };
+            let y = fused_concat_conv3d_with(&pair, View::Left, conv, p, new);
             if ad {
                 let g = y.sum().backward();
                 l.grad(&g).unwrap().unsqueeze::<5>()
@@ -52,8 +48,8 @@ fn first_layer(reps: usize) {
             }
         };
         let tag = if ad { "fwd+bwd" } else { "fwd" };
-        time(&format!("first layer per-plane {tag}"), reps, || run(false));
-        time(&format!("first layer merged convs {tag}"), reps, || run(true));
+        time(&format!("first layer, assembly as Burn ops {tag}"), reps, || run(false));
+        time(&format!("first layer, assembly kernel {tag}"), reps, || run(true));
     }
 }
 

@@ -28,6 +28,7 @@ use rayon::prelude::*;
 
 use stereodnn_runtime::{ncdhw, Isa};
 
+use crate::fused::{self, Assembly, Partials};
 use crate::wgrad::{self, ConvGeometry};
 
 /// Convolutions with a fast weight gradient (flex, and autodiff over flex).
@@ -60,6 +61,9 @@ pub trait TrainConvOps: Backend {
         fine: FloatTensor<Self>,
         geometry: ConvGeometry,
     ) -> FloatTensor<Self>;
+    /// A convolution's bias gradient: the sum of the output gradient `[n, c, ..]` over all but
+    /// the channel axis.
+    fn train_bias_grad(grad: FloatTensor<Self>) -> FloatTensor<Self>;
     /// Input gradient of [`TrainConvOps::train_conv3d`].
     fn train_conv3d_x_backward(
         x: FloatTensor<Self>,
@@ -80,6 +84,20 @@ pub trait TrainConvOps: Backend {
         grad: FloatTensor<Self>,
         options: ConvOptions<2>,
     ) -> FloatTensor<Self>;
+    /// [`fused::assemble_forward`]: own, edge `[B, O, 3, h, w]`, slid `[B, O, 3, h, w+1]`, bias
+    /// `[O]` → `[B, O, P, h, w]`.
+    fn assemble_planes(
+        own: FloatTensor<Self>,
+        slid: FloatTensor<Self>,
+        edge: FloatTensor<Self>,
+        bias: FloatTensor<Self>,
+        assembly: Assembly,
+    ) -> FloatTensor<Self>;
+    /// [`fused::assemble_backward`]: the gradients of own, slid, edge and bias.
+    fn assemble_planes_backward(
+        grad: FloatTensor<Self>,
+        assembly: Assembly,
+    ) -> (FloatTensor<Self>, FloatTensor<Self>, FloatTensor<Self>, FloatTensor<Self>);
     /// ELU (α = 1) in one pass; its backward needs only the output.
     fn train_elu(x: FloatTensor<Self>) -> FloatTensor<Self>;
     /// `grad · ELU'(x)` from the output `y = ELU(x)`: 1 where y > 0, else y + 1 (= eˣ).
@@ -91,6 +109,67 @@ fn dims5(t: &impl TensorMetadata) -> [usize; 5] {
     [s[0], s[1], s[2], s[3], s[4]]
 }
 
+/// The ops of [`TrainConvOps`] on flex, for [`take_op_times`].
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[allow(missing_docs)]
+pub enum Op {
+    TrainConv3d,
+    TrainConvTranspose3d,
+    TrainConv2d,
+    TrainConv3dXBackward,
+    TrainConvTranspose3dXBackward,
+    TrainConv2dXBackward,
+    ConvWeightGrad,
+    TrainBiasGrad,
+    AssemblePlanes,
+    AssemblePlanesBackward,
+    TrainElu,
+    EluBackward,
+}
+
+impl Op {
+    const ALL: [Op; 12] = [
+        Op::TrainConv3d,
+        Op::TrainConvTranspose3d,
+        Op::TrainConv2d,
+        Op::TrainConv3dXBackward,
+        Op::TrainConvTranspose3dXBackward,
+        Op::TrainConv2dXBackward,
+        Op::ConvWeightGrad,
+        Op::TrainBiasGrad,
+        Op::AssemblePlanes,
+        Op::AssemblePlanesBackward,
+        Op::TrainElu,
+        Op::EluBackward,
+    ];
+}
+
+static OP_NANOS: [std::sync::atomic::AtomicU64; 12] = [const { std::sync::atomic::AtomicU64::new(0) }; 12];
+static OP_CALLS: [std::sync::atomic::AtomicU64; 12] = [const { std::sync::atomic::AtomicU64::new(0) }; 12];
+
+/// Runs one op, adding its wall time to the op's counter (two clock reads per op, against the
+/// milliseconds an op takes: the counters stay on in training).
+fn timed<T>(op: Op, f: impl FnOnce() -> T) -> T {
+    let start = std::time::Instant::now();
+    let out = f();
+    let nanos = u64::try_from(start.elapsed().as_nanos()).unwrap_or(u64::MAX);
+    OP_NANOS[op as usize].fetch_add(nanos, std::sync::atomic::Ordering::Relaxed);
+    OP_CALLS[op as usize].fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+    out
+}
+
+/// Seconds and calls of each flex op of this module since the last call (then reset): where a
+/// training step's time goes, against the rest (Burn's own ops and autodiff bookkeeping).
+pub fn take_op_times() -> Vec<(Op, f64, u64)> {
+    use std::sync::atomic::Ordering::Relaxed;
+    Op::ALL
+        .iter()
+        .map(|&op| {
+            (op, OP_NANOS[op as usize].swap(0, Relaxed) as f64 * 1e-9, OP_CALLS[op as usize].swap(0, Relaxed))
+        })
+        .collect()
+}
+
 impl TrainConvOps for Flex {
     fn train_conv3d(
         x: FloatTensor<Self>,
@@ -98,12 +177,23 @@ impl TrainConvOps for Flex {
         bias: FloatTensor<Self>,
         options: ConvOptions<3>,
     ) -> FloatTensor<Self> {
-        let fast = rt_geometry(&options).and_then(|(stride, pad)| {
-            let (w, wd) = (contiguous(weight.clone()), dims5(&weight));
-            let b = contiguous(bias.clone());
-            rt_conv(x.clone(), dims5(&x), w.storage::<f32>(), wd, Some(b.storage::<f32>()), stride, pad, None)
-        });
-        fast.unwrap_or_else(|| Self::conv3d(x, weight, Some(bias), options))
+        timed(Op::TrainConv3d, || {
+            let fast = rt_geometry(&options).and_then(|(stride, pad)| {
+                let (w, wd) = (contiguous(weight.clone()), dims5(&weight));
+                let b = contiguous(bias.clone());
+                rt_conv(
+                    x.clone(),
+                    dims5(&x),
+                    w.storage::<f32>(),
+                    wd,
+                    Some(b.storage::<f32>()),
+                    stride,
+                    pad,
+                    None,
+                )
+            });
+            fast.unwrap_or_else(|| Self::conv3d(x, weight, Some(bias), options))
+        })
     }
 
     fn train_conv_transpose3d(
@@ -112,12 +202,14 @@ impl TrainConvOps for Flex {
         bias: FloatTensor<Self>,
         options: ConvTransposeOptions<3>,
     ) -> FloatTensor<Self> {
-        let fast = is_deconv2x(&options, &weight).then(|| {
-            let (w, co) = (contiguous(weight.clone()), weight.shape()[1]);
-            let b = contiguous(bias.clone());
-            rt_deconv(x.clone(), w.storage::<f32>(), co, Some(b.storage::<f32>()))
-        });
-        fast.flatten().unwrap_or_else(|| Self::conv_transpose3d(x, weight, Some(bias), options))
+        timed(Op::TrainConvTranspose3d, || {
+            let fast = is_deconv2x(&options, &weight).then(|| {
+                let (w, co) = (contiguous(weight.clone()), weight.shape()[1]);
+                let b = contiguous(bias.clone());
+                rt_deconv(x.clone(), w.storage::<f32>(), co, Some(b.storage::<f32>()))
+            });
+            fast.flatten().unwrap_or_else(|| Self::conv_transpose3d(x, weight, Some(bias), options))
+        })
     }
 
     fn train_conv2d(
@@ -126,15 +218,17 @@ impl TrainConvOps for Flex {
         bias: FloatTensor<Self>,
         options: ConvOptions<2>,
     ) -> FloatTensor<Self> {
-        let fast = rt_geometry(&lift(&options)).and_then(|(stride, pad)| {
-            let (w, ws) = (contiguous(weight.clone()), weight.shape());
-            let b = contiguous(bias.clone());
-            let xs = x.shape();
-            let xd = [xs[0], xs[1], 1, xs[2], xs[3]];
-            let wd = [ws[0], ws[1], 1, ws[2], ws[3]];
-            rt_conv(x.clone(), xd, w.storage::<f32>(), wd, Some(b.storage::<f32>()), stride, pad, Some(4))
-        });
-        fast.unwrap_or_else(|| Self::conv2d(x, weight, Some(bias), options))
+        timed(Op::TrainConv2d, || {
+            let fast = rt_geometry(&lift(&options)).and_then(|(stride, pad)| {
+                let (w, ws) = (contiguous(weight.clone()), weight.shape());
+                let b = contiguous(bias.clone());
+                let xs = x.shape();
+                let xd = [xs[0], xs[1], 1, xs[2], xs[3]];
+                let wd = [ws[0], ws[1], 1, ws[2], ws[3]];
+                rt_conv(x.clone(), xd, w.storage::<f32>(), wd, Some(b.storage::<f32>()), stride, pad, Some(4))
+            });
+            fast.unwrap_or_else(|| Self::conv2d(x, weight, Some(bias), options))
+        })
     }
 
     fn train_conv3d_x_backward(
@@ -143,9 +237,11 @@ impl TrainConvOps for Flex {
         grad: FloatTensor<Self>,
         options: ConvOptions<3>,
     ) -> FloatTensor<Self> {
-        let xd = dims5(&x);
-        conv_x_grad(xd, &weight, dims5(&weight), &grad, dims5(&grad), &options, None)
-            .unwrap_or_else(|| Self::conv3d_x_backward(x, weight, grad, options))
+        timed(Op::TrainConv3dXBackward, || {
+            let xd = dims5(&x);
+            conv_x_grad(xd, &weight, dims5(&weight), &grad, dims5(&grad), &options, None)
+                .unwrap_or_else(|| Self::conv3d_x_backward(x, weight, grad, options))
+        })
     }
 
     fn train_conv_transpose3d_x_backward(
@@ -153,13 +249,15 @@ impl TrainConvOps for Flex {
         grad: FloatTensor<Self>,
         options: ConvTransposeOptions<3>,
     ) -> FloatTensor<Self> {
-        // The input gradient of the exact-2x transposed convolution is the stride-2 convolution
-        // with the same weight tensor read as [out = its c_in][in = its c_out].
-        let fast = is_deconv2x(&options, &weight).then(|| {
-            let (w, wd) = (contiguous(weight.clone()), dims5(&weight));
-            rt_conv(grad.clone(), dims5(&grad), w.storage::<f32>(), wd, None, (2, 2), (1, 1), None)
-        });
-        fast.flatten().unwrap_or_else(|| Self::conv_transpose3d_x_backward(weight, grad, options))
+        timed(Op::TrainConvTranspose3dXBackward, || {
+            // The input gradient of the exact-2x transposed convolution is the stride-2 convolution
+            // with the same weight tensor read as [out = its c_in][in = its c_out].
+            let fast = is_deconv2x(&options, &weight).then(|| {
+                let (w, wd) = (contiguous(weight.clone()), dims5(&weight));
+                rt_conv(grad.clone(), dims5(&grad), w.storage::<f32>(), wd, None, (2, 2), (1, 1), None)
+            });
+            fast.flatten().unwrap_or_else(|| Self::conv_transpose3d_x_backward(weight, grad, options))
+        })
     }
 
     fn train_conv2d_x_backward(
@@ -168,12 +266,14 @@ impl TrainConvOps for Flex {
         grad: FloatTensor<Self>,
         options: ConvOptions<2>,
     ) -> FloatTensor<Self> {
-        let (xs, ws, gs) = (x.shape(), weight.shape(), grad.shape());
-        let xd = [xs[0], xs[1], 1, xs[2], xs[3]];
-        let wd = [ws[0], ws[1], 1, ws[2], ws[3]];
-        let gd = [gs[0], gs[1], 1, gs[2], gs[3]];
-        conv_x_grad(xd, &weight, wd, &grad, gd, &lift(&options), Some(4))
-            .unwrap_or_else(|| Self::conv2d_x_backward(x, weight, grad, options))
+        timed(Op::TrainConv2dXBackward, || {
+            let (xs, ws, gs) = (x.shape(), weight.shape(), grad.shape());
+            let xd = [xs[0], xs[1], 1, xs[2], xs[3]];
+            let wd = [ws[0], ws[1], 1, ws[2], ws[3]];
+            let gd = [gs[0], gs[1], 1, gs[2], gs[3]];
+            conv_x_grad(xd, &weight, wd, &grad, gd, &lift(&options), Some(4))
+                .unwrap_or_else(|| Self::conv2d_x_backward(x, weight, grad, options))
+        })
     }
 
     fn conv_weight_grad(
@@ -181,36 +281,120 @@ impl TrainConvOps for Flex {
         fine: FloatTensor<Self>,
         geometry: ConvGeometry,
     ) -> FloatTensor<Self> {
-        let (cd, fd) = (dims5(&coarse), dims5(&fine));
-        let device = coarse.device();
-        let coarse = contiguous(coarse);
-        let fine = contiguous(fine);
-        let grad = wgrad::weight_grad(coarse.storage::<f32>(), cd, fine.storage::<f32>(), fd, geometry);
-        let [k0, k1, k2] = geometry.kernel;
-        Self::float_from_data(TensorData::new(grad, [cd[1], fd[1], k0, k1, k2]), &device)
+        timed(Op::ConvWeightGrad, || {
+            let (cd, fd) = (dims5(&coarse), dims5(&fine));
+            let device = coarse.device();
+            let coarse = contiguous(coarse);
+            let fine = contiguous(fine);
+            let grad = wgrad::weight_grad(coarse.storage::<f32>(), cd, fine.storage::<f32>(), fd, geometry);
+            let [k0, k1, k2] = geometry.kernel;
+            Self::float_from_data(TensorData::new(grad, [cd[1], fd[1], k0, k1, k2]), &device)
+        })
+    }
+
+    fn train_bias_grad(grad: FloatTensor<Self>) -> FloatTensor<Self> {
+        timed(Op::TrainBiasGrad, || {
+            // Burn's default swaps the batch and channel axes first, a full copy of the gradient.
+            let (shape, device) = (grad.shape(), grad.device());
+            let (n, c) = (shape[0], shape[1]);
+            let inner: usize = shape.iter().skip(2).product();
+            let grad = contiguous(grad);
+            let data = grad.storage::<f32>();
+            let parts: Vec<f64> =
+                (0..n * c).into_par_iter().map(|i| sum(&data[i * inner..][..inner])).collect();
+            let sums: Vec<f32> =
+                (0..c).map(|ch| (0..n).map(|b| parts[b * c + ch]).sum::<f64>() as f32).collect();
+            Self::float_from_data(TensorData::new(sums, [c]), &device)
+        })
+    }
+
+    fn assemble_planes(
+        own: FloatTensor<Self>,
+        slid: FloatTensor<Self>,
+        edge: FloatTensor<Self>,
+        bias: FloatTensor<Self>,
+        assembly: Assembly,
+    ) -> FloatTensor<Self> {
+        timed(Op::AssemblePlanes, || {
+            let [b, o, _, h, w] = dims5(&own);
+            let device = own.device();
+            let (own, slid, edge, bias) =
+                (contiguous(own), contiguous(slid), contiguous(edge), contiguous(bias));
+            let out = fused::assemble_forward(
+                own.storage::<f32>(),
+                slid.storage::<f32>(),
+                edge.storage::<f32>(),
+                bias.storage::<f32>(),
+                [b, o, h, w],
+                assembly,
+            );
+            Self::float_from_data(TensorData::new(out, [b, o, assembly.planes, h, w]), &device)
+        })
+    }
+
+    fn assemble_planes_backward(
+        grad: FloatTensor<Self>,
+        assembly: Assembly,
+    ) -> (FloatTensor<Self>, FloatTensor<Self>, FloatTensor<Self>, FloatTensor<Self>) {
+        timed(Op::AssemblePlanesBackward, || {
+            let [b, o, _, h, w] = dims5(&grad);
+            let device = grad.device();
+            let grad = contiguous(grad);
+            let (own, slid, edge, bias) =
+                fused::assemble_backward(grad.storage::<f32>(), [b, o, h, w], assembly);
+            let tensor = |data: Vec<f32>, shape: Vec<usize>| {
+                Self::float_from_data(TensorData::new(data, shape), &device)
+            };
+            (
+                tensor(own, vec![b, o, 3, h, w]),
+                tensor(slid, vec![b, o, 3, h, w + 1]),
+                tensor(edge, vec![b, o, 3, h, w]),
+                tensor(bias, vec![o]),
+            )
+        })
     }
 
     fn train_elu(x: FloatTensor<Self>) -> FloatTensor<Self> {
-        let (shape, device) = (x.shape(), x.device());
-        let x = contiguous(x);
-        let mut out = x.storage::<f32>().to_vec();
-        ncdhw::elu_in_place(Isa::detect(), &mut out);
-        Self::float_from_data(TensorData::new(out, shape), &device)
+        timed(Op::TrainElu, || {
+            let (shape, device) = (x.shape(), x.device());
+            let x = contiguous(x);
+            let out = ncdhw::elu(Isa::detect(), x.storage::<f32>());
+            Self::float_from_data(TensorData::new(out, shape), &device)
+        })
     }
 
     fn elu_backward(output: FloatTensor<Self>, grad: FloatTensor<Self>) -> FloatTensor<Self> {
-        let (shape, device) = (grad.shape(), grad.device());
-        let y = contiguous(output);
-        let g = contiguous(grad);
-        let out: Vec<f32> = y
-            .storage::<f32>()
-            .par_iter()
-            .zip(g.storage::<f32>().par_iter())
-            .with_min_len(1 << 14)
-            .map(|(&y, &g)| if y > 0.0 { g } else { g * (y + 1.0) })
-            .collect();
-        Self::float_from_data(TensorData::new(out, shape), &device)
+        timed(Op::EluBackward, || {
+            let (shape, device) = (grad.shape(), grad.device());
+            let y = contiguous(output);
+            let g = contiguous(grad);
+            let out: Vec<f32> = y
+                .storage::<f32>()
+                .par_iter()
+                .zip(g.storage::<f32>().par_iter())
+                .with_min_len(1 << 14)
+                .map(|(&y, &g)| if y > 0.0 { g } else { g * (y + 1.0) })
+                .collect();
+            Self::float_from_data(TensorData::new(out, shape), &device)
+        })
     }
+}
+
+/// Sum of a slice: 16 f32 lanes over blocks of 4096 values (vectorized), blocks added in f64, in
+/// a fixed order.
+fn sum(values: &[f32]) -> f64 {
+    values
+        .chunks(4096)
+        .map(|block| {
+            let mut lanes = [0.0f32; 16];
+            let mut rows = block.chunks_exact(16);
+            for row in &mut rows {
+                lanes.iter_mut().zip(row).for_each(|(l, &v)| *l += v);
+            }
+            let tail: f32 = rows.remainder().iter().sum();
+            lanes.iter().map(|&l| f64::from(l)).sum::<f64>() + f64::from(tail)
+        })
+        .sum()
 }
 
 fn reshape<B: Backend>(t: FloatTensor<B>, dims: &[usize]) -> FloatTensor<B> {
@@ -345,7 +529,7 @@ trait ConvKind<B: TrainConvOps>: Send + Sync + core::fmt::Debug + 'static {
     fn forward(x: FloatTensor<B>, w: FloatTensor<B>, b: FloatTensor<B>, o: Self::Options) -> FloatTensor<B>;
     fn x_grad(x: FloatTensor<B>, w: FloatTensor<B>, g: FloatTensor<B>, o: Self::Options) -> FloatTensor<B>;
     fn w_grad(x: FloatTensor<B>, w: FloatTensor<B>, g: FloatTensor<B>, o: &Self::Options) -> FloatTensor<B>;
-    fn b_grad(x: FloatTensor<B>, b: FloatTensor<B>, g: FloatTensor<B>) -> FloatTensor<B>;
+    fn b_grad(g: FloatTensor<B>) -> FloatTensor<B>;
 }
 
 #[derive(Debug)]
@@ -369,8 +553,8 @@ impl<B: TrainConvOps> ConvKind<B> for Conv3dKind {
         let geometry = ConvGeometry { kernel, stride: o.stride, pad: o.padding.map(|(begin, _)| begin) };
         B::conv_weight_grad(g, x, geometry)
     }
-    fn b_grad(x: FloatTensor<B>, b: FloatTensor<B>, g: FloatTensor<B>) -> FloatTensor<B> {
-        B::conv3d_bias_backward(x, b, g)
+    fn b_grad(g: FloatTensor<B>) -> FloatTensor<B> {
+        B::train_bias_grad(g)
     }
 }
 
@@ -388,8 +572,8 @@ impl<B: TrainConvOps> ConvKind<B> for Deconv3dKind {
         // The transposed convolution's input is the coarse side.
         B::conv_weight_grad(x, g, geometry)
     }
-    fn b_grad(x: FloatTensor<B>, b: FloatTensor<B>, g: FloatTensor<B>) -> FloatTensor<B> {
-        B::conv_transpose3d_bias_backward(x, b, g)
+    fn b_grad(g: FloatTensor<B>) -> FloatTensor<B> {
+        B::train_bias_grad(g)
     }
 }
 
@@ -413,33 +597,32 @@ impl<B: TrainConvOps> ConvKind<B> for Conv2dKind {
         let fine = reshape::<B>(x, &[xs[0], xs[1], 1, xs[2], xs[3]]);
         reshape::<B>(B::conv_weight_grad(coarse, fine, geometry), &[ws[0], ws[1], ws[2], ws[3]])
     }
-    fn b_grad(x: FloatTensor<B>, b: FloatTensor<B>, g: FloatTensor<B>) -> FloatTensor<B> {
-        B::conv2d_bias_backward(x, b, g)
+    fn b_grad(g: FloatTensor<B>) -> FloatTensor<B> {
+        B::train_bias_grad(g)
     }
 }
 
-/// The backward step of a [`ConvKind`]: input, weight and bias saved as checkpoints.
+/// The backward step of a [`ConvKind`]: input and weight saved as checkpoints.
 #[derive(Debug)]
 struct ConvBackward<K>(core::marker::PhantomData<K>);
 
 impl<B: TrainConvOps, K: ConvKind<B>> Backward<B, 3> for ConvBackward<K> {
-    type State = (NodeId, NodeId, NodeId, K::Options);
+    type State = (NodeId, NodeId, K::Options);
 
     fn backward(self, ops: Ops<Self::State, 3>, grads: &mut Gradients, checkpointer: &mut Checkpointer) {
         let [node_x, node_w, node_b] = ops.parents;
         let grad = grads.consume::<B>(&ops.node);
-        let (x_id, w_id, b_id, options) = ops.state;
+        let (x_id, w_id, options) = ops.state;
         let x = checkpointer.retrieve_node_output::<B::FloatTensorPrimitive>(x_id);
         let w = checkpointer.retrieve_node_output::<B::FloatTensorPrimitive>(w_id);
-        let b = checkpointer.retrieve_node_output::<B::FloatTensorPrimitive>(b_id);
         if let Some(node) = node_x {
             grads.register::<B>(node.id, K::x_grad(x.clone(), w.clone(), grad.clone(), options.clone()));
         }
         if let Some(node) = node_w {
-            grads.register::<B>(node.id, K::w_grad(x.clone(), w, grad.clone(), &options));
+            grads.register::<B>(node.id, K::w_grad(x, w, grad.clone(), &options));
         }
         if let Some(node) = node_b {
-            grads.register::<B>(node.id, K::b_grad(x, b, grad));
+            grads.register::<B>(node.id, K::b_grad(grad));
         }
     }
 }
@@ -456,8 +639,7 @@ fn autodiff_conv<B: TrainConvOps, C: CheckpointStrategy, K: ConvKind<B>>(
     let run = |o| K::forward(x.primitive().clone(), weight.primitive().clone(), bias.primitive().clone(), o);
     match op.prepare::<C>([x.node(), weight.node(), bias.node()]).compute_bound().stateful() {
         OpsKind::Tracked(mut prep) => {
-            let state =
-                (prep.checkpoint(&x), prep.checkpoint(&weight), prep.checkpoint(&bias), options.clone());
+            let state = (prep.checkpoint(&x), prep.checkpoint(&weight), options.clone());
             prep.finish(state, run(options))
         }
         OpsKind::UnTracked(prep) => prep.finish(run(options)),
@@ -531,6 +713,60 @@ impl<B: TrainConvOps, C: CheckpointStrategy> TrainConvOps for Autodiff<B, C> {
         <Self as AutodiffBackend>::from_inner(g)
     }
 
+    fn assemble_planes(
+        own: FloatTensor<Self>,
+        slid: FloatTensor<Self>,
+        edge: FloatTensor<Self>,
+        bias: FloatTensor<Self>,
+        assembly: Assembly,
+    ) -> FloatTensor<Self> {
+        #[derive(Debug)]
+        struct AssembleBackward;
+
+        impl<B: TrainConvOps> Backward<B, 4> for AssembleBackward {
+            type State = Assembly;
+
+            fn backward(self, ops: Ops<Self::State, 4>, grads: &mut Gradients, _: &mut Checkpointer) {
+                let grad = grads.consume::<B>(&ops.node);
+                let (own, slid, edge, bias) = B::assemble_planes_backward(grad, ops.state);
+                for (parent, g) in ops.parents.into_iter().zip([own, slid, edge, bias]) {
+                    if let Some(node) = parent {
+                        grads.register::<B>(node.id, g);
+                    }
+                }
+            }
+        }
+
+        let run = || {
+            B::assemble_planes(
+                own.primitive().clone(),
+                slid.primitive().clone(),
+                edge.primitive().clone(),
+                bias.primitive().clone(),
+                assembly,
+            )
+        };
+        // Linear in its inputs: the backward needs none of them.
+        let prep = AssembleBackward.prepare::<C>([own.node(), slid.node(), edge.node(), bias.node()]);
+        match prep.compute_bound().stateful() {
+            OpsKind::Tracked(prep) => prep.finish(assembly, run()),
+            OpsKind::UnTracked(prep) => prep.finish(run()),
+        }
+    }
+
+    fn train_bias_grad(grad: FloatTensor<Self>) -> FloatTensor<Self> {
+        <Self as AutodiffBackend>::from_inner(B::train_bias_grad(Self::inner(grad)))
+    }
+
+    fn assemble_planes_backward(
+        grad: FloatTensor<Self>,
+        assembly: Assembly,
+    ) -> (FloatTensor<Self>, FloatTensor<Self>, FloatTensor<Self>, FloatTensor<Self>) {
+        let (own, slid, edge, bias) = B::assemble_planes_backward(Self::inner(grad), assembly);
+        let lift = <Self as AutodiffBackend>::from_inner;
+        (lift(own), lift(slid), lift(edge), lift(bias))
+    }
+
     fn train_elu(x: FloatTensor<Self>) -> FloatTensor<Self> {
         #[derive(Debug)]
         struct EluBackward;
@@ -586,6 +822,26 @@ pub fn flush_denormals_to_zero() {
     rayon::broadcast(|_| set());
 }
 
+/// Tells glibc's allocator to keep freed memory for reuse instead of returning it to the kernel
+/// (Linux with glibc; a no-op elsewhere). Call once, before training.
+///
+/// A training step allocates and frees tens of activation-sized buffers (67–134 MB at 512×256×64).
+/// glibc serves every allocation over 32 MB with a fresh `mmap` and unmaps it on free, so each
+/// buffer is page-faulted and zeroed by the kernel again, step after step: a fifth of the step's
+/// CPU time in the profile. With `mmap` off, no trimming and one arena, buffers are reused from
+/// the heap: tiny at 512×256×64 went from 7.9 to 6.5 s per step, peak memory 1.27 → 1.40 GB.
+/// One arena only takes effect for threads that have not allocated yet: call it before the rayon
+/// pool starts.
+pub fn keep_freed_memory() {
+    #[cfg(all(target_os = "linux", target_env = "gnu"))]
+    // SAFETY: mallopt only changes allocator parameters; it is safe to call at any time.
+    unsafe {
+        libc::mallopt(libc::M_MMAP_MAX, 0);
+        libc::mallopt(libc::M_TRIM_THRESHOLD, i32::MAX);
+        libc::mallopt(libc::M_ARENA_MAX, 1);
+    }
+}
+
 /// Whether the extension serves `device`: flex with autodiff. Inference on plain flex keeps Burn's
 /// own ops, so that `--engine burn` and the runtime-versus-Burn benchmark stay what they say.
 fn on_flex(device: &Device) -> bool {
@@ -609,6 +865,27 @@ pub(crate) fn elu<const D: usize>(x: &Tensor<D>) -> Option<Tensor<D>> {
         return None;
     }
     let out = <burn::backend::Dispatch as TrainConvOps>::train_elu(x.clone().into_dispatch());
+    Some(Tensor::from_dispatch(out))
+}
+
+/// The plane assembly of the fused first layer in one pass (flex training only; `None` elsewhere).
+pub(crate) fn assemble_planes(
+    partials: &Partials,
+    bias: Option<Tensor<1>>,
+    assembly: Assembly,
+) -> Option<Tensor<5>> {
+    let own = &partials.own;
+    if !on_flex(&own.device()) || !is_f32(own) || !is_f32(&partials.slid) || !is_f32(&partials.edge) {
+        return None;
+    }
+    let bias = bias.unwrap_or_else(|| Tensor::zeros([own.dims()[1]], &own.device()));
+    let out = <burn::backend::Dispatch as TrainConvOps>::assemble_planes(
+        own.clone().into_dispatch(),
+        partials.slid.clone().into_dispatch(),
+        partials.edge.clone().into_dispatch(),
+        bias.into_dispatch(),
+        assembly,
+    );
     Some(Tensor::from_dispatch(out))
 }
 

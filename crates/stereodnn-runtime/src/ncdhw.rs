@@ -173,9 +173,17 @@ pub fn deconv2x(
     Ok((out, [n, co, 2 * d, 2 * h, 2 * w]))
 }
 
-/// In place, ELU (α = 1) with the runtime's vectorized exponential, spread over the rayon pool.
-pub fn elu_in_place(isa: Isa, data: &mut [f32]) {
-    data.par_chunks_mut(1 << 14).for_each(|chunk| crate::simd::epilogue(isa, chunk, None, true));
+/// `ELU(src)` (α = 1) into a new vector, with the runtime's vectorized exponential, spread over
+/// the rayon pool: each chunk is copied and transformed while it is in cache (a serial copy first
+/// took longer than the ELU itself).
+pub fn elu(isa: Isa, src: &[f32]) -> Vec<f32> {
+    const CHUNK: usize = 1 << 14;
+    let mut out = vec![0.0f32; src.len()];
+    out.par_chunks_mut(CHUNK).zip(src.par_chunks(CHUNK)).for_each(|(dst, src)| {
+        dst.copy_from_slice(src);
+        crate::simd::epilogue(isa, dst, None, true);
+    });
+    out
 }
 
 #[cfg(test)]
@@ -303,11 +311,13 @@ mod tests {
     }
 
     #[test]
-    fn elu_in_place_matches_the_definition() {
-        let mut v: Vec<f32> = (0..40_000).map(|i| (i as f32 - 20_000.0) / 1000.0).collect();
+    fn elu_matches_the_definition() {
+        // Not a multiple of the chunk or of a vector: every tail path runs.
+        let v: Vec<f32> = (0..40_003).map(|i| (i as f32 - 20_000.0) / 1000.0).collect();
         let want: Vec<f32> = v.iter().map(|&x| if x > 0.0 { x } else { x.exp_m1() }).collect();
-        elu_in_place(Isa::detect(), &mut v);
-        assert!(max_err(&v, &want) < 1e-6);
+        let got = elu(Isa::detect(), &v);
+        assert_eq!(got.len(), v.len());
+        assert!(max_err(&got, &want) < 1e-6);
     }
 
     #[test]

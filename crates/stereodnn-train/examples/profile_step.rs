@@ -49,5 +49,20 @@ fn main() {
         println!("net fwd {tf:.3} s, net bwd (mean loss) {tb:.3} s, loss fwd {tl:.4} s, loss bwd {tlb:.4} s");
     }
     let t = train_step_timing(preset, d, w, h, 1, n, "cpu").unwrap();
-    println!("{t:?}");
+    println!(
+        "step {:.3} s (min {:.3}), CPU {:.2} s, forward {:.3} s, loss {:.3} s, backward {:.3} s, peak {:.0} MiB",
+        t.mean.step_s,
+        t.min_step_s,
+        t.cpu_s_per_step.unwrap_or(f64::NAN),
+        t.mean.forward_s,
+        t.mean.loss_s,
+        t.mean.backward_s,
+        t.peak_rss_bytes.unwrap_or(0) as f64 / 1048576.0
+    );
+    let custom: f64 = t.ops.iter().map(|o| o.s_per_step).sum();
+    for o in &t.ops {
+        println!("  {:<32} {:7.3} s  {:5.1} calls", o.op, o.s_per_step, o.calls_per_step);
+    }
+    println!("  {:<32} {:7.3} s", "(custom ops)", custom);
+    println!("  {:<32} {:7.3} s", "(rest)", t.mean.step_s - custom);
 }

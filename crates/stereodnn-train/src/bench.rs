@@ -37,6 +37,21 @@ pub struct TrainStepTiming {
     pub cpu_s_per_step: Option<f64>,
     /// Peak resident memory of the process during the measurement, bytes (Linux; `None` elsewhere).
     pub peak_rss_bytes: Option<u64>,
+    /// Wall seconds and calls per timed step of each custom flex op (convolutions, their
+    /// gradients, ELU, the first layer's plane assembly), busiest first; the rest of the step is
+    /// Burn's own ops (loss, reshapes, Adam) and autodiff bookkeeping.
+    pub ops: Vec<OpTime>,
+}
+
+/// One custom op's share of a training step.
+#[derive(Clone, Debug, Serialize)]
+pub struct OpTime {
+    /// The op (`stereodnn_model::train_ops::Op`).
+    pub op: String,
+    /// Wall seconds per step.
+    pub s_per_step: f64,
+    /// Calls per step.
+    pub calls_per_step: f64,
 }
 
 /// Resets the kernel's peak-RSS counter of this process (Linux ≥ 4.0); false if unsupported.
@@ -110,6 +125,7 @@ pub fn train_step_timing(
          [run]\ndevice = \"{device}\"\nprogress = false\n"
     );
     let cfg = RunConfig::from_toml_str(&toml)?;
+    stereodnn_model::train_ops::keep_freed_memory();
     stereodnn_model::train_ops::flush_denormals_to_zero();
     let device = crate::trainer::training_device(&cfg)?;
     device.seed(1);
@@ -123,6 +139,7 @@ pub fn train_step_timing(
         net = train_step(net, &mut optim, &batch, &cfg, lr, &device)?.0;
     }
     let tracked = reset_peak_rss();
+    let _ = stereodnn_model::train_ops::take_op_times();
     let cpu0 = process_cpu_s();
     let mut sum = StageTimes::default();
     let mut min_step_s = f64::INFINITY;
@@ -138,6 +155,16 @@ pub fn train_step_timing(
         sum.step_s += t.step_s;
     }
     let k = steps.max(1) as f64;
+    let mut ops: Vec<OpTime> = stereodnn_model::train_ops::take_op_times()
+        .into_iter()
+        .filter(|&(_, _, calls)| calls > 0)
+        .map(|(op, s, calls)| OpTime {
+            op: format!("{op:?}"),
+            s_per_step: s / k,
+            calls_per_step: calls as f64 / k,
+        })
+        .collect();
+    ops.sort_by(|a, b| b.s_per_step.total_cmp(&a.s_per_step));
     let cpu_s_per_step = match (cpu0, process_cpu_s()) {
         (Some(a), Some(b)) => Some((b - a) / k),
         _ => None,
@@ -163,6 +190,7 @@ pub fn train_step_timing(
         min_step_s,
         cpu_s_per_step,
         peak_rss_bytes: if tracked { peak_rss_bytes() } else { None },
+        ops,
     })
 }
 

@@ -30,7 +30,8 @@ pub struct Args {
     /// Also time ONNX Runtime on the exported graph (same weights' preset, same size, 2 threads).
     #[arg(long)]
     pub vs_onnxruntime: bool,
-    /// Time training steps instead (tiny and small at 512×256×64 and 256×128×64).
+    /// Time training steps instead: tiny and small at 512×256×64 and 256×128×64, or the preset of
+    /// --model, and --width/--height/--max-disp where given.
     #[arg(long)]
     pub train: bool,
     /// One JSON object per row on stdout.
@@ -153,36 +154,63 @@ fn rows(args: &Args) -> Result<Vec<Row>> {
         .collect())
 }
 
+/// The training rows: the four (tiny and small at 512×256 and 256×128, D = 64), or one
+/// preset, or one size.
+fn train_rows(args: &Args) -> Result<Vec<Row>> {
+    let presets = match args.model.as_deref() {
+        Some(s) => vec![s.parse::<stereodnn_model::Preset>().map_err(|_| {
+            anyhow::anyhow!(
+                "--train times a preset from random weights: --model must be a preset name, got {s:?}"
+            )
+        })?],
+        None => vec![stereodnn_model::Preset::Tiny, stereodnn_model::Preset::Small],
+    };
+    let sizes = match (args.width, args.height) {
+        (Some(w), Some(h)) => vec![(w, h)],
+        _ => vec![(512, 256), (256, 128)],
+    };
+    let max_disp = args.max_disp.unwrap_or(64);
+    Ok(presets
+        .iter()
+        .flat_map(|&preset| sizes.iter().map(move |&(width, height)| Row { preset, width, height, max_disp }))
+        .collect())
+}
+
 fn run_train(args: &Args) -> Result<()> {
-    let sizes = [(512, 256), (256, 128)];
-    let presets = [stereodnn_model::Preset::Tiny, stereodnn_model::Preset::Small];
+    let rows = train_rows(args)?;
     if !args.json {
         println!(
             "| preset | size | s/step | steps/s | CPU s/step | forward s | backward s | loss s | peak MiB |"
         );
         println!("|---|---|---:|---:|---:|---:|---:|---:|---:|");
     }
-    for preset in presets {
-        for (w, h) in sizes {
-            let t =
-                stereodnn_train::bench::train_step_timing(preset, 64, w, h, 1, args.repeats.max(1), "cpu")?;
-            if args.json {
-                println!("{}", serde_json::to_string(&t)?);
-            } else {
-                println!(
-                    "| {} | {}×{}×64 | {:.2} | {:.3} | {} | {:.2} | {:.2} | {:.3} | {} |",
-                    t.preset,
-                    w,
-                    h,
-                    t.mean.step_s,
-                    t.steps_per_s,
-                    t.cpu_s_per_step.map_or("n/a".into(), |c| format!("{c:.2}")),
-                    t.mean.forward_s,
-                    t.mean.backward_s,
-                    t.mean.loss_s,
-                    t.peak_rss_bytes.map_or("n/a".into(), |b| format!("{:.0}", b as f64 / 1048576.0)),
-                );
-            }
+    for Row { preset, width, height, max_disp } in rows {
+        let t = stereodnn_train::bench::train_step_timing(
+            preset,
+            max_disp,
+            width,
+            height,
+            1,
+            args.repeats.max(1),
+            "cpu",
+        )?;
+        if args.json {
+            println!("{}", serde_json::to_string(&t)?);
+        } else {
+            println!(
+                "| {} | {}×{}×{} | {:.2} | {:.3} | {} | {:.2} | {:.2} | {:.3} | {} |",
+                t.preset,
+                width,
+                height,
+                max_disp,
+                t.mean.step_s,
+                t.steps_per_s,
+                t.cpu_s_per_step.map_or("n/a".into(), |c| format!("{c:.2}")),
+                t.mean.forward_s,
+                t.mean.backward_s,
+                t.mean.loss_s,
+                t.peak_rss_bytes.map_or("n/a".into(), |b| format!("{:.0}", b as f64 / 1048576.0)),
+            );
         }
     }
     Ok(())
