@@ -91,6 +91,7 @@ fn main() {
                 None,
                 (1, 1),
                 (1, 1),
+                false,
             )
             .expect("conv");
             Tensor::<1>::from_data(burn::tensor::TensorData::new(o, [od.iter().product::<usize>()]), &dev)

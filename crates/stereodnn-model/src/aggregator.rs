@@ -6,7 +6,7 @@ use burn::tensor::activation::{sigmoid, softmax};
 use burn::tensor::TensorData;
 
 use crate::config::AggregatorKind;
-use crate::layers::{conv2d, elu, Gain};
+use crate::layers::{conv2d, Gain};
 
 /// Soft argmax: `sum_d d · softmax(−cost)_d`, d = 0..D−1.
 ///
@@ -52,7 +52,7 @@ impl Aggregator {
         };
         let mut x = cost;
         for conv in hidden {
-            x = elu(crate::train_ops::conv2d_module(conv, x)); // [B, D, H, W]
+            x = crate::train_ops::conv2d_module_elu(conv, x); // [B, D, H, W]
         }
         sigmoid(crate::train_ops::conv2d_module(last, x)).mul_scalar(self.max_disp as f32)
         // [B, 1, H, W]

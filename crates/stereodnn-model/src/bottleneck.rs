@@ -92,7 +92,7 @@ impl Bottleneck {
     /// # Shapes
     /// - volume: `[B, C, P, h, w]` (P, h, w multiples of 2^S) → `[B, w_0, P, h, w]`
     pub fn forward(&self, volume: Tensor<5>) -> Tensor<5> {
-        let first = elu(train_ops::conv3d(self.first_conv(), volume));
+        let first = train_ops::conv3d_elu(self.first_conv(), volume);
         self.forward_after_first(first)
     }
 
@@ -105,18 +105,18 @@ impl Bottleneck {
         let mut skips = Vec::with_capacity(self.down.len());
         for (s, stage) in self.down.iter().enumerate() {
             if s > 0 {
-                x = elu(train_ops::conv3d(&stage.conv_a, x)); // [B, w_s, P/2^s, h/2^s, w/2^s]
+                x = train_ops::conv3d_elu(&stage.conv_a, x); // [B, w_s, P/2^s, h/2^s, w/2^s]
             }
-            let b = elu(train_ops::conv3d(&stage.conv_b, x));
+            let b = train_ops::conv3d_elu(&stage.conv_b, x);
             skips.push(b.clone());
-            x = elu(train_ops::conv3d(&stage.conv_c, b)); // [B, w_{s+1}, P/2^{s+1}, ...]
+            x = train_ops::conv3d_elu(&stage.conv_c, b); // [B, w_{s+1}, P/2^{s+1}, ...]
         }
         if !self.down.is_empty() {
-            x = elu(train_ops::conv3d(&self.mid.conv_a, x));
+            x = train_ops::conv3d_elu(&self.mid.conv_a, x);
         }
-        x = elu(train_ops::conv3d(&self.mid.conv_b, x)); // [B, w_S, P/2^S, h/2^S, w/2^S]
+        x = train_ops::conv3d_elu(&self.mid.conv_b, x); // [B, w_S, P/2^S, h/2^S, w/2^S]
         for (stage, skip) in self.up.iter().zip(skips).rev() {
-            x = elu(elu(train_ops::deconv3d(&stage.deconv, x)) + skip); // [B, w_s, P/2^s, ...]
+            x = elu(train_ops::deconv3d_elu(&stage.deconv, x) + skip); // [B, w_s, P/2^s, ...]
         }
         x
     }

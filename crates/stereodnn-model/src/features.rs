@@ -5,7 +5,7 @@ use burn::prelude::*;
 
 use crate::config::FeatureTowerKind;
 use crate::layers::{conv2d, elu, Gain};
-use crate::train_ops::conv2d_module;
+use crate::train_ops::{conv2d_module, conv2d_module_elu};
 use crate::FEATURES;
 
 /// Feature maps of both images, `[B, F, H/2, W/2]` each.
@@ -37,7 +37,7 @@ impl ResidualBlock {
     /// # Shapes
     /// - x: `[B, F, h, w]` → `[B, F, h, w]`
     pub fn forward(&self, x: Tensor<4>) -> Tensor<4> {
-        let y = elu(conv2d_module(&self.conv_a, x.clone()));
+        let y = conv2d_module_elu(&self.conv_a, x.clone());
         elu(conv2d_module(&self.conv_b, y) + x)
     }
 }
@@ -79,12 +79,12 @@ impl FeatureTower {
     /// # Shapes
     /// - image: `[B, 3, H, W]` (H, W even) → `[B, F, H/2, W/2]`
     pub fn forward(&self, image: Tensor<4>) -> Tensor<4> {
-        let mut x = elu(conv2d_module(&self.conv1, image)); // [B, F, H/2, W/2]
+        let mut x = conv2d_module_elu(&self.conv1, image); // [B, F, H/2, W/2]
         for block in &self.blocks {
             x = block.forward(x);
         }
         for conv in &self.convs {
-            x = elu(conv2d_module(conv, x));
+            x = conv2d_module_elu(conv, x);
         }
         if let Some(conv_out) = &self.conv_out {
             x = conv2d_module(conv_out, x);

@@ -34,26 +34,29 @@ use crate::wgrad::{self, ConvGeometry};
 /// Convolutions with a fast weight gradient (flex, and autodiff over flex).
 #[backend_extension(Flex, Autodiff)]
 pub trait TrainConvOps: Backend {
-    /// `conv3d(x, weight, bias, options)`.
+    /// `conv3d(x, weight, bias, options)`, then ELU if `elu`.
     fn train_conv3d(
         x: FloatTensor<Self>,
         weight: FloatTensor<Self>,
         bias: FloatTensor<Self>,
         options: ConvOptions<3>,
+        elu: bool,
     ) -> FloatTensor<Self>;
-    /// `conv_transpose3d(x, weight, bias, options)`.
+    /// `conv_transpose3d(x, weight, bias, options)`, then ELU if `elu`.
     fn train_conv_transpose3d(
         x: FloatTensor<Self>,
         weight: FloatTensor<Self>,
         bias: FloatTensor<Self>,
         options: ConvTransposeOptions<3>,
+        elu: bool,
     ) -> FloatTensor<Self>;
-    /// `conv2d(x, weight, bias, options)`.
+    /// `conv2d(x, weight, bias, options)`, then ELU if `elu`.
     fn train_conv2d(
         x: FloatTensor<Self>,
         weight: FloatTensor<Self>,
         bias: FloatTensor<Self>,
         options: ConvOptions<2>,
+        elu: bool,
     ) -> FloatTensor<Self>;
     /// [`wgrad::weight_grad`] of two 5-D tensors: `[a, b, kd, kh, kw]`.
     fn conv_weight_grad(
@@ -176,6 +179,7 @@ impl TrainConvOps for Flex {
         weight: FloatTensor<Self>,
         bias: FloatTensor<Self>,
         options: ConvOptions<3>,
+        elu: bool,
     ) -> FloatTensor<Self> {
         timed(Op::TrainConv3d, || {
             let fast = rt_geometry(&options).and_then(|(stride, pad)| {
@@ -190,9 +194,10 @@ impl TrainConvOps for Flex {
                     stride,
                     pad,
                     None,
+                    elu,
                 )
             });
-            fast.unwrap_or_else(|| Self::conv3d(x, weight, Some(bias), options))
+            fast.unwrap_or_else(|| elu_if(elu, Self::conv3d(x, weight, Some(bias), options)))
         })
     }
 
@@ -201,14 +206,16 @@ impl TrainConvOps for Flex {
         weight: FloatTensor<Self>,
         bias: FloatTensor<Self>,
         options: ConvTransposeOptions<3>,
+        elu: bool,
     ) -> FloatTensor<Self> {
         timed(Op::TrainConvTranspose3d, || {
             let fast = is_deconv2x(&options, &weight).then(|| {
                 let (w, co) = (contiguous(weight.clone()), weight.shape()[1]);
                 let b = contiguous(bias.clone());
-                rt_deconv(x.clone(), w.storage::<f32>(), co, Some(b.storage::<f32>()))
+                rt_deconv(x.clone(), w.storage::<f32>(), co, Some(b.storage::<f32>()), elu)
             });
-            fast.flatten().unwrap_or_else(|| Self::conv_transpose3d(x, weight, Some(bias), options))
+            fast.flatten()
+                .unwrap_or_else(|| elu_if(elu, Self::conv_transpose3d(x, weight, Some(bias), options)))
         })
     }
 
@@ -217,6 +224,7 @@ impl TrainConvOps for Flex {
         weight: FloatTensor<Self>,
         bias: FloatTensor<Self>,
         options: ConvOptions<2>,
+        elu: bool,
     ) -> FloatTensor<Self> {
         timed(Op::TrainConv2d, || {
             let fast = rt_geometry(&lift(&options)).and_then(|(stride, pad)| {
@@ -225,9 +233,10 @@ impl TrainConvOps for Flex {
                 let xs = x.shape();
                 let xd = [xs[0], xs[1], 1, xs[2], xs[3]];
                 let wd = [ws[0], ws[1], 1, ws[2], ws[3]];
-                rt_conv(x.clone(), xd, w.storage::<f32>(), wd, Some(b.storage::<f32>()), stride, pad, Some(4))
+                let b = Some(b.storage::<f32>());
+                rt_conv(x.clone(), xd, w.storage::<f32>(), wd, b, stride, pad, Some(4), elu)
             });
-            fast.unwrap_or_else(|| Self::conv2d(x, weight, Some(bias), options))
+            fast.unwrap_or_else(|| elu_if(elu, Self::conv2d(x, weight, Some(bias), options)))
         })
     }
 
@@ -254,7 +263,7 @@ impl TrainConvOps for Flex {
             // with the same weight tensor read as [out = its c_in][in = its c_out].
             let fast = is_deconv2x(&options, &weight).then(|| {
                 let (w, wd) = (contiguous(weight.clone()), dims5(&weight));
-                rt_conv(grad.clone(), dims5(&grad), w.storage::<f32>(), wd, None, (2, 2), (1, 1), None)
+                rt_conv(grad.clone(), dims5(&grad), w.storage::<f32>(), wd, None, (2, 2), (1, 1), None, false)
             });
             fast.flatten().unwrap_or_else(|| Self::conv_transpose3d_x_backward(weight, grad, options))
         })
@@ -446,7 +455,8 @@ fn is_deconv2x(o: &ConvTransposeOptions<3>, weight: &FloatTensor<Flex>) -> bool 
         && ws[1] >= 8
 }
 
-/// The runtime's convolution of a planar flex tensor; `rank = Some(4)` returns `[n, c, h, w]`.
+/// The runtime's convolution (then ELU if `elu`) of a planar flex tensor; `rank = Some(4)` returns
+/// `[n, c, h, w]`.
 #[allow(clippy::too_many_arguments)]
 fn rt_conv(
     x: FloatTensor<Flex>,
@@ -457,25 +467,37 @@ fn rt_conv(
     stride: (usize, usize),
     pad: (usize, usize),
     rank: Option<usize>,
+    elu: bool,
 ) -> Option<FloatTensor<Flex>> {
     let device = x.device();
     let x = contiguous(x);
-    let (out, od) = ncdhw::conv(Isa::detect(), x.storage::<f32>(), xd, weight, wd, bias, stride, pad).ok()?;
+    let (out, od) =
+        ncdhw::conv(Isa::detect(), x.storage::<f32>(), xd, weight, wd, bias, stride, pad, elu).ok()?;
     let shape: Vec<usize> = if rank == Some(4) { vec![od[0], od[1], od[3], od[4]] } else { od.to_vec() };
     Some(Flex::float_from_data(TensorData::new(out, shape), &device))
 }
 
-/// The runtime's exact-2x transposed convolution of a planar flex tensor.
+/// The runtime's exact-2x transposed convolution (then ELU if `elu`) of a planar flex tensor.
 fn rt_deconv(
     x: FloatTensor<Flex>,
     weight: &[f32],
     co: usize,
     bias: Option<&[f32]>,
+    elu: bool,
 ) -> Option<FloatTensor<Flex>> {
     let (device, xd) = (x.device(), dims5(&x));
     let x = contiguous(x);
-    let (out, od) = ncdhw::deconv2x(Isa::detect(), x.storage::<f32>(), xd, weight, co, bias).ok()?;
+    let (out, od) = ncdhw::deconv2x(Isa::detect(), x.storage::<f32>(), xd, weight, co, bias, elu).ok()?;
     Some(Flex::float_from_data(TensorData::new(out, od.to_vec()), &device))
+}
+
+/// `ELU(t)` where `elu` (the fallback of the fused conv + ELU ops).
+fn elu_if(elu: bool, t: FloatTensor<Flex>) -> FloatTensor<Flex> {
+    if elu {
+        Flex::train_elu(t)
+    } else {
+        t
+    }
 }
 
 /// The input gradient of a convolution with the runtime's kernels: for stride 1, the convolution
@@ -509,12 +531,12 @@ fn conv_x_grad(
             }
         }
         let pad = (kd - 1 - pd, kh - 1 - phw);
-        rt_conv(grad.clone(), gd, &flipped, [ci, co, kd, kh, kw], None, (1, 1), pad, rank)?
+        rt_conv(grad.clone(), gd, &flipped, [ci, co, kd, kh, kw], None, (1, 1), pad, rank, false)?
     } else if (sd, shw, pd, phw, kd, kh, kw) == (2, 2, 1, 1, 3, 3, 3)
         && [xd[2], xd[3], xd[4]] == [2 * gd[2], 2 * gd[3], 2 * gd[4]]
         && ci >= 8
     {
-        rt_deconv(grad.clone(), w, ci, None)?
+        rt_deconv(grad.clone(), w, ci, None, false)?
     } else {
         return None;
     };
@@ -526,7 +548,13 @@ fn conv_x_grad(
 /// input, weight and bias (the shared autodiff plumbing is [`ConvBackward`]).
 trait ConvKind<B: TrainConvOps>: Send + Sync + core::fmt::Debug + 'static {
     type Options: Clone + Send + core::fmt::Debug + 'static;
-    fn forward(x: FloatTensor<B>, w: FloatTensor<B>, b: FloatTensor<B>, o: Self::Options) -> FloatTensor<B>;
+    fn forward(
+        x: FloatTensor<B>,
+        w: FloatTensor<B>,
+        b: FloatTensor<B>,
+        o: Self::Options,
+        elu: bool,
+    ) -> FloatTensor<B>;
     fn x_grad(x: FloatTensor<B>, w: FloatTensor<B>, g: FloatTensor<B>, o: Self::Options) -> FloatTensor<B>;
     fn w_grad(x: FloatTensor<B>, w: FloatTensor<B>, g: FloatTensor<B>, o: &Self::Options) -> FloatTensor<B>;
     fn b_grad(g: FloatTensor<B>) -> FloatTensor<B>;
@@ -541,8 +569,14 @@ struct Conv2dKind;
 
 impl<B: TrainConvOps> ConvKind<B> for Conv3dKind {
     type Options = ConvOptions<3>;
-    fn forward(x: FloatTensor<B>, w: FloatTensor<B>, b: FloatTensor<B>, o: Self::Options) -> FloatTensor<B> {
-        B::train_conv3d(x, w, b, o)
+    fn forward(
+        x: FloatTensor<B>,
+        w: FloatTensor<B>,
+        b: FloatTensor<B>,
+        o: Self::Options,
+        elu: bool,
+    ) -> FloatTensor<B> {
+        B::train_conv3d(x, w, b, o, elu)
     }
     fn x_grad(x: FloatTensor<B>, w: FloatTensor<B>, g: FloatTensor<B>, o: Self::Options) -> FloatTensor<B> {
         B::train_conv3d_x_backward(x, w, g, o)
@@ -560,8 +594,14 @@ impl<B: TrainConvOps> ConvKind<B> for Conv3dKind {
 
 impl<B: TrainConvOps> ConvKind<B> for Deconv3dKind {
     type Options = ConvTransposeOptions<3>;
-    fn forward(x: FloatTensor<B>, w: FloatTensor<B>, b: FloatTensor<B>, o: Self::Options) -> FloatTensor<B> {
-        B::train_conv_transpose3d(x, w, b, o)
+    fn forward(
+        x: FloatTensor<B>,
+        w: FloatTensor<B>,
+        b: FloatTensor<B>,
+        o: Self::Options,
+        elu: bool,
+    ) -> FloatTensor<B> {
+        B::train_conv_transpose3d(x, w, b, o, elu)
     }
     fn x_grad(_: FloatTensor<B>, w: FloatTensor<B>, g: FloatTensor<B>, o: Self::Options) -> FloatTensor<B> {
         B::train_conv_transpose3d_x_backward(w, g, o)
@@ -579,8 +619,14 @@ impl<B: TrainConvOps> ConvKind<B> for Deconv3dKind {
 
 impl<B: TrainConvOps> ConvKind<B> for Conv2dKind {
     type Options = ConvOptions<2>;
-    fn forward(x: FloatTensor<B>, w: FloatTensor<B>, b: FloatTensor<B>, o: Self::Options) -> FloatTensor<B> {
-        B::train_conv2d(x, w, b, o)
+    fn forward(
+        x: FloatTensor<B>,
+        w: FloatTensor<B>,
+        b: FloatTensor<B>,
+        o: Self::Options,
+        elu: bool,
+    ) -> FloatTensor<B> {
+        B::train_conv2d(x, w, b, o, elu)
     }
     fn x_grad(x: FloatTensor<B>, w: FloatTensor<B>, g: FloatTensor<B>, o: Self::Options) -> FloatTensor<B> {
         B::train_conv2d_x_backward(x, w, g, o)
@@ -602,17 +648,22 @@ impl<B: TrainConvOps> ConvKind<B> for Conv2dKind {
     }
 }
 
-/// The backward step of a [`ConvKind`]: input and weight saved as checkpoints.
+/// The backward step of a [`ConvKind`]: input and weight saved as checkpoints, and the output
+/// when an ELU follows (its derivative needs only the output).
 #[derive(Debug)]
 struct ConvBackward<K>(core::marker::PhantomData<K>);
 
 impl<B: TrainConvOps, K: ConvKind<B>> Backward<B, 3> for ConvBackward<K> {
-    type State = (NodeId, NodeId, K::Options);
+    type State = (NodeId, NodeId, K::Options, Option<B::FloatTensorPrimitive>);
 
     fn backward(self, ops: Ops<Self::State, 3>, grads: &mut Gradients, checkpointer: &mut Checkpointer) {
         let [node_x, node_w, node_b] = ops.parents;
         let grad = grads.consume::<B>(&ops.node);
-        let (x_id, w_id, options) = ops.state;
+        let (x_id, w_id, options, elu_out) = ops.state;
+        let grad = match elu_out {
+            Some(y) => B::elu_backward(y, grad),
+            None => grad,
+        };
         let x = checkpointer.retrieve_node_output::<B::FloatTensorPrimitive>(x_id);
         let w = checkpointer.retrieve_node_output::<B::FloatTensorPrimitive>(w_id);
         if let Some(node) = node_x {
@@ -634,13 +685,16 @@ fn autodiff_conv<B: TrainConvOps, C: CheckpointStrategy, K: ConvKind<B>>(
     weight: FloatTensor<Autodiff<B, C>>,
     bias: FloatTensor<Autodiff<B, C>>,
     options: K::Options,
+    elu: bool,
 ) -> FloatTensor<Autodiff<B, C>> {
     let op = ConvBackward::<K>(core::marker::PhantomData);
-    let run = |o| K::forward(x.primitive().clone(), weight.primitive().clone(), bias.primitive().clone(), o);
+    let run =
+        |o| K::forward(x.primitive().clone(), weight.primitive().clone(), bias.primitive().clone(), o, elu);
     match op.prepare::<C>([x.node(), weight.node(), bias.node()]).compute_bound().stateful() {
         OpsKind::Tracked(mut prep) => {
-            let state = (prep.checkpoint(&x), prep.checkpoint(&weight), options.clone());
-            prep.finish(state, run(options))
+            let (x_id, w_id) = (prep.checkpoint(&x), prep.checkpoint(&weight));
+            let out = run(options.clone());
+            prep.finish((x_id, w_id, options, elu.then(|| out.clone())), out)
         }
         OpsKind::UnTracked(prep) => prep.finish(run(options)),
     }
@@ -652,8 +706,9 @@ impl<B: TrainConvOps, C: CheckpointStrategy> TrainConvOps for Autodiff<B, C> {
         weight: FloatTensor<Self>,
         bias: FloatTensor<Self>,
         options: ConvOptions<3>,
+        elu: bool,
     ) -> FloatTensor<Self> {
-        autodiff_conv::<B, C, Conv3dKind>(x, weight, bias, options)
+        autodiff_conv::<B, C, Conv3dKind>(x, weight, bias, options, elu)
     }
 
     fn train_conv_transpose3d(
@@ -661,8 +716,9 @@ impl<B: TrainConvOps, C: CheckpointStrategy> TrainConvOps for Autodiff<B, C> {
         weight: FloatTensor<Self>,
         bias: FloatTensor<Self>,
         options: ConvTransposeOptions<3>,
+        elu: bool,
     ) -> FloatTensor<Self> {
-        autodiff_conv::<B, C, Deconv3dKind>(x, weight, bias, options)
+        autodiff_conv::<B, C, Deconv3dKind>(x, weight, bias, options, elu)
     }
 
     fn train_conv2d(
@@ -670,8 +726,9 @@ impl<B: TrainConvOps, C: CheckpointStrategy> TrainConvOps for Autodiff<B, C> {
         weight: FloatTensor<Self>,
         bias: FloatTensor<Self>,
         options: ConvOptions<2>,
+        elu: bool,
     ) -> FloatTensor<Self> {
-        autodiff_conv::<B, C, Conv2dKind>(x, weight, bias, options)
+        autodiff_conv::<B, C, Conv2dKind>(x, weight, bias, options, elu)
     }
 
     fn conv_weight_grad(
@@ -889,13 +946,32 @@ pub(crate) fn assemble_planes(
     Some(Tensor::from_dispatch(out))
 }
 
+/// `elu(t)` where `elu` (the path of the fused ops where the extension does not apply).
+fn then_elu<const D: usize>(elu: bool, t: Tensor<D>) -> Tensor<D> {
+    if elu {
+        crate::layers::elu(t)
+    } else {
+        t
+    }
+}
+
 /// `conv.forward(x)`, with the fast weight gradient where it applies.
 pub fn conv3d(conv: &Conv3d, x: Tensor<5>) -> Tensor<5> {
+    conv3d_then(conv, x, false)
+}
+
+/// `elu(conv.forward(x))` as one op where the extension applies (the ELU runs on each output tile,
+/// and its gradient is folded into the convolution's backward).
+pub fn conv3d_elu(conv: &Conv3d, x: Tensor<5>) -> Tensor<5> {
+    conv3d_then(conv, x, true)
+}
+
+fn conv3d_then(conv: &Conv3d, x: Tensor<5>, elu: bool) -> Tensor<5> {
     let (Some(bias), PaddingConfig3d::Explicit(pd, ph, pw)) = (&conv.bias, &conv.padding) else {
-        return conv.forward(x);
+        return then_elu(elu, conv.forward(x));
     };
     if !on_flex(&x.device()) || !is_f32(&x) || conv.groups != 1 || conv.dilation != [1; 3] {
-        return conv.forward(x);
+        return then_elu(elu, conv.forward(x));
     }
     let options = ConvOptions::new(conv.stride, [*pd, *ph, *pw], [1; 3], 1);
     let out = <burn::backend::Dispatch as TrainConvOps>::train_conv3d(
@@ -903,15 +979,25 @@ pub fn conv3d(conv: &Conv3d, x: Tensor<5>) -> Tensor<5> {
         conv.weight.val().into_dispatch(),
         bias.val().into_dispatch(),
         options,
+        elu,
     );
     Tensor::from_dispatch(out)
 }
 
 /// `deconv.forward(x)`, with the fast weight gradient where it applies.
 pub fn deconv3d(deconv: &ConvTranspose3d, x: Tensor<5>) -> Tensor<5> {
-    let Some(bias) = &deconv.bias else { return deconv.forward(x) };
+    deconv3d_then(deconv, x, false)
+}
+
+/// `elu(deconv.forward(x))` as one op where the extension applies.
+pub fn deconv3d_elu(deconv: &ConvTranspose3d, x: Tensor<5>) -> Tensor<5> {
+    deconv3d_then(deconv, x, true)
+}
+
+fn deconv3d_then(deconv: &ConvTranspose3d, x: Tensor<5>, elu: bool) -> Tensor<5> {
+    let Some(bias) = &deconv.bias else { return then_elu(elu, deconv.forward(x)) };
     if !on_flex(&x.device()) || !is_f32(&x) || deconv.groups != 1 || deconv.dilation != [1; 3] {
-        return deconv.forward(x);
+        return then_elu(elu, deconv.forward(x));
     }
     let options = ConvTransposeOptions::new(deconv.stride, deconv.padding, deconv.padding_out, [1; 3], 1);
     let out = <burn::backend::Dispatch as TrainConvOps>::train_conv_transpose3d(
@@ -919,21 +1005,31 @@ pub fn deconv3d(deconv: &ConvTranspose3d, x: Tensor<5>) -> Tensor<5> {
         deconv.weight.val().into_dispatch(),
         bias.val().into_dispatch(),
         options,
+        elu,
     );
     Tensor::from_dispatch(out)
 }
 
 /// `conv.forward(x)` of a 2D module, with the fast weight gradient where it applies.
 pub fn conv2d_module(conv: &Conv2d, x: Tensor<4>) -> Tensor<4> {
+    conv2d_module_then(conv, x, false)
+}
+
+/// `elu(conv.forward(x))` of a 2D module as one op where the extension applies.
+pub fn conv2d_module_elu(conv: &Conv2d, x: Tensor<4>) -> Tensor<4> {
+    conv2d_module_then(conv, x, true)
+}
+
+fn conv2d_module_then(conv: &Conv2d, x: Tensor<4>, elu: bool) -> Tensor<4> {
     let (Some(bias), PaddingConfig2d::Explicit(top, left, bottom, right)) = (&conv.bias, &conv.padding)
     else {
-        return conv.forward(x);
+        return then_elu(elu, conv.forward(x));
     };
     if top != bottom || left != right || conv.groups != 1 || conv.dilation != [1; 2] {
-        return conv.forward(x);
+        return then_elu(elu, conv.forward(x));
     }
     let options = ConvOptions::new(conv.stride, [*top, *left], [1; 2], 1);
-    conv2d(x, conv.weight.val(), Some(bias.val()), options)
+    conv2d_then(x, conv.weight.val(), Some(bias.val()), options, elu)
 }
 
 /// `burn::tensor::module::conv2d`, with the fast weight gradient where it applies (a missing bias
@@ -944,8 +1040,18 @@ pub fn conv2d(
     bias: Option<Tensor<1>>,
     options: ConvOptions<2>,
 ) -> Tensor<4> {
+    conv2d_then(x, weight, bias, options, false)
+}
+
+fn conv2d_then(
+    x: Tensor<4>,
+    weight: Tensor<4>,
+    bias: Option<Tensor<1>>,
+    options: ConvOptions<2>,
+    elu: bool,
+) -> Tensor<4> {
     if !on_flex(&x.device()) || !is_f32(&x) || options.groups != 1 || options.dilation != [1; 2] {
-        return burn::tensor::module::conv2d(x, weight, bias, options);
+        return then_elu(elu, burn::tensor::module::conv2d(x, weight, bias, options));
     }
     let bias = bias.unwrap_or_else(|| Tensor::zeros([weight.dims()[0]], &x.device()));
     let out = <burn::backend::Dispatch as TrainConvOps>::train_conv2d(
@@ -953,6 +1059,7 @@ pub fn conv2d(
         weight.into_dispatch(),
         bias.into_dispatch(),
         options,
+        elu,
     );
     Tensor::from_dispatch(out)
 }
@@ -966,6 +1073,11 @@ mod tests {
     fn random<const D: usize>(dims: [usize; D], seed: u64, device: &Device) -> Tensor<D> {
         let v = crate::wgrad::tests::values(dims.iter().product(), seed);
         Tensor::from_data(TensorData::new(v, dims), device)
+    }
+
+    /// Burn's own ELU: the reference of the fused conv + ELU ops.
+    fn burn_elu<const D: usize>(x: Tensor<D>) -> Tensor<D> {
+        burn::tensor::activation::elu(x, 1.0)
     }
 
     fn max_diff<const D: usize>(a: Tensor<D>, b: Tensor<D>) -> f32 {
@@ -1015,7 +1127,8 @@ mod tests {
             let conv = layers::conv3d(ci, co, stride, layers::Gain::HE, &device);
             let x = random(dims, 3, &device);
             let b = conv.bias.clone().expect("bias");
-            compare(x, &conv.weight, &b, 4, |x| conv3d(&conv, x), |x| conv.forward(x));
+            compare(x.clone(), &conv.weight, &b, 4, |x| conv3d(&conv, x), |x| conv.forward(x));
+            compare(x, &conv.weight, &b, 4, |x| conv3d_elu(&conv, x), |x| burn_elu(conv.forward(x)));
         }
         // The first two cases do take the runtime's input gradient.
         let flex = Device::flex();
@@ -1037,7 +1150,9 @@ mod tests {
             let deconv = layers::deconv3d(4, co, layers::Gain::HE, &device);
             let x = random([2, 4, 2, 3, 4], 5, &device);
             let b = deconv.bias.clone().expect("bias");
-            compare(x, &deconv.weight, &b, 6, |x| deconv3d(&deconv, x), |x| deconv.forward(x));
+            compare(x.clone(), &deconv.weight, &b, 6, |x| deconv3d(&deconv, x), |x| deconv.forward(x));
+            let reference = |x| burn_elu(deconv.forward(x));
+            compare(x, &deconv.weight, &b, 6, |x| deconv3d_elu(&deconv, x), reference);
         }
     }
 
@@ -1048,7 +1163,8 @@ mod tests {
             let conv = layers::conv2d(3, 5, k, stride, layers::Gain::HE, &device);
             let x = random([2, 3, 11, 14], 7, &device);
             let b = conv.bias.clone().expect("bias");
-            compare(x, &conv.weight, &b, 8, |x| conv2d_module(&conv, x), |x| conv.forward(x));
+            compare(x.clone(), &conv.weight, &b, 8, |x| conv2d_module(&conv, x), |x| conv.forward(x));
+            compare(x, &conv.weight, &b, 8, |x| conv2d_module_elu(&conv, x), |x| burn_elu(conv.forward(x)));
         }
     }
 

@@ -88,7 +88,8 @@ fn per_item(
 }
 
 /// Convolution `[co][ci][kd][kh][kw]` (2D: `kd = 1`) with stride `(stride_d, stride_hw)` and zero
-/// padding `(pad_d, pad_hw)`, plus `bias` if given, on every item of the batch `x`.
+/// padding `(pad_d, pad_hw)`, plus `bias` if given, on every item of the batch `x`; with `elu`,
+/// ELU(α = 1) of that, applied to each output tile while it is in registers.
 ///
 /// Returns the planar output and its dims.
 #[allow(clippy::too_many_arguments)]
@@ -101,6 +102,7 @@ pub fn conv(
     bias: Option<&[f32]>,
     (stride_d, stride_hw): (usize, usize),
     (pad_d, pad_hw): (usize, usize),
+    elu: bool,
 ) -> Result<(Vec<f32>, Dims5), RuntimeError> {
     let [n, c, d, h, w] = xd;
     let fits = |len: usize, k: usize, p: usize| len + 2 * p >= k;
@@ -135,14 +137,15 @@ pub fn conv(
     let (od, oh, ow) = layer.out_dims(d, h, w);
     let out = per_item(x, xd, (pad_d, pad_hw), n * co * od * oh * ow, |input| {
         let mut y = layer.alloc_out(input, 0, 0);
-        layer.forward(input, &mut y, Epilogue::NONE)?;
+        layer.forward(input, &mut y, if elu { Epilogue::ELU } else { Epilogue::NONE })?;
         Ok(y)
     })?;
     Ok((out, [n, co, od, oh, ow]))
 }
 
 /// Transposed convolution 3×3×3, stride 2, padding 1, output padding 1 (output exactly 2× per
-/// axis), weight `[ci][co][3][3][3]`, plus `bias` if given, on every item of the batch `x`.
+/// axis), weight `[ci][co][3][3][3]`, plus `bias` if given, on every item of the batch `x`; with
+/// `elu`, ELU of that.
 pub fn deconv2x(
     isa: Isa,
     x: &[f32],
@@ -150,6 +153,7 @@ pub fn deconv2x(
     weight: &[f32],
     co: usize,
     bias: Option<&[f32]>,
+    elu: bool,
 ) -> Result<(Vec<f32>, Dims5), RuntimeError> {
     let [n, ci, d, h, w] = xd;
     if x.len() != xd.iter().product::<usize>()
@@ -167,7 +171,7 @@ pub fn deconv2x(
     let layer = Deconv3d::new(isa, "ncdhw deconv", (ci, co), weight, &bias);
     let out = per_item(x, xd, (1, 1), n * co * 8 * d * h * w, |input| {
         let mut y = layer.alloc_out(input);
-        layer.forward(input, &mut y, Epilogue::NONE)?;
+        layer.forward(input, &mut y, if elu { Epilogue::ELU } else { Epilogue::NONE })?;
         Ok(y)
     })?;
     Ok((out, [n, co, 2 * d, 2 * h, 2 * w]))
@@ -274,11 +278,15 @@ mod tests {
             let x = values(xd.iter().product(), 1);
             let w = values(5 * 3 * 27, 2);
             let (got, od) =
-                conv(isa, &x, xd, &w, [5, 3, 3, 3, 3], None, (stride, stride), (pad, pad)).unwrap();
+                conv(isa, &x, xd, &w, [5, 3, 3, 3, 3], None, (stride, stride), (pad, pad), false).unwrap();
             let o = |n: usize| (n + 2 * pad - 3) / stride + 1;
             assert_eq!(od, [2, 5, o(4), o(6), o(7)]);
             let want = naive(&x, xd, &w, 5, [3; 3], [stride; 3], [pad; 3], [od[2], od[3], od[4]], false);
             assert!(max_err(&got, &want) < 1e-4, "stride {stride} pad {pad}");
+            let (got, _) =
+                conv(isa, &x, xd, &w, [5, 3, 3, 3, 3], None, (stride, stride), (pad, pad), true).unwrap();
+            let want: Vec<f32> = want.iter().map(|&v| if v > 0.0 { v } else { v.exp_m1() }).collect();
+            assert!(max_err(&got, &want) < 1e-4, "with ELU: stride {stride} pad {pad}");
         }
     }
 
@@ -289,7 +297,7 @@ mod tests {
         let x = values(xd.iter().product(), 3);
         let w = values(4 * 3 * 25, 4);
         let b = values(4, 5);
-        let (got, od) = conv(isa, &x, xd, &w, [4, 3, 1, 5, 5], Some(&b), (1, 2), (0, 2)).unwrap();
+        let (got, od) = conv(isa, &x, xd, &w, [4, 3, 1, 5, 5], Some(&b), (1, 2), (0, 2), false).unwrap();
         assert_eq!(od, [1, 4, 1, 5, 6]);
         let mut want = naive(&x, xd, &w, 4, [1, 5, 5], [1, 2, 2], [0, 2, 2], [1, 5, 6], false);
         for (i, v) in want.iter_mut().enumerate() {
@@ -304,10 +312,13 @@ mod tests {
         let xd = [2, 4, 2, 3, 5];
         let x = values(xd.iter().product(), 6);
         let w = values(4 * 3 * 27, 7);
-        let (got, od) = deconv2x(isa, &x, xd, &w, 3, None).unwrap();
+        let (got, od) = deconv2x(isa, &x, xd, &w, 3, None, false).unwrap();
         assert_eq!(od, [2, 3, 4, 6, 10]);
         let want = naive(&x, xd, &w, 3, [3; 3], [2; 3], [1; 3], [4, 6, 10], true);
         assert!(max_err(&got, &want) < 1e-4);
+        let (got, _) = deconv2x(isa, &x, xd, &w, 3, None, true).unwrap();
+        let want: Vec<f32> = want.iter().map(|&v| if v > 0.0 { v } else { v.exp_m1() }).collect();
+        assert!(max_err(&got, &want) < 1e-4, "with ELU");
     }
 
     #[test]
@@ -324,7 +335,9 @@ mod tests {
     fn mismatched_shapes_are_errors() {
         let isa = Isa::detect();
         let x = values(2 * 3 * 4 * 4 * 4, 1);
-        assert!(conv(isa, &x, [2, 3, 4, 4, 4], &[0.0; 10], [5, 3, 3, 3, 3], None, (1, 1), (1, 1)).is_err());
-        assert!(deconv2x(isa, &x, [2, 3, 4, 4, 4], &[0.0; 10], 3, None).is_err());
+        assert!(
+            conv(isa, &x, [2, 3, 4, 4, 4], &[0.0; 10], [5, 3, 3, 3, 3], None, (1, 1), (1, 1), false).is_err()
+        );
+        assert!(deconv2x(isa, &x, [2, 3, 4, 4, 4], &[0.0; 10], 3, None, false).is_err());
     }
 }
