@@ -20,53 +20,80 @@ fn shape_error(what: &str, expected: String, got: String) -> RuntimeError {
     RuntimeError::Shape { what: what.to_string(), expected, got }
 }
 
-/// Copies batch item `planar` (`[c][d][h][w]`) into a zero volume with the given padding and
+/// Copies batch item `planar` (`[c][d][h][w]`) into a volume with the given zero padding and
 /// channel stride `c`.
 ///
 /// One output row `(z, y)` at a time, so the strided writes of all channels land in one row of
-/// a few KB (in L1) and the reads stay contiguous.
+/// a few KB (in L1) and the reads stay contiguous. Every stored float (border and slack zeros
+/// included) is written once, into uninitialised memory: zeroing the whole volume first was one
+/// more pass over it.
 fn to_volume(planar: &[f32], [_, c, d, h, w]: Dims5, pad_d: usize, pad_hw: usize) -> Volume {
-    let mut v = Volume::zeros(d, h, w, c, c, pad_d, pad_hw);
-    let (plane, row) = (v.plane_stride(), v.row_stride());
-    let interior = &mut v.data[pad_d * plane..(pad_d + d) * plane];
-    interior.par_chunks_mut(plane).enumerate().for_each(|(z, dst)| {
-        for y in 0..h {
-            let dst_row = &mut dst[(y + pad_hw) * row + pad_hw * c..][..w * c];
+    let len = Volume::stored_len(d, h, w, c, pad_d, pad_hw);
+    let (row, plane) = ((w + 2 * pad_hw) * c, (h + 2 * pad_hw) * (w + 2 * pad_hw) * c);
+    let planes = d + 2 * pad_d;
+    let mut data: Vec<f32> = Vec::with_capacity(len);
+    let (grid, slack) = data.spare_capacity_mut()[..len].split_at_mut(planes * plane);
+    slack.iter_mut().for_each(|v| {
+        v.write(0.0);
+    });
+    grid.par_chunks_mut(plane).enumerate().for_each(|(zp, dst)| {
+        let zero = |part: &mut [std::mem::MaybeUninit<f32>]| part.iter_mut().for_each(|v| _ = v.write(0.0));
+        let Some(z) = zp.checked_sub(pad_d).filter(|&z| z < d) else {
+            return zero(dst);
+        };
+        for (yp, dst_row) in dst.chunks_mut(row).enumerate() {
+            let Some(y) = yp.checked_sub(pad_hw).filter(|&y| y < h) else {
+                zero(dst_row);
+                continue;
+            };
+            let (left, rest) = dst_row.split_at_mut(pad_hw * c);
+            let (inner, right) = rest.split_at_mut(w * c);
+            zero(left);
+            zero(right);
             for ci in 0..c {
                 let src = &planar[((ci * d + z) * h + y) * w..][..w];
                 for (x, &s) in src.iter().enumerate() {
-                    dst_row[x * c + ci] = s;
+                    inner[x * c + ci].write(s);
                 }
             }
         }
     });
-    v
+    // SAFETY: the slack and every plane (border planes zeroed whole; in interior planes, border
+    // rows zeroed whole, interior rows as left border + all w·c interior floats + right border)
+    // were written above: all `len` floats.
+    unsafe { data.set_len(len) };
+    Volume { d, h, w, c, cs: c, pad_d, pad_hw, data }
 }
 
 /// Appends the interior of `v` (its first `v.c` channels) as planar `[c][d][h][w]` to `out`.
 ///
 /// Parallel over planes z; each volume row is read from cache once per channel while the writes
-/// go to `c` contiguous output rows.
+/// go to `c` contiguous output rows. The new floats are written straight into `out`'s spare
+/// capacity: zero-filling them first was one more pass over the largest tensors of a training step.
 fn append_planar(v: &Volume, out: &mut Vec<f32>) {
     let (d, h, w, c) = v.dims();
+    let n = c * d * h * w;
+    out.reserve(n);
     let start = out.len();
-    out.resize(start + c * d * h * w, 0.0);
     let g = v.geom();
-    let dst = SyncPtr(out[start..].as_mut_ptr());
+    // SAFETY: `start + n ≤ capacity` after the reserve, so the offset stays inside the allocation.
+    let dst = SyncPtr(unsafe { out.as_mut_ptr().add(start) });
     (0..d).into_par_iter().for_each(|z| {
         for y in 0..h {
             let row = &v.data[g.offset(z as isize, y as isize, 0)..][..w * g.cs];
             for ci in 0..c {
-                // SAFETY: output row (ci, z, y) is written by the task of plane z only, inside the
-                // `c · d · h · w` floats just reserved.
-                let o =
-                    unsafe { std::slice::from_raw_parts_mut(dst.get().add(((ci * d + z) * h + y) * w), w) };
-                for (x, o) in o.iter_mut().enumerate() {
-                    *o = row[x * g.cs + ci];
+                let base = ((ci * d + z) * h + y) * w;
+                for x in 0..w {
+                    // SAFETY: output row (ci, z, y) is written by the task of plane z only, inside
+                    // the `n` reserved floats; `write` does not read the uninitialised target.
+                    unsafe { dst.get().add(base + x).write(row[x * g.cs + ci]) };
                 }
             }
         }
     });
+    // SAFETY: the loops above wrote every one of the n floats: all (ci, z, y, x) with ci < c,
+    // z < d, y < h, x < w, which is exactly [start, start + n).
+    unsafe { out.set_len(start + n) };
 }
 
 /// Runs `layer` on every item of the batch `x` (copied into volumes with padding `pad`) and
@@ -329,6 +356,38 @@ mod tests {
         let got = elu(Isa::detect(), &v);
         assert_eq!(got.len(), v.len());
         assert!(max_err(&got, &want) < 1e-6);
+    }
+
+    /// The volume is written into uninitialised memory: border, slack and interior must all be
+    /// set. A freed buffer of the same size full of NaN comes first, so that the allocator most
+    /// likely hands its memory back and anything left unwritten shows.
+    #[test]
+    fn to_volume_writes_every_float() {
+        for (xd, pad_d, pad_hw) in [([1, 3, 4, 5, 6], 1, 1), ([1, 2, 1, 7, 3], 0, 2), ([1, 5, 2, 2, 2], 2, 0)]
+        {
+            let [_, c, d, h, w] = xd;
+            let x = values(xd.iter().product(), 9);
+            let len = Volume::stored_len(d, h, w, c, pad_d, pad_hw);
+            drop(std::hint::black_box(vec![f32::NAN; len]));
+            let v = to_volume(&x, xd, pad_d, pad_hw);
+            assert_eq!(v.data.len(), len);
+            assert!(v.data.iter().all(|f| f.is_finite()), "unwritten floats for {xd:?}");
+            let g = v.geom();
+            let mut interior = 0.0f64;
+            for ci in 0..c {
+                for z in 0..d {
+                    for y in 0..h {
+                        for xi in 0..w {
+                            let got = v.data[g.offset(z as isize, y as isize, xi as isize) + ci];
+                            assert_eq!(got, x[((ci * d + z) * h + y) * w + xi]);
+                            interior += f64::from(got.abs());
+                        }
+                    }
+                }
+            }
+            let total: f64 = v.data.iter().map(|f| f64::from(f.abs())).sum();
+            assert!((total - interior).abs() < 1e-9, "non-zero border or slack for {xd:?}");
+        }
     }
 
     #[test]
