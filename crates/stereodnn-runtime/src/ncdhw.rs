@@ -96,6 +96,26 @@ fn append_planar(v: &Volume, out: &mut Vec<f32>) {
     unsafe { out.set_len(start + n) };
 }
 
+std::thread_local! {
+    /// The last output volume's memory, for the next call on this thread: zeroing a fresh
+    /// activation-sized output that the kernel then overwrites cost a full pass per call.
+    static SPARE_OUTPUT: std::cell::RefCell<Vec<f32>> = const { std::cell::RefCell::new(Vec::new()) };
+}
+
+/// An output volume for a kernel that overwrites its whole interior, in recycled memory.
+fn output_volume(dhw: (usize, usize, usize), c_cs: (usize, usize), pad: (usize, usize)) -> Volume {
+    Volume::overwritten(dhw, c_cs, pad, SPARE_OUTPUT.with(|s| s.take()))
+}
+
+/// Keeps `v`'s memory for the next [`output_volume`] on this thread.
+fn recycle(v: Volume) {
+    SPARE_OUTPUT.with(|s| {
+        if v.data.capacity() > s.borrow().capacity() {
+            s.replace(v.data);
+        }
+    });
+}
+
 /// Runs `layer` on every item of the batch `x` (copied into volumes with padding `pad`) and
 /// collects the outputs as one planar batch of `len` floats.
 fn per_item(
@@ -109,7 +129,9 @@ fn per_item(
     let mut out = Vec::with_capacity(len);
     for b in 0..xd[0] {
         let input = to_volume(&x[b * item..(b + 1) * item], xd, pad_d, pad_hw);
-        append_planar(&layer(&input)?, &mut out);
+        let y = layer(&input)?;
+        append_planar(&y, &mut out);
+        recycle(y);
     }
     Ok(out)
 }
@@ -163,7 +185,8 @@ pub fn conv(
     );
     let (od, oh, ow) = layer.out_dims(d, h, w);
     let out = per_item(x, xd, (pad_d, pad_hw), n * co * od * oh * ow, |input| {
-        let mut y = layer.alloc_out(input, 0, 0);
+        let dhw = layer.out_dims(input.d, input.h, input.w);
+        let mut y = output_volume(dhw, (co, layer.out_cs()), (0, 0));
         layer.forward(input, &mut y, if elu { Epilogue::ELU } else { Epilogue::NONE })?;
         Ok(y)
     })?;
@@ -197,7 +220,7 @@ pub fn deconv2x(
     let bias = bias.map_or_else(|| std::borrow::Cow::Owned(vec![0.0; co]), std::borrow::Cow::Borrowed);
     let layer = Deconv3d::new(isa, "ncdhw deconv", (ci, co), weight, &bias);
     let out = per_item(x, xd, (1, 1), n * co * 8 * d * h * w, |input| {
-        let mut y = layer.alloc_out(input);
+        let mut y = output_volume((2 * input.d, 2 * input.h, 2 * input.w), (co, layer.out_cs()), (1, 1));
         layer.forward(input, &mut y, if elu { Epilogue::ELU } else { Epilogue::NONE })?;
         Ok(y)
     })?;
@@ -387,6 +410,26 @@ mod tests {
             }
             let total: f64 = v.data.iter().map(|f| f64::from(f.abs())).sum();
             assert!((total - interior).abs() < 1e-9, "non-zero border or slack for {xd:?}");
+        }
+    }
+
+    /// Outputs go into recycled memory: a spare buffer full of NaN must not show through
+    /// (the kernels overwrite every interior float; nothing reads the rest).
+    #[test]
+    fn recycled_outputs_are_overwritten() {
+        let isa = Isa::detect();
+        let xd = [2, 8, 4, 6, 10];
+        let x = values(xd.iter().product(), 11);
+        let w = values(8 * 8 * 27, 12);
+        let (want_conv, _) = conv(isa, &x, xd, &w, [8, 8, 3, 3, 3], None, (1, 1), (1, 1), false).unwrap();
+        let (want_deconv, _) = deconv2x(isa, &x, xd, &w, 8, None, false).unwrap();
+        for _ in 0..2 {
+            SPARE_OUTPUT.with(|s| s.replace(vec![f32::NAN; 1 << 16]));
+            let (got, _) = conv(isa, &x, xd, &w, [8, 8, 3, 3, 3], None, (1, 1), (1, 1), false).unwrap();
+            assert_eq!(got, want_conv);
+            SPARE_OUTPUT.with(|s| s.replace(vec![f32::NAN; 1 << 16]));
+            let (got, _) = deconv2x(isa, &x, xd, &w, 8, None, false).unwrap();
+            assert_eq!(got, want_deconv);
         }
     }
 

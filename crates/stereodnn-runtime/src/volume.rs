@@ -35,6 +35,25 @@ impl Volume {
         Volume { d, h, w, c, cs, pad_d, pad_hw, data: vec![0.0; len] }
     }
 
+    /// A volume of this shape in `buffer`'s memory, for an output that a kernel overwrites: the
+    /// interior holds whatever `buffer` held (stale but initialised floats), the border and the
+    /// padded channels are not zero. Only for outputs whose interior is written whole and whose
+    /// border is never read (the training step's per-call outputs in `ncdhw`).
+    pub(crate) fn overwritten(
+        (d, h, w): (usize, usize, usize),
+        (c, cs): (usize, usize),
+        (pad_d, pad_hw): (usize, usize),
+        mut buffer: Vec<f32>,
+    ) -> Self {
+        let len = Self::stored_len(d, h, w, cs, pad_d, pad_hw);
+        if buffer.len() < len {
+            buffer.resize(len, 0.0);
+        } else {
+            buffer.truncate(len);
+        }
+        Volume { d, h, w, c, cs, pad_d, pad_hw, data: buffer }
+    }
+
     /// Floats a volume of this shape allocates.
     pub(crate) fn stored_len(d: usize, h: usize, w: usize, cs: usize, pad_d: usize, pad_hw: usize) -> usize {
         (d + 2 * pad_d) * (h + 2 * pad_hw) * (w + 2 * pad_hw) * cs + slack(cs)
