@@ -204,6 +204,15 @@ pub fn read_weights_file(path: &Path) -> Result<WeightsFile, OnnxError> {
     }
     let preset: Preset =
         get("stereodnn.preset")?.parse().map_err(|e| meta_err("stereodnn.preset", format!("{e}")))?;
+    if let Some(kind) = meta.get("stereodnn.cost_volume") {
+        return Err(meta_err(
+            "stereodnn.cost_volume",
+            format!(
+                "{kind:?}: a training variant of {preset} (a curriculum stage, docs/WEIGHTS.md), not one of the \
+                 paper's networks, which are all the ONNX export writes"
+            ),
+        ));
+    }
     let max_disp_text = get("stereodnn.max_disp")?;
     let max_disp: usize = max_disp_text
         .parse()
@@ -332,6 +341,10 @@ mod tests {
         let p = write(&[ok[1], ok[2]], "nover.safetensors");
         let err = read_weights_file(&p).unwrap_err();
         assert!(err.to_string().contains("stereodnn.format_version"), "{err}");
+        let p =
+            write(&[ok[0], ok[1], ok[2], ("stereodnn.cost_volume", "correlation")], "variant.safetensors");
+        let err = read_weights_file(&p).unwrap_err();
+        assert!(matches!(err, OnnxError::Metadata { key: "stereodnn.cost_volume", .. }), "{err}");
         let p = dir.path().join("junk.safetensors");
         std::fs::write(&p, b"not a file").unwrap();
         assert!(matches!(read_weights_file(&p), Err(OnnxError::Safetensors { .. })));

@@ -322,6 +322,15 @@ impl Network {
             });
         }
         let preset: Preset = key("stereodnn.preset")?.parse()?;
+        if let Some(kind) = meta.get("stereodnn.cost_volume") {
+            return Err(RuntimeError::Metadata {
+                key: "stereodnn.cost_volume".into(),
+                reason: format!(
+                    "{kind:?}: a training variant of {preset} (a curriculum stage, docs/WEIGHTS.md), not one of \
+                     the paper's networks, which are all this runtime builds; run it with `--engine burn`"
+                ),
+            });
+        }
         if let Some(p) = expected {
             if p != preset {
                 return Err(RuntimeError::WrongVariant {

@@ -40,6 +40,16 @@ pub(crate) fn to_safetensors(
     preset: &str,
     max_disp: usize,
 ) -> Vec<u8> {
+    to_safetensors_with(weights, preset, max_disp, &[])
+}
+
+/// [`to_safetensors`] with extra metadata entries.
+fn to_safetensors_with(
+    weights: &HashMap<String, (Vec<usize>, Vec<f32>)>,
+    preset: &str,
+    max_disp: usize,
+    extra: &[(&str, &str)],
+) -> Vec<u8> {
     let bytes: Vec<(String, Vec<usize>, Vec<u8>)> = weights
         .iter()
         .map(|(k, (s, v))| (k.clone(), s.clone(), v.iter().flat_map(|x| x.to_le_bytes()).collect()))
@@ -55,6 +65,7 @@ pub(crate) fn to_safetensors(
         ("stereodnn.format_version", "1".to_string()),
     ]
     .into_iter()
+    .chain(extra.iter().map(|&(k, v)| (k, v.to_string())))
     .map(|(k, v)| (k.to_string(), v))
     .collect();
     safetensors::serialize(views, Some(meta)).unwrap()
@@ -264,6 +275,10 @@ fn loading_errors_are_typed() {
     assert!(matches!(e, RuntimeError::Metadata { .. }), "{e}");
     let e = Network::from_bytes(b"not a safetensors file", None).unwrap_err();
     assert!(matches!(e, RuntimeError::Format { .. }), "{e}");
+    // A curriculum stage (tiny trained with a correlation volume) is not a paper network.
+    let variant = to_safetensors_with(&wts, "tiny", 8, &[("stereodnn.cost_volume", "correlation")]);
+    let e = Network::from_bytes(&variant, None).unwrap_err();
+    assert!(matches!(&e, RuntimeError::Metadata { key, .. } if key == "stereodnn.cost_volume"), "{e}");
 }
 
 #[test]
