@@ -1,11 +1,14 @@
-//! Convolutions whose backward pass uses our weight-gradient kernel ([`crate::wgrad`]) on the
-//! flex backend.
+//! The training step's own ops on the flex backend: convolutions (3D, transposed 3D, 2D, each
+//! optionally followed by ELU), their input, weight and bias gradients, ELU, and the first
+//! layer's plane assembly ([`crate::fused`]).
 //!
-//! Burn's autodiff computes a convolution's weight gradient with the backend's
-//! `conv*_weight_backward`, which flex leaves to a generic fallback that dominated the training
-//! step. The ops here are a Burn backend extension: the forward pass and the input gradient are
-//! Burn's own (flex `conv3d` / `conv_transpose3d`), only the weight gradient is ours. The values
-//! are those of the ordinary modules (tests below compare outputs and all three gradients).
+//! Burn's autodiff would compute these with flex's im2col + GEMM and, for the weight gradient,
+//! a generic fallback that dominated the training step (docs/PERF_TRAINING.md). Here the forward
+//! and input gradients run on the runtime's micro-kernels ([`stereodnn_runtime::ncdhw`]), the
+//! weight gradient on [`crate::wgrad`], as a Burn backend extension with handwritten backward
+//! steps. The values are those of the ordinary modules (tests below compare outputs and all three
+//! gradients with Burn's own ops). Each op adds its wall time to a counter
+//! ([`take_op_times`]) so a step's time can be split by op.
 //!
 //! Only autodiff flex tensors (training) take these ops. Inference on plain flex, other devices
 //! (CUDA) and configurations the kernels do not cover (groups, dilation, non-explicit padding, no
