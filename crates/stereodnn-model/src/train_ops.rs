@@ -547,8 +547,9 @@ fn conv_x_grad(
     (out.shape().to_vec() == want).then_some(out)
 }
 
-/// One convolution-like op of [`TrainConvOps`]: its forward and the three gradients from the saved
-/// input, weight and bias (the shared autodiff plumbing is [`ConvBackward`]).
+/// One convolution-like op of [`TrainConvOps`]: its forward and its input and weight gradients
+/// from the saved input and weight (the bias gradient, the same for all, and the shared autodiff
+/// plumbing are in [`ConvBackward`]).
 trait ConvKind<B: TrainConvOps>: Send + Sync + core::fmt::Debug + 'static {
     type Options: Clone + Send + core::fmt::Debug + 'static;
     fn forward(
@@ -560,7 +561,6 @@ trait ConvKind<B: TrainConvOps>: Send + Sync + core::fmt::Debug + 'static {
     ) -> FloatTensor<B>;
     fn x_grad(x: FloatTensor<B>, w: FloatTensor<B>, g: FloatTensor<B>, o: Self::Options) -> FloatTensor<B>;
     fn w_grad(x: FloatTensor<B>, w: FloatTensor<B>, g: FloatTensor<B>, o: &Self::Options) -> FloatTensor<B>;
-    fn b_grad(g: FloatTensor<B>) -> FloatTensor<B>;
 }
 
 #[derive(Debug)]
@@ -590,9 +590,6 @@ impl<B: TrainConvOps> ConvKind<B> for Conv3dKind {
         let geometry = ConvGeometry { kernel, stride: o.stride, pad: o.padding.map(|(begin, _)| begin) };
         B::conv_weight_grad(g, x, geometry)
     }
-    fn b_grad(g: FloatTensor<B>) -> FloatTensor<B> {
-        B::train_bias_grad(g)
-    }
 }
 
 impl<B: TrainConvOps> ConvKind<B> for Deconv3dKind {
@@ -614,9 +611,6 @@ impl<B: TrainConvOps> ConvKind<B> for Deconv3dKind {
         let geometry = ConvGeometry { kernel: [ws[2], ws[3], ws[4]], stride: o.stride, pad: o.padding };
         // The transposed convolution's input is the coarse side.
         B::conv_weight_grad(x, g, geometry)
-    }
-    fn b_grad(g: FloatTensor<B>) -> FloatTensor<B> {
-        B::train_bias_grad(g)
     }
 }
 
@@ -646,9 +640,6 @@ impl<B: TrainConvOps> ConvKind<B> for Conv2dKind {
         let fine = reshape::<B>(x, &[xs[0], xs[1], 1, xs[2], xs[3]]);
         reshape::<B>(B::conv_weight_grad(coarse, fine, geometry), &[ws[0], ws[1], ws[2], ws[3]])
     }
-    fn b_grad(g: FloatTensor<B>) -> FloatTensor<B> {
-        B::train_bias_grad(g)
-    }
 }
 
 /// The backward step of a [`ConvKind`]: input and weight saved as checkpoints, and the output
@@ -676,7 +667,7 @@ impl<B: TrainConvOps, K: ConvKind<B>> Backward<B, 3> for ConvBackward<K> {
             grads.register::<B>(node.id, K::w_grad(x, w, grad.clone(), &options));
         }
         if let Some(node) = node_b {
-            grads.register::<B>(node.id, K::b_grad(grad));
+            grads.register::<B>(node.id, B::train_bias_grad(grad));
         }
     }
 }
