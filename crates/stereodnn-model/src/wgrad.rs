@@ -51,6 +51,20 @@ pub fn weight_grad(coarse: &[f32], cd: Dims5, fine: &[f32], fd: Dims5, geo: Conv
     assert_eq!(n, nf, "weight_grad: batch sizes differ");
     assert_eq!(coarse.len(), cd.iter().product::<usize>(), "weight_grad: coarse length");
     assert_eq!(fine.len(), fd.iter().product::<usize>(), "weight_grad: fine length");
+    // Channel counts that fill the runtime's vectors (16/32 with AVX-512, the 3D stacks and the
+    // feature tower) take its register-blocked kernel: about twice as fast as im2col + GEMM here.
+    if let Some(grad) = stereodnn_runtime::ncdhw::weight_grad(
+        stereodnn_runtime::Isa::detect(),
+        coarse,
+        cd,
+        fine,
+        fd,
+        geo.kernel,
+        geo.stride,
+        geo.pad,
+    ) {
+        return grad;
+    }
     let taps = geo.kernel.iter().product::<usize>();
     let cols = b * taps;
     let plane = hc * wc;
@@ -299,6 +313,19 @@ pub(crate) mod tests {
     fn conv2d_as_depth_one_matches_naive() {
         let geo = ConvGeometry { kernel: [1, 5, 5], stride: [1, 2, 2], pad: [0, 2, 2] };
         check([1, 4, 1, 6, 9], [1, 3, 1, 12, 17], geo);
+    }
+
+    #[test]
+    fn network_channel_counts_take_the_vector_kernel_and_match_naive() {
+        // 16 and 32 channels (the 3D stacks, the feature tower): the runtime's kernel serves them
+        // where the CPU has AVX-512 or AVX2 (the portable build too, for 16 on the fine side).
+        let isa = stereodnn_runtime::Isa::detect();
+        let (cd, fd) = ([2, 16, 2, 3, 5], [2, 16, 2, 3, 5]);
+        let (c, f) = (values(cd.iter().product(), 3), values(fd.iter().product(), 4));
+        assert!(stereodnn_runtime::ncdhw::weight_grad(isa, &c, cd, &f, fd, K3.kernel, K3.stride, K3.pad)
+            .is_some());
+        check(cd, fd, K3);
+        check([1, 32, 2, 3, 4], [1, 16, 4, 6, 7], ConvGeometry { stride: [2; 3], ..K3 });
     }
 
     #[test]

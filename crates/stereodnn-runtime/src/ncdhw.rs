@@ -227,6 +227,118 @@ pub fn deconv2x(
     Ok((out, [n, co, 2 * d, 2 * h, 2 * w]))
 }
 
+/// Work groups of [`weight_grad`] (independent of the thread count, for reproducible sums).
+const WGRAD_GROUPS: usize = 16;
+
+/// A weight gradient with the runtime's vector kernels: `grad[a][b][kd][kh][kw] = Σ_n Σ_p
+/// coarse[n][a][p] · fine[n][b][s·p + k − pad]` over the coarse grid p (a convolution's output
+/// gradient against its input, or a transposed convolution's input against its output gradient),
+/// 0 outside the fine grid. `None` where the kernel does not apply (channel counts that do not
+/// fill its vectors, unequal h/w stride or padding, a fine grid that does not cover the taps).
+///
+/// Both sides are copied channels-last (the fine side zero-padded), so each tap of each coarse row
+/// is one pass of [`crate::simd::wgrad_rows`] over contiguous positions, with the `[a][b]`
+/// accumulators in registers: no im2col patch and no GEMM packing. Rows are cut into a fixed number
+/// of groups summed in a fixed order, so the result does not depend on scheduling.
+#[allow(clippy::too_many_arguments)]
+pub fn weight_grad(
+    isa: Isa,
+    coarse: &[f32],
+    cd: Dims5,
+    fine: &[f32],
+    fd: Dims5,
+    kernel: [usize; 3],
+    stride: [usize; 3],
+    pad: [usize; 3],
+) -> Option<Vec<f32>> {
+    let [n, a, dc, hc, wc] = cd;
+    let [nf, b, df, hf, wf] = fd;
+    // Every tap of every coarse position must land inside the padded fine grid.
+    let covers = |pc: usize, pf: usize, k: usize, s: usize, p: usize| {
+        pc > 0 && k > 0 && s > 0 && p < k && s * (pc - 1) + k <= pf + 2 * p
+    };
+    let ok = n == nf
+        && coarse.len() == cd.iter().product::<usize>()
+        && fine.len() == fd.iter().product::<usize>()
+        && stride[1] == stride[2]
+        && pad[1] == pad[2]
+        && crate::simd::wgrad_supported(isa, a, b)
+        && covers(dc, df, kernel[0], stride[0], pad[0])
+        && covers(hc, hf, kernel[1], stride[1], pad[1])
+        && covers(wc, wf, kernel[2], stride[2], pad[2]);
+    if !ok {
+        return None;
+    }
+    let taps = kernel.iter().product::<usize>();
+    let block = a * b;
+    let rows = dc * hc;
+    let groups = WGRAD_GROUPS.min(rows);
+    let mut total = vec![0.0f32; taps * block];
+    for item in 0..n {
+        let cv = to_volume(&coarse[item * a * dc * hc * wc..][..a * dc * hc * wc], [1, a, dc, hc, wc], 0, 0);
+        let fv = to_volume(
+            &fine[item * b * df * hf * wf..][..b * df * hf * wf],
+            [1, b, df, hf, wf],
+            pad[0],
+            pad[1],
+        );
+        let (cg, fg) = (cv.geom(), fv.geom());
+        let partials: Vec<Vec<f32>> = (0..groups)
+            .into_par_iter()
+            .map(|g| {
+                let mut acc = vec![0.0f32; taps * block];
+                for row in g * rows / groups..(g + 1) * rows / groups {
+                    let (z, y) = (row / hc, row % hc);
+                    let c = &cv.data[cg.offset(z as isize, y as isize, 0)..][..wc * a];
+                    let mut t = 0;
+                    for kd in 0..kernel[0] {
+                        for kh in 0..kernel[1] {
+                            for kw in 0..kernel[2] {
+                                let at = |s: usize, p: usize, k: usize, i: usize| {
+                                    (s * p + k) as isize - i as isize
+                                };
+                                let start = fg.offset(
+                                    at(stride[0], z, kd, pad[0]),
+                                    at(stride[1], y, kh, pad[1]),
+                                    at(stride[2], 0, kw, pad[2]),
+                                );
+                                let f_step = stride[2] * b;
+                                let f = &fv.data[start..][..(wc - 1) * f_step + b];
+                                // SAFETY: supported shapes (checked above); `c` holds wc positions of
+                                // a channels, `f` the (wc − 1)·f_step + b floats the row reads, and
+                                // `acc[t]` a·b floats; `isa` comes from the caller's detection.
+                                unsafe {
+                                    crate::simd::wgrad_rows(
+                                        isa,
+                                        &mut acc[t * block..][..block],
+                                        (a, b),
+                                        (c.as_ptr(), a),
+                                        (f.as_ptr(), f_step),
+                                        wc,
+                                    )
+                                };
+                                t += 1;
+                            }
+                        }
+                    }
+                }
+                acc
+            })
+            .collect();
+        for part in &partials {
+            total.iter_mut().zip(part).for_each(|(t, p)| *t += p);
+        }
+    }
+    // [tap][a][b] → [a][b][tap].
+    let mut out = vec![0.0f32; taps * block];
+    for t in 0..taps {
+        for (i, &v) in total[t * block..][..block].iter().enumerate() {
+            out[i * taps + t] = v;
+        }
+    }
+    Some(out)
+}
+
 /// `ELU(src)` (α = 1) into a new vector, with the runtime's vectorized exponential, spread over
 /// the rayon pool: each chunk is copied and transformed while it is in cache (a serial copy first
 /// took longer than the ELU itself).
@@ -430,6 +542,67 @@ mod tests {
             SPARE_OUTPUT.with(|s| s.replace(vec![f32::NAN; 1 << 16]));
             let (got, _) = deconv2x(isa, &x, xd, &w, 8, None, false).unwrap();
             assert_eq!(got, want_deconv);
+        }
+    }
+
+    /// `Σ_n Σ_p coarse[n][a][p] · fine[n][b][s·p + k − pad]` in f64, `[a][b][kd][kh][kw]`.
+    fn naive_weight_grad(
+        coarse: &[f32],
+        [n, a, dc, hc, wc]: Dims5,
+        fine: &[f32],
+        [_, b, df, hf, wf]: Dims5,
+        k: [usize; 3],
+        s: [usize; 3],
+        p: [usize; 3],
+    ) -> Vec<f32> {
+        let taps = k[0] * k[1] * k[2];
+        let mut out = vec![0.0f64; a * b * taps];
+        for (i, ai, bi) in (0..n).flat_map(|i| (0..a).flat_map(move |ai| (0..b).map(move |bi| (i, ai, bi)))) {
+            for (z, y, x) in (0..dc).flat_map(|z| (0..hc).flat_map(move |y| (0..wc).map(move |x| (z, y, x))))
+            {
+                let cv = f64::from(coarse[(((i * a + ai) * dc + z) * hc + y) * wc + x]);
+                for t in 0..taps {
+                    let (kd, kh, kw) = (t / (k[1] * k[2]), t / k[2] % k[1], t % k[2]);
+                    let at = |sp: usize, kk: usize, pp: usize, len: usize| {
+                        (sp + kk).checked_sub(pp).filter(|&q| q < len)
+                    };
+                    let (Some(fz), Some(fy), Some(fx)) =
+                        (at(s[0] * z, kd, p[0], df), at(s[1] * y, kh, p[1], hf), at(s[2] * x, kw, p[2], wf))
+                    else {
+                        continue;
+                    };
+                    let fvv = f64::from(fine[(((i * b + bi) * df + fz) * hf + fy) * wf + fx]);
+                    out[(ai * b + bi) * taps + t] += cv * fvv;
+                }
+            }
+        }
+        out.into_iter().map(|v| v as f32).collect()
+    }
+
+    #[test]
+    fn weight_grad_matches_naive() {
+        // (coarse dims, fine dims, kernel, stride, pad): conv3d stride 1 and 2, the 2× transposed
+        // conv (coarse = its input), a 5×5 stride-2 conv2d, and channel counts the kernel lacks.
+        let cases = [
+            ([2, 16, 3, 4, 5], [2, 16, 3, 4, 5], [3, 3, 3], [1; 3], [1; 3]),
+            ([1, 32, 2, 3, 4], [1, 16, 4, 6, 8], [3, 3, 3], [2; 3], [1; 3]),
+            ([2, 16, 2, 3, 4], [2, 16, 4, 6, 8], [3, 3, 3], [2; 3], [1; 3]),
+            ([1, 16, 1, 5, 6], [1, 32, 1, 9, 11], [1, 5, 5], [1, 2, 2], [0, 2, 2]),
+            ([1, 16, 2, 3, 4], [1, 3, 2, 3, 4], [3, 3, 3], [1; 3], [1; 3]),
+        ];
+        for isa in [Isa::detect(), Isa::Portable] {
+            for (i, &(cd, fd, k, st, pd)) in cases.iter().enumerate() {
+                let coarse = values(cd.iter().product(), 20 + i as u64);
+                let fine = values(fd.iter().product(), 40 + i as u64);
+                let got = weight_grad(isa, &coarse, cd, &fine, fd, k, st, pd);
+                if !crate::simd::wgrad_supported(isa, cd[1], fd[1]) {
+                    assert!(got.is_none(), "case {i} on {isa:?} is not covered");
+                    continue;
+                }
+                let got = got.unwrap_or_else(|| panic!("case {i} on {isa:?} is covered"));
+                let want = naive_weight_grad(&coarse, cd, &fine, fd, k, st, pd);
+                assert!(max_err(&got, &want) < 1e-3, "case {i} on {isa:?}: {}", max_err(&got, &want));
+            }
         }
     }
 

@@ -621,6 +621,119 @@ unsafe fn epilogue_avx2(out: &mut [f32], res: Option<&[f32]>, pre_elu: bool) {
     epilogue_generic::<x86::Avx2>(out, res, pre_elu)
 }
 
+/// Whether [`wgrad_rows`] covers `rows × width` accumulators: `width` one or two vectors of `isa`,
+/// `rows` a multiple of the row block (16 / vectors).
+pub(crate) fn wgrad_supported(isa: Isa, rows: usize, width: usize) -> bool {
+    let lanes = match isa {
+        Isa::Avx512 => 16,
+        _ => 8,
+    };
+    let nv = width / lanes;
+    width.is_multiple_of(lanes) && (nv == 1 || nv == 2) && rows > 0 && rows.is_multiple_of(16 / nv)
+}
+
+/// One row block of [`wgrad_rows`]: `R` accumulator rows of `NV` vectors stay in registers over
+/// all `n` positions (16 FMAs per position against `NV` loads and `R` broadcasts).
+#[inline(always)]
+unsafe fn wgrad_block<S: Simd, const R: usize, const NV: usize>(
+    acc: *mut f32,
+    width: usize,
+    (c, c_step): (*const f32, usize),
+    (f, f_step): (*const f32, usize),
+    n: usize,
+) {
+    let mut sums = [[S::zero(); NV]; R];
+    for p in 0..n {
+        let fp = f.add(p * f_step);
+        let mut fv = [S::zero(); NV];
+        for (v, x) in fv.iter_mut().enumerate() {
+            *x = S::load(fp.add(v * S::LANES));
+        }
+        let cp = c.add(p * c_step);
+        for (r, row) in sums.iter_mut().enumerate() {
+            let cr = S::splat(*cp.add(r));
+            for (s, &x) in row.iter_mut().zip(&fv) {
+                *s = S::fmadd(cr, x, *s);
+            }
+        }
+    }
+    for (r, row) in sums.iter().enumerate() {
+        for (v, &s) in row.iter().enumerate() {
+            let dst = acc.add(r * width + v * S::LANES);
+            S::store(dst, S::add(S::load(dst), s));
+        }
+    }
+}
+
+#[inline(always)]
+unsafe fn wgrad_rows_generic<S: Simd>(
+    acc: *mut f32,
+    (rows, width): (usize, usize),
+    (c, c_step): (*const f32, usize),
+    f: (*const f32, usize),
+    n: usize,
+) {
+    if width == S::LANES {
+        for r0 in (0..rows).step_by(16) {
+            wgrad_block::<S, 16, 1>(acc.add(r0 * width), width, (c.add(r0), c_step), f, n);
+        }
+    } else {
+        for r0 in (0..rows).step_by(8) {
+            wgrad_block::<S, 8, 2>(acc.add(r0 * width), width, (c.add(r0), c_step), f, n);
+        }
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f,fma")]
+unsafe fn wgrad_rows_avx512(
+    acc: *mut f32,
+    shape: (usize, usize),
+    c: (*const f32, usize),
+    f: (*const f32, usize),
+    n: usize,
+) {
+    wgrad_rows_generic::<x86::Avx512>(acc, shape, c, f, n)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn wgrad_rows_avx2(
+    acc: *mut f32,
+    shape: (usize, usize),
+    c: (*const f32, usize),
+    f: (*const f32, usize),
+    n: usize,
+) {
+    wgrad_rows_generic::<x86::Avx2>(acc, shape, c, f, n)
+}
+
+/// `acc[r][j] += Σ_{p < n} c[p·c_step + r] · f[p·f_step + j]` for `r < rows`, `j < width`
+/// (`acc` row-major `[rows][width]`): one row of positions of a weight gradient, with the coarse
+/// side's channels `c` and the fine side's channels `f` both channels-last.
+///
+/// # Safety
+/// [`wgrad_supported`]`(isa, rows, width)`; `acc` valid for `rows · width` floats; `c` for
+/// `(n − 1)·c_step + rows` and `f` for `(n − 1)·f_step + width` floats; `isa` detected on this CPU.
+pub(crate) unsafe fn wgrad_rows(
+    isa: Isa,
+    acc: &mut [f32],
+    (rows, width): (usize, usize),
+    c: (*const f32, usize),
+    f: (*const f32, usize),
+    n: usize,
+) {
+    debug_assert!(wgrad_supported(isa, rows, width) && acc.len() >= rows * width);
+    let acc = acc.as_mut_ptr();
+    match isa {
+        #[cfg(target_arch = "x86_64")]
+        Isa::Avx512 => wgrad_rows_avx512(acc, (rows, width), c, f, n),
+        #[cfg(target_arch = "x86_64")]
+        Isa::Avx2 => wgrad_rows_avx2(acc, (rows, width), c, f, n),
+        _ => wgrad_rows_generic::<Portable>(acc, (rows, width), c, f, n),
+    }
+}
+
 /// In place: `out = ELU(out)` if `pre_elu`, then `out = ELU(out + res)` if `res` is given.
 pub(crate) fn epilogue(isa: Isa, out: &mut [f32], res: Option<&[f32]>, pre_elu: bool) {
     match isa {
