@@ -621,15 +621,27 @@ unsafe fn epilogue_avx2(out: &mut [f32], res: Option<&[f32]>, pre_elu: bool) {
     epilogue_generic::<x86::Avx2>(out, res, pre_elu)
 }
 
-/// Whether [`wgrad_rows`] covers `rows × width` accumulators: `width` one or two vectors of `isa`,
-/// `rows` a multiple of the row block (16 / vectors).
+/// Vectors per column chunk of [`wgrad_rows`] for `nv` vectors of accumulators per row: 4, 2 or
+/// 1, whichever divides `nv` (a chunk of `v` vectors takes `16 / v` rows at a time).
+fn wgrad_chunk(nv: usize) -> usize {
+    if nv.is_multiple_of(4) {
+        4
+    } else if nv.is_multiple_of(2) {
+        2
+    } else {
+        1
+    }
+}
+
+/// Whether [`wgrad_rows`] covers `rows × width` accumulators: `width` whole vectors of `isa`,
+/// `rows` a multiple of the row block (16 / vectors per chunk).
 pub(crate) fn wgrad_supported(isa: Isa, rows: usize, width: usize) -> bool {
     let lanes = match isa {
         Isa::Avx512 => 16,
         _ => 8,
     };
     let nv = width / lanes;
-    width.is_multiple_of(lanes) && (nv == 1 || nv == 2) && rows > 0 && rows.is_multiple_of(16 / nv)
+    width.is_multiple_of(lanes) && nv > 0 && rows > 0 && rows.is_multiple_of(16 / wgrad_chunk(nv))
 }
 
 /// One row block of [`wgrad_rows`]: `R` accumulator rows of `NV` vectors stay in registers over
@@ -673,13 +685,18 @@ unsafe fn wgrad_rows_generic<S: Simd>(
     f: (*const f32, usize),
     n: usize,
 ) {
-    if width == S::LANES {
-        for r0 in (0..rows).step_by(16) {
-            wgrad_block::<S, 16, 1>(acc.add(r0 * width), width, (c.add(r0), c_step), f, n);
-        }
-    } else {
-        for r0 in (0..rows).step_by(8) {
-            wgrad_block::<S, 8, 2>(acc.add(r0 * width), width, (c.add(r0), c_step), f, n);
+    // 16 accumulator registers per block: R rows × NV vectors, over column chunks of NV vectors.
+    let (f, f_step) = f;
+    let chunk = wgrad_chunk(width / S::LANES);
+    for col in (0..width).step_by(chunk * S::LANES) {
+        let fc = (f.add(col), f_step);
+        for r0 in (0..rows).step_by(16 / chunk) {
+            let (a, cr) = (acc.add(r0 * width + col), (c.add(r0), c_step));
+            match chunk {
+                4 => wgrad_block::<S, 4, 4>(a, width, cr, fc, n),
+                2 => wgrad_block::<S, 8, 2>(a, width, cr, fc, n),
+                _ => wgrad_block::<S, 16, 1>(a, width, cr, fc, n),
+            }
         }
     }
 }
