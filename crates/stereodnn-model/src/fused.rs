@@ -147,7 +147,7 @@ impl Partials {
             .map(|d| {
                 let mut acc: Option<Tensor<4>> = None;
                 for (kd, own_kd) in own.iter().enumerate() {
-                    let Some(j) = (d + kd).checked_sub(1).filter(|&j| j < planes) else {
+                    let Some(j) = shift(d, kd, planes) else {
                         continue; // plane outside [0, P): the volume's zero padding along d
                     };
                     let mut term = own_kd.clone();
@@ -278,7 +278,7 @@ pub fn assemble_backward(
                     } else {
                         row.copy_from_slice(src);
                     }
-                    sum += row.iter().map(|&g| f64::from(g)).sum::<f64>();
+                    sum += crate::train_ops::sum(&row);
                     for kd in 0..3 {
                         let Some(j) = shift(d, kd, p) else { continue };
                         for (a, &g) in g_own[(kd * h + y) * w..][..w].iter_mut().zip(&row) {

@@ -150,8 +150,9 @@ impl Op {
     ];
 }
 
-static OP_NANOS: [std::sync::atomic::AtomicU64; 12] = [const { std::sync::atomic::AtomicU64::new(0) }; 12];
-static OP_CALLS: [std::sync::atomic::AtomicU64; 12] = [const { std::sync::atomic::AtomicU64::new(0) }; 12];
+const OPS: usize = Op::ALL.len();
+static OP_NANOS: [std::sync::atomic::AtomicU64; OPS] = [const { std::sync::atomic::AtomicU64::new(0) }; OPS];
+static OP_CALLS: [std::sync::atomic::AtomicU64; OPS] = [const { std::sync::atomic::AtomicU64::new(0) }; OPS];
 
 /// Runs one op, adding its wall time to the op's counter (two clock reads per op, against the
 /// milliseconds an op takes: the counters stay on in training).
@@ -394,7 +395,7 @@ impl TrainConvOps for Flex {
 
 /// Sum of a slice: 16 f32 lanes over blocks of 4096 values (vectorized), blocks added in f64, in
 /// a fixed order.
-fn sum(values: &[f32]) -> f64 {
+pub(crate) fn sum(values: &[f32]) -> f64 {
     values
         .chunks(4096)
         .map(|block| {
@@ -871,6 +872,13 @@ pub fn flush_denormals_to_zero() {
     }
     set();
     rayon::broadcast(|_| set());
+}
+
+/// Sets up this process for training steps: [`keep_freed_memory`] first (it must precede the
+/// rayon pool's first allocations), then [`flush_denormals_to_zero`] on every thread.
+pub fn prepare_for_training() {
+    keep_freed_memory();
+    flush_denormals_to_zero();
 }
 
 /// Tells glibc's allocator to keep freed memory for reuse instead of returning it to the kernel

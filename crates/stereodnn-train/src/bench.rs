@@ -125,8 +125,7 @@ pub fn train_step_timing(
          [run]\ndevice = \"{device}\"\nprogress = false\n"
     );
     let cfg = RunConfig::from_toml_str(&toml)?;
-    stereodnn_model::train_ops::keep_freed_memory();
-    stereodnn_model::train_ops::flush_denormals_to_zero();
+    stereodnn_model::train_ops::prepare_for_training();
     let device = crate::trainer::training_device(&cfg)?;
     device.seed(1);
     let mut net = StereoNetConfig::preset(preset, max_disp)

@@ -383,8 +383,7 @@ pub fn train(cfg: &RunConfig, opts: &TrainOptions) -> Result<TrainSummary, Train
     std::fs::create_dir_all(&out).map_err(|e| TrainError::io(&out, e))?;
     let device = training_device(cfg)?;
     let plain = device_from_name(&cfg.run.device).map_err(|e| TrainError::Model(e.to_string()))?;
-    stereodnn_model::train_ops::keep_freed_memory();
-    stereodnn_model::train_ops::flush_denormals_to_zero();
+    stereodnn_model::train_ops::prepare_for_training();
 
     // Network, optimizer and state: fresh or from a checkpoint.
     let (mut net, mut optim, state) = match &opts.resume {
