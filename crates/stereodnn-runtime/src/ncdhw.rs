@@ -447,7 +447,7 @@ mod tests {
             assert!(max_err(&got, &want) < 1e-4, "stride {stride} pad {pad}");
             let (got, _) =
                 conv(isa, &x, xd, &w, [5, 3, 3, 3, 3], None, (stride, stride), (pad, pad), true).unwrap();
-            let want: Vec<f32> = want.iter().map(|&v| if v > 0.0 { v } else { v.exp_m1() }).collect();
+            let want = elu_ref(&want);
             assert!(max_err(&got, &want) < 1e-4, "with ELU: stride {stride} pad {pad}");
         }
     }
@@ -479,7 +479,7 @@ mod tests {
         let want = naive(&x, xd, &w, 3, [3; 3], [2; 3], [1; 3], [4, 6, 10], true);
         assert!(max_err(&got, &want) < 1e-4);
         let (got, _) = deconv2x(isa, &x, xd, &w, 3, None, true).unwrap();
-        let want: Vec<f32> = want.iter().map(|&v| if v > 0.0 { v } else { v.exp_m1() }).collect();
+        let want = elu_ref(&want);
         assert!(max_err(&got, &want) < 1e-4, "with ELU");
     }
 
@@ -487,7 +487,7 @@ mod tests {
     fn elu_matches_the_definition() {
         // Not a multiple of the chunk or of a vector: every tail path runs.
         let v: Vec<f32> = (0..40_003).map(|i| (i as f32 - 20_000.0) / 1000.0).collect();
-        let want: Vec<f32> = v.iter().map(|&x| if x > 0.0 { x } else { x.exp_m1() }).collect();
+        let want = elu_ref(&v);
         let got = elu(Isa::detect(), &v);
         assert_eq!(got.len(), v.len());
         assert!(max_err(&got, &want) < 1e-6);
@@ -543,6 +543,11 @@ mod tests {
             let (got, _) = deconv2x(isa, &x, xd, &w, 8, None, false).unwrap();
             assert_eq!(got, want_deconv);
         }
+    }
+
+    /// ELU (α = 1) by its definition, in f64.
+    fn elu_ref(v: &[f32]) -> Vec<f32> {
+        v.iter().map(|&x| if x > 0.0 { x } else { f64::from(x).exp_m1() as f32 }).collect()
     }
 
     /// `Σ_n Σ_p coarse[n][a][p] · fine[n][b][s·p + k − pad]` in f64, `[a][b][kd][kh][kw]`.
