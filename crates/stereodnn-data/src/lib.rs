@@ -8,6 +8,8 @@
 //! - [`loaders`]: readers of the published layouts (KITTI 2015/2012, KITTI raw with velodyne
 //!   scans, MonoDepth split lists, Middlebury 2014 and MiddEval3, SceneFlow FlyingThings3D,
 //!   folders of rectified pairs, our synthetic sets).
+//! - [`MixedDataset`], [`RescaledDataset`]: several sources mixed into one training set, a
+//!   source at another scale.
 //! - [`augment`]: crops, scaling, photometric jitter, the paper's preprocessing.
 //! - [`BatchLoader`]: deterministic training batches (a pure function of seed and step) and a
 //!   prefetching iterator on worker threads.
@@ -20,6 +22,7 @@ mod batch;
 pub mod check;
 mod error;
 pub mod loaders;
+mod mix;
 mod sample;
 pub mod synth;
 
@@ -27,4 +30,5 @@ pub use batch::{
     augment_sample, epoch_permutation, BatchConfig, BatchIter, BatchLoader, Preprocess, TrainBatch,
 };
 pub use error::DataError;
+pub use mix::{MixedDataset, RescaledDataset};
 pub use sample::{InMemoryDataset, StereoDataset, StereoSample};

@@ -15,6 +15,13 @@
 //! # path = "data/kitti"  # for the directory sources
 //! # holdout = 0.1        # fraction of the set kept out of training for validation
 //!
+//! # scale = 0.5          # resize every sample on load (disparities follow)
+//!
+//! # [[data.mix]]         # optional, repeatable: more training sources mixed into each epoch
+//! # kind = "folder"      # e.g. real pairs without truth for photometric fine-tuning
+//! # path = "../shared/data/oakd-unlabeled"
+//! # repeat = 25          # times its samples appear per epoch
+//!
 //! [data.val]             # optional: a separate held-out set (otherwise the holdout of data.train)
 //! kind = "synthetic"
 //! count = 8
@@ -29,6 +36,7 @@
 //!
 //! [loss]
 //! preset = "lidar+photo" # lidar, photo, lidar+photo, kitti-submission; or image/lidar/lr/smooth = λ
+//! # without_target = "photo"  # λ preset of batches without any target pixel (photo-only mix)
 //!
 //! [optim]
 //! lr = 1e-4
@@ -104,6 +112,10 @@ pub struct DataSection {
     /// Validation pairs used at most (the first ones of the held-out set).
     #[serde(default = "default_val_count")]
     pub val_max_samples: usize,
+    /// `[[data.mix]]`: further training sources mixed into the epochs of `train`, each `repeat`
+    /// times (real pairs without truth for photometric fine-tuning beside synthetic ones).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub mix: Vec<DataSource>,
 }
 
 fn default_val_count() -> usize {
@@ -146,6 +158,13 @@ pub struct DataSource {
     /// Keep decoded samples in memory (synthetic sources are cached when small).
     #[serde(default)]
     pub cache: Option<bool>,
+    /// Resize every sample by this factor on load (disparities follow), e.g. 0.5 for 640×480
+    /// indoor pairs whose near disparities exceed D.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub scale: Option<f32>,
+    /// `[[data.mix]]` only: how many times the source's samples appear per epoch (default 1).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub repeat: Option<usize>,
 }
 
 /// `[batch]`.
@@ -199,6 +218,12 @@ pub struct LossSection {
     /// The target of `E_lidar`: `lidar` (sparse LIDAR of the data) or `dense` (dense truth, when the
     /// data has it — synthetic sets; the paper's runs use LIDAR).
     pub supervision: String,
+    /// The λ preset for batches without a single target pixel (the photo-only real pairs of a
+    /// `[[data.mix]]` source): the paper trains such data with `photo` (λ1 = λ3 = 1), whereas
+    /// `lidar+photo`'s λ1 = 0.01 would leave them almost no weight. `None`: the same λ as all
+    /// other batches.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub without_target: Option<String>,
 }
 
 impl Default for LossSection {
@@ -210,6 +235,7 @@ impl Default for LossSection {
             lr: None,
             smooth: None,
             supervision: "lidar".into(),
+            without_target: None,
         }
     }
 }
@@ -379,6 +405,7 @@ impl RunConfig {
             ));
         }
         self.loss_weights()?;
+        self.loss_weights_without_target()?;
         if !matches!(self.loss.supervision.as_str(), "lidar" | "dense") {
             return Err(bad(
                 "loss.supervision",
@@ -406,6 +433,12 @@ impl RunConfig {
             return Err(bad("run.device", format!("{:?}: expected cpu or cuda", self.run.device)));
         }
         validate_source("data.train", &self.data.train)?;
+        for (k, m) in self.data.mix.iter().enumerate() {
+            validate_source(&format!("data.mix[{k}]"), m)?;
+        }
+        if self.data.train.repeat.is_some() {
+            return Err(bad("data.train.repeat", "only [[data.mix]] sources take a repeat count"));
+        }
         if let Some(v) = &self.data.val {
             validate_source("data.val", v)?;
         } else if self.data.train.holdout <= 0.0 {
@@ -446,6 +479,18 @@ impl RunConfig {
             return Err(bad("loss", "all λ are 0: nothing to train"));
         }
         Ok(w)
+    }
+
+    /// λ1..λ4 for a batch without any target pixel: `loss.without_target`'s preset, else
+    /// [`Self::loss_weights`].
+    pub fn loss_weights_without_target(&self) -> Result<LossWeights, TrainError> {
+        match &self.loss.without_target {
+            Some(p) => p.parse::<LossPreset>().map(LossPreset::weights).map_err(|e| match e {
+                TrainError::Config { reason, .. } => bad("loss.without_target", reason),
+                other => other,
+            }),
+            None => self.loss_weights(),
+        }
     }
 
     /// The parsed schedule.
@@ -493,6 +538,14 @@ fn validate_source(key: &str, s: &DataSource) -> Result<(), TrainError> {
             }
         }
         other => return Err(bad(&format!("{key}.kind"), format!("{other:?}: expected one of {}", kinds()))),
+    }
+    if let Some(f) = s.scale {
+        if !(f.is_finite() && f > 0.0 && f <= 4.0) {
+            return Err(bad(&format!("{key}.scale"), format!("{f} must be in (0, 4]")));
+        }
+    }
+    if s.repeat == Some(0) {
+        return Err(bad(&format!("{key}.repeat"), "must be at least 1"));
     }
     if !(0.0..1.0).contains(&s.holdout) {
         return Err(bad(&format!("{key}.holdout"), format!("{} must be in [0, 1)", s.holdout)));
@@ -612,6 +665,9 @@ steps = 300
             ("model.max_disp=31", "model.max_disp"),
             ("optim.lr=-1", "optim.lr"),
             ("loss.preset=\"lidar-only\"", "loss.preset"),
+            ("loss.without_target=\"photometric\"", "loss.without_target"),
+            ("data.train.scale=0", "data.train.scale"),
+            ("data.train.repeat=2", "data.train.repeat"),
             ("optim.schedule=linear", "optim.schedule"),
             ("run.device=tpu", "run.device"),
             ("data.train.kind=kitti2015", "data.train.path"),
@@ -630,8 +686,11 @@ steps = 300
     fn the_example_configs_of_the_repository_parse() {
         let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../configs");
         let mut n = 0;
-        for entry in std::fs::read_dir(&dir).unwrap() {
-            let path = entry.unwrap().path();
+        let files = std::fs::read_dir(&dir)
+            .unwrap()
+            .chain(std::fs::read_dir(dir.join("curriculum")).unwrap())
+            .map(|e| e.unwrap().path());
+        for path in files {
             if path.extension().is_some_and(|e| e == "toml") {
                 RunConfig::load(&path, &[]).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
                 n += 1;

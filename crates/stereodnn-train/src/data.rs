@@ -6,7 +6,10 @@ use crate::TrainError;
 use burn::tensor::{Device, Tensor, TensorData};
 use std::sync::Arc;
 use stereodnn_data::synth::{SynthConfig, SynthDataset};
-use stereodnn_data::{BatchConfig, InMemoryDataset, Preprocess, StereoDataset, StereoSample, TrainBatch};
+use stereodnn_data::{
+    BatchConfig, InMemoryDataset, MixedDataset, Preprocess, RescaledDataset, StereoDataset, StereoSample,
+    TrainBatch,
+};
 
 /// Synthetic sources with at most this many pixels in all are rendered once and kept in memory.
 const CACHE_PIXELS: usize = 64 << 20;
@@ -50,8 +53,19 @@ fn data_err(e: impl std::fmt::Display) -> TrainError {
     TrainError::Data(e.to_string())
 }
 
-/// Opens one source (without holdout).
+/// Opens one source (without holdout), resized by its `scale` when it has one.
 pub fn open_source(key: &str, s: &DataSource, max_disp: usize) -> Result<Arc<dyn StereoDataset>, TrainError> {
+    let ds = open_unscaled(key, s, max_disp)?;
+    match s.scale {
+        Some(f) if f != 1.0 => Ok(Arc::new(
+            RescaledDataset::new(ds, f)
+                .map_err(|e| TrainError::Config { key: format!("{key}.scale"), reason: e.to_string() })?,
+        )),
+        _ => Ok(ds),
+    }
+}
+
+fn open_unscaled(key: &str, s: &DataSource, max_disp: usize) -> Result<Arc<dyn StereoDataset>, TrainError> {
     match s.kind.as_str() {
         "synthetic" => {
             let count = s.count.unwrap_or(0);
@@ -122,6 +136,18 @@ pub fn open_datasets(cfg: &RunConfig) -> Result<(SharedDataset, SharedDataset), 
         Arc::new(Subset::new(train_all.clone(), 0, n - held, "train"))
     } else {
         train_all.clone()
+    };
+    let train: Arc<dyn StereoDataset> = if cfg.data.mix.is_empty() {
+        train
+    } else {
+        let mut parts = vec![(train, 1)];
+        for (k, m) in cfg.data.mix.iter().enumerate() {
+            parts.push((open_source(&format!("data.mix[{k}]"), m, d)?, m.repeat.unwrap_or(1)));
+        }
+        Arc::new(
+            MixedDataset::new(parts)
+                .map_err(|e| TrainError::Config { key: "data.mix".into(), reason: e.to_string() })?,
+        )
     };
     let val: Arc<dyn StereoDataset> = match &cfg.data.val {
         Some(v) => open_source("data.val", v, d)?,
@@ -230,6 +256,8 @@ mod tests {
             split: None,
             holdout: 0.0,
             cache: None,
+            scale: None,
+            repeat: None,
         };
         let train = open_source("data.train", &source, 32).unwrap();
         let batch = BatchSection {

@@ -218,7 +218,11 @@ pub fn train_step(
     lr: f64,
     device: &Device,
 ) -> Result<(StereoNet, LossValues, StageTimes), TrainError> {
-    let weights = cfg.loss_weights()?;
+    let weights = if batch.target_left.is_none() && batch.target_right.is_none() {
+        cfg.loss_weights_without_target()?
+    } else {
+        cfg.loss_weights()?
+    };
     let mut t = StageTimes::default();
     let t0 = Instant::now();
     let out = net
@@ -712,5 +716,79 @@ out = "{}"
         assert!(dir.path().join(PLOT_FILE).is_file());
         let log = read_log(&dir.path().join(LOG_FILE));
         assert_eq!(log.iter().filter(|r| matches!(r, LogRecord::Train { .. })).count(), STEPS as usize);
+    }
+
+    /// Two 96×64 textured pairs without truth, `NAME_left.png` / `NAME_right.png`, the right view
+    /// the left shifted by 3 px.
+    fn write_photo_only_folder(dir: &Path) {
+        let (w, h) = (96usize, 64usize);
+        let mut state = 12345u32;
+        for name in ["a", "b"] {
+            let texture: Vec<u8> = (0..(w + 3) * h)
+                .map(|_| {
+                    state = state.wrapping_mul(1_664_525).wrapping_add(1_013_904_223);
+                    (state >> 24) as u8
+                })
+                .collect();
+            let view = |x0: usize| -> Vec<u8> {
+                let t = &texture;
+                (0..h).flat_map(|y| (0..w).flat_map(move |x| [t[y * (w + 3) + x + x0]; 3])).collect()
+            };
+            stereodnn_io::image_io::write_rgb_png(&dir.join(format!("{name}_left.png")), w, h, &view(3))
+                .unwrap();
+            stereodnn_io::image_io::write_rgb_png(&dir.join(format!("{name}_right.png")), w, h, &view(0))
+                .unwrap();
+        }
+    }
+
+    #[test]
+    fn a_mixed_run_trains_photo_only_pairs_with_the_without_target_weights() {
+        let (out, real) = (tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap());
+        write_photo_only_folder(real.path());
+        let mut cfg = tiny_config(out.path(), 12, 0)
+            .with_overrides(&["batch.size=1".into(), "loss.without_target=\"photo\"".into()])
+            .unwrap();
+        // 8 synthetic pairs + 2 real pairs at half size (48×32, the crop) shown 4 times: 16 a epoch.
+        cfg.data.mix.push(crate::config::DataSource {
+            kind: "folder".into(),
+            path: Some(real.path().to_path_buf()),
+            split: None,
+            count: None,
+            width: None,
+            height: None,
+            seed: None,
+            clean: false,
+            holdout: 0.0,
+            cache: Some(true),
+            scale: Some(0.5),
+            repeat: Some(4),
+        });
+        cfg.validate().unwrap();
+        let (train_set, _) = crate::data::open_datasets(&cfg).unwrap();
+        assert_eq!(train_set.len(), 8 + 2 * 4);
+        let real_sample = train_set.get(8).unwrap();
+        assert_eq!((real_sample.width(), real_sample.height()), (48, 32));
+        assert!(real_sample.disp_left.is_none() && real_sample.lidar_left.is_none());
+
+        train(&cfg, &TrainOptions::default()).unwrap();
+        let (mut photo_only, mut supervised) = (0, 0);
+        for r in read_log(&out.path().join(LOG_FILE)) {
+            let LogRecord::Train { loss, .. } = r else { continue };
+            let lr = loss.lr.unwrap_or(0.0);
+            let expect = match loss.lidar {
+                // `photo`: λ1 = λ3 = 1, λ4 = 0.1.
+                None => {
+                    photo_only += 1;
+                    loss.image + lr + 0.1 * loss.smooth
+                }
+                // `lidar+photo`: λ1 = 0.01, λ2 = 1, λ3 = λ4 = 0.1.
+                Some(l) => {
+                    supervised += 1;
+                    0.01 * loss.image + l + 0.1 * lr + 0.1 * loss.smooth
+                }
+            };
+            assert!((loss.total - expect).abs() <= 1e-4 * expect.abs().max(1.0), "{loss:?}");
+        }
+        assert!(photo_only > 0 && supervised > 0, "{photo_only} photo-only, {supervised} supervised steps");
     }
 }
