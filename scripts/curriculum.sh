@@ -1,16 +1,16 @@
 #!/usr/bin/env bash
-# Runs the four-stage curriculum of configs/curriculum/ for one preset (tiny or small), stage after
+# Runs the staged curriculum of configs/curriculum/ for one preset (tiny or small), stage after
 # stage, resuming a stage whose run folder already has checkpoints; each stage starts from the
 # previous stage's runs/<preset>-<stage>/best.safetensors (see the configs).
-#   bash scripts/curriculum.sh small [FIRST_STAGE]      # e.g. 4 to run only the last stage
+#   bash scripts/curriculum.sh small [FIRST_STAGE]      # e.g. 5 to run only stage 5 on
 # The data folders named in the configs' headers must exist (stereodnn synth ...).
 set -euo pipefail
 cd "$(dirname "$0")/.."
-preset=${1:?usage: scripts/curriculum.sh tiny|small [first stage 1-4]}
+preset=${1:?usage: scripts/curriculum.sh tiny|small [first stage 1-9]}
 first=${2:-1}
 bin=target/release/stereodnn
 [ -x "$bin" ] || cargo build --release -q -p stereodnn
-for config in configs/curriculum/"$preset"-[1-4]-*.toml; do
+for config in configs/curriculum/"$preset"-[1-9]-*.toml; do
     stage=$(basename "$config" .toml)
     [ "${stage#"$preset"-}" \< "$first" ] && continue
     if [ -d "runs/$stage/checkpoints" ]; then

@@ -99,7 +99,18 @@ fn one_line(err: &anyhow::Error) -> String {
     line
 }
 
+/// Rust ignores SIGPIPE, so a closed pipe (`stereodnn info | head -1`) turns the next `println!`
+/// into a panic. Command-line tools are expected to end quietly instead, as the default action does.
+fn default_sigpipe() {
+    #[cfg(unix)]
+    // SAFETY: called first thing in main, before any thread exists; SIG_DFL is a valid disposition.
+    unsafe {
+        libc::signal(libc::SIGPIPE, libc::SIG_DFL);
+    }
+}
+
 fn main() -> ExitCode {
+    default_sigpipe();
     let cli = match parse_cli() {
         Ok(cli) => cli,
         Err(code) => return code,
