@@ -1,7 +1,9 @@
 #!/usr/bin/env bash
 # Runs the staged curriculum of configs/curriculum/ for one preset (tiny or small), stage after
 # stage, resuming a stage whose run folder already has checkpoints; each stage starts from the
-# previous stage's runs/<preset>-<stage>/best.safetensors (see the configs).
+# previous stage's runs/<preset>-<stage>/best.safetensors (see the configs). A stage without a run
+# folder starts from its snapshot in models/wip/<stage>/ when there is one (scripts/snapshot_runs.sh),
+# and a stage whose predecessor has only a snapshot starts from that snapshot.
 #   bash scripts/curriculum.sh small [FIRST_STAGE]      # e.g. 5 to run only stage 5 on
 # The data folders named in the configs' headers must exist (stereodnn synth ...).
 set -euo pipefail
@@ -15,7 +17,15 @@ for config in configs/curriculum/"$preset"-[1-9]-*.toml; do
     [ "${stage#"$preset"-}" \< "$first" ] && continue
     if [ -d "runs/$stage/checkpoints" ]; then
         "$bin" train --resume "runs/$stage"
+    elif [ -f "models/wip/$stage/weights.safetensors" ]; then
+        "$bin" train --config "$config" --set "model.init_weights=\"models/wip/$stage/weights.safetensors\""
     else
-        "$bin" train --config "$config"
+        init=$(sed -n 's/^init_weights *= *"\([^"]*\)".*/\1/p' "$config")
+        prev=$(basename "$(dirname "$init")")
+        if [ -n "$init" ] && [ ! -f "$init" ] && [ -f "models/wip/$prev/weights.safetensors" ]; then
+            "$bin" train --config "$config" --set "model.init_weights=\"models/wip/$prev/weights.safetensors\""
+        else
+            "$bin" train --config "$config"
+        fi
     fi
 done
