@@ -5,12 +5,13 @@
 # folder starts from its snapshot in models/wip/<stage>/ when there is one (scripts/snapshot_runs.sh),
 # and a stage whose predecessor has only a snapshot starts from that snapshot.
 #   bash scripts/curriculum.sh small [FIRST_STAGE]      # e.g. 5 to run only stage 5 on
+# STEREODNN_BIN picks another binary (default target/release/stereodnn).
 # The data folders named in the configs' headers must exist (stereodnn synth ...).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 preset=${1:?usage: scripts/curriculum.sh tiny|small [first stage 1-9]}
 first=${2:-1}
-bin=target/release/stereodnn
+bin=${STEREODNN_BIN:-target/release/stereodnn}
 [ -x "$bin" ] || cargo build --release -q -p stereodnn
 for config in configs/curriculum/"$preset"-[1-9]-*.toml; do
     stage=$(basename "$config" .toml)
