@@ -3,7 +3,8 @@
 # long CPU run survives the loss of runs/ (ignored, and lost when this machine is reset):
 #   bash scripts/snapshot_runs.sh small-4-full [tiny-4-full ...]
 # Each folder gets weights.safetensors (the run's best.safetensors), best.json (its step and
-# validation), config.toml and val.jsonl (the validation lines of train.jsonl). Later stages of
+# validation), config.toml, val.jsonl (the validation lines of train.jsonl) and a line more in
+# history.tsv. Later stages of
 # scripts/curriculum.sh start from a snapshot when their run folder is missing. Commit only the
 # stage(s) still training; a finished model goes to models/<name>/ with its full log instead.
 set -euo pipefail
@@ -20,5 +21,12 @@ for stage in "$@"; do
     cp "$run/config.toml" "$dest/config.toml.tmp"
     grep '"kind":"val"' "$run/train.jsonl" > "$dest/val.jsonl.tmp" || true
     for f in weights.safetensors best.json config.toml val.jsonl; do mv "$dest/$f.tmp" "$dest/$f"; done
-    echo "$dest: step $(grep -o '"step": *[0-9]*' "$dest/best.json" | grep -o '[0-9]*$')"
+    # A run continued from a snapshot counts its steps from 0 again: history.tsv keeps the chain.
+    init=$(sed -n 's/^init_weights *= *"\([^"]*\)".*/\1/p' "$dest/config.toml")
+    step=$(grep -o '"step": *[0-9]*' "$dest/best.json" | grep -o '[0-9]*$')
+    d1=$(grep -o '"d1_pct": *[0-9.]*' "$dest/best.json" | grep -o '[0-9.]*$')
+    epe=$(grep -o '"epe_px": *[0-9.]*' "$dest/best.json" | grep -o '[0-9.]*$')
+    [ -f "$dest/history.tsv" ] || printf 'date\tbest_step\tval_d1_pct\tval_epe_px\tstarted_from\n' > "$dest/history.tsv"
+    printf '%s\t%s\t%.2f\t%.3f\t%s\n' "$(date -u +%Y-%m-%dT%H:%MZ)" "$step" "$d1" "$epe" "$init" >> "$dest/history.tsv"
+    printf "%s: step %s, val D1 %.2f %%, EPE %.3f px\n" "$dest" "$step" "$d1" "$epe"
 done
