@@ -104,6 +104,44 @@ impl StereoNet {
         Ok(self)
     }
 
+    /// This concat network with its first 3D conv turned into a feature difference: each output
+    /// channel weighs the reference half of the volume by `G` and the other half by `−G` on the
+    /// centre disparity plane of its kernel (0 on the other two), `G` being the reference half of
+    /// its current centre plane. The layer then responds to `f_ref − f_other(d)`, which vanishes
+    /// where the features match, from the first step on.
+    ///
+    /// Why: after [`Self::warm_started_from`], a fresh first conv feeds the trained 3D stack a
+    /// signal with no matching in it, and the concat network may settle on the image-independent
+    /// mean disparity before it learns to match: on our random dots it did in every run of
+    /// session 6 (tiny and small, three seeds, both kernels), while the same stage took off in
+    /// sessions 3–4 (NOTES.md, session 6).
+    ///
+    /// # Shapes
+    /// - first conv weight `[C_out, 2F, 3, 3, 3]` → the same shape
+    ///
+    /// # Errors
+    /// [`ModelError::InvalidInput`] for a correlation network (its volume has one channel).
+    pub fn with_difference_first_conv(mut self) -> Result<StereoNet, ModelError> {
+        if self.config.cost_volume != CostVolumeKind::Concat {
+            return Err(ModelError::InvalidInput {
+                reason: format!(
+                    "a difference first conv needs a concat volume; this {} network has a {} volume",
+                    self.config.preset,
+                    self.config.cost_volume.name()
+                ),
+            });
+        }
+        let f = self.config.volume_channels() / 2;
+        let conv = self.matching.first_conv_mut();
+        conv.weight = conv.weight.clone().map(|w| {
+            let centre = w.clone().narrow(1, 0, f).narrow(2, 1, 1);
+            let zero = centre.zeros_like();
+            let reference = Tensor::cat(vec![zero.clone(), centre, zero], 2);
+            Tensor::cat(vec![reference.clone(), reference.neg()], 1).detach().require_grad()
+        });
+        Ok(self)
+    }
+
     /// Switches the fused first layer on or off (the result is the same up to float rounding).
     pub fn with_fused_first_layer(mut self, fused: bool) -> Self {
         self.config.fused_first_layer = fused;
@@ -312,6 +350,49 @@ mod tests {
         assert_eq!((up(&net) - up(&warm)).abs().max().into_scalar::<f32>(), 0.0);
         let small = StereoNetConfig::preset(Preset::Small, 8).init(&device);
         assert!(small.warm_started_from(warm).is_err());
+    }
+
+    #[test]
+    fn difference_first_conv_cancels_on_equal_halves() {
+        use crate::config::CostVolumeKind;
+        let device = Device::flex();
+        device.seed(5);
+        let net = StereoNetConfig::preset(Preset::Tiny, 8).init(&device);
+        let before = net.matching.first_conv().weight.val();
+        let net = net.with_difference_first_conv().unwrap();
+        let w = net.matching.first_conv().weight.val();
+        let [c_out, c_in, kd, kh, kw] = w.dims();
+        assert_eq!([c_out, c_in, kd, kh, kw], before.dims());
+        let f = c_in / 2;
+        let v = |t: Tensor<5>| t.into_data().to_vec::<f32>().unwrap();
+        let (w_all, b_all) = (v(w), v(before));
+        let at =
+            |o: usize, c: usize, d: usize, y: usize, x: usize| (((o * c_in + c) * kd + d) * kh + y) * kw + x;
+        let mut nonzero = 0;
+        for o in 0..c_out {
+            for c in 0..f {
+                for d in 0..kd {
+                    for y in 0..kh {
+                        for x in 0..kw {
+                            let (r, other) = (w_all[at(o, c, d, y, x)], w_all[at(o, c + f, d, y, x)]);
+                            // Equal halves cancel: a volume with f_ref = f_other gives 0.
+                            assert_eq!(r, -other);
+                            if d == 1 {
+                                assert_eq!(r, b_all[at(o, c, d, y, x)]);
+                                nonzero += usize::from(r != 0.0);
+                            } else {
+                                assert_eq!(r, 0.0);
+                            }
+                        }
+                    }
+                }
+            }
+        }
+        assert!(nonzero > c_out * f * kh * kw / 2, "the centre plane keeps its initial weights");
+        let mut corr = StereoNetConfig::preset(Preset::Tiny, 8);
+        corr.cost_volume = CostVolumeKind::Correlation;
+        let err = corr.init(&device).with_difference_first_conv().err().unwrap();
+        assert!(err.to_string().contains("correlation volume"), "{err}");
     }
 
     /// Every preset, odd input size, small D: finite disparities of the input's shape, for the

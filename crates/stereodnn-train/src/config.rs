@@ -94,6 +94,11 @@ pub struct ModelSection {
     /// stage of a concat preset; its weights then seed a concat run through `init_weights`).
     #[serde(default)]
     pub cost_volume: Option<stereodnn_model::CostVolumeKind>,
+    /// Start a fresh first 3D conv of a concat network (random init, or the one a warm start
+    /// across cost volumes leaves new) as a feature difference
+    /// (`StereoNet::with_difference_first_conv`); weights loaded with the conv are kept as they are.
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub difference_first_conv: bool,
 }
 
 fn default_true() -> bool {

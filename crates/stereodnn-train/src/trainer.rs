@@ -167,11 +167,22 @@ pub fn initial_network(cfg: &RunConfig, device: &Device) -> Result<StereoNet, Tr
     if let Some(kind) = cfg.model.cost_volume {
         config.cost_volume = kind;
     }
+    let model_err = |e: stereodnn_model::ModelError| TrainError::Model(e.to_string());
+    let fresh_first_conv = |net: StereoNet| {
+        if cfg.model.difference_first_conv {
+            net.with_difference_first_conv().map_err(|e| TrainError::Config {
+                key: "model.difference_first_conv".into(),
+                reason: e.to_string(),
+            })
+        } else {
+            Ok(net)
+        }
+    };
     let Some(path) = &cfg.model.init_weights else {
         device.seed(cfg.run.seed);
-        return config.try_init(device).map_err(|e| TrainError::Model(e.to_string()));
+        return fresh_first_conv(config.try_init(device).map_err(model_err)?);
     };
-    let (net, meta) = weights::load(path, device).map_err(|e| TrainError::Model(e.to_string()))?;
+    let (net, meta) = weights::load(path, device).map_err(model_err)?;
     if meta.preset != preset {
         return Err(TrainError::Config {
             key: "model.init_weights".into(),
@@ -199,8 +210,8 @@ pub fn initial_network(cfg: &RunConfig, device: &Device) -> Result<StereoNet, Tr
     }
     // A warm start across cost volumes: fresh first 3D conv, the rest from the file.
     device.seed(cfg.run.seed);
-    let fresh = config.try_init(device).map_err(|e| TrainError::Model(e.to_string()))?;
-    fresh.warm_started_from(net).map_err(|e| TrainError::Model(e.to_string()))
+    let fresh = config.try_init(device).map_err(model_err)?;
+    fresh_first_conv(fresh.warm_started_from(net).map_err(model_err)?)
 }
 
 fn sync(device: &Device) {
@@ -634,6 +645,46 @@ out = "{}"
     fn weights_of(path: &Path) -> Vec<stereodnn_model::weights::NamedTensor> {
         let (net, _) = weights::load(path, &Device::flex()).unwrap();
         weights::named_tensors(&net)
+    }
+
+    #[test]
+    fn difference_first_conv_starts_only_a_new_first_conv() {
+        let dir = tempfile::tempdir().unwrap();
+        let device = Device::flex();
+        let first = |net: &StereoNet| net.matching.first_conv().weight.val();
+        // Halves of the first conv's input channels: reference features, then the other view's.
+        let halves = |net: &StereoNet| {
+            let w = first(net);
+            let f = w.dims()[1] / 2;
+            (w.clone().narrow(1, 0, f), w.narrow(1, f, f))
+        };
+        let base = tiny_config(dir.path(), 1, 0);
+        let corr_cfg = base.with_overrides(&["model.cost_volume=\"correlation\"".into()]).unwrap();
+        let corr = initial_network(&corr_cfg, &device).unwrap();
+        let corr_path = dir.path().join("corr.safetensors");
+        weights::save(&corr, &corr_path, &WeightsMeta::for_config(corr.config())).unwrap();
+        let init = format!("model.init_weights={}", crate::config::toml_string(&corr_path.to_string_lossy()));
+
+        // Warm start across volumes: the new first conv is a difference, the rest is loaded.
+        let warm_cfg = base.with_overrides(&[init, "model.difference_first_conv=true".into()]).unwrap();
+        let warm = initial_network(&warm_cfg, &device).unwrap();
+        let (reference, other) = halves(&warm);
+        assert_eq!((reference.clone() + other).abs().max().into_scalar::<f32>(), 0.0);
+        assert!(reference.abs().max().into_scalar::<f32>() > 0.0);
+        let tower = |n: &StereoNet| n.features.conv1.weight.val();
+        assert_eq!((tower(&warm) - tower(&corr)).abs().max().into_scalar::<f32>(), 0.0);
+
+        // Weights that bring their own first conv keep it: the flag must not undo training.
+        let concat_path = dir.path().join("concat.safetensors");
+        let trained = initial_network(&base, &device).unwrap();
+        weights::save(&trained, &concat_path, &WeightsMeta::for_config(trained.config())).unwrap();
+        let init =
+            format!("model.init_weights={}", crate::config::toml_string(&concat_path.to_string_lossy()));
+        let same_cfg = base.with_overrides(&[init, "model.difference_first_conv=true".into()]).unwrap();
+        let loaded = initial_network(&same_cfg, &device).unwrap();
+        assert_eq!((first(&loaded) - first(&trained)).abs().max().into_scalar::<f32>(), 0.0);
+        let (reference, other) = halves(&loaded);
+        assert!((reference + other).abs().max().into_scalar::<f32>() > 0.0);
     }
 
     #[test]
