@@ -133,9 +133,8 @@ pub fn train_step_timing(
         .map_err(|e| TrainError::Model(e.to_string()))?;
     let mut optim = optimizer(&cfg);
     let batch = synthetic_batch(width, height, max_disp, &device);
-    let lr = cfg.optim.lr;
     for _ in 0..warmup {
-        net = train_step(net, &mut optim, &batch, &cfg, lr, &device)?.0;
+        net = train_step(net, &mut optim, &batch, &cfg, 0, &device)?.0;
     }
     let tracked = reset_peak_rss();
     let _ = stereodnn_model::train_ops::take_op_times();
@@ -143,7 +142,7 @@ pub fn train_step_timing(
     let mut sum = StageTimes::default();
     let mut min_step_s = f64::INFINITY;
     for _ in 0..steps.max(1) {
-        let (next, _, t) = train_step(net, &mut optim, &batch, &cfg, lr, &device)?;
+        let (next, _, t) = train_step(net, &mut optim, &batch, &cfg, 0, &device)?;
         net = next;
         min_step_s = min_step_s.min(t.step_s);
         sum.data_s += t.data_s;

@@ -276,6 +276,24 @@ pub struct OptimSection {
     pub beta2: f32,
     /// Adam ε.
     pub epsilon: f32,
+    /// Steps at the start of the run in which only the first 3D conv learns, the rest of the
+    /// network frozen, at `first_conv_only_lr`. For a first conv that is new to a loaded 3D
+    /// stack (a warm start across cost volumes): trained all at once from the first step, small
+    /// settled on the mean disparity; the conv trained alone first learns to feed the stack a
+    /// matching signal (NOTES.md, session 6).
+    #[serde(skip_serializing_if = "is_zero")]
+    pub first_conv_only_steps: u64,
+    /// Learning rate of the `first_conv_only_steps` (constant; 0: `lr`).
+    #[serde(skip_serializing_if = "is_zero_f64")]
+    pub first_conv_only_lr: f64,
+}
+
+fn is_zero(v: &u64) -> bool {
+    *v == 0
+}
+
+fn is_zero_f64(v: &f64) -> bool {
+    *v == 0.0
 }
 
 impl Default for OptimSection {
@@ -289,6 +307,8 @@ impl Default for OptimSection {
             beta1: 0.9,
             beta2: 0.999,
             epsilon: 1e-8,
+            first_conv_only_steps: 0,
+            first_conv_only_lr: 0.0,
         }
     }
 }
@@ -421,6 +441,18 @@ impl RunConfig {
         if !(o.lr.is_finite() && o.lr > 0.0) {
             return Err(bad("optim.lr", format!("{} must be positive", o.lr)));
         }
+        if !(o.first_conv_only_lr.is_finite() && o.first_conv_only_lr >= 0.0) {
+            return Err(bad("optim.first_conv_only_lr", format!("{} must be ≥ 0", o.first_conv_only_lr)));
+        }
+        if o.first_conv_only_steps >= self.run.steps.max(1) {
+            return Err(bad(
+                "optim.first_conv_only_steps",
+                format!(
+                    "{} leaves no step of the run's {} for the whole network",
+                    o.first_conv_only_steps, self.run.steps
+                ),
+            ));
+        }
         self.schedule()?;
         if !(o.gamma > 0.0 && o.gamma <= 1.0) {
             return Err(bad("optim.gamma", format!("{} must be in (0, 1]", o.gamma)));
@@ -508,9 +540,17 @@ impl RunConfig {
         }
     }
 
+    /// Whether step `step` (0-based) trains only the first 3D conv (`optim.first_conv_only_steps`).
+    pub fn first_conv_only(&self, step: u64) -> bool {
+        step < self.optim.first_conv_only_steps
+    }
+
     /// The learning rate of `step` (0-based).
     pub fn learning_rate(&self, step: u64) -> f64 {
         let o = &self.optim;
+        if self.first_conv_only(step) && o.first_conv_only_lr > 0.0 {
+            return o.first_conv_only_lr;
+        }
         match self.schedule().unwrap_or(Schedule::Constant) {
             Schedule::Constant => o.lr,
             Schedule::Step => {

@@ -219,16 +219,18 @@ fn sync(device: &Device) {
     let _ = device.sync();
 }
 
-/// One optimisation step on `batch`; returns the updated network, the loss values and stage times
-/// (data time left 0 for the caller).
+/// One optimisation step on `batch` at the learning rate of step `step` (0-based), only on the
+/// first 3D conv while the config says so (`optim.first_conv_only_steps`); returns the updated
+/// network, the loss values and stage times (data time left 0 for the caller).
 pub fn train_step(
     net: StereoNet,
     optim: &mut ModuleOptimizer,
     batch: &crate::data::BatchTensors,
     cfg: &RunConfig,
-    lr: f64,
+    step: u64,
     device: &Device,
 ) -> Result<(StereoNet, LossValues, StageTimes), TrainError> {
+    let (lr, first_conv_only) = (cfg.learning_rate(step), cfg.first_conv_only(step));
     let weights = if batch.target_left.is_none() && batch.target_right.is_none() {
         cfg.loss_weights_without_target()?
     } else {
@@ -262,7 +264,12 @@ pub fn train_step(
     t.backward_s = t2.elapsed().as_secs_f64();
 
     let t3 = Instant::now();
-    let grads = GradientsParams::from_grads(grads, &net);
+    let grads = if first_conv_only {
+        let mut grads = grads;
+        GradientsParams::from_module(&mut grads, net.matching.first_conv())
+    } else {
+        GradientsParams::from_grads(grads, &net)
+    };
     let net = optim.step(lr, net, grads);
     sync(device);
     t.optim_s = t3.elapsed().as_secs_f64();
@@ -505,7 +512,7 @@ pub fn train(cfg: &RunConfig, opts: &TrainOptions) -> Result<TrainSummary, Train
         let tensors = batch_tensors(&batch, dense, &device);
         let data_s = t0.elapsed().as_secs_f64();
         let lr = cfg.learning_rate(step);
-        let (next, values, mut times) = train_step(net, &mut optim, &tensors, cfg, lr, &device)?;
+        let (next, values, mut times) = train_step(net, &mut optim, &tensors, cfg, step, &device)?;
         net = next;
         times.data_s = data_s;
         times.step_s += data_s;
@@ -685,6 +692,41 @@ out = "{}"
         assert_eq!((first(&loaded) - first(&trained)).abs().max().into_scalar::<f32>(), 0.0);
         let (reference, other) = halves(&loaded);
         assert!((reference + other).abs().max().into_scalar::<f32>() > 0.0);
+    }
+
+    #[test]
+    fn first_conv_only_steps_train_the_first_3d_conv_alone() {
+        let dir = tempfile::tempdir().unwrap();
+        let cfg = tiny_config(dir.path(), 2, 1)
+            .with_overrides(&["optim.first_conv_only_steps=1".into(), "optim.first_conv_only_lr=5e-3".into()])
+            .unwrap();
+        assert_eq!(cfg.learning_rate(0), 5e-3);
+        assert!(cfg.first_conv_only(0) && !cfg.first_conv_only(1));
+        assert!(cfg.learning_rate(1) < 2e-3, "the run's own schedule after the warm-up");
+        let net = initial_network(&cfg, &Device::flex()).unwrap();
+        let first_shape = net.matching.first_conv().weight.val().dims().to_vec();
+        let start = weights::named_tensors(&net);
+        train(&cfg, &TrainOptions::default()).unwrap();
+        let at = |s| {
+            weights_of(
+                &dir.path()
+                    .join("checkpoints")
+                    .join(checkpoint::checkpoint_name(s))
+                    .join("weights.safetensors"),
+            )
+        };
+        let changed = |a: &[weights::NamedTensor], b: &[weights::NamedTensor]| -> Vec<(String, Vec<usize>)> {
+            a.iter().zip(b).filter(|(x, y)| x.2 != y.2).map(|(x, _)| (x.0.clone(), x.1.clone())).collect()
+        };
+        // Step 1: the first 3D conv (its weight; its bias too where the gradient reaches it), nothing else.
+        let one = changed(&start, &at(1));
+        assert!(one.iter().any(|(_, shape)| *shape == first_shape), "{one:?}");
+        assert!(one.len() <= 2, "only the first 3D conv may move in step 1: {one:?}");
+        // Step 2: the whole network.
+        let two = changed(&at(1), &at(2));
+        assert!(two.len() > 10, "{} tensors moved in step 2", two.len());
+        let refused = tiny_config(dir.path(), 2, 1).with_overrides(&["optim.first_conv_only_steps=2".into()]);
+        assert!(refused.unwrap_err().to_string().contains("first_conv_only_steps"));
     }
 
     #[test]
