@@ -364,7 +364,7 @@ mod tests {
         let [c_out, c_in, kd, kh, kw] = w.dims();
         assert_eq!([c_out, c_in, kd, kh, kw], before.dims());
         let f = c_in / 2;
-        let v = |t: Tensor<5>| t.into_data().to_vec::<f32>().unwrap();
+        let v = |t: Tensor<5>| t.into_data().try_into_vec_as::<f32>().unwrap();
         let (w_all, b_all) = (v(w), v(before));
         let at =
             |o: usize, c: usize, d: usize, y: usize, x: usize| (((o * c_in + c) * kd + d) * kh + y) * kw + x;
