@@ -134,10 +134,12 @@ impl StereoNet {
         let f = self.config.volume_channels() / 2;
         let conv = self.matching.first_conv_mut();
         conv.weight = conv.weight.clone().map(|w| {
+            // A fresh leaf, tracked as the old one was (training) or not (inference devices).
+            let tracked = w.is_require_grad();
             let centre = w.clone().narrow(1, 0, f).narrow(2, 1, 1);
             let zero = centre.zeros_like();
             let reference = Tensor::cat(vec![zero.clone(), centre, zero], 2);
-            Tensor::cat(vec![reference.clone(), reference.neg()], 1).detach().require_grad()
+            Tensor::cat(vec![reference.clone(), reference.neg()], 1).detach().set_require_grad(tracked)
         });
         Ok(self)
     }
