@@ -657,7 +657,7 @@ out = "{}"
     #[test]
     fn difference_first_conv_starts_only_a_new_first_conv() {
         let dir = tempfile::tempdir().unwrap();
-        let device = Device::flex();
+        let device = Device::flex().autodiff();
         let first = |net: &StereoNet| net.matching.first_conv().weight.val();
         // Halves of the first conv's input channels: reference features, then the other view's.
         let halves = |net: &StereoNet| {
@@ -675,6 +675,7 @@ out = "{}"
         // Warm start across volumes: the new first conv is a difference, the rest is loaded.
         let warm_cfg = base.with_overrides(&[init, "model.difference_first_conv=true".into()]).unwrap();
         let warm = initial_network(&warm_cfg, &device).unwrap();
+        assert!(first(&warm).is_require_grad(), "the new first conv must train");
         let (reference, other) = halves(&warm);
         assert_eq!((reference.clone() + other).abs().max().into_scalar::<f32>(), 0.0);
         assert!(reference.abs().max().into_scalar::<f32>() > 0.0);
