@@ -697,16 +697,24 @@ out = "{}"
 
     #[test]
     fn first_conv_only_steps_train_the_first_3d_conv_alone() {
-        let dir = tempfile::tempdir().unwrap();
-        let cfg = tiny_config(dir.path(), 2, 1)
-            .with_overrides(&["optim.first_conv_only_steps=1".into(), "optim.first_conv_only_lr=5e-3".into()])
+        let (dir, init_dir) = (tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap());
+        // The run starts from weights on file, so that the start is known exactly.
+        let base = tiny_config(dir.path(), 2, 1);
+        let net = initial_network(&base, &Device::flex()).unwrap();
+        let init = init_dir.path().join("start.safetensors");
+        weights::save(&net, &init, &WeightsMeta::for_config(net.config())).unwrap();
+        let cfg = base
+            .with_overrides(&[
+                "optim.first_conv_only_steps=1".into(),
+                "optim.first_conv_only_lr=5e-3".into(),
+                format!("model.init_weights={}", crate::config::toml_string(&init.to_string_lossy())),
+            ])
             .unwrap();
         assert_eq!(cfg.learning_rate(0), 5e-3);
         assert!(cfg.first_conv_only(0) && !cfg.first_conv_only(1));
         assert!(cfg.learning_rate(1) < 2e-3, "the run's own schedule after the warm-up");
-        let net = initial_network(&cfg, &Device::flex()).unwrap();
         let first_shape = net.matching.first_conv().weight.val().dims().to_vec();
-        let start = weights::named_tensors(&net);
+        let start = weights_of(&init);
         train(&cfg, &TrainOptions::default()).unwrap();
         let at = |s| {
             weights_of(
