@@ -18,15 +18,19 @@ for config in configs/curriculum/"$preset"-[1-9]-*.toml; do
     [ "${stage#"$preset"-}" \< "$first" ] && continue
     if [ -d "runs/$stage/checkpoints" ]; then
         "$bin" train --resume "runs/$stage"
-    elif [ -f "models/wip/$stage/weights.safetensors" ]; then
-        "$bin" train --config "$config" --set "model.init_weights=\"models/wip/$stage/weights.safetensors\""
-    else
+        continue
+    fi
+    # No run folder: start from this stage's snapshot, else from the predecessor's snapshot where
+    # the predecessor's run folder is gone too.
+    snapshot=models/wip/$stage/weights.safetensors
+    if [ ! -f "$snapshot" ]; then
         init=$(sed -n 's/^init_weights *= *"\([^"]*\)".*/\1/p' "$config")
-        prev=$(basename "$(dirname "$init")")
-        if [ -n "$init" ] && [ ! -f "$init" ] && [ -f "models/wip/$prev/weights.safetensors" ]; then
-            "$bin" train --config "$config" --set "model.init_weights=\"models/wip/$prev/weights.safetensors\""
-        else
-            "$bin" train --config "$config"
-        fi
+        snapshot=models/wip/$(basename "$(dirname "$init")")/weights.safetensors
+        { [ -n "$init" ] && [ ! -f "$init" ] && [ -f "$snapshot" ]; } || snapshot=
+    fi
+    if [ -n "$snapshot" ]; then
+        "$bin" train --config "$config" --set "model.init_weights=\"$snapshot\""
+    else
+        "$bin" train --config "$config"
     fi
 done

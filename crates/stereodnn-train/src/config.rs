@@ -281,19 +281,16 @@ pub struct OptimSection {
     /// stack (a warm start across cost volumes): trained all at once from the first step, small
     /// settled on the mean disparity; the conv trained alone first learns to feed the stack a
     /// matching signal (NOTES.md, session 6).
-    #[serde(skip_serializing_if = "is_zero")]
+    #[serde(skip_serializing_if = "is_default")]
     pub first_conv_only_steps: u64,
     /// Learning rate of the `first_conv_only_steps` (constant; 0: `lr`).
-    #[serde(skip_serializing_if = "is_zero_f64")]
+    #[serde(skip_serializing_if = "is_default")]
     pub first_conv_only_lr: f64,
 }
 
-fn is_zero(v: &u64) -> bool {
-    *v == 0
-}
-
-fn is_zero_f64(v: &f64) -> bool {
-    *v == 0.0
+/// Keys left at their default stay out of a saved config (and out of older configs' diffs).
+fn is_default<T: Default + PartialEq>(v: &T) -> bool {
+    *v == T::default()
 }
 
 impl Default for OptimSection {
