@@ -41,6 +41,14 @@ pub enum CoreError {
         /// Height in pixels.
         height: usize,
     },
+    /// A network preset name that is not one of [`crate::Preset::ALL`].
+    #[error("unknown network preset {name:?} (expected one of: {expected})")]
+    UnknownPreset {
+        /// The name given.
+        name: String,
+        /// The valid names, comma separated.
+        expected: String,
+    },
     /// A calibration value that cannot describe a real stereo rig.
     #[error("calibration: {0}")]
     Calibration(String),

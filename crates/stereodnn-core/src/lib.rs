@@ -1,7 +1,8 @@
 //! Core types shared by every stereodnn crate.
 //!
 //! Nothing here depends on a training framework: images, rectified stereo pairs, disparity maps
-//! with an explicit validity mask, and the calibration that turns disparity into metric depth.
+//! with an explicit validity mask, the calibration that turns disparity into metric depth, and the
+//! names and structure of the paper's network presets.
 //!
 //! Conventions used everywhere in the project:
 //! - images are planar RGB `f32` in `[0, 1]`, channel-major (`[3, H, W]`);
@@ -14,8 +15,10 @@ mod calib;
 mod disparity;
 mod error;
 mod image;
+mod preset;
 
 pub use calib::StereoCalibration;
 pub use disparity::DisparityMap;
 pub use error::CoreError;
 pub use image::{ImageRgb, StereoPair};
+pub use preset::Preset;

@@ -1,74 +1,9 @@
 //! Network configuration: the seven presets of the paper as values of one [`StereoNetConfig`].
 
-use std::fmt;
-use std::str::FromStr;
-
 use serde::{Deserialize, Serialize};
+pub use stereodnn_core::Preset;
 
 use crate::error::ModelError;
-
-/// The network variants of the paper (appendix tables 6–11, Table 3).
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
-#[serde(rename_all = "kebab-case")]
-pub enum Preset {
-    /// Table 6: residual tower, concat volume, 4-stage bottleneck, soft argmax.
-    Baseline,
-    /// Table 7: baseline with the machine-learned argmax.
-    MlArgmax,
-    /// Table 8: baseline with a correlation (1-channel) volume.
-    Correlation,
-    /// Table 9: baseline without the encoder-decoder stages (only layers 16, 17).
-    NoBottleneck,
-    /// Baseline, trained and run on the left view only (no right disparity).
-    SingleTower,
-    /// Table 10: 4 plain 2D convs, 2-stage bottleneck [32, 64, 128].
-    Small,
-    /// Table 11: 4 plain 2D convs, 2-stage bottleneck [16, 32, 64].
-    Tiny,
-}
-
-impl Preset {
-    /// All presets, in the paper's order.
-    pub const ALL: [Preset; 7] = [
-        Preset::Baseline,
-        Preset::MlArgmax,
-        Preset::Correlation,
-        Preset::NoBottleneck,
-        Preset::SingleTower,
-        Preset::Small,
-        Preset::Tiny,
-    ];
-
-    /// The preset's name as used on the command line and in weights metadata.
-    pub fn name(self) -> &'static str {
-        match self {
-            Preset::Baseline => "baseline",
-            Preset::MlArgmax => "ml-argmax",
-            Preset::Correlation => "correlation",
-            Preset::NoBottleneck => "no-bottleneck",
-            Preset::SingleTower => "single-tower",
-            Preset::Small => "small",
-            Preset::Tiny => "tiny",
-        }
-    }
-}
-
-impl fmt::Display for Preset {
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        f.write_str(self.name())
-    }
-}
-
-impl FromStr for Preset {
-    type Err = ModelError;
-
-    fn from_str(s: &str) -> Result<Self, Self::Err> {
-        Preset::ALL.into_iter().find(|p| p.name() == s).ok_or_else(|| ModelError::UnknownPreset {
-            name: s.to_string(),
-            expected: Preset::ALL.map(|p| p.name()).join(", "),
-        })
-    }
-}
 
 /// The 2D feature tower.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
@@ -151,29 +86,25 @@ impl StereoNetConfig {
     /// The configuration of a preset at maximum disparity `max_disp` (validated by
     /// [`StereoNetConfig::validate`] at `init`).
     pub fn preset(preset: Preset, max_disp: usize) -> Self {
-        let full = vec![32, 64, 64, 64, 128];
-        let residual = FeatureTowerKind::Residual { blocks: 8 };
-        let plain = FeatureTowerKind::Plain { convs: 4 };
-        let (features, cost_volume, widths, aggregator, twin) = match preset {
-            Preset::Baseline => (residual, CostVolumeKind::Concat, full, AggregatorKind::SoftArgmax, true),
-            Preset::MlArgmax => (residual, CostVolumeKind::Concat, full, AggregatorKind::MlArgmax, true),
-            Preset::Correlation => {
-                (residual, CostVolumeKind::Correlation, full, AggregatorKind::SoftArgmax, true)
-            }
-            Preset::NoBottleneck => {
-                (residual, CostVolumeKind::Concat, vec![32], AggregatorKind::SoftArgmax, true)
-            }
-            Preset::SingleTower => {
-                (residual, CostVolumeKind::Concat, full, AggregatorKind::SoftArgmax, false)
-            }
-            Preset::Small => {
-                (plain, CostVolumeKind::Concat, vec![32, 64, 128], AggregatorKind::SoftArgmax, true)
-            }
-            Preset::Tiny => {
-                (plain, CostVolumeKind::Concat, vec![16, 32, 64], AggregatorKind::SoftArgmax, true)
-            }
+        let features = if preset.residual_tower() {
+            FeatureTowerKind::Residual { blocks: 8 }
+        } else {
+            FeatureTowerKind::Plain { convs: 4 }
         };
-        Self { preset, max_disp, features, cost_volume, widths, aggregator, twin, fused_first_layer: true }
+        let cost_volume =
+            if preset.correlation() { CostVolumeKind::Correlation } else { CostVolumeKind::Concat };
+        let aggregator =
+            if preset.ml_argmax() { AggregatorKind::MlArgmax } else { AggregatorKind::SoftArgmax };
+        Self {
+            preset,
+            max_disp,
+            features,
+            cost_volume,
+            widths: preset.widths().to_vec(),
+            aggregator,
+            twin: preset.twin(),
+            fused_first_layer: true,
+        }
     }
 
     /// Same configuration with the fused first layer switched on or off.
@@ -247,15 +178,6 @@ mod tests {
     fn max_disp_is_bounded() {
         assert!(StereoNetConfig::preset(Preset::MlArgmax, MAX_DISP_LIMIT_PX).validate().is_ok());
         assert!(StereoNetConfig::preset(Preset::MlArgmax, 100_000).validate().is_err());
-    }
-
-    #[test]
-    fn preset_names_round_trip() {
-        for p in Preset::ALL {
-            assert_eq!(p.to_string().parse::<Preset>().unwrap(), p);
-        }
-        let err = "huge".parse::<Preset>().unwrap_err();
-        assert!(err.to_string().contains("huge") && err.to_string().contains("tiny"), "{err}");
     }
 
     #[test]

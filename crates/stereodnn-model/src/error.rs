@@ -5,14 +5,6 @@ use std::path::PathBuf;
 /// Everything that can go wrong when configuring a network or reading / writing its weights.
 #[derive(Debug, thiserror::Error)]
 pub enum ModelError {
-    /// A preset name that is not one of [`crate::Preset::ALL`].
-    #[error("unknown preset {name:?} (expected one of: {expected})")]
-    UnknownPreset {
-        /// The name given.
-        name: String,
-        /// The valid names, comma separated.
-        expected: String,
-    },
     /// A maximum disparity the network cannot use.
     #[error("invalid max disparity {max_disp}: must be an even number from 2 to 2048")]
     InvalidMaxDisp {

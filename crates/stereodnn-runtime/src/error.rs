@@ -30,7 +30,7 @@ pub enum RuntimeError {
         reason: String,
     },
     /// The network preset named in the weights is not known.
-    #[error("unknown network preset {0:?} (expected one of baseline, ml-argmax, correlation, no-bottleneck, single-tower, small, tiny)")]
+    #[error("unknown network preset {:?} (expected one of: {})", .0, stereodnn_core::Preset::ALL.map(stereodnn_core::Preset::name).join(", "))]
     UnknownPreset(String),
     /// The weights are for another preset than the one asked for.
     #[error("weights are for preset {found}, but {expected} was asked for")]

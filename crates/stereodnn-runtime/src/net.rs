@@ -1,9 +1,7 @@
 //! The networks, assembled from a safetensors weights file (docs/WEIGHTS.md).
 
 use std::collections::{HashMap, HashSet};
-use std::fmt;
 use std::path::Path;
-use std::str::FromStr;
 
 use safetensors::{Dtype, SafeTensors};
 
@@ -12,151 +10,45 @@ use crate::error::RuntimeError;
 use crate::first_layer::FusedConcatConv;
 use crate::simd::Isa;
 
+pub use stereodnn_core::Preset;
+
 /// Feature channels of every preset.
 pub const FEATURES: usize = 32;
 
-/// The seven network variants of the paper (names as in docs/WEIGHTS.md).
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
-pub enum Preset {
-    /// Residual tower, concat volume, widths [32, 64, 64, 64, 128], soft argmax.
-    Baseline,
-    /// Baseline with the machine-learned argmax aggregator.
-    MlArgmax,
-    /// Baseline with a correlation volume.
-    Correlation,
-    /// Residual tower, concat volume, no 3D encoder-decoder (widths [32]).
-    NoBottleneck,
-    /// Baseline trained with one tower (same inference).
-    SingleTower,
-    /// Plain tower, widths [32, 64, 128].
-    Small,
-    /// Plain tower, widths [16, 32, 64].
-    Tiny,
-}
-
-impl Preset {
-    /// All presets.
-    pub const ALL: [Preset; 7] = [
-        Preset::Baseline,
-        Preset::MlArgmax,
-        Preset::Correlation,
-        Preset::NoBottleneck,
-        Preset::SingleTower,
-        Preset::Small,
-        Preset::Tiny,
-    ];
-
-    /// The preset's name in weights files and on the command line.
-    pub fn name(self) -> &'static str {
-        match self {
-            Preset::Baseline => "baseline",
-            Preset::MlArgmax => "ml-argmax",
-            Preset::Correlation => "correlation",
-            Preset::NoBottleneck => "no-bottleneck",
-            Preset::SingleTower => "single-tower",
-            Preset::Small => "small",
-            Preset::Tiny => "tiny",
-        }
+/// Multiply-accumulates of one left-disparity inference of the unfused network (both feature
+/// towers, the `P`-plane volume, the upsampler as a dense transposed convolution, the aggregator),
+/// at the padded size; the same count as `stereodnn_model`'s `StereoNetConfig::macs`.
+pub fn macs(preset: Preset, max_disp: usize, height: usize, width: usize) -> u64 {
+    let (hp, wp) = preset.padded_size(height, width);
+    let (h, w) = ((hp / 2) as u64, (wp / 2) as u64);
+    let f = FEATURES as u64;
+    let mut total = 2 * f * 3 * 25 * h * w;
+    let conv = 2 * f * f * 9 * h * w;
+    total += if preset.residual_tower() { 17 * conv } else { 4 * conv };
+    let p = preset.volume_planes(max_disp) as u64;
+    let cin = if preset.correlation() { 1 } else { 2 * f };
+    if preset.correlation() {
+        total += f * p * h * w;
     }
-
-    /// Widths of the 3D encoder-decoder.
-    pub fn widths(self) -> &'static [usize] {
-        match self {
-            Preset::Small => &[32, 64, 128],
-            Preset::Tiny => &[16, 32, 64],
-            Preset::NoBottleneck => &[32],
-            _ => &[32, 64, 64, 64, 128],
-        }
+    let widths: Vec<u64> = preset.widths().iter().map(|&x| x as u64).collect();
+    let s_count = preset.stages();
+    let level = |s: usize| (p >> s) * (h >> s) * (w >> s);
+    for s in 0..s_count {
+        let a_in = if s == 0 { cin } else { widths[s] };
+        total += (a_in + widths[s]) * widths[s] * 27 * level(s);
+        total += widths[s] * widths[s + 1] * 27 * level(s + 1);
     }
-
-    /// Number of stride-2 3D stages `S`.
-    pub fn stages(self) -> usize {
-        self.widths().len() - 1
+    let ws = widths[s_count];
+    let mid_in = if s_count == 0 { cin } else { ws };
+    total += (mid_in + ws) * ws * 27 * level(s_count);
+    for s in 0..s_count {
+        total += widths[s + 1] * widths[s] * 27 * level(s + 1);
     }
-
-    /// Whether the feature tower has residual blocks (else 4 plain convolutions).
-    pub fn residual_tower(self) -> bool {
-        !matches!(self, Preset::Small | Preset::Tiny)
-    }
-
-    /// Whether the cost volume is a correlation (else concatenation).
-    pub fn correlation(self) -> bool {
-        self == Preset::Correlation
-    }
-
-    /// Whether the aggregator is the ML-argmax (else soft argmax).
-    pub fn ml_argmax(self) -> bool {
-        self == Preset::MlArgmax
-    }
-
-    /// Input sizes are padded to multiples of this (`2^(S+1)`).
-    pub fn size_multiple(self) -> usize {
-        1 << (self.stages() + 1)
-    }
-
-    /// Padded input size `(Hp, Wp)`.
-    pub fn padded_size(self, height: usize, width: usize) -> (usize, usize) {
-        let m = self.size_multiple();
-        (height.div_ceil(m) * m, width.div_ceil(m) * m)
-    }
-
-    /// Half-resolution disparity planes `P` for a maximum disparity `D`.
-    pub fn volume_planes(self, max_disp: usize) -> usize {
-        let m = 1 << self.stages();
-        (max_disp / 2).div_ceil(m) * m
-    }
-
-    /// Multiply-accumulates of one left-disparity inference of the unfused network (both feature
-    /// towers, the `P`-plane volume, the upsampler as a dense transposed convolution, the aggregator),
-    /// at the padded size; the same count as `stereodnn_model`'s `StereoNetConfig::macs`.
-    pub fn macs(self, max_disp: usize, height: usize, width: usize) -> u64 {
-        let (hp, wp) = self.padded_size(height, width);
-        let (h, w) = ((hp / 2) as u64, (wp / 2) as u64);
-        let f = FEATURES as u64;
-        let mut total = 2 * f * 3 * 25 * h * w;
-        let conv = 2 * f * f * 9 * h * w;
-        total += if self.residual_tower() { 17 * conv } else { 4 * conv };
-        let p = self.volume_planes(max_disp) as u64;
-        let cin = if self.correlation() { 1 } else { 2 * f };
-        if self.correlation() {
-            total += f * p * h * w;
-        }
-        let widths: Vec<u64> = self.widths().iter().map(|&x| x as u64).collect();
-        let s_count = self.stages();
-        let level = |s: usize| (p >> s) * (h >> s) * (w >> s);
-        for s in 0..s_count {
-            let a_in = if s == 0 { cin } else { widths[s] };
-            total += (a_in + widths[s]) * widths[s] * 27 * level(s);
-            total += widths[s] * widths[s + 1] * 27 * level(s + 1);
-        }
-        let ws = widths[s_count];
-        let mid_in = if s_count == 0 { cin } else { ws };
-        total += (mid_in + ws) * ws * 27 * level(s_count);
-        for s in 0..s_count {
-            total += widths[s + 1] * widths[s] * 27 * level(s + 1);
-        }
-        total += widths[0] * 27 * level(0);
-        let d = max_disp as u64;
-        let (hp, wp) = (hp as u64, wp as u64);
-        total += if self.ml_argmax() { 4 * d * d * 9 * hp * wp + d * 9 * hp * wp } else { d * hp * wp };
-        total
-    }
-}
-
-impl fmt::Display for Preset {
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        f.write_str(self.name())
-    }
-}
-
-impl FromStr for Preset {
-    type Err = RuntimeError;
-    fn from_str(s: &str) -> Result<Self, Self::Err> {
-        Preset::ALL
-            .into_iter()
-            .find(|p| p.name() == s)
-            .ok_or_else(|| RuntimeError::UnknownPreset(s.to_string()))
-    }
+    total += widths[0] * 27 * level(0);
+    let d = max_disp as u64;
+    let (hp, wp) = (hp as u64, wp as u64);
+    total += if preset.ml_argmax() { 4 * d * d * 9 * hp * wp + d * 9 * hp * wp } else { d * hp * wp };
+    total
 }
 
 /// The feature tower after `conv1`.
@@ -321,7 +213,9 @@ impl Network {
                 reason: format!("{input:?} not supported (expected \"rgb01\")"),
             });
         }
-        let preset: Preset = key("stereodnn.preset")?.parse()?;
+        let preset_name = key("stereodnn.preset")?;
+        let preset: Preset =
+            preset_name.parse().map_err(|_| RuntimeError::UnknownPreset(preset_name.clone()))?;
         if let Some(kind) = meta.get("stereodnn.cost_volume") {
             return Err(RuntimeError::Metadata {
                 key: "stereodnn.cost_volume".into(),
@@ -533,8 +427,8 @@ impl Network {
         n + self.aggregator.iter().map(Conv::weight_bytes).sum::<usize>()
     }
 
-    /// Multiply-accumulates of the unfused network for an input size (see [`Preset::macs`]).
+    /// Multiply-accumulates of the unfused network for an input size (see [`macs`]).
     pub fn macs(&self, height: usize, width: usize) -> u64 {
-        self.preset.macs(self.max_disp, height, width)
+        macs(self.preset, self.max_disp, height, width)
     }
 }

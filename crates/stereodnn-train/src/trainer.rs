@@ -159,7 +159,7 @@ pub fn training_device(cfg: &RunConfig) -> Result<Device, TrainError> {
 
 /// The network of `cfg`, randomly initialised from `run.seed` or read from `model.init_weights`.
 pub fn initial_network(cfg: &RunConfig, device: &Device) -> Result<StereoNet, TrainError> {
-    let preset: Preset = cfg.model.preset.parse().map_err(|e: stereodnn_model::ModelError| {
+    let preset: Preset = cfg.model.preset.parse().map_err(|e: stereodnn_core::CoreError| {
         TrainError::Config { key: "model.preset".into(), reason: e.to_string() }
     })?;
     let mut config = StereoNetConfig::preset(preset, cfg.model.max_disp)
