@@ -37,6 +37,7 @@
 //! [loss]
 //! preset = "lidar+photo" # lidar, photo, lidar+photo, kitti-submission; or image/lidar/lr/smooth = λ
 //! # without_target = "photo"  # λ preset of batches without any target pixel (photo-only mix)
+//! # without_target_scale = 0.2  # and a factor on those λ
 //!
 //! [optim]
 //! lr = 1e-4
@@ -229,6 +230,12 @@ pub struct LossSection {
     /// other batches.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub without_target: Option<String>,
+    /// A factor on all four λ of the batches without a target pixel. Their photometric loss is
+    /// several times the supervised one of the other batches (NOTES.md, session 5), so under
+    /// Adam they set the step size and direction for the whole mix; a factor below 1 evens that
+    /// out. `None`: 1.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub without_target_scale: Option<f32>,
 }
 
 impl Default for LossSection {
@@ -241,6 +248,7 @@ impl Default for LossSection {
             smooth: None,
             supervision: "lidar".into(),
             without_target: None,
+            without_target_scale: None,
         }
     }
 }
@@ -516,15 +524,20 @@ impl RunConfig {
     }
 
     /// λ1..λ4 for a batch without any target pixel: `loss.without_target`'s preset, else
-    /// [`Self::loss_weights`].
+    /// [`Self::loss_weights`], times `loss.without_target_scale`.
     pub fn loss_weights_without_target(&self) -> Result<LossWeights, TrainError> {
-        match &self.loss.without_target {
+        let w = match &self.loss.without_target {
             Some(p) => p.parse::<LossPreset>().map(LossPreset::weights).map_err(|e| match e {
                 TrainError::Config { reason, .. } => bad("loss.without_target", reason),
                 other => other,
-            }),
-            None => self.loss_weights(),
+            })?,
+            None => self.loss_weights()?,
+        };
+        let k = self.loss.without_target_scale.unwrap_or(1.0);
+        if !(k.is_finite() && k > 0.0) {
+            return Err(bad("loss.without_target_scale", format!("{k} must be finite and > 0")));
         }
+        Ok(LossWeights { image: w.image * k, lidar: w.lidar * k, lr: w.lr * k, smooth: w.smooth * k })
     }
 
     /// The parsed schedule.
@@ -708,6 +721,8 @@ steps = 300
             ("optim.lr=-1", "optim.lr"),
             ("loss.preset=\"lidar-only\"", "loss.preset"),
             ("loss.without_target=\"photometric\"", "loss.without_target"),
+            ("loss.without_target_scale=0", "loss.without_target_scale"),
+            ("loss.without_target_scale=-0.5", "loss.without_target_scale"),
             ("data.train.scale=0", "data.train.scale"),
             ("data.train.repeat=2", "data.train.repeat"),
             ("optim.schedule=linear", "optim.schedule"),

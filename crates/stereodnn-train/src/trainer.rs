@@ -848,7 +848,11 @@ out = "{}"
         let (out, real) = (tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap());
         write_photo_only_folder(real.path());
         let mut cfg = tiny_config(out.path(), 12, 0)
-            .with_overrides(&["batch.size=1".into(), "loss.without_target=\"photo\"".into()])
+            .with_overrides(&[
+                "batch.size=1".into(),
+                "loss.without_target=\"photo\"".into(),
+                "loss.without_target_scale=0.5".into(),
+            ])
             .unwrap();
         // 8 synthetic pairs + 2 real pairs at half size (48×32, the crop) shown 4 times: 16 a epoch.
         cfg.data.mix.push(crate::config::DataSource {
@@ -878,10 +882,10 @@ out = "{}"
             let LogRecord::Train { loss, .. } = r else { continue };
             let lr = loss.lr.unwrap_or(0.0);
             let expect = match loss.lidar {
-                // `photo`: λ1 = λ3 = 1, λ4 = 0.1.
+                // `photo` (λ1 = λ3 = 1, λ4 = 0.1) times without_target_scale.
                 None => {
                     photo_only += 1;
-                    loss.image + lr + 0.1 * loss.smooth
+                    0.5 * (loss.image + lr + 0.1 * loss.smooth)
                 }
                 // `lidar+photo`: λ1 = 0.01, λ2 = 1, λ3 = λ4 = 0.1.
                 Some(l) => {
