@@ -2,6 +2,13 @@
 //! left-view L1 to the true disparity, printed as a running mean.
 //!
 //! `cargo run --release -p stereodnn-model --example learn_dots -- [PRESET] [STEPS] [LR] [concat|correlation] [BATCH]`
+//!
+//! Switches of the session-3 and session-6 experiments (NOTES.md), set in the environment:
+//! - `UNFUSED=1`: build the cost volume instead of the fused first layer;
+//! - `DIFFERENCE_FIRST_CONV=1`: start the first 3D conv as a feature difference
+//!   (`StereoNet::with_difference_first_conv`);
+//! - `WARM_STEPS=N`: first train the correlation variant for N steps, then keep all of it but the
+//!   first 3D conv (`StereoNet::warm_started_from`), as the curriculum's stages 1–2 do.
 
 use burn::optim::{AdamConfig, GradientsParams};
 use burn::prelude::*;
@@ -87,19 +94,8 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         cfg = cfg.with_fused_first_layer(false);
     }
     let mut net = cfg.try_init(&device)?;
-    if let Ok(g) = std::env::var("DIFFG") {
-        let g: f32 = g.parse()?;
-        let f = cfg.volume_channels() / 2;
-        let conv = match net.matching.down.first_mut() {
-            Some(s) => &mut s.conv_a,
-            None => &mut net.matching.mid.conv_a,
-        };
-        conv.weight = conv.weight.clone().map(|w| {
-            let r = w.narrow(1, 0, f).mul_scalar(g);
-            let z = r.zeros_like().narrow(2, 0, 1);
-            let r = Tensor::cat(vec![z.clone(), r.narrow(2, 1, 1), z], 2);
-            Tensor::cat(vec![r.clone(), r.neg()], 1).detach().require_grad()
-        });
+    if std::env::var("DIFFERENCE_FIRST_CONV").is_ok() {
+        net = net.with_difference_first_conv()?;
     }
     let w0 = net.matching.first_conv().weight.val();
     let f0 = net.features.conv1.weight.val();

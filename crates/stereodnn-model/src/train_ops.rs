@@ -153,6 +153,27 @@ impl Op {
 const OPS: usize = Op::ALL.len();
 static OP_NANOS: [std::sync::atomic::AtomicU64; OPS] = [const { std::sync::atomic::AtomicU64::new(0) }; OPS];
 static OP_CALLS: [std::sync::atomic::AtomicU64; OPS] = [const { std::sync::atomic::AtomicU64::new(0) }; OPS];
+static OP_FALLBACKS: [std::sync::atomic::AtomicU64; OPS] =
+    [const { std::sync::atomic::AtomicU64::new(0) }; OPS];
+
+/// Runs Burn's generic kernel for a call of `op` whose shape our kernels do not cover, counting it:
+/// such a call is correct but several times slower, and a run should be able to say so
+/// ([`take_op_fallbacks`]).
+fn fallback<T>(op: Op, f: impl FnOnce() -> T) -> T {
+    OP_FALLBACKS[op as usize].fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+    f()
+}
+
+/// The ops that ran on Burn's generic kernels since the last call (then reset), with their call
+/// counts; empty when every call took our kernels.
+pub fn take_op_fallbacks() -> Vec<(Op, u64)> {
+    use std::sync::atomic::Ordering::Relaxed;
+    Op::ALL
+        .iter()
+        .map(|&op| (op, OP_FALLBACKS[op as usize].swap(0, Relaxed)))
+        .filter(|&(_, calls)| calls > 0)
+        .collect()
+}
 
 /// Runs one op, adding its wall time to the op's counter (two clock reads per op, against the
 /// milliseconds an op takes: the counters stay on in training).
@@ -201,7 +222,9 @@ impl TrainConvOps for Flex {
                     elu,
                 )
             });
-            fast.unwrap_or_else(|| elu_if(elu, Self::conv3d(x, weight, Some(bias), options)))
+            fast.unwrap_or_else(|| {
+                fallback(Op::TrainConv3d, || elu_if(elu, Self::conv3d(x, weight, Some(bias), options)))
+            })
         })
     }
 
@@ -218,8 +241,11 @@ impl TrainConvOps for Flex {
                 let b = contiguous(bias.clone());
                 rt_deconv(x.clone(), w.storage::<f32>(), co, Some(b.storage::<f32>()), elu)
             });
-            fast.flatten()
-                .unwrap_or_else(|| elu_if(elu, Self::conv_transpose3d(x, weight, Some(bias), options)))
+            fast.flatten().unwrap_or_else(|| {
+                fallback(Op::TrainConvTranspose3d, || {
+                    elu_if(elu, Self::conv_transpose3d(x, weight, Some(bias), options))
+                })
+            })
         })
     }
 
@@ -240,7 +266,9 @@ impl TrainConvOps for Flex {
                 let b = Some(b.storage::<f32>());
                 rt_conv(x.clone(), xd, w.storage::<f32>(), wd, b, stride, pad, Some(4), elu)
             });
-            fast.unwrap_or_else(|| elu_if(elu, Self::conv2d(x, weight, Some(bias), options)))
+            fast.unwrap_or_else(|| {
+                fallback(Op::TrainConv2d, || elu_if(elu, Self::conv2d(x, weight, Some(bias), options)))
+            })
         })
     }
 
@@ -252,8 +280,9 @@ impl TrainConvOps for Flex {
     ) -> FloatTensor<Self> {
         timed(Op::TrainConv3dXBackward, || {
             let xd = dims5(&x);
-            conv_x_grad(xd, &weight, dims5(&weight), &grad, dims5(&grad), &options, None)
-                .unwrap_or_else(|| Self::conv3d_x_backward(x, weight, grad, options))
+            conv_x_grad(xd, &weight, dims5(&weight), &grad, dims5(&grad), &options, None).unwrap_or_else(
+                || fallback(Op::TrainConv3dXBackward, || Self::conv3d_x_backward(x, weight, grad, options)),
+            )
         })
     }
 
@@ -269,7 +298,11 @@ impl TrainConvOps for Flex {
                 let (w, wd) = (contiguous(weight.clone()), dims5(&weight));
                 rt_conv(grad.clone(), dims5(&grad), w.storage::<f32>(), wd, None, (2, 2), (1, 1), None, false)
             });
-            fast.flatten().unwrap_or_else(|| Self::conv_transpose3d_x_backward(weight, grad, options))
+            fast.flatten().unwrap_or_else(|| {
+                fallback(Op::TrainConvTranspose3dXBackward, || {
+                    Self::conv_transpose3d_x_backward(weight, grad, options)
+                })
+            })
         })
     }
 
@@ -284,8 +317,9 @@ impl TrainConvOps for Flex {
             let xd = [xs[0], xs[1], 1, xs[2], xs[3]];
             let wd = [ws[0], ws[1], 1, ws[2], ws[3]];
             let gd = [gs[0], gs[1], 1, gs[2], gs[3]];
-            conv_x_grad(xd, &weight, wd, &grad, gd, &lift(&options), Some(4))
-                .unwrap_or_else(|| Self::conv2d_x_backward(x, weight, grad, options))
+            conv_x_grad(xd, &weight, wd, &grad, gd, &lift(&options), Some(4)).unwrap_or_else(|| {
+                fallback(Op::TrainConv2dXBackward, || Self::conv2d_x_backward(x, weight, grad, options))
+            })
         })
     }
 
@@ -1156,6 +1190,21 @@ mod tests {
             let reference = |x| burn_elu(deconv.forward(x));
             compare(x, &deconv.weight, &b, 6, |x| deconv3d_elu(&deconv, x), reference);
         }
+    }
+
+    #[test]
+    fn shapes_our_kernels_do_not_cover_are_counted_as_fallbacks() {
+        // 4 → 3 output channels: too few for the runtime's 2× transposed kernel, so Burn's runs.
+        let device = Device::flex().autodiff();
+        let deconv = layers::deconv3d(4, 3, layers::Gain::HE, &device);
+        let _ = deconv3d(&deconv, random([1, 4, 2, 3, 4], 5, &device));
+        let counted = take_op_fallbacks();
+        // Other tests of this binary may add to the counters at the same time, never take them.
+        assert!(
+            counted.iter().any(|&(op, calls)| op == Op::TrainConvTranspose3d && calls >= 1),
+            "{counted:?}"
+        );
+        assert!(counted.iter().all(|&(_, calls)| calls > 0), "{counted:?}");
     }
 
     #[test]

@@ -61,7 +61,10 @@ fn main() {
     );
     let custom: f64 = t.ops.iter().map(|o| o.s_per_step).sum();
     for o in &t.ops {
-        println!("  {:<32} {:7.3} s  {:5.1} calls", o.op, o.s_per_step, o.calls_per_step);
+        println!(
+            "  {:<32} {:7.3} s  {:5.1} calls ({:.1} on Burn's kernels)",
+            o.op, o.s_per_step, o.calls_per_step, o.fallback_calls_per_step
+        );
     }
     println!("  {:<32} {:7.3} s", "(custom ops)", custom);
     println!("  {:<32} {:7.3} s", "(rest)", t.mean.step_s - custom);

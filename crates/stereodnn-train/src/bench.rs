@@ -52,6 +52,9 @@ pub struct OpTime {
     pub s_per_step: f64,
     /// Calls per step.
     pub calls_per_step: f64,
+    /// Of those, calls per step on Burn's generic kernel (a shape ours do not cover: the
+    /// upsampler's transposed conv to one channel, for one).
+    pub fallback_calls_per_step: f64,
 }
 
 /// Resets the kernel's peak-RSS counter of this process (Linux ≥ 4.0); false if unsupported.
@@ -138,6 +141,7 @@ pub fn train_step_timing(
     }
     let tracked = reset_peak_rss();
     let _ = stereodnn_model::train_ops::take_op_times();
+    let _ = stereodnn_model::train_ops::take_op_fallbacks();
     let cpu0 = process_cpu_s();
     let mut sum = StageTimes::default();
     let mut min_step_s = f64::INFINITY;
@@ -153,6 +157,7 @@ pub fn train_step_timing(
         sum.step_s += t.step_s;
     }
     let k = steps.max(1) as f64;
+    let fallbacks = stereodnn_model::train_ops::take_op_fallbacks();
     let mut ops: Vec<OpTime> = stereodnn_model::train_ops::take_op_times()
         .into_iter()
         .filter(|&(_, _, calls)| calls > 0)
@@ -160,6 +165,7 @@ pub fn train_step_timing(
             op: format!("{op:?}"),
             s_per_step: s / k,
             calls_per_step: calls as f64 / k,
+            fallback_calls_per_step: fallbacks.iter().find(|f| f.0 == op).map_or(0.0, |f| f.1 as f64 / k),
         })
         .collect();
     ops.sort_by(|a, b| b.s_per_step.total_cmp(&a.s_per_step));
@@ -201,6 +207,9 @@ mod tests {
         let t = train_step_timing(Preset::Tiny, 8, 32, 16, 1, 1, "cpu").unwrap();
         assert!(t.mean.step_s > 0.0 && t.mean.forward_s > 0.0 && t.mean.backward_s > 0.0);
         assert!(t.steps_per_s > 0.0);
+        // The upsampler's transposed conv to one channel is a shape our kernels leave to Burn.
+        let deconv = t.ops.iter().find(|o| o.op == "TrainConvTranspose3d").expect("deconv timed");
+        assert!(deconv.fallback_calls_per_step >= 1.0, "{:?}", t.ops);
         if cfg!(target_os = "linux") {
             assert!(t.cpu_s_per_step.is_some());
             assert!(peak_rss_bytes().unwrap() > 1 << 20);
