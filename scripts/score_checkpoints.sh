@@ -18,14 +18,16 @@ heldout_every=${3:-0}
 bin=${STEREODNN_BIN:-target/release/stereodnn}
 dir=runs/$run
 keep=$dir/scored
-mkdir -p "$keep"
 table=$dir/aloe.tsv
-[ -f "$table" ] || printf 'step\taloe_d1_pct\taloe_bad2_pct\taloe_epe_px\theldout_d1_pct\theldout_epe_px\n' > "$table"
 while true; do
   for ck in "$dir"/checkpoints/step-*; do
     [ -f "$ck/weights.safetensors" ] || continue
     step=$((10#${ck##*step-}))
     (( step % every == 0 )) || continue
+    # Nothing is written into the run folder before the trainer has made it: a folder that
+    # exists would make the trainer refuse a fresh start.
+    mkdir -p "$keep"
+    [ -f "$table" ] || printf 'step\taloe_d1_pct\taloe_bad2_pct\taloe_epe_px\theldout_d1_pct\theldout_epe_px\n' > "$table"
     grep -q "^$step	" "$table" && continue
     # The trainer writes a checkpoint folder in one rename, but may delete it
     # again soon: copy first, then score the copy.
