@@ -15,7 +15,7 @@ mod calib;
 mod disparity;
 mod error;
 mod image;
-mod preset;
+pub mod preset;
 
 pub use calib::StereoCalibration;
 pub use disparity::DisparityMap;

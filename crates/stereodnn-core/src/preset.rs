@@ -93,21 +93,38 @@ impl Preset {
 
     /// Input sizes are padded to multiples of this (`2^(S+1)`).
     pub fn size_multiple(self) -> usize {
-        1 << (self.stages() + 1)
+        size_multiple(self.stages())
     }
 
     /// Padded input size `(Hp, Wp)` for an input of `height` × `width`.
     pub fn padded_size(self, height: usize, width: usize) -> (usize, usize) {
-        let m = self.size_multiple();
-        (height.div_ceil(m) * m, width.div_ceil(m) * m)
+        padded_size(self.stages(), height, width)
     }
 
-    /// Half-resolution disparity planes `P` for a maximum disparity `D`: D/2 rounded up to a
-    /// multiple of `2^S`, so every stage halves a whole number of planes.
+    /// Half-resolution disparity planes `P` for a maximum disparity `D`.
     pub fn volume_planes(self, max_disp: usize) -> usize {
-        let m = 1 << self.stages();
-        (max_disp / 2).div_ceil(m) * m
+        volume_planes(self.stages(), max_disp)
     }
+}
+
+/// The multiple that the input of a network with `stages` stride-2 3D stages is padded to,
+/// `2^(S+1)`: the tower halves the image once and each stage once more.
+pub fn size_multiple(stages: usize) -> usize {
+    1 << (stages + 1)
+}
+
+/// Padded input size `(Hp, Wp)` of a `height` × `width` input for a network with `stages` stages.
+pub fn padded_size(stages: usize, height: usize, width: usize) -> (usize, usize) {
+    let m = size_multiple(stages);
+    (height.div_ceil(m) * m, width.div_ceil(m) * m)
+}
+
+/// Half-resolution disparity planes `P` of a network with `stages` stages for a maximum
+/// disparity `D`: D/2 rounded up to a multiple of `2^S`, so every stage halves a whole number of
+/// planes.
+pub fn volume_planes(stages: usize, max_disp: usize) -> usize {
+    let m = 1 << stages;
+    (max_disp / 2).div_ceil(m) * m
 }
 
 impl fmt::Display for Preset {

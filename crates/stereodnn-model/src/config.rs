@@ -153,20 +153,18 @@ impl StereoNetConfig {
 
     /// H and W of the input are padded to multiples of this (2^(S+1)).
     pub fn size_multiple(&self) -> usize {
-        1 << (self.stages() + 1)
+        stereodnn_core::preset::size_multiple(self.stages())
     }
 
     /// Padded input size `(Hp, Wp)` for an input of `height` × `width`.
     pub fn padded_size(&self, height: usize, width: usize) -> (usize, usize) {
-        let m = self.size_multiple();
-        (height.div_ceil(m) * m, width.div_ceil(m) * m)
+        stereodnn_core::preset::padded_size(self.stages(), height, width)
     }
 
     /// Number of half-resolution disparity planes P of the cost volume: D/2 rounded up to a
     /// multiple of 2^S.
     pub fn volume_planes(&self) -> usize {
-        let m = 1 << self.stages();
-        (self.max_disp / 2).div_ceil(m) * m
+        stereodnn_core::preset::volume_planes(self.stages(), self.max_disp)
     }
 }
 
