@@ -18,10 +18,10 @@ pub struct EmbeddedModel {
 /// The trained models bundled in this build, default first. Each file under `models/` comes with
 /// its config, training log and the command that reproduces it (see `models/README.md`).
 pub const EMBEDDED: &[EmbeddedModel] = &[EmbeddedModel {
-    name: "tiny-synth-v5",
+    name: "tiny-synth-v6",
     summary:
-        "tiny preset, D = 64: random dots (correlation warm start), then near/far synthetic pairs with lidar+photo (models/tiny-synth-v5)",
-    bytes: include_bytes!("../../../models/tiny-synth-v5/weights.safetensors"),
+        "tiny preset, D = 64: random dots (correlation warm start), then near/far synthetic pairs with lidar+photo, annealed (models/tiny-synth-v6)",
+    bytes: include_bytes!("../../../models/tiny-synth-v6/weights.safetensors"),
 }];
 
 /// Where a model's weights come from.
