@@ -17,12 +17,18 @@ pub struct EmbeddedModel {
 
 /// The trained models bundled in this build, default first. Each file under `models/` comes with
 /// its config, training log and the command that reproduces it (see `models/README.md`).
-pub const EMBEDDED: &[EmbeddedModel] = &[EmbeddedModel {
-    name: "tiny-synth-v6",
-    summary:
-        "tiny preset, D = 64: random dots (correlation warm start), then near/far synthetic pairs with lidar+photo, annealed (models/tiny-synth-v6)",
-    bytes: include_bytes!("../../../models/tiny-synth-v6/weights.safetensors"),
-}];
+pub const EMBEDDED: &[EmbeddedModel] = &[
+    EmbeddedModel {
+        name: "small-synth-v1",
+        summary: "small preset, D = 64: random dots (correlation warm start), then near/far synthetic pairs with lidar+photo, annealed (models/small-synth-v1)",
+        bytes: include_bytes!("../../../models/small-synth-v1/weights.safetensors"),
+    },
+    EmbeddedModel {
+        name: "tiny-synth-v6",
+        summary: "tiny preset, D = 64: the same curriculum, about 4× faster than small (models/tiny-synth-v6)",
+        bytes: include_bytes!("../../../models/tiny-synth-v6/weights.safetensors"),
+    },
+];
 
 /// Where a model's weights come from.
 pub enum ModelSource {
