@@ -30,8 +30,8 @@ pub enum RuntimeError {
         reason: String,
     },
     /// The network preset named in the weights is not known.
-    #[error("unknown network preset {:?} (expected one of: {})", .0, stereodnn_core::Preset::ALL.map(stereodnn_core::Preset::name).join(", "))]
-    UnknownPreset(String),
+    #[error(transparent)]
+    UnknownPreset(stereodnn_core::CoreError),
     /// The weights are for another preset than the one asked for.
     #[error("weights are for preset {found}, but {expected} was asked for")]
     WrongVariant {

@@ -213,9 +213,7 @@ impl Network {
                 reason: format!("{input:?} not supported (expected \"rgb01\")"),
             });
         }
-        let preset_name = key("stereodnn.preset")?;
-        let preset: Preset =
-            preset_name.parse().map_err(|_| RuntimeError::UnknownPreset(preset_name.clone()))?;
+        let preset: Preset = key("stereodnn.preset")?.parse().map_err(RuntimeError::UnknownPreset)?;
         if let Some(kind) = meta.get("stereodnn.cost_volume") {
             return Err(RuntimeError::Metadata {
                 key: "stereodnn.cost_volume".into(),
