@@ -42,6 +42,7 @@
 //! [optim]
 //! lr = 1e-4
 //! schedule = "step"      # constant, step, cosine
+//! # decay_start = 5000   # cosine: hold lr until this step, then decay to the end
 //!
 //! [run]
 //! steps = 300
@@ -260,7 +261,7 @@ pub enum Schedule {
     Constant,
     /// `lr · gamma^⌊step / step_every⌋`.
     Step,
-    /// Cosine from `lr` to `lr · min_factor` over the run.
+    /// `lr` until `decay_start`, then cosine from `lr` to `lr · min_factor` at the run's end.
     Cosine,
 }
 
@@ -278,6 +279,12 @@ pub struct OptimSection {
     pub gamma: f64,
     /// Cosine schedule: final learning rate as a fraction of `lr`.
     pub min_factor: f64,
+    /// Cosine schedule: the step where the decay starts, `lr` held constant before it (0: decay
+    /// over the whole run). A run continued with `--resume --set optim.decay_start=…
+    /// --set run.steps=…` anneals with its Adam state kept: a fresh start of the anneal from the
+    /// weights alone lost ~500 steps to Adam's restart (NOTES.md, sessions 7–8).
+    #[serde(skip_serializing_if = "is_default")]
+    pub decay_start: u64,
     /// Adam β1.
     pub beta1: f32,
     /// Adam β2.
@@ -309,6 +316,7 @@ impl Default for OptimSection {
             step_every: 0,
             gamma: 0.5,
             min_factor: 0.01,
+            decay_start: 0,
             beta1: 0.9,
             beta2: 0.999,
             epsilon: 1e-8,
@@ -465,6 +473,12 @@ impl RunConfig {
         if !(o.min_factor >= 0.0 && o.min_factor <= 1.0) {
             return Err(bad("optim.min_factor", format!("{} must be in [0, 1]", o.min_factor)));
         }
+        if o.decay_start > 0 && o.decay_start >= self.run.steps {
+            return Err(bad(
+                "optim.decay_start",
+                format!("{} leaves no step of the run's {} to decay over", o.decay_start, self.run.steps),
+            ));
+        }
         if self.run.steps == 0 {
             return Err(bad("run.steps", "must be at least 1"));
         }
@@ -568,7 +582,8 @@ impl RunConfig {
                 o.lr * o.gamma.powi((step / every).min(i32::MAX as u64) as i32)
             }
             Schedule::Cosine => {
-                let t = (step as f64 / self.run.steps.max(1) as f64).min(1.0);
+                let span = self.run.steps.saturating_sub(o.decay_start).max(1);
+                let t = (step.saturating_sub(o.decay_start) as f64 / span as f64).min(1.0);
                 let f = o.min_factor + (1.0 - o.min_factor) * 0.5 * (1.0 + (std::f64::consts::PI * t).cos());
                 o.lr * f
             }
@@ -769,5 +784,16 @@ steps = 300
         assert!((c.learning_rate(0) - 1e-4).abs() < 1e-18);
         assert!((c.learning_rate(300) - 1e-6).abs() < 1e-12);
         assert!(c.learning_rate(150) < 1e-4 && c.learning_rate(150) > 1e-6);
+        // Held, then the whole cosine over the last 100 of the 300 steps.
+        c.optim.decay_start = 200;
+        c.validate().unwrap();
+        assert_eq!(c.learning_rate(150), 1e-4);
+        assert_eq!(c.learning_rate(200), 1e-4);
+        let mid = 1e-6 + (1e-4 - 1e-6) * 0.5;
+        assert!((c.learning_rate(250) - mid).abs() < 1e-12, "{}", c.learning_rate(250));
+        assert!((c.learning_rate(300) - 1e-6).abs() < 1e-12);
+        c.optim.decay_start = 300;
+        let e = c.validate().unwrap_err().to_string();
+        assert!(e.contains("optim.decay_start"), "{e}");
     }
 }
