@@ -13,9 +13,21 @@ preset=${1:?usage: scripts/curriculum.sh tiny|small [first stage 1-9]}
 first=${2:-1}
 bin=${STEREODNN_BIN:-target/release/stereodnn}
 [ -x "$bin" ] || cargo build --release -q -p stereodnn
-for config in configs/curriculum/"$preset"-[1-9]-*.toml; do
+# The stage list is read again after each stage, so a stage config added while an earlier stage
+# trains (days, on a CPU) is run too.
+ran=" "
+while true; do
+    config=
+    for c in configs/curriculum/"$preset"-[1-9]-*.toml; do
+        s=$(basename "$c" .toml)
+        [ "${s#"$preset"-}" \< "$first" ] && continue
+        case $ran in *" $s "*) continue ;; esac
+        config=$c
+        break
+    done
+    [ -n "$config" ] || break
     stage=$(basename "$config" .toml)
-    [ "${stage#"$preset"-}" \< "$first" ] && continue
+    ran="$ran$stage "
     if [ -d "runs/$stage/checkpoints" ]; then
         "$bin" train --resume "runs/$stage"
         continue
