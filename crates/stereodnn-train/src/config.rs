@@ -473,6 +473,12 @@ impl RunConfig {
         if !(o.min_factor >= 0.0 && o.min_factor <= 1.0) {
             return Err(bad("optim.min_factor", format!("{} must be in [0, 1]", o.min_factor)));
         }
+        if o.decay_start > 0 && self.schedule()? != Schedule::Cosine {
+            return Err(bad(
+                "optim.decay_start",
+                format!("applies to the cosine schedule, not {:?}", o.schedule),
+            ));
+        }
         if o.decay_start > 0 && o.decay_start >= self.run.steps {
             return Err(bad(
                 "optim.decay_start",
@@ -794,6 +800,11 @@ steps = 300
         assert!((c.learning_rate(300) - 1e-6).abs() < 1e-12);
         c.optim.decay_start = 300;
         let e = c.validate().unwrap_err().to_string();
-        assert!(e.contains("optim.decay_start"), "{e}");
+        assert!(e.contains("optim.decay_start") && e.contains("no step"), "{e}");
+        // Refused where it would do nothing, rather than ignored.
+        c.optim.decay_start = 200;
+        c.optim.schedule = "step".into();
+        let e = c.validate().unwrap_err().to_string();
+        assert!(e.contains("optim.decay_start") && e.contains("cosine"), "{e}");
     }
 }
