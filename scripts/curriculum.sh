@@ -22,11 +22,10 @@ while true; do
         s=$(basename "$c" .toml)
         [ "${s#"$preset"-}" \< "$first" ] && continue
         case $ran in *" $s "*) continue ;; esac
-        config=$c
+        config=$c stage=$s
         break
     done
     [ -n "$config" ] || break
-    stage=$(basename "$config" .toml)
     ran="$ran$stage "
     if [ -d "runs/$stage/checkpoints" ]; then
         "$bin" train --resume "runs/$stage"

@@ -25,7 +25,7 @@ pub const EMBEDDED: &[EmbeddedModel] = &[
     },
     EmbeddedModel {
         name: "tiny-synth-v6",
-        summary: "tiny preset, D = 64: the same curriculum, about 4× faster than small (models/tiny-synth-v6)",
+        summary: "tiny preset, D = 64: the same curriculum, about 3× faster than small (models/tiny-synth-v6)",
         bytes: include_bytes!("../../../models/tiny-synth-v6/weights.safetensors"),
     },
 ];
