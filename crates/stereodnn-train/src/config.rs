@@ -43,6 +43,7 @@
 //! lr = 1e-4
 //! schedule = "step"      # constant, step, cosine
 //! # decay_start = 5000   # cosine: hold lr until this step, then decay to the end
+//! # warmup_steps = 200   # ramp lr up linearly first (a fresh Adam on trained weights)
 //!
 //! [run]
 //! steps = 300
@@ -285,6 +286,12 @@ pub struct OptimSection {
     /// weights alone lost ~500 steps to Adam's restart (NOTES.md, sessions 7–8).
     #[serde(skip_serializing_if = "is_default")]
     pub decay_start: u64,
+    /// Steps over which the learning rate ramps linearly up to the schedule's value (0: none).
+    /// For a run started from trained weights with a fresh Adam: its first updates are ~`lr` on
+    /// every weight at once, whatever the gradient's size, and session 7's fresh-Adam anneal lost
+    /// ~500 steps recovering from them (NOTES.md, sessions 7 and 9).
+    #[serde(skip_serializing_if = "is_default")]
+    pub warmup_steps: u64,
     /// Adam β1.
     pub beta1: f32,
     /// Adam β2.
@@ -317,6 +324,7 @@ impl Default for OptimSection {
             gamma: 0.5,
             min_factor: 0.01,
             decay_start: 0,
+            warmup_steps: 0,
             beta1: 0.9,
             beta2: 0.999,
             epsilon: 1e-8,
@@ -485,6 +493,24 @@ impl RunConfig {
                 format!("{} leaves no step of the run's {} to decay over", o.decay_start, self.run.steps),
             ));
         }
+        if o.warmup_steps > 0 && o.warmup_steps >= self.run.steps {
+            return Err(bad(
+                "optim.warmup_steps",
+                format!(
+                    "{} leaves no step of the run's {} after the warm-up",
+                    o.warmup_steps, self.run.steps
+                ),
+            ));
+        }
+        if o.decay_start > 0 && o.warmup_steps > o.decay_start {
+            return Err(bad(
+                "optim.warmup_steps",
+                format!(
+                    "{} ends after the decay starts (optim.decay_start = {})",
+                    o.warmup_steps, o.decay_start
+                ),
+            ));
+        }
         if self.run.steps == 0 {
             return Err(bad("run.steps", "must be at least 1"));
         }
@@ -581,7 +607,8 @@ impl RunConfig {
         if self.first_conv_only(step) && o.first_conv_only_lr > 0.0 {
             return o.first_conv_only_lr;
         }
-        match self.schedule().unwrap_or(Schedule::Constant) {
+        let warmup = if step < o.warmup_steps { (step + 1) as f64 / o.warmup_steps as f64 } else { 1.0 };
+        let scheduled = match self.schedule().unwrap_or(Schedule::Constant) {
             Schedule::Constant => o.lr,
             Schedule::Step => {
                 let every = if o.step_every == 0 { (self.run.steps / 2).max(1) } else { o.step_every };
@@ -593,7 +620,8 @@ impl RunConfig {
                 let f = o.min_factor + (1.0 - o.min_factor) * 0.5 * (1.0 + (std::f64::consts::PI * t).cos());
                 o.lr * f
             }
-        }
+        };
+        scheduled * warmup
     }
 }
 
@@ -806,5 +834,21 @@ steps = 300
         c.optim.schedule = "step".into();
         let e = c.validate().unwrap_err().to_string();
         assert!(e.contains("optim.decay_start") && e.contains("cosine"), "{e}");
+        // A linear warm-up scales whatever the schedule gives, and only its own steps.
+        c.optim.schedule = "cosine".into();
+        c.optim.warmup_steps = 50;
+        c.validate().unwrap();
+        assert!((c.learning_rate(0) - 1e-4 / 50.0).abs() < 1e-18);
+        assert!((c.learning_rate(24) - 1e-4 / 2.0).abs() < 1e-18);
+        assert_eq!(c.learning_rate(49), 1e-4);
+        assert_eq!(c.learning_rate(150), 1e-4);
+        assert!((c.learning_rate(250) - mid).abs() < 1e-12);
+        c.optim.warmup_steps = 201;
+        let e = c.validate().unwrap_err().to_string();
+        assert!(e.contains("optim.warmup_steps") && e.contains("decay starts"), "{e}");
+        c.optim.decay_start = 0;
+        c.optim.warmup_steps = 300;
+        let e = c.validate().unwrap_err().to_string();
+        assert!(e.contains("optim.warmup_steps") && e.contains("after the warm-up"), "{e}");
     }
 }
