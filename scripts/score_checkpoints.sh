@@ -3,9 +3,9 @@
 #
 #   bash scripts/score_checkpoints.sh RUN [EVERY] [HELDOUT_EVERY]
 #
-# Every checkpoint whose step is a multiple of EVERY (default 500) is copied
+# Every checkpoint whose step is a multiple of EVERY (default 500) or the run's last step is copied
 # out of runs/RUN/checkpoints (the trainer keeps only the last few) and scored
-# with `stereodnn demo`; with HELDOUT_EVERY, steps that are multiples of it are
+# with `stereodnn demo`; with HELDOUT_EVERY, steps that are multiples of it (and the last) are
 # also scored with `stereodnn eval` on data/synth-test-mix. One line per step
 # goes to runs/RUN/aloe.tsv. Why: the run's 16-pair validation set and Aloe
 # disagree at the level we now train at, so a checkpoint to embed is chosen by
@@ -23,7 +23,10 @@ while true; do
   for ck in "$dir"/checkpoints/step-*; do
     [ -f "$ck/weights.safetensors" ] || continue
     step=$((10#${ck##*step-}))
-    (( step % every == 0 )) || continue
+    # The run's last step is scored too: it is the one a curriculum embeds, and run.steps need
+    # not be a multiple of EVERY.
+    last=$(awk '$1 == "steps" && $2 == "=" {print $3; exit}' "$dir/config.toml" 2>/dev/null || true)
+    (( step % every == 0 || step == ${last:-0} )) || continue
     # Nothing is written into the run folder before the trainer has made it: a folder that
     # exists would make the trainer refuse a fresh start.
     mkdir -p "$keep"
@@ -39,7 +42,7 @@ while true; do
     bad2=$(awk '$1 == "bad-2" {print $2}' <<<"$demo")
     epe=$(awk '$1 == "EPE" {print $2}' <<<"$demo")
     hd1=-; hepe=-
-    if (( heldout_every > 0 && step % heldout_every == 0 )) && [ -d data/synth-test-mix ]; then
+    if (( heldout_every > 0 && (step % heldout_every == 0 || step == ${last:-0}) )) && [ -d data/synth-test-mix ]; then
       ev=$(nice "$bin" eval --dataset synthetic --root data/synth-test-mix --model "$weights" \
         --out "$keep/heldout-$step" --quiet 2>&1 || true)
       # The row under "all pixels:" after its header: model EPE bad-1 bad-3 D1-all …
