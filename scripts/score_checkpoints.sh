@@ -20,13 +20,14 @@ dir=runs/$run
 keep=$dir/scored
 table=$dir/aloe.tsv
 while true; do
+  # The run's last step is scored too: it is the one a curriculum embeds, and run.steps need not
+  # be a multiple of EVERY. Read once per pass: a resume with --set run.steps rewrites it.
+  last=$(awk '$1 == "steps" && $2 == "=" {print $3; exit}' "$dir/config.toml" 2>/dev/null || true)
+  last=${last:-0}
   for ck in "$dir"/checkpoints/step-*; do
     [ -f "$ck/weights.safetensors" ] || continue
     step=$((10#${ck##*step-}))
-    # The run's last step is scored too: it is the one a curriculum embeds, and run.steps need
-    # not be a multiple of EVERY.
-    last=$(awk '$1 == "steps" && $2 == "=" {print $3; exit}' "$dir/config.toml" 2>/dev/null || true)
-    (( step % every == 0 || step == ${last:-0} )) || continue
+    (( step % every == 0 || step == last )) || continue
     # Nothing is written into the run folder before the trainer has made it: a folder that
     # exists would make the trainer refuse a fresh start.
     mkdir -p "$keep"
@@ -42,7 +43,7 @@ while true; do
     bad2=$(awk '$1 == "bad-2" {print $2}' <<<"$demo")
     epe=$(awk '$1 == "EPE" {print $2}' <<<"$demo")
     hd1=-; hepe=-
-    if (( heldout_every > 0 && (step % heldout_every == 0 || step == ${last:-0}) )) && [ -d data/synth-test-mix ]; then
+    if (( heldout_every > 0 && (step % heldout_every == 0 || step == last) )) && [ -d data/synth-test-mix ]; then
       ev=$(nice "$bin" eval --dataset synthetic --root data/synth-test-mix --model "$weights" \
         --out "$keep/heldout-$step" --quiet 2>&1 || true)
       # The row under "all pixels:" after its header: model EPE bad-1 bad-3 D1-all …
