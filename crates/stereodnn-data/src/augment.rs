@@ -49,6 +49,18 @@ impl FilterTaps {
     }
 }
 
+/// The size of a `width × height` image scaled by `scale`: each side rounded, at least 1 px.
+pub fn scaled_size(width: usize, height: usize, scale: f64) -> (usize, usize) {
+    let side = |n: usize| ((n as f64 * scale).round() as usize).max(1);
+    (side(width), side(height))
+}
+
+/// Resizes an image by `scale` ([`scaled_size`], [`resize_image`]); 1 returns a copy.
+pub fn scale_image(img: &ImageRgb, scale: f64) -> Result<ImageRgb, DataError> {
+    let (w, h) = scaled_size(img.width(), img.height(), scale);
+    resize_image(img, w, h)
+}
+
 /// Resizes an image to `width × height` with an anti-aliased bilinear (triangle) filter.
 pub fn resize_image(img: &ImageRgb, width: usize, height: usize) -> Result<ImageRgb, DataError> {
     if width == 0 || height == 0 {

@@ -5,14 +5,15 @@
 //!
 //! Data flow of one model ([`evaluate`]):
 //! 1. each sample of a [`StereoDataset`] (optionally a split / the first N) is loaded;
-//! 2. the pair is downscaled by [`EvalOptions::downscale`] (1 = full size), the predictor runs
+//! 2. the pair is resized by [`EvalOptions::scale`] (1 = full size), the predictor runs
 //!    (timed alone);
 //! 3. the prediction is brought back to the ground truth's resolution as Middlebury's evaldisp
 //!    does (nearest pixel, values times the factor: [`to_resolution`]) and, for KITTI, quantised
 //!    to the 1/256 px steps of the benchmark's PNG ([`quantize_kitti_png`]) so that the numbers
 //!    are those of the submitted files;
-//! 4. `stereodnn-metrics` counts the image; the dataset's values are ratios of the summed counts
-//!    (as the KITTI devkit does), never means of per-image ratios;
+//! 4. `stereodnn-metrics` counts the image, and its photometric error (which needs no truth);
+//!    the dataset's values are ratios of the summed counts (as the KITTI devkit does), never means
+//!    of per-image ratios; without any truth, images are ranked by the photometric error;
 //! 5. [`ImageSink`]s see every prediction: [`ImageWriter`] (colour disparity, KITTI error map,
 //!    optional raw PFM) and [`KittiSubmission`] (`disp_0/NNNNNN_10.png`).
 //!

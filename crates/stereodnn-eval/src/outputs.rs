@@ -180,6 +180,7 @@ mod tests {
             max_disp_px: None,
             summary: None,
             counts: None,
+            photometric: Default::default(),
         };
         let mut w = ImageWriter::new(&dir.path().join("m"), 8.0, true).unwrap();
         w.image(&s, &pred, &result).unwrap();

@@ -97,12 +97,19 @@ impl EvalReport {
     pub fn new(models: Vec<ModelReport>) -> Result<Self, EvalError> {
         let first = models.first().ok_or_else(|| EvalError::Config("no model was evaluated".into()))?;
         let (dataset, protocol) = (first.dataset.clone(), first.protocol);
+        // The table shows the photometric error beside the truth's metrics only when some image
+        // has no truth, so every model must rank the same way for one page to hold them.
+        if models.iter().any(|m| m.ranks_by_photometric() != first.ranks_by_photometric()) {
+            return Err(EvalError::Config(
+                "all models of a report must have been scored on the same images".into(),
+            ));
+        }
         if models.iter().any(|m| m.dataset != dataset || m.protocol != protocol) {
             return Err(EvalError::Config(
                 "all models of a report must share the dataset and protocol".into(),
             ));
         }
-        Ok(Self { dataset, protocol, ranked_by: protocol.primary_metric(), models })
+        Ok(Self { dataset, protocol, ranked_by: first.ranked_by(), models })
     }
 
     /// The report as pretty JSON (totals and one entry per image, per model).
@@ -115,8 +122,8 @@ impl EvalReport {
         let m0 = &self.models[0];
         let mut out =
             format!("{}: {} images run, {} with ground truth", self.dataset, m0.images_run, m0.images_scored);
-        if m0.downscale > 1 {
-            let _ = write!(out, "; network at 1/{} size, scored at full size", m0.downscale);
+        if m0.scale != 1.0 {
+            let _ = write!(out, "; network at {}× size, scored at full size", m0.scale);
         }
         if m0.quantized_kitti {
             out.push_str("; predictions quantised to KITTI's 1/256 px PNG steps");
@@ -124,6 +131,8 @@ impl EvalReport {
         out.push('\n');
         let time = |m: &ModelReport| format!("{:.1}", m.mean_time_ms);
         match self.protocol {
+            // Without any truth the benchmark's table would be all dashes.
+            _ if m0.images_scored == 0 => {}
             Protocol::Kitti => {
                 let header = [
                     "model",
@@ -189,6 +198,23 @@ impl EvalReport {
                 }
             }
         }
+        if m0.images_scored < m0.images_run {
+            let header = ["model", "photometric", "pixels%", "ms/img"];
+            let rows: Vec<Vec<String>> = self
+                .models
+                .iter()
+                .map(|m| {
+                    let total: usize = m.images.iter().map(|r| r.width * r.height).sum();
+                    let pixels_pct = 100.0 * m.totals_photometric.pixels as f64 / total.max(1) as f64;
+                    vec![m.model.clone(), num(m.photometric, 4), format!("{pixels_pct:.2}"), time(m)]
+                })
+                .collect();
+            out.push_str(
+                "photometric error of every image (the paper's image term of the right view warped \
+                 through the prediction; lower is better; a proxy that needs no truth):\n",
+            );
+            out.push_str(&render(&header, &rows));
+        }
         out
     }
 }
@@ -221,7 +247,8 @@ fn csv_field(s: &str) -> String {
 pub(crate) fn per_image_csv(m: &ModelReport) -> String {
     let mut out = String::from(
         "rank,name,width,height,time_ms,d1_all_pct,d1_bg_pct,d1_fg_pct,d1_all_noc_pct,density_pct,epe_px,\
-         bad_1_pct,bad_3_pct,mb_bad_0_5_pct,mb_bad_1_pct,mb_bad_2_pct,mb_bad_4_pct,mb_invalid_pct,mb_avgerr_px\n",
+         bad_1_pct,bad_3_pct,mb_bad_0_5_pct,mb_bad_1_pct,mb_bad_2_pct,mb_bad_4_pct,mb_invalid_pct,mb_avgerr_px,\
+         photometric\n",
     );
     let opt = |v: Option<f64>| v.map_or_else(String::new, |v| format!("{v}"));
     for (rank, &i) in m.worst_first().iter().enumerate() {
@@ -231,7 +258,7 @@ pub(crate) fn per_image_csv(m: &ModelReport) -> String {
         let f = |g: fn(&RegionSummary) -> Option<f64>| opt(a.as_ref().and_then(g));
         let _ = writeln!(
             out,
-            "{},{},{},{},{:.3},{},{},{},{},{},{},{},{},{},{},{},{},{},{}",
+            "{},{},{},{},{:.3},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{}",
             rank + 1,
             csv_field(&r.name),
             r.width,
@@ -251,6 +278,7 @@ pub(crate) fn per_image_csv(m: &ModelReport) -> String {
             f(|s| s.mb_bad_4_pct),
             f(|s| s.mb_invalid_pct),
             f(|s| s.mb_avgerr_px),
+            opt(r.photometric.mean()),
         );
     }
     out
@@ -264,9 +292,10 @@ fn md_escape(s: &str) -> String {
     s.replace('|', "\\|").replace('*', "\\*").replace('_', "\\_")
 }
 
-/// The worst images of a model that the page shows (at most [`WORST_SHOWN`]).
-fn shown(m: &ModelReport) -> Vec<&ImageResult> {
-    m.worst_first().into_iter().take(WORST_SHOWN).map(|i| &m.images[i]).collect()
+/// The worst images of a model that the page shows (at most [`WORST_SHOWN`]), each with the
+/// value it is ranked by.
+fn shown(m: &ModelReport) -> Vec<(&ImageResult, Option<f64>)> {
+    m.worst_first().into_iter().take(WORST_SHOWN).map(|i| (&m.images[i], m.rank_value(i))).collect()
 }
 
 fn index_html(report: &EvalReport, slugs: &[String]) -> String {
@@ -297,8 +326,8 @@ fn index_html(report: &EvalReport, slugs: &[String]) -> String {
             html_escape(&m.model),
             shown(m).len()
         );
-        for (rank, r) in shown(m).iter().enumerate() {
-            let value = num(r.primary(m.protocol), 3);
+        for (rank, (r, value)) in shown(m).into_iter().enumerate() {
+            let value = num(value, 3);
             let err = if r.summary.is_some() {
                 format!("<img src=\"{slug}/{}\" alt=\"error\">", ImageWriter::error_file(&r.name))
             } else {
@@ -339,9 +368,9 @@ fn index_md(report: &EvalReport, slugs: &[String]) -> String {
              | # | image | {} | left | disparity | error |\n|---|---|---|---|---|---|\n",
             md_escape(&m.model),
             shown(m).len(),
-            m.protocol.primary_metric()
+            m.ranked_by()
         );
-        for (rank, r) in shown(m).iter().enumerate() {
+        for (rank, (r, value)) in shown(m).into_iter().enumerate() {
             let err = if r.summary.is_some() {
                 format!("![error]({slug}/{})", ImageWriter::error_file(&r.name))
             } else {
@@ -352,7 +381,7 @@ fn index_md(report: &EvalReport, slugs: &[String]) -> String {
                 "| {} | {} | {} | ![left](left/{}) | ![disparity]({slug}/{}) | {err} |",
                 rank + 1,
                 md_escape(&r.name),
-                num(r.primary(m.protocol), 3),
+                num(value, 3),
                 ImageWriter::left_file(&r.name),
                 ImageWriter::disparity_file(&r.name)
             );
@@ -392,7 +421,7 @@ pub fn write_report(
     for (m, slug) in report.models.iter().zip(slugs) {
         create_dir(&out.join(slug))?;
         write_text(&out.join(slug).join("per_image.csv"), &per_image_csv(m))?;
-        for r in shown(m) {
+        for (r, _) in shown(m) {
             if written_left.contains(&r.index) {
                 continue;
             }
@@ -411,7 +440,7 @@ pub fn write_report(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::run::{evaluate, EvalOptions};
+    use crate::run::{evaluate, EvalOptions, PHOTOMETRIC_METRIC};
     use crate::ImageSink;
     use stereodnn_core::{DisparityMap, ImageRgb};
     use stereodnn_data::{InMemoryDataset, StereoSample};
@@ -495,6 +524,38 @@ mod tests {
         assert!(t.contains("bad-0.5%") && t.contains("avgerr px"), "{t}");
         assert!(EvalReport::new(vec![r, m]).is_err());
         assert!(EvalReport::new(vec![]).is_err());
+    }
+
+    #[test]
+    fn pairs_without_truth_are_ranked_by_the_photometric_error() {
+        // Pair k: the right view is the left shifted by k px; a 2 px prediction fits pair 2 only.
+        let (w, h) = (24, 5);
+        let texture = |shift: usize| {
+            let v: Vec<f32> =
+                (0..3 * w * h).map(|i| (((i % w + shift) * 7 + i / w) % 5) as f32 / 4.0).collect();
+            ImageRgb::from_planar(w, h, v).unwrap()
+        };
+        let samples =
+            (0..4).map(|k| StereoSample::from_images(format!("pair{k}"), texture(0), texture(k))).collect();
+        let ds = InMemoryDataset::new("folder", samples).unwrap();
+        let two = |l: &ImageRgb, _: &ImageRgb| -> Result<DisparityMap, String> {
+            Ok(DisparityMap::from_dense(l.width(), l.height(), vec![2.0; l.width() * l.height()]).unwrap())
+        };
+        let m = evaluate(&ds, "net", two, &EvalOptions::new(Protocol::Dense), &mut []).unwrap();
+        assert_eq!(m.images_scored, 0);
+        assert!(m.ranks_by_photometric());
+        let order: Vec<&str> = m.worst_first().iter().map(|&i| m.images[i].name.as_str()).collect();
+        assert_eq!(order.last(), Some(&"pair2"), "{order:?}");
+        assert!(m.images[2].photometric.mean().unwrap() < 1e-9);
+        assert!(m.photometric.unwrap() > 0.0);
+        let report = EvalReport::new(vec![m]).unwrap();
+        assert_eq!(report.ranked_by, PHOTOMETRIC_METRIC);
+        let t = report.table();
+        assert!(t.contains("photometric error of every image") && t.contains("pixels%"), "{t}");
+        assert!(!t.contains("EPE px"), "{t}");
+        // Scored datasets keep their table as it was.
+        let scored = evaluate(&dataset(), "net", ten, &EvalOptions::new(Protocol::Dense), &mut []).unwrap();
+        assert!(!EvalReport::new(vec![scored]).unwrap().table().contains("photometric"));
     }
 
     #[test]

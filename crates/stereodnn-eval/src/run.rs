@@ -10,7 +10,8 @@ use std::time::Instant;
 use stereodnn_core::{DisparityMap, ImageRgb};
 use stereodnn_data::StereoDataset;
 use stereodnn_metrics::{
-    evaluate_image, match_resolution, EvalConfig, EvalMasks, Evaluator, ImageCounts, RegionCounts, Summary,
+    evaluate_image, match_resolution, photometric_counts, EvalConfig, EvalMasks, Evaluator, ImageCounts,
+    PhotometricCounts, RegionCounts, Summary,
 };
 
 /// Which benchmark's table and conventions an evaluation follows.
@@ -72,9 +73,10 @@ impl Display for Protocol {
 pub struct EvalOptions {
     /// The benchmark's conventions.
     pub protocol: Protocol,
-    /// Run the predictor at `1 / downscale` of the image size (1 = full size); the prediction is
-    /// brought back to the ground truth's size with [`to_resolution`].
-    pub downscale: usize,
+    /// Run the predictor on the pair resized by this factor (1 = full size, 0.5 = half; each side
+    /// rounded, [`stereodnn_data::augment::scaled_size`]); the prediction is brought back to the
+    /// ground truth's size with [`to_resolution`].
+    pub scale: f64,
     /// KITTI: evaluate what the benchmark's 16-bit PNG would hold ([`quantize_kitti_png`]).
     pub quantize_kitti: bool,
     /// Middlebury: clip valid predictions to `[0, this]` px at ground-truth resolution, for images
@@ -97,7 +99,7 @@ impl EvalOptions {
     pub fn new(protocol: Protocol) -> Self {
         Self {
             protocol,
-            downscale: 1,
+            scale: 1.0,
             quantize_kitti: protocol == Protocol::Kitti,
             max_disp_px: None,
             max_disp_by_image: HashMap::new(),
@@ -128,6 +130,9 @@ pub struct ImageResult {
     pub summary: Option<Summary>,
     /// The counts behind them.
     pub counts: Option<ImageCounts>,
+    /// The paper's image term of the prediction ([`stereodnn_metrics::photometric`]); needs no
+    /// truth, so it is there for every image.
+    pub photometric: PhotometricCounts,
 }
 
 impl ImageResult {
@@ -146,8 +151,8 @@ pub struct ModelReport {
     pub dataset: String,
     /// Conventions used.
     pub protocol: Protocol,
-    /// Downscale factor of the inputs.
-    pub downscale: usize,
+    /// Factor the inputs were resized by before the predictor ([`EvalOptions::scale`]).
+    pub scale: f64,
     /// Predictions quantised to KITTI's PNG steps.
     pub quantized_kitti: bool,
     /// Images run through the predictor.
@@ -162,12 +167,44 @@ pub struct ModelReport {
     pub totals_all: RegionCounts,
     /// Summed counts over non-occluded pixels (images with a mask).
     pub totals_noc: Option<RegionCounts>,
+    /// Mean photometric error over every image (ratio of the summed counts).
+    pub photometric: Option<f64>,
+    /// The summed photometric counts.
+    pub totals_photometric: PhotometricCounts,
     /// One entry per image, in evaluation order.
     pub images: Vec<ImageResult>,
 }
 
+/// What images are ranked by when none has truth.
+pub const PHOTOMETRIC_METRIC: &str = "photometric error (no truth)";
+
 impl ModelReport {
-    /// Indices into [`ModelReport::images`], worst first by [`Protocol::primary`], then
+    /// Without any truth, images are ranked by their photometric error instead.
+    pub fn ranks_by_photometric(&self) -> bool {
+        self.images_scored == 0
+    }
+
+    /// The name of the ranking value ([`ModelReport::rank_value`]).
+    pub fn ranked_by(&self) -> &'static str {
+        if self.ranks_by_photometric() {
+            PHOTOMETRIC_METRIC
+        } else {
+            self.protocol.primary_metric()
+        }
+    }
+
+    /// The value image `i` is ranked by (higher is worse): [`Protocol::primary`], or the
+    /// photometric error when no image has truth.
+    pub fn rank_value(&self, i: usize) -> Option<f64> {
+        let r = &self.images[i];
+        if self.ranks_by_photometric() {
+            r.photometric.mean()
+        } else {
+            r.primary(self.protocol)
+        }
+    }
+
+    /// Indices into [`ModelReport::images`], worst first by [`ModelReport::rank_value`], then
     /// [`Protocol::secondary`], then name; images without a value (no truth) last.
     pub fn worst_first(&self) -> Vec<usize> {
         use std::cmp::Ordering;
@@ -175,7 +212,7 @@ impl ModelReport {
         let p = self.protocol;
         let key = |i: usize| {
             let s = self.images[i].summary.as_ref();
-            (s.and_then(|s| p.primary(s)), s.and_then(|s| p.secondary(s)))
+            (self.rank_value(i), s.and_then(|s| p.secondary(s)))
         };
         // Descending, `None` after every value.
         let desc = |x: Option<f64>, y: Option<f64>| match (x, y) {
@@ -232,15 +269,6 @@ pub fn to_resolution(est: &DisparityMap, width: usize, height: usize) -> Result<
     DisparityMap::new(width, height, values, valid).map_err(|e| EvalError::Config(e.to_string()))
 }
 
-fn downscaled(img: &ImageRgb, factor: usize) -> Result<ImageRgb, EvalError> {
-    if factor == 1 {
-        return Ok(img.clone());
-    }
-    let w = ((img.width() as f64 / factor as f64).round() as usize).max(1);
-    let h = ((img.height() as f64 / factor as f64).round() as usize).max(1);
-    Ok(stereodnn_data::augment::resize_image(img, w, h)?)
-}
-
 fn progress_bar(len: usize, model: &str, show: bool) -> indicatif::ProgressBar {
     if !show {
         return indicatif::ProgressBar::hidden();
@@ -257,7 +285,7 @@ fn progress_bar(len: usize, model: &str, show: bool) -> indicatif::ProgressBar {
 
 /// Runs `predict` over `dataset` and counts every image with a ground truth.
 ///
-/// `predict` gets the (downscaled) left and right images and returns the left disparity at that
+/// `predict` gets the (resized) left and right images and returns the left disparity at that
 /// size, in pixels of that size. Every `sink` sees each sample with its prediction at the
 /// sample's resolution (after quantisation, i.e. exactly what was scored).
 pub fn evaluate<F, E>(
@@ -271,8 +299,8 @@ where
     F: FnMut(&ImageRgb, &ImageRgb) -> Result<DisparityMap, E>,
     E: Display,
 {
-    if options.downscale == 0 {
-        return Err(EvalError::Config("downscale factor must be at least 1".into()));
+    if !(options.scale.is_finite() && options.scale > 0.0) {
+        return Err(EvalError::Config(format!("scale factor must be > 0, got {}", options.scale)));
     }
     if let Some(m) = options.max_disp_px {
         if !(m.is_finite() && m > 0.0) {
@@ -305,6 +333,7 @@ where
     let mut evaluator = Evaluator::new(EvalConfig::default());
     let mut images = Vec::new();
     let mut total_ms = 0.0;
+    let mut totals_photometric = PhotometricCounts::default();
     let mut stopped_early = false;
     for &index in &indices {
         if options.limit.is_some_and(|l| images.len() >= l) {
@@ -322,8 +351,8 @@ where
         }
         bar.set_message(sample.name.clone());
         let (width, height) = (sample.width(), sample.height());
-        let left = downscaled(&sample.left, options.downscale)?;
-        let right = downscaled(&sample.right, options.downscale)?;
+        let left = stereodnn_data::augment::scale_image(&sample.left, options.scale)?;
+        let right = stereodnn_data::augment::scale_image(&sample.right, options.scale)?;
         let t0 = Instant::now();
         let pred = predict(&left, &right)
             .map_err(|e| EvalError::Predict { image: sample.name.clone(), message: format!("{e:#}") })?;
@@ -361,6 +390,9 @@ where
             }
             None => None,
         };
+        let photometric = photometric_counts(&sample.left, &sample.right, &pred)
+            .map_err(|source| EvalError::Metrics { image: sample.name.clone(), source })?;
+        totals_photometric.add(&photometric);
         let result = ImageResult {
             index,
             name: sample.name.clone(),
@@ -370,6 +402,7 @@ where
             max_disp_px,
             summary: counts.as_ref().map(Evaluator::image_summary),
             counts,
+            photometric,
         };
         for sink in sinks.iter_mut() {
             sink.image(&sample, &pred, &result)?;
@@ -399,7 +432,7 @@ where
         model: model.to_string(),
         dataset: dataset.name().to_string(),
         protocol: options.protocol,
-        downscale: options.downscale,
+        scale: options.scale,
         quantized_kitti: options.quantize_kitti,
         images_run: images.len(),
         images_scored: evaluator.images().len(),
@@ -407,6 +440,8 @@ where
         summary: evaluator.summary(),
         totals_all,
         totals_noc,
+        photometric: totals_photometric.mean(),
+        totals_photometric,
         images,
     })
 }
@@ -502,7 +537,7 @@ mod tests {
     fn downscaled_prediction_is_scored_at_gt_resolution() {
         let ds = InMemoryDataset::new("mem", vec![sample("a", 8, 4, 10.0, true)]).unwrap();
         let mut o = EvalOptions::new(Protocol::Middlebury);
-        o.downscale = 2;
+        o.scale = 0.5;
         o.max_disp_px = Some(9.0);
         let half = |l: &ImageRgb, _: &ImageRgb| {
             assert_eq!((l.width(), l.height()), (4, 2));
@@ -517,6 +552,25 @@ mod tests {
         o.max_disp_by_image.insert("a".into(), 20.0);
         let r = evaluate(&ds, "m", half, &o, &mut []).unwrap();
         assert_eq!(r.totals_all.middlebury.bad, [0, 0, 0, 0]);
+    }
+
+    #[test]
+    fn fractional_scales_resize_the_input_and_scale_the_values_back() {
+        let ds = InMemoryDataset::new("mem", vec![sample("a", 8, 4, 10.0, true)]).unwrap();
+        let mut o = EvalOptions::new(Protocol::Dense);
+        o.scale = 1.5;
+        // 8×4 at 1.5 is 12×6; 15 px there is 10 px at the truth's size.
+        let big = |l: &ImageRgb, _: &ImageRgb| {
+            assert_eq!((l.width(), l.height()), (12, 6));
+            DisparityMap::from_dense(l.width(), l.height(), vec![15.0; l.width() * l.height()])
+        };
+        let r = evaluate(&ds, "m", big, &o, &mut []).unwrap();
+        assert!(r.summary.all.epe_px.unwrap() < 1e-6, "{:?}", r.summary.all);
+        assert_eq!(r.scale, 1.5);
+        for bad in [0.0, -1.0, f64::NAN] {
+            o.scale = bad;
+            assert!(evaluate(&ds, "m", big, &o, &mut []).is_err());
+        }
     }
 
     #[test]

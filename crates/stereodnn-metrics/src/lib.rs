@@ -6,6 +6,7 @@
 //! | density | raw | valid gt | valid estimates / gt pixels |
 //! | Middlebury bad-0.5/1/2/4, invalid, totbad, avgerr ([`middlebury`]) | raw, clipped to `[0, max_disp]` | valid gt (∩ mask) | `evaldisp.cpp` |
 //! | EPE, bad-1, bad-3 ([`epe`]) | raw | valid gt ∩ valid estimate | mean `|e|`, share of `|e| > N` |
+//! | photometric ([`photometric`], no truth needed) | raw | 3×3 windows of valid estimates with sources in view | the paper's image term (Eq. 2) of the warped right view |
 //!
 //! Each metric is computed for two regions: **all** (every valid ground-truth pixel, KITTI's
 //! "occ"/"All") and **noc** (only pixels of the non-occlusion mask), when a mask is given.
@@ -18,6 +19,7 @@
 pub mod epe;
 pub mod kitti;
 pub mod middlebury;
+pub mod photometric;
 
 use serde::Serialize;
 use stereodnn_core::DisparityMap;
@@ -25,6 +27,7 @@ use stereodnn_core::DisparityMap;
 pub use epe::EpeCounts;
 pub use kitti::{interpolate_background, is_d1_outlier, D1Counts};
 pub use middlebury::{MiddleburyCounts, MIDDLEBURY_THRESHOLDS_PX};
+pub use photometric::{photometric_counts, PhotometricCounts};
 
 /// Errors of the metrics: inputs that cannot be compared.
 #[derive(Debug, thiserror::Error, Clone, PartialEq)]
@@ -42,6 +45,20 @@ pub enum MetricsError {
         gt_width: usize,
         /// Ground-truth height.
         gt_height: usize,
+    },
+    /// An input of a photometric check does not have the left image's size.
+    #[error("{what} is {width}×{height} but the left image is {left_width}×{left_height}")]
+    ViewSizeMismatch {
+        /// Which input.
+        what: &'static str,
+        /// Its width.
+        width: usize,
+        /// Its height.
+        height: usize,
+        /// Left image width.
+        left_width: usize,
+        /// Left image height.
+        left_height: usize,
     },
     /// A configuration value that makes no sense.
     #[error("{0}")]

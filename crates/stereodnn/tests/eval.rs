@@ -209,6 +209,68 @@ fn eval_equals_score_image_by_image_on_a_synthetic_set() {
     assert!(table.lines().any(|l| l.starts_with("tiny-random") && l.contains(&epe)), "{table}");
 }
 
+#[test]
+fn a_folder_without_truth_is_scored_photometrically_at_any_scale() {
+    let dir = tempfile::tempdir().unwrap();
+    let model = random_model(dir.path());
+    let synth = dir.path().join("synth");
+    run_ok(&[
+        "synth",
+        "--out",
+        s(&synth),
+        "--count",
+        "2",
+        "--width",
+        "96",
+        "--height",
+        "48",
+        "--max-disp",
+        "14",
+    ]);
+    let folder = dir.path().join("pairs");
+    std::fs::create_dir(&folder).unwrap();
+    for name in ["000000_10", "000001_10"] {
+        let training = synth.join("training");
+        std::fs::copy(
+            training.join("image_2").join(format!("{name}.png")),
+            folder.join(format!("{name}_left.png")),
+        )
+        .unwrap();
+        std::fs::copy(
+            training.join("image_3").join(format!("{name}.png")),
+            folder.join(format!("{name}_right.png")),
+        )
+        .unwrap();
+    }
+    let eval = |scale: &str| -> Value {
+        let args = ["eval", "--dataset", "folder", "--root", s(&folder), "--model", s(&model), "--json"];
+        serde_json::from_str(&run_ok(&[&args[..], &["--scale", scale, "--quiet"]].concat())).unwrap()
+    };
+    for scale in ["1", "0.75"] {
+        let report = eval(scale);
+        assert_eq!(report["ranked_by"], "photometric error (no truth)");
+        let m = &report["models"][0];
+        assert_eq!((m["images_run"].as_u64(), m["images_scored"].as_u64()), (Some(2), Some(0)));
+        assert_eq!(m["scale"].as_f64(), scale.parse().ok());
+        let photo = m["photometric"].as_f64().unwrap();
+        assert!(photo > 0.0 && photo < 1.0, "{photo}");
+        for img in m["images"].as_array().unwrap() {
+            assert!(img["summary"].is_null());
+            assert!(img["photometric"]["pixels"].as_u64().unwrap() > 0, "{img}");
+            assert_eq!((img["width"].as_u64(), img["height"].as_u64()), (Some(96), Some(48)));
+        }
+    }
+    // The table shows the photometric block only, and bad scales are refused with status 2.
+    let table =
+        run_ok(&["eval", "--dataset", "folder", "--root", s(&folder), "--model", s(&model), "--quiet"]);
+    assert!(table.contains("photometric") && !table.contains("EPE px"), "{table}");
+    for bad in [&["--scale", "0"][..], &["--scale", "5"], &["--scale", "0.5", "--downscale", "2"]] {
+        let args = ["eval", "--dataset", "folder", "--root", s(&folder), "--model", s(&model)];
+        let out = bin().args([&args[..], bad].concat()).output().unwrap();
+        assert_eq!(out.status.code(), Some(2), "{bad:?}: {}", String::from_utf8_lossy(&out.stderr));
+    }
+}
+
 /// Deterministic bytes (64-bit LCG).
 struct Lcg(u64);
 impl Lcg {

@@ -27,6 +27,10 @@ pub struct Args {
     /// Which implementation runs the network.
     #[arg(long, value_enum, default_value_t = EngineKind::Runtime)]
     pub engine: EngineKind,
+    /// Resize the pair by S before the network (in (0, 4]), with the maximum disparity scaled
+    /// alike; scored at the pair's size. For studying scale; the figures quoted are at 1.
+    #[arg(long, default_value_t = 1.0)]
+    pub scale: f64,
     /// Print the scores as JSON.
     #[arg(long)]
     pub json: bool,
@@ -34,19 +38,24 @@ pub struct Args {
 
 /// Runs the subcommand.
 pub fn run(args: Args) -> Result<()> {
+    if !(args.scale > 0.0 && args.scale <= 4.0) {
+        anyhow::bail!("--scale {}: must be in (0, 4]", args.scale);
+    }
     // Check the output folder and load the model before writing anything: a bad --out or --model
     // leaves no files behind.
     crate::cmd::infer::check_out_dir(&args.out)?;
-    let mut predictor = load_predictor(args.model.as_deref(), args.engine, Some(DEMO_MAX_DISP), 320)?;
+    let max_disp = ((DEMO_MAX_DISP as f64 * args.scale).round() as usize).max(1);
+    let (net_width, _) = stereodnn_data::augment::scaled_size(320, 277, args.scale);
+    let mut predictor = load_predictor(args.model.as_deref(), args.engine, Some(max_disp), net_width)?;
     let input = args.out.join("input");
     std::fs::create_dir_all(&input).with_context(|| format!("creating {}", input.display()))?;
     let (left, right, gt) = (input.join("left.png"), input.join("right.png"), input.join("gt_disp.png"));
     for (path, bytes) in [(&left, ALOE_LEFT), (&right, ALOE_RIGHT), (&gt, ALOE_GT)] {
         stereodnn_io::atomic::write_atomic(path, bytes)?;
     }
-    let result = infer_pair(&mut predictor, &left, &right, 1.0, None)?;
+    let result = infer_pair(&mut predictor, &left, &right, args.scale, None)?;
     let written =
-        write_outputs(&args.out, &result, predictor.max_disp(), stereodnn_viz::Colormap::Kitti, None)?;
+        write_outputs(&args.out, &result, DEMO_MAX_DISP as f32, stereodnn_viz::Colormap::Kitti, None)?;
 
     let gt_disp = stereodnn_io::read_kitti_disparity(&gt)?;
     let counts = stereodnn_metrics::evaluate_image(
@@ -66,6 +75,7 @@ pub fn run(args: Args) -> Result<()> {
             "model": predictor.label(),
             "preset": predictor.preset(),
             "max_disp": predictor.max_disp(),
+            "scale": args.scale,
             "network_ms": result.network_ms,
             "d1_all_pct": s.d1_all_pct,
             "bad_2_pct": s.mb_bad_2_pct,
@@ -73,7 +83,9 @@ pub fn run(args: Args) -> Result<()> {
         });
         println!("{json}");
     } else {
-        println!("Aloe (Middlebury 2006, 320×277, max disparity {} px)", predictor.max_disp());
+        let at =
+            if args.scale == 1.0 { String::new() } else { format!(", network at {}× size", args.scale) };
+        println!("Aloe (Middlebury 2006, 320×277, max disparity {} px{at})", predictor.max_disp());
         println!("model       {} ({})", predictor.label(), predictor.preset());
         println!("network     {:.0} ms", result.network_ms);
         println!("D1-all      {}   (KITTI rule, background interpolation)", pct(s.d1_all_pct));

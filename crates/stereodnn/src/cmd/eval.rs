@@ -7,7 +7,7 @@ use anyhow::{bail, Context, Result};
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 use stereodnn_data::loaders::{
-    KittiSplit, KittiStereo, KittiVersion, Middlebury, SceneFlow, SceneFlowPass, SynthFolder,
+    KittiSplit, KittiStereo, KittiVersion, Middlebury, PairFolder, SceneFlow, SceneFlowPass, SynthFolder,
 };
 use stereodnn_data::StereoDataset;
 use stereodnn_eval::{
@@ -28,6 +28,9 @@ pub enum DatasetArg {
     Sceneflow,
     /// A set written by `stereodnn synth`.
     Synthetic,
+    /// Rectified pairs without truth (`NAME_left.png` + `NAME_right.png`, or `left/` + `right/`):
+    /// scored by the photometric error alone.
+    Folder,
 }
 
 /// Arguments of `stereodnn eval`.
@@ -58,9 +61,13 @@ pub struct Args {
     #[arg(long, value_enum, default_value_t = EngineKind::Runtime)]
     pub engine: EngineKind,
     /// Run the network at 1/N of the image size; predictions are scored at full size (nearest
-    /// pixel, values times N, as Middlebury's evaldisp does).
-    #[arg(long, default_value_t = 1)]
-    pub downscale: usize,
+    /// pixel, values times N, as Middlebury's evaldisp does). The same as --scale 1/N.
+    #[arg(long, conflicts_with = "scale")]
+    pub downscale: Option<usize>,
+    /// Resize the pair by S before the network (0.5 = half size, 1.5 = larger; in (0, 4]);
+    /// predictions are scored at full size as with --downscale. --max-disp stays in network pixels.
+    #[arg(long)]
+    pub scale: Option<f64>,
     /// Write metrics.json, a per-image CSV (worst first), error maps and colour disparities per
     /// image, and index.html / index.md showing the worst ten.
     #[arg(long)]
@@ -171,8 +178,16 @@ fn open(args: &Args) -> Result<Opened> {
             frames: None,
             ndisp: HashMap::new(),
         },
+        DatasetArg::Folder => Opened {
+            dataset: Box::new(PairFolder::open(root)?),
+            protocol: Protocol::Dense,
+            frames: None,
+            ndisp: HashMap::new(),
+        },
     };
-    if args.subset.is_some() && matches!(args.dataset, DatasetArg::Middlebury | DatasetArg::Synthetic) {
+    if args.subset.is_some()
+        && matches!(args.dataset, DatasetArg::Middlebury | DatasetArg::Synthetic | DatasetArg::Folder)
+    {
         bail!("--subset applies to KITTI and SceneFlow only");
     }
     Ok(opened)
@@ -191,9 +206,15 @@ fn model_name(spec: Option<&str>) -> String {
 
 /// Runs the subcommand.
 pub fn run(args: Args) -> Result<()> {
-    if !(1..=8).contains(&args.downscale) {
-        bail!("--downscale {}: must be between 1 and 8", args.downscale);
-    }
+    let scale = match (args.downscale, args.scale) {
+        (Some(n), _) if !(1..=8).contains(&n) => bail!("--downscale {n}: must be between 1 and 8"),
+        (Some(n), _) => 1.0 / n as f64,
+        (None, Some(s)) if !(s > 0.0 && s <= 4.0) => bail!("--scale {s}: must be in (0, 4]"),
+        (None, Some(s)) => s,
+        (None, None) => 1.0,
+    };
+    // A network pixel is 1/scale image pixels: how far a prediction reaches at full size.
+    let full_size_px = |network_px: usize| network_px as f32 / scale as f32;
     if args.limit == Some(0) {
         bail!("--limit must be at least 1");
     }
@@ -208,7 +229,7 @@ pub fn run(args: Args) -> Result<()> {
     let dataset = opened.dataset.as_ref();
 
     let mut options = EvalOptions::new(opened.protocol);
-    options.downscale = args.downscale;
+    options.scale = scale;
     options.quantize_kitti = opened.protocol == Protocol::Kitti && !args.no_quantize;
     options.limit = args.limit;
     options.progress = !args.quiet;
@@ -237,24 +258,22 @@ pub fn run(args: Args) -> Result<()> {
     }
     let names: Vec<String> = specs.iter().map(|s| model_name(*s)).collect();
     if let Some((scene, ndisp)) = options.max_disp_by_image.iter().max_by(|a, b| a.1.total_cmp(b.1)) {
-        let reach = predictors.iter().map(|p| p.max_disp()).min().unwrap_or(0) * args.downscale;
-        if *ndisp > reach as f32 {
+        let reach = full_size_px(predictors.iter().map(|p| p.max_disp()).min().unwrap_or(0));
+        if *ndisp > reach {
             eprintln!(
                 "stereodnn: note: scene {scene} has ndisp {ndisp} but the network reaches {reach} px at \
-                 --downscale {}; a larger --downscale or --max-disp covers it",
-                args.downscale
+                 scale {scale}; a smaller --scale (larger --downscale) or a larger --max-disp covers it"
             );
         }
     }
     let slugs = model_slugs(&names);
     // One colour scale for every model and image: the largest disparity any model can output.
-    let colour_max_px =
-        predictors.iter().map(|p| p.max_disp()).max().unwrap_or(1) as f32 * args.downscale as f32;
+    let colour_max_px = full_size_px(predictors.iter().map(|p| p.max_disp()).max().unwrap_or(1));
     if !dataset.is_empty() {
         // The first image's size stands for the set (KITTI's widths differ by a few pixels).
         let first = options.indices.as_ref().and_then(|i| i.first().copied()).unwrap_or(0);
         let s = dataset.get(first)?;
-        let (w, h) = (s.width().div_ceil(args.downscale), s.height().div_ceil(args.downscale));
+        let (w, h) = stereodnn_data::augment::scaled_size(s.width(), s.height(), scale);
         for p in &predictors {
             crate::cmd::infer::check_memory(p, h, w, None)?;
         }
@@ -265,7 +284,7 @@ pub fn run(args: Args) -> Result<()> {
     for ((predictor, name), slug) in predictors.iter_mut().zip(&names).zip(&slugs) {
         let mut opts = options.clone();
         // Middlebury without ndisp: clip at the largest disparity the network can output.
-        opts.max_disp_px = Some(predictor.max_disp() as f32 * args.downscale as f32);
+        opts.max_disp_px = Some(full_size_px(predictor.max_disp()));
         let mut writer = args
             .out
             .as_ref()

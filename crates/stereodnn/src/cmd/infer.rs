@@ -226,15 +226,6 @@ pub fn check_max_disp(max_disp: usize, width: usize) -> Result<()> {
     Ok(())
 }
 
-fn resize(img: &ImageRgb, scale: f64) -> Result<ImageRgb> {
-    if scale == 1.0 {
-        return Ok(img.clone());
-    }
-    let w = ((img.width() as f64 * scale).round() as usize).max(1);
-    let h = ((img.height() as f64 * scale).round() as usize).max(1);
-    Ok(stereodnn_data::augment::resize_image(img, w, h)?)
-}
-
 /// Runs the network on one pair at `scale` and returns the disparity at input resolution.
 pub fn infer_pair(
     predictor: &mut Predictor,
@@ -245,7 +236,8 @@ pub fn infer_pair(
 ) -> Result<PairResult> {
     let pair = stereodnn_io::read_stereo_pair(left_path, right_path)?;
     let (left, right) = pair.into_parts();
-    let (small_l, small_r) = (resize(&left, scale)?, resize(&right, scale)?);
+    let scaled = |img: &ImageRgb| stereodnn_data::augment::scale_image(img, scale);
+    let (small_l, small_r) = (scaled(&left)?, scaled(&right)?);
     check_max_disp(predictor.max_disp(), small_l.width())
         .with_context(|| format!("{}: {}×{} px", left_path.display(), left.width(), left.height()))?;
     check_memory(predictor, small_l.height(), small_l.width(), mem_limit_gib)?;
@@ -282,11 +274,12 @@ pub fn check_out_dir(dir: &Path) -> Result<()> {
 
 /// Writes the standard outputs of one pair into `dir`. Every output is encoded first and each file
 /// is written atomically, so a failure leaves no half-written file (and none at all unless the
-/// failure is in the writing itself).
+/// failure is in the writing itself). `colour_max_px` is the disparity, in pixels of the output,
+/// that the colour map's end stands for.
 pub fn write_outputs(
     dir: &Path,
     result: &PairResult,
-    max_disp: usize,
+    colour_max_px: f32,
     colormap: stereodnn_viz::Colormap,
     calib: Option<&StereoCalibration>,
 ) -> Result<Vec<PathBuf>> {
@@ -314,7 +307,7 @@ pub fn write_outputs(
         ("disparity.pfm", stereodnn_io::pfm::encode_pfm(d, stereodnn_io::pfm::Endian::Little)),
         (
             "disparity_color.png",
-            encode_png(&stereodnn_viz::colorize(d, colormap, max_disp as f32), w, h, "disparity_color.png")?,
+            encode_png(&stereodnn_viz::colorize(d, colormap, colour_max_px), w, h, "disparity_color.png")?,
         ),
     ];
     if let Some(calib) = calib {
@@ -378,10 +371,12 @@ pub fn run(args: Args) -> Result<()> {
     // The first pair's size picks the max disparity (and the default principal point) for all.
     let (w0, h0) = image_dimensions(&jobs[0].left)?;
     let calib = calibration(&args, w0, h0)?;
-    let net_width = ((w0 as f64 * args.scale).round() as usize).max(1);
+    let (net_width, _) = stereodnn_data::augment::scaled_size(w0, h0, args.scale);
     let mut predictor = load_predictor(args.model.as_deref(), args.engine, args.max_disp, net_width)?;
     eprintln!("stereodnn: model {} ({}), engine {:?}", predictor.label(), predictor.preset(), args.engine);
 
+    // The network's reach in output pixels, so a scaled run keeps the colours of a plain one.
+    let colour_max_px = predictor.max_disp() as f32 / args.scale as f32;
     let bar = (jobs.len() > 1).then(|| crate::progress::bar(jobs.len() as u64, "infer"));
     let t_all = Instant::now();
     let mut network_ms = Vec::with_capacity(jobs.len());
@@ -390,7 +385,7 @@ pub fn run(args: Args) -> Result<()> {
         // Name the pair only in folder mode: a single pair's errors already name its files.
         let result =
             if jobs.len() > 1 { result.with_context(|| format!("pair {}", job.name))? } else { result? };
-        write_outputs(&job.out_dir, &result, predictor.max_disp(), args.colormap.into(), calib.as_ref())?;
+        write_outputs(&job.out_dir, &result, colour_max_px, args.colormap.into(), calib.as_ref())?;
         network_ms.push(result.network_ms);
         if let Some(b) = &bar {
             b.inc(1);
