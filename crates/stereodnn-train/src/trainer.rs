@@ -127,8 +127,10 @@ pub struct TrainSummary {
     pub interrupted: bool,
     /// Validation before this session's first step (fresh runs only: the untrained network).
     pub first_val: Option<ValMetrics>,
-    /// The last validation.
+    /// The last validation of this session (a stop between validations does not validate).
     pub last_val: Option<ValMetrics>,
+    /// The step `last_val` was measured at.
+    pub last_val_step: u64,
     /// Best validation of the run.
     pub best: Option<BestRecord>,
     /// The last checkpoint written.
@@ -470,6 +472,7 @@ pub fn train(cfg: &RunConfig, opts: &TrainOptions) -> Result<TrainSummary, Train
     let run_validation = |net: &StereoNet| validate(&net.valid(), val_set.as_ref(), &plain);
     let mut first_val = None;
     let mut last_val = None;
+    let mut last_val_step = 0;
     if opts.resume.is_none() {
         let m = run_validation(&net)?;
         first_val = Some(m);
@@ -535,6 +538,7 @@ pub fn train(cfg: &RunConfig, opts: &TrainOptions) -> Result<TrainSummary, Train
         if (cfg.run.val_every > 0 && step % cfg.run.val_every == 0) || last {
             let m = run_validation(&net)?;
             last_val = Some(m);
+            last_val_step = step;
             let better = is_better(&m, &best);
             if better {
                 best = Some(save_best(&out, &net, step, &m)?);
@@ -570,6 +574,7 @@ pub fn train(cfg: &RunConfig, opts: &TrainOptions) -> Result<TrainSummary, Train
         interrupted,
         first_val,
         last_val,
+        last_val_step,
         best,
         last_checkpoint,
         mean_time: if counted > 0 { sum.scaled(1.0 / counted as f64) } else { sum },
@@ -783,6 +788,9 @@ out = "{}"
         let s = train(&cfg, &opts).unwrap();
         assert!(s.interrupted);
         assert_eq!(s.end_step, 1);
+        // The one validation is the untrained network's, and is reported as step 0's.
+        assert_eq!(s.last_val_step, 0);
+        assert_eq!(s.last_val, s.first_val);
         let ck = checkpoint::find_checkpoint(dir.path()).unwrap();
         assert!(ck.ends_with(checkpoint::checkpoint_name(1)));
         // Resuming with a different preset is refused.

@@ -85,7 +85,7 @@ pub fn run(args: Args) -> Result<()> {
         eprintln!("stopped at step {}; continue with: stereodnn train --resume {out}", summary.end_step);
     }
     if let Some(v) = summary.last_val {
-        eprintln!("step {}: validation EPE {:.3} px, D1 {:.2} %", summary.end_step, v.epe_px, v.d1_pct);
+        eprintln!("step {}: validation EPE {:.3} px, D1 {:.2} %", summary.last_val_step, v.epe_px, v.d1_pct);
     }
     if let Some(b) = summary.best {
         eprintln!(
