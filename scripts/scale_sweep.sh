@@ -3,7 +3,7 @@
 # disparity is brought back to the pair's size): on the bundled Aloe pair (`demo --scale`, D1/EPE
 # against its truth), on the first N held-out synthetic pairs (`eval --scale`, D1/EPE, ratio of
 # sums), and on the 12 OAK-D pairs without truth (`eval --dataset folder`, photometric error).
-# Max disparity follows the scale (64·s network pixels).
+# Max disparity follows the scale (64·s network pixels, rounded to even as the networks need).
 #
 #   bash scripts/scale_sweep.sh [MODEL] [SCALES] [N]      # defaults: embedded, "1 1.25 1.5 2", 40
 #
@@ -31,7 +31,7 @@ print("\t".join(out))' "$@"
 }
 printf 'scale\taloe_d1_pct\taloe_epe_px\tsynth_d1_pct\tsynth_epe_px\toakd_photometric\n'
 for s in $scales; do
-    d=$(awk -v s="$s" 'BEGIN { printf "%d", 64 * s + 0.5 }')
+    d=$(awk -v s="$s" 'BEGIN { printf "%d", 2 * int(32 * s + 0.5) }')
     # shellcheck disable=SC2086
     aloe=$("$bin" demo $model --scale "$s" --json --out "$tmp/aloe" | fields d1_all_pct epe_px)
     # shellcheck disable=SC2086

@@ -29,6 +29,16 @@ fn num(v: Option<f64>, decimals: usize) -> String {
     v.map_or_else(|| "-".to_string(), |v| format!("{v:.decimals$}"))
 }
 
+/// `0.5` as "1/2", `1.5` as "1.5×": how --downscale and --scale were written.
+fn scale_label(scale: f64) -> String {
+    let n = (1.0 / scale).round();
+    if scale < 1.0 && (1.0 / scale - n).abs() < 1e-9 {
+        format!("1/{n}")
+    } else {
+        format!("{}×", (scale * 1000.0).round() / 1000.0)
+    }
+}
+
 /// A plain-text table: first column left-aligned, the others right-aligned.
 fn render(header: &[&str], rows: &[Vec<String>]) -> String {
     let mut widths: Vec<usize> = header.iter().map(|h| h.chars().count()).collect();
@@ -97,16 +107,15 @@ impl EvalReport {
     pub fn new(models: Vec<ModelReport>) -> Result<Self, EvalError> {
         let first = models.first().ok_or_else(|| EvalError::Config("no model was evaluated".into()))?;
         let (dataset, protocol) = (first.dataset.clone(), first.protocol);
-        // The table shows the photometric error beside the truth's metrics only when some image
-        // has no truth, so every model must rank the same way for one page to hold them.
-        if models.iter().any(|m| m.ranks_by_photometric() != first.ranks_by_photometric()) {
-            return Err(EvalError::Config(
-                "all models of a report must have been scored on the same images".into(),
-            ));
-        }
         if models.iter().any(|m| m.dataset != dataset || m.protocol != protocol) {
             return Err(EvalError::Config(
                 "all models of a report must share the dataset and protocol".into(),
+            ));
+        }
+        // One page ranks every model by one value: the truth's, or the photometric error.
+        if models.iter().any(|m| m.ranks_by_photometric() != first.ranks_by_photometric()) {
+            return Err(EvalError::Config(
+                "all models of a report must have been scored on the same images".into(),
             ));
         }
         Ok(Self { dataset, protocol, ranked_by: first.ranked_by(), models })
@@ -123,7 +132,7 @@ impl EvalReport {
         let mut out =
             format!("{}: {} images run, {} with ground truth", self.dataset, m0.images_run, m0.images_scored);
         if m0.scale != 1.0 {
-            let _ = write!(out, "; network at {}× size, scored at full size", m0.scale);
+            let _ = write!(out, "; network at {} size, scored at full size", scale_label(m0.scale));
         }
         if m0.quantized_kitti {
             out.push_str("; predictions quantised to KITTI's 1/256 px PNG steps");
@@ -446,7 +455,11 @@ mod tests {
     use stereodnn_data::{InMemoryDataset, StereoSample};
 
     fn dataset() -> InMemoryDataset {
-        let samples = (0..12)
+        InMemoryDataset::new("kitti-like", kitti_like_samples()).unwrap()
+    }
+
+    fn kitti_like_samples() -> Vec<StereoSample> {
+        (0..12)
             .map(|k| {
                 let img = ImageRgb::filled(6, 3, [0.1 * (k % 10) as f32; 3]).unwrap();
                 let mut s = StereoSample::from_images(format!("{k:06}_10"), img.clone(), img);
@@ -454,8 +467,7 @@ mod tests {
                 s.noc_mask = Some(vec![true; 18]);
                 s
             })
-            .collect();
-        InMemoryDataset::new("kitti-like", samples).unwrap()
+            .collect()
     }
 
     /// Predicts 10 px: image k is k px off.
@@ -555,7 +567,22 @@ mod tests {
         assert!(!t.contains("EPE px"), "{t}");
         // Scored datasets keep their table as it was.
         let scored = evaluate(&dataset(), "net", ten, &EvalOptions::new(Protocol::Dense), &mut []).unwrap();
-        assert!(!EvalReport::new(vec![scored]).unwrap().table().contains("photometric"));
+        assert!(!EvalReport::new(vec![scored.clone()]).unwrap().table().contains("photometric"));
+        // Where only some images have truth, both tables show, and those without rank last.
+        let mut mixed = kitti_like_samples();
+        mixed[3].disp_left = None;
+        mixed[3].noc_mask = None;
+        let mixed = InMemoryDataset::new("kitti-like", mixed).unwrap();
+        let m = evaluate(&mixed, "net", ten, &EvalOptions::new(Protocol::Dense), &mut []).unwrap();
+        assert_eq!((m.images_run, m.images_scored, m.ranks_by_photometric()), (12, 11, false));
+        assert_eq!(m.worst_first().last().map(|&i| m.images[i].name.as_str()), Some("000003_10"));
+        let t = EvalReport::new(vec![m]).unwrap().table();
+        assert!(t.contains("EPE px") && t.contains("photometric error of every image"), "{t}");
+        // A page cannot rank one model by truth and another by the photometric error.
+        let unscored = evaluate(&ds, "net", two, &EvalOptions::new(Protocol::Dense), &mut []).unwrap();
+        let mut renamed = scored;
+        renamed.dataset = "folder".into();
+        assert!(EvalReport::new(vec![unscored, renamed]).is_err());
     }
 
     #[test]
@@ -563,5 +590,8 @@ mod tests {
         assert_eq!(csv_field("a,b\"c"), "\"a,b\"\"c\"");
         assert_eq!(html_escape("<a&b>"), "&lt;a&amp;b&gt;");
         assert_eq!(render(&["x", "yy"], &[vec!["long".into(), "1".into()]]), "x     yy\nlong   1\n");
+        assert_eq!(scale_label(1.0 / 3.0), "1/3");
+        assert_eq!(scale_label(0.75), "0.75×");
+        assert_eq!(scale_label(1.5), "1.5×");
     }
 }

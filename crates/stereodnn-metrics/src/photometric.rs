@@ -6,16 +6,19 @@
 //! whole 3×3 window has valid estimates whose sources lie inside the right image, so occluded
 //! borders and holes neither help nor hurt. Lower is better; it rewards any disparity that
 //! matches, so textureless areas say little: a proxy for accuracy where there is no truth, and
-//! for comparing settings of one model, not a benchmark.
+//! for comparing settings of one model, not a benchmark. (`stereodnn_data::check::warp_mae` is a
+//! different check: the plain colour difference through a cubic warp, for validating datasets.)
 
 use crate::MetricsError;
 use serde::Serialize;
 use stereodnn_core::{DisparityMap, ImageRgb};
 
-/// Weight of the SSIM part (the paper's α).
+/// Weight of the SSIM part (the paper's α, Eq. 2); the training loss uses the same.
 pub const PHOTO_ALPHA: f64 = 0.85;
-const SSIM_C1: f64 = 0.01 * 0.01;
-const SSIM_C2: f64 = 0.03 * 0.03;
+/// SSIM constant `c1` (paper, Eq. 5); the training loss uses the same.
+pub const SSIM_C1: f64 = 1e-4;
+/// SSIM constant `c2` (paper, Eq. 5); the training loss uses the same.
+pub const SSIM_C2: f64 = 1e-3;
 
 /// Sum of the per-pixel image term and the number of pixels it covers.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Serialize)]
@@ -39,12 +42,13 @@ impl PhotometricCounts {
     }
 }
 
-/// The right view warped into the left one through `disp_left`: planar RGB, `None` where the
-/// estimate is invalid or its source `x − d` falls outside `[0, W − 1]`.
-fn warp_right_to_left(right: &ImageRgb, disp_left: &DisparityMap) -> Vec<Option<[f64; 3]>> {
+/// The right view warped into the left one through `disp_left`, as planar RGB, and where it is
+/// defined: not where the estimate is invalid or its source `x − d` falls outside `[0, W − 1]`.
+fn warp_right_to_left(right: &ImageRgb, disp_left: &DisparityMap) -> (ImageRgb, Vec<bool>) {
     let (w, h) = (right.width(), right.height());
     let (values, valid) = (disp_left.values_px(), disp_left.valid());
-    let mut out = vec![None; w * h];
+    let mut warped = right.clone();
+    let mut defined = vec![false; w * h];
     for y in 0..h {
         for x in 0..w {
             let i = y * w + x;
@@ -54,16 +58,15 @@ fn warp_right_to_left(right: &ImageRgb, disp_left: &DisparityMap) -> Vec<Option<
             }
             let x0 = (src.floor() as usize).min(w - 1);
             let x1 = (x0 + 1).min(w - 1);
-            let t = src - x0 as f64;
-            let mut rgb = [0.0; 3];
-            for (c, v) in rgb.iter_mut().enumerate() {
-                let (a, b) = (f64::from(right.get(c, x0, y)), f64::from(right.get(c, x1, y)));
-                *v = a + (b - a) * t;
+            let t = (src - x0 as f64) as f32;
+            for c in 0..3 {
+                let (a, b) = (right.get(c, x0, y), right.get(c, x1, y));
+                warped.set(c, x, y, a + (b - a) * t);
             }
-            out[i] = Some(rgb);
+            defined[i] = true;
         }
     }
-    out
+    (warped, defined)
 }
 
 /// The image term of `disp_left` (left view, px) on the pair `left`, `right` (all of one size).
@@ -87,24 +90,20 @@ pub fn photometric_counts(
             });
         }
     }
-    let warped = warp_right_to_left(right, disp_left);
+    let (warped, defined) = warp_right_to_left(right, disp_left);
     let mut counts = PhotometricCounts::default();
     for y in 1..h.saturating_sub(1) {
-        'pixel: for x in 1..w.saturating_sub(1) {
-            let mut window = [[0.0f64; 3]; 9];
-            for (k, slot) in window.iter_mut().enumerate() {
-                let (xx, yy) = (x + k % 3 - 1, y + k / 3 - 1);
-                match warped[yy * w + xx] {
-                    Some(rgb) => *slot = rgb,
-                    None => continue 'pixel,
-                }
+        for x in 1..w.saturating_sub(1) {
+            let window = (0..9).map(|k| (x + k % 3 - 1, y + k / 3 - 1));
+            if !window.clone().all(|(xx, yy)| defined[yy * w + xx]) {
+                continue;
             }
             let mut term = 0.0;
             for c in 0..3 {
                 let (mut sx, mut sy, mut sxx, mut syy, mut sxy) = (0.0, 0.0, 0.0, 0.0, 0.0);
-                for (k, rec) in window.iter().enumerate() {
-                    let a = f64::from(left.get(c, x + k % 3 - 1, y + k / 3 - 1));
-                    let b = rec[c];
+                for (xx, yy) in window.clone() {
+                    let a = f64::from(left.get(c, xx, yy));
+                    let b = f64::from(warped.get(c, xx, yy));
                     sx += a;
                     sy += b;
                     sxx += a * a;
@@ -115,7 +114,7 @@ pub fn photometric_counts(
                 let (vx, vy, cov) = (sxx / 9.0 - mx * mx, syy / 9.0 - my * my, sxy / 9.0 - mx * my);
                 let ssim = ((2.0 * mx * my + SSIM_C1) * (2.0 * cov + SSIM_C2))
                     / ((mx * mx + my * my + SSIM_C1) * (vx + vy + SSIM_C2));
-                let l1 = (f64::from(left.get(c, x, y)) - window[4][c]).abs();
+                let l1 = (f64::from(left.get(c, x, y)) - f64::from(warped.get(c, x, y))).abs();
                 term += PHOTO_ALPHA * (1.0 - ssim) / 2.0 + (1.0 - PHOTO_ALPHA) * l1;
             }
             counts.pixels += 1;
@@ -178,7 +177,7 @@ mod tests {
             let cov = a.iter().zip(&b).map(|(x, y)| (x - ma) * (y - mb)).sum::<f64>() / 9.0;
             let ssim = ((2.0 * ma * mb + SSIM_C1) * (2.0 * cov + SSIM_C2))
                 / ((ma * ma + mb * mb + SSIM_C1) * (var_a + var_b + SSIM_C2));
-            want += (0.85 * (1.0 - ssim) / 2.0 + 0.15 * (a[4] - b[4]).abs()) / 3.0;
+            want += (PHOTO_ALPHA * (1.0 - ssim) / 2.0 + (1.0 - PHOTO_ALPHA) * (a[4] - b[4]).abs()) / 3.0;
         }
         assert_eq!(got.pixels, 1);
         assert!((got.error_sum - want).abs() < 1e-9, "{} vs {want}", got.error_sum);
@@ -196,6 +195,26 @@ mod tests {
         assert_eq!(photometric_counts(&img, &img, &disp).unwrap().pixels, all.pixels - 9);
         disp.set(5, 2, Some(7.0)); // source x = −2
         assert_eq!(photometric_counts(&img, &img, &disp).unwrap().pixels, all.pixels - 9);
+    }
+
+    #[test]
+    fn fractional_disparities_are_interpolated_linearly_and_sources_past_the_right_edge_left_out() {
+        // A horizontal ramp: linear interpolation reconstructs it exactly at any fractional shift.
+        let (w, h, d) = (16, 4, 2.25f32);
+        let ramp = |shift: f32| {
+            let v: Vec<f32> = (0..3 * w * h).map(|i| ((i % w) as f32 + shift) / 32.0).collect();
+            ImageRgb::from_planar(w, h, v).unwrap()
+        };
+        let (left, right) = (ramp(0.0), ramp(d));
+        let truth = DisparityMap::from_dense(w, h, vec![d; w * h]).unwrap();
+        let c = photometric_counts(&left, &right, &truth).unwrap();
+        // Sources x − 2.25 < 0 for x ≤ 2: windows centred at 4..=14 remain.
+        assert_eq!(c.pixels, (11 * (h - 2)) as u64);
+        assert!(c.mean().unwrap() < 1e-6, "{c:?}");
+        // A negative disparity looks right of x; sources past W − 1 (x > 12) are left out, so
+        // windows centred at 1..=11 remain.
+        let back = DisparityMap::from_dense(w, h, vec![-3.0; w * h]).unwrap();
+        assert_eq!(photometric_counts(&left, &left, &back).unwrap().pixels, (11 * (h - 2)) as u64);
     }
 
     #[test]

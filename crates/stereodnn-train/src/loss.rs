@@ -32,12 +32,13 @@ use burn::tensor::ops::AvgPoolOptions;
 use burn::tensor::{Int, Tensor};
 use serde::{Deserialize, Serialize};
 
+// One definition of the image term's constants, shared with the evaluation's photometric error.
 /// SSIM constant `c1` (paper, Eq. 5).
-pub const SSIM_C1: f32 = 1e-4;
+pub const SSIM_C1: f32 = stereodnn_metrics::photometric::SSIM_C1 as f32;
 /// SSIM constant `c2` (paper, Eq. 5).
-pub const SSIM_C2: f32 = 1e-3;
+pub const SSIM_C2: f32 = stereodnn_metrics::photometric::SSIM_C2 as f32;
 /// Weight of the SSIM part of the photometric term (paper: α = 0.85).
-pub const PHOTO_ALPHA: f32 = 0.85;
+pub const PHOTO_ALPHA: f32 = stereodnn_metrics::photometric::PHOTO_ALPHA as f32;
 
 /// The weights λ1..λ4 of Eq. 1.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]

@@ -260,6 +260,13 @@ fn a_folder_without_truth_is_scored_photometrically_at_any_scale() {
             assert_eq!((img["width"].as_u64(), img["height"].as_u64()), (Some(96), Some(48)));
         }
     }
+    // --downscale N is --scale 1/N.
+    let args = ["eval", "--dataset", "folder", "--root", s(&folder), "--model", s(&model), "--json"];
+    let halved: Value =
+        serde_json::from_str(&run_ok(&[&args[..], &["--downscale", "2", "--quiet"]].concat())).unwrap();
+    let half = eval("0.5");
+    assert_eq!(halved["models"][0]["scale"], 0.5);
+    assert_eq!(halved["models"][0]["totals_photometric"], half["models"][0]["totals_photometric"]);
     // The table shows the photometric block only, and bad scales are refused with status 2.
     let table =
         run_ok(&["eval", "--dataset", "folder", "--root", s(&folder), "--model", s(&model), "--quiet"]);

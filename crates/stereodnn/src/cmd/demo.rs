@@ -44,9 +44,9 @@ pub fn run(args: Args) -> Result<()> {
     // Check the output folder and load the model before writing anything: a bad --out or --model
     // leaves no files behind.
     crate::cmd::infer::check_out_dir(&args.out)?;
-    let max_disp = ((DEMO_MAX_DISP as f64 * args.scale).round() as usize).max(1);
-    let (net_width, _) = stereodnn_data::augment::scaled_size(320, 277, args.scale);
-    let mut predictor = load_predictor(args.model.as_deref(), args.engine, Some(max_disp), net_width)?;
+    // The networks take an even maximum disparity.
+    let max_disp = (((DEMO_MAX_DISP as f64 * args.scale) / 2.0).round() as usize * 2).max(2);
+    let mut predictor = load_predictor(args.model.as_deref(), args.engine, Some(max_disp), 320)?;
     let input = args.out.join("input");
     std::fs::create_dir_all(&input).with_context(|| format!("creating {}", input.display()))?;
     let (left, right, gt) = (input.join("left.png"), input.join("right.png"), input.join("gt_disp.png"));
