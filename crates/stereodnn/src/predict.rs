@@ -19,9 +19,9 @@ pub struct EmbeddedModel {
 /// its config, training log and the command that reproduces it (see `models/README.md`).
 pub const EMBEDDED: &[EmbeddedModel] = &[
     EmbeddedModel {
-        name: "small-synth-v3",
-        summary: "small preset, D = 64: random dots (correlation warm start), then near/far synthetic pairs with lidar+photo, two cosine decays (models/small-synth-v3)",
-        bytes: include_bytes!("../../../models/small-synth-v3/weights.safetensors"),
+        name: "small-synth-v4",
+        summary: "small preset, D = 64: random dots (correlation warm start), then near/far synthetic pairs with lidar+photo, three cosine decays (models/small-synth-v4)",
+        bytes: include_bytes!("../../../models/small-synth-v4/weights.safetensors"),
     },
     EmbeddedModel {
         name: "tiny-synth-v6",
