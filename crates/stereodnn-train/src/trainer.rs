@@ -811,6 +811,7 @@ out = "{}"
         let t = Instant::now();
         let s = train(&cfg, &TrainOptions::default()).unwrap();
         let (first, last) = (s.first_val.unwrap(), s.last_val.unwrap());
+        assert_eq!(s.last_val_step, STEPS);
         eprintln!(
             "EPE {:.3} -> {:.3} px, D1 {:.1} -> {:.1} %, {:.1} s, step {:?}",
             first.epe_px,

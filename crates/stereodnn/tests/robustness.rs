@@ -682,6 +682,15 @@ fn demo_synth_export_refuse_without_leaving_files() {
     assert!(!out.exists(), "demo made its folder before loading the model");
     let o = run(&["demo", "--model", p(&fixtures().weights), "--out", p(&fx("afile").join("demo"))]);
     refused("demo --out under a file", &o, &["afile", "is a file, not a folder"], None);
+    let o = run(&["demo", "--scale", "9", "--out", p(&out)]);
+    refused("demo --scale 9", &o, &["--scale 9", "(0, 4]"], Some(&out));
+    // A scale whose 64·S is odd runs with the even maximum disparity next to it.
+    let o = run(&["demo", "--model", "tiny-synth-v6", "--scale", "0.9", "--json", "--out", p(&out)]);
+    assert_eq!(o.code, Some(0), "demo --scale 0.9: {}", o.stderr);
+    let json: serde_json::Value = serde_json::from_str(&o.stdout).expect("demo --json");
+    assert_eq!((json["max_disp"].as_u64(), json["scale"].as_f64()), (Some(58), Some(0.9)));
+    let disp = stereodnn_io::read_kitti_disparity(&out.join("disparity.png")).unwrap();
+    assert_eq!((disp.width(), disp.height()), (320, 277));
 
     let o = run(&[
         "synth",

@@ -38,9 +38,7 @@ pub struct Args {
 
 /// Runs the subcommand.
 pub fn run(args: Args) -> Result<()> {
-    if !(args.scale > 0.0 && args.scale <= 4.0) {
-        anyhow::bail!("--scale {}: must be in (0, 4]", args.scale);
-    }
+    crate::cmd::infer::check_scale(args.scale)?;
     // Check the output folder and load the model before writing anything: a bad --out or --model
     // leaves no files behind.
     crate::cmd::infer::check_out_dir(&args.out)?;

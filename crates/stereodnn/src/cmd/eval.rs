@@ -209,8 +209,10 @@ pub fn run(args: Args) -> Result<()> {
     let scale = match (args.downscale, args.scale) {
         (Some(n), _) if !(1..=8).contains(&n) => bail!("--downscale {n}: must be between 1 and 8"),
         (Some(n), _) => 1.0 / n as f64,
-        (None, Some(s)) if !(s > 0.0 && s <= 4.0) => bail!("--scale {s}: must be in (0, 4]"),
-        (None, Some(s)) => s,
+        (None, Some(s)) => {
+            crate::cmd::infer::check_scale(s)?;
+            s
+        }
         (None, None) => 1.0,
     };
     // A network pixel is 1/scale image pixels: how far a prediction reaches at full size.

@@ -18,7 +18,8 @@ pub struct Args {
     /// Bundled model name or a weights file (.safetensors); default: the embedded default model.
     #[arg(long)]
     pub model: Option<String>,
-    /// Maximum disparity in pixels (even); default: picked from the image width, and said.
+    /// Maximum disparity in pixels at network resolution (even; with --scale S it reaches
+    /// max-disp / S input pixels); default: picked from the network's input width, and said.
     #[arg(long)]
     pub max_disp: Option<usize>,
     /// Output folder (created if missing).
@@ -36,7 +37,8 @@ pub struct Args {
     /// Principal point difference cx_right − cx_left in pixels (Middlebury's doffs).
     #[arg(long, default_value_t = 0.0)]
     pub doffs_px: f64,
-    /// Resize the images by this factor before the network (outputs stay at input resolution).
+    /// Resize the images by this factor before the network, in (0, 4] (outputs stay at input
+    /// resolution; time grows about as S³).
     #[arg(long, default_value_t = 1.0)]
     pub scale: f64,
     /// Which implementation runs the network.
@@ -215,6 +217,14 @@ pub fn check_memory(
     Ok(())
 }
 
+/// Refuses a `--scale` outside (0, 4] (NaN included).
+pub fn check_scale(scale: f64) -> Result<()> {
+    if !(scale > 0.0 && scale <= 4.0) {
+        bail!("--scale {scale}: must be in (0, 4]");
+    }
+    Ok(())
+}
+
 /// Checks a max disparity against the image width (at network resolution).
 pub fn check_max_disp(max_disp: usize, width: usize) -> Result<()> {
     if max_disp == 0 || !max_disp.is_multiple_of(2) {
@@ -362,9 +372,7 @@ pub fn load_predictor(
 
 /// Runs the subcommand.
 pub fn run(args: Args) -> Result<()> {
-    if !(args.scale > 0.0 && args.scale <= 4.0) {
-        bail!("--scale {}: must be in (0, 4]", args.scale);
-    }
+    check_scale(args.scale)?;
     check_mem_limit(args.mem_limit_gib)?;
     check_out_dir(&args.out)?;
     let jobs = jobs(&args)?;
