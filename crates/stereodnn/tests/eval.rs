@@ -45,6 +45,26 @@ fn s(p: &Path) -> &str {
     p.to_str().unwrap()
 }
 
+/// `stereodnn synth` of `count` pairs of `width × height`, max disparity 14, into `dir/synth`.
+fn synth_set(dir: &Path, count: &str, width: &str, height: &str, extra: &[&str]) -> PathBuf {
+    let synth = dir.join("synth");
+    let args = [
+        "synth",
+        "--out",
+        s(&synth),
+        "--count",
+        count,
+        "--width",
+        width,
+        "--height",
+        height,
+        "--max-disp",
+        "14",
+    ];
+    run_ok(&[&args[..], extra].concat());
+    synth
+}
+
 /// `stereodnn score --json` of one prediction against a KITTI-layout folder's truth.
 fn score(pred: &Path, training: &Path, file: &str) -> Value {
     let gt = training.join("disp_occ_0").join(file);
@@ -122,23 +142,7 @@ fn check_region(summary: &Value, counts: &Value) {
 fn eval_equals_score_image_by_image_on_a_synthetic_set() {
     let dir = tempfile::tempdir().unwrap();
     let model = random_model(dir.path());
-    let synth = dir.path().join("synth");
-    run_ok(&[
-        "synth",
-        "--out",
-        s(&synth),
-        "--count",
-        "4",
-        "--width",
-        "128",
-        "--height",
-        "64",
-        "--max-disp",
-        "14",
-        "--seed",
-        "5",
-        "--quiet",
-    ]);
+    let synth = synth_set(dir.path(), "4", "128", "64", &["--seed", "5", "--quiet"]);
     let out = dir.path().join("out");
     let text = run_ok(&[
         "eval",
@@ -213,20 +217,7 @@ fn eval_equals_score_image_by_image_on_a_synthetic_set() {
 fn a_folder_without_truth_is_scored_photometrically_at_any_scale() {
     let dir = tempfile::tempdir().unwrap();
     let model = random_model(dir.path());
-    let synth = dir.path().join("synth");
-    run_ok(&[
-        "synth",
-        "--out",
-        s(&synth),
-        "--count",
-        "2",
-        "--width",
-        "96",
-        "--height",
-        "48",
-        "--max-disp",
-        "14",
-    ]);
+    let synth = synth_set(dir.path(), "2", "96", "48", &[]);
     let folder = dir.path().join("pairs");
     std::fs::create_dir(&folder).unwrap();
     for name in ["000000_10", "000001_10"] {
