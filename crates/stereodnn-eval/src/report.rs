@@ -30,7 +30,7 @@ fn num(v: Option<f64>, decimals: usize) -> String {
 }
 
 /// `0.5` as "1/2", `1.5` as "1.5×": how --downscale and --scale were written.
-fn scale_label(scale: f64) -> String {
+pub fn scale_label(scale: f64) -> String {
     let n = (1.0 / scale).round();
     if scale < 1.0 && (1.0 / scale - n).abs() < 1e-9 {
         format!("1/{n}")

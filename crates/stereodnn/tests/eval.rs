@@ -3,9 +3,11 @@
 //! 1. On a set written by `stereodnn synth`, eval's per-image counts equal those of
 //!    `stereodnn score` run on each saved prediction, and eval's totals and percentages equal the
 //!    score counts summed by hand (ratio of sums).
-//! 2. A KITTI 2015 layout written here goes through `--submit`: the submitted 16-bit PNGs score
+//! 2. `infer --scale S` writes the very prediction that `eval --scale S` scores.
+//! 3. A KITTI 2015 layout written here goes through `--submit`: the submitted 16-bit PNGs score
 //!    exactly as eval scored the predictions, and a `testing/` split is submitted at each
 //!    image's own size.
+//! 4. A folder of pairs without truth is ranked by the photometric error, at any `--scale`.
 //!
 //! The model is a Tiny network with random weights, saved by `stereodnn_model::weights::save`.
 
@@ -211,6 +213,45 @@ fn eval_equals_score_image_by_image_on_a_synthetic_set() {
         run_ok(&["eval", "--dataset", "synthetic", "--root", s(&synth), "--model", s(&model), "--quiet"]);
     let epe = format!("{:.3}", f(&m["summary"]["all"], &["epe_px"]));
     assert!(table.lines().any(|l| l.starts_with("tiny-random") && l.contains(&epe)), "{table}");
+}
+
+#[test]
+fn infer_at_a_scale_predicts_what_eval_at_that_scale_scores() {
+    let dir = tempfile::tempdir().unwrap();
+    let model = random_model(dir.path());
+    // 128×64 at 0.75 runs the network at 96×48: a factor where nearest-centre and evaldisp's floor
+    // sampling pick different source pixels, so two resamplers could not both pass.
+    let synth = synth_set(dir.path(), "2", "128", "64", &["--seed", "8", "--quiet"]);
+    let out = dir.path().join("eval");
+    let args = ["eval", "--dataset", "synthetic", "--root", s(&synth), "--model", s(&model)];
+    let scaled = ["--scale", "0.75", "--max-disp", "16"];
+    run_ok(&[&args[..], &scaled, &["--out", s(&out), "--save-pred", "--quiet"]].concat());
+    let training = synth.join("training");
+    for name in ["000000_10", "000001_10"] {
+        let file = format!("{name}.png");
+        let infer_out = dir.path().join(format!("infer-{name}"));
+        run_ok(&[
+            "infer",
+            "--left",
+            s(&training.join("image_2").join(&file)),
+            "--right",
+            s(&training.join("image_3").join(&file)),
+            "--model",
+            s(&model),
+            "--scale",
+            "0.75",
+            "--max-disp",
+            "16",
+            "--out",
+            s(&infer_out),
+        ]);
+        let read = |p: PathBuf| stereodnn_io::pfm::read_pfm(&p).unwrap();
+        let inferred: DisparityMap = read(infer_out.join("disparity.pfm"));
+        let evaluated = read(out.join("tiny-random/pred").join(format!("{name}.pfm")));
+        assert_eq!((inferred.width(), inferred.height()), (128, 64));
+        assert_eq!(inferred.values_px(), evaluated.values_px(), "{name}");
+        assert_eq!(inferred.valid(), evaluated.valid(), "{name}");
+    }
 }
 
 #[test]

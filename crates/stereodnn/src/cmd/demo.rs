@@ -81,8 +81,11 @@ pub fn run(args: Args) -> Result<()> {
         });
         println!("{json}");
     } else {
-        let at =
-            if args.scale == 1.0 { String::new() } else { format!(", network at {}× size", args.scale) };
+        let at = if args.scale == 1.0 {
+            String::new()
+        } else {
+            format!(", network at {} size", stereodnn_eval::scale_label(args.scale))
+        };
         println!("Aloe (Middlebury 2006, 320×277, max disparity {} px{at})", predictor.max_disp());
         println!("model       {} ({})", predictor.label(), predictor.preset());
         println!("network     {:.0} ms", result.network_ms);

@@ -254,16 +254,8 @@ pub fn infer_pair(
     let t0 = Instant::now();
     let disp_small = predictor.predict(&small_l, &small_r)?;
     let network_ms = t0.elapsed().as_secs_f64() * 1e3;
-    let disparity = if scale == 1.0 {
-        disp_small
-    } else {
-        stereodnn_data::augment::resize_disparity(
-            &disp_small,
-            left.width(),
-            left.height(),
-            stereodnn_data::augment::DisparityResample::Nearest,
-        )?
-    };
+    // The same resampling as `eval --scale`, so `infer --scale S` followed by `score` reproduces it.
+    let disparity = stereodnn_eval::to_resolution(&disp_small, left.width(), left.height())?;
     Ok(PairResult { disparity, left, network_ms })
 }
 
