@@ -24,6 +24,15 @@ while true; do
   # be a multiple of EVERY. Read once per pass: a resume with --set run.steps rewrites it.
   last=$(awk '$1 == "steps" && $2 == "=" {print $3; exit}' "$dir/config.toml" 2>/dev/null || true)
   last=${last:-0}
+  # A step that is not a checkpoint is never there to score: refuse such an EVERY instead of
+  # silently scoring only the common multiples.
+  ck_every=$(awk '$1 == "checkpoint_every" && $2 == "=" {print $3; exit}' "$dir/config.toml" 2>/dev/null || true)
+  for n in "$every" "$heldout_every"; do
+    if (( ${ck_every:-0} > 0 && n > 0 && n % ck_every != 0 )); then
+      echo "score_checkpoints.sh: $n is not a multiple of the run's checkpoint_every ($ck_every)" >&2
+      exit 2
+    fi
+  done
   for ck in "$dir"/checkpoints/step-*; do
     [ -f "$ck/weights.safetensors" ] || continue
     step=$((10#${ck##*step-}))
