@@ -114,6 +114,12 @@ pub enum ModelError {
         /// How many values are NaN or infinite.
         count: usize,
     },
+    /// Weights files that cannot be averaged together (none given, or of different networks).
+    #[error("cannot average weights files: {reason}")]
+    Average {
+        /// What is wrong, naming the files.
+        reason: String,
+    },
     /// The file holds another preset than the caller asked for.
     #[error("weights file {path} holds preset {found}, expected {expected}")]
     WrongPreset {

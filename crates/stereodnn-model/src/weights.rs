@@ -179,18 +179,107 @@ pub fn to_bytes(net: &StereoNet, meta: &WeightsMeta) -> Result<Vec<u8>, ModelErr
             config.preset
         )));
     }
-    let tensors = named_tensors(net);
+    serialize(named_tensors(net), meta).map_err(write_err)
+}
+
+/// The safetensors bytes of `tensors` with `meta`; the error says which tensor failed.
+fn serialize(tensors: Vec<NamedTensor>, meta: &WeightsMeta) -> Result<Vec<u8>, String> {
     let bytes: Vec<(String, Vec<usize>, Vec<u8>)> = tensors
         .into_iter()
         .map(|(name, shape, values)| (name, shape, values.iter().flat_map(|v| v.to_le_bytes()).collect()))
         .collect();
     let mut views = Vec::with_capacity(bytes.len());
     for (name, shape, data) in &bytes {
-        let view = TensorView::new(Dtype::F32, shape.clone(), data)
-            .map_err(|e| write_err(format!("tensor {name}: {e}")))?;
+        let view =
+            TensorView::new(Dtype::F32, shape.clone(), data).map_err(|e| format!("tensor {name}: {e}"))?;
         views.push((name.clone(), view));
     }
-    safetensors::serialize(views, Some(meta.to_map())).map_err(|e| write_err(e.to_string()))
+    safetensors::serialize(views, Some(meta.to_map())).map_err(|e| e.to_string())
+}
+
+/// Metadata key of an averaged file: how many files it is the mean of.
+pub const KEY_AVERAGE_COUNT: &str = "stereodnn.average.count";
+/// Metadata key of an averaged file: the training steps of its sources, comma-separated, where
+/// every source is a training checkpoint (`stereodnn.train.step`).
+pub const KEY_AVERAGE_STEPS: &str = "stereodnn.average.steps";
+const KEY_TRAIN_STEP: &str = "stereodnn.train.step";
+
+/// The mean of several weights files of one network: every tensor is the element-wise mean of
+/// that tensor over `paths` (accumulated in f64, so the order of the files does not matter).
+///
+/// Averaging the last checkpoints of a run (Polyak averaging) smooths out the noise of its last
+/// steps. Each file is checked as [`load`] checks it, and all must hold the same network (preset,
+/// D, cost volume); the error names the first file that differs. Returns the bytes of the mean
+/// (a valid weights file, checked by reading it back) and its metadata, with
+/// [`KEY_AVERAGE_COUNT`] and, where known, [`KEY_AVERAGE_STEPS`].
+pub fn average(paths: &[PathBuf], device: &Device) -> Result<(Vec<u8>, WeightsMeta), ModelError> {
+    let Some(first_path) = paths.first() else {
+        return Err(ModelError::Average { reason: "no weights files given".to_string() });
+    };
+    let mut first: Option<WeightsMeta> = None;
+    let mut sums: Vec<(String, Vec<usize>, Vec<f64>)> = Vec::new();
+    let mut steps: Vec<String> = Vec::new();
+    for path in paths {
+        let bytes = read_file(path)?;
+        let (net, meta) = from_bytes(&bytes, device, path)?;
+        match &first {
+            None => first = Some(meta.clone()),
+            Some(f)
+                if (f.preset, f.max_disp, f.cost_volume)
+                    != (meta.preset, meta.max_disp, meta.cost_volume) =>
+            {
+                let describe = |m: &WeightsMeta| {
+                    let volume = m.cost_volume.map(|k| format!(" ({} volume)", k.name())).unwrap_or_default();
+                    format!("{} D={}{volume}", m.preset, m.max_disp)
+                };
+                return Err(ModelError::Average {
+                    reason: format!(
+                        "{} holds {}, {} holds {}: only files of one network can be averaged",
+                        path.display(),
+                        describe(&meta),
+                        first_path.display(),
+                        describe(f)
+                    ),
+                });
+            }
+            Some(_) => {}
+        }
+        let (_, raw) = SafeTensors::read_metadata(&bytes)
+            .map_err(|e| ModelError::Format { path: path.clone(), reason: e.to_string() })?;
+        if let Some(step) = raw.metadata().as_ref().and_then(|m| m.get(KEY_TRAIN_STEP)) {
+            steps.push(step.clone());
+        }
+        let tensors = named_tensors(&net);
+        if sums.is_empty() {
+            sums =
+                tensors.into_iter().map(|(n, s, v)| (n, s, v.into_iter().map(f64::from).collect())).collect();
+        } else {
+            // Same network, so the same names in the same module order.
+            for ((_, _, sum), (_, _, values)) in sums.iter_mut().zip(tensors) {
+                for (acc, v) in sum.iter_mut().zip(values) {
+                    *acc += f64::from(v);
+                }
+            }
+        }
+    }
+    let Some(mut meta) = first else {
+        return Err(ModelError::Average { reason: "no weights files given".to_string() });
+    };
+    let count = paths.len() as f64;
+    let mean: Vec<NamedTensor> = sums
+        .into_iter()
+        .map(|(name, shape, sum)| (name, shape, sum.into_iter().map(|v| (v / count) as f32).collect()))
+        .collect();
+    meta.extra.clear();
+    meta = meta.with_extra(KEY_AVERAGE_COUNT, paths.len().to_string());
+    if steps.len() == paths.len() {
+        meta = meta.with_extra(KEY_AVERAGE_STEPS, steps.join(","));
+    }
+    let out = Path::new("<average>");
+    let bytes =
+        serialize(mean, &meta).map_err(|reason| ModelError::Write { path: out.to_path_buf(), reason })?;
+    from_bytes(&bytes, device, out)?;
+    Ok((bytes, meta))
 }
 
 /// Writes `net` with `meta` to `path` (atomically: a failed write leaves `path` untouched).
@@ -524,6 +613,83 @@ mod tests {
         assert!(matches!(from_bytes(&bad, &device, p), Err(ModelError::NonFinite { count: 1, .. })));
         // Missing file.
         assert!(matches!(load(Path::new("/nonexistent/x.safetensors"), &device), Err(ModelError::Io { .. })));
+    }
+
+    #[test]
+    fn average_is_the_element_wise_mean_of_one_network() {
+        let device = Device::flex();
+        let dir = tmp();
+        let config = StereoNetConfig::preset(Preset::Tiny, 8);
+        let mut paths = Vec::new();
+        let mut nets = Vec::new();
+        for step in [100, 200, 300] {
+            let net = config.init(&device);
+            let path = dir.path().join(format!("step-{step}.safetensors"));
+            let meta = WeightsMeta::for_config(net.config()).with_extra(KEY_TRAIN_STEP, step.to_string());
+            save(&net, &path, &meta).unwrap();
+            nets.push(named_tensors(&net));
+            paths.push(path);
+        }
+        let (bytes, meta) = average(&paths, &device).unwrap();
+        assert_eq!((meta.preset, meta.max_disp), (Preset::Tiny, 8));
+        assert_eq!(meta.extra.get(KEY_AVERAGE_COUNT).map(String::as_str), Some("3"));
+        assert_eq!(meta.extra.get(KEY_AVERAGE_STEPS).map(String::as_str), Some("100,200,300"));
+        let (mean, _) = from_bytes(&bytes, &device, Path::new("mean")).unwrap();
+        let mean = named_tensors(&mean);
+        assert_eq!(mean.len(), nets[0].len());
+        let mut checked = 0;
+        for (i, (name, shape, values)) in mean.iter().enumerate() {
+            assert_eq!((name, shape), (&nets[0][i].0, &nets[0][i].1));
+            for (j, v) in values.iter().enumerate() {
+                let naive = (nets[0][i].2[j] as f64 + nets[1][i].2[j] as f64 + nets[2][i].2[j] as f64) / 3.0;
+                assert!(
+                    (*v as f64 - naive).abs() <= 1e-7 * naive.abs().max(1.0),
+                    "{name}[{j}]: {v} vs {naive}"
+                );
+                checked += 1;
+            }
+        }
+        assert!(checked > 1000);
+        // The order of the files does not change a bit of the tensors (only the listed steps).
+        let reversed: Vec<PathBuf> = paths.iter().rev().cloned().collect();
+        let (back, back_meta) = average(&reversed, &device).unwrap();
+        assert_eq!(back_meta.extra.get(KEY_AVERAGE_STEPS).map(String::as_str), Some("300,200,100"));
+        let (back, _) = from_bytes(&back, &device, Path::new("reversed")).unwrap();
+        let same_bits = |a: &[f32], b: &[f32]| a.iter().zip(b).all(|(x, y)| x.to_bits() == y.to_bits());
+        assert!(named_tensors(&back).iter().zip(&mean).all(|(a, b)| a.0 == b.0 && same_bits(&a.2, &b.2)));
+        // One file is its own mean.
+        let (one, _) = average(&paths[..1], &device).unwrap();
+        let (one, _) = from_bytes(&one, &device, Path::new("one")).unwrap();
+        let one = named_tensors(&one);
+        assert!(one.iter().zip(&nets[0]).all(|(a, b)| a.2 == b.2));
+    }
+
+    #[test]
+    fn average_refuses_other_networks_and_bad_files() {
+        let device = Device::flex();
+        let dir = tmp();
+        let save_preset = |name: &str, preset: Preset, max_disp: usize| {
+            let net = StereoNetConfig::preset(preset, max_disp).init(&device);
+            let path = dir.path().join(name);
+            save(&net, &path, &WeightsMeta::for_config(net.config())).unwrap();
+            path
+        };
+        let a = save_preset("a.safetensors", Preset::Tiny, 8);
+        let other_d = save_preset("b.safetensors", Preset::Tiny, 12);
+        let err = average(&[a.clone(), other_d.clone()], &device).unwrap_err();
+        assert!(matches!(err, ModelError::Average { .. }), "{err}");
+        let text = err.to_string();
+        assert!(
+            text.contains("b.safetensors holds tiny D=12") && text.contains("a.safetensors holds tiny D=8"),
+            "{text}"
+        );
+        assert!(matches!(average(&[], &device), Err(ModelError::Average { .. })));
+        let missing = dir.path().join("missing.safetensors");
+        assert!(matches!(average(&[a.clone(), missing], &device), Err(ModelError::Io { .. })));
+        let nan = dir.path().join("nan.safetensors");
+        let good = std::fs::read(&a).unwrap();
+        std::fs::write(&nan, rewrite(&good, |_| {}, |l| l[0].2[0] = f32::NAN)).unwrap();
+        assert!(matches!(average(&[a, nan], &device), Err(ModelError::NonFinite { .. })));
     }
 
     #[test]

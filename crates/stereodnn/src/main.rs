@@ -38,6 +38,8 @@ enum Command {
     Bench(cmd::bench::Args),
     /// Export a network to ONNX.
     ExportOnnx(cmd::export_onnx::Args),
+    /// Average several weights files of one network (e.g. a run's last checkpoints) into one.
+    Average(cmd::average::Args),
     /// Reproduce the paper's experiments (supervision, architecture, mono versus stereo).
     Experiment(cmd::experiment::Args),
 }
@@ -126,6 +128,7 @@ fn main() -> ExitCode {
         Command::Info(a) => cmd::info::run(a),
         Command::Bench(a) => cmd::bench::run(a),
         Command::ExportOnnx(a) => cmd::export_onnx::run(a),
+        Command::Average(a) => cmd::average::run(a),
         Command::Experiment(a) => cmd::experiment::run(a),
     };
     match result {

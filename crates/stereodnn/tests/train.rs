@@ -209,3 +209,44 @@ fn bad_configs_fail_with_one_clear_line() {
     assert_eq!(out.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&out.stderr).contains("missing.toml"));
 }
+
+#[test]
+fn average_of_a_run_is_the_mean_of_its_kept_checkpoints() {
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = write_config(dir.path(), 6, 2);
+    let run = dir.path().join("run");
+    run_ok(bin().args(["train", "--quiet", "--config"]).arg(&cfg).arg("--out").arg(&run));
+    let avg = dir.path().join("avg.safetensors");
+    let out = bin().args(["average", "--out"]).arg(&avg).arg(&run).stdout(Stdio::piped()).output().unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(text.contains("averaged 3 weights files of tiny D=8 (training steps 2, 4, 6)"), "{text}");
+
+    let sources: Vec<_> = [2, 4, 6].map(|s| weights(&final_weights(&run, s))).into();
+    let mean = weights(&avg);
+    assert_eq!(mean.len(), sources[0].len());
+    let mut moved = false;
+    for (i, (name, _, values)) in mean.iter().enumerate() {
+        for (j, v) in values.iter().enumerate() {
+            let naive = sources.iter().map(|w| w[i].2[j] as f64).sum::<f64>() / 3.0;
+            assert!((*v as f64 - naive).abs() <= 1e-6 * naive.abs().max(1.0), "{name}[{j}]: {v} vs {naive}");
+            moved |= sources[0][i].2[j] != sources[2][i].2[j];
+        }
+    }
+    assert!(moved, "training changed no weight, so the test shows nothing");
+    // The same mean from the checkpoint folders named one by one.
+    let again = dir.path().join("again.safetensors");
+    let ck = |s: u64| final_weights(&run, s).parent().unwrap().to_path_buf();
+    run_ok(bin().args(["average", "--out"]).arg(&again).arg(ck(2)).arg(ck(4)).arg(final_weights(&run, 6)));
+    assert_same_weights(&again, &avg);
+
+    // Fewer than two files, a file given twice, a missing input: exit 2, nothing written.
+    let bad = dir.path().join("bad.safetensors");
+    for inputs in [vec![ck(2)], vec![ck(2), final_weights(&run, 2)], vec![ck(2), dir.path().join("missing")]]
+    {
+        let out = bin().args(["average", "--out"]).arg(&bad).args(&inputs).output().unwrap();
+        assert_eq!(out.status.code(), Some(2), "{inputs:?}");
+        assert!(String::from_utf8_lossy(&out.stderr).starts_with("stereodnn: error:"));
+        assert!(!bad.exists(), "{inputs:?} left a file behind");
+    }
+}

@@ -1,5 +1,6 @@
 //! One module per subcommand; each exposes `Args` (clap) and `run`.
 
+pub mod average;
 pub mod bench;
 pub mod colorize;
 pub mod demo;
