@@ -14,6 +14,7 @@ use std::time::Instant;
 use stereodnn_data::StereoSample;
 use stereodnn_model::mono::MonoNetConfig;
 use stereodnn_model::{device_from_name, weights, StereoNetConfig};
+use stereodnn_train::checkpoint::WEIGHTS_FILE;
 use stereodnn_train::trainer::{LogRecord, TrainOptions, LOG_FILE};
 
 /// Results file name.
@@ -174,7 +175,7 @@ pub fn run_experiment(
                 if let (Some(sample), Some(ck)) = (&shown, &s.last_checkpoint) {
                     predictions.push((
                         name.to_uppercase(),
-                        left_prediction_of_stereo(&ck.join("weights.safetensors"), sample, &name)?,
+                        left_prediction_of_stereo(&ck.join(WEIGHTS_FILE), sample, &name)?,
                     ));
                 }
                 let params = StereoNetConfig::preset(p, cfg.max_disp).param_count();

@@ -213,58 +213,48 @@ const KEY_TRAIN_STEP: &str = "stereodnn.train.step";
 /// (a valid weights file, checked by reading it back) and its metadata, with
 /// [`KEY_AVERAGE_COUNT`] and, where known, [`KEY_AVERAGE_STEPS`].
 pub fn average(paths: &[PathBuf], device: &Device) -> Result<(Vec<u8>, WeightsMeta), ModelError> {
-    let Some(first_path) = paths.first() else {
+    let Some((first_path, rest)) = paths.split_first() else {
         return Err(ModelError::Average { reason: "no weights files given".to_string() });
     };
-    let mut first: Option<WeightsMeta> = None;
-    let mut sums: Vec<(String, Vec<usize>, Vec<f64>)> = Vec::new();
-    let mut steps: Vec<String> = Vec::new();
-    for path in paths {
+    // One file's metadata, tensors and training step (if it is a checkpoint).
+    let read = |path: &PathBuf| -> Result<(WeightsMeta, Vec<NamedTensor>, Option<String>), ModelError> {
         let bytes = read_file(path)?;
         let (net, meta) = from_bytes(&bytes, device, path)?;
-        match &first {
-            None => first = Some(meta.clone()),
-            Some(f)
-                if (f.preset, f.max_disp, f.cost_volume)
-                    != (meta.preset, meta.max_disp, meta.cost_volume) =>
-            {
-                let describe = |m: &WeightsMeta| {
-                    let volume = m.cost_volume.map(|k| format!(" ({} volume)", k.name())).unwrap_or_default();
-                    format!("{} D={}{volume}", m.preset, m.max_disp)
-                };
-                return Err(ModelError::Average {
-                    reason: format!(
-                        "{} holds {}, {} holds {}: only files of one network can be averaged",
-                        path.display(),
-                        describe(&meta),
-                        first_path.display(),
-                        describe(f)
-                    ),
-                });
-            }
-            Some(_) => {}
-        }
         let (_, raw) = SafeTensors::read_metadata(&bytes)
             .map_err(|e| ModelError::Format { path: path.clone(), reason: e.to_string() })?;
-        if let Some(step) = raw.metadata().as_ref().and_then(|m| m.get(KEY_TRAIN_STEP)) {
-            steps.push(step.clone());
+        let step = raw.metadata().as_ref().and_then(|m| m.get(KEY_TRAIN_STEP)).cloned();
+        Ok((meta, named_tensors(&net), step))
+    };
+    let describe = |m: &WeightsMeta| {
+        let volume = m.cost_volume.map(|k| format!(" ({} volume)", k.name())).unwrap_or_default();
+        format!("{} D={}{volume}", m.preset, m.max_disp)
+    };
+    let (mut meta, tensors, step) = read(first_path)?;
+    let mut steps: Vec<String> = step.into_iter().collect();
+    let mut sums: Vec<(String, Vec<usize>, Vec<f64>)> =
+        tensors.into_iter().map(|(n, s, v)| (n, s, v.into_iter().map(f64::from).collect())).collect();
+    for path in rest {
+        let (other, tensors, step) = read(path)?;
+        if (other.preset, other.max_disp, other.cost_volume) != (meta.preset, meta.max_disp, meta.cost_volume)
+        {
+            return Err(ModelError::Average {
+                reason: format!(
+                    "{} holds {}, {} holds {}: only files of one network can be averaged",
+                    path.display(),
+                    describe(&other),
+                    first_path.display(),
+                    describe(&meta)
+                ),
+            });
         }
-        let tensors = named_tensors(&net);
-        if sums.is_empty() {
-            sums =
-                tensors.into_iter().map(|(n, s, v)| (n, s, v.into_iter().map(f64::from).collect())).collect();
-        } else {
-            // Same network, so the same names in the same module order.
-            for ((_, _, sum), (_, _, values)) in sums.iter_mut().zip(tensors) {
-                for (acc, v) in sum.iter_mut().zip(values) {
-                    *acc += f64::from(v);
-                }
+        steps.extend(step);
+        // Same network, so the same names in the same module order.
+        for ((_, _, sum), (_, _, values)) in sums.iter_mut().zip(tensors) {
+            for (acc, v) in sum.iter_mut().zip(values) {
+                *acc += f64::from(v);
             }
         }
     }
-    let Some(mut meta) = first else {
-        return Err(ModelError::Average { reason: "no weights files given".to_string() });
-    };
     let count = paths.len() as f64;
     let mean: Vec<NamedTensor> = sums
         .into_iter()

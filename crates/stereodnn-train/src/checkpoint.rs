@@ -46,6 +46,8 @@ pub const CHECKPOINT_FORMAT: u32 = 1;
 pub const CHECKPOINTS_DIR: &str = "checkpoints";
 /// Name of the pointer file to the newest checkpoint.
 pub const LATEST: &str = "latest";
+/// Name of the network's weights file inside a checkpoint (docs/WEIGHTS.md).
+pub const WEIGHTS_FILE: &str = "weights.safetensors";
 
 /// Best-so-far validation result.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
@@ -191,7 +193,7 @@ pub fn save_checkpoint(
     let meta = WeightsMeta::for_config(net.config())
         .with_extra("stereodnn.train.step", state.step.to_string())
         .with_extra("stereodnn.train.seed", state.seed.to_string());
-    let weights_path = tmp.join("weights.safetensors");
+    let weights_path = tmp.join(WEIGHTS_FILE);
     weights::save(net, &weights_path, &meta).map_err(|e| TrainError::Model(e.to_string()))?;
     let optim_path = tmp.join("optimizer.bpk");
     optim.save(&optim_path).map_err(|e| ck_err(&optim_path, format!("saving the optimizer state: {e}")))?;
@@ -298,7 +300,7 @@ pub fn load_checkpoint(
     }
     let config_path = dir.join("config.toml");
     let config = RunConfig::load(&config_path, &[])?;
-    let weights_path = dir.join("weights.safetensors");
+    let weights_path = dir.join(WEIGHTS_FILE);
     let (net, _meta) = weights::load(&weights_path, device).map_err(|e| TrainError::Model(e.to_string()))?;
     let ids_path = dir.join("param_ids.json");
     let ids: Vec<u64> = serde_json::from_slice(&std::fs::read(&ids_path).map_err(io(&ids_path))?)

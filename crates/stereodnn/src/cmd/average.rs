@@ -7,10 +7,7 @@
 use anyhow::{bail, Context, Result};
 use std::path::{Path, PathBuf};
 use stereodnn_model::weights;
-use stereodnn_train::checkpoint::{list_checkpoints, CHECKPOINTS_DIR};
-
-/// The weights file inside a checkpoint folder.
-const CHECKPOINT_WEIGHTS: &str = "weights.safetensors";
+use stereodnn_train::checkpoint::{list_checkpoints, CHECKPOINTS_DIR, WEIGHTS_FILE};
 
 /// Arguments of `stereodnn average`.
 #[derive(clap::Args, Debug)]
@@ -32,14 +29,14 @@ fn weights_files(input: &Path) -> Result<Vec<PathBuf>> {
     if !input.is_dir() {
         bail!("{} does not exist", input.display());
     }
-    if input.join(CHECKPOINT_WEIGHTS).is_file() {
-        return Ok(vec![input.join(CHECKPOINT_WEIGHTS)]);
+    if input.join(WEIGHTS_FILE).is_file() {
+        return Ok(vec![input.join(WEIGHTS_FILE)]);
     }
     let root =
         if input.join(CHECKPOINTS_DIR).is_dir() { input.join(CHECKPOINTS_DIR) } else { input.to_path_buf() };
     let files: Vec<PathBuf> = list_checkpoints(&root)?
         .into_iter()
-        .map(|(_, dir)| dir.join(CHECKPOINT_WEIGHTS))
+        .map(|(_, dir)| dir.join(WEIGHTS_FILE))
         .filter(|f| f.is_file())
         .collect();
     if files.is_empty() {
