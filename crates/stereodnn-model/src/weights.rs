@@ -202,7 +202,10 @@ pub const KEY_AVERAGE_COUNT: &str = "stereodnn.average.count";
 /// Metadata key of an averaged file: the training steps of its sources, comma-separated, where
 /// every source is a training checkpoint (`stereodnn.train.step`).
 pub const KEY_AVERAGE_STEPS: &str = "stereodnn.average.steps";
-const KEY_TRAIN_STEP: &str = "stereodnn.train.step";
+/// Metadata key of a training checkpoint's weights: its step.
+pub const KEY_TRAIN_STEP: &str = "stereodnn.train.step";
+/// Metadata key of a training checkpoint's weights: the run's seed.
+pub const KEY_TRAIN_SEED: &str = "stereodnn.train.seed";
 
 /// The mean of several weights files of one network: every tensor is the element-wise mean of
 /// that tensor over `paths` (accumulated in f64, so the order of the files does not matter).

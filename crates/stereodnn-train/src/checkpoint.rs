@@ -191,8 +191,8 @@ pub fn save_checkpoint(
     std::fs::create_dir(&tmp).map_err(io(&tmp))?;
 
     let meta = WeightsMeta::for_config(net.config())
-        .with_extra("stereodnn.train.step", state.step.to_string())
-        .with_extra("stereodnn.train.seed", state.seed.to_string());
+        .with_extra(weights::KEY_TRAIN_STEP, state.step.to_string())
+        .with_extra(weights::KEY_TRAIN_SEED, state.seed.to_string());
     let weights_path = tmp.join(WEIGHTS_FILE);
     weights::save(net, &weights_path, &meta).map_err(|e| TrainError::Model(e.to_string()))?;
     let optim_path = tmp.join("optimizer.bpk");

@@ -390,7 +390,7 @@ fn is_better(m: &ValMetrics, best: &Option<BestRecord>) -> bool {
 
 fn save_best(out: &Path, net: &StereoNet, step: u64, m: &ValMetrics) -> Result<BestRecord, TrainError> {
     let meta = WeightsMeta::for_config(net.config())
-        .with_extra("stereodnn.train.step", step.to_string())
+        .with_extra(weights::KEY_TRAIN_STEP, step.to_string())
         .with_extra("stereodnn.train.val_d1_pct", format!("{:.4}", m.d1_pct))
         .with_extra("stereodnn.train.val_epe_px", format!("{:.4}", m.epe_px));
     weights::save(net, out.join(BEST_WEIGHTS), &meta).map_err(|e| TrainError::Model(e.to_string()))?;
