@@ -257,6 +257,16 @@ fn prune(root: &Path, keep: usize) -> Result<(), TrainError> {
     Ok(())
 }
 
+/// The folder holding the checkpoints of `path`: its `checkpoints` folder when `path` is a run
+/// directory, else `path` itself (a `checkpoints` folder).
+pub fn checkpoints_root(path: &Path) -> PathBuf {
+    if path.join(CHECKPOINTS_DIR).is_dir() {
+        path.join(CHECKPOINTS_DIR)
+    } else {
+        path.to_path_buf()
+    }
+}
+
 /// Finds the checkpoint to resume from: `path` may be a checkpoint directory, a `checkpoints`
 /// folder or a run directory. Uses `latest` when it names a complete checkpoint, otherwise the
 /// newest complete one.
@@ -264,8 +274,7 @@ pub fn find_checkpoint(path: &Path) -> Result<PathBuf, TrainError> {
     if path.join("state.json").is_file() {
         return Ok(path.to_path_buf());
     }
-    let root =
-        if path.join(CHECKPOINTS_DIR).is_dir() { path.join(CHECKPOINTS_DIR) } else { path.to_path_buf() };
+    let root = checkpoints_root(path);
     if !root.is_dir() {
         return Err(ck_err(path, "not a run directory, a checkpoints folder or a checkpoint"));
     }

@@ -7,7 +7,7 @@
 use anyhow::{bail, Context, Result};
 use std::path::{Path, PathBuf};
 use stereodnn_model::weights;
-use stereodnn_train::checkpoint::{list_checkpoints, CHECKPOINTS_DIR, WEIGHTS_FILE};
+use stereodnn_train::checkpoint::{checkpoints_root, list_checkpoints, WEIGHTS_FILE};
 
 /// Arguments of `stereodnn average`.
 #[derive(clap::Args, Debug)]
@@ -32,9 +32,7 @@ fn weights_files(input: &Path) -> Result<Vec<PathBuf>> {
     if input.join(WEIGHTS_FILE).is_file() {
         return Ok(vec![input.join(WEIGHTS_FILE)]);
     }
-    let root =
-        if input.join(CHECKPOINTS_DIR).is_dir() { input.join(CHECKPOINTS_DIR) } else { input.to_path_buf() };
-    let files: Vec<PathBuf> = list_checkpoints(&root)?
+    let files: Vec<PathBuf> = list_checkpoints(&checkpoints_root(input))?
         .into_iter()
         .map(|(_, dir)| dir.join(WEIGHTS_FILE))
         .filter(|f| f.is_file())
