@@ -91,6 +91,13 @@ pub struct SynthConfig {
     /// Middlebury's. 0 keeps the scene stream of earlier versions byte for byte.
     #[serde(default)]
     pub near_probability: f32,
+    /// Probability that an object is a blade instead (drawn per object): a long, thin leaf or
+    /// strip, 4–18 px wide and 15–60 % of the width long, at any angle in the image and slanted
+    /// in depth, its texture scaled to its length so that it is nearly plain across (Middlebury
+    /// Aloe's leaves, branches, cables: structures our other objects rarely give). 0 keeps the
+    /// scene stream of earlier versions byte for byte.
+    #[serde(default)]
+    pub blade_probability: f32,
     /// Probability that a surface gets a photograph instead of a procedural texture.
     pub photo_probability: f32,
     /// Focal length as a fraction of the width (KITTI: 721.5 / 1242 = 0.581).
@@ -121,6 +128,7 @@ impl Default for SynthConfig {
             max_objects: 40,
             road_probability: 0.5,
             near_probability: 0.0,
+            blade_probability: 0.0,
             photo_probability: 0.3,
             focal_ratio: 721.5 / 1242.0,
             principal_row_ratio: 0.46,
@@ -174,6 +182,7 @@ impl SynthConfig {
         let fractions = [
             ("road probability", self.road_probability),
             ("near probability", self.near_probability),
+            ("blade probability", self.blade_probability),
             ("photo probability", self.photo_probability),
             ("LIDAR dropout", self.lidar.dropout),
         ];

@@ -171,6 +171,23 @@ fn seam_away_from_camera(shape: Shape) -> Shape {
     }
 }
 
+/// A blade centred at `centre`: a plane at any in-plane angle, slanted in depth, whose outline is
+/// a tapering leaf (triangle), a slender ellipse or a strip, 4–18 px wide and 15–60 % of the
+/// image width (`width_px`) long at the depth of `centre` (`px_to_m` metres per pixel there).
+fn blade_shape(rng: &mut ChaCha8Rng, centre: V3, px_to_m: f32, width_px: f32) -> Shape {
+    let half_len = 0.5 * width_px * log_uniform(rng, 0.15, 0.6) * px_to_m;
+    let half_wide = 0.5 * rng.gen_range(4.0..18.0) * px_to_m;
+    let frame =
+        Frame::from_euler(rng.gen_range(-1.0..1.0), rng.gen_range(-0.8..0.8), rng.gen_range(0.0..2.0 * PI));
+    let outline = match rng.gen_range(0..3) {
+        // Base across s = −a, tip at s = +a; counter-clockwise in (s, q).
+        0 => Outline::Triangle { p: [(-half_len, -half_wide), (half_len, 0.0), (-half_len, half_wide)] },
+        1 => Outline::Ellipse { a: half_len, b: half_wide },
+        _ => Outline::Rect { hw: half_len, hh: 0.5 * half_wide },
+    };
+    Shape::Plane { origin: centre, frame, outline }
+}
+
 /// Builds a random scene for one pair.
 pub(crate) fn build_scene(cfg: &SynthConfig, cam: &Camera, rng: &mut ChaCha8Rng) -> Scene {
     let mut objects = Vec::new();
@@ -236,8 +253,12 @@ pub(crate) fn build_scene(cfg: &SynthConfig, cam: &Camera, rng: &mut ChaCha8Rng)
         let px_to_m = z / cam.focal_px;
         let size_px = w * log_uniform(rng, 0.04, 0.3);
         let size_m = size_px * px_to_m;
-        let kind = rng.gen_range(0..100);
-        let shape = if kind < 45 {
+        // Drawn only when enabled, so that configurations without blades keep their streams.
+        let blade = cfg.blade_probability > 0.0 && rng.gen_bool(f64::from(cfg.blade_probability.min(1.0)));
+        let kind = if blade { 0 } else { rng.gen_range(0..100) };
+        let shape = if blade {
+            blade_shape(rng, centre, px_to_m, w)
+        } else if kind < 45 {
             // Slanted planar shape.
             let frame = Frame::from_euler(
                 rng.gen_range(-1.0..1.0),

@@ -142,3 +142,51 @@ fn near_probability_zero_keeps_the_default_stream() {
     let b = generate(&SynthConfig { near_probability: 0.0, ..small() }, 7, 2).unwrap();
     assert_eq!(a, b);
 }
+
+/// Median over the objects of `cfg`'s scenes (labels covering ≥ 40 px of the left view) of
+/// area / bounding-box diagonal²: about width / (2 · length) for a blade, 0.2–0.5 for a
+/// compact shape.
+fn median_compactness(cfg: &SynthConfig, k: u64) -> f32 {
+    let mut ratios = Vec::new();
+    for i in 0..k {
+        let s = generate(cfg, 33, i).unwrap();
+        let labels = s.obj_map.as_ref().unwrap();
+        let w = s.width();
+        let mut boxes = std::collections::HashMap::<u8, (usize, usize, usize, usize, usize)>::new();
+        for (p, &l) in labels.iter().enumerate().filter(|(_, l)| **l != 0) {
+            let (x, y) = (p % w, p / w);
+            let b = boxes.entry(l).or_insert((x, x, y, y, 0));
+            *b = (b.0.min(x), b.1.max(x), b.2.min(y), b.3.max(y), b.4 + 1);
+        }
+        for (x0, x1, y0, y1, area) in boxes.into_values().filter(|b| b.4 >= 40) {
+            let diag2 = ((x1 - x0 + 1).pow(2) + (y1 - y0 + 1).pow(2)) as f32;
+            ratios.push(area as f32 / diag2);
+        }
+    }
+    assert!(ratios.len() >= 10, "only {} objects", ratios.len());
+    ratios.sort_by(f32::total_cmp);
+    ratios[ratios.len() / 2]
+}
+
+#[test]
+fn blades_are_long_and_thin() {
+    let cfg = SynthConfig { width: 256, height: 128, max_disp: 32.0, ..SynthConfig::default() };
+    let blades = SynthConfig { blade_probability: 1.0, ..cfg.clone() };
+    let (plain, thin) = (median_compactness(&cfg, 4), median_compactness(&blades, 4));
+    assert!(thin < 0.12 && thin < 0.5 * plain, "area / diagonal²: blades {thin}, default {plain}");
+    // Blades are rendered like any object: on clean pairs the right view warped through the
+    // truth reproduces the left within what anti-aliased edges leave (see the test above).
+    for i in 0..2 {
+        let s = generate(&blades.clone().clean(), 2, i).unwrap();
+        let (mae, _) = warp_mae(&s, &s.noc_mask.clone().unwrap());
+        assert!(mae < 2.0, "pair {i}: warp MAE {mae:.3} grey levels");
+    }
+}
+
+#[test]
+fn blade_probability_zero_keeps_the_default_stream() {
+    let a = generate(&small(), 7, 4).unwrap();
+    let b = generate(&SynthConfig { blade_probability: 0.0, ..small() }, 7, 4).unwrap();
+    assert_eq!(a, b);
+    assert!(SynthConfig { blade_probability: 1.5, ..small() }.validate().is_err());
+}

@@ -37,6 +37,10 @@ pub struct Args {
     /// up to 90 %) instead of road and far-background scenes.
     #[arg(long, default_value_t = 0.0)]
     pub near_fraction: f32,
+    /// Fraction of objects that are blades: long, thin leaves and strips (4–18 px wide) at any
+    /// angle, nearly plain across, as Middlebury Aloe's leaves.
+    #[arg(long, default_value_t = 0.0)]
+    pub blade_fraction: f32,
     /// Render photometrically ideal pairs: no gain/bias mismatch between cameras, no noise.
     #[arg(long)]
     pub clean: bool,
@@ -69,6 +73,7 @@ pub fn run(args: Args) -> Result<()> {
         max_disp: args.max_disp,
         supersample: args.supersample,
         near_probability: args.near_fraction,
+        blade_probability: args.blade_fraction,
         ..SynthConfig::default()
     };
     config.lidar.density = args.lidar_density;
