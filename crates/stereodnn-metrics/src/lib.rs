@@ -6,6 +6,7 @@
 //! | density | raw | valid gt | valid estimates / gt pixels |
 //! | Middlebury bad-0.5/1/2/4, invalid, totbad, avgerr ([`middlebury`]) | raw, clipped to `[0, max_disp]` | valid gt (∩ mask) | `evaldisp.cpp` |
 //! | EPE, bad-1, bad-3 ([`epe`]) | raw | valid gt ∩ valid estimate | mean `|e|`, share of `|e| > N` |
+//! | filled EPE ([`epe`]) | holes filled as for D1 | valid gt | mean `|e|`: comparable between sparse and dense methods |
 //! | photometric ([`photometric`], no truth needed) | raw | 3×3 windows of valid estimates with sources in view | the paper's image term (Eq. 2) of the warped right view |
 //!
 //! Each metric is computed for two regions: **all** (every valid ground-truth pixel, KITTI's
@@ -90,6 +91,8 @@ pub struct RegionCounts {
     pub middlebury: MiddleburyCounts,
     /// EPE counters.
     pub epe: EpeCounts,
+    /// EPE counters of the estimate with its holes filled as for D1 (every gt pixel counts).
+    pub epe_filled: EpeCounts,
 }
 
 impl RegionCounts {
@@ -98,6 +101,7 @@ impl RegionCounts {
         self.kitti.add(&o.kitti);
         self.middlebury.add(&o.middlebury);
         self.epe.add(&o.epe);
+        self.epe_filled.add(&o.epe_filled);
     }
 
     /// The metric values of these counters.
@@ -110,6 +114,7 @@ impl RegionCounts {
             d1_est_pct: self.kitti.d1_est_pct(),
             density_pct: self.kitti.density_pct(),
             epe_px: self.epe.epe_px(),
+            epe_filled_px: self.epe_filled.epe_px(),
             bad_1_pct: self.epe.bad_1_pct(),
             bad_3_pct: self.epe.bad_3_pct(),
             mb_bad_0_5_pct: m.bad_pct(0),
@@ -141,6 +146,10 @@ pub struct RegionSummary {
     pub density_pct: Option<f64>,
     /// Mean absolute error where both are valid, px.
     pub epe_px: Option<f64>,
+    /// Mean absolute error over all valid gt pixels of the estimate with its holes filled as for
+    /// D1, px: equal to `epe_px` for a dense estimate, and the figure that compares a sparse one
+    /// (SGBM's) with a dense one.
+    pub epe_filled_px: Option<f64>,
     /// Share of errors above 1 px where both are valid, %.
     pub bad_1_pct: Option<f64>,
     /// Share of errors above 3 px where both are valid, %.
@@ -241,6 +250,7 @@ pub fn evaluate_image(
             kitti: kitti::d1_counts(&filled, est.valid(), &gt_region, masks.obj_map),
             middlebury: middlebury::middlebury_counts(est, &gt_region, None, config.max_disp_px),
             epe: epe::epe_counts(est, &gt_region, None),
+            epe_filled: epe::epe_counts(&filled, &gt_region, None),
         })
     };
     Ok(ImageCounts {

@@ -118,7 +118,7 @@ fn score_matches_an_independent_computation_on_aloe() {
     devkit_interpolate(&mut ipol, w, h);
     let (mut n_gt, mut n_d1, mut n_est) = (0u64, 0u64, 0u64);
     let (mut n_mb, mut n_bad2, mut n_inv, mut mb_sum) = (0u64, 0u64, 0u64, 0f64);
-    let (mut n_epe, mut epe_sum) = (0u64, 0f64);
+    let (mut n_epe, mut epe_sum, mut filled_sum) = (0u64, 0f64, 0f64);
     for i in 0..w * h {
         if !gt.valid()[i] {
             continue;
@@ -126,6 +126,7 @@ fn score_matches_an_independent_computation_on_aloe() {
         let g = gt.values_px()[i];
         n_gt += 1;
         let e = (g - ipol[i]).abs();
+        filled_sum += f64::from(e);
         if e > 3.0 && e / g.abs() > 0.05 {
             n_d1 += 1;
         }
@@ -146,6 +147,7 @@ fn score_matches_an_independent_computation_on_aloe() {
     let d1 = 100.0 * n_d1 as f64 / n_gt as f64;
     let bad2 = 100.0 * n_bad2 as f64 / n_mb as f64;
     let epe = epe_sum / n_epe as f64;
+    let epe_filled = filled_sum / n_gt as f64;
     let density = 100.0 * n_est as f64 / n_gt as f64;
     let avgerr = mb_sum / (n_mb - n_inv) as f64;
     assert!(d1 > 1.0 && d1 < 50.0 && n_inv > 0, "the perturbation must produce outliers and holes: {d1}");
@@ -161,6 +163,7 @@ fn score_matches_an_independent_computation_on_aloe() {
         ("d1_bg_pct", get("d1_bg_pct"), d1),
         ("mb_bad_2_pct", get("mb_bad_2_pct"), bad2),
         ("epe_px", get("epe_px"), epe),
+        ("epe_filled_px", get("epe_filled_px"), epe_filled),
         ("density_pct", get("density_pct"), density),
         ("mb_avgerr_px", get("mb_avgerr_px"), avgerr),
     ] {
@@ -172,7 +175,8 @@ fn score_matches_an_independent_computation_on_aloe() {
     // The table form prints the same D1.
     let out = bin().args(["score", "--pred"]).arg(&pred_path).arg("--gt").arg(&gt_path).output().unwrap();
     let text = String::from_utf8(out.stdout).unwrap();
-    assert!(text.contains(&format!("{d1:.4}")), "{text}");
+    assert!(text.contains(&format!("{d1:.4}")) && text.contains(&format!("{epe_filled:.4}")), "{text}");
+    assert!((epe_filled - epe).abs() > 1e-3, "holes must change the EPE: {epe_filled} vs {epe}");
 }
 
 #[test]
@@ -199,6 +203,7 @@ fn score_with_noc_mask_and_identity() {
         let s = &json["summary"][region];
         assert_eq!(s["d1_all_pct"].as_f64(), Some(0.0), "{region}");
         assert_eq!(s["epe_px"].as_f64(), Some(0.0), "{region}");
+        assert_eq!(s["epe_filled_px"].as_f64(), Some(0.0), "{region}");
         assert_eq!(s["density_pct"].as_f64(), Some(100.0), "{region}");
     }
     let all = json["counts"]["all"]["kitti"]["pixels_all"].as_u64().unwrap();

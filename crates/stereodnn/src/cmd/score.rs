@@ -127,18 +127,19 @@ fn table(summary: &Summary) -> String {
     let rows: Vec<(&str, &RegionSummary)> =
         std::iter::once(("all", &summary.all)).chain(summary.noc.as_ref().map(|n| ("noc", n))).collect();
     out.push_str(&format!(
-        "{:<6}{:>10}{:>10}{:>10}{:>10}{:>10}{:>10}{:>10}\n",
-        "KITTI", "D1-bg%", "D1-fg%", "D1-all%", "density%", "EPE px", "bad-1%", "bad-3%"
+        "{:<6}{:>10}{:>10}{:>10}{:>10}{:>10}{:>10}{:>10}{:>10}\n",
+        "KITTI", "D1-bg%", "D1-fg%", "D1-all%", "density%", "EPE px", "EPE-fill", "bad-1%", "bad-3%"
     ));
     for (name, r) in &rows {
         out.push_str(&format!(
-            "{:<6}{:>10}{:>10}{:>10}{:>10}{:>10}{:>10}{:>10}\n",
+            "{:<6}{:>10}{:>10}{:>10}{:>10}{:>10}{:>10}{:>10}{:>10}\n",
             name,
             cell(r.d1_bg_pct),
             cell(r.d1_fg_pct),
             cell(r.d1_all_pct),
             cell(r.density_pct),
             cell(r.epe_px),
+            cell(r.epe_filled_px),
             cell(r.bad_1_pct),
             cell(r.bad_3_pct)
         ));
