@@ -93,9 +93,9 @@ pub struct SynthConfig {
     pub near_probability: f32,
     /// Probability that an object is a blade instead (drawn per object): a long, thin leaf or
     /// strip, 4–18 px wide and 15–60 % of the width long, at any angle in the image and slanted
-    /// in depth, its texture scaled to its length so that it is nearly plain across (Middlebury
-    /// Aloe's leaves, branches, cables: structures our other objects rarely give). 0 keeps the
-    /// scene stream of earlier versions byte for byte.
+    /// in depth, with the random materials of the other objects (Middlebury Aloe's leaves,
+    /// branches, cables: structures our other objects rarely give). 0 keeps the scene stream of
+    /// earlier versions byte for byte.
     #[serde(default)]
     pub blade_probability: f32,
     /// Probability that a surface gets a photograph instead of a procedural texture.

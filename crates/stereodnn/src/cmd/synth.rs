@@ -38,7 +38,7 @@ pub struct Args {
     #[arg(long, default_value_t = 0.0)]
     pub near_fraction: f32,
     /// Fraction of objects that are blades: long, thin leaves and strips (4–18 px wide) at any
-    /// angle, nearly plain across, as Middlebury Aloe's leaves.
+    /// angle, as Middlebury Aloe's leaves.
     #[arg(long, default_value_t = 0.0)]
     pub blade_fraction: f32,
     /// Render photometrically ideal pairs: no gain/bias mismatch between cameras, no noise.
