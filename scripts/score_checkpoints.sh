@@ -9,7 +9,8 @@
 # also scored with `stereodnn eval` on data/synth-test-mix. One line per step
 # goes to runs/RUN/aloe.tsv. Why: the run's 16-pair validation set and Aloe
 # disagree at the level we now train at, so a checkpoint to embed is chosen by
-# both, and `best.safetensors` only follows the validation set.
+# both, and `best.safetensors` only follows the validation set. It stops once the run's last
+# step is scored.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 run=${1:?usage: score_checkpoints.sh RUN [EVERY] [HELDOUT_EVERY]}
@@ -61,5 +62,9 @@ while true; do
     fi
     printf '%s\t%s\t%s\t%s\t%s\t%s\n' "$step" "${d1:--}" "${bad2:--}" "${epe:--}" "$hd1" "$hepe" >> "$table"
   done
+  # Done once the run's last step is scored: nothing after it will come.
+  if (( last > 0 )) && [ -f "$table" ] && grep -q "^$last	" "$table"; then
+    exit 0
+  fi
   sleep 60
 done
