@@ -255,87 +255,90 @@ pub(crate) fn build_scene(cfg: &SynthConfig, cam: &Camera, rng: &mut ChaCha8Rng)
         let size_m = size_px * px_to_m;
         // Drawn only when enabled, so that configurations without blades keep their streams.
         let blade = cfg.blade_probability > 0.0 && rng.gen_bool(f64::from(cfg.blade_probability.min(1.0)));
-        let kind = if blade { 0 } else { rng.gen_range(0..100) };
         let shape = if blade {
             blade_shape(rng, centre, px_to_m, w)
-        } else if kind < 45 {
-            // Slanted planar shape.
-            let frame = Frame::from_euler(
-                rng.gen_range(-1.0..1.0),
-                rng.gen_range(-0.8..0.8),
-                rng.gen_range(0.0..2.0 * PI),
-            );
-            let (a, b) = (0.5 * size_m, 0.5 * size_m * rng.gen_range(0.3..1.0));
-            let outline = match rng.gen_range(0..4) {
-                0 => Outline::Rect { hw: a, hh: b },
-                1 => Outline::Ellipse { a, b },
-                2 => {
-                    let p = [(-a, -b), (a, rng.gen_range(-b..b)), (rng.gen_range(-a..a), b)];
-                    // Counter-clockwise in (s, q).
-                    let area = (p[1].0 - p[0].0) * (p[2].1 - p[0].1) - (p[1].1 - p[0].1) * (p[2].0 - p[0].0);
-                    Outline::Triangle { p: if area >= 0.0 { p } else { [p[0], p[2], p[1]] } }
-                }
-                _ => Outline::Star {
-                    r0: 0.7 * a,
-                    amp: rng.gen_range(0.15..0.4),
-                    k: rng.gen_range(3..8) as f32,
-                    phase: rng.gen_range(0.0..2.0 * PI),
-                },
-            };
-            Shape::Plane { origin: centre, frame, outline }
-        } else if kind < 70 {
-            let half = v3(
-                0.5 * size_m * rng.gen_range(0.3..1.0),
-                0.5 * size_m * rng.gen_range(0.3..1.0),
-                0.5 * size_m * rng.gen_range(0.3..1.0),
-            );
-            if road && rng.gen_bool(0.5) {
-                // A box resting on the ground.
-                let frame = Frame::from_euler(rng.gen_range(0.0..PI), 0.0, 0.0);
-                Shape::Cuboid { centre: v3(centre.x, ground_h - half.y, centre.z), frame, half }
-            } else {
-                let frame = Frame::from_euler(
-                    rng.gen_range(0.0..PI),
-                    rng.gen_range(-0.6..0.6),
-                    rng.gen_range(-0.6..0.6),
-                );
-                Shape::Cuboid { centre, frame, half }
-            }
-        } else if kind < 85 {
-            // Thin pole, 1–6 px wide, mostly vertical.
-            let radius = 0.5 * rng.gen_range(1.0..6.0) * px_to_m;
-            let height = h * rng.gen_range(0.3..1.2) * px_to_m;
-            let up = if road {
-                v3(0.0, -1.0, 0.0)
-            } else {
-                v3(rng.gen_range(-0.3..0.3), -1.0, rng.gen_range(-0.3..0.3)).normalized()
-            };
-            let a0 = up.cross(v3(0.0, 0.0, 1.0)).normalized();
-            let a1 = up.cross(a0);
-            let frame = Frame { axes: [a0, a1, up] };
-            let base = if road && rng.gen_bool(0.7) {
-                v3(centre.x, ground_h, centre.z)
-            } else {
-                centre - up * (0.5 * height)
-            };
-            Shape::Cylinder { base, frame, radius, height }
-        } else if kind < 93 {
-            // Fence: slats a few px wide.
-            let hw = 0.5 * size_m * rng.gen_range(1.0..2.5);
-            let hh = 0.5 * size_m * rng.gen_range(0.3..0.8);
-            let period = rng.gen_range(4.0..14.0) * px_to_m;
-            let slat = period * rng.gen_range(0.25..0.6);
-            let rail = hh * rng.gen_range(0.04..0.1);
-            let frame = Frame::from_euler(rng.gen_range(-1.0..1.0), 0.0, 0.0);
-            let origin = if road { v3(centre.x, ground_h - hh, centre.z) } else { centre };
-            Shape::Plane { origin, frame, outline: Outline::Fence { hw, hh, period, slat, rail } }
         } else {
-            // Thick cylinder (drum, column).
-            let radius = 0.5 * size_m * rng.gen_range(0.2..0.6);
-            let height = size_m * rng.gen_range(0.5..1.5);
-            let frame =
-                Frame::from_euler(rng.gen_range(0.0..PI), rng.gen_range(-PI..PI), rng.gen_range(-PI..PI));
-            Shape::Cylinder { base: centre - frame.axes[2] * (0.5 * height), frame, radius, height }
+            let kind = rng.gen_range(0..100);
+            if kind < 45 {
+                // Slanted planar shape.
+                let frame = Frame::from_euler(
+                    rng.gen_range(-1.0..1.0),
+                    rng.gen_range(-0.8..0.8),
+                    rng.gen_range(0.0..2.0 * PI),
+                );
+                let (a, b) = (0.5 * size_m, 0.5 * size_m * rng.gen_range(0.3..1.0));
+                let outline = match rng.gen_range(0..4) {
+                    0 => Outline::Rect { hw: a, hh: b },
+                    1 => Outline::Ellipse { a, b },
+                    2 => {
+                        let p = [(-a, -b), (a, rng.gen_range(-b..b)), (rng.gen_range(-a..a), b)];
+                        // Counter-clockwise in (s, q).
+                        let area =
+                            (p[1].0 - p[0].0) * (p[2].1 - p[0].1) - (p[1].1 - p[0].1) * (p[2].0 - p[0].0);
+                        Outline::Triangle { p: if area >= 0.0 { p } else { [p[0], p[2], p[1]] } }
+                    }
+                    _ => Outline::Star {
+                        r0: 0.7 * a,
+                        amp: rng.gen_range(0.15..0.4),
+                        k: rng.gen_range(3..8) as f32,
+                        phase: rng.gen_range(0.0..2.0 * PI),
+                    },
+                };
+                Shape::Plane { origin: centre, frame, outline }
+            } else if kind < 70 {
+                let half = v3(
+                    0.5 * size_m * rng.gen_range(0.3..1.0),
+                    0.5 * size_m * rng.gen_range(0.3..1.0),
+                    0.5 * size_m * rng.gen_range(0.3..1.0),
+                );
+                if road && rng.gen_bool(0.5) {
+                    // A box resting on the ground.
+                    let frame = Frame::from_euler(rng.gen_range(0.0..PI), 0.0, 0.0);
+                    Shape::Cuboid { centre: v3(centre.x, ground_h - half.y, centre.z), frame, half }
+                } else {
+                    let frame = Frame::from_euler(
+                        rng.gen_range(0.0..PI),
+                        rng.gen_range(-0.6..0.6),
+                        rng.gen_range(-0.6..0.6),
+                    );
+                    Shape::Cuboid { centre, frame, half }
+                }
+            } else if kind < 85 {
+                // Thin pole, 1–6 px wide, mostly vertical.
+                let radius = 0.5 * rng.gen_range(1.0..6.0) * px_to_m;
+                let height = h * rng.gen_range(0.3..1.2) * px_to_m;
+                let up = if road {
+                    v3(0.0, -1.0, 0.0)
+                } else {
+                    v3(rng.gen_range(-0.3..0.3), -1.0, rng.gen_range(-0.3..0.3)).normalized()
+                };
+                let a0 = up.cross(v3(0.0, 0.0, 1.0)).normalized();
+                let a1 = up.cross(a0);
+                let frame = Frame { axes: [a0, a1, up] };
+                let base = if road && rng.gen_bool(0.7) {
+                    v3(centre.x, ground_h, centre.z)
+                } else {
+                    centre - up * (0.5 * height)
+                };
+                Shape::Cylinder { base, frame, radius, height }
+            } else if kind < 93 {
+                // Fence: slats a few px wide.
+                let hw = 0.5 * size_m * rng.gen_range(1.0..2.5);
+                let hh = 0.5 * size_m * rng.gen_range(0.3..0.8);
+                let period = rng.gen_range(4.0..14.0) * px_to_m;
+                let slat = period * rng.gen_range(0.25..0.6);
+                let rail = hh * rng.gen_range(0.04..0.1);
+                let frame = Frame::from_euler(rng.gen_range(-1.0..1.0), 0.0, 0.0);
+                let origin = if road { v3(centre.x, ground_h - hh, centre.z) } else { centre };
+                Shape::Plane { origin, frame, outline: Outline::Fence { hw, hh, period, slat, rail } }
+            } else {
+                // Thick cylinder (drum, column).
+                let radius = 0.5 * size_m * rng.gen_range(0.2..0.6);
+                let height = size_m * rng.gen_range(0.5..1.5);
+                let frame =
+                    Frame::from_euler(rng.gen_range(0.0..PI), rng.gen_range(-PI..PI), rng.gen_range(-PI..PI));
+                Shape::Cylinder { base: centre - frame.axes[2] * (0.5 * height), frame, radius, height }
+            }
         };
         // Keep every object in front of the nearest allowed depth: scaling about the camera
         // centre leaves its left image unchanged and multiplies its depths.
