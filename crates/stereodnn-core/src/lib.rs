@@ -2,7 +2,8 @@
 //!
 //! Nothing here depends on a training framework: images, rectified stereo pairs, disparity maps
 //! with an explicit validity mask, the calibration that turns disparity into metric depth, and the
-//! names and structure of the paper's network presets.
+//! names and structure of the paper's network presets, and how a soft-argmax network's cost volume
+//! is read out as disparity.
 //!
 //! Conventions used everywhere in the project:
 //! - images are planar RGB `f32` in `[0, 1]`, channel-major (`[3, H, W]`);
@@ -16,9 +17,11 @@ mod disparity;
 mod error;
 mod image;
 pub mod preset;
+mod readout;
 
 pub use calib::StereoCalibration;
 pub use disparity::DisparityMap;
 pub use error::CoreError;
 pub use image::{ImageRgb, StereoPair};
 pub use preset::Preset;
+pub use readout::Readout;

@@ -5,6 +5,8 @@ use burn::prelude::*;
 use burn::tensor::activation::{sigmoid, softmax};
 use burn::tensor::TensorData;
 
+use stereodnn_core::Readout;
+
 use crate::config::AggregatorKind;
 use crate::layers::{conv2d, Gain};
 
@@ -18,6 +20,24 @@ pub fn soft_argmax(cost: Tensor<4>) -> Tensor<4> {
     let disparities = Tensor::<4>::from_data(TensorData::new(values, [1, d, 1, 1]), &cost.device());
     let probs = softmax(cost.neg(), 1); // [B, D, H, W]
     (probs * disparities).sum_dim(1) // [B, 1, H, W]
+}
+
+/// Soft argmax over the planes within `radius_px` of the least-cost plane only ([`Readout::Peak`]):
+/// `Σ_{|d−k|≤r} d · e^{c_k − c_d} / Σ_{|d−k|≤r} e^{c_k − c_d}`, `k = argmin_d cost`. Inference only: the
+/// window moves with the argmin, which has no gradient.
+///
+/// # Shapes
+/// - cost: `[B, D, H, W]` → `[B, 1, H, W]`
+pub fn soft_argmax_peak(cost: Tensor<4>, radius_px: usize) -> Tensor<4> {
+    let d = cost.dims()[1];
+    let values: Vec<f32> = (0..d).map(|i| i as f32).collect();
+    let planes = Tensor::<4>::from_data(TensorData::new(values, [1, d, 1, 1]), &cost.device());
+    let peak = cost.clone().argmin(1).float(); // [B, 1, H, W]
+                                               // Plane indices are small integers, exact in f32: |d − k| > r is exact.
+    let outside = (planes.clone() - peak).abs().greater_elem(radius_px as f32); // [B, D, H, W]
+    let least = cost.clone().min_dim(1); // [B, 1, H, W]
+    let weights = (least - cost).exp().mask_fill(outside, 0.0); // [B, D, H, W], 1 at the peak
+    (weights.clone() * planes).sum_dim(1) / weights.sum_dim(1) // [B, 1, H, W]
 }
 
 /// The aggregator: no tensors for soft argmax; `aggregator.convs.{0..4}` for ML-argmax.
@@ -44,11 +64,24 @@ impl Aggregator {
         Self { convs, max_disp }
     }
 
+    /// Disparity with the paper's readout (the one training uses).
+    ///
     /// # Shapes
     /// - cost: `[B, D, H, W]` → disparity_px `[B, 1, H, W]`
     pub fn forward(&self, cost: Tensor<4>) -> Tensor<4> {
+        self.forward_with(cost, Readout::Full)
+    }
+
+    /// Disparity with the soft-argmax `readout` (ignored by ML-argmax, which regresses it).
+    ///
+    /// # Shapes
+    /// - cost: `[B, D, H, W]` → disparity_px `[B, 1, H, W]`
+    pub fn forward_with(&self, cost: Tensor<4>, readout: Readout) -> Tensor<4> {
         let Some((last, hidden)) = self.convs.split_last() else {
-            return soft_argmax(cost);
+            return match readout {
+                Readout::Full => soft_argmax(cost),
+                Readout::Peak { radius_px } => soft_argmax_peak(cost, radius_px),
+            };
         };
         let mut x = cost;
         for conv in hidden {
@@ -90,6 +123,46 @@ mod tests {
         let cost = Tensor::<4>::from_data(TensorData::new(c, [1, 8, 1, 1]), &device);
         let d = soft_argmax(cost).into_scalar::<f32>();
         assert!((d - 3.0).abs() < 1e-4, "{d}");
+    }
+
+    #[test]
+    fn the_peak_readout_matches_naive() {
+        let device = Device::flex();
+        let (b, d, p) = (2, 9, 12);
+        let cost = Tensor::<4>::random([b, d, 3, 4], Distribution::Normal(0.0, 2.0), &device);
+        let c = cost.clone().into_data().try_into_vec_as::<f32>().unwrap();
+        for radius in [0, 2, 9] {
+            let got = soft_argmax_peak(cost.clone(), radius).into_data().try_into_vec_as::<f32>().unwrap();
+            for i in 0..b {
+                for q in 0..p {
+                    let at = |k: usize| c[(i * d + k) * p + q] as f64;
+                    let k = (1..d).fold(0, |k, j| if at(j) < at(k) { j } else { k });
+                    let window = k.saturating_sub(radius)..=(k + radius).min(d - 1);
+                    let z: f64 = window.clone().map(|j| (at(k) - at(j)).exp()).sum();
+                    let want: f64 = window.map(|j| j as f64 * (at(k) - at(j)).exp() / z).sum();
+                    let g = got[i * p + q] as f64;
+                    assert!((g - want).abs() < 1e-4, "radius {radius}: {g} vs {want}");
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn the_readout_reaches_soft_argmax_and_not_ml_argmax() {
+        let device = Device::flex();
+        // Two modes, 60 % at plane 2 and 40 % at plane 12: the full readout lands between them.
+        let mut c = vec![30.0f32; 16];
+        c[2] = -(0.6f32).ln();
+        c[12] = -(0.4f32).ln();
+        let cost = Tensor::<4>::from_data(TensorData::new(c, [1, 16, 1, 1]), &device);
+        let soft = Aggregator::new(AggregatorKind::SoftArgmax, 16, &device);
+        let full = soft.forward(cost.clone()).into_scalar::<f32>();
+        let peak = soft.forward_with(cost.clone(), Readout::Peak { radius_px: 3 }).into_scalar::<f32>();
+        assert!((full - 6.0).abs() < 1e-3 && (peak - 2.0).abs() < 1e-3, "full {full}, peak {peak}");
+        let ml = Aggregator::new(AggregatorKind::MlArgmax, 16, &device);
+        let a = ml.forward(cost.clone()).into_scalar::<f32>();
+        let b = ml.forward_with(cost, Readout::Peak { radius_px: 3 }).into_scalar::<f32>();
+        assert_eq!(a, b);
     }
 
     #[test]

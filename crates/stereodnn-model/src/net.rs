@@ -3,6 +3,7 @@
 
 use burn::prelude::*;
 use burn::tensor::ops::PadMode;
+use stereodnn_core::Readout;
 
 use crate::aggregator::Aggregator;
 use crate::bottleneck::Bottleneck;
@@ -209,7 +210,7 @@ impl StereoNet {
     /// [`StereoNet::forward`], with invalid inputs reported as an error.
     pub fn try_forward(&self, left: Tensor<4>, right: Tensor<4>) -> Result<StereoOutput, ModelError> {
         let views: &[View] = if self.config.twin { &[View::Left, View::Right] } else { &[View::Left] };
-        let mut disp = self.disparities(left, right, views)?;
+        let mut disp = self.disparities(left, right, views, Readout::Full)?;
         let right_px = if self.config.twin { disp.pop() } else { None };
         let left_px = disp.remove(0);
         Ok(StereoOutput { left_px, right_px })
@@ -231,7 +232,20 @@ impl StereoNet {
 
     /// [`StereoNet::infer_left`], with invalid inputs reported as an error.
     pub fn try_infer_left(&self, left: Tensor<4>, right: Tensor<4>) -> Result<Tensor<4>, ModelError> {
-        Ok(self.disparities(left, right, &[View::Left])?.remove(0))
+        self.try_infer_left_with(left, right, Readout::Full)
+    }
+
+    /// [`StereoNet::try_infer_left`] with another soft-argmax readout (inference only).
+    ///
+    /// # Shapes
+    /// - left, right: `[B, 3, H, W]` → `[B, 1, H, W]`
+    pub fn try_infer_left_with(
+        &self,
+        left: Tensor<4>,
+        right: Tensor<4>,
+        readout: Readout,
+    ) -> Result<Tensor<4>, ModelError> {
+        Ok(self.disparities(left, right, &[View::Left], readout)?.remove(0))
     }
 
     /// Disparity of each requested view, `[B, 1, H, W]` each; the views go through the matching
@@ -241,6 +255,7 @@ impl StereoNet {
         left: Tensor<4>,
         right: Tensor<4>,
         views: &[View],
+        readout: Readout,
     ) -> Result<Vec<Tensor<4>>, ModelError> {
         self.check_inputs(&left, &right)?;
         let [b, _, h, w] = left.dims();
@@ -258,7 +273,7 @@ impl StereoNet {
             views.iter().map(|&view| self.first_layer(&features, view, planes)).collect();
         let x = self.matching.forward_after_first(Tensor::cat(first, 0)); // [V·B, w_0, P, h, w]
         let cost = self.upsampler.forward(x).narrow(1, 0, self.config.max_disp); // [V·B, D, Hp, Wp]
-        let disp = self.aggregator.forward(cost); // [V·B, 1, Hp, Wp]
+        let disp = self.aggregator.forward_with(cost, readout); // [V·B, 1, Hp, Wp]
         let disp = if (hp, wp) == (h, w) { disp } else { disp.slice([0..views.len() * b, 0..1, 0..h, 0..w]) };
         Ok((0..views.len()).map(|v| disp.clone().narrow(0, v * b, b)).collect())
     }

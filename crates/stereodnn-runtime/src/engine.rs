@@ -19,7 +19,7 @@ use stereodnn_core::{DisparityMap, ImageRgb};
 use crate::conv::{Conv, Epilogue, Strided, SyncPtr};
 use crate::error::RuntimeError;
 use crate::first_layer::{correlation_volume, FusedScratch};
-use crate::net::{First, Network, Preset, Tower, FEATURES};
+use crate::net::{First, Network, Preset, Readout, Tower, FEATURES};
 use crate::simd::{self, Isa, Simd};
 use crate::volume::{round_up, Volume};
 
@@ -436,56 +436,104 @@ fn run(net: &Network, ws: &mut Workspace, left: &[f32], right: &[f32]) -> Result
         let dst = Strided { base: 0, sd: height * width, sy: width, sx: 1 };
         net.upsampler.forward(u, &mut ws.up_scratch, (d, height, width), &mut ws.cost, dst)?;
         prof.step("upsampler");
-        soft_argmax(net.isa, &ws.cost, d, height, width, &mut ws.disparity);
+        soft_argmax(net.isa, net.readout, &ws.cost, d, height, width, &mut ws.disparity);
         prof.step("soft argmax");
     }
     Ok(())
 }
 
-/// `out[y][x] = Σ_d d · softmax_d(−cost[d][y][x])` (max-subtracted, so stable for any cost).
-pub fn soft_argmax(isa: Isa, cost: &[f32], planes: usize, height: usize, width: usize, out: &mut [f32]) {
+/// Disparity from the upsampled cost `[planes][height][width]` by `readout`: the expectation
+/// `Σ d · e^{−cost[d]} / Σ e^{−cost[d]}` over all planes ([`Readout::Full`]), or over the planes within
+/// the radius of the first plane of least cost ([`Readout::Peak`]). Max-subtracted, so stable for
+/// any cost.
+pub fn soft_argmax(
+    isa: Isa,
+    readout: Readout,
+    cost: &[f32],
+    planes: usize,
+    height: usize,
+    width: usize,
+    out: &mut [f32],
+) {
     assert!(cost.len() >= planes * height * width && out.len() >= height * width, "soft_argmax: sizes");
     let hw = height * width;
+    // Full is the window that holds every plane, so both readouts share one kernel.
+    let radius = match readout {
+        Readout::Full => planes,
+        Readout::Peak { radius_px } => radius_px.min(planes),
+    };
     out[..hw].par_chunks_mut(width).enumerate().for_each(|(y, row)| match isa {
         // SAFETY: `isa` was detected on this CPU.
         #[cfg(target_arch = "x86_64")]
-        Isa::Avx512 => unsafe { soft_argmax_row_avx512(cost, planes, hw, y * width, row) },
+        Isa::Avx512 => unsafe { soft_argmax_row_avx512(cost, planes, radius, hw, y * width, row) },
         #[cfg(target_arch = "x86_64")]
-        Isa::Avx2 => unsafe { soft_argmax_row_avx2(cost, planes, hw, y * width, row) },
+        Isa::Avx2 => unsafe { soft_argmax_row_avx2(cost, planes, radius, hw, y * width, row) },
         // SAFETY: plain Rust.
-        _ => unsafe { soft_argmax_row::<simd::Portable>(cost, planes, hw, y * width, row) },
+        _ => unsafe { soft_argmax_row::<simd::Portable>(cost, planes, radius, hw, y * width, row) },
     });
 }
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f,fma")]
-unsafe fn soft_argmax_row_avx512(cost: &[f32], planes: usize, hw: usize, start: usize, row: &mut [f32]) {
-    soft_argmax_row::<simd::x86::Avx512>(cost, planes, hw, start, row)
+unsafe fn soft_argmax_row_avx512(
+    cost: &[f32],
+    planes: usize,
+    radius: usize,
+    hw: usize,
+    start: usize,
+    row: &mut [f32],
+) {
+    soft_argmax_row::<simd::x86::Avx512>(cost, planes, radius, hw, start, row)
 }
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
-unsafe fn soft_argmax_row_avx2(cost: &[f32], planes: usize, hw: usize, start: usize, row: &mut [f32]) {
-    soft_argmax_row::<simd::x86::Avx2>(cost, planes, hw, start, row)
+unsafe fn soft_argmax_row_avx2(
+    cost: &[f32],
+    planes: usize,
+    radius: usize,
+    hw: usize,
+    start: usize,
+    row: &mut [f32],
+) {
+    soft_argmax_row::<simd::x86::Avx2>(cost, planes, radius, hw, start, row)
 }
 
 #[inline(always)]
-unsafe fn soft_argmax_row<S: Simd>(cost: &[f32], planes: usize, hw: usize, start: usize, row: &mut [f32]) {
+unsafe fn soft_argmax_row<S: Simd>(
+    cost: &[f32],
+    planes: usize,
+    radius: usize,
+    hw: usize,
+    start: usize,
+    row: &mut [f32],
+) {
     let n = row.len();
     let body = n - n % S::LANES;
     let c = cost.as_ptr().add(start);
+    // Plane d is in the window of peak k when r + ½ − |d − k| > 0 (all integers, so no rounding).
+    let reach = radius as f32 + 0.5;
     let mut x = 0;
     while x < body {
         let mut m = S::load(c.add(x));
+        let mut k = S::zero();
         for d in 1..planes {
-            m = S::min(m, S::load(c.add(d * hw + x)));
+            let v = S::load(c.add(d * hw + x));
+            // Strictly less: the first plane of least cost wins a tie.
+            k = S::select_pos(S::add(m, S::mul(v, S::splat(-1.0))), S::splat(d as f32), k);
+            m = S::min(m, v);
         }
         let (mut s, mut t) = (S::zero(), S::zero());
         for d in 0..planes {
+            let dv = S::splat(d as f32);
+            let off = S::add(dv, S::mul(k, S::splat(-1.0)));
+            let dist = S::max(off, S::mul(off, S::splat(-1.0)));
+            let inside = S::add(S::splat(reach), S::mul(dist, S::splat(-1.0)));
             // exp(−cost + min) ≤ 1
             let e = simd::exp_v::<S>(S::fmadd(S::load(c.add(d * hw + x)), S::splat(-1.0), m));
+            let e = S::select_pos(inside, e, S::zero());
             s = S::add(s, e);
-            t = S::fmadd(e, S::splat(d as f32), t);
+            t = S::fmadd(e, dv, t);
         }
         let mut sv = [0.0f32; 16];
         let mut tv = [0.0f32; 16];
@@ -497,10 +545,17 @@ unsafe fn soft_argmax_row<S: Simd>(cost: &[f32], planes: usize, hw: usize, start
         x += S::LANES;
     }
     for (x, out) in row.iter_mut().enumerate().skip(body) {
-        let m = (0..planes).map(|d| *c.add(d * hw + x)).fold(f32::INFINITY, f32::min);
+        let at = |d: usize| *c.add(d * hw + x);
+        let mut k = 0;
+        for d in 1..planes {
+            if at(d) < at(k) {
+                k = d;
+            }
+        }
+        let m = at(k);
         let (mut s, mut t) = (0.0f32, 0.0f32);
-        for d in 0..planes {
-            let e = simd::exp_neg(m - *c.add(d * hw + x));
+        for d in k.saturating_sub(radius)..=(k + radius).min(planes - 1) {
+            let e = simd::exp_neg(m - at(d));
             s += e;
             t += d as f32 * e;
         }
@@ -531,10 +586,45 @@ mod tests {
         cost[h * w + 5] = -1e4;
         for isa in Isa::available() {
             let mut out = vec![0.0; h * w];
-            soft_argmax(isa, &cost, d, h, w, &mut out);
+            soft_argmax(isa, Readout::Full, &cost, d, h, w, &mut out);
             let want = reference::soft_argmax(&cost, d, h, w);
             assert!(max_abs_diff(&out, &want) < 1e-4, "{isa:?}");
             assert!((out[5] - 1.0).abs() < 1e-4);
+            for radius_px in [0, 1, 3, 8, 20] {
+                soft_argmax(isa, Readout::Peak { radius_px }, &cost, d, h, w, &mut out);
+                let want = reference::soft_argmax_peak(&cost, d, h, w, radius_px);
+                assert!(max_abs_diff(&out, &want) < 1e-4, "{isa:?} radius {radius_px}");
+            }
+        }
+    }
+
+    #[test]
+    fn the_peak_readout_keeps_one_mode_where_the_full_one_averages_two() {
+        // Every pixel of two rows (one full SIMD body and a scalar tail): a sharp mode at plane 10
+        // (60 %) and one at plane 40 (40 %), as at an object's edge, plus a tie between two planes.
+        let (d, h, w) = (48, 2, 19);
+        let mut cost = vec![20.0f32; d * h * w];
+        for p in 0..h * w {
+            cost[10 * h * w + p] = -(0.6f32).ln();
+            cost[40 * h * w + p] = -(0.4f32).ln();
+        }
+        let tie = 7;
+        cost[10 * h * w + tie] = 0.0;
+        cost[40 * h * w + tie] = 0.0;
+        for isa in Isa::available() {
+            let mut full = vec![0.0; h * w];
+            let mut peak = vec![0.0; h * w];
+            soft_argmax(isa, Readout::Full, &cost, d, h, w, &mut full);
+            soft_argmax(isa, Readout::Peak { radius_px: 6 }, &cost, d, h, w, &mut peak);
+            for p in (0..h * w).filter(|&p| p != tie) {
+                assert!((full[p] - 22.0).abs() < 0.01, "{isa:?}: full {} at {p}", full[p]);
+                assert!((peak[p] - 10.0).abs() < 0.01, "{isa:?}: peak {} at {p}", peak[p]);
+            }
+            assert!(
+                (peak[tie] - 10.0).abs() < 0.01,
+                "{isa:?}: a tie goes to the first plane, got {}",
+                peak[tie]
+            );
         }
     }
 }

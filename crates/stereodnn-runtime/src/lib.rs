@@ -29,7 +29,8 @@
 //!    volume is never built. Correlation presets build their one-channel volume directly.
 //! 4. 3D encoder-decoder ([`conv::Conv`], [`conv::Deconv3d`] with fused ELU / skip-add-ELU).
 //! 5. Upsampler ([`conv::Upsampler`]) written cropped into the cost, then soft argmax
-//!    ([`engine::soft_argmax`]) or the ML-argmax convolutions; disparity cropped to the input size.
+//!    ([`engine::soft_argmax`], over all planes as the paper and training do, or around the peak:
+//!    [`Network::with_readout`]) or the ML-argmax convolutions; disparity cropped to the input size.
 //!
 //! Every buffer is allocated once per input size and reused ([`Engine`]);
 //! [`estimate_peak_bytes`] predicts the memory of a request without allocating it.
@@ -53,6 +54,6 @@ pub(crate) mod testutil;
 
 pub use engine::{estimate_peak_bytes, Engine};
 pub use error::RuntimeError;
-pub use net::{Network, Preset};
+pub use net::{Network, Preset, Readout};
 pub use simd::Isa;
 pub use volume::Volume;

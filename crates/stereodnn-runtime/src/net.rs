@@ -10,7 +10,7 @@ use crate::error::RuntimeError;
 use crate::first_layer::FusedConcatConv;
 use crate::simd::Isa;
 
-pub use stereodnn_core::Preset;
+pub use stereodnn_core::{Preset, Readout};
 
 /// Feature channels of every preset.
 pub const FEATURES: usize = 32;
@@ -82,6 +82,8 @@ pub(crate) struct Stage {
 pub struct Network {
     pub(crate) preset: Preset,
     pub(crate) max_disp: usize,
+    /// How the soft-argmax presets read disparity out of the cost (ignored by ML-argmax).
+    pub(crate) readout: Readout,
     pub(crate) isa: Isa,
     pub(crate) conv1: Conv,
     pub(crate) tower: Tower,
@@ -356,6 +358,7 @@ impl Network {
         Ok(Network {
             preset,
             max_disp,
+            readout: Readout::Full,
             isa,
             conv1,
             tower,
@@ -393,6 +396,18 @@ impl Network {
         }
         self.max_disp = max_disp;
         Ok(self)
+    }
+
+    /// How disparity is read out of the cost: [`Readout::Full`] (the paper's, as trained) unless
+    /// [`Network::with_readout`] changed it. ML-argmax networks regress disparity and ignore it.
+    pub fn readout(&self) -> Readout {
+        self.readout
+    }
+
+    /// The same network with another soft-argmax readout.
+    pub fn with_readout(mut self, readout: Readout) -> Network {
+        self.readout = readout;
+        self
     }
 
     /// The instruction set the kernels were packed for.

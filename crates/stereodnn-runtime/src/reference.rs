@@ -221,3 +221,26 @@ pub fn soft_argmax(cost: &[f32], planes: usize, h: usize, w: usize) -> Vec<f32> 
     }
     out
 }
+
+/// `Σ_{|d − k| ≤ r} d · e^{−cost[d]} / Σ_{|d − k| ≤ r} e^{−cost[d]}` with `k` the first plane of least
+/// cost (the soft argmax around the peak), in f64.
+pub fn soft_argmax_peak(cost: &[f32], planes: usize, h: usize, w: usize, radius: usize) -> Vec<f32> {
+    let mut out = vec![0.0; h * w];
+    for (p, o) in out.iter_mut().enumerate() {
+        let at = |d: usize| cost[d * h * w + p] as f64;
+        let mut k = 0;
+        for d in 1..planes {
+            if at(d) < at(k) {
+                k = d;
+            }
+        }
+        let (mut s, mut t) = (0.0, 0.0);
+        for d in k.saturating_sub(radius)..=(k + radius).min(planes - 1) {
+            let e = (at(k) - at(d)).exp();
+            s += e;
+            t += d as f64 * e;
+        }
+        *o = (t / s) as f32;
+    }
+    out
+}

@@ -8,7 +8,7 @@ use safetensors::Dtype;
 use stereodnn_core::ImageRgb;
 
 use crate::engine::{estimate_peak_bytes, Engine};
-use crate::net::{Network, Preset, FEATURES};
+use crate::net::{Network, Preset, Readout, FEATURES};
 use crate::reference as r;
 use crate::simd::Isa;
 use crate::testutil::rand_vec;
@@ -80,11 +80,11 @@ fn reference_forward(
     preset: Preset,
     max_disp: usize,
     wts: &HashMap<String, (Vec<usize>, Vec<f32>)>,
-    left: &[f32],
-    right: &[f32],
-    height: usize,
-    width: usize,
-) -> Vec<f32> {
+    (left, right): (&ImageRgb, &ImageRgb),
+    readout: Readout,
+) -> (Vec<f32>, Vec<bool>) {
+    let (height, width) = (left.height(), left.width());
+    let (left, right) = (left.data(), right.data());
     let wb = |n: &str| (&wts[&format!("{n}.weight")].1, &wts[&format!("{n}.bias")].1);
     let (hp, wp) = preset.padded_size(height, width);
     let pad = |img: &[f32]| {
@@ -177,13 +177,30 @@ fn reference_forward(
         let y = r::conv2d(&x, (max_disp, hp, wp), wt, 1, 3, b, 1, 1);
         y.iter().map(|v| max_disp as f32 / (1.0 + (-(*v as f64)).exp() as f32)).collect()
     } else {
-        r::soft_argmax(cost, max_disp, hp, wp)
+        match readout {
+            Readout::Full => r::soft_argmax(cost, max_disp, hp, wp),
+            Readout::Peak { radius_px } => r::soft_argmax_peak(cost, max_disp, hp, wp, radius_px),
+        }
     };
+    // The peak readout jumps where two planes tie for least cost, so a pixel whose two least costs
+    // lie closer than the runtime's rounding may legitimately differ: mark the clear ones.
+    let clear_full: Vec<bool> = (0..hp * wp)
+        .map(|p| {
+            if preset.ml_argmax() || readout == Readout::Full {
+                return true;
+            }
+            let mut c: Vec<f32> = (0..max_disp).map(|d| cost[d * hp * wp + p]).collect();
+            c.sort_by(f32::total_cmp);
+            c[1] - c[0] > 1e-3
+        })
+        .collect();
     let mut out = vec![0.0; height * width];
+    let mut clear = vec![false; height * width];
     for y in 0..height {
         out[y * width..(y + 1) * width].copy_from_slice(&disp_full[y * wp..y * wp + width]);
+        clear[y * width..(y + 1) * width].copy_from_slice(&clear_full[y * wp..y * wp + width]);
     }
-    out
+    (out, clear)
 }
 
 fn image(width: usize, height: usize, seed: u64) -> ImageRgb {
@@ -201,21 +218,53 @@ fn preset_matches_the_naive_reference(preset: Preset) {
         let left = image(width, height, 61);
         // Right = left shifted by 2 px plus noise, so the costs are not flat.
         let right = image(width, height, 62);
-        let want = reference_forward(preset, max_disp, &wts, left.data(), right.data(), height, width);
-        // Every instruction set on the cheapest preset (the kernels test them all), the best elsewhere.
+        // Every instruction set on the cheapest preset (the kernels test them all), the best elsewhere;
+        // the peak readout on the cheapest and on ML-argmax (which must ignore it).
         let isas = if preset == Preset::Tiny { Isa::available() } else { vec![Isa::detect()] };
-        for isa in isas {
-            let net = Network::from_bytes_with_isa(&bytes, Some(preset), isa).unwrap();
-            let mut engine = Engine::new(net);
-            let got = engine.infer(&left, &right).unwrap();
-            let err = got.values_px().iter().zip(&want).map(|(a, b)| (a - b).abs()).fold(0.0, f32::max);
-            let spread =
-                want.iter().cloned().fold(f32::MIN, f32::max) - want.iter().cloned().fold(f32::MAX, f32::min);
-            assert!(err < 1e-3, "{preset} {isa:?}: max abs error {err} px (output spread {spread})");
-            assert!(spread > 0.05, "{preset}: degenerate output, spread {spread}");
-            // A second frame through the same workspace gives the same answer.
-            let again = engine.infer(&left, &right).unwrap();
-            assert_eq!(again.values_px(), got.values_px(), "{preset}: workspace carries state");
+        let readouts = if preset == Preset::Tiny || preset.ml_argmax() {
+            vec![Readout::Full, Readout::Peak { radius_px: 2 }]
+        } else {
+            vec![Readout::Full]
+        };
+        let mut outputs = Vec::new();
+        for readout in readouts {
+            let (want, clear) = reference_forward(preset, max_disp, &wts, (&left, &right), readout);
+            let n_clear = clear.iter().filter(|c| **c).count();
+            assert!(n_clear * 10 >= clear.len() * 9, "{preset} {readout:?}: only {n_clear} clear pixels");
+            for &isa in &isas {
+                let net =
+                    Network::from_bytes_with_isa(&bytes, Some(preset), isa).unwrap().with_readout(readout);
+                let mut engine = Engine::new(net);
+                let got = engine.infer(&left, &right).unwrap();
+                let err = got
+                    .values_px()
+                    .iter()
+                    .zip(&want)
+                    .zip(&clear)
+                    .filter(|(_, c)| **c)
+                    .map(|((a, b), _)| (a - b).abs())
+                    .fold(0.0, f32::max);
+                let spread = want.iter().cloned().fold(f32::MIN, f32::max)
+                    - want.iter().cloned().fold(f32::MAX, f32::min);
+                assert!(
+                    err < 1e-3,
+                    "{preset} {isa:?} {readout:?}: max abs error {err} px (output spread {spread})"
+                );
+                assert!(spread > 0.05, "{preset}: degenerate output, spread {spread}");
+                // A second frame through the same workspace gives the same answer.
+                let again = engine.infer(&left, &right).unwrap();
+                assert_eq!(again.values_px(), got.values_px(), "{preset}: workspace carries state");
+                outputs.push(got.values_px().to_vec());
+            }
+        }
+        // The two readouts must differ where they apply and agree where they do not.
+        if let (Some(first), Some(last)) = (outputs.first(), outputs.last()) {
+            let gap = first.iter().zip(last).map(|(a, b)| (a - b).abs()).fold(0.0, f32::max);
+            if preset.ml_argmax() {
+                assert_eq!(gap, 0.0, "ml-argmax must ignore the readout");
+            } else if preset == Preset::Tiny {
+                assert!(gap > 0.05, "the peak readout changed nothing (max gap {gap} px)");
+            }
         }
     }
 }

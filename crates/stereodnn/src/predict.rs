@@ -3,7 +3,7 @@
 
 use anyhow::{bail, Context, Result};
 use std::path::{Path, PathBuf};
-use stereodnn_core::{DisparityMap, ImageRgb};
+use stereodnn_core::{DisparityMap, ImageRgb, Readout};
 
 /// A trained model compiled into the binary.
 pub struct EmbeddedModel {
@@ -113,6 +113,38 @@ pub enum EngineKind {
     Burn,
 }
 
+/// How soft-argmax networks read disparity out of their cost, on the command line.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum ReadoutKind {
+    /// Soft argmax within --peak-radius-px of the most probable disparity: one surface per pixel at
+    /// object edges (no disparities between foreground and background).
+    Peak,
+    /// Soft argmax over every disparity, as the paper and training do.
+    Full,
+}
+
+/// The readout options that `infer`, `demo` and `eval` share.
+#[derive(clap::Args, Debug, Clone, Copy)]
+pub struct ReadoutArgs {
+    /// How a soft-argmax network turns its cost into disparity (ML-argmax networks regress it and
+    /// ignore this).
+    #[arg(long, value_enum, default_value_t = ReadoutKind::Peak)]
+    pub readout: ReadoutKind,
+    /// Half-width of the peak readout's window, in disparities (px at network resolution).
+    #[arg(long, default_value_t = Readout::DEFAULT_RADIUS_PX)]
+    pub peak_radius_px: usize,
+}
+
+impl ReadoutArgs {
+    /// The readout these options ask for.
+    pub fn readout(&self) -> Readout {
+        match self.readout {
+            ReadoutKind::Peak => Readout::Peak { radius_px: self.peak_radius_px },
+            ReadoutKind::Full => Readout::Full,
+        }
+    }
+}
+
 enum Inner {
     Runtime(Box<stereodnn_runtime::Engine>),
     Burn(Box<stereodnn_model::StereoNet>, burn::prelude::Device),
@@ -124,13 +156,20 @@ pub struct Predictor {
     preset: String,
     max_disp: usize,
     trained_max_disp: usize,
+    readout: Readout,
     label: String,
 }
 
 impl Predictor {
     /// Loads `source` for `engine`; `max_disp` overrides the file's maximum disparity (soft-argmax
-    /// presets only: their weights do not depend on it).
-    pub fn load(source: &ModelSource, engine: EngineKind, max_disp: Option<usize>) -> Result<Self> {
+    /// presets only: their weights do not depend on it); soft-argmax networks read disparity out by
+    /// `readout`.
+    pub fn load(
+        source: &ModelSource,
+        engine: EngineKind,
+        max_disp: Option<usize>,
+        readout: Readout,
+    ) -> Result<Self> {
         let label = source.label();
         match engine {
             EngineKind::Runtime => {
@@ -146,7 +185,10 @@ impl Predictor {
                     preset: net.preset().to_string(),
                     max_disp: net.max_disp(),
                     trained_max_disp: trained,
-                    inner: Inner::Runtime(Box::new(stereodnn_runtime::Engine::new(net))),
+                    readout,
+                    inner: Inner::Runtime(Box::new(stereodnn_runtime::Engine::new(
+                        net.with_readout(readout),
+                    ))),
                     label,
                 })
             }
@@ -168,6 +210,7 @@ impl Predictor {
                     preset: net.config().preset.to_string(),
                     max_disp: net.config().max_disp,
                     trained_max_disp: trained,
+                    readout,
                     inner: Inner::Burn(Box::new(net), device),
                     label,
                 })
@@ -190,9 +233,20 @@ impl Predictor {
         self.trained_max_disp
     }
 
-    /// Whether the maximum disparity can be changed (false for ML-argmax).
-    pub fn max_disp_is_free(&self) -> bool {
+    /// Whether the network ends in a soft argmax: every preset but ML-argmax, which regresses
+    /// disparity with D-channel convolutions.
+    fn is_soft_argmax(&self) -> bool {
         self.preset != "ml-argmax"
+    }
+
+    /// Whether the maximum disparity can be changed (soft-argmax weights do not depend on it).
+    pub fn max_disp_is_free(&self) -> bool {
+        self.is_soft_argmax()
+    }
+
+    /// The readout this predictor uses, `None` for ML-argmax networks (which have none).
+    pub fn readout(&self) -> Option<Readout> {
+        self.is_soft_argmax().then_some(self.readout)
     }
 
     /// Model name for messages.
@@ -210,7 +264,7 @@ impl Predictor {
                 let to_tensor = |img: &ImageRgb| {
                     Tensor::<4>::from_data(TensorData::new(img.data().to_vec(), [1, 3, h, w]), &*device)
                 };
-                let out = net.try_infer_left(to_tensor(left), to_tensor(right))?;
+                let out = net.try_infer_left_with(to_tensor(left), to_tensor(right), self.readout)?;
                 let values = out
                     .into_data()
                     .try_to_vec::<f32>()

@@ -255,6 +255,49 @@ fn infer_at_a_scale_predicts_what_eval_at_that_scale_scores() {
 }
 
 #[test]
+fn the_readout_reaches_both_engines_and_eval() {
+    let dir = tempfile::tempdir().unwrap();
+    let model = random_model(dir.path());
+    let synth = synth_set(dir.path(), "1", "96", "48", &["--seed", "12", "--quiet"]);
+    let image = |view: &str| synth.join("training").join(view).join("000000_10.png");
+    let (left, right) = (image("image_2"), image("image_3"));
+    let infer = |tag: &str, extra: &[&str]| -> Vec<f32> {
+        let out = dir.path().join(format!("infer-{tag}"));
+        let args =
+            ["infer", "--left", s(&left), "--right", s(&right), "--model", s(&model), "--max-disp", "16"];
+        run_ok(&[&args[..], extra, &["--out", s(&out)]].concat());
+        stereodnn_io::pfm::read_pfm(&out.join("disparity.pfm")).unwrap().values_px().to_vec()
+    };
+    let peak = infer("peak", &[]);
+    let full = infer("full", &["--readout", "full"]);
+    let argmax = infer("argmax", &["--peak-radius-px", "0"]);
+    let gap = |a: &[f32], b: &[f32]| a.iter().zip(b).map(|(x, y)| (x - y).abs()).fold(0.0, f32::max);
+    assert!(gap(&peak, &full) > 0.1, "the default (peak) readout equals the full one");
+    assert!(argmax.iter().all(|d| d.fract() == 0.0), "radius 0 is the plain argmax");
+    // The Burn model reads out alike; the peak readout may flip where two disparities nearly tie,
+    // so compare the median there.
+    let full_burn = infer("full-burn", &["--readout", "full", "--engine", "burn"]);
+    assert!(gap(&full, &full_burn) < 1e-2, "full: runtime and Burn differ by {}", gap(&full, &full_burn));
+    let peak_burn = infer("peak-burn", &["--engine", "burn"]);
+    let mut diffs: Vec<f32> = peak.iter().zip(&peak_burn).map(|(a, b)| (a - b).abs()).collect();
+    diffs.sort_by(f32::total_cmp);
+    assert!(
+        diffs[diffs.len() / 2] < 1e-3,
+        "peak: runtime and Burn differ, median {}",
+        diffs[diffs.len() / 2]
+    );
+    // eval scores what infer writes, readout included.
+    let out = dir.path().join("eval");
+    for (readout, want) in [("full", &full), ("peak", &peak)] {
+        let args = ["eval", "--dataset", "synthetic", "--root", s(&synth), "--model", s(&model)];
+        let opts = ["--max-disp", "16", "--readout", readout, "--save-pred", "--quiet", "--out", s(&out)];
+        run_ok(&[&args[..], &opts].concat());
+        let pred = stereodnn_io::pfm::read_pfm(&out.join("tiny-random/pred/000000_10.pfm")).unwrap();
+        assert_eq!(pred.values_px(), &want[..], "{readout}");
+    }
+}
+
+#[test]
 fn a_folder_without_truth_is_scored_photometrically_at_any_scale() {
     let dir = tempfile::tempdir().unwrap();
     let model = random_model(dir.path());

@@ -116,7 +116,12 @@ fn time_burn(
     repeats: usize,
 ) -> Result<(f64, Option<u64>)> {
     let source = ModelSource::File("bench".into(), bytes.to_vec());
-    let mut p = Predictor::load(&source, crate::predict::EngineKind::Burn, Some(max_disp))?;
+    let mut p = Predictor::load(
+        &source,
+        crate::predict::EngineKind::Burn,
+        Some(max_disp),
+        stereodnn_core::Readout::Full,
+    )?;
     stereodnn_train::bench::reset_peak_rss();
     p.predict(left, right)?;
     let mut times = Vec::new();

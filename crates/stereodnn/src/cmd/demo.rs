@@ -4,7 +4,7 @@
 //! the demo runs from any folder (see `fixtures/aloe/README.md` for provenance and licence).
 
 use crate::cmd::infer::{infer_pair, load_predictor, write_outputs};
-use crate::predict::EngineKind;
+use crate::predict::{EngineKind, ReadoutArgs};
 use anyhow::{Context, Result};
 use std::path::PathBuf;
 
@@ -27,6 +27,8 @@ pub struct Args {
     /// Which implementation runs the network.
     #[arg(long, value_enum, default_value_t = EngineKind::Runtime)]
     pub engine: EngineKind,
+    #[command(flatten)]
+    pub readout: ReadoutArgs,
     /// Resize the pair by S before the network (in (0, 4]), with the maximum disparity scaled
     /// alike; scored at the pair's size. For studying scale; the figures quoted are at 1.
     #[arg(long, default_value_t = 1.0)]
@@ -44,7 +46,8 @@ pub fn run(args: Args) -> Result<()> {
     crate::cmd::infer::check_out_dir(&args.out)?;
     // The networks take an even maximum disparity.
     let max_disp = (((DEMO_MAX_DISP as f64 * args.scale) / 2.0).round() as usize * 2).max(2);
-    let mut predictor = load_predictor(args.model.as_deref(), args.engine, Some(max_disp), 320)?;
+    let mut predictor =
+        load_predictor(args.model.as_deref(), args.engine, args.readout.readout(), Some(max_disp), 320)?;
     let input = args.out.join("input");
     std::fs::create_dir_all(&input).with_context(|| format!("creating {}", input.display()))?;
     let (left, right, gt) = (input.join("left.png"), input.join("right.png"), input.join("gt_disp.png"));
@@ -73,6 +76,7 @@ pub fn run(args: Args) -> Result<()> {
             "model": predictor.label(),
             "preset": predictor.preset(),
             "max_disp": predictor.max_disp(),
+            "readout": predictor.readout(),
             "scale": args.scale,
             "network_ms": result.network_ms,
             "d1_all_pct": s.d1_all_pct,
@@ -88,6 +92,9 @@ pub fn run(args: Args) -> Result<()> {
         };
         println!("Aloe (Middlebury 2006, 320×277, max disparity {} px{at})", predictor.max_disp());
         println!("model       {} ({})", predictor.label(), predictor.preset());
+        if let Some(readout) = predictor.readout() {
+            println!("readout     {readout}");
+        }
         println!("network     {:.0} ms", result.network_ms);
         println!("D1-all      {}   (KITTI rule, background interpolation)", pct(s.d1_all_pct));
         println!("bad-2       {}   (Middlebury)", pct(s.mb_bad_2_pct));

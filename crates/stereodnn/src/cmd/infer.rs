@@ -1,10 +1,10 @@
 //! `stereodnn infer`: disparity, depth, point cloud and top-down view of rectified pairs.
 
-use crate::predict::{auto_max_disp, EngineKind, ModelSource, Predictor};
+use crate::predict::{auto_max_disp, EngineKind, ModelSource, Predictor, ReadoutArgs};
 use anyhow::{bail, Context, Result};
 use std::path::{Path, PathBuf};
 use std::time::Instant;
-use stereodnn_core::{DisparityMap, ImageRgb, StereoCalibration};
+use stereodnn_core::{DisparityMap, ImageRgb, Readout, StereoCalibration};
 
 /// Arguments of `stereodnn infer`.
 #[derive(clap::Args, Debug, Clone)]
@@ -44,6 +44,8 @@ pub struct Args {
     /// Which implementation runs the network.
     #[arg(long, value_enum, default_value_t = EngineKind::Runtime)]
     pub engine: EngineKind,
+    #[command(flatten)]
+    pub readout: ReadoutArgs,
     /// Colour map of disparity_color.png.
     #[arg(long, value_enum, default_value_t = ColormapArg::Kitti)]
     pub colormap: ColormapArg,
@@ -340,11 +342,12 @@ pub fn write_outputs(
 pub fn load_predictor(
     model: Option<&str>,
     engine: EngineKind,
+    readout: Readout,
     max_disp: Option<usize>,
     width_at_network: usize,
 ) -> Result<Predictor> {
     let source = ModelSource::resolve(model)?;
-    let probe = Predictor::load(&source, engine, max_disp)?;
+    let probe = Predictor::load(&source, engine, max_disp, readout)?;
     if max_disp.is_some() || !probe.max_disp_is_free() {
         return Ok(probe);
     }
@@ -359,7 +362,7 @@ pub fn load_predictor(
         probe.trained_max_disp()
     );
     drop(probe);
-    Predictor::load(&source, engine, Some(auto))
+    Predictor::load(&source, engine, Some(auto), readout)
 }
 
 /// Runs the subcommand.
@@ -372,8 +375,15 @@ pub fn run(args: Args) -> Result<()> {
     let (w0, h0) = image_dimensions(&jobs[0].left)?;
     let calib = calibration(&args, w0, h0)?;
     let (net_width, _) = stereodnn_data::augment::scaled_size(w0, h0, args.scale);
-    let mut predictor = load_predictor(args.model.as_deref(), args.engine, args.max_disp, net_width)?;
-    eprintln!("stereodnn: model {} ({}), engine {:?}", predictor.label(), predictor.preset(), args.engine);
+    let mut predictor =
+        load_predictor(args.model.as_deref(), args.engine, args.readout.readout(), args.max_disp, net_width)?;
+    eprintln!(
+        "stereodnn: model {} ({}), engine {:?}{}",
+        predictor.label(),
+        predictor.preset(),
+        args.engine,
+        predictor.readout().map(|r| format!(", {r}")).unwrap_or_default()
+    );
 
     // The network's reach in output pixels, so a scaled run keeps the colours of a plain one.
     let colour_max_px = predictor.max_disp() as f32 / args.scale as f32;
