@@ -91,7 +91,8 @@ mod tests {
         let device = Device::flex();
         device.seed(3);
         let net = StereoNetConfig::preset(Preset::Tiny, 8).init(&device);
-        let want = stereodnn_train::validate::validate(&net, &ds, &device).unwrap();
+        let want =
+            stereodnn_train::validate::validate(&net, &ds, &device, stereodnn_core::Readout::Full).unwrap();
         let got = score(&ds, |s| {
             let t = |img: &stereodnn_core::ImageRgb| {
                 Tensor::<4>::from_data(

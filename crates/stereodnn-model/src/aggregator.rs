@@ -148,6 +148,26 @@ mod tests {
     }
 
     #[test]
+    fn the_peak_readout_has_gradients_inside_its_window_only() {
+        let device = Device::flex().autodiff();
+        let mut c = vec![10.0f32; 16];
+        c[5] = 0.0; // the peak
+        for (d, v) in [(3, 1.0), (7, 2.0), (12, 0.5)] {
+            c[d] = v;
+        }
+        let cost = Tensor::<4>::from_data(TensorData::new(c, [1, 16, 1, 1]), &device).require_grad();
+        let grads = soft_argmax_peak(cost.clone(), 2).sum().backward();
+        let g = cost.grad(&grads).unwrap().into_data().try_into_vec_as::<f32>().unwrap();
+        for (d, v) in g.iter().enumerate() {
+            if (3..=7).contains(&d) {
+                assert!(v.abs() > 1e-6 || d == 5, "plane {d} in the window has no gradient");
+            } else {
+                assert_eq!(*v, 0.0, "plane {d} outside the window has gradient {v}");
+            }
+        }
+    }
+
+    #[test]
     fn the_readout_reaches_soft_argmax_and_not_ml_argmax() {
         let device = Device::flex();
         // Two modes, 60 % at plane 2 and 40 % at plane 12: the full readout lands between them.

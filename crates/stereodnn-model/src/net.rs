@@ -209,8 +209,22 @@ impl StereoNet {
 
     /// [`StereoNet::forward`], with invalid inputs reported as an error.
     pub fn try_forward(&self, left: Tensor<4>, right: Tensor<4>) -> Result<StereoOutput, ModelError> {
+        self.try_forward_with(left, right, Readout::Full)
+    }
+
+    /// [`StereoNet::try_forward`] with another soft-argmax readout (its gradients reach only the
+    /// cost planes inside the window).
+    ///
+    /// # Shapes
+    /// - left, right: `[B, 3, H, W]` → disparities `[B, 1, H, W]` in pixels
+    pub fn try_forward_with(
+        &self,
+        left: Tensor<4>,
+        right: Tensor<4>,
+        readout: Readout,
+    ) -> Result<StereoOutput, ModelError> {
         let views: &[View] = if self.config.twin { &[View::Left, View::Right] } else { &[View::Left] };
-        let mut disp = self.disparities(left, right, views, Readout::Full)?;
+        let mut disp = self.disparities(left, right, views, readout)?;
         let right_px = if self.config.twin { disp.pop() } else { None };
         let left_px = disp.remove(0);
         Ok(StereoOutput { left_px, right_px })

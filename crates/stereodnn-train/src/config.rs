@@ -55,6 +55,7 @@ use crate::loss::{LossPreset, LossWeights};
 use crate::TrainError;
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
+use stereodnn_core::Readout;
 
 /// A whole training run.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -102,6 +103,19 @@ pub struct ModelSection {
     /// (`StereoNet::with_difference_first_conv`); weights loaded with the conv are kept as they are.
     #[serde(default, skip_serializing_if = "std::ops::Not::not")]
     pub difference_first_conv: bool,
+    /// The soft-argmax readout that training and validation use: the paper's `{ kind = "full" }`
+    /// by default, or `{ kind = "peak", radius_px = R }`, the readout inference defaults to (the
+    /// window follows the argmin, so gradients reach only the planes within R of the peak).
+    #[serde(default = "full_readout", skip_serializing_if = "is_full_readout")]
+    pub readout: Readout,
+}
+
+fn full_readout() -> Readout {
+    Readout::Full
+}
+
+fn is_full_readout(r: &Readout) -> bool {
+    *r == Readout::Full
 }
 
 fn default_true() -> bool {
@@ -741,6 +755,18 @@ steps = 300
         // Round trip through the saved form.
         let again = RunConfig::from_toml_str(&c.to_toml_string().unwrap()).unwrap();
         assert_eq!(again, c);
+    }
+
+    #[test]
+    fn the_training_readout_is_full_unless_set_and_round_trips() {
+        let c = RunConfig::from_toml_str(EXAMPLE).unwrap();
+        assert_eq!(c.model.readout, Readout::Full);
+        assert!(!c.to_toml_string().unwrap().contains("readout"), "the default is not written out");
+        let c = c.with_overrides(&["model.readout={ kind = \"peak\", radius_px = 4 }".into()]).unwrap();
+        assert_eq!(c.model.readout, Readout::Peak { radius_px: 4 });
+        let again = RunConfig::from_toml_str(&c.to_toml_string().unwrap()).unwrap();
+        assert_eq!(again, c);
+        assert!(c.with_overrides(&["model.readout={ kind = \"mode\" }".into()]).is_err());
     }
 
     #[test]

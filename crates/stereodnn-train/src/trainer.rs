@@ -241,7 +241,7 @@ pub fn train_step(
     let mut t = StageTimes::default();
     let t0 = Instant::now();
     let out = net
-        .try_forward(batch.left.clone(), batch.right.clone())
+        .try_forward_with(batch.left.clone(), batch.right.clone(), cfg.model.readout)
         .map_err(|e| TrainError::Model(e.to_string()))?;
     sync(device);
     t.forward_s = t0.elapsed().as_secs_f64();
@@ -469,7 +469,8 @@ pub fn train(cfg: &RunConfig, opts: &TrainOptions) -> Result<TrainSummary, Train
         .map_err(|e| TrainError::Data(e.to_string()))?;
     let dense = cfg.loss.supervision == "dense";
 
-    let run_validation = |net: &StereoNet| validate(&net.valid(), val_set.as_ref(), &plain);
+    let run_validation =
+        |net: &StereoNet| validate(&net.valid(), val_set.as_ref(), &plain, cfg.model.readout);
     let mut first_val = None;
     let mut last_val = None;
     let mut last_val_step = 0;

@@ -8,7 +8,7 @@
 use crate::TrainError;
 use burn::tensor::{Device, Tensor, TensorData};
 use serde::{Deserialize, Serialize};
-use stereodnn_core::DisparityMap;
+use stereodnn_core::{DisparityMap, Readout};
 use stereodnn_data::{StereoDataset, StereoSample};
 use stereodnn_metrics::epe::{epe_counts, EpeCounts};
 use stereodnn_metrics::is_d1_outlier;
@@ -27,15 +27,21 @@ pub struct ValMetrics {
     pub samples: usize,
 }
 
-/// Runs `net` (left view only) on every sample of `val` and scores it.
+/// Runs `net` (left view only, disparity read out by `readout`) on every sample of `val` and scores it.
 ///
 /// `net` should be a validation copy (`Module::valid`) on a plain device; `device` is where the inputs go.
-pub fn validate(net: &StereoNet, val: &dyn StereoDataset, device: &Device) -> Result<ValMetrics, TrainError> {
+pub fn validate(
+    net: &StereoNet,
+    val: &dyn StereoDataset,
+    device: &Device,
+    readout: Readout,
+) -> Result<ValMetrics, TrainError> {
     score_predictions(val, |s| {
         let (w, h) = (s.width(), s.height());
         let left = Tensor::<4>::from_data(TensorData::new(s.left.data().to_vec(), [1, 3, h, w]), device);
         let right = Tensor::<4>::from_data(TensorData::new(s.right.data().to_vec(), [1, 3, h, w]), device);
-        let pred = net.try_infer_left(left, right).map_err(|e| TrainError::Model(e.to_string()))?;
+        let pred =
+            net.try_infer_left_with(left, right, readout).map_err(|e| TrainError::Model(e.to_string()))?;
         pred.into_data()
             .try_to_vec::<f32>()
             .map_err(|e| TrainError::Model(format!("reading the prediction: {e:?}")))
