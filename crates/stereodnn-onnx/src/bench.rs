@@ -6,6 +6,7 @@
 
 use std::path::{Path, PathBuf};
 
+use stereodnn_core::Readout;
 use stereodnn_model::{device_from_name, Preset, StereoNetConfig};
 
 use crate::error::OnnxError;
@@ -59,7 +60,7 @@ pub fn export_random(row: &BenchRow, dir: &Path) -> Result<PathBuf, OnnxError> {
     let config = StereoNetConfig::preset(row.preset, row.max_disp);
     let device = device_from_name("cpu").map_err(OnnxError::Config)?;
     let net = config.try_init(&device).map_err(OnnxError::Config)?;
-    export_net(&net, ExportSize { height: row.height, width: row.width }, &path)?;
+    export_net(&net, ExportSize { height: row.height, width: row.width }, Readout::Full, &path)?;
     Ok(path)
 }
 

@@ -22,6 +22,7 @@ use std::collections::BTreeSet;
 use std::path::Path;
 
 use prost::Message;
+use stereodnn_core::Readout;
 use stereodnn_model::{
     AggregatorKind, CostVolumeKind, FeatureTowerKind, StereoNet, StereoNetConfig, FEATURES,
 };
@@ -75,6 +76,7 @@ pub fn build_model(
     config: &StereoNetConfig,
     weights: &Weights,
     size: ExportSize,
+    readout: Readout,
 ) -> Result<ModelProto, OnnxError> {
     config.validate().map_err(OnnxError::Config)?;
     check_weights(config, weights, "in memory")?;
@@ -89,7 +91,7 @@ pub fn build_model(
     if height > 1 << 16 || width > 1 << 16 {
         return Err(OnnxError::InputSize { height, width, reason: "larger than 65536 pixels".into() });
     }
-    let mut net = NetBuilder { g: GraphBuilder::default(), weights, added: BTreeSet::new() };
+    let mut net = NetBuilder { g: GraphBuilder::default(), weights, added: BTreeSet::new(), readout };
     let disparity = net.network(config, size);
     let mut g = net.g;
     if !g.rename_last_output(&disparity, OUTPUT_NAME) {
@@ -114,6 +116,7 @@ pub fn build_model(
         ("stereodnn.input", "rgb01".to_string()),
         ("stereodnn.height", height.to_string()),
         ("stereodnn.width", width.to_string()),
+        ("stereodnn.readout", readout_label(config, readout)),
     ];
     Ok(ModelProto {
         ir_version: Some(IR_VERSION),
@@ -142,27 +145,48 @@ pub fn write_model(model: &ModelProto, path: &Path) -> Result<usize, OnnxError> 
     Ok(bytes.len())
 }
 
-/// Exports `config` with `weights` to `out` at a static input size.
+/// The `stereodnn.readout` metadata: `full`, `peak:R` or, for ML-argmax, `none`.
+fn readout_label(config: &StereoNetConfig, readout: Readout) -> String {
+    match (config.aggregator, readout) {
+        (AggregatorKind::MlArgmax, _) => "none".into(),
+        (_, Readout::Full) => "full".into(),
+        (_, Readout::Peak { radius_px }) => format!("peak:{radius_px}"),
+    }
+}
+
+/// Exports `config` with `weights` to `out` at a static input size, soft-argmax networks with
+/// `readout`.
 pub fn export(
     config: &StereoNetConfig,
     weights: &Weights,
     size: ExportSize,
+    readout: Readout,
     out: &Path,
 ) -> Result<ExportSummary, OnnxError> {
-    let model = build_model(config, weights, size)?;
+    let model = build_model(config, weights, size, readout)?;
     let bytes = write_model(&model, out)?;
     Ok(summarize(config, weights, size, &model, bytes))
 }
 
 /// Exports a Burn network (its configuration and current parameters) to `out`.
-pub fn export_net(net: &StereoNet, size: ExportSize, out: &Path) -> Result<ExportSummary, OnnxError> {
-    export(net.config(), &Weights::from_net(net), size, out)
+pub fn export_net(
+    net: &StereoNet,
+    size: ExportSize,
+    readout: Readout,
+    out: &Path,
+) -> Result<ExportSummary, OnnxError> {
+    export(net.config(), &Weights::from_net(net), size, readout, out)
 }
 
 /// Reads a weights file (preset and max disparity from its metadata) and exports it to `out`.
-pub fn export_file(weights_path: &Path, size: ExportSize, out: &Path) -> Result<ExportSummary, OnnxError> {
+pub fn export_file(
+    weights_path: &Path,
+    size: ExportSize,
+    readout: Readout,
+    out: &Path,
+) -> Result<ExportSummary, OnnxError> {
     let file = read_weights_file(weights_path)?;
-    export(&file.config, &file.weights, size, out)
+    export(&file.config, &file.weights, size, readout, out)
 }
 
 fn summarize(
@@ -192,6 +216,7 @@ struct NetBuilder<'a> {
     g: GraphBuilder,
     weights: &'a Weights,
     added: BTreeSet<String>,
+    readout: Readout,
 }
 
 impl NetBuilder<'_> {
@@ -491,18 +516,38 @@ impl NetBuilder<'_> {
         let d = config.max_disp;
         match config.aggregator {
             AggregatorKind::SoftArgmax => {
-                let neg = self.g.node("Neg", &[cost], vec![], "neg_cost");
-                let prob = self.g.node("Softmax", &[&neg], vec![("axis", Attr::Int(1))], "prob"); // [1,D,Hp,Wp]
                 let values: Vec<f32> = (0..d).map(|k| k as f32).collect();
                 let disp_values = self.g.f32_const("aggregator.disparity_values_px", &[1, d, 1, 1], &values);
-                let weighted = self.g.node("Mul", &[&prob, &disp_values], vec![], "weighted");
                 let axis1 = self.g.i64_const("axes", &[1]);
-                self.g.node(
-                    "ReduceSum",
-                    &[&weighted, &axis1],
-                    vec![("keepdims", Attr::Int(1))],
-                    "disparity_px",
-                )
+                let keep = || vec![("keepdims", Attr::Int(1))];
+                let Readout::Peak { radius_px } = self.readout else {
+                    let neg = self.g.node("Neg", &[cost], vec![], "neg_cost");
+                    let prob = self.g.node("Softmax", &[&neg], vec![("axis", Attr::Int(1))], "prob"); // [1,D,Hp,Wp]
+                    let weighted = self.g.node("Mul", &[&prob, &disp_values], vec![], "weighted");
+                    return self.g.node("ReduceSum", &[&weighted, &axis1], keep(), "disparity_px");
+                };
+                // The peak readout: e^(c_k − c_d) over |d − k| ≤ r, k the first least-cost plane
+                // (ArgMin's default), renormalized. Opset 17's ReduceMin takes its axes as an
+                // attribute.
+                let mut arg = keep();
+                arg.push(("axis", Attr::Int(1)));
+                let peak = self.g.node("ArgMin", &[cost], arg, "peak_index"); // [1,1,Hp,Wp] int64
+                let peak = self.g.node("Cast", &[&peak], vec![("to", Attr::Int(1))], "peak_px"); // float
+                let offset = self.g.node("Sub", &[&disp_values, &peak], vec![], "peak_offset"); // [1,D,Hp,Wp]
+                let distance = self.g.node("Abs", &[&offset], vec![], "peak_distance");
+                let radius = self.g.f32_const("aggregator.peak_radius_px", &[1], &[radius_px as f32]);
+                let inside = self.g.node("LessOrEqual", &[&distance, &radius], vec![], "in_window");
+                let mut min = keep();
+                min.push(("axes", Attr::Ints(vec![1])));
+                let least = self.g.node("ReduceMin", &[cost], min, "least_cost"); // [1,1,Hp,Wp]
+                let shifted = self.g.node("Sub", &[&least, cost], vec![], "shifted_cost"); // ≤ 0
+                let e = self.g.node("Exp", &[&shifted], vec![], "peak_weight");
+                let zero = self.g.f32_const("aggregator.zero", &[1], &[0.0]);
+                let w = self.g.node("Where", &[&inside, &e, &zero], vec![], "window_weight");
+                let weighted = self.g.node("Mul", &[&w, &disp_values], vec![], "weighted");
+                let num = self.g.node("ReduceSum", &[&weighted, &axis1], keep(), "weighted_sum");
+                let den = self.g.node("ReduceSum", &[&w, &axis1], keep(), "weight_sum");
+                self.g.node("Div", &[&num, &den], vec![], "disparity_px")
             }
             AggregatorKind::MlArgmax => {
                 let mut x = cost.to_string();
@@ -563,7 +608,8 @@ mod tests {
         for config in configs {
             let preset = config.preset;
             let w = weights(&config);
-            let model = build_model(&config, &w, ExportSize { height: 30, width: 45 }).unwrap();
+            let model =
+                build_model(&config, &w, ExportSize { height: 30, width: 45 }, Readout::Full).unwrap();
             let bytes = model.encode_to_vec();
             let back = ModelProto::decode(&bytes[..]).unwrap();
             assert_eq!(back, model, "{preset}");
@@ -598,17 +644,17 @@ mod tests {
     fn volume_has_one_slice_per_plane_and_sizes_need_no_pad() {
         let config = StereoNetConfig::preset(Preset::Tiny, 10); // P = 8 planes (5 padded to 4k)
         let w = weights(&config);
-        let model = build_model(&config, &w, ExportSize { height: 16, width: 24 }).unwrap();
+        let model = build_model(&config, &w, ExportSize { height: 16, width: 24 }, Readout::Full).unwrap();
         let graph = model.graph.unwrap();
         let count = |op: &str| graph.node.iter().filter(|n| n.op_type.as_deref() == Some(op)).count();
         // 8 plane shifts + 2 feature halves + the cost planes (16 > 10); no crop at a multiple of 8.
         assert_eq!(count("Slice"), 8 + 2 + 1);
         // Only the volume's zero padding: 16 x 24 needs no image padding.
         assert_eq!(count("Pad"), 1);
-        let err = build_model(&config, &w, ExportSize { height: 0, width: 24 }).unwrap_err();
+        let err = build_model(&config, &w, ExportSize { height: 0, width: 24 }, Readout::Full).unwrap_err();
         assert!(matches!(err, OnnxError::InputSize { .. }), "{err}");
         let mut bad = w.clone();
         bad.tensors.remove("features.conv1.bias");
-        assert!(build_model(&config, &bad, ExportSize { height: 16, width: 24 }).is_err());
+        assert!(build_model(&config, &bad, ExportSize { height: 16, width: 24 }, Readout::Full).is_err());
     }
 }

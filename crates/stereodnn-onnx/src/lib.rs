@@ -6,15 +6,18 @@
 //! docs/WEIGHTS.md (edge padding of H and W, extra cost-volume planes, cropping) are inside the
 //! graph, so any H and W can be exported. Only standard operators are used: Conv, ConvTranspose,
 //! Elu, Add, Concat, Pad, Slice, Unsqueeze, Expand, Gather, Mul, ReduceSum, Reshape, Neg,
-//! Softmax, Sigmoid. With `StereoNetConfig::fused_first_layer` (the default) the first 3D conv of
-//! a concat volume is computed without building the copied half of the volume (see [`export`]). The protobuf is written with `prost` from messages that mirror `onnx.proto`
-//! ([`proto`]).
+//! Softmax, Sigmoid; the peak readout ([`Readout::Peak`], what `stereodnn infer` uses) adds
+//! ArgMin, Cast, Sub, Abs, LessOrEqual, ReduceMin, Exp, Where and Div. With
+//! `StereoNetConfig::fused_first_layer` (the default) the first 3D conv of a concat volume is
+//! computed without building the copied half of the volume (see [`export`]). The protobuf is
+//! written with `prost` from messages that mirror `onnx.proto` ([`proto`]).
 //!
 //! ```no_run
-//! use stereodnn_onnx::{export_file, ExportSize};
+//! use stereodnn_onnx::{export_file, ExportSize, Readout};
 //! let summary = export_file(
 //!     "tiny.safetensors".as_ref(),
 //!     ExportSize { height: 161, width: 513 },
+//!     Readout::DEFAULT,
 //!     "tiny.onnx".as_ref(),
 //! )?;
 //! println!("{} nodes, ops {:?}", summary.nodes, summary.op_types);
@@ -38,4 +41,5 @@ pub use export::{
     build_model, export, export_file, export_net, write_model, ExportSize, ExportSummary, INPUT_NAMES,
     IR_VERSION, OPSET, OUTPUT_NAME,
 };
+pub use stereodnn_core::Readout;
 pub use weights::{check_weights, expected_tensors, read_weights_file, WeightTensor, Weights, WeightsFile};

@@ -10,7 +10,7 @@ use stereodnn_model::weights::{from_bytes, to_bytes, WeightsMeta};
 use stereodnn_model::StereoNet;
 use stereodnn_model::{Preset, StereoNetConfig};
 use stereodnn_onnx::ort::{ensure_python, run_model, Array, RunOptions};
-use stereodnn_onnx::{export, read_weights_file, ExportSize};
+use stereodnn_onnx::{export, read_weights_file, ExportSize, Readout};
 
 /// Deterministic values in [0, 1) (64-bit LCG), no extra dependency.
 fn uniform(n: usize, seed: u64) -> Vec<f32> {
@@ -31,10 +31,6 @@ fn python() -> std::path::PathBuf {
              run scripts/onnx_venv.sh, which .ci/run calls before the tests)"
         ),
     }
-}
-
-fn max_abs(a: &[f32], b: &[f32]) -> f32 {
-    a.iter().zip(b).map(|(x, y)| (x - y).abs()).fold(0.0, f32::max)
 }
 
 /// A randomly initialized network whose upsampler weights are multiplied by `gain`, so that the
@@ -78,16 +74,16 @@ fn sharpened(preset: Preset, max_disp: usize, gain: f32, device: &Device) -> (St
     (net, bytes)
 }
 
-/// Exports `preset` with random weights, runs it in ONNX Runtime and in Burn; returns the max
-/// absolute difference of the left disparity in pixels.
+/// Exports `preset` with random weights and `readout`, runs it in ONNX Runtime and in Burn;
+/// returns the absolute differences of the left disparity in pixels, largest first.
 fn compare(
     preset: Preset,
     max_disp: usize,
-    height: usize,
-    width: usize,
+    (height, width): (usize, usize),
     fused: bool,
+    readout: Readout,
     python: &std::path::Path,
-) -> f32 {
+) -> Vec<f32> {
     let device = Device::flex();
     let (net, bytes) = sharpened(preset, max_disp, 50.0, &device);
     let dir = tempfile::tempdir().unwrap();
@@ -96,7 +92,7 @@ fn compare(
     let model = dir.path().join(format!("{preset}.onnx"));
     let file = read_weights_file(&weights).unwrap();
     let config = file.config.with_fused_first_layer(fused);
-    let summary = export(&config, &file.weights, ExportSize { height, width }, &model).unwrap();
+    let summary = export(&config, &file.weights, ExportSize { height, width }, readout, &model).unwrap();
     assert_eq!(summary.op_types.contains(&"Gather".to_string()), fused && preset != Preset::Correlation);
     assert!(summary.nodes > 10, "{summary:?}");
 
@@ -116,10 +112,13 @@ fn compare(
         .map(|(v, r)| 0.9 * v + 0.1 * r)
         .collect();
     let shape = vec![1, 3, height, width];
-    let burn_out = net.infer_left(
-        Tensor::<4>::from_data(TensorData::new(left.clone(), shape.clone()), &device),
-        Tensor::<4>::from_data(TensorData::new(right.clone(), shape.clone()), &device),
-    );
+    let burn_out = net
+        .try_infer_left_with(
+            Tensor::<4>::from_data(TensorData::new(left.clone(), shape.clone()), &device),
+            Tensor::<4>::from_data(TensorData::new(right.clone(), shape.clone()), &device),
+            readout,
+        )
+        .unwrap();
     assert_eq!(burn_out.dims(), [1, 1, height, width]);
     let burn_px = burn_out.into_data().convert::<f32>().try_to_vec::<f32>().unwrap();
 
@@ -129,16 +128,18 @@ fn compare(
         .unwrap_or_else(|e| panic!("{preset}: ONNX Runtime failed: {e}"));
     assert_eq!(ort.shape, vec![1, 1, height, width], "{preset}");
     assert!(burn_px.iter().all(|v| v.is_finite() && *v >= 0.0 && *v <= max_disp as f32), "{preset}");
-    let err = max_abs(&ort.values, &burn_px);
+    let mut diffs: Vec<f32> = ort.values.iter().zip(&burn_px).map(|(x, y)| (x - y).abs()).collect();
+    diffs.sort_by(|a, b| b.total_cmp(a));
+    let err = diffs[0];
     let (lo, hi) = burn_px.iter().fold((f32::MAX, f32::MIN), |(lo, hi), v| (lo.min(*v), hi.max(*v)));
-    eprintln!("{preset} fused={fused} D={max_disp} {height}x{width}: disparity {lo:.2}..{hi:.2} px, max abs difference {err:.2e} px");
+    eprintln!("{preset} fused={fused} {readout:?} D={max_disp} {height}x{width}: disparity {lo:.2}..{hi:.2} px, max abs difference {err:.2e} px");
     // A near-constant output would make the comparison weak (ml-argmax with random weights spreads
     // its sigmoid over ~10 % of D at most).
     assert!(
         hi - lo > 0.05 * max_disp as f32,
         "{preset}: output range {lo}..{hi} too narrow for a meaningful test"
     );
-    err
+    diffs
 }
 
 #[test]
@@ -154,9 +155,28 @@ fn tiny_and_ml_argmax_match_burn_in_onnx_runtime() {
         (Preset::MlArgmax, 16, 32, 64, true),
     ];
     for (preset, d, h, w, fused) in cases {
-        let err = compare(preset, d, h, w, fused, &python);
+        let err = compare(preset, d, (h, w), fused, Readout::Full, &python)[0];
         assert!(err <= 1e-3, "{preset}: max |ONNX Runtime - Burn| = {err} px");
     }
+}
+
+#[test]
+fn the_peak_readout_matches_burn_in_onnx_runtime() {
+    let python = python();
+    // The peak may flip between two planes whose costs tie within rounding, so allow a few such
+    // pixels (one in a hundred) and hold the rest to the full readout's tolerance.
+    for (preset, d, h, w) in [(Preset::Tiny, 12, 30, 45), (Preset::Small, 16, 24, 40)] {
+        let diffs = compare(preset, d, (h, w), true, Readout::Peak { radius_px: 2 }, &python);
+        let flipped = diffs.iter().filter(|e| **e > 1e-3).count();
+        assert!(
+            flipped * 100 <= diffs.len(),
+            "{preset}: {flipped} of {} pixels differ by > 1e-3 px",
+            diffs.len()
+        );
+    }
+    // ML-argmax has no readout: the option leaves its graph as it is.
+    let err = compare(Preset::MlArgmax, 16, (32, 64), true, Readout::Peak { radius_px: 2 }, &python)[0];
+    assert!(err <= 1e-3, "ml-argmax: max |ONNX Runtime - Burn| = {err} px");
 }
 
 #[test]
@@ -165,7 +185,7 @@ fn remaining_presets_match_burn_in_onnx_runtime() {
     for preset in
         [Preset::Baseline, Preset::Correlation, Preset::NoBottleneck, Preset::SingleTower, Preset::Small]
     {
-        let err = compare(preset, 10, 20, 37, true, &python);
+        let err = compare(preset, 10, (20, 37), true, Readout::Full, &python)[0];
         assert!(err <= 1e-3, "{preset}: max |ONNX Runtime - Burn| = {err} px");
     }
 }

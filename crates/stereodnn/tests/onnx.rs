@@ -12,6 +12,7 @@ use burn::tensor::TensorData;
 use stereodnn_model::weights::{save, WeightsMeta};
 use stereodnn_model::{Preset, StereoNetConfig};
 use stereodnn_onnx::ort::{ensure_python, run_model, Array, RunOptions};
+use stereodnn_onnx::Readout;
 
 fn export_onnx(args: &[&str]) -> (i32, String, String) {
     let out = Command::new(env!("CARGO_BIN_EXE_stereodnn")).arg("export-onnx").args(args).output().unwrap();
@@ -53,16 +54,16 @@ fn pair(height: usize, width: usize) -> (Vec<f32>, Vec<f32>) {
     (left, right)
 }
 
-/// Saves a random network of `preset`, exports it with the CLI, runs both; returns the max
-/// absolute difference in pixels.
+/// Saves a random network of `preset`, exports it with the CLI (`extra` arguments), runs both, Burn
+/// with `readout`; returns the absolute differences in pixels, largest first.
 fn cli_vs_burn(
     preset: Preset,
     max_disp: usize,
     (height, width): (usize, usize),
-    extra: &[&str],
+    (extra, readout): (&[&str], Readout),
     dir: &Path,
     py: &Path,
-) -> f32 {
+) -> Vec<f32> {
     let device = Device::flex();
     let net = StereoNetConfig::preset(preset, max_disp).init(&device);
     let weights = dir.join(format!("{preset}.safetensors"));
@@ -79,10 +80,12 @@ fn cli_vs_burn(
     let (left, right) = pair(height, width);
     let shape = vec![1, 3, height, width];
     let burn_px = net
-        .infer_left(
+        .try_infer_left_with(
             Tensor::<4>::from_data(TensorData::new(left.clone(), shape.clone()), &device),
             Tensor::<4>::from_data(TensorData::new(right.clone(), shape.clone()), &device),
+            readout,
         )
+        .unwrap()
         .into_data()
         .convert::<f32>()
         .try_to_vec::<f32>()
@@ -91,9 +94,10 @@ fn cli_vs_burn(
     let ort = run_model(py, &model, &[("left", &l), ("right", &r)], &RunOptions::default())
         .unwrap_or_else(|e| panic!("{preset}: {e}"));
     assert_eq!(ort.shape, vec![1, 1, height, width]);
-    let err = ort.values.iter().zip(&burn_px).map(|(a, b)| (a - b).abs()).fold(0.0f32, f32::max);
-    eprintln!("{preset} D={max_disp} {width}x{height}: max |ORT - Burn| = {err:.2e} px");
-    err
+    let mut diffs: Vec<f32> = ort.values.iter().zip(&burn_px).map(|(a, b)| (a - b).abs()).collect();
+    diffs.sort_by(|a, b| b.total_cmp(a));
+    eprintln!("{preset} D={max_disp} {width}x{height} {readout:?}: max |ORT - Burn| = {:.2e} px", diffs[0]);
+    diffs
 }
 
 #[test]
@@ -101,16 +105,22 @@ fn exported_tiny_and_ml_argmax_match_burn_in_onnx_runtime() {
     let py = python();
     let dir = tempfile::tempdir().unwrap();
     // 64 x 32 needs no padding for tiny (multiple of 8); 61 x 30 needs edge padding and a crop.
-    let unfused: &[&str] = &["--no-fused-first-layer"];
+    let full: &[&str] = &["--readout", "full"];
+    let unfused: &[&str] = &["--readout", "full", "--no-fused-first-layer"];
     for (preset, h, w, extra) in [
-        (Preset::Tiny, 32, 64, &[][..]),
-        (Preset::Tiny, 30, 61, &[][..]),
+        (Preset::Tiny, 32, 64, full),
+        (Preset::Tiny, 30, 61, full),
         (Preset::Tiny, 30, 61, unfused),
         (Preset::MlArgmax, 32, 64, &[][..]),
     ] {
-        let err = cli_vs_burn(preset, 16, (h, w), extra, dir.path(), &py);
+        let err = cli_vs_burn(preset, 16, (h, w), (extra, Readout::Full), dir.path(), &py)[0];
         assert!(err <= 1e-3, "{preset} {w}x{h}: max |ONNX Runtime - Burn| = {err} px > 1e-3");
     }
+    // The default graph reads out as `infer` does. The peak may flip where two planes' costs tie
+    // within rounding: allow one pixel in a hundred.
+    let diffs = cli_vs_burn(Preset::Tiny, 16, (30, 61), (&[], Readout::DEFAULT), dir.path(), &py);
+    let flipped = diffs.iter().filter(|e| **e > 1e-3).count();
+    assert!(flipped * 100 <= diffs.len(), "peak readout: {flipped} of {} pixels differ", diffs.len());
 }
 
 #[test]

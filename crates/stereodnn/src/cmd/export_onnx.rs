@@ -1,6 +1,7 @@
 //! `stereodnn export-onnx`: a network as a static-shape ONNX graph (opset 17, standard operators)
 //! with inputs `left`, `right` (float32 `[1, 3, H, W]`, RGB in [0, 1]) and output `disparity`
-//! (float32 `[1, 1, H, W]`, left disparity in pixels). Padding and cropping are in the graph.
+//! (float32 `[1, 1, H, W]`, left disparity in pixels). Padding, cropping and the readout (by
+//! default the peak readout `infer` uses) are in the graph.
 
 use std::path::{Path, PathBuf};
 
@@ -34,6 +35,9 @@ pub struct Args {
     /// same result, about half the first layer's work and memory.
     #[arg(long)]
     pub no_fused_first_layer: bool,
+    /// The graph's soft-argmax readout: by default the one `infer` uses.
+    #[command(flatten)]
+    pub readout: crate::predict::ReadoutArgs,
 }
 
 /// Runs the subcommand.
@@ -49,7 +53,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         config.validate().with_context(|| format!("--max-disp for preset {preset}"))?;
         let device = burn::prelude::Device::flex();
         let net = config.try_init(&device).with_context(|| format!("initializing preset {preset}"))?;
-        stereodnn_onnx::export_net(&net, size, &args.out)
+        stereodnn_onnx::export_net(&net, size, args.readout.readout(), &args.out)
     } else if path.is_file() {
         let file =
             stereodnn_onnx::read_weights_file(path).with_context(|| format!("reading --model {path:?}"))?;
@@ -63,7 +67,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             }
         }
         let config = file.config.with_fused_first_layer(!args.no_fused_first_layer);
-        stereodnn_onnx::export(&config, &file.weights, size, &args.out)
+        stereodnn_onnx::export(&config, &file.weights, size, args.readout.readout(), &args.out)
     } else {
         anyhow::bail!(
             "--model {:?} is neither a preset ({}) nor an existing weights file",
