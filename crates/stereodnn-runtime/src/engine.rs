@@ -462,52 +462,42 @@ pub fn soft_argmax(
         Readout::Full => planes,
         Readout::Peak { radius_px } => radius_px.min(planes),
     };
+    let rows = CostRows { cost, planes, radius, hw };
     out[..hw].par_chunks_mut(width).enumerate().for_each(|(y, row)| match isa {
         // SAFETY: `isa` was detected on this CPU.
         #[cfg(target_arch = "x86_64")]
-        Isa::Avx512 => unsafe { soft_argmax_row_avx512(cost, planes, radius, hw, y * width, row) },
+        Isa::Avx512 => unsafe { soft_argmax_row_avx512(&rows, y * width, row) },
         #[cfg(target_arch = "x86_64")]
-        Isa::Avx2 => unsafe { soft_argmax_row_avx2(cost, planes, radius, hw, y * width, row) },
+        Isa::Avx2 => unsafe { soft_argmax_row_avx2(&rows, y * width, row) },
         // SAFETY: plain Rust.
-        _ => unsafe { soft_argmax_row::<simd::Portable>(cost, planes, radius, hw, y * width, row) },
+        _ => unsafe { soft_argmax_row::<simd::Portable>(&rows, y * width, row) },
     });
+}
+
+/// The upsampled cost `[planes][H·W]` and the readout's window radius (≥ planes: every plane).
+struct CostRows<'a> {
+    cost: &'a [f32],
+    planes: usize,
+    radius: usize,
+    hw: usize,
 }
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f,fma")]
-unsafe fn soft_argmax_row_avx512(
-    cost: &[f32],
-    planes: usize,
-    radius: usize,
-    hw: usize,
-    start: usize,
-    row: &mut [f32],
-) {
-    soft_argmax_row::<simd::x86::Avx512>(cost, planes, radius, hw, start, row)
+unsafe fn soft_argmax_row_avx512(rows: &CostRows, start: usize, row: &mut [f32]) {
+    soft_argmax_row::<simd::x86::Avx512>(rows, start, row)
 }
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
-unsafe fn soft_argmax_row_avx2(
-    cost: &[f32],
-    planes: usize,
-    radius: usize,
-    hw: usize,
-    start: usize,
-    row: &mut [f32],
-) {
-    soft_argmax_row::<simd::x86::Avx2>(cost, planes, radius, hw, start, row)
+unsafe fn soft_argmax_row_avx2(rows: &CostRows, start: usize, row: &mut [f32]) {
+    soft_argmax_row::<simd::x86::Avx2>(rows, start, row)
 }
 
+/// One row of [`soft_argmax`]: pixels `start .. start + row.len()` of every plane.
 #[inline(always)]
-unsafe fn soft_argmax_row<S: Simd>(
-    cost: &[f32],
-    planes: usize,
-    radius: usize,
-    hw: usize,
-    start: usize,
-    row: &mut [f32],
-) {
+unsafe fn soft_argmax_row<S: Simd>(rows: &CostRows, start: usize, row: &mut [f32]) {
+    let CostRows { cost, planes, radius, hw } = *rows;
     let n = row.len();
     let body = n - n % S::LANES;
     let c = cost.as_ptr().add(start);
