@@ -119,7 +119,7 @@ pub enum ReadoutKind {
     /// Soft argmax within --peak-radius-px of the most probable disparity: one surface per pixel at
     /// object edges (no disparities between foreground and background).
     Peak,
-    /// Soft argmax over every disparity, as the paper and training do.
+    /// Soft argmax over every disparity, as the paper does (and training, unless its config says otherwise).
     Full,
 }
 
