@@ -123,24 +123,31 @@ pub enum ReadoutKind {
     Full,
 }
 
-/// The readout options that `infer`, `demo` and `eval` share.
+/// The readout options that `infer`, `demo`, `eval` and `export-onnx` share.
 #[derive(clap::Args, Debug, Clone, Copy)]
 pub struct ReadoutArgs {
     /// How a soft-argmax network turns its cost into disparity (ML-argmax networks regress it and
     /// ignore this).
     #[arg(long, value_enum, default_value_t = ReadoutKind::Peak)]
     pub readout: ReadoutKind,
-    /// Half-width of the peak readout's window, in disparities (px at network resolution).
-    #[arg(long, default_value_t = Readout::DEFAULT_RADIUS_PX)]
-    pub peak_radius_px: usize,
+    /// Half-width of the peak readout's window, in disparities (px at network resolution);
+    /// default 6.
+    #[arg(long)]
+    pub peak_radius_px: Option<usize>,
 }
 
 impl ReadoutArgs {
-    /// The readout these options ask for.
-    pub fn readout(&self) -> Readout {
-        match self.readout {
-            ReadoutKind::Peak => Readout::Peak { radius_px: self.peak_radius_px },
-            ReadoutKind::Full => Readout::Full,
+    /// The readout these options ask for; a radius given with `--readout full` is refused rather
+    /// than ignored.
+    pub fn readout(&self) -> Result<Readout> {
+        match (self.readout, self.peak_radius_px) {
+            (ReadoutKind::Peak, r) => {
+                Ok(Readout::Peak { radius_px: r.unwrap_or(Readout::DEFAULT_RADIUS_PX) })
+            }
+            (ReadoutKind::Full, None) => Ok(Readout::Full),
+            (ReadoutKind::Full, Some(r)) => {
+                bail!("--peak-radius-px {r} applies to --readout peak only (given with --readout full)")
+            }
         }
     }
 }

@@ -325,7 +325,16 @@ fn infer_refuses_bad_max_disp() {
     for s in ["0", "-1", "NaN", "5"] {
         let o = infer(&l, &r, &out, &["--scale", s]);
         refused(&format!("--scale {s}"), &o, &["--scale"], Some(&out));
-    }
+    } // A window radius means nothing to the full readout: refused, not ignored.
+    let o = infer(&l, &r, &out, &["--readout", "full", "--peak-radius-px", "3"]);
+    refused(
+        "--peak-radius-px with --readout full",
+        &o,
+        &["--peak-radius-px 3", "--readout peak"],
+        Some(&out),
+    );
+    let o = infer(&l, &r, &out, &["--peak-radius-px", "-1"]);
+    refused("--peak-radius-px -1", &o, &["--peak-radius-px"], Some(&out));
 }
 
 #[test]

@@ -258,7 +258,7 @@ pub fn run(args: Args) -> Result<()> {
     let mut predictors = Vec::with_capacity(specs.len());
     for spec in &specs {
         let source = ModelSource::resolve(*spec)?;
-        predictors.push(Predictor::load(&source, args.engine, args.max_disp, args.readout.readout())?);
+        predictors.push(Predictor::load(&source, args.engine, args.max_disp, args.readout.readout()?)?);
     }
     let names: Vec<String> = specs.iter().map(|s| model_name(*s)).collect();
     if !args.quiet {

@@ -46,6 +46,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         anyhow::bail!("--height and --width must be at least 1 (got {}x{})", args.height, args.width);
     }
     let size = ExportSize { height: args.height, width: args.width };
+    let readout = args.readout.readout()?;
     let path = Path::new(&args.model);
     let summary = if let Ok(preset) = args.model.parse::<Preset>() {
         let config = StereoNetConfig::preset(preset, args.max_disp.unwrap_or(96))
@@ -53,7 +54,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         config.validate().with_context(|| format!("--max-disp for preset {preset}"))?;
         let device = burn::prelude::Device::flex();
         let net = config.try_init(&device).with_context(|| format!("initializing preset {preset}"))?;
-        stereodnn_onnx::export_net(&net, size, args.readout.readout(), &args.out)
+        stereodnn_onnx::export_net(&net, size, readout, &args.out)
     } else if path.is_file() {
         let file =
             stereodnn_onnx::read_weights_file(path).with_context(|| format!("reading --model {path:?}"))?;
@@ -67,7 +68,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             }
         }
         let config = file.config.with_fused_first_layer(!args.no_fused_first_layer);
-        stereodnn_onnx::export(&config, &file.weights, size, args.readout.readout(), &args.out)
+        stereodnn_onnx::export(&config, &file.weights, size, readout, &args.out)
     } else {
         anyhow::bail!(
             "--model {:?} is neither a preset ({}) nor an existing weights file",

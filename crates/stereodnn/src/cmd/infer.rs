@@ -375,8 +375,13 @@ pub fn run(args: Args) -> Result<()> {
     let (w0, h0) = image_dimensions(&jobs[0].left)?;
     let calib = calibration(&args, w0, h0)?;
     let (net_width, _) = stereodnn_data::augment::scaled_size(w0, h0, args.scale);
-    let mut predictor =
-        load_predictor(args.model.as_deref(), args.engine, args.readout.readout(), args.max_disp, net_width)?;
+    let mut predictor = load_predictor(
+        args.model.as_deref(),
+        args.engine,
+        args.readout.readout()?,
+        args.max_disp,
+        net_width,
+    )?;
     eprintln!(
         "stereodnn: model {} ({}), engine {:?}{}",
         predictor.label(),
