@@ -34,14 +34,10 @@ impl Readout {
     /// session 16); 4 to 8 are within 0.05 points of D1 of each other.
     pub const DEFAULT_RADIUS_PX: usize = 6;
 
-    /// What inference uses unless told otherwise.
+    /// What the commands (`infer`, `demo`, `eval`, `export-onnx`) use unless told otherwise. Not a
+    /// `Default`: the runtime's `Network` and training configs start from [`Readout::Full`], the
+    /// network as trained.
     pub const DEFAULT: Readout = Readout::Peak { radius_px: Readout::DEFAULT_RADIUS_PX };
-}
-
-impl Default for Readout {
-    fn default() -> Self {
-        Readout::DEFAULT
-    }
 }
 
 impl fmt::Display for Readout {
@@ -59,8 +55,8 @@ mod tests {
 
     #[test]
     fn the_default_is_the_peak_readout_with_its_named_radius() {
-        assert_eq!(Readout::default(), Readout::Peak { radius_px: Readout::DEFAULT_RADIUS_PX });
-        assert_eq!(Readout::default().to_string(), "soft argmax within ±6 px of the peak");
+        assert_eq!(Readout::DEFAULT, Readout::Peak { radius_px: Readout::DEFAULT_RADIUS_PX });
+        assert_eq!(Readout::DEFAULT.to_string(), "soft argmax within ±6 px of the peak");
         assert_eq!(Readout::Full.to_string(), "full soft argmax");
     }
 
