@@ -10,8 +10,9 @@ uniform random RGB in [0, 1] (seed 0) of the model's static shape. --warmup unti
 
 Usage:
   bench_ort.py --table5 --stereodnn target/release/stereodnn [--workdir runs/onnx]
-      exports the four Table 5 rows (random weights, `stereodnn export-onnx --model NAME`) if
-      their .onnx files are missing, times each, prints a table (and JSON lines with --json).
+      exports the four Table 5 rows (random weights, `stereodnn export-onnx --model NAME
+      --readout full`: the paper's readout) if their .onnx files are missing, times each,
+      prints a table (and JSON lines with --json).
   bench_ort.py --model a.onnx [--model b.onnx ...]      times given models, prints a table.
   bench_ort.py --model a.onnx --json                     one JSON line per model (used by Rust).
 """
@@ -107,7 +108,7 @@ def export(stereodnn: str, workdir: str, preset: str, w: int, h: int, d: int) ->
     if not os.path.exists(path):
         os.makedirs(workdir, exist_ok=True)
         cmd = [stereodnn, "export-onnx", "--model", preset, "--height", str(h), "--width", str(w),
-               "--max-disp", str(d), "--out", path]
+               "--max-disp", str(d), "--readout", "full", "--out", path]
         print("+", " ".join(cmd), file=sys.stderr)
         subprocess.run(cmd, check=True)
     return path

@@ -153,14 +153,6 @@ pub fn time_random_inference(
     time_inference(&mut engine, &left, &right, warmup, repeats)
 }
 
-/// The rows of the paper's Table 5: `(preset, height, width, max_disp)`.
-pub const TABLE5_ROWS: [(Preset, usize, usize, usize); 4] = [
-    (Preset::Tiny, 161, 513, 48),
-    (Preset::Small, 161, 513, 48),
-    (Preset::Small, 321, 1025, 96),
-    (Preset::Baseline, 321, 1025, 136),
-];
-
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -1,10 +1,11 @@
 //! `stereodnn bench`: inference time of the paper's Table 5 rows on the runtime and on the Burn
 //! model (same weights), optionally beside ONNX Runtime, and training-step time (`--train`).
 
-use crate::predict::{ModelSource, Predictor};
+use crate::predict::{ModelSource, Predictor, ReadoutArgs};
 use anyhow::{bail, Context, Result};
 use std::time::Instant;
 use stereodnn_core::ImageRgb;
+use stereodnn_onnx::bench::{BenchRow, TABLE5};
 
 /// Arguments of `stereodnn bench`.
 #[derive(clap::Args, Debug)]
@@ -37,6 +38,9 @@ pub struct Args {
     /// One JSON object per row on stdout.
     #[arg(long)]
     pub json: bool,
+    /// The readout timed on every engine (the commands' default unless told).
+    #[command(flatten)]
+    pub readout: ReadoutArgs,
 }
 
 /// Which engines a bench times.
@@ -50,19 +54,13 @@ pub enum BenchEngines {
     Both,
 }
 
-struct Row {
+/// A training-step row (training has no readout to choose: it is the config's).
+struct TrainRow {
     preset: stereodnn_model::Preset,
     width: usize,
     height: usize,
     max_disp: usize,
 }
-
-const TABLE5: [(stereodnn_model::Preset, usize, usize, usize); 4] = [
-    (stereodnn_model::Preset::Tiny, 513, 161, 48),
-    (stereodnn_model::Preset::Small, 513, 161, 48),
-    (stereodnn_model::Preset::Small, 1025, 321, 96),
-    (stereodnn_model::Preset::Baseline, 1025, 321, 136),
-];
 
 /// A deterministic textured pair (the right view shifted by 8 px) of `width × height`.
 fn bench_pair(width: usize, height: usize) -> Result<(ImageRgb, ImageRgb)> {
@@ -85,7 +83,7 @@ fn bench_pair(width: usize, height: usize) -> Result<(ImageRgb, ImageRgb)> {
     Ok((ImageRgb::from_planar(width, height, l)?, ImageRgb::from_planar(width, height, r)?))
 }
 
-fn weights_bytes(model: Option<&str>, row: &Row) -> Result<(Vec<u8>, String)> {
+fn weights_bytes(model: Option<&str>, row: &BenchRow) -> Result<(Vec<u8>, String)> {
     if let Some(spec) = model {
         if spec.parse::<stereodnn_model::Preset>().is_err() {
             let source = ModelSource::resolve(Some(spec))?;
@@ -110,18 +108,13 @@ fn median(mut v: Vec<f64>) -> f64 {
 
 fn time_burn(
     bytes: &[u8],
-    max_disp: usize,
+    row: &BenchRow,
     left: &ImageRgb,
     right: &ImageRgb,
     repeats: usize,
 ) -> Result<(f64, Option<u64>)> {
     let source = ModelSource::File("bench".into(), bytes.to_vec());
-    let mut p = Predictor::load(
-        &source,
-        crate::predict::EngineKind::Burn,
-        Some(max_disp),
-        stereodnn_core::Readout::Full,
-    )?;
+    let mut p = Predictor::load(&source, crate::predict::EngineKind::Burn, Some(row.max_disp), row.readout)?;
     stereodnn_train::bench::reset_peak_rss();
     p.predict(left, right)?;
     let mut times = Vec::new();
@@ -133,7 +126,8 @@ fn time_burn(
     Ok((median(times), stereodnn_train::bench::peak_rss_bytes()))
 }
 
-fn rows(args: &Args) -> Result<Vec<Row>> {
+fn rows(args: &Args) -> Result<Vec<BenchRow>> {
+    let readout = args.readout.readout()?;
     if let (Some(height), Some(width), Some(max_disp)) = (args.height, args.width, args.max_disp) {
         let preset = match args.model.as_deref() {
             Some(s) => match s.parse() {
@@ -145,7 +139,7 @@ fn rows(args: &Args) -> Result<Vec<Row>> {
             },
             None => stereodnn_model::Preset::Tiny,
         };
-        return Ok(vec![Row { preset, width, height, max_disp }]);
+        return Ok(vec![BenchRow { preset, width, height, max_disp, readout }]);
     }
     let only = match args.model.as_deref().map(str::parse::<stereodnn_model::Preset>) {
         Some(Ok(p)) => Some(p),
@@ -154,14 +148,14 @@ fn rows(args: &Args) -> Result<Vec<Row>> {
     };
     Ok(TABLE5
         .iter()
-        .filter(|(p, ..)| only.is_none_or(|o| o == *p))
-        .map(|&(preset, width, height, max_disp)| Row { preset, width, height, max_disp })
+        .filter(|r| only.is_none_or(|o| o == r.preset))
+        .map(|r| BenchRow { readout, ..*r })
         .collect())
 }
 
 /// The training rows: the four (tiny and small at 512×256 and 256×128, D = 64), or one
 /// preset, or one size.
-fn train_rows(args: &Args) -> Result<Vec<Row>> {
+fn train_rows(args: &Args) -> Result<Vec<TrainRow>> {
     let presets = match args.model.as_deref() {
         Some(s) => vec![s.parse::<stereodnn_model::Preset>().map_err(|_| {
             anyhow::anyhow!(
@@ -177,7 +171,9 @@ fn train_rows(args: &Args) -> Result<Vec<Row>> {
     let max_disp = args.max_disp.unwrap_or(64);
     Ok(presets
         .iter()
-        .flat_map(|&preset| sizes.iter().map(move |&(width, height)| Row { preset, width, height, max_disp }))
+        .flat_map(|&preset| {
+            sizes.iter().map(move |&(width, height)| TrainRow { preset, width, height, max_disp })
+        })
         .collect())
 }
 
@@ -189,7 +185,7 @@ fn run_train(args: &Args) -> Result<()> {
         );
         println!("|---|---|---:|---:|---:|---:|---:|---:|---:|");
     }
-    for Row { preset, width, height, max_disp } in rows {
+    for TrainRow { preset, width, height, max_disp } in rows {
         let t = stereodnn_train::bench::train_step_timing(
             preset,
             max_disp,
@@ -236,6 +232,7 @@ pub fn run(args: Args) -> Result<()> {
     };
     let onnx_dir = std::env::temp_dir().join(format!("stereodnn-bench-{}", std::process::id()));
     if !args.json {
+        println!("Readout: {} (ML-argmax has none).", args.readout.readout()?);
         println!(
             "| row | runtime ms | runtime GFLOP/s | runtime peak MiB | Burn ms | Burn peak MiB | speed-up | ORT ms | ORT peak MiB | runtime vs ORT |"
         );
@@ -243,37 +240,32 @@ pub fn run(args: Args) -> Result<()> {
     }
     let mib = |b: Option<u64>| b.map_or("n/a".to_string(), |b| format!("{:.0}", b as f64 / 1048576.0));
     for row in rows(&args)? {
-        let label = format!("{} {}x{}x{}", row.preset, row.width, row.height, row.max_disp);
+        let label = row.label();
         let (bytes, weights) = weights_bytes(args.model.as_deref(), &row)?;
         let (left, right) = bench_pair(row.width, row.height)?;
         let rt = if args.engine != BenchEngines::Burn {
-            let net = stereodnn_runtime::Network::from_bytes(&bytes, None)?.with_max_disp(row.max_disp)?;
+            let net = stereodnn_runtime::Network::from_bytes(&bytes, None)?
+                .with_max_disp(row.max_disp)?
+                .with_readout(row.readout);
             let mut engine = stereodnn_runtime::Engine::new(net);
             Some(stereodnn_runtime::bench::time_inference(&mut engine, &left, &right, 1, args.repeats)?)
         } else {
             None
         };
         let burn = if args.engine != BenchEngines::Runtime {
-            Some(time_burn(&bytes, row.max_disp, &left, &right, args.repeats)?)
+            Some(time_burn(&bytes, &row, &left, &right, args.repeats)?)
         } else {
             None
         };
         let ort = match &python {
-            Some(py) => {
-                let r = stereodnn_onnx::bench::BenchRow {
-                    preset: row.preset,
-                    width: row.width,
-                    height: row.height,
-                    max_disp: row.max_disp,
-                };
-                Some(stereodnn_onnx::bench::time_row(py, &r, &onnx_dir, 2, args.repeats, 120.0)?)
-            }
+            Some(py) => Some(stereodnn_onnx::bench::time_row(py, &row, &onnx_dir, 2, args.repeats, 120.0)?),
             None => None,
         };
         if args.json {
             let json = serde_json::json!({
                 "row": label,
                 "weights": weights,
+                "readout": row.readout.to_string(),
                 "runtime_ms": rt.as_ref().map(|t| t.median_ms),
                 "runtime_gflops": rt.as_ref().map(|t| t.effective_gflops),
                 "runtime_peak_bytes": rt.as_ref().and_then(|t| t.peak_rss_bytes),

@@ -1,0 +1,47 @@
+//! `stereodnn bench`: it times the readout the commands use unless told otherwise.
+
+use std::process::Command;
+
+fn bench(extra: &[&str]) -> (i32, String, String) {
+    let out = Command::new(env!("CARGO_BIN_EXE_stereodnn"))
+        .args(["bench", "--model", "tiny", "--height", "24", "--width", "48", "--max-disp", "8"])
+        .args(["--repeats", "1"])
+        .args(extra)
+        .output()
+        .unwrap();
+    (
+        out.status.code().unwrap_or(-1),
+        String::from_utf8_lossy(&out.stdout).into(),
+        String::from_utf8_lossy(&out.stderr).into(),
+    )
+}
+
+fn row(extra: &[&str]) -> serde_json::Value {
+    let mut args = vec!["--json"];
+    args.extend_from_slice(extra);
+    let (code, stdout, stderr) = bench(&args);
+    assert_eq!(code, 0, "{stderr}");
+    let rows: Vec<serde_json::Value> = stdout.lines().map(|l| serde_json::from_str(l).unwrap()).collect();
+    assert_eq!(rows.len(), 1, "{stdout}");
+    rows.into_iter().next().unwrap()
+}
+
+#[test]
+fn bench_times_the_default_readout_unless_told() {
+    let peak = row(&[]);
+    assert_eq!(peak["row"], "tiny 48x24x8");
+    assert_eq!(peak["readout"], "soft argmax within ±6 px of the peak");
+    for engine in ["runtime_ms", "burn_ms"] {
+        assert!(peak[engine].as_f64().is_some_and(|ms| ms > 0.0), "{engine}: {peak}");
+    }
+    assert_eq!(row(&["--peak-radius-px", "2"])["readout"], "soft argmax within ±2 px of the peak");
+    assert_eq!(row(&["--readout", "full"])["readout"], "full soft argmax");
+
+    let (code, stdout, stderr) = bench(&[]);
+    assert_eq!(code, 0, "{stderr}");
+    assert!(stdout.starts_with("Readout: soft argmax within ±6 px of the peak"), "{stdout}");
+
+    let (code, _, stderr) = bench(&["--readout", "full", "--peak-radius-px", "3"]);
+    assert_eq!(code, 2, "a radius with the full readout is refused: {stderr}");
+    assert!(stderr.contains("--peak-radius-px 3"), "{stderr}");
+}
