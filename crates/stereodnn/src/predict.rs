@@ -160,7 +160,7 @@ enum Inner {
 /// A loaded model ready to predict left disparities.
 pub struct Predictor {
     inner: Inner,
-    preset: String,
+    preset: stereodnn_core::Preset,
     max_disp: usize,
     trained_max_disp: usize,
     readout: Readout,
@@ -189,7 +189,7 @@ impl Predictor {
                     _ => net,
                 };
                 Ok(Self {
-                    preset: net.preset().to_string(),
+                    preset: net.preset(),
                     max_disp: net.max_disp(),
                     trained_max_disp: trained,
                     readout,
@@ -214,7 +214,7 @@ impl Predictor {
                     bail!("model {label} was trained at max disparity {trained}; --max-disp {d} is not supported yet");
                 }
                 Ok(Self {
-                    preset: net.config().preset.to_string(),
+                    preset: net.config().preset,
                     max_disp: net.config().max_disp,
                     trained_max_disp: trained,
                     readout,
@@ -225,9 +225,9 @@ impl Predictor {
         }
     }
 
-    /// The preset's name.
-    pub fn preset(&self) -> &str {
-        &self.preset
+    /// The network.
+    pub fn preset(&self) -> stereodnn_core::Preset {
+        self.preset
     }
 
     /// Maximum disparity this predictor runs at.
@@ -243,7 +243,7 @@ impl Predictor {
     /// Whether the network ends in a soft argmax: every preset but ML-argmax, which regresses
     /// disparity with D-channel convolutions.
     fn is_soft_argmax(&self) -> bool {
-        self.preset != "ml-argmax"
+        !self.preset.ml_argmax()
     }
 
     /// Whether the maximum disparity can be changed (soft-argmax weights do not depend on it).

@@ -74,7 +74,7 @@ pub fn run(args: Args) -> Result<()> {
     if args.json {
         let json = serde_json::json!({
             "model": predictor.label(),
-            "preset": predictor.preset(),
+            "preset": predictor.preset().to_string(),
             "max_disp": predictor.max_disp(),
             "readout": predictor.readout(),
             "scale": args.scale,

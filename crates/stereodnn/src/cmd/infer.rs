@@ -197,8 +197,8 @@ pub fn check_memory(
     width: usize,
     limit_gib: Option<f64>,
 ) -> Result<()> {
-    let preset: stereodnn_runtime::Preset = predictor.preset().parse()?;
-    let need = stereodnn_runtime::estimate_peak_bytes(preset, predictor.max_disp(), height, width)?;
+    let need =
+        stereodnn_runtime::estimate_peak_bytes(predictor.preset(), predictor.max_disp(), height, width)?;
     let (limit, what) = match limit_gib {
         Some(g) => ((g * (1u64 << 30) as f64) as u64, "--mem-limit-gib"),
         None => match available_memory_bytes() {
