@@ -39,7 +39,8 @@ pub struct WeightsMeta {
     pub input: String,
     /// The cost volume where it differs from the preset's (a training variant), else `None`.
     pub cost_volume: Option<CostVolumeKind>,
-    /// Other metadata keys (not `stereodnn.*`), e.g. training information; kept as is.
+    /// Every other metadata key, e.g. training information ([`KEY_TRAIN_STEP`]); kept as is, so
+    /// a file read and written again says what it said.
     pub extra: BTreeMap<String, String>,
 }
 
@@ -121,9 +122,10 @@ impl WeightsMeta {
                 })?)
             }
         };
+        let held = [KEY_FORMAT_VERSION, KEY_PRESET, KEY_MAX_DISP, KEY_INPUT, KEY_COST_VOLUME];
         let extra = map
             .iter()
-            .filter(|(k, _)| !k.starts_with("stereodnn."))
+            .filter(|(k, _)| !held.contains(&k.as_str()))
             .map(|(k, v)| (k.clone(), v.clone()))
             .collect();
         Ok(Self { preset, max_disp, input: input.clone(), cost_volume, extra })
@@ -221,11 +223,8 @@ pub fn average(paths: &[PathBuf], device: &Device) -> Result<(Vec<u8>, WeightsMe
     };
     // One file's metadata, tensors and training step (if it is a checkpoint).
     let read = |path: &PathBuf| -> Result<(WeightsMeta, Vec<NamedTensor>, Option<String>), ModelError> {
-        let bytes = read_file(path)?;
-        let (net, meta) = from_bytes(&bytes, device, path)?;
-        let (_, raw) = SafeTensors::read_metadata(&bytes)
-            .map_err(|e| ModelError::Format { path: path.clone(), reason: e.to_string() })?;
-        let step = raw.metadata().as_ref().and_then(|m| m.get(KEY_TRAIN_STEP)).cloned();
+        let (net, meta) = from_bytes(&read_file(path)?, device, path)?;
+        let step = meta.extra.get(KEY_TRAIN_STEP).cloned();
         Ok((meta, named_tensors(&net), step))
     };
     let describe = |m: &WeightsMeta| {
@@ -502,7 +501,10 @@ mod tests {
         let dir = tmp();
         let path = dir.path().join("tiny.safetensors");
         let net = StereoNetConfig::preset(Preset::Tiny, 12).init(&device);
-        let meta = WeightsMeta::for_config(net.config()).with_extra("train.step", "42");
+        // Our own keys beside the held ones survive the round trip as well as others' keys.
+        let meta = WeightsMeta::for_config(net.config())
+            .with_extra("train.step", "42")
+            .with_extra(KEY_TRAIN_STEP, "7");
         save(&net, &path, &meta).unwrap();
         let (loaded, meta2) = load(&path, &device).unwrap();
         assert_eq!(meta2, meta);
