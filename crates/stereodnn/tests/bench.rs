@@ -44,4 +44,10 @@ fn bench_times_the_default_readout_unless_told() {
     let (code, _, stderr) = bench(&["--readout", "full", "--peak-radius-px", "3"]);
     assert_eq!(code, 2, "a radius with the full readout is refused: {stderr}");
     assert!(stderr.contains("--peak-radius-px 3"), "{stderr}");
+    // Training steps have no readout option to honour: refused rather than ignored.
+    for extra in [["--readout", "peak"], ["--peak-radius-px", "2"]] {
+        let (code, _, stderr) = bench(&[&["--train"], &extra[..]].concat());
+        assert_eq!(code, 2, "--train with {extra:?}: {stderr}");
+        assert!(stderr.contains("cannot be used with"), "{stderr}");
+    }
 }

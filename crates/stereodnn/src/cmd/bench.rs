@@ -32,8 +32,9 @@ pub struct Args {
     #[arg(long)]
     pub vs_onnxruntime: bool,
     /// Time training steps instead: tiny and small at 512×256×64 and 256×128×64, or the preset of
-    /// --model, and --width/--height/--max-disp where given.
-    #[arg(long)]
+    /// --model, and --width/--height/--max-disp where given (with the full readout, training's
+    /// default: --readout is refused here).
+    #[arg(long, conflicts_with_all = ["readout", "peak_radius_px"])]
     pub train: bool,
     /// One JSON object per row on stdout.
     #[arg(long)]
