@@ -4,7 +4,7 @@
 use crate::predict::{ModelSource, Predictor, ReadoutArgs};
 use anyhow::{bail, Context, Result};
 use std::time::Instant;
-use stereodnn_core::ImageRgb;
+use stereodnn_core::{ImageRgb, Readout};
 use stereodnn_onnx::bench::{BenchRow, TABLE5};
 
 /// Arguments of `stereodnn bench`.
@@ -127,8 +127,7 @@ fn time_burn(
     Ok((median(times), stereodnn_train::bench::peak_rss_bytes()))
 }
 
-fn rows(args: &Args) -> Result<Vec<BenchRow>> {
-    let readout = args.readout.readout()?;
+fn rows(args: &Args, readout: Readout) -> Result<Vec<BenchRow>> {
     if let (Some(height), Some(width), Some(max_disp)) = (args.height, args.width, args.max_disp) {
         let preset = match args.model.as_deref() {
             Some(s) => match s.parse() {
@@ -232,15 +231,16 @@ pub fn run(args: Args) -> Result<()> {
         None
     };
     let onnx_dir = std::env::temp_dir().join(format!("stereodnn-bench-{}", std::process::id()));
+    let readout = args.readout.readout()?;
     if !args.json {
-        println!("Readout: {} (ML-argmax has none).", args.readout.readout()?);
+        println!("Readout: {readout} (ML-argmax has none).");
         println!(
             "| row | runtime ms | runtime GFLOP/s | runtime peak MiB | Burn ms | Burn peak MiB | speed-up | ORT ms | ORT peak MiB | runtime vs ORT |"
         );
         println!("|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|");
     }
     let mib = |b: Option<u64>| b.map_or("n/a".to_string(), |b| format!("{:.0}", b as f64 / 1048576.0));
-    for row in rows(&args)? {
+    for row in rows(&args, readout)? {
         let label = row.label();
         let (bytes, weights) = weights_bytes(args.model.as_deref(), &row)?;
         let (left, right) = bench_pair(row.width, row.height)?;
