@@ -180,6 +180,25 @@ impl TrainBatch {
     }
 }
 
+impl TrainBatch {
+    /// The dense-truth masks of both views with `occluded_weight` in place of 1 at occluded
+    /// pixels ([`crate::occlusion::occluded_pixels`], found from the truth after augmentation),
+    /// for a loss that averages with these as weights. Occluded pixels are a tenth of the truth
+    /// but a third or more of the errors of a trained network (NOTES.md, session 17), and the
+    /// plain mean lets the visible pixels drown their gradient.
+    pub fn dense_weights(&self, occluded_weight: f32) -> (Vec<f32>, Vec<f32>) {
+        use crate::occlusion::{occluded_pixels, View};
+        let weigh = |disp: &[f32], mask: &[f32], view| {
+            let occ = occluded_pixels(disp, mask, self.width, view);
+            mask.iter().zip(occ).map(|(m, o)| if o { m * occluded_weight } else { *m }).collect()
+        };
+        (
+            weigh(&self.disp_left, &self.disp_left_mask, View::Left),
+            weigh(&self.disp_right, &self.disp_right_mask, View::Right),
+        )
+    }
+}
+
 fn push_map(values: &mut Vec<f32>, mask: &mut Vec<f32>, map: Option<&DisparityMap>, n: usize) {
     match map {
         Some(m) => {
@@ -542,5 +561,31 @@ mod tests {
         let empty: Arc<dyn StereoDataset> = Arc::new(InMemoryDataset::new("e", vec![]).unwrap());
         let err = BatchLoader::new(empty, config(), 0, 0).unwrap_err().to_string();
         assert!(err.contains("no samples"), "{err}");
+    }
+
+    /// The weight lands on exactly the occluded pixels of each view and nowhere else: the left
+    /// view's match the ray-traced noc mask nearly everywhere, and pixels without truth stay 0.
+    #[test]
+    fn dense_weights_weigh_the_occluded_pixels_of_each_view() {
+        let cfg = crate::synth::SynthConfig { width: 128, height: 64, max_disp: 32.0, ..Default::default() };
+        let mut samples: Vec<StereoSample> =
+            (0..2).map(|i| crate::synth::generate(&cfg, 3, i).unwrap()).collect();
+        let hole = samples[1].disp_left.as_ref().unwrap().masked(&vec![false; 128 * 64]).unwrap();
+        samples[1].disp_left = Some(hole);
+        let b = TrainBatch::from_samples(&samples).unwrap();
+        let (wl, wr) = b.dense_weights(3.0);
+        let n = 128 * 64;
+        let noc = samples[0].noc_mask.as_ref().unwrap();
+        let heavy_l: Vec<bool> = wl[..n].iter().map(|v| *v == 3.0).collect();
+        let agree = heavy_l.iter().zip(noc).filter(|(h, v)| **h != **v).count();
+        assert!(agree as f64 > 0.99 * n as f64, "left weights match the noc mask on {agree} of {n}");
+        assert!(heavy_l.iter().any(|h| *h), "no occluded pixel weighed");
+        assert!(wl[n..].iter().all(|v| *v == 0.0), "a sample without left truth gets weights");
+        for w in [&wl, &wr] {
+            assert!(w.iter().all(|v| [0.0, 1.0, 3.0].contains(v)));
+        }
+        let heavy_r = wr.iter().filter(|v| **v == 3.0).count();
+        assert!(heavy_r > n / 50, "right view: {heavy_r} occluded pixels of {}", 2 * n);
+        assert_eq!(b.dense_weights(1.0), (b.disp_left_mask.clone(), b.disp_right_mask.clone()));
     }
 }

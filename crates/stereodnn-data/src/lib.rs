@@ -11,6 +11,7 @@
 //! - [`MixedDataset`], [`RescaledDataset`]: several sources mixed into one training set, a
 //!   source at another scale.
 //! - [`augment`]: crops, scaling, photometric jitter, the paper's preprocessing.
+//! - [`occlusion`]: occluded pixels from dense truth, for a loss that weights them.
 //! - [`BatchLoader`]: deterministic training batches (a pure function of seed and step) and a
 //!   prefetching iterator on worker threads.
 //!
@@ -23,6 +24,7 @@ pub mod check;
 mod error;
 pub mod loaders;
 mod mix;
+pub mod occlusion;
 mod sample;
 pub mod synth;
 

@@ -81,7 +81,7 @@ pub fn train_mono(
     let (train_set, val_set) = open_datasets(cfg).map_err(train_err)?;
     let loader = BatchLoader::new(train_set, batch_config(&cfg.batch), cfg.run.seed, cfg.run.workers)
         .map_err(|e| ExperimentError::Data(e.to_string()))?;
-    let dense = cfg.loss.supervision == "dense";
+    let target = cfg.loss.target();
     let first_val = score_mono(&net.valid(), val_set.as_ref(), &plain, arm)?;
 
     let log_path = out.join("train.jsonl");
@@ -96,7 +96,7 @@ pub fn train_mono(
             .next()
             .ok_or_else(|| ExperimentError::Data("the batch iterator ended".into()))?
             .map_err(|e| ExperimentError::Data(e.to_string()))?;
-        let b = batch_tensors(&batch, dense, &device);
+        let b = batch_tensors(&batch, target, &device);
         let pred = net.try_forward(b.left.clone()).map_err(|e| err(arm, e))?;
         let inputs = LossInputs {
             left: b.left,

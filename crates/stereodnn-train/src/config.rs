@@ -252,6 +252,10 @@ pub struct LossSection {
     /// out. `None`: 1.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub without_target_scale: Option<f32>,
+    /// With `supervision = "dense"`: the weight of occluded pixels (found from the truth, both
+    /// views) in `E_lidar`'s mean, the others weighing 1. `None`: 1, the plain mean.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub occluded_weight: Option<f32>,
 }
 
 impl Default for LossSection {
@@ -265,8 +269,32 @@ impl Default for LossSection {
             supervision: "lidar".into(),
             without_target: None,
             without_target_scale: None,
+            occluded_weight: None,
         }
     }
+}
+
+impl LossSection {
+    /// What `E_lidar` compares with (after [`RunConfig::validate`]).
+    pub fn target(&self) -> Target {
+        if self.supervision == "dense" {
+            Target::Dense { occluded_weight: self.occluded_weight.unwrap_or(1.0) }
+        } else {
+            Target::Lidar
+        }
+    }
+}
+
+/// The target of `E_lidar`, from `[loss] supervision` and `occluded_weight`.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Target {
+    /// The sparse LIDAR of the data.
+    Lidar,
+    /// The dense truth, occluded pixels weighing `occluded_weight` in the mean.
+    Dense {
+        /// The weight of occluded pixels; 1 for the plain mean.
+        occluded_weight: f32,
+    },
 }
 
 /// The learning-rate schedule.
@@ -471,6 +499,17 @@ impl RunConfig {
                 "loss.supervision",
                 format!("{:?}: expected lidar or dense", self.loss.supervision),
             ));
+        }
+        if let Some(w) = self.loss.occluded_weight {
+            if !(w.is_finite() && w > 0.0) {
+                return Err(bad("loss.occluded_weight", format!("{w} must be positive")));
+            }
+            if self.loss.supervision != "dense" {
+                return Err(bad(
+                    "loss.occluded_weight",
+                    "needs supervision = \"dense\": occlusion is found from dense truth".to_string(),
+                ));
+            }
         }
         let o = &self.optim;
         if !(o.lr.is_finite() && o.lr > 0.0) {
@@ -770,6 +809,21 @@ steps = 300
     }
 
     #[test]
+    fn the_occluded_weight_needs_dense_truth_and_sets_the_target() {
+        let c = RunConfig::from_toml_str(EXAMPLE).unwrap();
+        assert_eq!(c.loss.target(), Target::Lidar);
+        let dense = c.with_overrides(&["loss.supervision=dense".into()]).unwrap();
+        assert_eq!(dense.loss.target(), Target::Dense { occluded_weight: 1.0 });
+        assert!(!dense.to_toml_string().unwrap().contains("occluded_weight"), "unset is not written");
+        let w = dense.with_overrides(&["loss.occluded_weight=4".into()]).unwrap();
+        assert_eq!(w.loss.target(), Target::Dense { occluded_weight: 4.0 });
+        assert_eq!(RunConfig::from_toml_str(&w.to_toml_string().unwrap()).unwrap(), w);
+        for bad in ["loss.occluded_weight=0", "loss.occluded_weight=-2"] {
+            assert!(dense.with_overrides(&[bad.into()]).is_err(), "{bad} accepted");
+        }
+    }
+
+    #[test]
     fn overrides_replace_values_and_create_keys() {
         let c = RunConfig::from_toml_str(EXAMPLE).unwrap();
         let c = c
@@ -798,6 +852,7 @@ steps = 300
             ("loss.without_target=\"photometric\"", "loss.without_target"),
             ("loss.without_target_scale=0", "loss.without_target_scale"),
             ("loss.without_target_scale=-0.5", "loss.without_target_scale"),
+            ("loss.occluded_weight=4", "loss.occluded_weight"), // the example supervises with LIDAR
             ("data.train.scale=0", "data.train.scale"),
             ("data.train.repeat=2", "data.train.repeat"),
             ("optim.schedule=linear", "optim.schedule"),

@@ -1,6 +1,6 @@
 //! From the config's data sources to datasets, and from batches to tensors.
 
-use crate::config::{BatchSection, DataSource, RunConfig};
+use crate::config::{BatchSection, DataSource, RunConfig, Target};
 use crate::loss::Supervision;
 use crate::TrainError;
 use burn::tensor::{Device, Tensor, TensorData};
@@ -192,19 +192,27 @@ fn t4(v: &[f32], shape: [usize; 4], device: &Device) -> Tensor<4> {
     Tensor::from_data(TensorData::new(v.to_vec(), shape), device)
 }
 
-/// Uploads a batch; `dense` picks the dense truth as the target of `E_lidar` instead of LIDAR.
-pub fn batch_tensors(b: &TrainBatch, dense: bool, device: &Device) -> BatchTensors {
+/// Uploads a batch with the targets `target` asks for: LIDAR, or the dense truth with its occluded
+/// pixels weighted in the mask.
+pub fn batch_tensors(b: &TrainBatch, target: Target, device: &Device) -> BatchTensors {
     let (n, h, w) = (b.batch_size, b.height, b.width);
-    let target = |v: &[f32], m: &[f32]| {
+    let upload = |v: &[f32], m: &[f32]| {
         m.iter().any(|x| *x > 0.0).then(|| Supervision {
             disparity_px: t4(v, [n, 1, h, w], device),
             mask: t4(m, [n, 1, h, w], device),
         })
     };
-    let (tl, tr) = if dense {
-        (target(&b.disp_left, &b.disp_left_mask), target(&b.disp_right, &b.disp_right_mask))
-    } else {
-        (target(&b.lidar_left, &b.lidar_left_mask), target(&b.lidar_right, &b.lidar_right_mask))
+    let (tl, tr) = match target {
+        Target::Lidar => {
+            (upload(&b.lidar_left, &b.lidar_left_mask), upload(&b.lidar_right, &b.lidar_right_mask))
+        }
+        Target::Dense { occluded_weight } if occluded_weight != 1.0 => {
+            let (wl, wr) = b.dense_weights(occluded_weight);
+            (upload(&b.disp_left, &wl), upload(&b.disp_right, &wr))
+        }
+        Target::Dense { .. } => {
+            (upload(&b.disp_left, &b.disp_left_mask), upload(&b.disp_right, &b.disp_right_mask))
+        }
     };
     BatchTensors {
         left: t4(&b.left, [n, 3, h, w], device),
@@ -295,5 +303,26 @@ mod tests {
                 }
             }
         }
+    }
+
+    /// The dense target's mask carries the occluded weight; LIDAR and the plain dense target do not.
+    #[test]
+    fn the_dense_target_weighs_occluded_pixels_when_asked() {
+        let cfg = SynthConfig { width: 96, height: 48, max_disp: 24.0, ..SynthConfig::default() };
+        let sample = stereodnn_data::synth::generate(&cfg, 8, 0).unwrap();
+        let b = TrainBatch::from_samples(&[sample]).unwrap();
+        let device = Device::flex();
+        let mask_sum = |t: Target| -> f32 {
+            let bt = batch_tensors(&b, t, &device);
+            let (l, r) = (bt.target_left.unwrap(), bt.target_right.unwrap());
+            (l.mask.sum() + r.mask.sum()).into_scalar::<f32>()
+        };
+        let plain = mask_sum(Target::Dense { occluded_weight: 1.0 });
+        assert_eq!(plain, 2.0 * 96.0 * 48.0);
+        let (wl, wr) = b.dense_weights(4.0);
+        let want: f32 = wl.iter().chain(&wr).sum();
+        assert!(want > plain + 100.0, "too few occluded pixels in the fixture: {want} vs {plain}");
+        assert_eq!(mask_sum(Target::Dense { occluded_weight: 4.0 }), want);
+        assert!(mask_sum(Target::Lidar) < plain / 5.0, "LIDAR is sparse");
     }
 }

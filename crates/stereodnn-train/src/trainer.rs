@@ -467,7 +467,7 @@ pub fn train(cfg: &RunConfig, opts: &TrainOptions) -> Result<TrainSummary, Train
     let (train_set, val_set) = open_datasets(cfg)?;
     let loader = BatchLoader::new(train_set, batch_config(&cfg.batch), cfg.run.seed, cfg.run.workers)
         .map_err(|e| TrainError::Data(e.to_string()))?;
-    let dense = cfg.loss.supervision == "dense";
+    let target = cfg.loss.target();
 
     let run_validation =
         |net: &StereoNet| validate(&net.valid(), val_set.as_ref(), &plain, cfg.model.readout);
@@ -513,7 +513,7 @@ pub fn train(cfg: &RunConfig, opts: &TrainOptions) -> Result<TrainSummary, Train
             Some(b) => b.map_err(|e| TrainError::Data(e.to_string()))?,
             None => return Err(TrainError::Data("the batch iterator ended".into())),
         };
-        let tensors = batch_tensors(&batch, dense, &device);
+        let tensors = batch_tensors(&batch, target, &device);
         let data_s = t0.elapsed().as_secs_f64();
         let lr = cfg.learning_rate(step);
         let (next, values, mut times) = train_step(net, &mut optim, &tensors, cfg, step, &device)?;
