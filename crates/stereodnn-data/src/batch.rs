@@ -180,17 +180,36 @@ impl TrainBatch {
     }
 }
 
+/// Weights of occluded pixels in a loss over dense truth, visible pixels weighing 1.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct OcclusionWeights {
+    /// Pixels a nearer surface hides from the other view.
+    pub hidden: f32,
+    /// Pixels whose match lies outside the other image.
+    pub out_of_view: f32,
+}
+
+impl OcclusionWeights {
+    /// Every pixel weighs 1.
+    pub const NONE: Self = Self { hidden: 1.0, out_of_view: 1.0 };
+}
+
 impl TrainBatch {
-    /// The dense-truth masks of both views with `occluded_weight` in place of 1 at occluded
-    /// pixels ([`crate::occlusion::occluded_pixels`], found from the truth after augmentation),
-    /// for a loss that averages with these as weights. Occluded pixels are a tenth of the truth
-    /// but a third or more of the errors of a trained network (NOTES.md, session 17), and the
-    /// plain mean lets the visible pixels drown their gradient.
-    pub fn dense_weights(&self, occluded_weight: f32) -> (Vec<f32>, Vec<f32>) {
-        use crate::occlusion::{occluded_pixels, View};
+    /// The dense-truth masks of both views with the weights of `weights` in place of 1 at occluded
+    /// pixels ([`crate::occlusion::visibility`], found from the truth after augmentation), for a
+    /// loss that averages with these as weights. Occluded pixels are a tenth of the truth but a
+    /// third or more of the errors of a trained network (NOTES.md, session 17), and the plain mean
+    /// lets the visible pixels drown their gradient.
+    pub fn dense_weights(&self, weights: OcclusionWeights) -> (Vec<f32>, Vec<f32>) {
+        use crate::occlusion::{visibility, View, Visibility};
         let weigh = |disp: &[f32], mask: &[f32], view| {
-            let occ = occluded_pixels(disp, mask, self.width, view);
-            mask.iter().zip(occ).map(|(m, o)| if o { m * occluded_weight } else { *m }).collect()
+            let seen = visibility(disp, mask, self.width, view);
+            let factor = |v| match v {
+                Visibility::Hidden => weights.hidden,
+                Visibility::OutOfView => weights.out_of_view,
+                Visibility::Visible | Visibility::Unknown => 1.0,
+            };
+            mask.iter().zip(seen).map(|(m, v)| m * factor(v)).collect()
         };
         (
             weigh(&self.disp_left, &self.disp_left_mask, View::Left),
@@ -573,7 +592,7 @@ mod tests {
         let hole = samples[1].disp_left.as_ref().unwrap().masked(&vec![false; 128 * 64]).unwrap();
         samples[1].disp_left = Some(hole);
         let b = TrainBatch::from_samples(&samples).unwrap();
-        let (wl, wr) = b.dense_weights(3.0);
+        let (wl, wr) = b.dense_weights(OcclusionWeights { hidden: 3.0, out_of_view: 3.0 });
         let n = 128 * 64;
         let noc = samples[0].noc_mask.as_ref().unwrap();
         let heavy_l: Vec<bool> = wl[..n].iter().map(|v| *v == 3.0).collect();
@@ -586,6 +605,20 @@ mod tests {
         }
         let heavy_r = wr.iter().filter(|v| **v == 3.0).count();
         assert!(heavy_r > n / 50, "right view: {heavy_r} occluded pixels of {}", 2 * n);
-        assert_eq!(b.dense_weights(1.0), (b.disp_left_mask.clone(), b.disp_right_mask.clone()));
+        assert_eq!(
+            b.dense_weights(OcclusionWeights::NONE),
+            (b.disp_left_mask.clone(), b.disp_right_mask.clone())
+        );
+        // The border strip alone: fewer heavy pixels, all of them within the largest disparity of
+        // the left edge (left view) or the right edge (right view).
+        let (bl, br) = b.dense_weights(OcclusionWeights { hidden: 1.0, out_of_view: 3.0 });
+        let border_l = bl[..n].iter().filter(|v| **v == 3.0).count();
+        assert!(border_l > 0 && border_l < heavy_l.iter().filter(|h| **h).count());
+        for (i, v) in bl[..n].iter().chain(&br[..n]).enumerate() {
+            let (x, left) = ((i % n) % 128, i < n);
+            if *v == 3.0 {
+                assert!(if left { x < 32 } else { x >= 128 - 32 }, "border weight at x = {x}");
+            }
+        }
     }
 }

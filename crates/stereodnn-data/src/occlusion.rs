@@ -4,7 +4,9 @@
 //! for both views, but datasets give at most the left view's mask (KITTI `disp_noc_0`), and it
 //! would have to be resampled with every crop. Dense truth determines occlusion by itself: a left
 //! pixel is hidden from the right camera when a pixel to its right lands on the same right-image
-//! spot with a larger disparity (it is nearer), or when its match falls off the image.
+//! spot with a larger disparity (it is nearer), or when its match falls off the image. The two
+//! kinds differ for a network: beside an object the hidden background continues the visible one
+//! next to it, whereas in the border strip there is no match anywhere to continue.
 
 /// Which view a disparity map belongs to: it sets the direction in which matches lie.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -24,18 +26,38 @@ const SAME_SURFACE_PX: f32 = 1.0;
 /// it is compared at).
 const HIDDEN_BY_PX: f32 = 0.5;
 
-/// The occluded pixels of `disp_px` (row-major rows of `width`; any number of rows, so a stacked
-/// `[B, 1, H, W]` batch works too): true where the pixel's match in the other view is hidden by a
-/// nearer surface or lies outside the image. Pixels where `has_truth` is 0 are never marked and
-/// hide nothing.
+/// What the other camera sees of a pixel's surface point.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Visibility {
+    /// The pixel has no truth: nothing is known.
+    Unknown,
+    /// The point is seen: its match exists.
+    Visible,
+    /// A nearer surface hides the point (beside a foreground object).
+    Hidden,
+    /// The match lies outside the other image (the left view's left border strip, the right
+    /// view's right one).
+    OutOfView,
+}
+
+impl Visibility {
+    /// Hidden or out of view: the pixel has no match.
+    pub fn is_occluded(self) -> bool {
+        matches!(self, Visibility::Hidden | Visibility::OutOfView)
+    }
+}
+
+/// The visibility of each pixel of `disp_px` in the other view (row-major rows of `width`; any
+/// number of rows, so a stacked `[B, 1, H, W]` batch works too). Pixels where `has_truth` is 0 are
+/// [`Visibility::Unknown`] and hide nothing; so is a tail that is not a whole row.
 ///
 /// Per row, the surfaces of this view are drawn into the other view's row as a depth buffer that
 /// keeps the largest disparity at each pixel centre: each pixel, and the segment to its neighbour
 /// where both lie on one surface, so that a surface stretched in the other view leaves no gaps.
-/// A pixel is occluded when the buffer at its match holds a nearer surface than itself.
-pub fn occluded_pixels(disp_px: &[f32], has_truth: &[f32], width: usize, view: View) -> Vec<bool> {
+/// A pixel is hidden when the buffer at its match holds a nearer surface than itself.
+pub fn visibility(disp_px: &[f32], has_truth: &[f32], width: usize, view: View) -> Vec<Visibility> {
     let n = disp_px.len().min(has_truth.len());
-    let mut out = vec![false; disp_px.len()];
+    let mut out = vec![Visibility::Unknown; disp_px.len()];
     if width == 0 {
         return out;
     }
@@ -74,8 +96,13 @@ pub fn occluded_pixels(disp_px: &[f32], has_truth: &[f32], width: usize, view: V
                 continue;
             }
             let u = at(x);
-            o[x] = !(-0.5..=last + 0.5).contains(&u)
-                || nearest_px[(u.round().max(0.0) as usize).min(width - 1)] > d[x] + HIDDEN_BY_PX;
+            o[x] = if !(-0.5..=last + 0.5).contains(&u) {
+                Visibility::OutOfView
+            } else if nearest_px[(u.round().max(0.0) as usize).min(width - 1)] > d[x] + HIDDEN_BY_PX {
+                Visibility::Hidden
+            } else {
+                Visibility::Visible
+            };
         }
     }
     out
@@ -85,6 +112,10 @@ pub fn occluded_pixels(disp_px: &[f32], has_truth: &[f32], width: usize, view: V
 mod tests {
     use super::*;
     use crate::synth::{generate, SynthConfig};
+
+    fn occluded_pixels(disp_px: &[f32], has_truth: &[f32], width: usize, view: View) -> Vec<bool> {
+        visibility(disp_px, has_truth, width, view).into_iter().map(Visibility::is_occluded).collect()
+    }
 
     /// A fronto-parallel step: background 10 px, foreground 30 px from x = 50. The background from
     /// x = 30 to 49 lands on right pixels 20–39, which the foreground covers; the first 10 pixels
@@ -104,6 +135,10 @@ mod tests {
         let marked_r: Vec<usize> = (0..width).filter(|x| occ_r[*x]).collect();
         let want_r: Vec<usize> = (20..40).chain(70..80).collect();
         assert_eq!(marked_r, want_r);
+        let kinds = visibility(&d, &vec![1.0; width], width, View::Left);
+        assert!(kinds[..10].iter().all(|k| *k == Visibility::OutOfView), "{:?}", &kinds[..10]);
+        assert!(kinds[30..50].iter().all(|k| *k == Visibility::Hidden), "{:?}", &kinds[30..50]);
+        assert_eq!(visibility(&dr, &vec![1.0; width], width, View::Right)[75], Visibility::OutOfView);
     }
 
     #[test]
@@ -111,6 +146,7 @@ mod tests {
         let d = [5.0, 5.0, 9.0, 9.0];
         let none = occluded_pixels(&d, &[1.0, 1.0, 0.0, 0.0], 4, View::Left);
         assert_eq!(none, [true, true, false, false]); // only the border: x − 5 < −½
+        assert_eq!(visibility(&d, &[1.0, 1.0, 0.0, 0.0], 4, View::Left)[2], Visibility::Unknown);
         let rows = occluded_pixels(&[0.0; 8], &[1.0; 8], 4, View::Left);
         assert!(rows.iter().all(|o| !o), "zero disparity hides nothing: {rows:?}");
     }
@@ -148,11 +184,11 @@ mod tests {
         let w = s.width();
         let mirror = |v: &[f32]| -> Vec<f32> { v.chunks(w).flat_map(|r| r.iter().rev().copied()).collect() };
         let ones = vec![1.0; dr.len()];
-        let right = occluded_pixels(dr, &ones, w, View::Right);
-        let as_left = occluded_pixels(&mirror(dr), &ones, w, View::Left);
-        let back: Vec<bool> = as_left.chunks(w).flat_map(|r| r.iter().rev().copied()).collect();
+        let right = visibility(dr, &ones, w, View::Right);
+        let as_left = visibility(&mirror(dr), &ones, w, View::Left);
+        let back: Vec<Visibility> = as_left.chunks(w).flat_map(|r| r.iter().rev().copied()).collect();
         assert_eq!(right, back);
-        let count = right.iter().filter(|o| **o).count();
+        let count = right.iter().filter(|o| o.is_occluded()).count();
         assert!(count > dr.len() / 50, "right view: only {count} occluded pixels");
     }
 }

@@ -56,6 +56,7 @@ use crate::TrainError;
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 use stereodnn_core::Readout;
+use stereodnn_data::OcclusionWeights;
 
 /// A whole training run.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -256,6 +257,10 @@ pub struct LossSection {
     /// views) in `E_lidar`'s mean, the others weighing 1. `None`: 1, the plain mean.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub occluded_weight: Option<f32>,
+    /// With `supervision = "dense"`: the weight of the occluded pixels whose match lies outside the
+    /// other image (the border strip), in place of `occluded_weight`. `None`: `occluded_weight`.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub out_of_view_weight: Option<f32>,
 }
 
 impl Default for LossSection {
@@ -270,6 +275,7 @@ impl Default for LossSection {
             without_target: None,
             without_target_scale: None,
             occluded_weight: None,
+            out_of_view_weight: None,
         }
     }
 }
@@ -278,23 +284,21 @@ impl LossSection {
     /// What `E_lidar` compares with (after [`RunConfig::validate`]).
     pub fn target(&self) -> Target {
         if self.supervision == "dense" {
-            Target::Dense { occluded_weight: self.occluded_weight.unwrap_or(1.0) }
+            let hidden = self.occluded_weight.unwrap_or(1.0);
+            Target::Dense(OcclusionWeights { hidden, out_of_view: self.out_of_view_weight.unwrap_or(hidden) })
         } else {
             Target::Lidar
         }
     }
 }
 
-/// The target of `E_lidar`, from `[loss] supervision` and `occluded_weight`.
+/// The target of `E_lidar`, from `[loss] supervision`, `occluded_weight` and `out_of_view_weight`.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub enum Target {
     /// The sparse LIDAR of the data.
     Lidar,
-    /// The dense truth, occluded pixels weighing `occluded_weight` in the mean.
-    Dense {
-        /// The weight of occluded pixels; 1 for the plain mean.
-        occluded_weight: f32,
-    },
+    /// The dense truth, occluded pixels weighted so in the mean.
+    Dense(OcclusionWeights),
 }
 
 /// The learning-rate schedule.
@@ -500,13 +504,17 @@ impl RunConfig {
                 format!("{:?}: expected lidar or dense", self.loss.supervision),
             ));
         }
-        if let Some(w) = self.loss.occluded_weight {
+        for (key, weight) in [
+            ("loss.occluded_weight", self.loss.occluded_weight),
+            ("loss.out_of_view_weight", self.loss.out_of_view_weight),
+        ] {
+            let Some(w) = weight else { continue };
             if !(w.is_finite() && w > 0.0) {
-                return Err(bad("loss.occluded_weight", format!("{w} must be positive")));
+                return Err(bad(key, format!("{w} must be positive")));
             }
             if self.loss.supervision != "dense" {
                 return Err(bad(
-                    "loss.occluded_weight",
+                    key,
                     "needs supervision = \"dense\": occlusion is found from dense truth".to_string(),
                 ));
             }
@@ -813,12 +821,14 @@ steps = 300
         let c = RunConfig::from_toml_str(EXAMPLE).unwrap();
         assert_eq!(c.loss.target(), Target::Lidar);
         let dense = c.with_overrides(&["loss.supervision=dense".into()]).unwrap();
-        assert_eq!(dense.loss.target(), Target::Dense { occluded_weight: 1.0 });
-        assert!(!dense.to_toml_string().unwrap().contains("occluded_weight"), "unset is not written");
+        assert_eq!(dense.loss.target(), Target::Dense(OcclusionWeights::NONE));
+        assert!(!dense.to_toml_string().unwrap().contains("_weight"), "unset is not written");
         let w = dense.with_overrides(&["loss.occluded_weight=4".into()]).unwrap();
-        assert_eq!(w.loss.target(), Target::Dense { occluded_weight: 4.0 });
+        assert_eq!(w.loss.target(), Target::Dense(OcclusionWeights { hidden: 4.0, out_of_view: 4.0 }));
         assert_eq!(RunConfig::from_toml_str(&w.to_toml_string().unwrap()).unwrap(), w);
-        for bad in ["loss.occluded_weight=0", "loss.occluded_weight=-2"] {
+        let border = dense.with_overrides(&["loss.out_of_view_weight=3".into()]).unwrap();
+        assert_eq!(border.loss.target(), Target::Dense(OcclusionWeights { hidden: 1.0, out_of_view: 3.0 }));
+        for bad in ["loss.occluded_weight=0", "loss.occluded_weight=-2", "loss.out_of_view_weight=0"] {
             assert!(dense.with_overrides(&[bad.into()]).is_err(), "{bad} accepted");
         }
     }
@@ -853,6 +863,7 @@ steps = 300
             ("loss.without_target_scale=0", "loss.without_target_scale"),
             ("loss.without_target_scale=-0.5", "loss.without_target_scale"),
             ("loss.occluded_weight=4", "loss.occluded_weight"), // the example supervises with LIDAR
+            ("loss.out_of_view_weight=4", "loss.out_of_view_weight"),
             ("data.train.scale=0", "data.train.scale"),
             ("data.train.repeat=2", "data.train.repeat"),
             ("optim.schedule=linear", "optim.schedule"),

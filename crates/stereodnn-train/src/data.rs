@@ -7,8 +7,8 @@ use burn::tensor::{Device, Tensor, TensorData};
 use std::sync::Arc;
 use stereodnn_data::synth::{SynthConfig, SynthDataset};
 use stereodnn_data::{
-    BatchConfig, InMemoryDataset, MixedDataset, Preprocess, RescaledDataset, StereoDataset, StereoSample,
-    TrainBatch,
+    BatchConfig, InMemoryDataset, MixedDataset, OcclusionWeights, Preprocess, RescaledDataset, StereoDataset,
+    StereoSample, TrainBatch,
 };
 
 /// Synthetic sources with at most this many pixels in all are rendered once and kept in memory.
@@ -206,11 +206,11 @@ pub fn batch_tensors(b: &TrainBatch, target: Target, device: &Device) -> BatchTe
         Target::Lidar => {
             (upload(&b.lidar_left, &b.lidar_left_mask), upload(&b.lidar_right, &b.lidar_right_mask))
         }
-        Target::Dense { occluded_weight } if occluded_weight != 1.0 => {
-            let (wl, wr) = b.dense_weights(occluded_weight);
+        Target::Dense(weights) if weights != OcclusionWeights::NONE => {
+            let (wl, wr) = b.dense_weights(weights);
             (upload(&b.disp_left, &wl), upload(&b.disp_right, &wr))
         }
-        Target::Dense { .. } => {
+        Target::Dense(_) => {
             (upload(&b.disp_left, &b.disp_left_mask), upload(&b.disp_right, &b.disp_right_mask))
         }
     };
@@ -317,12 +317,13 @@ mod tests {
             let (l, r) = (bt.target_left.unwrap(), bt.target_right.unwrap());
             (l.mask.sum() + r.mask.sum()).into_scalar::<f32>()
         };
-        let plain = mask_sum(Target::Dense { occluded_weight: 1.0 });
+        let plain = mask_sum(Target::Dense(OcclusionWeights::NONE));
         assert_eq!(plain, 2.0 * 96.0 * 48.0);
-        let (wl, wr) = b.dense_weights(4.0);
+        let weights = OcclusionWeights { hidden: 4.0, out_of_view: 2.0 };
+        let (wl, wr) = b.dense_weights(weights);
         let want: f32 = wl.iter().chain(&wr).sum();
         assert!(want > plain + 100.0, "too few occluded pixels in the fixture: {want} vs {plain}");
-        assert_eq!(mask_sum(Target::Dense { occluded_weight: 4.0 }), want);
+        assert_eq!(mask_sum(Target::Dense(weights)), want);
         assert!(mask_sum(Target::Lidar) < plain / 5.0, "LIDAR is sparse");
     }
 }
