@@ -113,12 +113,13 @@ impl std::str::FromStr for LossPreset {
     }
 }
 
-/// The supervision of one view: a target disparity in pixels and a mask (1 where the target exists).
+/// The supervision of one view: a target disparity in pixels and a mask (0 where there is no
+/// target; 1 where there is, or the pixel's weight when the loss weighs occluded pixels).
 #[derive(Clone, Debug)]
 pub struct Supervision {
     /// Target disparity in pixels, `[B, 1, H, W]`.
     pub disparity_px: Tensor<4>,
-    /// 1 where the target exists, 0 elsewhere, `[B, 1, H, W]`.
+    /// The weight of each pixel's target, 0 without one, `[B, 1, H, W]`.
     pub mask: Tensor<4>,
 }
 
@@ -256,7 +257,8 @@ pub fn photometric(image: Tensor<4>, reconstructed: Tensor<4>) -> Tensor<1> {
     ssim_term.mul_scalar(PHOTO_ALPHA) + l1.mul_scalar(1.0 - PHOTO_ALPHA)
 }
 
-/// One view's LIDAR term: mean of `|d − d̄| / D` over the pixels with a target; 0 without any.
+/// One view's LIDAR term: mean of `|d − d̄| / D` over the pixels with a target, weighted by the
+/// mask; 0 without any.
 ///
 /// # Shapes
 /// - `pred_px`, `target.disparity_px`, `target.mask`: `[B, 1, H, W]` → `[1]`
@@ -510,6 +512,19 @@ mod tests {
         let a = tensor(&values(60, 21), shape, &device);
         let b0 = values(60, 22);
         check_gradient(|b| ssim(a.clone().to_device(&b.device()), b).mean(), &b0, shape, 1e-3, 2e-2);
+    }
+
+    /// A mask with weights gives the weighted mean: errors 1, 2, 4 px weighing 3, 1, 0 → 5/4 px.
+    #[test]
+    fn the_target_mask_weighs_pixels() {
+        let device = Device::flex();
+        let shape = [1, 1, 1, 3];
+        let sup = Supervision {
+            disparity_px: tensor(&[10.0, 10.0, 10.0], shape, &device),
+            mask: tensor(&[3.0, 1.0, 0.0], shape, &device),
+        };
+        let v: f32 = lidar_l1(tensor(&[11.0, 8.0, 14.0], shape, &device), &sup, 8.0).inner().into_scalar();
+        assert!((v - 1.25 / 8.0).abs() < 1e-6, "{v}");
     }
 
     #[test]
