@@ -200,8 +200,12 @@ impl TrainBatch {
     /// loss that averages with these as weights. Occluded pixels are a tenth of the truth but a
     /// third or more of the errors of a trained network (NOTES.md, session 17), and the plain mean
     /// lets the visible pixels drown their gradient.
+    /// With [`OcclusionWeights::NONE`] these are the masks themselves, and no visibility is found.
     pub fn dense_weights(&self, weights: OcclusionWeights) -> (Vec<f32>, Vec<f32>) {
         use crate::occlusion::{visibility, View, Visibility};
+        if weights == OcclusionWeights::NONE {
+            return (self.disp_left_mask.clone(), self.disp_right_mask.clone());
+        }
         let weigh = |disp: &[f32], mask: &[f32], view| {
             let seen = visibility(disp, mask, self.width, view);
             let factor = |v| match v {
@@ -583,7 +587,8 @@ mod tests {
     }
 
     /// The weight lands on exactly the occluded pixels of each view and nowhere else: the left
-    /// view's match the ray-traced noc mask nearly everywhere, and pixels without truth stay 0.
+    /// view's heavy pixels match the ray-traced noc mask nearly everywhere, and pixels without
+    /// truth stay 0.
     #[test]
     fn dense_weights_weigh_the_occluded_pixels_of_each_view() {
         let cfg = crate::synth::SynthConfig { width: 128, height: 64, max_disp: 32.0, ..Default::default() };

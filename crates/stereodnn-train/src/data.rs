@@ -7,8 +7,8 @@ use burn::tensor::{Device, Tensor, TensorData};
 use std::sync::Arc;
 use stereodnn_data::synth::{SynthConfig, SynthDataset};
 use stereodnn_data::{
-    BatchConfig, InMemoryDataset, MixedDataset, OcclusionWeights, Preprocess, RescaledDataset, StereoDataset,
-    StereoSample, TrainBatch,
+    BatchConfig, InMemoryDataset, MixedDataset, Preprocess, RescaledDataset, StereoDataset, StereoSample,
+    TrainBatch,
 };
 
 /// Synthetic sources with at most this many pixels in all are rendered once and kept in memory.
@@ -206,12 +206,9 @@ pub fn batch_tensors(b: &TrainBatch, target: Target, device: &Device) -> BatchTe
         Target::Lidar => {
             (upload(&b.lidar_left, &b.lidar_left_mask), upload(&b.lidar_right, &b.lidar_right_mask))
         }
-        Target::Dense(weights) if weights != OcclusionWeights::NONE => {
+        Target::Dense(weights) => {
             let (wl, wr) = b.dense_weights(weights);
             (upload(&b.disp_left, &wl), upload(&b.disp_right, &wr))
-        }
-        Target::Dense(_) => {
-            (upload(&b.disp_left, &b.disp_left_mask), upload(&b.disp_right, &b.disp_right_mask))
         }
     };
     BatchTensors {
@@ -225,7 +222,7 @@ pub fn batch_tensors(b: &TrainBatch, target: Target, device: &Device) -> BatchTe
 #[cfg(test)]
 mod tests {
     use super::*;
-    use stereodnn_data::BatchLoader;
+    use stereodnn_data::{BatchLoader, OcclusionWeights};
 
     /// Mean absolute difference between `a(x)` and `b(x + sign · d(x))` over pixels with a target
     /// whose match lies inside the image (nearest pixel, all channels).
