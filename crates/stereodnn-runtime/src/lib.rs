@@ -44,6 +44,7 @@ pub mod first_layer;
 pub mod ncdhw;
 pub mod net;
 pub mod reference;
+pub mod refine;
 pub mod simd;
 pub mod volume;
 
@@ -55,5 +56,6 @@ pub(crate) mod testutil;
 pub use engine::{estimate_peak_bytes, Engine};
 pub use error::RuntimeError;
 pub use net::{Network, Preset, Readout};
+pub use refine::WeightedMedian;
 pub use simd::Isa;
 pub use volume::Volume;

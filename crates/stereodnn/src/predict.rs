@@ -4,6 +4,7 @@
 use anyhow::{bail, Context, Result};
 use std::path::{Path, PathBuf};
 use stereodnn_core::{DisparityMap, ImageRgb, Readout};
+use stereodnn_runtime::WeightedMedian;
 
 /// A trained model compiled into the binary.
 pub struct EmbeddedModel {
@@ -152,6 +153,63 @@ impl ReadoutArgs {
     }
 }
 
+/// The post-filter of the network's disparity, on the command line.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum RefineKind {
+    /// A weighted median over the window of --refine-radius-px, each neighbour weighted by its
+    /// colour's likeness to the centre pixel's (--refine-sigma-color): depth edges move onto
+    /// colour edges, and no value between two surfaces is made up.
+    Median,
+    /// The network's disparity as it comes (as the paper reports it, and the ONNX graph gives it).
+    None,
+}
+
+/// The refinement options that `infer`, `demo` and `eval` share.
+#[derive(clap::Args, Debug, Clone, Copy)]
+pub struct RefineArgs {
+    /// Post-filter of the network's disparity, guided by the left image.
+    #[arg(long, value_enum, default_value_t = RefineKind::Median)]
+    pub refine: RefineKind,
+    /// Half-width of the median's window in pixels at network resolution; default 5.
+    #[arg(long)]
+    pub refine_radius_px: Option<usize>,
+    /// Colour difference (RGB distance in 8-bit levels) at which a neighbour's weight falls to
+    /// e^(-1/2); default 15.
+    #[arg(long)]
+    pub refine_sigma_color: Option<f32>,
+}
+
+impl RefineArgs {
+    /// The filter these options ask for (`None`: no refinement); settings given with `--refine
+    /// none` are refused rather than ignored.
+    pub fn refine(&self) -> Result<Option<WeightedMedian>> {
+        match self.refine {
+            RefineKind::Median => Ok(Some(WeightedMedian::new(
+                self.refine_radius_px.unwrap_or(WeightedMedian::DEFAULT_RADIUS_PX),
+                self.refine_sigma_color.unwrap_or(WeightedMedian::DEFAULT_SIGMA_COLOR_LEVELS),
+            )?)),
+            RefineKind::None => {
+                if self.refine_radius_px.is_some() || self.refine_sigma_color.is_some() {
+                    bail!("--refine-radius-px and --refine-sigma-color apply to --refine median only (given with --refine none)")
+                }
+                Ok(None)
+            }
+        }
+    }
+}
+
+/// How a refinement reads in messages.
+pub fn refine_label(refine: Option<WeightedMedian>) -> String {
+    match refine {
+        Some(m) => format!(
+            "weighted median (radius {} px, colour sigma {} levels)",
+            m.radius_px(),
+            m.sigma_color_levels()
+        ),
+        None => "none".to_string(),
+    }
+}
+
 enum Inner {
     Runtime(Box<stereodnn_runtime::Engine>),
     Burn(Box<stereodnn_model::StereoNet>, burn::prelude::Device),
@@ -164,6 +222,7 @@ pub struct Predictor {
     max_disp: usize,
     trained_max_disp: usize,
     readout: Readout,
+    refine: Option<WeightedMedian>,
     label: String,
 }
 
@@ -193,6 +252,7 @@ impl Predictor {
                     max_disp: net.max_disp(),
                     trained_max_disp: trained,
                     readout,
+                    refine: None,
                     inner: Inner::Runtime(Box::new(stereodnn_runtime::Engine::new(
                         net.with_readout(readout),
                     ))),
@@ -218,6 +278,7 @@ impl Predictor {
                     max_disp: net.config().max_disp,
                     trained_max_disp: trained,
                     readout,
+                    refine: None,
                     inner: Inner::Burn(Box::new(net), device),
                     label,
                 })
@@ -256,6 +317,12 @@ impl Predictor {
         self.is_soft_argmax().then_some(self.readout)
     }
 
+    /// This predictor with `refine` applied to every prediction (`None`: the network's own).
+    pub fn with_refine(mut self, refine: Option<WeightedMedian>) -> Self {
+        self.refine = refine;
+        self
+    }
+
     /// Model name for messages.
     pub fn label(&self) -> &str {
         &self.label
@@ -263,6 +330,15 @@ impl Predictor {
 
     /// Left disparity of a rectified pair (same size), in pixels.
     pub fn predict(&mut self, left: &ImageRgb, right: &ImageRgb) -> Result<DisparityMap> {
+        let raw = self.predict_network(left, right)?;
+        match self.refine {
+            Some(filter) => Ok(filter.apply(&raw, left)?),
+            None => Ok(raw),
+        }
+    }
+
+    /// The network's own left disparity, before any refinement.
+    fn predict_network(&mut self, left: &ImageRgb, right: &ImageRgb) -> Result<DisparityMap> {
         match &mut self.inner {
             Inner::Runtime(engine) => Ok(engine.infer(left, right)?),
             Inner::Burn(net, device) => {

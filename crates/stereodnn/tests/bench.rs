@@ -31,21 +31,26 @@ fn bench_times_the_default_readout_unless_told() {
     let peak = row(&[]);
     assert_eq!(peak["row"], "tiny 48x24x8");
     assert_eq!(peak["readout"], "soft argmax within ±6 px of the peak");
-    for engine in ["runtime_ms", "burn_ms"] {
+    for engine in ["runtime_ms", "burn_ms", "refine_ms"] {
         assert!(peak[engine].as_f64().is_some_and(|ms| ms > 0.0), "{engine}: {peak}");
     }
     assert_eq!(row(&["--peak-radius-px", "2"])["readout"], "soft argmax within ±2 px of the peak");
     assert_eq!(row(&["--readout", "full"])["readout"], "full soft argmax");
 
+    assert!(row(&["--refine", "none"])["refine_ms"].is_null(), "no refinement, no time");
+
     let (code, stdout, stderr) = bench(&[]);
     assert_eq!(code, 0, "{stderr}");
     assert!(stdout.starts_with("Readout: soft argmax within ±6 px of the peak"), "{stdout}");
+    assert!(stdout.contains("Refinement: weighted median (radius 5 px"), "{stdout}");
 
     let (code, _, stderr) = bench(&["--readout", "full", "--peak-radius-px", "3"]);
     assert_eq!(code, 2, "a radius with the full readout is refused: {stderr}");
     assert!(stderr.contains("--peak-radius-px 3"), "{stderr}");
     // Training steps have no readout option to honour: refused rather than ignored.
-    for extra in [["--readout", "peak"], ["--peak-radius-px", "2"]] {
+    for extra in
+        [["--readout", "peak"], ["--peak-radius-px", "2"], ["--refine", "none"], ["--refine-radius-px", "2"]]
+    {
         let (code, _, stderr) = bench(&[&["--train"], &extra[..]].concat());
         assert_eq!(code, 2, "--train with {extra:?}: {stderr}");
         assert!(stderr.contains("cannot be used with"), "{stderr}");

@@ -255,7 +255,7 @@ fn infer_at_a_scale_predicts_what_eval_at_that_scale_scores() {
 }
 
 #[test]
-fn the_readout_reaches_both_engines_and_eval() {
+fn the_readout_and_the_refinement_reach_both_engines_and_eval() {
     let dir = tempfile::tempdir().unwrap();
     let model = random_model(dir.path());
     let synth = synth_set(dir.path(), "1", "96", "48", &["--seed", "12", "--quiet"]);
@@ -269,6 +269,16 @@ fn the_readout_reaches_both_engines_and_eval() {
         stereodnn_io::pfm::read_pfm(&out.join("disparity.pfm")).unwrap().values_px().to_vec()
     };
     let peak = infer("peak", &[]);
+    // The default output is the weighted median of the network's own, guided by the left image.
+    let raw = infer("raw", &["--refine", "none"]);
+    let guide = stereodnn_io::read_image(&left).unwrap();
+    let refined = stereodnn_runtime::WeightedMedian::DEFAULT
+        .apply(&stereodnn_core::DisparityMap::from_dense(96, 48, raw.clone()).unwrap(), &guide)
+        .unwrap();
+    assert_eq!(refined.values_px(), &peak[..], "infer's refinement is not the library's");
+    assert!(raw != peak, "the refinement changed nothing");
+    let narrow = infer("narrow", &["--refine-radius-px", "1", "--refine-sigma-color", "5"]);
+    assert!(narrow != peak, "--refine-radius-px / --refine-sigma-color are ignored");
     let full = infer("full", &["--readout", "full"]);
     let argmax = infer("argmax", &["--peak-radius-px", "0"]);
     let gap = |a: &[f32], b: &[f32]| a.iter().zip(b).map(|(x, y)| (x - y).abs()).fold(0.0, f32::max);
@@ -277,6 +287,9 @@ fn the_readout_reaches_both_engines_and_eval() {
     // The Burn model reads out alike; the peak readout may flip where two disparities nearly tie,
     // so compare the median there.
     let full_burn = infer("full-burn", &["--readout", "full", "--engine", "burn"]);
+    let full_burn_raw =
+        infer("full-burn-raw", &["--readout", "full", "--engine", "burn", "--refine", "none"]);
+    assert!(full_burn_raw != full_burn, "the Burn engine skips the refinement");
     assert!(gap(&full, &full_burn) < 1e-2, "full: runtime and Burn differ by {}", gap(&full, &full_burn));
     let peak_burn = infer("peak-burn", &["--engine", "burn"]);
     let mut diffs: Vec<f32> = peak.iter().zip(&peak_burn).map(|(a, b)| (a - b).abs()).collect();

@@ -335,6 +335,22 @@ fn infer_refuses_bad_max_disp() {
     );
     let o = infer(&l, &r, &out, &["--peak-radius-px", "-1"]);
     refused("--peak-radius-px -1", &o, &["--peak-radius-px"], Some(&out));
+    let o = infer(&l, &r, &out, &["--refine", "none", "--refine-radius-px", "3"]);
+    refused(
+        "--refine-radius-px with --refine none",
+        &o,
+        &["--refine-radius-px", "--refine median"],
+        Some(&out),
+    );
+    for (flag, v, needle) in [
+        ("--refine-radius-px", "0", "radius 0 px"),
+        ("--refine-radius-px", "-1", "--refine-radius-px"),
+        ("--refine-sigma-color", "0", "colour sigma 0"),
+        ("--refine-sigma-color", "NaN", "colour sigma NaN"),
+    ] {
+        let o = infer(&l, &r, &out, &[flag, v]);
+        refused(&format!("{flag} {v}"), &o, &[needle], Some(&out));
+    }
 }
 
 #[test]

@@ -1,7 +1,7 @@
 //! `stereodnn bench`: inference time of the paper's Table 5 rows on the runtime and on the Burn
 //! model (same weights), optionally beside ONNX Runtime, and training-step time (`--train`).
 
-use crate::predict::{ModelSource, Predictor, ReadoutArgs};
+use crate::predict::{refine_label, ModelSource, Predictor, ReadoutArgs, RefineArgs};
 use anyhow::{bail, Context, Result};
 use std::time::Instant;
 use stereodnn_core::{ImageRgb, Readout};
@@ -34,7 +34,7 @@ pub struct Args {
     /// Time training steps instead: tiny and small at 512×256×64 and 256×128×64, or the preset of
     /// --model, and --width/--height/--max-disp where given (with the full readout, training's
     /// default: --readout is refused here).
-    #[arg(long, conflicts_with_all = ["readout", "peak_radius_px"])]
+    #[arg(long, conflicts_with_all = ["readout", "peak_radius_px", "refine", "refine_radius_px", "refine_sigma_color"])]
     pub train: bool,
     /// One JSON object per row on stdout.
     #[arg(long)]
@@ -42,6 +42,10 @@ pub struct Args {
     /// The readout timed on every engine (the commands' default unless told).
     #[command(flatten)]
     pub readout: ReadoutArgs,
+    /// The refinement timed after the runtime's network (its own column: the other engines'
+    /// columns are the network alone, as Table 5 is).
+    #[command(flatten)]
+    pub refine: RefineArgs,
 }
 
 /// Which engines a bench times.
@@ -125,6 +129,24 @@ fn time_burn(
         times.push(t.elapsed().as_secs_f64() * 1e3);
     }
     Ok((median(times), stereodnn_train::bench::peak_rss_bytes()))
+}
+
+/// Median time of `filter` on the runtime's disparity of the pair, ms.
+fn time_refine(
+    filter: stereodnn_runtime::WeightedMedian,
+    engine: &mut stereodnn_runtime::Engine,
+    left: &ImageRgb,
+    right: &ImageRgb,
+    repeats: usize,
+) -> Result<f64> {
+    let disparity = engine.infer(left, right)?;
+    let mut times = Vec::with_capacity(repeats);
+    for _ in 0..repeats {
+        let t = Instant::now();
+        filter.apply(&disparity, left)?;
+        times.push(t.elapsed().as_secs_f64() * 1e3);
+    }
+    Ok(median(times))
 }
 
 fn rows(args: &Args, readout: Readout) -> Result<Vec<BenchRow>> {
@@ -232,12 +254,13 @@ pub fn run(args: Args) -> Result<()> {
     };
     let onnx_dir = std::env::temp_dir().join(format!("stereodnn-bench-{}", std::process::id()));
     let readout = args.readout.readout()?;
+    let refine = args.refine.refine()?;
     if !args.json {
-        println!("Readout: {readout} (ML-argmax has none).");
+        println!("Readout: {readout} (ML-argmax has none). Refinement: {}.", refine_label(refine));
         println!(
-            "| row | runtime ms | runtime GFLOP/s | runtime peak MiB | Burn ms | Burn peak MiB | speed-up | ORT ms | ORT peak MiB | runtime vs ORT |"
+            "| row | runtime ms | runtime GFLOP/s | runtime peak MiB | refine ms | Burn ms | Burn peak MiB | speed-up | ORT ms | ORT peak MiB | runtime vs ORT |"
         );
-        println!("|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|");
+        println!("|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|");
     }
     let mib = |b: Option<u64>| b.map_or("n/a".to_string(), |b| format!("{:.0}", b as f64 / 1048576.0));
     for row in rows(&args, readout)? {
@@ -249,9 +272,19 @@ pub fn run(args: Args) -> Result<()> {
                 .with_max_disp(row.max_disp)?
                 .with_readout(row.readout);
             let mut engine = stereodnn_runtime::Engine::new(net);
-            Some(stereodnn_runtime::bench::time_inference(&mut engine, &left, &right, 1, args.repeats)?)
+            let timing =
+                stereodnn_runtime::bench::time_inference(&mut engine, &left, &right, 1, args.repeats)?;
+            let refine_ms = match refine {
+                Some(filter) => Some(time_refine(filter, &mut engine, &left, &right, args.repeats)?),
+                None => None,
+            };
+            Some((timing, refine_ms))
         } else {
             None
+        };
+        let (rt, refine_ms) = match rt {
+            Some((t, r)) => (Some(t), r),
+            None => (None, None),
         };
         let burn = if args.engine != BenchEngines::Runtime {
             Some(time_burn(&bytes, &row, &left, &right, args.repeats)?)
@@ -271,6 +304,7 @@ pub fn run(args: Args) -> Result<()> {
                 "runtime_gflops": rt.as_ref().map(|t| t.effective_gflops),
                 "runtime_peak_bytes": rt.as_ref().and_then(|t| t.peak_rss_bytes),
                 "runtime_isa": rt.as_ref().map(|t| format!("{:?}", t.isa)),
+                "refine_ms": refine_ms,
                 "burn_ms": burn.map(|b| b.0),
                 "burn_peak_bytes": burn.and_then(|b| b.1),
                 "ort_ms": ort.as_ref().map(|o| o.median_ms),
@@ -281,10 +315,11 @@ pub fn run(args: Args) -> Result<()> {
             let f = |v: Option<f64>, p: usize| v.map_or("n/a".to_string(), |v| format!("{v:.p$}"));
             let rt_ms = rt.as_ref().map(|t| t.median_ms);
             println!(
-                "| {label} | {} | {} | {} | {} | {} | {} | {} | {} | {} |",
+                "| {label} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} |",
                 f(rt_ms, 0),
                 f(rt.as_ref().map(|t| t.effective_gflops), 1),
                 mib(rt.as_ref().and_then(|t| t.peak_rss_bytes)),
+                f(refine_ms, 0),
                 f(burn.map(|b| b.0), 0),
                 mib(burn.and_then(|b| b.1)),
                 f(rt_ms.zip(burn.map(|b| b.0)).map(|(r, b)| b / r), 2),

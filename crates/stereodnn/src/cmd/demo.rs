@@ -4,7 +4,7 @@
 //! the demo runs from any folder (see `fixtures/aloe/README.md` for provenance and licence).
 
 use crate::cmd::infer::{infer_pair, load_predictor, write_outputs};
-use crate::predict::{EngineKind, ReadoutArgs};
+use crate::predict::{refine_label, EngineKind, ReadoutArgs, RefineArgs};
 use anyhow::{Context, Result};
 use std::path::PathBuf;
 
@@ -29,6 +29,8 @@ pub struct Args {
     pub engine: EngineKind,
     #[command(flatten)]
     pub readout: ReadoutArgs,
+    #[command(flatten)]
+    pub refine: RefineArgs,
     /// Resize the pair by S before the network (in (0, 4]), with the maximum disparity scaled
     /// alike; scored at the pair's size. For studying scale; the figures quoted are at 1.
     #[arg(long, default_value_t = 1.0)]
@@ -46,8 +48,10 @@ pub fn run(args: Args) -> Result<()> {
     crate::cmd::infer::check_out_dir(&args.out)?;
     // The networks take an even maximum disparity.
     let max_disp = (((DEMO_MAX_DISP as f64 * args.scale) / 2.0).round() as usize * 2).max(2);
+    let refine = args.refine.refine()?;
     let mut predictor =
-        load_predictor(args.model.as_deref(), args.engine, args.readout.readout()?, Some(max_disp), 320)?;
+        load_predictor(args.model.as_deref(), args.engine, args.readout.readout()?, Some(max_disp), 320)?
+            .with_refine(refine);
     let input = args.out.join("input");
     std::fs::create_dir_all(&input).with_context(|| format!("creating {}", input.display()))?;
     let (left, right, gt) = (input.join("left.png"), input.join("right.png"), input.join("gt_disp.png"));
@@ -77,6 +81,11 @@ pub fn run(args: Args) -> Result<()> {
             "preset": predictor.preset().to_string(),
             "max_disp": predictor.max_disp(),
             "readout": predictor.readout(),
+            "refine": refine.map(|m| serde_json::json!({
+                "kind": "weighted-median",
+                "radius_px": m.radius_px(),
+                "sigma_color_levels": m.sigma_color_levels(),
+            })),
             "scale": args.scale,
             "network_ms": result.network_ms,
             "d1_all_pct": s.d1_all_pct,
@@ -95,6 +104,7 @@ pub fn run(args: Args) -> Result<()> {
         if let Some(readout) = predictor.readout() {
             println!("readout     {readout}");
         }
+        println!("refinement  {}", refine_label(refine));
         println!("network     {:.0} ms", result.network_ms);
         println!("D1-all      {}   (KITTI rule, background interpolation)", pct(s.d1_all_pct));
         println!("bad-2       {}   (Middlebury)", pct(s.mb_bad_2_pct));

@@ -2,7 +2,7 @@
 //! error maps, and KITTI submissions. The work is done by `stereodnn-eval`; this file picks the
 //! dataset reader, loads the models and prints.
 
-use crate::predict::{EngineKind, ModelSource, Predictor, ReadoutArgs};
+use crate::predict::{refine_label, EngineKind, ModelSource, Predictor, ReadoutArgs, RefineArgs};
 use anyhow::{bail, Context, Result};
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
@@ -62,6 +62,8 @@ pub struct Args {
     pub engine: EngineKind,
     #[command(flatten)]
     pub readout: ReadoutArgs,
+    #[command(flatten)]
+    pub refine: RefineArgs,
     /// Run the network at 1/N of the image size; predictions are scored at full size (nearest
     /// pixel, values times N, as Middlebury's evaldisp does). The same as --scale 1/N.
     #[arg(long, conflicts_with = "scale")]
@@ -255,16 +257,21 @@ pub fn run(args: Args) -> Result<()> {
     } else {
         args.models.iter().map(|m| Some(m.as_str())).collect()
     };
+    let refine = args.refine.refine()?;
     let mut predictors = Vec::with_capacity(specs.len());
     for spec in &specs {
         let source = ModelSource::resolve(*spec)?;
-        predictors.push(Predictor::load(&source, args.engine, args.max_disp, args.readout.readout()?)?);
+        predictors.push(
+            Predictor::load(&source, args.engine, args.max_disp, args.readout.readout()?)?
+                .with_refine(refine),
+        );
     }
     let names: Vec<String> = specs.iter().map(|s| model_name(*s)).collect();
     if !args.quiet {
         if let Some(readout) = predictors.iter().find_map(Predictor::readout) {
             eprintln!("stereodnn: readout of soft-argmax networks: {readout}");
         }
+        eprintln!("stereodnn: refinement: {}", refine_label(refine));
     }
     if let Some((scene, ndisp)) = options.max_disp_by_image.iter().max_by(|a, b| a.1.total_cmp(b.1)) {
         let reach = full_size_px(predictors.iter().map(|p| p.max_disp()).min().unwrap_or(0));

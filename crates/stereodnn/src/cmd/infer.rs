@@ -1,6 +1,8 @@
 //! `stereodnn infer`: disparity, depth, point cloud and top-down view of rectified pairs.
 
-use crate::predict::{auto_max_disp, EngineKind, ModelSource, Predictor, ReadoutArgs};
+use crate::predict::{
+    auto_max_disp, refine_label, EngineKind, ModelSource, Predictor, ReadoutArgs, RefineArgs,
+};
 use anyhow::{bail, Context, Result};
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -46,6 +48,8 @@ pub struct Args {
     pub engine: EngineKind,
     #[command(flatten)]
     pub readout: ReadoutArgs,
+    #[command(flatten)]
+    pub refine: RefineArgs,
     /// Colour map of disparity_color.png.
     #[arg(long, value_enum, default_value_t = ColormapArg::Kitti)]
     pub colormap: ColormapArg,
@@ -375,19 +379,22 @@ pub fn run(args: Args) -> Result<()> {
     let (w0, h0) = image_dimensions(&jobs[0].left)?;
     let calib = calibration(&args, w0, h0)?;
     let (net_width, _) = stereodnn_data::augment::scaled_size(w0, h0, args.scale);
+    let refine = args.refine.refine()?;
     let mut predictor = load_predictor(
         args.model.as_deref(),
         args.engine,
         args.readout.readout()?,
         args.max_disp,
         net_width,
-    )?;
+    )?
+    .with_refine(refine);
     eprintln!(
-        "stereodnn: model {} ({}), engine {:?}{}",
+        "stereodnn: model {} ({}), engine {:?}{}, refinement {}",
         predictor.label(),
         predictor.preset(),
         args.engine,
-        predictor.readout().map(|r| format!(", {r}")).unwrap_or_default()
+        predictor.readout().map(|r| format!(", {r}")).unwrap_or_default(),
+        refine_label(refine)
     );
 
     // The network's reach in output pixels, so a scaled run keeps the colours of a plain one.

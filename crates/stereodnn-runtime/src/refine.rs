@@ -1,0 +1,265 @@
+//! Edge-aware refinement of a disparity map: a weighted median guided by the left image.
+//!
+//! The network's errors sit at object edges: its 3D convolutions and upsampler blur a depth jump
+//! over a few pixels, and which side of the jump a pixel lands on is decided by the cost, not by
+//! the image. A weighted median whose weights fall with the colour difference to the centre pixel
+//! moves each pixel to the disparity of the neighbours that look like it, so depth edges snap to
+//! colour edges, while a median (unlike a mean) never invents a value between two surfaces. This
+//! is the weighted-median post-filter of classical stereo pipelines (e.g. Ma et al., *Constant Time
+//! Weighted Median Filtering for Stereo Matching and Beyond*, ICCV 2013), here with colour weights
+//! only and a square window.
+//!
+//! Beyond the image the window sees the border pixels repeated (edge replication, as the
+//! runtime pads its inputs), so a pixel near the border keeps more of its own column's vote.
+//!
+//! Cost: `(2r + 1)²` taps per pixel and a sort of them; rows run on the rayon pool.
+
+use rayon::prelude::*;
+use stereodnn_core::{DisparityMap, ImageRgb};
+
+use crate::RuntimeError;
+
+/// A weighted median of the disparity over a `(2r + 1)²` window, each neighbour weighted by
+/// `exp(−‖c_q − c_p‖² / 2σ²)` of its colour `c_q` against the centre's `c_p` (RGB, 8-bit levels).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct WeightedMedian {
+    radius_px: usize,
+    sigma_color_levels: f32,
+}
+
+impl WeightedMedian {
+    /// Window half-width the commands use: fixed on the synthetic validation set (NOTES.md,
+    /// session 19) among radii up to 5, the largest whose cost stays a tenth of the small
+    /// network's.
+    pub const DEFAULT_RADIUS_PX: usize = 5;
+    /// Colour scale the commands use, in 8-bit levels (fixed with the radius).
+    pub const DEFAULT_SIGMA_COLOR_LEVELS: f32 = 15.0;
+    /// The filter the commands use unless told otherwise.
+    pub const DEFAULT: Self =
+        Self { radius_px: Self::DEFAULT_RADIUS_PX, sigma_color_levels: Self::DEFAULT_SIGMA_COLOR_LEVELS };
+
+    /// A filter of half-width `radius_px` (≥ 1) and colour scale `sigma_color_levels` (> 0, in
+    /// 8-bit levels).
+    pub fn new(radius_px: usize, sigma_color_levels: f32) -> Result<Self, RuntimeError> {
+        // A radius beyond this would sort > 10⁴ taps per pixel: a typo, not a filter.
+        const MAX_RADIUS_PX: usize = 50;
+        if radius_px == 0 || radius_px > MAX_RADIUS_PX {
+            return Err(RuntimeError::BadSize(format!(
+                "weighted median radius {radius_px} px: must be 1 to {MAX_RADIUS_PX}"
+            )));
+        }
+        if !(sigma_color_levels.is_finite() && sigma_color_levels > 0.0) {
+            return Err(RuntimeError::BadSize(format!(
+                "weighted median colour sigma {sigma_color_levels}: must be a positive number of 8-bit levels"
+            )));
+        }
+        Ok(Self { radius_px, sigma_color_levels })
+    }
+
+    /// Window half-width in pixels.
+    pub fn radius_px(&self) -> usize {
+        self.radius_px
+    }
+
+    /// Colour scale in 8-bit levels.
+    pub fn sigma_color_levels(&self) -> f32 {
+        self.sigma_color_levels
+    }
+
+    /// The filtered map. Invalid pixels stay invalid and cast no vote; `guide` is the
+    /// image `disparity` belongs to (the left image for a left disparity), at the same size.
+    pub fn apply(&self, disparity: &DisparityMap, guide: &ImageRgb) -> Result<DisparityMap, RuntimeError> {
+        let (w, h) = (disparity.width(), disparity.height());
+        if (guide.width(), guide.height()) != (w, h) {
+            return Err(RuntimeError::BadSize(format!(
+                "weighted median: disparity is {w}×{h} but its guide image is {}×{}",
+                guide.width(),
+                guide.height()
+            )));
+        }
+        // Guide samples are in [0, 1]: the scale goes into the same unit.
+        let sigma = self.sigma_color_levels / 255.0;
+        let neg_inv_two_sigma_sq = -1.0 / (2.0 * sigma * sigma);
+        let planes = [guide.plane(0), guide.plane(1), guide.plane(2)];
+        let values = disparity.values_px();
+        let valid = disparity.valid();
+        let r = self.radius_px;
+        let mut out = vec![0.0f32; w * h];
+        out.par_chunks_mut(w).enumerate().for_each_init(
+            || Vec::with_capacity((2 * r + 1) * (2 * r + 1)),
+            |taps: &mut Vec<(f32, f32)>, (y, row)| {
+                let clamp = |v: usize, len: usize| v.saturating_sub(r).min(len - 1);
+                for (x, slot) in row.iter_mut().enumerate() {
+                    let p = y * w + x;
+                    if !valid[p] {
+                        continue;
+                    }
+                    let centre = [planes[0][p], planes[1][p], planes[2][p]];
+                    taps.clear();
+                    for wy in y..=y + 2 * r {
+                        let qy = clamp(wy, h);
+                        for wx in x..=x + 2 * r {
+                            let q = qy * w + clamp(wx, w);
+                            if !valid[q] {
+                                continue;
+                            }
+                            let dist_sq: f32 = (0..3).map(|c| (planes[c][q] - centre[c]).powi(2)).sum();
+                            taps.push((values[q], (dist_sq * neg_inv_two_sigma_sq).exp()));
+                        }
+                    }
+                    *slot = weighted_median(taps);
+                }
+            },
+        );
+        DisparityMap::new(w, h, out, valid.to_vec()).map_err(|e| RuntimeError::BadSize(e.to_string()))
+    }
+}
+
+/// The smallest value whose cumulative weight (in value order) reaches half the total. `taps` is
+/// not empty (the centre is always a tap) and is reordered.
+fn weighted_median(taps: &mut [(f32, f32)]) -> f32 {
+    taps.sort_unstable_by(|a, b| a.0.total_cmp(&b.0));
+    let half = taps.iter().map(|t| t.1).sum::<f32>() / 2.0;
+    let mut cumulative = 0.0;
+    for &(value, weight) in taps.iter() {
+        cumulative += weight;
+        if cumulative >= half {
+            return value;
+        }
+    }
+    // Rounding can leave the running sum a hair below `half` at the end.
+    taps[taps.len() - 1].0
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn grey(w: usize, h: usize, level: impl Fn(usize, usize) -> f32) -> ImageRgb {
+        let mut img = ImageRgb::filled(w, h, [0.0; 3]).unwrap();
+        for y in 0..h {
+            for x in 0..w {
+                for c in 0..3 {
+                    img.set(c, x, y, level(x, y));
+                }
+            }
+        }
+        img
+    }
+
+    fn map(w: usize, h: usize, d: impl Fn(usize, usize) -> f32) -> DisparityMap {
+        DisparityMap::from_dense(w, h, (0..w * h).map(|i| d(i % w, i / w)).collect()).unwrap()
+    }
+
+    /// The filter written as its definition: every window pixel with its weight, sorted, walked.
+    /// Outside the image, the nearest border pixel stands in.
+    fn naive(d: &DisparityMap, guide: &ImageRgb, r: usize, sigma_levels: f32) -> Vec<Option<f32>> {
+        let (w, h) = (d.width(), d.height());
+        let s = sigma_levels / 255.0;
+        let mut out = vec![None; w * h];
+        for y in 0..h {
+            for x in 0..w {
+                if d.get(x, y).is_none() {
+                    continue;
+                }
+                let mut taps = Vec::new();
+                let (ri, wi, hi) = (r as isize, w as isize, h as isize);
+                for wy in y as isize - ri..=y as isize + ri {
+                    for wx in x as isize - ri..=x as isize + ri {
+                        let (qx, qy) = (wx.clamp(0, wi - 1) as usize, wy.clamp(0, hi - 1) as usize);
+                        if let Some(v) = d.get(qx, qy) {
+                            let dist: f64 = (0..3)
+                                .map(|c| (guide.get(c, qx, qy) as f64 - guide.get(c, x, y) as f64).powi(2))
+                                .sum();
+                            taps.push((v as f64, (-dist / (2.0 * (s as f64).powi(2))).exp()));
+                        }
+                    }
+                }
+                taps.sort_by(|a, b| a.0.total_cmp(&b.0));
+                let total: f64 = taps.iter().map(|t| t.1).sum();
+                let mut acc = 0.0;
+                let pick = taps.iter().find(|t| {
+                    acc += t.1;
+                    acc >= total / 2.0
+                });
+                out[y * w + x] = pick.or(taps.last()).map(|t| t.0 as f32);
+            }
+        }
+        out
+    }
+
+    #[test]
+    fn matches_the_definition_on_a_random_map_with_holes() {
+        let (w, h) = (23, 17);
+        let mut state = 12345u32;
+        let mut next = move || {
+            state = state.wrapping_mul(1_103_515_245).wrapping_add(12345);
+            (state >> 8) as f32 / (1u32 << 24) as f32
+        };
+        let mut img = ImageRgb::filled(w, h, [0.0; 3]).unwrap();
+        for v in img.data_mut() {
+            *v = next();
+        }
+        let values: Vec<f32> = (0..w * h).map(|_| 40.0 * next()).collect();
+        let valid: Vec<bool> = (0..w * h).map(|i| i % 7 != 3).collect();
+        let d = DisparityMap::new(w, h, values, valid).unwrap();
+        let filter = WeightedMedian::new(3, 40.0).unwrap();
+        let got = filter.apply(&d, &img).unwrap();
+        let want = naive(&d, &img, 3, 40.0);
+        for y in 0..h {
+            for x in 0..w {
+                assert_eq!(got.get(x, y), want[y * w + x], "pixel ({x}, {y})");
+            }
+        }
+    }
+
+    #[test]
+    fn a_blurred_depth_edge_snaps_to_the_colour_edge() {
+        // Image edge at x = 10; the disparity's edge sits 2 px off, at x = 12.
+        let (w, h) = (24, 9);
+        let img = grey(w, h, |x, _| if x < 10 { 0.2 } else { 0.8 });
+        let d = map(w, h, |x, _| if x < 12 { 30.0 } else { 10.0 });
+        let out = WeightedMedian::DEFAULT.apply(&d, &img).unwrap();
+        for y in 0..h {
+            for x in 0..w {
+                let want = if x < 10 { 30.0 } else { 10.0 };
+                assert_eq!(out.get(x, y), Some(want), "pixel ({x}, {y})");
+            }
+        }
+    }
+
+    #[test]
+    fn an_isolated_outlier_is_removed_and_flat_maps_are_kept() {
+        let (w, h) = (15, 15);
+        let img = grey(w, h, |_, _| 0.5);
+        let d = map(w, h, |x, y| if (x, y) == (7, 7) { 60.0 } else { 12.5 });
+        let out = WeightedMedian::new(2, 15.0).unwrap().apply(&d, &img).unwrap();
+        assert!(out.values_px().iter().all(|&v| v == 12.5));
+    }
+
+    #[test]
+    fn invalid_pixels_stay_invalid_and_do_not_vote() {
+        let (w, h) = (9, 9);
+        let img = grey(w, h, |_, _| 0.5);
+        // Most of the window is invalid with a large value underneath: it must not count.
+        let valid: Vec<bool> = (0..w * h).map(|i| i % w < 3).collect();
+        let values: Vec<f32> = (0..w * h).map(|i| if i % w < 3 { 5.0 } else { 50.0 }).collect();
+        let d = DisparityMap::new(w, h, values, valid).unwrap();
+        let out = WeightedMedian::new(4, 15.0).unwrap().apply(&d, &img).unwrap();
+        for y in 0..h {
+            for x in 0..w {
+                assert_eq!(out.get(x, y), if x < 3 { Some(5.0) } else { None });
+            }
+        }
+    }
+
+    #[test]
+    fn refuses_bad_settings_and_a_guide_of_another_size() {
+        assert!(WeightedMedian::new(0, 15.0).is_err());
+        assert!(WeightedMedian::new(51, 15.0).is_err());
+        assert!(WeightedMedian::new(3, 0.0).is_err());
+        assert!(WeightedMedian::new(3, f32::NAN).is_err());
+        let err = WeightedMedian::DEFAULT.apply(&map(8, 6, |_, _| 1.0), &grey(8, 5, |_, _| 0.0)).unwrap_err();
+        assert!(err.to_string().contains("8×6") && err.to_string().contains("8×5"), "{err}");
+    }
+}
