@@ -124,5 +124,28 @@ fn bench_deconv3d(c: &mut Criterion) {
     g.finish();
 }
 
-criterion_group!(benches, bench_first_layer, bench_conv3d, bench_deconv3d);
+/// The weighted-median refinement on a 384×192 map shaped like a network's: planes with steps,
+/// guided by an image whose colour edges sit on the steps, with texture inside.
+fn bench_refine(c: &mut Criterion) {
+    let (w, h) = (384, 192);
+    let noise = values(w * h * 3, 7);
+    let step = |x: usize, y: usize| ((x / 48 + y / 32) % 3) as f32;
+    let disparity: Vec<f32> =
+        (0..w * h).map(|i| 8.0 + 12.0 * step(i % w, i / w) + 0.01 * (i % w) as f32).collect();
+    let guide: Vec<f32> =
+        (0..3 * w * h).map(|i| 0.2 + 0.25 * step(i % w, (i / w) % h) + 0.02 * noise[i]).collect();
+    let disparity = stereodnn_core::DisparityMap::from_dense(w, h, disparity).unwrap();
+    let guide = stereodnn_core::ImageRgb::from_planar(w, h, guide).unwrap();
+    let mut group = c.benchmark_group("refine");
+    group.throughput(Throughput::Elements((w * h) as u64));
+    for radius_px in [3, 5] {
+        let filter = stereodnn_runtime::WeightedMedian::new(radius_px, 15.0).unwrap();
+        group.bench_with_input(BenchmarkId::new("weighted_median_384x192", radius_px), &filter, |b, f| {
+            b.iter(|| f.apply(&disparity, &guide).unwrap())
+        });
+    }
+    group.finish();
+}
+
+criterion_group!(benches, bench_first_layer, bench_conv3d, bench_deconv3d, bench_refine);
 criterion_main!(benches);

@@ -12,7 +12,8 @@
 //! Beyond the image the window sees the border pixels repeated (edge replication, as the
 //! runtime pads its inputs), so a pixel near the border keeps more of its own column's vote.
 //!
-//! Cost: `(2r + 1)²` taps per pixel and a sort of them; rows run on the rayon pool.
+//! Cost: `(2r + 1)²` taps per pixel and a weighted quickselect over them; rows run on the rayon
+//! pool.
 
 use rayon::prelude::*;
 use stereodnn_core::{DisparityMap, ImageRgb};
@@ -115,20 +116,61 @@ impl WeightedMedian {
     }
 }
 
-/// The smallest value whose cumulative weight (in value order) reaches half the total. `taps` is
-/// not empty (the centre is always a tap) and is reordered.
+/// The smallest tap value whose cumulative weight, in value order, reaches half the total, by a
+/// weighted quickselect: expected linear time where a sort of the window is `n log n` (and smooth
+/// maps put the whole window in a few px, so value bins would not split it). `taps` is not empty
+/// (the centre is always a tap) and is reordered.
 fn weighted_median(taps: &mut [(f32, f32)]) -> f32 {
-    taps.sort_unstable_by(|a, b| a.0.total_cmp(&b.0));
     let half = taps.iter().map(|t| t.1).sum::<f32>() / 2.0;
-    let mut cumulative = 0.0;
-    for &(value, weight) in taps.iter() {
+    let (mut lo, mut hi) = (0, taps.len());
+    // Weight of the taps known to lie below `taps[lo..hi]` in value.
+    let mut below = 0.0;
+    while hi - lo > 8 {
+        let part = &mut taps[lo..hi];
+        let pivot = median_of_three(part[0].0, part[part.len() / 2].0, part[part.len() - 1].0);
+        // Three-way partition: [< pivot][== pivot][> pivot].
+        let (mut lt, mut i, mut gt) = (0, 0, part.len());
+        while i < gt {
+            if part[i].0 < pivot {
+                part.swap(lt, i);
+                lt += 1;
+                i += 1;
+            } else if part[i].0 > pivot {
+                gt -= 1;
+                part.swap(i, gt);
+            } else {
+                i += 1;
+            }
+        }
+        let less: f32 = part[..lt].iter().map(|t| t.1).sum();
+        let equal: f32 = part[lt..gt].iter().map(|t| t.1).sum();
+        if below + less >= half {
+            hi = lo + lt;
+        } else if below + less + equal >= half {
+            return pivot;
+        } else {
+            below += less + equal;
+            lo += gt;
+        }
+    }
+    let rest = &mut taps[lo..hi];
+    rest.sort_unstable_by(|a, b| a.0.total_cmp(&b.0));
+    let mut cumulative = below;
+    for &(value, weight) in rest.iter() {
         cumulative += weight;
         if cumulative >= half {
             return value;
         }
     }
-    // Rounding can leave the running sum a hair below `half` at the end.
-    taps[taps.len() - 1].0
+    // Rounding can leave the running sum a hair below half the total: the largest value left.
+    if let Some(&(value, _)) = rest.last() {
+        return value;
+    }
+    taps.iter().map(|t| t.0).fold(f32::NEG_INFINITY, f32::max)
+}
+
+fn median_of_three(a: f32, b: f32, c: f32) -> f32 {
+    a.max(b).min(a.min(b).max(c))
 }
 
 #[cfg(test)]
@@ -210,6 +252,31 @@ mod tests {
             for x in 0..w {
                 assert_eq!(got.get(x, y), want[y * w + x], "pixel ({x}, {y})");
             }
+        }
+    }
+
+    #[test]
+    fn quickselect_equals_a_sorted_walk_with_ties() {
+        // Integer weights keep every partial sum exact, so the two must agree bit for bit.
+        let mut state = 99u32;
+        let mut next = move |n: u32| {
+            state = state.wrapping_mul(1_103_515_245).wrapping_add(12345);
+            (state >> 16) % n
+        };
+        for case in 0..2000 {
+            let len = 1 + next(130) as usize;
+            let levels = 1 + next(if case % 2 == 0 { 4 } else { 1000 });
+            let mut taps: Vec<(f32, f32)> =
+                (0..len).map(|_| (next(levels) as f32 * 0.5, 1.0 + next(5) as f32)).collect();
+            let mut sorted = taps.clone();
+            sorted.sort_by(|a, b| a.0.total_cmp(&b.0));
+            let half = sorted.iter().map(|t| t.1).sum::<f32>() / 2.0;
+            let mut acc = 0.0;
+            let want = sorted.iter().find(|t| {
+                acc += t.1;
+                acc >= half
+            });
+            assert_eq!(weighted_median(&mut taps), want.unwrap().0, "case {case}: {sorted:?}");
         }
     }
 
