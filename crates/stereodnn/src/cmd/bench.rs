@@ -267,7 +267,7 @@ pub fn run(args: Args) -> Result<()> {
         let label = row.label();
         let (bytes, weights) = weights_bytes(args.model.as_deref(), &row)?;
         let (left, right) = bench_pair(row.width, row.height)?;
-        let rt = if args.engine != BenchEngines::Burn {
+        let (rt, refine_ms) = if args.engine != BenchEngines::Burn {
             let net = stereodnn_runtime::Network::from_bytes(&bytes, None)?
                 .with_max_disp(row.max_disp)?
                 .with_readout(row.readout);
@@ -278,13 +278,9 @@ pub fn run(args: Args) -> Result<()> {
                 Some(filter) => Some(time_refine(filter, &mut engine, &left, &right, args.repeats)?),
                 None => None,
             };
-            Some((timing, refine_ms))
+            (Some(timing), refine_ms)
         } else {
-            None
-        };
-        let (rt, refine_ms) = match rt {
-            Some((t, r)) => (Some(t), r),
-            None => (None, None),
+            (None, None)
         };
         let burn = if args.engine != BenchEngines::Runtime {
             Some(time_burn(&bytes, &row, &left, &right, args.repeats)?)

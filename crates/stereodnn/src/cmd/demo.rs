@@ -105,7 +105,8 @@ pub fn run(args: Args) -> Result<()> {
             println!("readout     {readout}");
         }
         println!("refinement  {}", refine_label(refine));
-        println!("network     {:.0} ms", result.network_ms);
+        let with = if refine.is_some() { " (with the refinement)" } else { "" };
+        println!("network     {:.0} ms{with}", result.network_ms);
         println!("D1-all      {}   (KITTI rule, background interpolation)", pct(s.d1_all_pct));
         println!("bad-2       {}   (Middlebury)", pct(s.mb_bad_2_pct));
         println!("EPE         {}", s.epe_px.map_or("n/a".to_string(), |v| format!("{v:.3} px")));

@@ -90,7 +90,7 @@ pub struct PairResult {
     pub disparity: DisparityMap,
     /// The left image (for colours).
     pub left: ImageRgb,
-    /// Network time in milliseconds (excluding I/O).
+    /// Network time in milliseconds, with the refinement when there is one (excluding I/O).
     pub network_ms: f64,
 }
 
@@ -420,11 +420,12 @@ pub fn run(args: Args) -> Result<()> {
     network_ms.sort_by(f64::total_cmp);
     let median = network_ms[network_ms.len() / 2];
     eprintln!(
-        "stereodnn: {} pair(s) in {:.2} s ({:.2} pairs/s; network median {:.0} ms) → {}",
+        "stereodnn: {} pair(s) in {:.2} s ({:.2} pairs/s; network median {:.0} ms{}) → {}",
         jobs.len(),
         total_s,
         jobs.len() as f64 / total_s,
         median,
+        if refine.is_some() { " with the refinement" } else { "" },
         args.out.display()
     );
     Ok(())
