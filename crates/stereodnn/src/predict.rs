@@ -20,9 +20,9 @@ pub struct EmbeddedModel {
 /// its config, training log and the command that reproduces it (see `models/README.md`).
 pub const EMBEDDED: &[EmbeddedModel] = &[
     EmbeddedModel {
-        name: "small-synth-v12",
-        summary: "small preset, D = 64: random dots (correlation warm start), then near/far synthetic pairs with lidar+photo, three cosine decays, two fine-tunes on larger crops, six on whole frames, the last three with thin blades (models/small-synth-v12)",
-        bytes: include_bytes!("../../../models/small-synth-v12/weights.safetensors"),
+        name: "small-synth-v13",
+        summary: "small preset, D = 64: random dots (correlation warm start), then near/far synthetic pairs with lidar+photo, three cosine decays, two fine-tunes on larger crops, eight on whole frames, the last five with thin blades (models/small-synth-v13)",
+        bytes: include_bytes!("../../../models/small-synth-v13/weights.safetensors"),
     },
     EmbeddedModel {
         name: "tiny-synth-v6",
