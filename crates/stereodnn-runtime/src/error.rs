@@ -72,6 +72,9 @@ pub enum RuntimeError {
     /// The input images (or the requested size) cannot be used.
     #[error("bad input size: {0}")]
     BadSize(String),
+    /// A setting of a filter is out of its range.
+    #[error("{0}")]
+    BadSetting(String),
     /// A kernel was called with mismatching volumes (a bug in the caller).
     #[error("{what}: expected {expected}, got {got}")]
     Shape {

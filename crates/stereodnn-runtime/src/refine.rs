@@ -45,12 +45,12 @@ impl WeightedMedian {
         // A radius beyond this would sort > 10⁴ taps per pixel: a typo, not a filter.
         const MAX_RADIUS_PX: usize = 50;
         if radius_px == 0 || radius_px > MAX_RADIUS_PX {
-            return Err(RuntimeError::BadSize(format!(
+            return Err(RuntimeError::BadSetting(format!(
                 "weighted median radius {radius_px} px: must be 1 to {MAX_RADIUS_PX}"
             )));
         }
         if !(sigma_color_levels.is_finite() && sigma_color_levels > 0.0) {
-            return Err(RuntimeError::BadSize(format!(
+            return Err(RuntimeError::BadSetting(format!(
                 "weighted median colour sigma {sigma_color_levels}: must be a positive number of 8-bit levels"
             )));
         }
