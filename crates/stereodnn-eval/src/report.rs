@@ -23,6 +23,10 @@ pub struct EvalReport {
     pub ranked_by: &'static str,
     /// One report per model, in the order given.
     pub models: Vec<ModelReport>,
+    /// How the predictions were made (readout, refinement), as the caller states it, so that a
+    /// `metrics.json` says what it measured; left out of the JSON when empty.
+    #[serde(skip_serializing_if = "std::collections::BTreeMap::is_empty")]
+    pub inference: std::collections::BTreeMap<String, String>,
 }
 
 fn num(v: Option<f64>, decimals: usize) -> String {
@@ -118,7 +122,7 @@ impl EvalReport {
                 "all models of a report must have been scored on the same images".into(),
             ));
         }
-        Ok(Self { dataset, protocol, ranked_by: first.ranked_by(), models })
+        Ok(Self { dataset, protocol, ranked_by: first.ranked_by(), models, inference: Default::default() })
     }
 
     /// The report as pretty JSON (totals and one entry per image, per model).

@@ -307,6 +307,17 @@ fn the_readout_and_the_refinement_reach_both_engines_and_eval() {
         run_ok(&[&args[..], &opts].concat());
         let pred = stereodnn_io::pfm::read_pfm(&out.join("tiny-random/pred/000000_10.pfm")).unwrap();
         assert_eq!(pred.values_px(), &want[..], "{readout}");
+        // metrics.json says how its predictions were made.
+        let metrics: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(out.join("metrics.json")).unwrap()).unwrap();
+        let inference = &metrics["inference"];
+        assert!(
+            inference["refinement"].as_str().unwrap().starts_with("weighted median (radius 5 px"),
+            "{inference}"
+        );
+        let want_readout =
+            if readout == "full" { "full soft argmax" } else { "soft argmax within ±6 px of the peak" };
+        assert_eq!(inference["readout"], want_readout, "{inference}");
     }
 }
 

@@ -317,7 +317,11 @@ pub fn run(args: Args) -> Result<()> {
             .with_context(|| format!("evaluating {} on {}", predictor.label(), dataset.name()))?;
         reports.push(report);
     }
-    let report = EvalReport::new(reports)?;
+    let mut report = EvalReport::new(reports)?;
+    if let Some(readout) = predictors.iter().find_map(Predictor::readout) {
+        report.inference.insert("readout".into(), readout.to_string());
+    }
+    report.inference.insert("refinement".into(), refine_label(refine));
     if let Some(out) = &args.out {
         write_report(out, &report, dataset, &slugs)
             .with_context(|| format!("writing the report to {}", out.display()))?;
