@@ -42,7 +42,7 @@ impl WeightedMedian {
     /// A filter of half-width `radius_px` (≥ 1) and colour scale `sigma_color_levels` (> 0, in
     /// 8-bit levels).
     pub fn new(radius_px: usize, sigma_color_levels: f32) -> Result<Self, RuntimeError> {
-        // A radius beyond this would sort > 10⁴ taps per pixel: a typo, not a filter.
+        // A radius beyond this would gather > 10⁴ taps per pixel: a typo, not a filter.
         const MAX_RADIUS_PX: usize = 50;
         if radius_px == 0 || radius_px > MAX_RADIUS_PX {
             return Err(RuntimeError::BadSetting(format!(
@@ -113,6 +113,16 @@ impl WeightedMedian {
             },
         );
         DisparityMap::new(w, h, out, valid.to_vec()).map_err(|e| RuntimeError::BadSize(e.to_string()))
+    }
+}
+
+impl std::fmt::Display for WeightedMedian {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "weighted median (radius {} px, colour sigma {} levels)",
+            self.radius_px, self.sigma_color_levels
+        )
     }
 }
 

@@ -200,14 +200,7 @@ impl RefineArgs {
 
 /// How a refinement reads in messages.
 pub fn refine_label(refine: Option<WeightedMedian>) -> String {
-    match refine {
-        Some(m) => format!(
-            "weighted median (radius {} px, colour sigma {} levels)",
-            m.radius_px(),
-            m.sigma_color_levels()
-        ),
-        None => "none".to_string(),
-    }
+    refine.map_or_else(|| "none".to_string(), |m| m.to_string())
 }
 
 enum Inner {

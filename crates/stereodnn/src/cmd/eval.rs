@@ -257,18 +257,17 @@ pub fn run(args: Args) -> Result<()> {
     } else {
         args.models.iter().map(|m| Some(m.as_str())).collect()
     };
-    let refine = args.refine.refine()?;
+    let (readout, refine) = (args.readout.readout()?, args.refine.refine()?);
     let mut predictors = Vec::with_capacity(specs.len());
     for spec in &specs {
         let source = ModelSource::resolve(*spec)?;
-        predictors.push(
-            Predictor::load(&source, args.engine, args.max_disp, args.readout.readout()?)?
-                .with_refine(refine),
-        );
+        predictors.push(Predictor::load(&source, args.engine, args.max_disp, readout)?.with_refine(refine));
     }
     let names: Vec<String> = specs.iter().map(|s| model_name(*s)).collect();
+    // The readout that applies: none when every model is an ML-argmax one.
+    let soft_argmax_readout = predictors.iter().find_map(Predictor::readout);
     if !args.quiet {
-        if let Some(readout) = predictors.iter().find_map(Predictor::readout) {
+        if let Some(readout) = soft_argmax_readout {
             eprintln!("stereodnn: readout of soft-argmax networks: {readout}");
         }
         eprintln!("stereodnn: refinement: {}", refine_label(refine));
@@ -318,7 +317,7 @@ pub fn run(args: Args) -> Result<()> {
         reports.push(report);
     }
     let mut report = EvalReport::new(reports)?;
-    if let Some(readout) = predictors.iter().find_map(Predictor::readout) {
+    if let Some(readout) = soft_argmax_readout {
         report.inference.insert("readout".into(), readout.to_string());
     }
     report.inference.insert("refinement".into(), refine_label(refine));
