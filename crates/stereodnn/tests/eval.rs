@@ -304,7 +304,8 @@ fn the_readout_and_the_refinement_reach_both_engines_and_eval() {
     for (readout, want) in [("full", &full), ("peak", &peak)] {
         let args = ["eval", "--dataset", "synthetic", "--root", s(&synth), "--model", s(&model)];
         let opts = ["--max-disp", "16", "--readout", readout, "--save-pred", "--quiet", "--out", s(&out)];
-        run_ok(&[&args[..], &opts].concat());
+        let table = run_ok(&[&args[..], &opts].concat());
+        assert!(table.contains("ms/img includes the weighted median (radius 5 px"), "{table}");
         let pred = stereodnn_io::pfm::read_pfm(&out.join("tiny-random/pred/000000_10.pfm")).unwrap();
         assert_eq!(pred.values_px(), &want[..], "{readout}");
         // metrics.json says how its predictions were made.

@@ -329,6 +329,11 @@ pub fn run(args: Args) -> Result<()> {
         println!("{}", report.to_json()?);
     } else {
         print!("{}", report.table());
+        // The filter costs about a tenth of the small network, so a reader comparing ms/img with
+        // `bench` needs to know it is in.
+        if let Some(m) = refine {
+            println!("ms/img includes the {m}");
+        }
         if let Some(out) = &args.out {
             println!("report: {}", out.join("index.html").display());
         }
