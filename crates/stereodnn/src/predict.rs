@@ -20,9 +20,9 @@ pub struct EmbeddedModel {
 /// its config, training log and the command that reproduces it (see `models/README.md`).
 pub const EMBEDDED: &[EmbeddedModel] = &[
     EmbeddedModel {
-        name: "small-synth-v13",
-        summary: "small preset, D = 64: random dots (correlation warm start), then near/far synthetic pairs with lidar+photo, three cosine decays, two fine-tunes on larger crops, eight on whole frames, the last five with thin blades (models/small-synth-v13)",
-        bytes: include_bytes!("../../../models/small-synth-v13/weights.safetensors"),
+        name: "small-synth-v14",
+        summary: "small preset, D = 64: random dots (correlation warm start), then near/far synthetic pairs with lidar+photo, three cosine decays, two fine-tunes on larger crops, nine on whole frames, the last six with thin blades; the mean of the last two stages' ends (models/small-synth-v14)",
+        bytes: include_bytes!("../../../models/small-synth-v14/weights.safetensors"),
     },
     EmbeddedModel {
         name: "tiny-synth-v6",
