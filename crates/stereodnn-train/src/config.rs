@@ -433,10 +433,12 @@ impl RunConfig {
 
     /// Reads a TOML file and applies `overrides` (`key=value`, dotted keys, TOML values; a value that is
     /// not valid TOML is taken as a string).
+    ///
+    /// A file may start from another: a top-level `extends = "base.toml"` (relative to the file that
+    /// names it) loads the base first, then this file's tables are merged over it key by key, and
+    /// any other value replaces the base's. So a curriculum stage states only what it changes.
     pub fn load(path: &Path, overrides: &[String]) -> Result<Self, TrainError> {
-        let text = std::fs::read_to_string(path).map_err(|e| TrainError::io(path, e))?;
-        let mut value: toml::Value = toml::from_str(&text)
-            .map_err(|e| TrainError::ConfigFile { path: path.to_path_buf(), reason: e.to_string() })?;
+        let mut value = load_extended(path, &mut Vec::new())?;
         for o in overrides {
             apply_override(&mut value, o)?;
         }
@@ -718,6 +720,57 @@ fn validate_source(key: &str, s: &DataSource) -> Result<(), TrainError> {
     Ok(())
 }
 
+/// How many files one `extends` chain may name: deeper than any curriculum needs, and a bound on
+/// what a typo can make the loader read.
+const MAX_EXTENDS_DEPTH: usize = 16;
+
+/// `path` parsed, with its `extends` chain resolved; `chain` holds the files that led here, to
+/// refuse a cycle by naming it.
+fn load_extended(path: &Path, chain: &mut Vec<PathBuf>) -> Result<toml::Value, TrainError> {
+    let file_error = |reason: String| TrainError::ConfigFile { path: path.to_path_buf(), reason };
+    let text = std::fs::read_to_string(path).map_err(|e| TrainError::io(path, e))?;
+    let mut value: toml::Value = toml::from_str(&text).map_err(|e| file_error(e.to_string()))?;
+    let Some(table) = value.as_table_mut() else { return Ok(value) };
+    let Some(base) = table.remove("extends") else { return Ok(value) };
+    let base = base
+        .as_str()
+        .map(|b| path.parent().unwrap_or(Path::new("")).join(b))
+        .ok_or_else(|| file_error(format!("`extends` must be a file name in quotes, not {base}")))?;
+    // Canonical names, so that `a.toml` and `./a.toml` are seen as one file in a cycle.
+    let me = std::fs::canonicalize(path).map_err(|e| TrainError::io(path, e))?;
+    chain.push(me);
+    let base_canonical = std::fs::canonicalize(&base).map_err(|e| TrainError::io(&base, e))?;
+    if chain.contains(&base_canonical) || chain.len() >= MAX_EXTENDS_DEPTH {
+        let names: Vec<String> =
+            chain.iter().chain([&base_canonical]).map(|p| p.display().to_string()).collect();
+        return Err(file_error(format!(
+            "`extends` goes round in a cycle or deeper than {MAX_EXTENDS_DEPTH} files: {}",
+            names.join(" → ")
+        )));
+    }
+    let mut merged = load_extended(&base, chain)?;
+    chain.pop();
+    merge_over(&mut merged, value);
+    Ok(merged)
+}
+
+/// Merges `top` over `base`: tables key by key, any other value (arrays included) replaces.
+fn merge_over(base: &mut toml::Value, top: toml::Value) {
+    match (base, top) {
+        (toml::Value::Table(b), toml::Value::Table(t)) => {
+            for (key, value) in t {
+                match b.get_mut(&key) {
+                    Some(slot) => merge_over(slot, value),
+                    None => {
+                        b.insert(key, value);
+                    }
+                }
+            }
+        }
+        (slot, value) => *slot = value,
+    }
+}
+
 /// Applies one `key=value` override to a TOML tree (creating tables on the way).
 pub fn apply_override(root: &mut toml::Value, assignment: &str) -> Result<(), TrainError> {
     let (key, raw) = assignment
@@ -878,6 +931,48 @@ steps = 300
         }
         assert!(c.with_overrides(&["run.stepz=3".into()]).is_err(), "unknown keys are refused");
         assert!(c.with_overrides(&["nonsense".into()]).is_err());
+    }
+
+    #[test]
+    fn a_config_extends_its_base_key_by_key() {
+        let dir = tempfile::tempdir().unwrap();
+        std::fs::write(dir.path().join("base.toml"), EXAMPLE).unwrap();
+        std::fs::create_dir(dir.path().join("stages")).unwrap();
+        let stage = dir.path().join("stages/next.toml");
+        std::fs::write(&stage, "extends = \"../base.toml\"\n[run]\nseed = 77\n[optim]\nlr = 2e-5\n").unwrap();
+        let base = RunConfig::from_toml_str(EXAMPLE).unwrap();
+        let c = RunConfig::load(&stage, &["batch.size=2".into()]).unwrap();
+        assert_eq!((c.run.seed, c.optim.lr, c.batch.size), (77, 2e-5, 2));
+        // The base's `run.steps = 300` survives inside a table the stage names too.
+        assert_eq!(c.run.steps, 300);
+        let expected =
+            base.with_overrides(&["run.seed=77".into(), "optim.lr=2e-5".into(), "batch.size=2".into()]);
+        assert_eq!(c, expected.unwrap());
+    }
+
+    #[test]
+    fn extends_refuses_cycles_missing_bases_and_non_strings() {
+        let dir = tempfile::tempdir().unwrap();
+        let (a, b) = (dir.path().join("a.toml"), dir.path().join("b.toml"));
+        std::fs::write(&a, "extends = \"./b.toml\"\n").unwrap();
+        std::fs::write(&b, "extends = \"a.toml\"\n").unwrap();
+        match RunConfig::load(&a, &[]) {
+            Err(TrainError::ConfigFile { reason, .. }) => assert!(reason.contains("cycle"), "{reason}"),
+            other => panic!("expected a cycle to be refused, got {other:?}"),
+        }
+        std::fs::write(&b, "extends = \"gone.toml\"\n").unwrap();
+        match RunConfig::load(&a, &[]) {
+            Err(TrainError::Io { path, .. }) => assert!(path.ends_with("gone.toml"), "{}", path.display()),
+            other => panic!("expected the missing base to be named, got {other:?}"),
+        }
+        std::fs::write(&a, "extends = 3\n").unwrap();
+        match RunConfig::load(&a, &[]) {
+            Err(TrainError::ConfigFile { path, reason }) => {
+                assert_eq!(path, a);
+                assert!(reason.contains("extends"), "{reason}");
+            }
+            other => panic!("expected a non-string extends to be refused, got {other:?}"),
+        }
     }
 
     #[test]
