@@ -196,7 +196,32 @@ fn serialize(tensors: Vec<NamedTensor>, meta: &WeightsMeta) -> Result<Vec<u8>, S
             TensorView::new(Dtype::F32, shape.clone(), data).map_err(|e| format!("tensor {name}: {e}"))?;
         views.push((name.clone(), view));
     }
-    safetensors::serialize(views, Some(meta.to_map())).map_err(|e| e.to_string())
+    let map = meta.to_map();
+    let mut bytes = safetensors::serialize(views, Some(map.clone())).map_err(|e| e.to_string())?;
+    sort_metadata(&mut bytes, &map)?;
+    Ok(bytes)
+}
+
+/// Rewrites the header's `__metadata__` object of `bytes` (safetensors, as just written from
+/// `map`) with its keys in sorted order, so that one network and one metadata always give the
+/// same bytes: safetensors writes the map in the `HashMap`'s random order, which made two
+/// `average` runs of the same files differ. Any order of one map's entries has the same length, so
+/// the header's size and every tensor offset stay as they are.
+fn sort_metadata(bytes: &mut [u8], map: &HashMap<String, String>) -> Result<(), String> {
+    const PREFIX: &[u8] = b"{\"__metadata__\":";
+    let sorted: BTreeMap<&String, &String> = map.iter().collect();
+    let sorted = serde_json::to_vec(&sorted).map_err(|e| e.to_string())?;
+    let (start, end) = (8 + PREFIX.len(), 8 + PREFIX.len() + sorted.len());
+    let written = bytes.get(8..end).filter(|h| h.starts_with(PREFIX)).map(|h| &h[PREFIX.len()..]);
+    // The bytes being replaced must hold exactly this map, whatever its order.
+    let same = written
+        .and_then(|w| serde_json::from_slice::<HashMap<String, String>>(w).ok())
+        .is_some_and(|w| w == *map);
+    if !same {
+        return Err("safetensors wrote its header in an unexpected layout (metadata not first)".into());
+    }
+    bytes[start..end].copy_from_slice(&sorted);
+    Ok(())
 }
 
 /// Metadata key of an averaged file: how many files it is the mean of.
@@ -553,6 +578,27 @@ mod tests {
             .map(|(n, s, d)| (n.clone(), TensorView::new(Dtype::F32, s.clone(), d).unwrap()))
             .collect();
         safetensors::serialize(views, Some(map)).unwrap()
+    }
+
+    #[test]
+    fn one_network_and_metadata_always_give_the_same_bytes() {
+        let device = Device::flex();
+        let net = StereoNetConfig::preset(Preset::Tiny, 8).init(&device);
+        let mut meta = WeightsMeta::for_config(net.config());
+        for k in 0..12 {
+            meta = meta.with_extra(format!("stereodnn.test.key{k:02}"), format!("value {k}"));
+        }
+        let first = to_bytes(&net, &meta).unwrap();
+        for _ in 0..4 {
+            assert!(to_bytes(&net, &meta).unwrap() == first, "two writes of one network differ");
+        }
+        // The metadata's keys are written in sorted order, and the file still reads.
+        let n = u64::from_le_bytes(first[..8].try_into().unwrap()) as usize;
+        let header = std::str::from_utf8(&first[8..8 + n]).unwrap();
+        let keys: Vec<usize> = (0..12).map(|k| header.find(&format!("key{k:02}")).unwrap()).collect();
+        assert!(keys.windows(2).all(|w| w[0] < w[1]), "metadata keys out of order: {header}");
+        let (_, read) = from_bytes(&first, &device, Path::new("x.safetensors")).unwrap();
+        assert_eq!(read.extra.get("stereodnn.test.key07").map(String::as_str), Some("value 7"));
     }
 
     #[test]
