@@ -1,0 +1,85 @@
+#!/usr/bin/env bash
+# Applies the model-selection rule of session 17 (NOTES.md) to a finished curriculum stage.
+#
+#   bash scripts/select_stage.sh RUN DEFAULT_WEIGHTS
+#
+# RUN is a run directory (runs/small-24-blades7); DEFAULT_WEIGHTS the model it must beat (the
+# embedded default's file, models/small-synth-vN/weights.safetensors). Candidates, all fixed here
+# before anything is scored:
+#   - the stage's pick: its last step, unless the mean of its kept checkpoints is better on
+#     synth-val by at least 0.1 points of D1-all;
+#   - the cross-stage mean: the default and the last step averaged (`stereodnn average`), the
+#     averaging that made v14 and v15.
+# Each is scored with the commands' defaults (peak readout, weighted-median refinement) on
+# data/synth-val (64 pairs: the selection set), data/synth-test-mix (200 held-out pairs) and the
+# bundled Aloe pair, beside the default itself on the same build. A candidate qualifies when its
+# D1-all beats the default's on all three; of those, the best on synth-val is named. Nothing is
+# copied or embedded: the table and the verdict go to stdout, the averaged files to OUT (default
+# runs/RUN/select). VAL and TEST name other synthetic sets (defaults above), STEREODNN_BIN another
+# build.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+run=${1:?usage: select_stage.sh RUN DEFAULT_WEIGHTS}
+default=${2:?usage: select_stage.sh RUN DEFAULT_WEIGHTS}
+bin=${STEREODNN_BIN:-target/release/stereodnn}
+out=${OUT:-$run/select}
+[ -x "$bin" ] || { echo "select_stage.sh: no $bin (cargo build --release -p stereodnn)" >&2; exit 2; }
+[ -f "$default" ] || { echo "select_stage.sh: no default weights file $default" >&2; exit 2; }
+val_set=${VAL:-data/synth-val}
+test_set=${TEST:-data/synth-test-mix}
+last=$(ls -d "$run"/checkpoints/step-* 2>/dev/null | sort | tail -1 || true)
+[ -n "$last" ] && [ -f "$last/weights.safetensors" ] || {
+  echo "select_stage.sh: $run has no checkpoint with weights" >&2
+  exit 2
+}
+for d in "$val_set" "$test_set"; do
+  [ -d "$d" ] || { echo "select_stage.sh: $d is missing (its synth command is in the stage configs' headers)" >&2; exit 2; }
+done
+mkdir -p "$out"
+step=$(basename "$last")
+
+# D1-all over all pixels with truth: the row under the header that follows "all pixels:".
+val_d1() {
+  "$bin" eval --dataset synthetic --root "$1" --model "$2" --quiet 2>/dev/null |
+    awk '/^all pixels:/ {grab = 2; next} grab == 2 {grab = 1; next} grab == 1 {print $5; exit}'
+}
+aloe_d1() {
+  "$bin" demo --model "$1" --out "$out/demo-$(echo "$1" | tr '/.' '__')" 2>/dev/null |
+    awk '$1 == "D1-all" {print $2; exit}'
+}
+better() { awk -v a="$1" -v b="$2" 'BEGIN {exit !(a < b)}'; }
+
+"$bin" average --out "$out/kept-mean.safetensors" "$run" > /dev/null
+"$bin" average --out "$out/cross-mean.safetensors" "$default" "$last/weights.safetensors" > /dev/null
+last_val=$(val_d1 "$val_set" "$last/weights.safetensors")
+kept_val=$(val_d1 "$val_set" "$out/kept-mean.safetensors")
+pick=$last/weights.safetensors
+pick_val=$last_val
+if awk -v k="$kept_val" -v l="$last_val" 'BEGIN {exit !(k <= l - 0.1)}'; then
+  pick=$out/kept-mean.safetensors
+  pick_val=$kept_val
+fi
+echo "synth-val D1-all: $step $last_val %, mean of the kept checkpoints $kept_val %; the stage's pick: $pick"
+
+printf '%-40s %10s %10s %10s\n' model synth-val held-out Aloe
+def_val=$(val_d1 "$val_set" "$default")
+def_test=$(val_d1 "$test_set" "$default")
+def_aloe=$(aloe_d1 "$default")
+printf '%-40s %10s %10s %10s\n' "default $(basename "$(dirname "$default")")" "$def_val" "$def_test" "$def_aloe"
+best=""
+best_val=""
+for cand in "$pick" "$out/cross-mean.safetensors"; do
+  if [ "$cand" = "$pick" ]; then c_val=$pick_val; name="pick ($step or the kept mean)"; else
+    c_val=$(val_d1 "$val_set" "$cand"); name="cross-stage mean"; fi
+  c_test=$(val_d1 "$test_set" "$cand")
+  c_aloe=$(aloe_d1 "$cand")
+  printf '%-40s %10s %10s %10s\n' "$name" "$c_val" "$c_test" "$c_aloe"
+  if better "$c_val" "$def_val" && better "$c_test" "$def_test" && better "$c_aloe" "$def_aloe"; then
+    if [ -z "$best" ] || better "$c_val" "$best_val"; then best=$cand; best_val=$c_val; fi
+  fi
+done
+if [ -n "$best" ]; then
+  echo "verdict: $best beats the default on all three sets"
+else
+  echo "verdict: no candidate beats the default on all three sets; keep it"
+fi
