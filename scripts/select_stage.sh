@@ -68,16 +68,22 @@ def_aloe=$(aloe_d1 "$default")
 printf '%-40s %10s %10s %10s\n' "default $(basename "$(dirname "$default")")" "$def_val" "$def_test" "$def_aloe"
 best=""
 best_val=""
-for cand in "$pick" "$out/cross-mean.safetensors"; do
-  if [ "$cand" = "$pick" ]; then c_val=$pick_val; name="pick ($step or the kept mean)"; else
-    c_val=$(val_d1 "$val_set" "$cand"); name="cross-stage mean"; fi
+# One candidate: its name in the table, its file and its synth-val D1-all (already measured).
+judge() {
+  local name=$1 cand=$2 c_val=$3 c_test c_aloe
   c_test=$(val_d1 "$test_set" "$cand")
   c_aloe=$(aloe_d1 "$cand")
   printf '%-40s %10s %10s %10s\n' "$name" "$c_val" "$c_test" "$c_aloe"
   if better "$c_val" "$def_val" && better "$c_test" "$def_test" && better "$c_aloe" "$def_aloe"; then
-    if [ -z "$best" ] || better "$c_val" "$best_val"; then best=$cand; best_val=$c_val; fi
+    if [ -z "$best" ] || better "$c_val" "$best_val"; then
+      best=$cand
+      best_val=$c_val
+    fi
   fi
-done
+}
+judge "pick ($step or the kept mean)" "$pick" "$pick_val"
+cross=$out/cross-mean.safetensors
+judge "cross-stage mean" "$cross" "$(val_d1 "$val_set" "$cross")"
 if [ -n "$best" ]; then
   echo "verdict: $best beats the default on all three sets"
 else
