@@ -12,7 +12,8 @@
 #     averaging that made v14 and v15.
 # Each is scored with the commands' defaults (peak readout, weighted-median refinement) on
 # data/synth-val (64 pairs: the selection set), data/synth-test-mix (200 held-out pairs) and the
-# bundled Aloe pair, beside the default itself on the same build. A candidate qualifies when its
+# bundled Aloe pair, beside the default itself on the same build (D1-all with noc and EPE, Aloe with
+# bad-2 and EPE). A candidate qualifies when its
 # D1-all beats the default's on all three; of those, the best on synth-val is named. Nothing is
 # copied or embedded: the table and the verdict go to stdout, the averaged files to OUT (default
 # runs/RUN/select). VAL and TEST name other synthetic sets (defaults above), STEREODNN_BIN another
@@ -38,52 +39,64 @@ done
 mkdir -p "$out"
 step=$(basename "$last")
 
-# D1-all over all pixels with truth: the row under the header that follows "all pixels:".
-val_d1() {
-  "$bin" eval --dataset synthetic --root "$1" --model "$2" --quiet 2>/dev/null |
-    awk '/^all pixels:/ {grab = 2; next} grab == 2 {grab = 1; next} grab == 1 {print $5; exit}'
+# "D1-all noc-D1 EPE" of a synthetic set: the rows under the headers that follow "non-occluded
+# pixels:" and "all pixels:" in eval's table.
+val_scores() {
+  "$bin" eval --dataset synthetic --root "$1" --model "$2" --quiet 2>/dev/null | awk '
+    /^non-occluded pixels:/ {part = "noc"; skip = 1; next}
+    /^all pixels:/ {part = "all"; skip = 1; next}
+    skip {skip = 0; next}
+    part == "noc" {noc = $5; part = ""}
+    part == "all" {print $5, noc, $2; exit}'
 }
-aloe_d1() {
+# "D1-all bad-2 EPE" of the bundled Aloe pair, from demo's summary.
+aloe_scores() {
   "$bin" demo --model "$1" --out "$out/demo-$(echo "$1" | tr '/.' '__')" 2>/dev/null |
-    awk '$1 == "D1-all" {print $2; exit}'
+    awk '$1 == "D1-all" {d1 = $2} $1 == "bad-2" {bad2 = $2} $1 == "EPE" {print d1, bad2, $2; exit}'
 }
+d1() { echo "${1%% *}"; }
+show_val() { read -r a b c <<< "$1"; echo "$a ($b) / $c"; }
+show_aloe() { read -r a b c <<< "$1"; echo "$a / $b / $c"; }
 better() { awk -v a="$1" -v b="$2" 'BEGIN {exit !(a < b)}'; }
 
 "$bin" average --out "$out/kept-mean.safetensors" "$run" > /dev/null
 "$bin" average --out "$out/cross-mean.safetensors" "$default" "$last/weights.safetensors" > /dev/null
-last_val=$(val_d1 "$val_set" "$last/weights.safetensors")
-kept_val=$(val_d1 "$val_set" "$out/kept-mean.safetensors")
+last_val=$(val_scores "$val_set" "$last/weights.safetensors")
+kept_val=$(val_scores "$val_set" "$out/kept-mean.safetensors")
 pick=$last/weights.safetensors
 pick_val=$last_val
-if awk -v k="$kept_val" -v l="$last_val" 'BEGIN {exit !(k <= l - 0.1)}'; then
+if awk -v k="$(d1 "$kept_val")" -v l="$(d1 "$last_val")" 'BEGIN {exit !(k <= l - 0.1)}'; then
   pick=$out/kept-mean.safetensors
   pick_val=$kept_val
 fi
-echo "synth-val D1-all: $step $last_val %, mean of the kept checkpoints $kept_val %; the stage's pick: $pick"
+echo "synth-val D1-all: $step $(d1 "$last_val") %, mean of the kept checkpoints $(d1 "$kept_val") %; the stage's pick: $pick"
+echo "D1-all % (noc) / EPE px on the synthetic sets; D1-all % / bad-2 % / EPE px on Aloe"
 
-printf '%-40s %10s %10s %10s\n' model synth-val held-out Aloe
-def_val=$(val_d1 "$val_set" "$default")
-def_test=$(val_d1 "$test_set" "$default")
-def_aloe=$(aloe_d1 "$default")
-printf '%-40s %10s %10s %10s\n' "default $(basename "$(dirname "$default")")" "$def_val" "$def_test" "$def_aloe"
+row() { printf '%-38s %-22s %-22s %s\n' "$@"; }
+row model synth-val held-out Aloe
+def_val=$(val_scores "$val_set" "$default")
+def_test=$(val_scores "$test_set" "$default")
+def_aloe=$(aloe_scores "$default")
+row "default $(basename "$(dirname "$default")")" "$(show_val "$def_val")" "$(show_val "$def_test")" "$(show_aloe "$def_aloe")"
 best=""
 best_val=""
-# One candidate: its name in the table, its file and its synth-val D1-all (already measured).
+# One candidate: its name in the table, its file and its synth-val scores (already measured).
 judge() {
   local name=$1 cand=$2 c_val=$3 c_test c_aloe
-  c_test=$(val_d1 "$test_set" "$cand")
-  c_aloe=$(aloe_d1 "$cand")
-  printf '%-40s %10s %10s %10s\n' "$name" "$c_val" "$c_test" "$c_aloe"
-  if better "$c_val" "$def_val" && better "$c_test" "$def_test" && better "$c_aloe" "$def_aloe"; then
-    if [ -z "$best" ] || better "$c_val" "$best_val"; then
+  c_test=$(val_scores "$test_set" "$cand")
+  c_aloe=$(aloe_scores "$cand")
+  row "$name" "$(show_val "$c_val")" "$(show_val "$c_test")" "$(show_aloe "$c_aloe")"
+  if better "$(d1 "$c_val")" "$(d1 "$def_val")" && better "$(d1 "$c_test")" "$(d1 "$def_test")" &&
+    better "$(d1 "$c_aloe")" "$(d1 "$def_aloe")"; then
+    if [ -z "$best" ] || better "$(d1 "$c_val")" "$best_val"; then
       best=$cand
-      best_val=$c_val
+      best_val=$(d1 "$c_val")
     fi
   fi
 }
 judge "pick ($step or the kept mean)" "$pick" "$pick_val"
 cross=$out/cross-mean.safetensors
-judge "cross-stage mean" "$cross" "$(val_d1 "$val_set" "$cross")"
+judge "cross-stage mean" "$cross" "$(val_scores "$val_set" "$cross")"
 if [ -n "$best" ]; then
   echo "verdict: $best beats the default on all three sets"
 else
