@@ -39,15 +39,19 @@ done
 mkdir -p "$out"
 step=$(basename "$last")
 
-# "D1-all noc-D1 EPE" of a synthetic set: the rows under the headers that follow "non-occluded
-# pixels:" and "all pixels:" in eval's table.
-val_scores() {
-  "$bin" eval --dataset synthetic --root "$1" --model "$2" --quiet 2>/dev/null | awk '
-    /^non-occluded pixels:/ {part = "noc"; skip = 1; next}
-    /^all pixels:/ {part = "all"; skip = 1; next}
-    skip {skip = 0; next}
-    part == "noc" {noc = $5; part = ""}
-    part == "all" {print $5, noc, $2; exit}'
+# "MODEL D1-all noc-D1 EPE" per model of one `eval` run over a synthetic set with several models
+# (each named by its file's stem): the rows of the tables under "non-occluded pixels:" and "all
+# pixels:".
+val_table() {
+  local root=$1 args=()
+  shift
+  for m in "$@"; do args+=(--model "$m"); done
+  "$bin" eval --dataset synthetic --root "$root" "${args[@]}" --quiet 2>/dev/null | awk '
+    /^non-occluded pixels:/ {part = "noc"; next}
+    /^all pixels:/ {part = "all"; next}
+    NF != 7 || $1 == "model" {next}
+    part == "noc" {noc[$1] = $5}
+    part == "all" {print $1, $5, noc[$1], $2}'
 }
 # "D1-all bad-2 EPE" of the bundled Aloe pair, from demo's summary.
 aloe_scores() {
@@ -61,42 +65,44 @@ better() { awk -v a="$1" -v b="$2" 'BEGIN {exit !(a < b)}'; }
 
 "$bin" average --out "$out/kept-mean.safetensors" "$run" > /dev/null
 "$bin" average --out "$out/cross-mean.safetensors" "$default" "$last/weights.safetensors" > /dev/null
-last_val=$(val_scores "$val_set" "$last/weights.safetensors")
-kept_val=$(val_scores "$val_set" "$out/kept-mean.safetensors")
-pick=$last/weights.safetensors
-pick_val=$last_val
-if awk -v k="$(d1 "$kept_val")" -v l="$(d1 "$last_val")" 'BEGIN {exit !(k <= l - 0.1)}'; then
-  pick=$out/kept-mean.safetensors
-  pick_val=$kept_val
+# Distinct file stems, so that eval's rows tell the models apart (both may be weights.safetensors).
+ln -sf "$(realpath "$default")" "$out/default.safetensors"
+ln -sf "$(realpath "$last/weights.safetensors")" "$out/last.safetensors"
+declare -A val test
+# The file a stem in $out stands for, as the verdict names it.
+path_of() { if [ "$1" = last ]; then echo "$last/weights.safetensors"; else echo "$out/$1.safetensors"; fi; }
+while read -r name scores; do val[$name]=$scores; done < <(val_table "$val_set" \
+  "$out/default.safetensors" "$out/last.safetensors" "$out/kept-mean.safetensors" "$out/cross-mean.safetensors")
+pick=last
+if awk -v k="$(d1 "${val[kept-mean]}")" -v l="$(d1 "${val[last]}")" 'BEGIN {exit !(k <= l - 0.1)}'; then
+  pick=kept-mean
 fi
-echo "synth-val D1-all: $step $(d1 "$last_val") %, mean of the kept checkpoints $(d1 "$kept_val") %; the stage's pick: $pick"
+echo "synth-val D1-all: $step $(d1 "${val[last]}") %, mean of the kept checkpoints $(d1 "${val[kept-mean]}") %; the stage's pick: $(path_of "$pick")"
 echo "D1-all % (noc) / EPE px on the synthetic sets; D1-all % / bad-2 % / EPE px on Aloe"
+while read -r name scores; do test[$name]=$scores; done < <(val_table "$test_set" \
+  "$out/default.safetensors" "$out/$pick.safetensors" "$out/cross-mean.safetensors")
 
 row() { printf '%-38s %-22s %-22s %s\n' "$@"; }
 row model synth-val held-out Aloe
-def_val=$(val_scores "$val_set" "$default")
-def_test=$(val_scores "$test_set" "$default")
 def_aloe=$(aloe_scores "$default")
-row "default $(basename "$(dirname "$default")")" "$(show_val "$def_val")" "$(show_val "$def_test")" "$(show_aloe "$def_aloe")"
+row "default $(basename "$(dirname "$default")")" "$(show_val "${val[default]}")" "$(show_val "${test[default]}")" "$(show_aloe "$def_aloe")"
 best=""
 best_val=""
-# One candidate: its name in the table, its file and its synth-val scores (already measured).
+# One candidate: its name in the table and its file's stem in $out.
 judge() {
-  local name=$1 cand=$2 c_val=$3 c_test c_aloe
-  c_test=$(val_scores "$test_set" "$cand")
-  c_aloe=$(aloe_scores "$cand")
-  row "$name" "$(show_val "$c_val")" "$(show_val "$c_test")" "$(show_aloe "$c_aloe")"
-  if better "$(d1 "$c_val")" "$(d1 "$def_val")" && better "$(d1 "$c_test")" "$(d1 "$def_test")" &&
+  local name=$1 stem=$2 c_aloe
+  c_aloe=$(aloe_scores "$out/$stem.safetensors")
+  row "$name" "$(show_val "${val[$stem]}")" "$(show_val "${test[$stem]}")" "$(show_aloe "$c_aloe")"
+  if better "$(d1 "${val[$stem]}")" "$(d1 "${val[default]}")" && better "$(d1 "${test[$stem]}")" "$(d1 "${test[default]}")" &&
     better "$(d1 "$c_aloe")" "$(d1 "$def_aloe")"; then
-    if [ -z "$best" ] || better "$(d1 "$c_val")" "$best_val"; then
-      best=$cand
-      best_val=$(d1 "$c_val")
+    if [ -z "$best" ] || better "$(d1 "${val[$stem]}")" "$best_val"; then
+      best=$(path_of "$stem")
+      best_val=$(d1 "${val[$stem]}")
     fi
   fi
 }
-judge "pick ($step or the kept mean)" "$pick" "$pick_val"
-cross=$out/cross-mean.safetensors
-judge "cross-stage mean" "$cross" "$(val_scores "$val_set" "$cross")"
+judge "pick ($step or the kept mean)" "$pick"
+judge "cross-stage mean" cross-mean
 if [ -n "$best" ]; then
   echo "verdict: $best beats the default on all three sets"
 else
