@@ -740,12 +740,18 @@ fn load_extended(path: &Path, chain: &mut Vec<PathBuf>) -> Result<toml::Value, T
     let me = std::fs::canonicalize(path).map_err(|e| TrainError::io(path, e))?;
     chain.push(me);
     let base_canonical = std::fs::canonicalize(&base).map_err(|e| TrainError::io(&base, e))?;
-    if chain.contains(&base_canonical) || chain.len() >= MAX_EXTENDS_DEPTH {
+    let names = || {
         let names: Vec<String> =
             chain.iter().chain([&base_canonical]).map(|p| p.display().to_string()).collect();
+        names.join(" → ")
+    };
+    if chain.contains(&base_canonical) {
+        return Err(file_error(format!("`extends` goes round in a cycle: {}", names())));
+    }
+    if chain.len() >= MAX_EXTENDS_DEPTH {
         return Err(file_error(format!(
-            "`extends` goes round in a cycle or deeper than {MAX_EXTENDS_DEPTH} files: {}",
-            names.join(" → ")
+            "`extends` chain is deeper than {MAX_EXTENDS_DEPTH} files: {}",
+            names()
         )));
     }
     let mut merged = load_extended(&base, chain)?;
@@ -960,6 +966,21 @@ steps = 300
             Err(TrainError::ConfigFile { reason, .. }) => assert!(reason.contains("cycle"), "{reason}"),
             other => panic!("expected a cycle to be refused, got {other:?}"),
         }
+        // A chain without a cycle, one file longer than allowed: f0 → f1 → … → f16.
+        for i in 0..MAX_EXTENDS_DEPTH {
+            std::fs::write(dir.path().join(format!("f{i}.toml")), format!("extends = \"f{}.toml\"\n", i + 1))
+                .unwrap();
+        }
+        std::fs::write(dir.path().join(format!("f{MAX_EXTENDS_DEPTH}.toml")), EXAMPLE).unwrap();
+        match RunConfig::load(&dir.path().join("f0.toml"), &[]) {
+            Err(TrainError::ConfigFile { reason, .. }) => {
+                assert!(reason.contains("deeper") && !reason.contains("cycle"), "{reason}")
+            }
+            other => panic!("expected a too-deep chain to be refused, got {other:?}"),
+        }
+        // Sixteen files, f0 → … → f15, load.
+        std::fs::write(dir.path().join(format!("f{}.toml", MAX_EXTENDS_DEPTH - 1)), EXAMPLE).unwrap();
+        assert!(RunConfig::load(&dir.path().join("f0.toml"), &[]).is_ok());
         std::fs::write(&b, "extends = \"gone.toml\"\n").unwrap();
         match RunConfig::load(&a, &[]) {
             Err(TrainError::Io { path, .. }) => assert!(path.ends_with("gone.toml"), "{}", path.display()),
