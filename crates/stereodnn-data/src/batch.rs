@@ -7,6 +7,7 @@
 //! exactly the batches it would have seen, and worker threads may compute steps in any order.
 
 use crate::augment::{self, PhotometricConfig};
+use crate::occlusion::OcclusionWeights;
 use crate::{DataError, StereoDataset, StereoSample};
 use rand::{RngCore, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -178,20 +179,6 @@ impl TrainBatch {
         }
         Ok(batch)
     }
-}
-
-/// Weights of occluded pixels in a loss over dense truth, visible pixels weighing 1.
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub struct OcclusionWeights {
-    /// Pixels a nearer surface hides from the other view.
-    pub hidden: f32,
-    /// Pixels whose match lies outside the other image.
-    pub out_of_view: f32,
-}
-
-impl OcclusionWeights {
-    /// Every pixel weighs 1.
-    pub const NONE: Self = Self { hidden: 1.0, out_of_view: 1.0 };
 }
 
 impl TrainBatch {

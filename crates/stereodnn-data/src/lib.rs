@@ -29,9 +29,9 @@ mod sample;
 pub mod synth;
 
 pub use batch::{
-    augment_sample, epoch_permutation, BatchConfig, BatchIter, BatchLoader, OcclusionWeights, Preprocess,
-    TrainBatch,
+    augment_sample, epoch_permutation, BatchConfig, BatchIter, BatchLoader, Preprocess, TrainBatch,
 };
 pub use error::DataError;
 pub use mix::{MixedDataset, RescaledDataset};
+pub use occlusion::OcclusionWeights;
 pub use sample::{InMemoryDataset, StereoDataset, StereoSample};

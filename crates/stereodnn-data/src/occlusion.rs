@@ -8,6 +8,20 @@
 //! kinds differ for a network: beside an object the hidden background continues the visible one
 //! next to it, whereas in the border strip there is no match anywhere to continue.
 
+/// Weights of occluded pixels in a loss over dense truth, visible pixels weighing 1.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct OcclusionWeights {
+    /// Pixels a nearer surface hides from the other view.
+    pub hidden: f32,
+    /// Pixels whose match lies outside the other image.
+    pub out_of_view: f32,
+}
+
+impl OcclusionWeights {
+    /// Every pixel weighs 1.
+    pub const NONE: Self = Self { hidden: 1.0, out_of_view: 1.0 };
+}
+
 /// Which view a disparity map belongs to: it sets the direction in which matches lie.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum View {
