@@ -9,7 +9,11 @@
 #   - the stage's pick: its last step, unless the mean of its kept checkpoints is better on
 #     synth-val by at least 0.1 points of D1-all;
 #   - the cross-stage mean: the default and the last step averaged (`stereodnn average`), the
-#     averaging that made v14 and v15.
+#     averaging that made v14 and v15;
+#   - with ENDS (a space-separated list of weights files: the ends of the earlier stages of this
+#     trajectory, each stage started from the one before), the mean of those and the last step,
+#     equally weighted: weight averaging along the trajectory (SWA), each end taken where its
+#     stage's learning rate had decayed.
 # Each is scored with the commands' defaults (peak readout, weighted-median refinement) on
 # data/synth-val (64 pairs: the selection set), data/synth-test-mix (200 held-out pairs) and the
 # bundled Aloe pair, beside the default itself on the same build (D1-all with noc and EPE, Aloe with
@@ -65,24 +69,38 @@ better() { awk -v a="$1" -v b="$2" 'BEGIN {exit !(a < b)}'; }
 
 "$bin" average --out "$out/kept-mean.safetensors" "$run" > /dev/null
 "$bin" average --out "$out/cross-mean.safetensors" "$default" "$last/weights.safetensors" > /dev/null
+ends=()
+if [ -n "${ENDS:-}" ]; then
+  read -r -a ends <<< "$ENDS"
+  for f in "${ends[@]}"; do
+    [ -f "$f" ] || { echo "select_stage.sh: no stage-end weights file $f (ENDS)" >&2; exit 2; }
+  done
+  "$bin" average --out "$out/ends-mean.safetensors" "${ends[@]}" "$last/weights.safetensors" > /dev/null
+fi
+# Every candidate's file stem in $out.
+candidates=(kept-mean cross-mean)
+[ ${#ends[@]} -gt 0 ] && candidates+=(ends-mean)
 # Distinct file stems, so that eval's rows tell the models apart (both may be weights.safetensors).
 ln -sf "$(realpath "$default")" "$out/default.safetensors"
 ln -sf "$(realpath "$last/weights.safetensors")" "$out/last.safetensors"
 declare -A val test
 # The file a stem in $out stands for, as the verdict names it.
 path_of() { if [ "$1" = last ]; then echo "$last/weights.safetensors"; else echo "$out/$1.safetensors"; fi; }
-while read -r name scores; do val[$name]=$scores; done < <(val_table "$val_set" \
-  "$out/default.safetensors" "$out/last.safetensors" "$out/kept-mean.safetensors" "$out/cross-mean.safetensors")
+# The files of the stems given, in $out.
+files=()
+stems() { files=(); for stem in "$@"; do files+=("$out/$stem.safetensors"); done; }
+stems default last "${candidates[@]}"
+while read -r name scores; do val[$name]=$scores; done < <(val_table "$val_set" "${files[@]}")
 pick=last
 if awk -v k="$(d1 "${val[kept-mean]}")" -v l="$(d1 "${val[last]}")" 'BEGIN {exit !(k <= l - 0.1)}'; then
   pick=kept-mean
 fi
 echo "synth-val D1-all: $step $(d1 "${val[last]}") %, mean of the kept checkpoints $(d1 "${val[kept-mean]}") %; the stage's pick: $(path_of "$pick")"
 echo "D1-all % (noc) / EPE px on the synthetic sets; D1-all % / bad-2 % / EPE px on Aloe"
-while read -r name scores; do test[$name]=$scores; done < <(val_table "$test_set" \
-  "$out/default.safetensors" "$out/$pick.safetensors" "$out/cross-mean.safetensors")
+stems default "$pick" "${candidates[@]:1}"
+while read -r name scores; do test[$name]=$scores; done < <(val_table "$test_set" "${files[@]}")
 
-row() { printf '%-38s %-22s %-22s %s\n' "$@"; }
+row() { printf '%-42s %-22s %-22s %s\n' "$@"; }
 row model synth-val held-out Aloe
 def_aloe=$(aloe_scores "$default")
 row "default $(basename "$(dirname "$default")")" "$(show_val "${val[default]}")" "$(show_val "${test[default]}")" "$(show_aloe "$def_aloe")"
@@ -103,6 +121,7 @@ judge() {
 }
 judge "pick ($step or the kept mean)" "$pick"
 judge "cross-stage mean" cross-mean
+[ ${#ends[@]} -gt 0 ] && judge "mean of ${#ends[@]} earlier ends and $step" ends-mean
 if [ -n "$best" ]; then
   echo "verdict: $best beats the default on all three sets"
 else
