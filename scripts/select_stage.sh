@@ -77,7 +77,8 @@ if [ -n "${ENDS:-}" ]; then
   done
   "$bin" average --out "$out/ends-mean.safetensors" "${ends[@]}" "$last/weights.safetensors" > /dev/null
 fi
-# Every candidate's file stem in $out.
+# Every candidate's file stem in $out; kept-mean comes first, as the held-out set scores the stage's
+# pick in its place ("${candidates[@]:1}" below).
 candidates=(kept-mean cross-mean)
 [ ${#ends[@]} -gt 0 ] && candidates+=(ends-mean)
 # Distinct file stems, so that eval's rows tell the models apart (both may be weights.safetensors).
