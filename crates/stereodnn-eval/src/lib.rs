@@ -34,7 +34,7 @@ mod run;
 pub mod split;
 
 pub use outputs::{file_stem_for, ImageSink, ImageWriter, KittiSubmission};
-pub use report::{model_slugs, scale_label, write_report, EvalReport, WORST_SHOWN};
+pub use report::{model_slugs, scale_label, write_report, EvalReport, Inference, WORST_SHOWN};
 pub use run::{evaluate, quantize_kitti_png, to_resolution, EvalOptions, ImageResult, ModelReport, Protocol};
 
 use std::path::PathBuf;

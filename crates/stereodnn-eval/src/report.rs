@@ -23,10 +23,29 @@ pub struct EvalReport {
     pub ranked_by: &'static str,
     /// One report per model, in the order given.
     pub models: Vec<ModelReport>,
-    /// How the predictions were made (readout, refinement), as the caller states it, so that a
-    /// `metrics.json` says what it measured; left out of the JSON when empty.
-    #[serde(skip_serializing_if = "std::collections::BTreeMap::is_empty")]
-    pub inference: std::collections::BTreeMap<String, String>,
+    /// How the predictions were made, as the caller states it, so that a `metrics.json` says what
+    /// it measured; left out of the JSON when nothing is stated.
+    #[serde(skip_serializing_if = "Inference::is_unstated")]
+    pub inference: Inference,
+}
+
+/// How an evaluation's predictions were made; each is left out of the JSON when not stated (the
+/// evaluation library runs whatever closure it is given and cannot know).
+#[derive(Debug, Clone, Default, PartialEq, Eq, Serialize)]
+pub struct Inference {
+    /// The soft-argmax readout of the networks that have one (e.g. "full soft argmax").
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub readout: Option<String>,
+    /// The post-filter of the disparity ("none" when there is none).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub refinement: Option<String>,
+}
+
+impl Inference {
+    /// Whether neither setting was stated.
+    pub fn is_unstated(&self) -> bool {
+        self.readout.is_none() && self.refinement.is_none()
+    }
 }
 
 fn num(v: Option<f64>, decimals: usize) -> String {
@@ -510,6 +529,12 @@ mod tests {
         let json: serde_json::Value =
             serde_json::from_str(&std::fs::read_to_string(dir.path().join("metrics.json")).unwrap()).unwrap();
         assert_eq!(json["models"][1]["images"].as_array().unwrap().len(), 12);
+        // Nothing stated about the inference: no key. Each setting stated appears alone.
+        assert!(json.get("inference").is_none(), "{json}");
+        let mut stated = report.clone();
+        stated.inference.refinement = Some("none".into());
+        let j: serde_json::Value = serde_json::from_str(&stated.to_json().unwrap()).unwrap();
+        assert_eq!(j["inference"], serde_json::json!({ "refinement": "none" }));
         assert_eq!(json["models"][0]["totals_all"]["kitti"]["outliers_all"], 8 * 18);
         let html = std::fs::read_to_string(dir.path().join("index.html")).unwrap();
         // The ten worst are shown, the two best are not; every referenced file exists.

@@ -317,10 +317,10 @@ pub fn run(args: Args) -> Result<()> {
         reports.push(report);
     }
     let mut report = EvalReport::new(reports)?;
-    if let Some(readout) = soft_argmax_readout {
-        report.inference.insert("readout".into(), readout.to_string());
-    }
-    report.inference.insert("refinement".into(), refine_label(refine));
+    report.inference = stereodnn_eval::Inference {
+        readout: soft_argmax_readout.map(|r| r.to_string()),
+        refinement: Some(refine_label(refine)),
+    };
     if let Some(out) = &args.out {
         write_report(out, &report, dataset, &slugs)
             .with_context(|| format!("writing the report to {}", out.display()))?;
