@@ -42,9 +42,10 @@ pub struct Inference {
 }
 
 impl Inference {
-    /// Whether neither setting was stated.
+    /// Whether no setting was stated (compared with the default, so that a setting added later
+    /// cannot be dropped from the JSON by a field list here).
     pub fn is_unstated(&self) -> bool {
-        self.readout.is_none() && self.refinement.is_none()
+        *self == Self::default()
     }
 }
 
