@@ -101,6 +101,19 @@ impl DisparityMap {
         }
     }
 
+    /// The map mirrored left-right (column `x` ↔ `W − 1 − x`), values unchanged: the right
+    /// view's disparity of a mirrored, swapped pair mirrored back is a left-view disparity.
+    pub fn mirrored(&self) -> DisparityMap {
+        let mut out = self.clone();
+        for row in out.disparity_px.chunks_exact_mut(self.width) {
+            row.reverse();
+        }
+        for row in out.valid.chunks_exact_mut(self.width) {
+            row.reverse();
+        }
+        out
+    }
+
     /// Number of valid pixels.
     pub fn valid_count(&self) -> usize {
         self.valid.iter().filter(|v| **v).count()
@@ -148,6 +161,21 @@ mod tests {
         assert_eq!(m.get(2, 0), None);
         assert_eq!(m.values_px(), &[1.0, 0.0, 0.0]);
         assert_eq!(m.valid_count(), 1);
+    }
+
+    #[test]
+    fn mirrored_reverses_values_and_mask_by_row() {
+        let m = DisparityMap::new(
+            3,
+            2,
+            vec![1.0, 2.0, 3.0, 4.0, 5.0, 6.0],
+            vec![true, false, true, true, true, false],
+        )
+        .unwrap();
+        let f = m.mirrored();
+        assert_eq!(f.values_px(), &[3.0, 0.0, 1.0, 0.0, 5.0, 4.0]);
+        assert_eq!(f.valid(), &[true, false, true, false, true, true]);
+        assert_eq!(f.mirrored(), m);
     }
 
     #[test]

@@ -101,6 +101,16 @@ impl ImageRgb {
         self.data[(c * self.height + y) * self.width + x] = v;
     }
 
+    /// The image mirrored left-right (column `x` ↔ `W − 1 − x`). Mirroring both images of a
+    /// rectified pair and swapping them gives a rectified pair again.
+    pub fn mirrored(&self) -> ImageRgb {
+        let mut data = self.data.clone();
+        for row in data.chunks_exact_mut(self.width) {
+            row.reverse();
+        }
+        ImageRgb { width: self.width, height: self.height, data }
+    }
+
     /// Luma (ITU-R BT.601 weights), `[H, W]`.
     pub fn luma(&self) -> Vec<f32> {
         let (r, g, b) = (self.plane(0), self.plane(1), self.plane(2));
@@ -179,6 +189,21 @@ mod tests {
         assert_eq!(img.get(0, 1, 0), 30.0 / 255.0);
         assert_eq!(img.get(2, 2, 1), 170.0 / 255.0);
         assert_eq!(img.to_interleaved_u8(), rgb);
+    }
+
+    #[test]
+    fn mirrored_reverses_each_row_of_each_channel() {
+        let rgb: Vec<u8> = (0..2 * 3 * 3).map(|v| (v * 10) as u8).collect();
+        let img = ImageRgb::from_interleaved_u8(3, 2, &rgb).unwrap();
+        let m = img.mirrored();
+        for c in 0..3 {
+            for y in 0..2 {
+                for x in 0..3 {
+                    assert_eq!(m.get(c, x, y), img.get(c, 2 - x, y), "c {c} x {x} y {y}");
+                }
+            }
+        }
+        assert_eq!(m.mirrored(), img);
     }
 
     #[test]

@@ -259,7 +259,22 @@ impl StereoNet {
         right: Tensor<4>,
         readout: Readout,
     ) -> Result<Tensor<4>, ModelError> {
-        Ok(self.disparities(left, right, &[View::Left], readout)?.remove(0))
+        self.try_infer_view_with(left, right, View::Left, readout)
+    }
+
+    /// The disparity of one view only (one matching tower), with a soft-argmax readout (inference
+    /// only). The right view is computed for any preset; single-tower networks were not trained for it.
+    ///
+    /// # Shapes
+    /// - left, right: `[B, 3, H, W]` → `[B, 1, H, W]`
+    pub fn try_infer_view_with(
+        &self,
+        left: Tensor<4>,
+        right: Tensor<4>,
+        view: View,
+        readout: Readout,
+    ) -> Result<Tensor<4>, ModelError> {
+        Ok(self.disparities(left, right, &[view], readout)?.remove(0))
     }
 
     /// Disparity of each requested view, `[B, 1, H, W]` each; the views go through the matching

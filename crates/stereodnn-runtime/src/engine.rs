@@ -73,7 +73,7 @@ impl Plan {
         let feature = (1, h, w, f, net.conv1.out_cs(), 0, 2);
         let corr = preset.correlation().then_some((planes, h, w, 1, 1, 1, 1));
         let first_cs = match &net.first {
-            First::Concat(c) => c.out_cs(),
+            First::Concat { conv, .. } => conv.out_cs(),
             First::Correlation(c) => c.out_cs(),
         };
         let grid = |s: usize| (planes >> s, h >> s, w >> s);
@@ -128,7 +128,7 @@ impl Plan {
     fn floats(&self, net: &Network) -> usize {
         let mut n = 2 * len(self.image) + 5 * len(self.feature);
         n += match &net.first {
-            First::Concat(c) => c.scratch_len(self.h, self.w),
+            First::Concat { conv, .. } => conv.scratch_len(self.h, self.w),
             First::Correlation(_) => 0,
         };
         n += self.corr.map_or(0, len);
@@ -168,7 +168,7 @@ impl Workspace {
     fn new(net: &Network, height: usize, width: usize) -> Result<Workspace, RuntimeError> {
         let plan = Plan::new(net, height, width)?;
         let fused = match &net.first {
-            First::Concat(c) => Some(c.alloc_scratch(plan.h, plan.w)),
+            First::Concat { conv, .. } => Some(conv.alloc_scratch(plan.h, plan.w)),
             First::Correlation(_) => None,
         };
         Ok(Workspace {
@@ -264,14 +264,54 @@ impl Engine {
 
     /// Left-view disparity (px) of a rectified pair.
     pub fn infer(&mut self, left: &ImageRgb, right: &ImageRgb) -> Result<DisparityMap, RuntimeError> {
+        self.infer_view(left, right, View::Left)
+    }
+
+    /// Disparity (px) of one view of a rectified pair: [`View::Right`] is the right image's, whose
+    /// pixel `x` matches left pixel `x + d` (the twin towers' second output in training).
+    pub fn infer_view(
+        &mut self,
+        left: &ImageRgb,
+        right: &ImageRgb,
+        view: View,
+    ) -> Result<DisparityMap, RuntimeError> {
         let (w, h) = (left.width(), left.height());
-        let disparity = self.infer_slice(left, right)?;
+        let disparity = self.infer_slice_view(left, right, view)?;
         DisparityMap::from_dense(w, h, disparity.to_vec()).map_err(|e| RuntimeError::BadSize(e.to_string()))
+    }
+
+    /// A second left-view disparity (px) of a rectified pair, from the mirrored pair: both images
+    /// mirrored left-right and swapped are a rectified pair whose right view is the left image
+    /// mirrored, so the network's right view of it, mirrored back, estimates the left view again.
+    /// The feature towers and 3D kernels are not mirror-symmetric, so its errors differ from
+    /// [`Engine::infer`]'s; pooling the two is what [`crate::WeightedMedian::apply_pooled`] is for.
+    /// Needs a twin network (not single-tower, which was trained for the left view only).
+    pub fn infer_mirrored(
+        &mut self,
+        left: &ImageRgb,
+        right: &ImageRgb,
+    ) -> Result<DisparityMap, RuntimeError> {
+        if !self.net.preset.twin() {
+            return Err(RuntimeError::BadSetting(format!(
+                "the {} network has no trained right view, so the mirrored pair gives no second estimate",
+                self.net.preset
+            )));
+        }
+        Ok(self.infer_view(&right.mirrored(), &left.mirrored(), View::Right)?.mirrored())
     }
 
     /// Left-view disparity (px), `[H][W]`, borrowed from the workspace (no allocation after the first
     /// call at this size).
     pub fn infer_slice(&mut self, left: &ImageRgb, right: &ImageRgb) -> Result<&[f32], RuntimeError> {
+        self.infer_slice_view(left, right, View::Left)
+    }
+
+    fn infer_slice_view(
+        &mut self,
+        left: &ImageRgb,
+        right: &ImageRgb,
+        view: View,
+    ) -> Result<&[f32], RuntimeError> {
         if (left.width(), left.height()) != (right.width(), right.height()) {
             return Err(RuntimeError::BadSize(format!(
                 "left is {}x{}, right is {}x{}",
@@ -283,9 +323,18 @@ impl Engine {
         }
         self.prepare(left.height(), left.width())?;
         let ws = self.ws.as_mut().ok_or_else(|| RuntimeError::BadSize("no workspace".into()))?;
-        run(&self.net, ws, left.data(), right.data())?;
+        run(&self.net, ws, left.data(), right.data(), view)?;
         Ok(&ws.disparity)
     }
+}
+
+/// Which image of the pair a disparity map belongs to.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum View {
+    /// The left image's: left pixel `x` matches right pixel `x − d`.
+    Left,
+    /// The right image's: right pixel `x` matches left pixel `x + d`.
+    Right,
 }
 
 /// Copy a planar `[3][H][W]` image into the padded channels-last input, replicating the last row and
@@ -363,7 +412,13 @@ impl Profile {
     }
 }
 
-fn run(net: &Network, ws: &mut Workspace, left: &[f32], right: &[f32]) -> Result<(), RuntimeError> {
+fn run(
+    net: &Network,
+    ws: &mut Workspace,
+    left: &[f32],
+    right: &[f32],
+    view: View,
+) -> Result<(), RuntimeError> {
     let mut prof = Profile::new();
     let (height, width) = (ws.plan.height, ws.plan.width);
     load_image(left, height, width, &mut ws.img_l);
@@ -376,13 +431,39 @@ fn run(net: &Network, ws: &mut Workspace, left: &[f32], right: &[f32]) -> Result
     // First 3D layer → a_0 (or mid_a when S = 0).
     {
         let dst = if s_count == 0 { &mut ws.mid_a } else { &mut ws.a[0] };
-        match (&net.first, ws.fused.as_mut(), ws.corr.as_mut()) {
-            (First::Concat(c), Some(scratch), _) => c.forward(&ws.fl, &ws.fr, scratch, dst)?,
-            (First::Correlation(c), _, Some(vol)) => {
-                correlation_volume(&ws.fl, &ws.fr, vol)?;
-                conv3(c, vol, dst)?;
+        let (first, fused, corr) = (&net.first, ws.fused.as_mut(), ws.corr.as_mut());
+        match view {
+            View::Left => match (first, fused, corr) {
+                (First::Concat { conv, .. }, Some(scratch), _) => {
+                    conv.forward(&ws.fl, &ws.fr, scratch, dst)?
+                }
+                (First::Correlation(c), _, Some(vol)) => {
+                    correlation_volume(&ws.fl, &ws.fr, vol)?;
+                    conv3(c, vol, dst)?;
+                }
+                _ => return Err(RuntimeError::BadSize("workspace does not match the network".into())),
+            },
+            // The right view's volume, plane j = [f_R(x), f_L(x + j)] (zero where x + j ≥ w), is the
+            // left-view volume of the mirrored maps with the roles swapped (mirrored f_R as the
+            // reference), mirrored back. Its first conv is then the mirror of the x-reversed
+            // kernel's output over that volume (stride 1, padding 1 on both sides): the fused
+            // left-view kernels serve unchanged, and the layers after it need no change at all.
+            View::Right => {
+                ws.fl.mirror_w();
+                ws.fr.mirror_w();
+                match (first, fused, corr) {
+                    (First::Concat { mirrored, .. }, Some(scratch), _) => {
+                        mirrored.forward(&ws.fr, &ws.fl, scratch, dst)?;
+                        dst.mirror_w();
+                    }
+                    (First::Correlation(c), _, Some(vol)) => {
+                        correlation_volume(&ws.fr, &ws.fl, vol)?;
+                        vol.mirror_w();
+                        conv3(c, vol, dst)?;
+                    }
+                    _ => return Err(RuntimeError::BadSize("workspace does not match the network".into())),
+                }
             }
-            _ => return Err(RuntimeError::BadSize("workspace does not match the network".into())),
         }
     }
     prof.step("first 3D layer");

@@ -249,7 +249,8 @@ fn fill_bias(v: &mut Volume, bias: &[f32]) {
 }
 
 /// Build the left-view correlation volume into `out` (`P × h × w`, one channel): plane `j` is
-/// `Σ_c f_L(c, y, x) · f_R(c, y, x − j)`, 0 where `x < j`.
+/// `Σ_c f_L(c, y, x) · f_R(c, y, x − j)`, 0 where `x < j`. Every interior value is written, the
+/// zeros too: the right view mirrors the volume in place, so what the last frame left is not zero.
 pub fn correlation_volume(fl: &Volume, fr: &Volume, out: &mut Volume) -> Result<(), RuntimeError> {
     let (h, w, c) = (fl.h, fl.w, fl.c);
     if fl.dims() != fr.dims() || fl.d != 1 || (out.h, out.w, out.c) != (h, w, 1) || out.d == 0 {
@@ -270,6 +271,10 @@ pub fn correlation_volume(fl: &Volume, fr: &Volume, out: &mut Volume) -> Result<
         let rrow = fr.offset(0, y as isize, 0);
         let base = og.offset(j as isize, y as isize, 0);
         simd::with_isa(isa, || {
+            for x in 0..j.min(w) {
+                // SAFETY: row (j, y) of `out` is written by this task only.
+                unsafe { *out_ptr.get().add(base + x * ocs) = 0.0 };
+            }
             for x in j..w {
                 let a = &fl.data[lrow + x * fl.cs..][..c];
                 let b = &fr.data[rrow + (x - j) * fr.cs..][..c];
@@ -316,7 +321,7 @@ mod tests {
                 layer.forward(&vl, &vr, &mut scratch, &mut out).unwrap();
                 // Twice: the scratch must not carry state.
                 layer.forward(&vl, &vr, &mut scratch, &mut out).unwrap();
-                let vol = reference::concat_volume(&fl, &fr, (f, h, w), planes);
+                let vol = reference::concat_volume(&fl, &fr, (f, h, w), planes, false);
                 let mut want = reference::conv3d(&vol, (2 * f, planes, h, w), &wt, co, &b, 1, 1);
                 reference::epilogue(&mut want, true, None);
                 let err = max_abs_diff(&out.to_planar(), &want);
@@ -335,7 +340,7 @@ mod tests {
         let vr = Volume::from_planar(&fr, (1, h, w, c), 16, 0, 2);
         let mut out = Volume::zeros(planes, h, w, 1, 1, 1, 1);
         correlation_volume(&vl, &vr, &mut out).unwrap();
-        let want = reference::correlation_volume(&fl, &fr, (c, h, w), planes);
+        let want = reference::correlation_volume(&fl, &fr, (c, h, w), planes, false);
         assert!(max_abs_diff(&out.to_planar(), &want) < 1e-5);
         assert!(out.border_is_zero());
     }

@@ -3,7 +3,8 @@
 //! No training framework: the weights come from the safetensors files written by `stereodnn-model`
 //! (tensor names, shapes, metadata, padding rules: docs/WEIGHTS.md) and the network runs on
 //! hand-written SIMD kernels (AVX-512 or AVX2 chosen at run time, portable fallback), spread over the
-//! rayon pool. Only the left view is computed (inference needs one tower).
+//! rayon pool. The left view is computed, or the right view on request ([`Engine::infer_view`],
+//! [`Engine::infer_mirrored`]).
 //!
 //! ```no_run
 //! use stereodnn_core::ImageRgb;
@@ -53,7 +54,7 @@ mod tests_net;
 #[cfg(test)]
 pub(crate) mod testutil;
 
-pub use engine::{estimate_peak_bytes, Engine};
+pub use engine::{estimate_peak_bytes, Engine, View};
 pub use error::RuntimeError;
 pub use net::{Network, Preset, Readout};
 pub use refine::WeightedMedian;

@@ -63,8 +63,9 @@ pub(crate) enum Tower {
 /// The first 3D convolution (over the cost volume).
 #[derive(Clone, Debug)]
 pub(crate) enum First {
-    /// Concat volume, computed fused.
-    Concat(FusedConcatConv),
+    /// Concat volume, computed fused; `mirrored` holds the same layer with its kernel reversed in
+    /// x, for the right view (see `engine`'s right-view path).
+    Concat { conv: FusedConcatConv, mirrored: FusedConcatConv },
     /// Correlation volume (built, one channel) then this conv.
     Correlation(Conv),
 }
@@ -97,6 +98,17 @@ pub struct Network {
     pub(crate) upsampler: Upsampler,
     /// ML-argmax convs (empty for soft argmax).
     pub(crate) aggregator: Vec<Conv>,
+}
+
+/// A convolution weight with every kernel reversed along its last (x) axis of `kx` taps. A stride-1
+/// convolution with symmetric padding of an x-mirrored input equals the x-mirrored output of the
+/// reversed kernel.
+fn mirror_kernels_x(weight: &[f32], kx: usize) -> Vec<f32> {
+    let mut out = weight.to_vec();
+    for row in out.chunks_exact_mut(kx) {
+        row.reverse();
+    }
+    out
 }
 
 /// Where `build` gets each tensor from.
@@ -325,7 +337,18 @@ impl Network {
             if preset.correlation() {
                 First::Correlation(Conv::new(isa, &first_name, (co, 1, 3, 3, 3), &w, &b, (1, 1), (1, 1)))
             } else {
-                First::Concat(FusedConcatConv::new(isa, &first_name, f, co, &w, &b))
+                let mirrored = mirror_kernels_x(&w, 3);
+                First::Concat {
+                    conv: FusedConcatConv::new(isa, &first_name, f, co, &w, &b),
+                    mirrored: FusedConcatConv::new(
+                        isa,
+                        &format!("{first_name} (mirrored)"),
+                        f,
+                        co,
+                        &mirrored,
+                        &b,
+                    ),
+                }
             }
         };
         let mut down = Vec::with_capacity(s_count);
@@ -426,7 +449,7 @@ impl Network {
             Tower::Plain(c) => n += c.iter().map(Conv::weight_bytes).sum::<usize>(),
         }
         n += match &self.first {
-            First::Concat(c) => c.weight_bytes(),
+            First::Concat { conv, mirrored } => conv.weight_bytes() + mirrored.weight_bytes(),
             First::Correlation(c) => c.weight_bytes(),
         };
         for s in &self.down {

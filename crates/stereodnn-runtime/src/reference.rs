@@ -165,17 +165,35 @@ pub fn elu_f32(x: f32) -> f32 {
     elu(x)
 }
 
-/// Left-view concatenation cost volume: `fl`, `fr` `[c][h][w]`; returns `[2c][planes][h][w]` with plane
-/// `d` holding `[f_L(x), f_R(x − d)]`, the right half zero where `x < d`.
-pub fn concat_volume(fl: &[f32], fr: &[f32], (c, h, w): (usize, usize, usize), planes: usize) -> Vec<f32> {
+/// Column of the other view that pixel `x` of the reference view meets at disparity `d`: `x − d` for
+/// the left view, `x + d` for the right view (`None` outside `[0, w)`).
+fn matched_column(right_view: bool, x: usize, d: usize, w: usize) -> Option<usize> {
+    if right_view {
+        Some(x + d).filter(|&u| u < w)
+    } else {
+        x.checked_sub(d)
+    }
+}
+
+/// Concatenation cost volume of the left view (`right_view` false) or the right view: `fl`, `fr`
+/// `[c][h][w]`; returns `[2c][planes][h][w]` with plane `d` holding `[f_L(x), f_R(x − d)]`, or
+/// `[f_R(x), f_L(x + d)]` for the right view, the second half zero where the match falls outside.
+pub fn concat_volume(
+    fl: &[f32],
+    fr: &[f32],
+    (c, h, w): (usize, usize, usize),
+    planes: usize,
+    right_view: bool,
+) -> Vec<f32> {
+    let (reference, other) = if right_view { (fr, fl) } else { (fl, fr) };
     let mut v = vec![0.0; 2 * c * planes * h * w];
     for ch in 0..c {
         for d in 0..planes {
             for y in 0..h {
                 for x in 0..w {
-                    v[((ch * planes + d) * h + y) * w + x] = fl[(ch * h + y) * w + x];
-                    if x >= d {
-                        v[(((c + ch) * planes + d) * h + y) * w + x] = fr[(ch * h + y) * w + x - d];
+                    v[((ch * planes + d) * h + y) * w + x] = reference[(ch * h + y) * w + x];
+                    if let Some(u) = matched_column(right_view, x, d, w) {
+                        v[(((c + ch) * planes + d) * h + y) * w + x] = other[(ch * h + y) * w + u];
                     }
                 }
             }
@@ -184,20 +202,24 @@ pub fn concat_volume(fl: &[f32], fr: &[f32], (c, h, w): (usize, usize, usize), p
     v
 }
 
-/// Left-view correlation volume `[1][planes][h][w]`: `Σ_c f_L(c, y, x) · f_R(c, y, x − d)`, 0 where `x < d`.
+/// Correlation volume `[1][planes][h][w]` of the left view, `Σ_c f_L(c, y, x) · f_R(c, y, x − d)`, or
+/// the right view, `Σ_c f_R(c, y, x) · f_L(c, y, x + d)`; 0 where the match falls outside.
 pub fn correlation_volume(
     fl: &[f32],
     fr: &[f32],
     (c, h, w): (usize, usize, usize),
     planes: usize,
+    right_view: bool,
 ) -> Vec<f32> {
+    let (reference, other) = if right_view { (fr, fl) } else { (fl, fr) };
     let mut v = vec![0.0; planes * h * w];
     for d in 0..planes {
         for y in 0..h {
-            for x in d..w {
+            for x in 0..w {
+                let Some(u) = matched_column(right_view, x, d, w) else { continue };
                 let mut s = 0.0f64;
                 for ch in 0..c {
-                    s += fl[(ch * h + y) * w + x] as f64 * fr[(ch * h + y) * w + x - d] as f64;
+                    s += reference[(ch * h + y) * w + x] as f64 * other[(ch * h + y) * w + u] as f64;
                 }
                 v[(d * h + y) * w + x] = s as f32;
             }

@@ -70,7 +70,32 @@ impl WeightedMedian {
     /// The filtered map. Invalid pixels stay invalid and cast no vote; `guide` is the
     /// image `disparity` belongs to (the left image for a left disparity), at the same size.
     pub fn apply(&self, disparity: &DisparityMap, guide: &ImageRgb) -> Result<DisparityMap, RuntimeError> {
-        let (w, h) = (disparity.width(), disparity.height());
+        self.apply_pooled(&[disparity], guide)
+    }
+
+    /// One map from several estimates of the same view's disparity: each window holds the votes of
+    /// every map, a tap's colour weight the same in each. Where the estimates disagree, the side
+    /// that the neighbours of the centre's colour (and the other estimate) support wins, rather than
+    /// a mean of the two that lies on neither surface. A pixel is valid where any map is; `maps` is
+    /// not empty and every map and `guide` have one size.
+    pub fn apply_pooled(
+        &self,
+        maps: &[&DisparityMap],
+        guide: &ImageRgb,
+    ) -> Result<DisparityMap, RuntimeError> {
+        let Some(first) = maps.first() else {
+            return Err(RuntimeError::BadSetting("weighted median: no disparity map to filter".into()));
+        };
+        let (w, h) = (first.width(), first.height());
+        for (i, m) in maps.iter().enumerate() {
+            if (m.width(), m.height()) != (w, h) {
+                return Err(RuntimeError::BadSize(format!(
+                    "weighted median: disparity map {i} is {}×{} but map 0 is {w}×{h}",
+                    m.width(),
+                    m.height()
+                )));
+            }
+        }
         if (guide.width(), guide.height()) != (w, h) {
             return Err(RuntimeError::BadSize(format!(
                 "weighted median: disparity is {w}×{h} but its guide image is {}×{}",
@@ -82,12 +107,12 @@ impl WeightedMedian {
         let sigma = self.sigma_color_levels / 255.0;
         let neg_inv_two_sigma_sq = -1.0 / (2.0 * sigma * sigma);
         let planes = [guide.plane(0), guide.plane(1), guide.plane(2)];
-        let values = disparity.values_px();
-        let valid = disparity.valid();
+        let sources: Vec<(&[f32], &[bool])> = maps.iter().map(|m| (m.values_px(), m.valid())).collect();
+        let valid: Vec<bool> = (0..w * h).map(|p| sources.iter().any(|s| s.1[p])).collect();
         let r = self.radius_px;
         let mut out = vec![0.0f32; w * h];
         out.par_chunks_mut(w).enumerate().for_each_init(
-            || Vec::with_capacity((2 * r + 1) * (2 * r + 1)),
+            || Vec::with_capacity((2 * r + 1) * (2 * r + 1) * sources.len()),
             |taps: &mut Vec<(f32, f32)>, (y, row)| {
                 let clamp = |v: usize, len: usize| v.saturating_sub(r).min(len - 1);
                 for (x, slot) in row.iter_mut().enumerate() {
@@ -105,14 +130,19 @@ impl WeightedMedian {
                                 continue;
                             }
                             let dist_sq: f32 = (0..3).map(|c| (planes[c][q] - centre[c]).powi(2)).sum();
-                            taps.push((values[q], (dist_sq * neg_inv_two_sigma_sq).exp()));
+                            let weight = (dist_sq * neg_inv_two_sigma_sq).exp();
+                            for (values, ok) in &sources {
+                                if ok[q] {
+                                    taps.push((values[q], weight));
+                                }
+                            }
                         }
                     }
                     *slot = weighted_median(taps);
                 }
             },
         );
-        DisparityMap::new(w, h, out, valid.to_vec()).map_err(|e| RuntimeError::BadSize(e.to_string()))
+        DisparityMap::new(w, h, out, valid).map_err(|e| RuntimeError::BadSize(e.to_string()))
     }
 }
 
@@ -205,25 +235,30 @@ mod tests {
 
     /// The filter written as its definition: every window pixel with its weight, sorted, walked.
     /// Outside the image, the nearest border pixel stands in.
-    fn naive(d: &DisparityMap, guide: &ImageRgb, r: usize, sigma_levels: f32) -> Vec<Option<f32>> {
-        let (w, h) = (d.width(), d.height());
+    /// Several maps pool their votes: each window pixel of each map is a tap.
+    fn naive(maps: &[&DisparityMap], guide: &ImageRgb, r: usize, sigma_levels: f32) -> Vec<Option<f32>> {
+        let (w, h) = (maps[0].width(), maps[0].height());
         let s = sigma_levels / 255.0;
         let mut out = vec![None; w * h];
         for y in 0..h {
             for x in 0..w {
-                if d.get(x, y).is_none() {
+                if maps.iter().all(|d| d.get(x, y).is_none()) {
                     continue;
                 }
                 let mut taps = Vec::new();
                 let (ri, wi, hi) = (r as isize, w as isize, h as isize);
-                for wy in y as isize - ri..=y as isize + ri {
-                    for wx in x as isize - ri..=x as isize + ri {
-                        let (qx, qy) = (wx.clamp(0, wi - 1) as usize, wy.clamp(0, hi - 1) as usize);
-                        if let Some(v) = d.get(qx, qy) {
-                            let dist: f64 = (0..3)
-                                .map(|c| (guide.get(c, qx, qy) as f64 - guide.get(c, x, y) as f64).powi(2))
-                                .sum();
-                            taps.push((v as f64, (-dist / (2.0 * (s as f64).powi(2))).exp()));
+                for d in maps {
+                    for wy in y as isize - ri..=y as isize + ri {
+                        for wx in x as isize - ri..=x as isize + ri {
+                            let (qx, qy) = (wx.clamp(0, wi - 1) as usize, wy.clamp(0, hi - 1) as usize);
+                            if let Some(v) = d.get(qx, qy) {
+                                let dist: f64 = (0..3)
+                                    .map(|c| {
+                                        (guide.get(c, qx, qy) as f64 - guide.get(c, x, y) as f64).powi(2)
+                                    })
+                                    .sum();
+                                taps.push((v as f64, (-dist / (2.0 * (s as f64).powi(2))).exp()));
+                            }
                         }
                     }
                 }
@@ -240,8 +275,8 @@ mod tests {
         out
     }
 
-    #[test]
-    fn matches_the_definition_on_a_random_map_with_holes() {
+    /// A random image and `n` random maps of 23×17, map `k` with holes at `i % 7 == 3 + k`.
+    fn random_case(n: usize) -> (ImageRgb, Vec<DisparityMap>) {
         let (w, h) = (23, 17);
         let mut state = 12345u32;
         let mut next = move || {
@@ -252,15 +287,60 @@ mod tests {
         for v in img.data_mut() {
             *v = next();
         }
-        let values: Vec<f32> = (0..w * h).map(|_| 40.0 * next()).collect();
-        let valid: Vec<bool> = (0..w * h).map(|i| i % 7 != 3).collect();
-        let d = DisparityMap::new(w, h, values, valid).unwrap();
+        let maps = (0..n)
+            .map(|k| {
+                let values: Vec<f32> = (0..w * h).map(|_| 40.0 * next()).collect();
+                let valid: Vec<bool> = (0..w * h).map(|i| i % 7 != 3 + k).collect();
+                DisparityMap::new(w, h, values, valid).unwrap()
+            })
+            .collect();
+        (img, maps)
+    }
+
+    #[test]
+    fn matches_the_definition_on_a_random_map_with_holes() {
+        let (img, maps) = random_case(1);
         let filter = WeightedMedian::new(3, 40.0).unwrap();
-        let got = filter.apply(&d, &img).unwrap();
-        let want = naive(&d, &img, 3, 40.0);
+        let got = filter.apply(&maps[0], &img).unwrap();
+        let want = naive(&[&maps[0]], &img, 3, 40.0);
+        for y in 0..img.height() {
+            for x in 0..img.width() {
+                assert_eq!(got.get(x, y), want[y * img.width() + x], "pixel ({x}, {y})");
+            }
+        }
+    }
+
+    #[test]
+    fn pooled_maps_match_the_definition() {
+        let (img, maps) = random_case(2);
+        let refs: Vec<&DisparityMap> = maps.iter().collect();
+        let filter = WeightedMedian::new(3, 40.0).unwrap();
+        let got = filter.apply_pooled(&refs, &img).unwrap();
+        let want = naive(&refs, &img, 3, 40.0);
+        for y in 0..img.height() {
+            for x in 0..img.width() {
+                assert_eq!(got.get(x, y), want[y * img.width() + x], "pixel ({x}, {y})");
+            }
+        }
+        // The holes differ, so every pixel has a vote, and pooling is not the first map's filter.
+        assert_eq!(got.valid_count(), img.width() * img.height());
+        assert_ne!(got, filter.apply(&maps[0], &img).unwrap());
+    }
+
+    #[test]
+    fn pooling_sides_with_the_estimate_that_the_neighbours_support() {
+        // Two estimates of a depth edge at the colour edge x = 10: one fattens the near side to
+        // x = 12, the other erodes it to x = 8. Pooled, each pixel's like-coloured neighbours
+        // outvote the wrong estimate.
+        let (w, h) = (24, 9);
+        let img = grey(w, h, |x, _| if x < 10 { 0.2 } else { 0.8 });
+        let fat = map(w, h, |x, _| if x < 12 { 30.0 } else { 10.0 });
+        let thin = map(w, h, |x, _| if x < 8 { 30.0 } else { 10.0 });
+        let out = WeightedMedian::DEFAULT.apply_pooled(&[&fat, &thin], &img).unwrap();
         for y in 0..h {
             for x in 0..w {
-                assert_eq!(got.get(x, y), want[y * w + x], "pixel ({x}, {y})");
+                let want = if x < 10 { 30.0 } else { 10.0 };
+                assert_eq!(out.get(x, y), Some(want), "pixel ({x}, {y})");
             }
         }
     }
@@ -338,5 +418,9 @@ mod tests {
         assert!(WeightedMedian::new(3, f32::NAN).is_err());
         let err = WeightedMedian::DEFAULT.apply(&map(8, 6, |_, _| 1.0), &grey(8, 5, |_, _| 0.0)).unwrap_err();
         assert!(err.to_string().contains("8×6") && err.to_string().contains("8×5"), "{err}");
+        let (a, b) = (map(8, 6, |_, _| 1.0), map(7, 6, |_, _| 1.0));
+        let err = WeightedMedian::DEFAULT.apply_pooled(&[&a, &b], &grey(8, 6, |_, _| 0.0)).unwrap_err();
+        assert!(err.to_string().contains("map 1 is 7×6"), "{err}");
+        assert!(WeightedMedian::DEFAULT.apply_pooled(&[], &grey(8, 6, |_, _| 0.0)).is_err());
     }
 }

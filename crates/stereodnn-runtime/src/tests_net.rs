@@ -7,7 +7,7 @@ use safetensors::tensor::TensorView;
 use safetensors::Dtype;
 use stereodnn_core::ImageRgb;
 
-use crate::engine::{estimate_peak_bytes, Engine};
+use crate::engine::{estimate_peak_bytes, Engine, View};
 use crate::net::{Network, Preset, Readout, FEATURES};
 use crate::reference as r;
 use crate::simd::Isa;
@@ -82,6 +82,7 @@ fn reference_forward(
     wts: &HashMap<String, (Vec<usize>, Vec<f32>)>,
     (left, right): (&ImageRgb, &ImageRgb),
     readout: Readout,
+    view: View,
 ) -> (Vec<f32>, Vec<bool>) {
     let (height, width) = (left.height(), left.width());
     let (left, right) = (left.data(), right.data());
@@ -129,9 +130,9 @@ fn reference_forward(
     let (fl, fr) = (tower(left), tower(right));
     let planes = preset.volume_planes(max_disp);
     let (vol, cin) = if preset.correlation() {
-        (r::correlation_volume(&fl, &fr, (f, h, w), planes), 1)
+        (r::correlation_volume(&fl, &fr, (f, h, w), planes, view == View::Right), 1)
     } else {
-        (r::concat_volume(&fl, &fr, (f, h, w), planes), 2 * f)
+        (r::concat_volume(&fl, &fr, (f, h, w), planes, view == View::Right), 2 * f)
     };
     let widths = preset.widths();
     let s_count = preset.stages();
@@ -228,7 +229,8 @@ fn preset_matches_the_naive_reference(preset: Preset) {
         };
         let mut outputs = Vec::new();
         for readout in readouts {
-            let (want, clear) = reference_forward(preset, max_disp, &wts, (&left, &right), readout);
+            let (want, clear) =
+                reference_forward(preset, max_disp, &wts, (&left, &right), readout, View::Left);
             let n_clear = clear.iter().filter(|c| **c).count();
             assert!(n_clear * 10 >= clear.len() * 9, "{preset} {readout:?}: only {n_clear} clear pixels");
             for &isa in &isas {
@@ -257,6 +259,42 @@ fn preset_matches_the_naive_reference(preset: Preset) {
                 outputs.push(got.values_px().to_vec());
             }
         }
+        // The right view, built from its own definition in the reference (the runtime gets it
+        // by mirroring), on the best instruction set.
+        let (want, _) =
+            reference_forward(preset, max_disp, &wts, (&left, &right), Readout::Full, View::Right);
+        let net = Network::from_bytes_with_isa(&bytes, Some(preset), Isa::detect()).unwrap();
+        let mut engine = Engine::new(net);
+        let left_view = engine.infer(&left, &right).unwrap();
+        let got = engine.infer_view(&left, &right, View::Right).unwrap();
+        let err = got.values_px().iter().zip(&want).map(|(a, b)| (a - b).abs()).fold(0.0, f32::max);
+        assert!(err < 1e-3, "{preset} right view: max abs error {err} px");
+        let gap = left_view.values_px().iter().zip(&want).map(|(a, b)| (a - b).abs()).fold(0.0, f32::max);
+        assert!(gap > 0.05, "{preset}: the right view equals the left view (max gap {gap} px)");
+        // The mirrored pair's estimate is the right view of the mirrored, swapped pair, mirrored.
+        if preset.twin() {
+            let (want, _) = reference_forward(
+                preset,
+                max_disp,
+                &wts,
+                (&right.mirrored(), &left.mirrored()),
+                Readout::Full,
+                View::Right,
+            );
+            let got = engine.infer_mirrored(&left, &right).unwrap().mirrored();
+            let err = got.values_px().iter().zip(&want).map(|(a, b)| (a - b).abs()).fold(0.0, f32::max);
+            assert!(err < 1e-3, "{preset} mirrored pair: max abs error {err} px");
+        } else {
+            let err = engine.infer_mirrored(&left, &right).unwrap_err();
+            assert!(err.to_string().contains("no trained right view"), "{err}");
+        }
+        // The right view's in-place mirroring leaves nothing behind for the next left view.
+        let again = engine.infer(&left, &right).unwrap();
+        assert_eq!(
+            again.values_px(),
+            left_view.values_px(),
+            "{preset}: the right view changed the next left view"
+        );
         // The two readouts must differ where they apply and agree where they do not.
         if let (Some(first), Some(last)) = (outputs.first(), outputs.last()) {
             let gap = first.iter().zip(last).map(|(a, b)| (a - b).abs()).fold(0.0, f32::max);

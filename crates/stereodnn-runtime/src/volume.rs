@@ -7,6 +7,8 @@
 //! is just a pointer offset. The allocation carries [`slack`] extra zeros at the end because kernel
 //! tiles may read a few positions past the end of the last row.
 
+use rayon::prelude::*;
+
 use crate::simd::MAX_MR;
 
 /// Padded channels-last activation volume (see the module docs for the layout).
@@ -139,6 +141,22 @@ impl Volume {
         out
     }
 
+    /// Mirror the interior along x (position `x` ↔ `w − 1 − x`, all stored channels of each
+    /// position move together); the border stays where it is, so it stays zero.
+    pub(crate) fn mirror_w(&mut self) {
+        let (w, cs, pad) = (self.w, self.cs, self.pad_hw);
+        let row = self.row_stride();
+        let rows = (self.d + 2 * self.pad_d) * (self.h + 2 * pad);
+        // Border rows are zero, so reversing them too is harmless and keeps the loop plain.
+        self.data[..rows * row].par_chunks_mut(row).for_each(|r| {
+            let interior = &mut r[pad * cs..(pad + w) * cs];
+            for x in 0..w / 2 {
+                let (front, back) = interior.split_at_mut((w - 1 - x) * cs);
+                front[x * cs..(x + 1) * cs].swap_with_slice(&mut back[..cs]);
+            }
+        });
+    }
+
     /// Bytes held.
     pub(crate) fn bytes(&self) -> usize {
         self.data.len() * 4
@@ -202,5 +220,29 @@ mod tests {
         assert!(v.border_is_zero());
         assert_eq!(v.get(1, 2, 4, 2), planar[((2 * 2 + 1) * 3 + 2) * 5 + 4]);
         assert_eq!(v.data[v.offset(-1, -1, -1)], 0.0);
+    }
+
+    #[test]
+    fn mirror_w_reverses_x_only() {
+        for (dims, pad) in [((2, 3, 5, 3), (1, 1)), ((1, 2, 4, 2), (0, 2))] {
+            let n = dims.0 * dims.1 * dims.2 * dims.3;
+            let planar: Vec<f32> = (0..n).map(|i| i as f32 + 1.0).collect();
+            let mut v = Volume::from_planar(&planar, dims, 16, pad.0, pad.1);
+            let original = v.clone();
+            v.mirror_w();
+            let (d, h, w, c) = dims;
+            for z in 0..d {
+                for y in 0..h {
+                    for x in 0..w {
+                        for ci in 0..c {
+                            assert_eq!(v.get(z, y, x, ci), original.get(z, y, w - 1 - x, ci));
+                        }
+                    }
+                }
+            }
+            assert!(v.border_is_zero());
+            v.mirror_w();
+            assert_eq!(v.data, original.data);
+        }
     }
 }

@@ -156,6 +156,12 @@ impl ReadoutArgs {
 /// The post-filter of the network's disparity, on the command line.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
 pub enum RefineKind {
+    /// The weighted median of `median`, its votes pooled from two estimates: the network's, and
+    /// a second from the mirrored pair (both images mirrored left-right and swapped; the network's
+    /// right view of it mirrored back). The network runs twice; D1-all about 0.3 points lower on
+    /// the synthetic validation set than `median`. Needs a network trained with a right view
+    /// (all presets but single-tower).
+    MirrorMedian,
     /// A weighted median over the window of --refine-radius-px, each neighbour weighted by its
     /// colour's likeness to the centre pixel's (--refine-sigma-color): depth edges move onto
     /// colour edges, and no value between two surfaces is made up.
@@ -168,7 +174,7 @@ pub enum RefineKind {
 #[derive(clap::Args, Debug, Clone, Copy)]
 pub struct RefineArgs {
     /// Post-filter of the network's disparity, guided by the left image.
-    #[arg(long, value_enum, default_value_t = RefineKind::Median)]
+    #[arg(long, value_enum, default_value_t = RefineKind::MirrorMedian)]
     pub refine: RefineKind,
     /// Half-width of the median's window in pixels at network resolution; default 5.
     #[arg(long)]
@@ -180,26 +186,49 @@ pub struct RefineArgs {
 }
 
 impl RefineArgs {
-    /// The filter these options ask for (`None`: no refinement); settings given with `--refine
-    /// none` are refused rather than ignored.
-    pub fn refine(&self) -> Result<Option<WeightedMedian>> {
-        match self.refine {
-            RefineKind::Median => Ok(Some(WeightedMedian::new(
-                self.refine_radius_px.unwrap_or(WeightedMedian::DEFAULT_RADIUS_PX),
-                self.refine_sigma_color.unwrap_or(WeightedMedian::DEFAULT_SIGMA_COLOR_LEVELS),
-            )?)),
+    /// The refinement these options ask for (`None`: none); settings given with `--refine none`
+    /// are refused rather than ignored.
+    pub fn refine(&self) -> Result<Option<Refinement>> {
+        let mirrored_pair = match self.refine {
+            RefineKind::MirrorMedian => true,
+            RefineKind::Median => false,
             RefineKind::None => {
                 if self.refine_radius_px.is_some() || self.refine_sigma_color.is_some() {
-                    bail!("--refine-radius-px and --refine-sigma-color apply to --refine median only (given with --refine none)")
+                    bail!("--refine-radius-px and --refine-sigma-color apply to --refine median and mirror-median only (given with --refine none)")
                 }
-                Ok(None)
+                return Ok(None);
             }
+        };
+        let filter = WeightedMedian::new(
+            self.refine_radius_px.unwrap_or(WeightedMedian::DEFAULT_RADIUS_PX),
+            self.refine_sigma_color.unwrap_or(WeightedMedian::DEFAULT_SIGMA_COLOR_LEVELS),
+        )?;
+        Ok(Some(Refinement { filter, mirrored_pair }))
+    }
+}
+
+/// What runs after the network: the weighted median, over the network's map alone or pooled with
+/// the mirrored pair's estimate.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Refinement {
+    /// The filter.
+    pub filter: WeightedMedian,
+    /// Whether the mirrored pair's estimate votes too (a second network run).
+    pub mirrored_pair: bool,
+}
+
+impl std::fmt::Display for Refinement {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "{}", self.filter)?;
+        if self.mirrored_pair {
+            write!(f, " pooled with the mirrored pair's estimate")?;
         }
+        Ok(())
     }
 }
 
 /// How a refinement reads in messages.
-pub fn refine_label(refine: Option<WeightedMedian>) -> String {
+pub fn refine_label(refine: Option<Refinement>) -> String {
     refine.map_or_else(|| "none".to_string(), |m| m.to_string())
 }
 
@@ -215,7 +244,7 @@ pub struct Predictor {
     max_disp: usize,
     trained_max_disp: usize,
     readout: Readout,
-    refine: Option<WeightedMedian>,
+    refine: Option<Refinement>,
     label: String,
 }
 
@@ -311,9 +340,18 @@ impl Predictor {
     }
 
     /// This predictor with `refine` applied to every prediction (`None`: the network's own).
-    pub fn with_refine(mut self, refine: Option<WeightedMedian>) -> Self {
+    /// The mirrored pair needs a network trained with a right view.
+    pub fn with_refine(mut self, refine: Option<Refinement>) -> Result<Self> {
+        if refine.is_some_and(|r| r.mirrored_pair) && !self.preset.twin() {
+            bail!(
+                "model {} is a {} network, trained for the left view only: it gives no estimate from \
+                 the mirrored pair (--refine mirror-median, the default); use --refine median",
+                self.label,
+                self.preset
+            );
+        }
         self.refine = refine;
-        self
+        Ok(self)
     }
 
     /// Model name for messages.
@@ -325,8 +363,29 @@ impl Predictor {
     pub fn predict(&mut self, left: &ImageRgb, right: &ImageRgb) -> Result<DisparityMap> {
         let raw = self.predict_network(left, right)?;
         match self.refine {
-            Some(filter) => Ok(filter.apply(&raw, left)?),
+            Some(Refinement { filter, mirrored_pair: true }) => {
+                let second = self.predict_mirrored(left, right)?;
+                Ok(filter.apply_pooled(&[&raw, &second], left)?)
+            }
+            Some(Refinement { filter, mirrored_pair: false }) => Ok(filter.apply(&raw, left)?),
             None => Ok(raw),
+        }
+    }
+
+    /// The second left disparity, from the mirrored pair (see [`RefineKind::MirrorMedian`]).
+    fn predict_mirrored(&mut self, left: &ImageRgb, right: &ImageRgb) -> Result<DisparityMap> {
+        match &mut self.inner {
+            Inner::Runtime(engine) => Ok(engine.infer_mirrored(left, right)?),
+            Inner::Burn(net, device) => {
+                let (l, r) = (right.mirrored(), left.mirrored());
+                let out = net.try_infer_view_with(
+                    burn_image(&l, device),
+                    burn_image(&r, device),
+                    stereodnn_model::View::Right,
+                    self.readout,
+                )?;
+                Ok(burn_disparity(out, left.width(), left.height())?.mirrored())
+            }
         }
     }
 
@@ -335,20 +394,30 @@ impl Predictor {
         match &mut self.inner {
             Inner::Runtime(engine) => Ok(engine.infer(left, right)?),
             Inner::Burn(net, device) => {
-                use burn::tensor::{Tensor, TensorData};
-                let (w, h) = (left.width(), left.height());
-                let to_tensor = |img: &ImageRgb| {
-                    Tensor::<4>::from_data(TensorData::new(img.data().to_vec(), [1, 3, h, w]), &*device)
-                };
-                let out = net.try_infer_left_with(to_tensor(left), to_tensor(right), self.readout)?;
-                let values = out
-                    .into_data()
-                    .try_to_vec::<f32>()
-                    .map_err(|e| anyhow::anyhow!("reading the Burn model's output: {e:?}"))?;
-                Ok(DisparityMap::from_dense(w, h, values)?)
+                let out = net.try_infer_left_with(
+                    burn_image(left, device),
+                    burn_image(right, device),
+                    self.readout,
+                )?;
+                burn_disparity(out, left.width(), left.height())
             }
         }
     }
+}
+
+/// An image as the Burn model's input, `[1, 3, H, W]`.
+fn burn_image(img: &ImageRgb, device: &burn::prelude::Device) -> burn::tensor::Tensor<4> {
+    use burn::tensor::{Tensor, TensorData};
+    Tensor::<4>::from_data(TensorData::new(img.data().to_vec(), [1, 3, img.height(), img.width()]), device)
+}
+
+/// The Burn model's `[1, 1, H, W]` output as a map.
+fn burn_disparity(out: burn::tensor::Tensor<4>, width: usize, height: usize) -> Result<DisparityMap> {
+    let values = out
+        .into_data()
+        .try_to_vec::<f32>()
+        .map_err(|e| anyhow::anyhow!("reading the Burn model's output: {e:?}"))?;
+    Ok(DisparityMap::from_dense(width, height, values)?)
 }
 
 /// A maximum disparity that fits an image `width` pixels wide when the user gives none: a fifth

@@ -269,14 +269,24 @@ fn the_readout_and_the_refinement_reach_both_engines_and_eval() {
         stereodnn_io::pfm::read_pfm(&out.join("disparity.pfm")).unwrap().values_px().to_vec()
     };
     let peak = infer("peak", &[]);
-    // The default output is the weighted median of the network's own, guided by the left image.
+    // `median` is the weighted median of the network's own map, guided by the left image.
     let raw = infer("raw", &["--refine", "none"]);
+    let single = infer("median", &["--refine", "median"]);
     let guide = stereodnn_io::read_image(&left).unwrap();
-    let refined = stereodnn_runtime::WeightedMedian::DEFAULT
-        .apply(&stereodnn_core::DisparityMap::from_dense(96, 48, raw.clone()).unwrap(), &guide)
+    let raw_map = DisparityMap::from_dense(96, 48, raw.clone()).unwrap();
+    let filter = stereodnn_runtime::WeightedMedian::DEFAULT;
+    let refined = filter.apply(&raw_map, &guide).unwrap();
+    assert_eq!(refined.values_px(), &single[..], "infer's median is not the library's");
+    assert!(raw != single, "the refinement changed nothing");
+    // The default pools the mirrored pair's estimate into the same filter.
+    let readout = stereodnn_core::Readout::Peak { radius_px: stereodnn_core::Readout::DEFAULT_RADIUS_PX };
+    let net = stereodnn_runtime::Network::load(&model, None).unwrap().with_readout(readout);
+    let second = stereodnn_runtime::Engine::new(net)
+        .infer_mirrored(&guide, &stereodnn_io::read_image(&right).unwrap())
         .unwrap();
-    assert_eq!(refined.values_px(), &peak[..], "infer's refinement is not the library's");
-    assert!(raw != peak, "the refinement changed nothing");
+    let pooled = filter.apply_pooled(&[&raw_map, &second], &guide).unwrap();
+    assert_eq!(pooled.values_px(), &peak[..], "infer's mirror-median is not the library's");
+    assert!(single != peak, "the mirrored pair changed nothing");
     let narrow = infer("narrow", &["--refine-radius-px", "1", "--refine-sigma-color", "5"]);
     assert!(narrow != peak, "--refine-radius-px / --refine-sigma-color are ignored");
     let full = infer("full", &["--readout", "full"]);

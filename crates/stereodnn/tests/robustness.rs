@@ -487,6 +487,33 @@ fn infer_refuses_bad_weights() {
         refused(&format!("ml-argmax D=100000 ({engine})"), &o, &needles, Some(&out));
     }
 
+    // A single-tower network has no trained right view: the default refinement (which needs one)
+    // is refused with the way out, on both engines, and `--refine median` runs.
+    let single =
+        stereodnn_model::StereoNetConfig::preset(stereodnn_model::Preset::SingleTower, 16).init(&device);
+    let single_path = d.join("single.safetensors");
+    stereodnn_model::weights::save(
+        &single,
+        &single_path,
+        &stereodnn_model::WeightsMeta::for_config(single.config()),
+    )
+    .unwrap();
+    for engine in ["runtime", "burn"] {
+        let out = d.join(format!("out-single-{engine}"));
+        let (l, r) = (fx("left.png"), fx("right.png"));
+        let args =
+            ["infer", "--left", p(&l), "--right", p(&r), "--model", p(&single_path), "--engine", engine];
+        let o = run(&[&args[..], &["--out", p(&out)]].concat());
+        refused(
+            &format!("single-tower, mirror-median ({engine})"),
+            &o,
+            &["single-tower", "--refine median"],
+            Some(&out),
+        );
+        let o = run(&[&args[..], &["--refine", "median", "--out", p(&out)]].concat());
+        worked(&format!("single-tower, median ({engine})"), &o);
+    }
+
     let out = d.join("out-missing");
     let nope = d.join("nope.safetensors");
     let (l, r) = (fx("left.png"), fx("right.png"));

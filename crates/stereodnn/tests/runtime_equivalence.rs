@@ -12,7 +12,7 @@ use burn::tensor::TensorData;
 use stereodnn_core::ImageRgb;
 use stereodnn_model::weights::{save, WeightsMeta};
 use stereodnn_model::{Preset as ModelPreset, StereoNetConfig};
-use stereodnn_runtime::{Engine, Preset};
+use stereodnn_runtime::{Engine, Preset, View};
 
 const TOLERANCE_PX: f32 = 1e-3;
 
@@ -38,29 +38,38 @@ fn synthetic(width: usize, height: usize, shift: usize, seed: u32) -> ImageRgb {
     ImageRgb::from_planar(width, height, data).unwrap()
 }
 
-/// Save a random Burn network of `preset`, run both engines, return the max abs difference (px).
-fn compare(preset: ModelPreset, max_disp: usize, left: &ImageRgb, right: &ImageRgb, dir: &Path) -> f32 {
+/// Save a random Burn network of `preset`, run both engines for `view`, return the max abs
+/// difference (px).
+fn compare(
+    preset: ModelPreset,
+    max_disp: usize,
+    left: &ImageRgb,
+    right: &ImageRgb,
+    dir: &Path,
+    view: View,
+) -> f32 {
     let device = Device::flex();
     let config = StereoNetConfig::preset(preset, max_disp);
     let net = config.init(&device);
     let path = dir.join(format!("{preset}.safetensors"));
     save(&net, &path, &WeightsMeta::for_config(&config)).unwrap();
 
-    let burn_disp = net
-        .infer_left(to_tensor(left, &device), to_tensor(right, &device))
-        .into_data()
-        .try_into_vec::<f32>()
-        .unwrap();
+    let (l, r) = (to_tensor(left, &device), to_tensor(right, &device));
+    let burn_disp = match view {
+        View::Left => net.infer_left(l, r),
+        View::Right => net.forward(l, r).right_px.expect("a twin network has a right view"),
+    };
+    let burn_disp = burn_disp.into_data().try_into_vec::<f32>().unwrap();
 
     let runtime_preset: Preset = preset.to_string().parse().unwrap();
     let mut engine = Engine::from_file(&path, Some(runtime_preset)).unwrap();
-    let ours = engine.infer(left, right).unwrap();
+    let ours = engine.infer_view(left, right, view).unwrap();
     assert_eq!(ours.values_px().len(), burn_disp.len());
     let spread = burn_disp.iter().cloned().fold(f32::MIN, f32::max)
         - burn_disp.iter().cloned().fold(f32::MAX, f32::min);
     assert!(burn_disp.iter().all(|v| v.is_finite()), "{preset}: Burn output not finite");
     let err = ours.values_px().iter().zip(&burn_disp).map(|(a, b)| (a - b).abs()).fold(0.0, f32::max);
-    eprintln!("{preset}: max abs difference {err:.2e} px (Burn output spread {spread:.3} px)");
+    eprintln!("{preset} {view:?}: max abs difference {err:.2e} px (Burn output spread {spread:.3} px)");
     err
 }
 
@@ -73,8 +82,23 @@ fn runtime_matches_burn_for_every_preset() {
             if preset.to_string() == "small" || preset.to_string() == "tiny" { (13, 23) } else { (19, 37) };
         let left = synthetic(w, h, 0, 1);
         let right = synthetic(w, h, 3, 1);
-        let err = compare(preset, 10, &left, &right, dir.path());
+        let err = compare(preset, 10, &left, &right, dir.path(), View::Left);
         assert!(err <= TOLERANCE_PX, "{preset}: runtime and Burn differ by {err} px");
+    }
+}
+
+/// The runtime computes the right view by mirroring the left view's kernels; Burn builds the
+/// right-view volume directly. Both must agree for every network trained with a right view.
+#[test]
+fn runtime_right_view_matches_burn_for_every_twin_preset() {
+    let dir = tempfile::tempdir().unwrap();
+    for preset in ModelPreset::ALL.into_iter().filter(|p| p.twin()) {
+        let (h, w) =
+            if preset.to_string() == "small" || preset.to_string() == "tiny" { (13, 23) } else { (19, 37) };
+        let left = synthetic(w, h, 0, 1);
+        let right = synthetic(w, h, 3, 1);
+        let err = compare(preset, 10, &left, &right, dir.path(), View::Right);
+        assert!(err <= TOLERANCE_PX, "{preset}: runtime and Burn right views differ by {err} px");
     }
 }
 
@@ -113,7 +137,7 @@ fn runtime_matches_burn_on_a_real_pair() {
     let right = downscale(pair.right(), factor);
     let dir = tempfile::tempdir().unwrap();
     for preset in [ModelPreset::Tiny, ModelPreset::Baseline] {
-        let err = compare(preset, 16, &left, &right, dir.path());
+        let err = compare(preset, 16, &left, &right, dir.path(), View::Left);
         assert!(err <= TOLERANCE_PX, "{preset} on aloe: runtime and Burn differ by {err} px");
     }
 }

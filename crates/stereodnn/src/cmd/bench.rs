@@ -1,7 +1,7 @@
 //! `stereodnn bench`: inference time of the paper's Table 5 rows on the runtime and on the Burn
 //! model (same weights), optionally beside ONNX Runtime, and training-step time (`--train`).
 
-use crate::predict::{refine_label, ModelSource, Predictor, ReadoutArgs, RefineArgs};
+use crate::predict::{refine_label, ModelSource, Predictor, ReadoutArgs, RefineArgs, Refinement};
 use anyhow::{bail, Context, Result};
 use std::time::Instant;
 use stereodnn_core::{ImageRgb, Readout};
@@ -131,9 +131,10 @@ fn time_burn(
     Ok((median(times), stereodnn_train::bench::peak_rss_bytes()))
 }
 
-/// Median time of `filter` on the runtime's disparity of the pair, ms.
+/// Median time of `refine` on the runtime's disparity of the pair, ms: the filter, and with the
+/// mirrored pair its network run too (all that the refinement adds to the network's time).
 fn time_refine(
-    filter: stereodnn_runtime::WeightedMedian,
+    refine: Refinement,
     engine: &mut stereodnn_runtime::Engine,
     left: &ImageRgb,
     right: &ImageRgb,
@@ -143,7 +144,12 @@ fn time_refine(
     let mut times = Vec::with_capacity(repeats);
     for _ in 0..repeats {
         let t = Instant::now();
-        filter.apply(&disparity, left)?;
+        if refine.mirrored_pair {
+            let second = engine.infer_mirrored(left, right)?;
+            refine.filter.apply_pooled(&[&disparity, &second], left)?;
+        } else {
+            refine.filter.apply(&disparity, left)?;
+        }
         times.push(t.elapsed().as_secs_f64() * 1e3);
     }
     Ok(median(times))
@@ -275,7 +281,7 @@ pub fn run(args: Args) -> Result<()> {
             let timing =
                 stereodnn_runtime::bench::time_inference(&mut engine, &left, &right, 1, args.repeats)?;
             let refine_ms = match refine {
-                Some(filter) => Some(time_refine(filter, &mut engine, &left, &right, args.repeats)?),
+                Some(r) => Some(time_refine(r, &mut engine, &left, &right, args.repeats)?),
                 None => None,
             };
             (Some(timing), refine_ms)

@@ -51,7 +51,7 @@ pub fn run(args: Args) -> Result<()> {
     let refine = args.refine.refine()?;
     let mut predictor =
         load_predictor(args.model.as_deref(), args.engine, args.readout.readout()?, Some(max_disp), 320)?
-            .with_refine(refine);
+            .with_refine(refine)?;
     let input = args.out.join("input");
     std::fs::create_dir_all(&input).with_context(|| format!("creating {}", input.display()))?;
     let (left, right, gt) = (input.join("left.png"), input.join("right.png"), input.join("gt_disp.png"));
@@ -83,8 +83,9 @@ pub fn run(args: Args) -> Result<()> {
             "readout": predictor.readout(),
             "refine": refine.map(|m| serde_json::json!({
                 "kind": "weighted-median",
-                "radius_px": m.radius_px(),
-                "sigma_color_levels": m.sigma_color_levels(),
+                "radius_px": m.filter.radius_px(),
+                "sigma_color_levels": m.filter.sigma_color_levels(),
+                "mirrored_pair": m.mirrored_pair,
             })),
             "scale": args.scale,
             "network_ms": result.network_ms,

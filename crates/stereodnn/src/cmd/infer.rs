@@ -387,7 +387,7 @@ pub fn run(args: Args) -> Result<()> {
         args.max_disp,
         net_width,
     )?
-    .with_refine(refine);
+    .with_refine(refine)?;
     eprintln!(
         "stereodnn: model {} ({}), engine {:?}{}, refinement {}",
         predictor.label(),
