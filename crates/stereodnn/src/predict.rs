@@ -20,9 +20,9 @@ pub struct EmbeddedModel {
 /// its config, training log and the command that reproduces it (see `models/README.md`).
 pub const EMBEDDED: &[EmbeddedModel] = &[
     EmbeddedModel {
-        name: "small-synth-v16",
-        summary: "small preset, D = 64: random dots (correlation warm start), then near/far synthetic pairs with lidar+photo, three cosine decays, two fine-tunes on larger crops, twelve on whole frames, the last nine with thin blades, the last at half the rate; weights averaged over the ends of the last stages (models/small-synth-v16)",
-        bytes: include_bytes!("../../../models/small-synth-v16/weights.safetensors"),
+        name: "small-synth-v17",
+        summary: "small preset, D = 64: random dots (correlation warm start), then near/far synthetic pairs with lidar+photo, three cosine decays, two fine-tunes on larger crops, thirteen on whole frames, the last ten with thin blades, the last two at half the rate; weights averaged over the ends of the last stages (models/small-synth-v17)",
+        bytes: include_bytes!("../../../models/small-synth-v17/weights.safetensors"),
     },
     EmbeddedModel {
         name: "tiny-synth-v6",

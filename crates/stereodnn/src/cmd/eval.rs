@@ -329,8 +329,8 @@ pub fn run(args: Args) -> Result<()> {
         println!("{}", report.to_json()?);
     } else {
         print!("{}", report.table());
-        // The filter costs about a tenth of the small network, so a reader comparing ms/img with
-        // `bench` needs to know it is in.
+        // The filter costs about a tenth of the small network and the mirrored pair a second
+        // network run, so a reader comparing ms/img with `bench` needs to know they are in.
         if let Some(m) = refine {
             println!("ms/img includes the {m}");
         }
