@@ -1,5 +1,14 @@
 use crate::CoreError;
 
+/// Which image of a rectified pair a disparity map (or the cost volume it comes from) belongs to.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum View {
+    /// The left image's: left pixel `x` matches right pixel `x − d` (the right features slide right).
+    Left,
+    /// The right image's: right pixel `x` matches left pixel `x + d` (the left features slide left).
+    Right,
+}
+
 /// A disparity map in pixels with an explicit validity mask.
 ///
 /// Invalid pixels (no measurement, occluded, unknown) carry `valid = false`; their value is

@@ -20,7 +20,7 @@ pub mod preset;
 mod readout;
 
 pub use calib::StereoCalibration;
-pub use disparity::DisparityMap;
+pub use disparity::{DisparityMap, View};
 pub use error::CoreError;
 pub use image::{ImageRgb, StereoPair};
 pub use preset::Preset;

@@ -11,14 +11,7 @@ use burn::tensor::ops::PadMode;
 use crate::config::CostVolumeKind;
 use crate::features::FeaturePair;
 
-/// Which view a volume (and the disparity computed from it) belongs to.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum View {
-    /// Left image is the reference; the right features slide right (x − d).
-    Left,
-    /// Right image is the reference; the left features slide left (x + d).
-    Right,
-}
+pub use stereodnn_core::View;
 
 /// A cost volume `[B, C, P, h, w]` (conv3d layout, depth = disparity plane).
 #[derive(Clone, Debug)]

@@ -14,6 +14,7 @@
 //! The 4D cost volume of the concat presets is never built.
 
 use rayon::prelude::*;
+pub use stereodnn_core::View;
 use stereodnn_core::{DisparityMap, ImageRgb};
 
 use crate::conv::{Conv, Epilogue, Strided, SyncPtr};
@@ -326,15 +327,6 @@ impl Engine {
         run(&self.net, ws, left.data(), right.data(), view)?;
         Ok(&ws.disparity)
     }
-}
-
-/// Which image of the pair a disparity map belongs to.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum View {
-    /// The left image's: left pixel `x` matches right pixel `x − d`.
-    Left,
-    /// The right image's: right pixel `x` matches left pixel `x + d`.
-    Right,
 }
 
 /// Copy a planar `[3][H][W]` image into the padded channels-last input, replicating the last row and
