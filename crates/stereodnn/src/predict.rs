@@ -217,6 +217,24 @@ pub struct Refinement {
     pub mirrored_pair: bool,
 }
 
+impl Refinement {
+    /// The refined map of the network's `raw` left disparity; `mirrored` computes the mirrored
+    /// pair's estimate, called only when this refinement pools it.
+    pub fn apply(
+        &self,
+        raw: &DisparityMap,
+        left: &ImageRgb,
+        mirrored: impl FnOnce() -> Result<DisparityMap>,
+    ) -> Result<DisparityMap> {
+        if self.mirrored_pair {
+            let second = mirrored()?;
+            Ok(self.filter.apply_pooled(&[raw, &second], left)?)
+        } else {
+            Ok(self.filter.apply(raw, left)?)
+        }
+    }
+}
+
 impl std::fmt::Display for Refinement {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         write!(f, "{}", self.filter)?;
@@ -363,11 +381,7 @@ impl Predictor {
     pub fn predict(&mut self, left: &ImageRgb, right: &ImageRgb) -> Result<DisparityMap> {
         let raw = self.predict_network(left, right)?;
         match self.refine {
-            Some(Refinement { filter, mirrored_pair: true }) => {
-                let second = self.predict_mirrored(left, right)?;
-                Ok(filter.apply_pooled(&[&raw, &second], left)?)
-            }
-            Some(Refinement { filter, mirrored_pair: false }) => Ok(filter.apply(&raw, left)?),
+            Some(refine) => refine.apply(&raw, left, || self.predict_mirrored(left, right)),
             None => Ok(raw),
         }
     }

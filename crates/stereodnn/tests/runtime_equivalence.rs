@@ -73,33 +73,30 @@ fn compare(
     err
 }
 
-#[test]
-fn runtime_matches_burn_for_every_preset() {
+/// Both engines on one small pair with odd sizes for each of `presets`, view `view`.
+fn engines_agree(presets: impl Iterator<Item = ModelPreset>, view: View) {
     let dir = tempfile::tempdir().unwrap();
-    for preset in ModelPreset::ALL {
+    for preset in presets {
         // Odd sizes: padded to 32 (4 stages) or 8 (2 stages); D/2 = 5 planes padded to 16 or 8.
         let (h, w) =
             if preset.to_string() == "small" || preset.to_string() == "tiny" { (13, 23) } else { (19, 37) };
         let left = synthetic(w, h, 0, 1);
         let right = synthetic(w, h, 3, 1);
-        let err = compare(preset, 10, &left, &right, dir.path(), View::Left);
-        assert!(err <= TOLERANCE_PX, "{preset}: runtime and Burn differ by {err} px");
+        let err = compare(preset, 10, &left, &right, dir.path(), view);
+        assert!(err <= TOLERANCE_PX, "{preset} {view:?}: runtime and Burn differ by {err} px");
     }
+}
+
+#[test]
+fn runtime_matches_burn_for_every_preset() {
+    engines_agree(ModelPreset::ALL.into_iter(), View::Left);
 }
 
 /// The runtime computes the right view by mirroring the left view's kernels; Burn builds the
 /// right-view volume directly. Both must agree for every network trained with a right view.
 #[test]
 fn runtime_right_view_matches_burn_for_every_twin_preset() {
-    let dir = tempfile::tempdir().unwrap();
-    for preset in ModelPreset::ALL.into_iter().filter(|p| p.twin()) {
-        let (h, w) =
-            if preset.to_string() == "small" || preset.to_string() == "tiny" { (13, 23) } else { (19, 37) };
-        let left = synthetic(w, h, 0, 1);
-        let right = synthetic(w, h, 3, 1);
-        let err = compare(preset, 10, &left, &right, dir.path(), View::Right);
-        assert!(err <= TOLERANCE_PX, "{preset}: runtime and Burn right views differ by {err} px");
-    }
+    engines_agree(ModelPreset::ALL.into_iter().filter(|p| p.twin()), View::Right);
 }
 
 /// Box-downscale by an integer factor.

@@ -144,12 +144,7 @@ fn time_refine(
     let mut times = Vec::with_capacity(repeats);
     for _ in 0..repeats {
         let t = Instant::now();
-        if refine.mirrored_pair {
-            let second = engine.infer_mirrored(left, right)?;
-            refine.filter.apply_pooled(&[&disparity, &second], left)?;
-        } else {
-            refine.filter.apply(&disparity, left)?;
-        }
+        refine.apply(&disparity, left, || Ok(engine.infer_mirrored(left, right)?))?;
         times.push(t.elapsed().as_secs_f64() * 1e3);
     }
     Ok(median(times))
