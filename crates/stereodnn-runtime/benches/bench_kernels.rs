@@ -40,7 +40,7 @@ fn bench_first_layer(c: &mut Criterion) {
             bch.iter(|| layer.forward(&vl, &vr, &mut scratch, &mut out).unwrap())
         });
         // The unfused fast path: build the volume, then the fast conv3d.
-        let vol = reference::concat_volume(&fl, &fr, (f, h, w), planes, false);
+        let vol = reference::concat_volume(&fl, &fr, (f, h, w), planes, stereodnn_core::View::Left);
         let vv = Volume::from_planar(&vol, (planes, h, w, 2 * f), 2 * f, 1, 1);
         let conv = Conv::new(isa, "first", (co, 2 * f, 3, 3, 3), &wt, &b, (1, 1), (1, 1));
         let mut out2 = conv.alloc_out(&vv, 1, 1);
@@ -50,7 +50,8 @@ fn bench_first_layer(c: &mut Criterion) {
         if naive {
             g.bench_function(BenchmarkId::new("naive", &id), |bch| {
                 bch.iter(|| {
-                    let vol = reference::concat_volume(&fl, &fr, (f, h, w), planes, false);
+                    let vol =
+                        reference::concat_volume(&fl, &fr, (f, h, w), planes, stereodnn_core::View::Left);
                     reference::conv3d(&vol, (2 * f, planes, h, w), &wt, co, &b, 1, 1)
                 })
             });

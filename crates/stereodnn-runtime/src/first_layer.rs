@@ -321,7 +321,7 @@ mod tests {
                 layer.forward(&vl, &vr, &mut scratch, &mut out).unwrap();
                 // Twice: the scratch must not carry state.
                 layer.forward(&vl, &vr, &mut scratch, &mut out).unwrap();
-                let vol = reference::concat_volume(&fl, &fr, (f, h, w), planes, false);
+                let vol = reference::concat_volume(&fl, &fr, (f, h, w), planes, stereodnn_core::View::Left);
                 let mut want = reference::conv3d(&vol, (2 * f, planes, h, w), &wt, co, &b, 1, 1);
                 reference::epilogue(&mut want, true, None);
                 let err = max_abs_diff(&out.to_planar(), &want);
@@ -340,7 +340,7 @@ mod tests {
         let vr = Volume::from_planar(&fr, (1, h, w, c), 16, 0, 2);
         let mut out = Volume::zeros(planes, h, w, 1, 1, 1, 1);
         correlation_volume(&vl, &vr, &mut out).unwrap();
-        let want = reference::correlation_volume(&fl, &fr, (c, h, w), planes, false);
+        let want = reference::correlation_volume(&fl, &fr, (c, h, w), planes, stereodnn_core::View::Left);
         assert!(max_abs_diff(&out.to_planar(), &want) < 1e-5);
         assert!(out.border_is_zero());
     }

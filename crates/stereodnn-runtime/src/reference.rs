@@ -4,6 +4,8 @@
 //! Conventions follow PyTorch/ONNX: convolution weights `[co][ci][k..]`, transposed-convolution weights
 //! `[ci][co][k..]`, `out[o] += in[i] · w[k]` with `o = s·i − p + k`.
 
+use stereodnn_core::View;
+
 use crate::simd::elu;
 
 /// 2D convolution: `x` is `[ci][h][w]`, `wt` `[co][ci][k][k]`; zero padding `pad`. Returns `[co][ho][wo]`.
@@ -165,34 +167,41 @@ pub fn elu_f32(x: f32) -> f32 {
     elu(x)
 }
 
-/// Column of the other view that pixel `x` of the reference view meets at disparity `d`: `x − d` for
-/// the left view, `x + d` for the right view (`None` outside `[0, w)`).
-fn matched_column(right_view: bool, x: usize, d: usize, w: usize) -> Option<usize> {
-    if right_view {
-        Some(x + d).filter(|&u| u < w)
-    } else {
-        x.checked_sub(d)
+/// The reference view's and the other view's maps of `(fl, fr)` for `view`.
+fn roles<'a>(view: View, fl: &'a [f32], fr: &'a [f32]) -> (&'a [f32], &'a [f32]) {
+    match view {
+        View::Left => (fl, fr),
+        View::Right => (fr, fl),
     }
 }
 
-/// Concatenation cost volume of the left view (`right_view` false) or the right view: `fl`, `fr`
-/// `[c][h][w]`; returns `[2c][planes][h][w]` with plane `d` holding `[f_L(x), f_R(x − d)]`, or
-/// `[f_R(x), f_L(x + d)]` for the right view, the second half zero where the match falls outside.
+/// Column of the other view that pixel `x` of the reference view meets at disparity `d`: `x − d` for
+/// the left view, `x + d` for the right view (`None` outside `[0, w)`).
+fn matched_column(view: View, x: usize, d: usize, w: usize) -> Option<usize> {
+    match view {
+        View::Left => x.checked_sub(d),
+        View::Right => Some(x + d).filter(|&u| u < w),
+    }
+}
+
+/// Concatenation cost volume of `view`: `fl`, `fr` `[c][h][w]`; returns `[2c][planes][h][w]` with
+/// plane `d` holding `[f_L(x), f_R(x − d)]` for the left view, `[f_R(x), f_L(x + d)]` for the right
+/// view, the second half zero where the match falls outside.
 pub fn concat_volume(
     fl: &[f32],
     fr: &[f32],
     (c, h, w): (usize, usize, usize),
     planes: usize,
-    right_view: bool,
+    view: View,
 ) -> Vec<f32> {
-    let (reference, other) = if right_view { (fr, fl) } else { (fl, fr) };
+    let (reference, other) = roles(view, fl, fr);
     let mut v = vec![0.0; 2 * c * planes * h * w];
     for ch in 0..c {
         for d in 0..planes {
             for y in 0..h {
                 for x in 0..w {
                     v[((ch * planes + d) * h + y) * w + x] = reference[(ch * h + y) * w + x];
-                    if let Some(u) = matched_column(right_view, x, d, w) {
+                    if let Some(u) = matched_column(view, x, d, w) {
                         v[(((c + ch) * planes + d) * h + y) * w + x] = other[(ch * h + y) * w + u];
                     }
                 }
@@ -209,14 +218,14 @@ pub fn correlation_volume(
     fr: &[f32],
     (c, h, w): (usize, usize, usize),
     planes: usize,
-    right_view: bool,
+    view: View,
 ) -> Vec<f32> {
-    let (reference, other) = if right_view { (fr, fl) } else { (fl, fr) };
+    let (reference, other) = roles(view, fl, fr);
     let mut v = vec![0.0; planes * h * w];
     for d in 0..planes {
         for y in 0..h {
             for x in 0..w {
-                let Some(u) = matched_column(right_view, x, d, w) else { continue };
+                let Some(u) = matched_column(view, x, d, w) else { continue };
                 let mut s = 0.0f64;
                 for ch in 0..c {
                     s += reference[(ch * h + y) * w + x] as f64 * other[(ch * h + y) * w + u] as f64;

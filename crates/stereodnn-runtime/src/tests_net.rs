@@ -11,7 +11,7 @@ use crate::engine::{estimate_peak_bytes, Engine, View};
 use crate::net::{Network, Preset, Readout, FEATURES};
 use crate::reference as r;
 use crate::simd::Isa;
-use crate::testutil::rand_vec;
+use crate::testutil::{max_abs_diff, rand_vec};
 use crate::RuntimeError;
 
 /// Random weights for every tensor the runtime asks for, scaled by fan-in.
@@ -130,9 +130,9 @@ fn reference_forward(
     let (fl, fr) = (tower(left), tower(right));
     let planes = preset.volume_planes(max_disp);
     let (vol, cin) = if preset.correlation() {
-        (r::correlation_volume(&fl, &fr, (f, h, w), planes, view == View::Right), 1)
+        (r::correlation_volume(&fl, &fr, (f, h, w), planes, view), 1)
     } else {
-        (r::concat_volume(&fl, &fr, (f, h, w), planes, view == View::Right), 2 * f)
+        (r::concat_volume(&fl, &fr, (f, h, w), planes, view), 2 * f)
     };
     let widths = preset.widths();
     let s_count = preset.stages();
@@ -267,9 +267,9 @@ fn preset_matches_the_naive_reference(preset: Preset) {
         let mut engine = Engine::new(net);
         let left_view = engine.infer(&left, &right).unwrap();
         let got = engine.infer_view(&left, &right, View::Right).unwrap();
-        let err = got.values_px().iter().zip(&want).map(|(a, b)| (a - b).abs()).fold(0.0, f32::max);
+        let err = max_abs_diff(got.values_px(), &want);
         assert!(err < 1e-3, "{preset} right view: max abs error {err} px");
-        let gap = left_view.values_px().iter().zip(&want).map(|(a, b)| (a - b).abs()).fold(0.0, f32::max);
+        let gap = max_abs_diff(left_view.values_px(), &want);
         assert!(gap > 0.05, "{preset}: the right view equals the left view (max gap {gap} px)");
         // The mirrored pair's estimate is the right view of the mirrored, swapped pair, mirrored.
         if preset.twin() {
@@ -282,7 +282,7 @@ fn preset_matches_the_naive_reference(preset: Preset) {
                 View::Right,
             );
             let got = engine.infer_mirrored(&left, &right).unwrap().mirrored();
-            let err = got.values_px().iter().zip(&want).map(|(a, b)| (a - b).abs()).fold(0.0, f32::max);
+            let err = max_abs_diff(got.values_px(), &want);
             assert!(err < 1e-3, "{preset} mirrored pair: max abs error {err} px");
         } else {
             let err = engine.infer_mirrored(&left, &right).unwrap_err();
