@@ -21,7 +21,9 @@
 # D1-all beats the default's on all three; of those, the best on synth-val is named. Nothing is
 # copied or embedded: the table and the verdict go to stdout, the averaged files to OUT (default
 # runs/RUN/select). VAL and TEST name other synthetic sets (defaults above), STEREODNN_BIN another
-# build.
+# build. Scores are kept in CACHE (default runs/select-cache), one file per weights file, build and
+# set, each named by their sha256s, so that a default already scored (as the last stage's
+# candidate, or as the default of a stage before) is not scored again.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 run=${1:?usage: select_stage.sh RUN DEFAULT_WEIGHTS}
@@ -62,6 +64,43 @@ aloe_scores() {
   "$bin" demo --model "$1" --out "$out/demo-$(echo "$1" | tr '/.' '__')" 2>/dev/null |
     awk '$1 == "D1-all" {d1 = $2} $1 == "bad-2" {bad2 = $2} $1 == "EPE" {print d1, bad2, $2; exit}'
 }
+cache=${CACHE:-runs/select-cache}
+mkdir -p "$cache"
+sha() { sha256sum "$1" | cut -c1-16; }
+bin_sha=$(sha "$bin")
+# The cache file of weights file $1 on set $2 (a synthetic set's folder, or "aloe"): the set is
+# named by its synth.json, which holds its seed and settings.
+cache_file() {
+  local set_sha=aloe
+  [ "$2" = aloe ] || set_sha=$(sha "$2/synth.json")
+  echo "$cache/$(sha "$(realpath "$1")")-$bin_sha-$set_sha"
+}
+# val_table's rows for the files given, each scored once per build and set.
+scored_table() {
+  local root=$1 f todo=()
+  shift
+  for f in "$@"; do
+    if [ -s "$(cache_file "$f" "$root")" ]; then
+      echo "$(basename "${f%.safetensors}") $(cat "$(cache_file "$f" "$root")")"
+    else
+      todo+=("$f")
+    fi
+  done
+  [ ${#todo[@]} -gt 0 ] || return 0
+  while read -r name scores; do
+    for f in "${todo[@]}"; do
+      [ "$(basename "${f%.safetensors}")" = "$name" ] && echo "$scores" > "$(cache_file "$f" "$root")"
+    done
+    echo "$name $scores"
+  done < <(val_table "$root" "${todo[@]}")
+}
+# aloe_scores, once per build.
+scored_aloe() {
+  local c
+  c=$(cache_file "$1" aloe)
+  [ -s "$c" ] || { aloe_scores "$1" > "$c.part" && mv "$c.part" "$c"; }
+  cat "$c"
+}
 d1() { echo "${1%% *}"; }
 show_val() { read -r a b c <<< "$1"; echo "$a ($b) / $c"; }
 show_aloe() { read -r a b c <<< "$1"; echo "$a / $b / $c"; }
@@ -91,7 +130,7 @@ path_of() { if [ "$1" = last ]; then echo "$last/weights.safetensors"; else echo
 files=()
 stems() { files=(); for stem in "$@"; do files+=("$out/$stem.safetensors"); done; }
 stems default last "${candidates[@]}"
-while read -r name scores; do val[$name]=$scores; done < <(val_table "$val_set" "${files[@]}")
+while read -r name scores; do val[$name]=$scores; done < <(scored_table "$val_set" "${files[@]}")
 pick=last
 if awk -v k="$(d1 "${val[kept-mean]}")" -v l="$(d1 "${val[last]}")" 'BEGIN {exit !(k <= l - 0.1)}'; then
   pick=kept-mean
@@ -99,18 +138,18 @@ fi
 echo "synth-val D1-all: $step $(d1 "${val[last]}") %, mean of the kept checkpoints $(d1 "${val[kept-mean]}") %; the stage's pick: $(path_of "$pick")"
 echo "D1-all % (noc) / EPE px on the synthetic sets; D1-all % / bad-2 % / EPE px on Aloe"
 stems default "$pick" "${candidates[@]:1}"
-while read -r name scores; do test[$name]=$scores; done < <(val_table "$test_set" "${files[@]}")
+while read -r name scores; do test[$name]=$scores; done < <(scored_table "$test_set" "${files[@]}")
 
 row() { printf '%-42s %-22s %-22s %s\n' "$@"; }
 row model synth-val held-out Aloe
-def_aloe=$(aloe_scores "$default")
+def_aloe=$(scored_aloe "$default")
 row "default $(basename "$(dirname "$default")")" "$(show_val "${val[default]}")" "$(show_val "${test[default]}")" "$(show_aloe "$def_aloe")"
 best=""
 best_val=""
 # One candidate: its name in the table and its file's stem in $out.
 judge() {
   local name=$1 stem=$2 c_aloe
-  c_aloe=$(aloe_scores "$out/$stem.safetensors")
+  c_aloe=$(scored_aloe "$out/$stem.safetensors")
   row "$name" "$(show_val "${val[$stem]}")" "$(show_val "${test[$stem]}")" "$(show_aloe "$c_aloe")"
   if better "$(d1 "${val[$stem]}")" "$(d1 "${val[default]}")" && better "$(d1 "${test[$stem]}")" "$(d1 "${test[default]}")" &&
     better "$(d1 "$c_aloe")" "$(d1 "$def_aloe")"; then
