@@ -75,6 +75,9 @@ cache_file() {
   [ "$2" = aloe ] || set_sha=$(sha "$2/synth.json")
   echo "$cache/$(sha "$(realpath "$1")")-$bin_sha-$set_sha"
 }
+# Writes line $2 to cache file $1 whole or not at all (an interrupted run leaves no short entry);
+# fails on an empty line (a command that printed no scores), so nothing empty is kept.
+keep() { [ -n "$2" ] && echo "$2" > "$1.part" && mv "$1.part" "$1"; }
 # val_table's rows for the files given, each scored once per build and set.
 scored_table() {
   local root=$1 f todo=()
@@ -89,7 +92,7 @@ scored_table() {
   [ ${#todo[@]} -gt 0 ] || return 0
   while read -r name scores; do
     for f in "${todo[@]}"; do
-      [ "$(basename "${f%.safetensors}")" = "$name" ] && echo "$scores" > "$(cache_file "$f" "$root")"
+      [ "$(basename "${f%.safetensors}")" = "$name" ] && keep "$(cache_file "$f" "$root")" "$scores"
     done
     echo "$name $scores"
   done < <(val_table "$root" "${todo[@]}")
@@ -98,7 +101,7 @@ scored_table() {
 scored_aloe() {
   local c
   c=$(cache_file "$1" aloe)
-  [ -s "$c" ] || { aloe_scores "$1" > "$c.part" && mv "$c.part" "$c"; }
+  [ -s "$c" ] || keep "$c" "$(aloe_scores "$1")"
   cat "$c"
 }
 d1() { echo "${1%% *}"; }
