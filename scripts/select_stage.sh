@@ -22,8 +22,10 @@
 # copied or embedded: the table and the verdict go to stdout, the averaged files to OUT (default
 # runs/RUN/select). VAL and TEST name other synthetic sets (defaults above), STEREODNN_BIN another
 # build. Scores are kept in CACHE (default runs/select-cache), one file per weights file, build and
-# set, each named by their sha256s, so that a default already scored (as the last stage's
-# candidate, or as the default of a stage before) is not scored again.
+# set, each named by their sha256s, so that with the same build a default already scored (as the
+# last stage's candidate, or as the default of a stage before) is not scored again. Embedding a
+# default rebuilds the binary; keep a copy of one build as STEREODNN_BIN across stages (`eval
+# --model FILE` does not use the embedded weights) for the cache to serve.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 run=${1:?usage: select_stage.sh RUN DEFAULT_WEIGHTS}
