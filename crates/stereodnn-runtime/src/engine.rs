@@ -292,13 +292,52 @@ impl Engine {
         left: &ImageRgb,
         right: &ImageRgb,
     ) -> Result<DisparityMap, RuntimeError> {
+        self.check_twin()?;
+        Ok(self.infer_view(&right.mirrored(), &left.mirrored(), View::Right)?.mirrored())
+    }
+
+    fn check_twin(&self) -> Result<(), RuntimeError> {
         if !self.net.preset.twin() {
             return Err(RuntimeError::BadSetting(format!(
                 "the {} network has no trained right view, so the mirrored pair gives no second estimate",
                 self.net.preset
             )));
         }
-        Ok(self.infer_view(&right.mirrored(), &left.mirrored(), View::Right)?.mirrored())
+        Ok(())
+    }
+
+    /// [`Engine::infer_view`] and the network's confidence in each pixel: the probability mass of
+    /// the readout's window ([`peak_mass`]; 1 everywhere with [`Readout::Full`]). `None` for
+    /// ML-argmax networks, which regress disparity without a distribution over it.
+    pub fn infer_view_with_confidence(
+        &mut self,
+        left: &ImageRgb,
+        right: &ImageRgb,
+        view: View,
+    ) -> Result<(DisparityMap, Option<Vec<f32>>), RuntimeError> {
+        let disparity = self.infer_view(left, right, view)?;
+        if self.net.preset.ml_argmax() {
+            return Ok((disparity, None));
+        }
+        let ws = self.ws.as_ref().ok_or_else(|| RuntimeError::BadSize("no workspace".into()))?;
+        let (w, h) = (left.width(), left.height());
+        let mut mass = vec![0.0; w * h];
+        peak_mass(self.net.readout, &ws.cost, self.net.max_disp, h, w, &mut mass);
+        Ok((disparity, Some(mass)))
+    }
+
+    /// [`Engine::infer_mirrored`] with its confidence, mirrored back like the map.
+    pub fn infer_mirrored_with_confidence(
+        &mut self,
+        left: &ImageRgb,
+        right: &ImageRgb,
+    ) -> Result<(DisparityMap, Option<Vec<f32>>), RuntimeError> {
+        self.check_twin()?;
+        let (disparity, mass) =
+            self.infer_view_with_confidence(&right.mirrored(), &left.mirrored(), View::Right)?;
+        let w = left.width();
+        let mirror = |m: Vec<f32>| m.chunks(w).flat_map(|row| row.iter().rev().copied()).collect();
+        Ok((disparity.mirrored(), mass.map(mirror)))
     }
 
     /// Left-view disparity (px), `[H][W]`, borrowed from the workspace (no allocation after the first
@@ -547,6 +586,53 @@ pub fn soft_argmax(
     });
 }
 
+/// The probability mass that the softmax of `−cost` puts inside `readout`'s window around the
+/// least-cost plane, per pixel of the upsampled cost `[planes][height][width]`: the network's
+/// confidence in the disparity [`soft_argmax`] reads there (1 when one surface explains the cost,
+/// about ½ when two do). [`Readout::Full`]'s window holds every plane, so its mass is 1.
+pub fn peak_mass(
+    readout: Readout,
+    cost: &[f32],
+    planes: usize,
+    height: usize,
+    width: usize,
+    out: &mut [f32],
+) {
+    assert!(cost.len() >= planes * height * width && out.len() >= height * width, "peak_mass: sizes");
+    let hw = height * width;
+    let radius = match readout {
+        Readout::Full => planes,
+        Readout::Peak { radius_px } => radius_px.min(planes),
+    };
+    out[..hw].par_chunks_mut(width).enumerate().for_each(|(y, row)| {
+        let at = |d: usize, x: usize| cost[d * hw + y * width + x];
+        // Plane-major within the row, so each plane's costs are read in order.
+        let mut least: Vec<(f32, usize)> = (0..width).map(|x| (at(0, x), 0)).collect();
+        for d in 1..planes {
+            for (x, l) in least.iter_mut().enumerate() {
+                if at(d, x) < l.0 {
+                    *l = (at(d, x), d);
+                }
+            }
+        }
+        let mut total = vec![0.0f32; width];
+        row.fill(0.0);
+        for d in 0..planes {
+            for x in 0..width {
+                let (m, k) = least[x];
+                let e = simd::exp_neg(m - at(d, x));
+                total[x] += e;
+                if d.abs_diff(k) <= radius {
+                    row[x] += e;
+                }
+            }
+        }
+        for (r, t) in row.iter_mut().zip(&total) {
+            *r /= t;
+        }
+    });
+}
+
 /// The upsampled cost `[planes][H·W]` and the readout's window radius (≥ planes: every plane).
 struct CostRows<'a> {
     cost: &'a [f32],
@@ -637,6 +723,30 @@ mod tests {
     use super::*;
     use crate::reference;
     use crate::testutil::{max_abs_diff, rand_vec};
+
+    #[test]
+    fn peak_mass_matches_its_definition() {
+        let (d, h, w) = (9, 3, 21);
+        let mut cost = rand_vec(d * h * w, 52);
+        for v in cost.iter_mut() {
+            *v *= 6.0;
+        }
+        cost[7] = 1e4; // huge costs must not overflow
+        let mut out = vec![0.0; h * w];
+        for radius_px in [0, 1, 3, 20] {
+            peak_mass(Readout::Peak { radius_px }, &cost, d, h, w, &mut out);
+            for (p, &got) in out.iter().enumerate() {
+                let at = |i: usize| cost[i * h * w + p] as f64;
+                let k = (0..d).fold(0, |k, i| if at(i) < at(k) { i } else { k });
+                let e = |i: usize| (at(k) - at(i)).exp();
+                let inside: f64 = (0..d).filter(|i| i.abs_diff(k) <= radius_px).map(e).sum();
+                let want = inside / (0..d).map(e).sum::<f64>();
+                assert!((got as f64 - want).abs() < 1e-4, "radius {radius_px}, pixel {p}: {got} vs {want}");
+            }
+        }
+        peak_mass(Readout::Full, &cost, d, h, w, &mut out);
+        assert!(out.iter().all(|&m| (m - 1.0).abs() < 1e-6));
+    }
 
     #[test]
     fn soft_argmax_matches_reference_and_is_stable() {

@@ -22,10 +22,24 @@ use crate::RuntimeError;
 
 /// A weighted median of the disparity over a `(2r + 1)²` window, each neighbour weighted by
 /// `exp(−‖c_q − c_p‖² / 2σ²)` of its colour `c_q` against the centre's `c_p` (RGB, 8-bit levels).
+/// With confidences ([`WeightedMedian::apply_votes`]), a tap's weight is also multiplied by its
+/// map's confidence there, raised to `confidence_exponent`.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct WeightedMedian {
     radius_px: usize,
     sigma_color_levels: f32,
+    confidence_exponent: f32,
+}
+
+/// One estimate of a view's disparity, with the network's confidence in it where known: per pixel,
+/// in [0, 1], row-major like the map (the probability mass of the readout's window, see
+/// [`crate::engine::peak_mass`]).
+#[derive(Debug, Clone, Copy)]
+pub struct Vote<'a> {
+    /// The estimate.
+    pub disparity: &'a DisparityMap,
+    /// Its confidence per pixel; `None` weighs every pixel alike.
+    pub confidence: Option<&'a [f32]>,
 }
 
 impl WeightedMedian {
@@ -35,12 +49,19 @@ impl WeightedMedian {
     pub const DEFAULT_RADIUS_PX: usize = 5;
     /// Colour scale the commands use, in 8-bit levels (fixed with the radius).
     pub const DEFAULT_SIGMA_COLOR_LEVELS: f32 = 15.0;
+    /// Exponent of the confidence in a vote's weight: of 0, 4, 8 and 16 on the synthetic sets
+    /// (NOTES.md, session 24) 8 and 16 gain a little more D1 but lose more EPE; 0 is colour only.
+    pub const DEFAULT_CONFIDENCE_EXPONENT: f32 = 4.0;
     /// The filter the commands use unless told otherwise.
-    pub const DEFAULT: Self =
-        Self { radius_px: Self::DEFAULT_RADIUS_PX, sigma_color_levels: Self::DEFAULT_SIGMA_COLOR_LEVELS };
+    pub const DEFAULT: Self = Self {
+        radius_px: Self::DEFAULT_RADIUS_PX,
+        sigma_color_levels: Self::DEFAULT_SIGMA_COLOR_LEVELS,
+        confidence_exponent: Self::DEFAULT_CONFIDENCE_EXPONENT,
+    };
 
     /// A filter of half-width `radius_px` (≥ 1) and colour scale `sigma_color_levels` (> 0, in
-    /// 8-bit levels).
+    /// 8-bit levels), with colour weights only ([`WeightedMedian::with_confidence_exponent`] adds
+    /// the confidences; [`WeightedMedian::DEFAULT`] has them).
     pub fn new(radius_px: usize, sigma_color_levels: f32) -> Result<Self, RuntimeError> {
         // A radius beyond this would gather > 10⁴ taps per pixel: a typo, not a filter.
         const MAX_RADIUS_PX: usize = 50;
@@ -54,7 +75,23 @@ impl WeightedMedian {
                 "weighted median colour sigma {sigma_color_levels}: must be a positive number of 8-bit levels"
             )));
         }
-        Ok(Self { radius_px, sigma_color_levels })
+        Ok(Self { radius_px, sigma_color_levels, confidence_exponent: 0.0 })
+    }
+
+    /// The same filter with confidence exponent `exponent` (0 to 64; 0 ignores confidences).
+    pub fn with_confidence_exponent(self, exponent: f32) -> Result<Self, RuntimeError> {
+        const MAX_EXPONENT: f32 = 64.0;
+        if !(exponent.is_finite() && (0.0..=MAX_EXPONENT).contains(&exponent)) {
+            return Err(RuntimeError::BadSetting(format!(
+                "weighted median confidence exponent {exponent}: must be 0 to {MAX_EXPONENT}"
+            )));
+        }
+        Ok(Self { confidence_exponent: exponent, ..self })
+    }
+
+    /// Exponent of the confidence in a vote's weight.
+    pub fn confidence_exponent(&self) -> f32 {
+        self.confidence_exponent
     }
 
     /// Window half-width in pixels.
@@ -83,6 +120,15 @@ impl WeightedMedian {
         maps: &[&DisparityMap],
         guide: &ImageRgb,
     ) -> Result<DisparityMap, RuntimeError> {
+        let votes: Vec<Vote> = maps.iter().map(|&disparity| Vote { disparity, confidence: None }).collect();
+        self.apply_votes(&votes, guide)
+    }
+
+    /// [`WeightedMedian::apply_pooled`] with each map's votes also weighted by its confidence
+    /// raised to the filter's exponent: where the network was unsure (occlusions, plain regions,
+    /// the side of an edge it blurred) the surer neighbours and the other estimate outvote it.
+    pub fn apply_votes(&self, votes: &[Vote], guide: &ImageRgb) -> Result<DisparityMap, RuntimeError> {
+        let maps: Vec<&DisparityMap> = votes.iter().map(|v| v.disparity).collect();
         let Some(first) = maps.first() else {
             return Err(RuntimeError::BadSetting("weighted median: no disparity map to filter".into()));
         };
@@ -103,11 +149,30 @@ impl WeightedMedian {
                 guide.height()
             )));
         }
+        for (i, v) in votes.iter().enumerate() {
+            if let Some(c) = v.confidence.filter(|c| c.len() != w * h) {
+                return Err(RuntimeError::BadSize(format!(
+                    "weighted median: confidence {i} has {} values for a {w}×{h} map",
+                    c.len()
+                )));
+            }
+        }
+        // Each map's confidence factor, once per pixel rather than per tap; exactly 1 without one,
+        // so that colour-only filtering is unchanged to the bit.
+        let factors: Vec<Option<Vec<f32>>> = votes
+            .iter()
+            .map(|v| {
+                v.confidence
+                    .filter(|_| self.confidence_exponent > 0.0)
+                    .map(|c| c.iter().map(|&q| q.clamp(0.0, 1.0).powf(self.confidence_exponent)).collect())
+            })
+            .collect();
         // Guide samples are in [0, 1]: the scale goes into the same unit.
         let sigma = self.sigma_color_levels / 255.0;
         let neg_inv_two_sigma_sq = -1.0 / (2.0 * sigma * sigma);
         let planes = [guide.plane(0), guide.plane(1), guide.plane(2)];
-        let sources: Vec<(&[f32], &[bool])> = maps.iter().map(|m| (m.values_px(), m.valid())).collect();
+        let sources: Vec<(&[f32], &[bool], Option<&[f32]>)> =
+            maps.iter().zip(&factors).map(|(m, f)| (m.values_px(), m.valid(), f.as_deref())).collect();
         let valid: Vec<bool> = (0..w * h).map(|p| sources.iter().any(|s| s.1[p])).collect();
         let r = self.radius_px;
         let mut out = vec![0.0f32; w * h];
@@ -131,9 +196,9 @@ impl WeightedMedian {
                             }
                             let dist_sq: f32 = (0..3).map(|c| (planes[c][q] - centre[c]).powi(2)).sum();
                             let weight = (dist_sq * neg_inv_two_sigma_sq).exp();
-                            for (values, ok) in &sources {
+                            for (values, ok, factor) in &sources {
                                 if ok[q] {
-                                    taps.push((values[q], weight));
+                                    taps.push((values[q], factor.map_or(weight, |f| weight * f[q])));
                                 }
                             }
                         }
@@ -150,9 +215,13 @@ impl std::fmt::Display for WeightedMedian {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         write!(
             f,
-            "weighted median (radius {} px, colour sigma {} levels)",
+            "weighted median (radius {} px, colour sigma {} levels",
             self.radius_px, self.sigma_color_levels
-        )
+        )?;
+        if self.confidence_exponent > 0.0 {
+            write!(f, ", votes × confidence^{}", self.confidence_exponent)?;
+        }
+        write!(f, ")")
     }
 }
 
@@ -237,6 +306,18 @@ mod tests {
     /// Outside the image, the nearest border pixel stands in.
     /// Several maps pool their votes: each window pixel of each map is a tap.
     fn naive(maps: &[&DisparityMap], guide: &ImageRgb, r: usize, sigma_levels: f32) -> Vec<Option<f32>> {
+        naive_votes(maps, &vec![None; maps.len()], 0.0, guide, r, sigma_levels)
+    }
+
+    /// [`naive`] with map `k`'s taps also weighted by `confidences[k]^exponent` at the tap.
+    fn naive_votes(
+        maps: &[&DisparityMap],
+        confidences: &[Option<Vec<f32>>],
+        exponent: f64,
+        guide: &ImageRgb,
+        r: usize,
+        sigma_levels: f32,
+    ) -> Vec<Option<f32>> {
         let (w, h) = (maps[0].width(), maps[0].height());
         let s = sigma_levels / 255.0;
         let mut out = vec![None; w * h];
@@ -247,7 +328,7 @@ mod tests {
                 }
                 let mut taps = Vec::new();
                 let (ri, wi, hi) = (r as isize, w as isize, h as isize);
-                for d in maps {
+                for (d, conf) in maps.iter().zip(confidences) {
                     for wy in y as isize - ri..=y as isize + ri {
                         for wx in x as isize - ri..=x as isize + ri {
                             let (qx, qy) = (wx.clamp(0, wi - 1) as usize, wy.clamp(0, hi - 1) as usize);
@@ -257,7 +338,9 @@ mod tests {
                                         (guide.get(c, qx, qy) as f64 - guide.get(c, x, y) as f64).powi(2)
                                     })
                                     .sum();
-                                taps.push((v as f64, (-dist / (2.0 * (s as f64).powi(2))).exp()));
+                                let trust =
+                                    conf.as_ref().map_or(1.0, |c| (c[qy * w + qx] as f64).powf(exponent));
+                                taps.push((v as f64, trust * (-dist / (2.0 * (s as f64).powi(2))).exp()));
                             }
                         }
                     }
@@ -308,6 +391,46 @@ mod tests {
                 assert_eq!(got.get(x, y), want[y * img.width() + x], "pixel ({x}, {y})");
             }
         }
+    }
+
+    #[test]
+    fn confidence_votes_match_the_definition() {
+        let (img, maps) = random_case(2);
+        let refs: Vec<&DisparityMap> = maps.iter().collect();
+        let n = img.width() * img.height();
+        // Map 0 unsure on the left half, map 1 on the right: each side's winner changes.
+        let conf: Vec<Vec<f32>> = (0..2)
+            .map(|k| {
+                (0..n)
+                    .map(|i| if ((i % img.width()) < img.width() / 2) == (k == 0) { 0.2 } else { 0.9 })
+                    .collect()
+            })
+            .collect();
+        let filter = WeightedMedian::new(3, 40.0).unwrap().with_confidence_exponent(4.0).unwrap();
+        let votes: Vec<Vote> =
+            refs.iter().zip(&conf).map(|(&disparity, c)| Vote { disparity, confidence: Some(c) }).collect();
+        let got = filter.apply_votes(&votes, &img).unwrap();
+        let want = naive_votes(&refs, &[Some(conf[0].clone()), Some(conf[1].clone())], 4.0, &img, 3, 40.0);
+        let mut mismatched = 0;
+        for y in 0..img.height() {
+            for x in 0..img.width() {
+                // f32 weights against f64 ones: a tie within rounding may pick the neighbouring tap.
+                mismatched += usize::from(got.get(x, y) != want[y * img.width() + x]);
+            }
+        }
+        assert!(mismatched <= n / 100, "{mismatched} of {n} pixels differ from the definition");
+        assert_ne!(got, filter.apply_pooled(&refs, &img).unwrap(), "the confidences changed nothing");
+        // Without confidences, or at exponent 0, the votes are the colour-only filter, bit for bit.
+        let none: Vec<Vote> = refs.iter().map(|&disparity| Vote { disparity, confidence: None }).collect();
+        assert_eq!(filter.apply_votes(&none, &img).unwrap(), filter.apply_pooled(&refs, &img).unwrap());
+        let flat = filter.with_confidence_exponent(0.0).unwrap();
+        assert_eq!(flat.apply_votes(&votes, &img).unwrap(), flat.apply_pooled(&refs, &img).unwrap());
+        assert!(
+            filter.with_confidence_exponent(-1.0).is_err()
+                && filter.with_confidence_exponent(f32::NAN).is_err()
+        );
+        let short = [Vote { disparity: refs[0], confidence: Some(&conf[0][1..]) }];
+        assert!(filter.apply_votes(&short, &img).is_err());
     }
 
     #[test]
