@@ -40,6 +40,25 @@ pub fn soft_argmax_peak(cost: Tensor<4>, radius_px: usize) -> Tensor<4> {
     (weights.clone() * planes).sum_dim(1) / weights.sum_dim(1) // [B, 1, H, W]
 }
 
+/// The probability mass that `softmax(−cost)` puts within `readout`'s window of the least-cost
+/// plane: the network's confidence in the disparity the readout gives (1 with [`Readout::Full`],
+/// whose window is every plane). Inference only, like [`soft_argmax_peak`].
+///
+/// # Shapes
+/// - cost: `[B, D, H, W]` → `[B, 1, H, W]`
+pub fn peak_mass(cost: Tensor<4>, readout: Readout) -> Tensor<4> {
+    let d = cost.dims()[1];
+    let radius_px = match readout {
+        Readout::Full => d,
+        Readout::Peak { radius_px } => radius_px,
+    };
+    let values: Vec<f32> = (0..d).map(|i| i as f32).collect();
+    let planes = Tensor::<4>::from_data(TensorData::new(values, [1, d, 1, 1]), &cost.device());
+    let peak = cost.clone().argmin(1).float(); // [B, 1, H, W]
+    let outside = (planes - peak).abs().greater_elem(radius_px as f32); // [B, D, H, W]
+    softmax(cost.neg(), 1).mask_fill(outside, 0.0).sum_dim(1) // [B, 1, H, W]
+}
+
 /// The aggregator: no tensors for soft argmax; `aggregator.convs.{0..4}` for ML-argmax.
 #[derive(Module, Debug)]
 pub struct Aggregator {

@@ -277,6 +277,28 @@ impl StereoNet {
         Ok(self.disparities(left, right, &[view], readout)?.remove(0))
     }
 
+    /// [`StereoNet::try_infer_view_with`] and the network's confidence per pixel: the softmax mass
+    /// in the readout's window ([`crate::aggregator::peak_mass`]); `None` for ML-argmax networks.
+    ///
+    /// # Shapes
+    /// - left, right: `[B, 3, H, W]` → disparity `[B, 1, H, W]`, confidence `[B, 1, H, W]`
+    pub fn try_infer_view_with_confidence(
+        &self,
+        left: Tensor<4>,
+        right: Tensor<4>,
+        view: View,
+        readout: Readout,
+    ) -> Result<(Tensor<4>, Option<Tensor<4>>), ModelError> {
+        let [b, _, h, w] = left.dims();
+        let cost = self.costs(left, right, &[view])?; // [B, D, Hp, Wp]
+        let crop = |x: Tensor<4>| if x.dims()[2..] == [h, w] { x } else { x.slice([0..b, 0..1, 0..h, 0..w]) };
+        let confidence = match self.config.aggregator {
+            AggregatorKind::MlArgmax => None,
+            AggregatorKind::SoftArgmax => Some(crop(crate::aggregator::peak_mass(cost.clone(), readout))),
+        };
+        Ok((crop(self.aggregator.forward_with(cost, readout)), confidence))
+    }
+
     /// Disparity of each requested view, `[B, 1, H, W]` each; the views go through the matching
     /// network as one batch.
     fn disparities(
@@ -286,8 +308,18 @@ impl StereoNet {
         views: &[View],
         readout: Readout,
     ) -> Result<Vec<Tensor<4>>, ModelError> {
-        self.check_inputs(&left, &right)?;
         let [b, _, h, w] = left.dims();
+        let (hp, wp) = self.config.padded_size(h, w);
+        let cost = self.costs(left, right, views)?;
+        let disp = self.aggregator.forward_with(cost, readout); // [V·B, 1, Hp, Wp]
+        let disp = if (hp, wp) == (h, w) { disp } else { disp.slice([0..views.len() * b, 0..1, 0..h, 0..w]) };
+        Ok((0..views.len()).map(|v| disp.clone().narrow(0, v * b, b)).collect())
+    }
+
+    /// The upsampled cost of each requested view, `[V·B, D, Hp, Wp]` (padded size), views in order.
+    fn costs(&self, left: Tensor<4>, right: Tensor<4>, views: &[View]) -> Result<Tensor<4>, ModelError> {
+        self.check_inputs(&left, &right)?;
+        let [_, _, h, w] = left.dims();
         let (hp, wp) = self.config.padded_size(h, w);
         let pad = |x: Tensor<4>| {
             if (hp, wp) == (h, w) {
@@ -301,10 +333,7 @@ impl StereoNet {
         let first: Vec<Tensor<5>> =
             views.iter().map(|&view| self.first_layer(&features, view, planes)).collect();
         let x = self.matching.forward_after_first(Tensor::cat(first, 0)); // [V·B, w_0, P, h, w]
-        let cost = self.upsampler.forward(x).narrow(1, 0, self.config.max_disp); // [V·B, D, Hp, Wp]
-        let disp = self.aggregator.forward_with(cost, readout); // [V·B, 1, Hp, Wp]
-        let disp = if (hp, wp) == (h, w) { disp } else { disp.slice([0..views.len() * b, 0..1, 0..h, 0..w]) };
-        Ok((0..views.len()).map(|v| disp.clone().narrow(0, v * b, b)).collect())
+        Ok(self.upsampler.forward(x).narrow(1, 0, self.config.max_disp)) // [V·B, D, Hp, Wp]
     }
 
     /// The first 3D conv + ELU of the matching network for one view, fused for concat volumes.

@@ -171,9 +171,12 @@ impl WeightedMedian {
         let sigma = self.sigma_color_levels / 255.0;
         let neg_inv_two_sigma_sq = -1.0 / (2.0 * sigma * sigma);
         let planes = [guide.plane(0), guide.plane(1), guide.plane(2)];
-        let sources: Vec<(&[f32], &[bool], Option<&[f32]>)> =
-            maps.iter().zip(&factors).map(|(m, f)| (m.values_px(), m.valid(), f.as_deref())).collect();
-        let valid: Vec<bool> = (0..w * h).map(|p| sources.iter().any(|s| s.1[p])).collect();
+        let sources: Vec<Source> = maps
+            .iter()
+            .zip(&factors)
+            .map(|(m, f)| Source { values: m.values_px(), valid: m.valid(), factor: f.as_deref() })
+            .collect();
+        let valid: Vec<bool> = (0..w * h).map(|p| sources.iter().any(|s| s.valid[p])).collect();
         let r = self.radius_px;
         let mut out = vec![0.0f32; w * h];
         out.par_chunks_mut(w).enumerate().for_each_init(
@@ -196,9 +199,9 @@ impl WeightedMedian {
                             }
                             let dist_sq: f32 = (0..3).map(|c| (planes[c][q] - centre[c]).powi(2)).sum();
                             let weight = (dist_sq * neg_inv_two_sigma_sq).exp();
-                            for (values, ok, factor) in &sources {
-                                if ok[q] {
-                                    taps.push((values[q], factor.map_or(weight, |f| weight * f[q])));
+                            for s in &sources {
+                                if s.valid[q] {
+                                    taps.push((s.values[q], s.factor.map_or(weight, |f| weight * f[q])));
                                 }
                             }
                         }
@@ -209,6 +212,13 @@ impl WeightedMedian {
         );
         DisparityMap::new(w, h, out, valid).map_err(|e| RuntimeError::BadSize(e.to_string()))
     }
+}
+
+/// One map's votes: its values, where it has them, and its confidence factors (if any).
+struct Source<'a> {
+    values: &'a [f32],
+    valid: &'a [bool],
+    factor: Option<&'a [f32]>,
 }
 
 impl std::fmt::Display for WeightedMedian {

@@ -4,7 +4,7 @@
 use anyhow::{bail, Context, Result};
 use std::path::{Path, PathBuf};
 use stereodnn_core::{DisparityMap, ImageRgb, Readout};
-use stereodnn_runtime::WeightedMedian;
+use stereodnn_runtime::{Vote, WeightedMedian};
 
 /// A trained model compiled into the binary.
 pub struct EmbeddedModel {
@@ -158,9 +158,10 @@ impl ReadoutArgs {
 pub enum RefineKind {
     /// The weighted median of `median`, its votes pooled from two estimates: the network's, and
     /// a second from the mirrored pair (both images mirrored left-right and swapped; the network's
-    /// right view of it mirrored back). The network runs twice; D1-all about 0.3 points lower on
-    /// the synthetic validation set than `median`. Needs a network trained with a right view
-    /// (all presets but single-tower).
+    /// right view of it mirrored back), each vote also weighted by the network's confidence there
+    /// (the probability mass of the readout's window, to the 4th power). The network runs twice;
+    /// D1-all about 0.3 points lower on the synthetic sets than `median`. Needs a network trained
+    /// with a right view (all presets but single-tower).
     MirrorMedian,
     /// A weighted median over the window of --refine-radius-px, each neighbour weighted by its
     /// colour's likeness to the centre pixel's (--refine-sigma-color): depth edges move onto
@@ -203,6 +204,13 @@ impl RefineArgs {
             self.refine_radius_px.unwrap_or(WeightedMedian::DEFAULT_RADIUS_PX),
             self.refine_sigma_color.unwrap_or(WeightedMedian::DEFAULT_SIGMA_COLOR_LEVELS),
         )?;
+        // The confidences decide between the two estimates; over the single map they were measured
+        // to change little (NOTES.md, session 24), so `median` stays the filter it was.
+        let filter = if mirrored_pair {
+            filter.with_confidence_exponent(WeightedMedian::DEFAULT_CONFIDENCE_EXPONENT)?
+        } else {
+            filter
+        };
         Ok(Some(Refinement { filter, mirrored_pair }))
     }
 }
@@ -217,20 +225,31 @@ pub struct Refinement {
     pub mirrored_pair: bool,
 }
 
+/// A left disparity and, where the network gives one, its confidence per pixel (row-major, [0, 1]).
+pub type Estimate = (DisparityMap, Option<Vec<f32>>);
+
 impl Refinement {
+    /// Whether the filter weighs votes by the network's confidence (so the estimates need it).
+    pub fn uses_confidence(&self) -> bool {
+        self.filter.confidence_exponent() > 0.0
+    }
+
     /// The refined map of the network's `raw` left disparity; `mirrored` computes the mirrored
     /// pair's estimate, called only when this refinement pools it.
     pub fn apply(
         &self,
-        raw: &DisparityMap,
+        raw: &Estimate,
         left: &ImageRgb,
-        mirrored: impl FnOnce() -> Result<DisparityMap>,
+        mirrored: impl FnOnce() -> Result<Estimate>,
     ) -> Result<DisparityMap> {
+        fn vote(e: &Estimate) -> Vote<'_> {
+            Vote { disparity: &e.0, confidence: e.1.as_deref() }
+        }
         if self.mirrored_pair {
             let second = mirrored()?;
-            Ok(self.filter.apply_pooled(&[raw, &second], left)?)
+            Ok(self.filter.apply_votes(&[vote(raw), vote(&second)], left)?)
         } else {
-            Ok(self.filter.apply(raw, left)?)
+            Ok(self.filter.apply_votes(&[vote(raw)], left)?)
         }
     }
 }
@@ -379,41 +398,53 @@ impl Predictor {
 
     /// Left disparity of a rectified pair (same size), in pixels.
     pub fn predict(&mut self, left: &ImageRgb, right: &ImageRgb) -> Result<DisparityMap> {
-        let raw = self.predict_network(left, right)?;
-        match self.refine {
-            Some(refine) => refine.apply(&raw, left, || self.predict_mirrored(left, right)),
-            None => Ok(raw),
-        }
+        let Some(refine) = self.refine else {
+            return Ok(self.predict_view(left, right, stereodnn_core::View::Left, false)?.0);
+        };
+        let confident = refine.uses_confidence();
+        let raw = self.predict_view(left, right, stereodnn_core::View::Left, confident)?;
+        refine.apply(&raw, left, || self.predict_mirrored(left, right, confident))
     }
 
-    /// The second left disparity, from the mirrored pair (see [`RefineKind::MirrorMedian`]).
-    fn predict_mirrored(&mut self, left: &ImageRgb, right: &ImageRgb) -> Result<DisparityMap> {
-        match &mut self.inner {
-            Inner::Runtime(engine) => Ok(engine.infer_mirrored(left, right)?),
-            Inner::Burn(net, device) => {
-                let (l, r) = (right.mirrored(), left.mirrored());
-                let out = net.try_infer_view_with(
-                    burn_image(&l, device),
-                    burn_image(&r, device),
-                    stereodnn_model::View::Right,
-                    self.readout,
-                )?;
-                Ok(burn_disparity(out, left.width(), left.height())?.mirrored())
-            }
+    /// The second left disparity, from the mirrored pair (see [`RefineKind::MirrorMedian`]), with
+    /// its confidence mirrored back too when asked.
+    fn predict_mirrored(&mut self, left: &ImageRgb, right: &ImageRgb, confident: bool) -> Result<Estimate> {
+        if let Inner::Runtime(engine) = &mut self.inner {
+            return Ok(if confident {
+                engine.infer_mirrored_with_confidence(left, right)?
+            } else {
+                (engine.infer_mirrored(left, right)?, None)
+            });
         }
+        let (disparity, confidence) =
+            self.predict_view(&right.mirrored(), &left.mirrored(), stereodnn_core::View::Right, confident)?;
+        let w = left.width();
+        let mirror = |m: Vec<f32>| m.chunks(w).flat_map(|row| row.iter().rev().copied()).collect();
+        Ok((disparity.mirrored(), confidence.map(mirror)))
     }
 
-    /// The network's own left disparity, before any refinement.
-    fn predict_network(&mut self, left: &ImageRgb, right: &ImageRgb) -> Result<DisparityMap> {
+    /// The network's own disparity of `view`, before any refinement, with its confidence when
+    /// `confident` (and the network has one).
+    fn predict_view(
+        &mut self,
+        left: &ImageRgb,
+        right: &ImageRgb,
+        view: stereodnn_core::View,
+        confident: bool,
+    ) -> Result<Estimate> {
+        let (w, h) = (left.width(), left.height());
         match &mut self.inner {
-            Inner::Runtime(engine) => Ok(engine.infer(left, right)?),
+            Inner::Runtime(engine) if confident => Ok(engine.infer_view_with_confidence(left, right, view)?),
+            Inner::Runtime(engine) => Ok((engine.infer_view(left, right, view)?, None)),
             Inner::Burn(net, device) => {
-                let out = net.try_infer_left_with(
-                    burn_image(left, device),
-                    burn_image(right, device),
-                    self.readout,
-                )?;
-                burn_disparity(out, left.width(), left.height())
+                let (l, r) = (burn_image(left, device), burn_image(right, device));
+                let (out, confidence) = if confident {
+                    net.try_infer_view_with_confidence(l, r, view, self.readout)?
+                } else {
+                    (net.try_infer_view_with(l, r, view, self.readout)?, None)
+                };
+                let confidence = confidence.map(burn_values).transpose()?;
+                Ok((DisparityMap::from_dense(w, h, burn_values(out)?)?, confidence))
             }
         }
     }
@@ -425,13 +456,9 @@ fn burn_image(img: &ImageRgb, device: &burn::prelude::Device) -> burn::tensor::T
     Tensor::<4>::from_data(TensorData::new(img.data().to_vec(), [1, 3, img.height(), img.width()]), device)
 }
 
-/// The Burn model's `[1, 1, H, W]` output as a map.
-fn burn_disparity(out: burn::tensor::Tensor<4>, width: usize, height: usize) -> Result<DisparityMap> {
-    let values = out
-        .into_data()
-        .try_to_vec::<f32>()
-        .map_err(|e| anyhow::anyhow!("reading the Burn model's output: {e:?}"))?;
-    Ok(DisparityMap::from_dense(width, height, values)?)
+/// The values of one of the Burn model's `[1, 1, H, W]` outputs, row-major.
+fn burn_values(out: burn::tensor::Tensor<4>) -> Result<Vec<f32>> {
+    out.into_data().try_to_vec::<f32>().map_err(|e| anyhow::anyhow!("reading the Burn model's output: {e:?}"))
 }
 
 /// A maximum disparity that fits an image `width` pixels wide when the user gives none: a fifth

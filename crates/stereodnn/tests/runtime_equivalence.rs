@@ -99,6 +99,52 @@ fn runtime_right_view_matches_burn_for_every_twin_preset() {
     engines_agree(ModelPreset::ALL.into_iter().filter(|p| p.twin()), View::Right);
 }
 
+/// Both engines' confidence (the softmax mass in the peak readout's window) agree, for each view,
+/// and both have none for an ML-argmax network.
+#[test]
+fn runtime_confidence_matches_burn() {
+    let device = Device::flex();
+    let dir = tempfile::tempdir().unwrap();
+    let (h, w) = (13, 23);
+    let (left, right) = (synthetic(w, h, 0, 1), synthetic(w, h, 3, 1));
+    let readout = stereodnn_core::Readout::Peak { radius_px: 1 };
+    for preset in [ModelPreset::Tiny, ModelPreset::Small, ModelPreset::MlArgmax] {
+        let config = StereoNetConfig::preset(preset, 10);
+        let net = config.init(&device);
+        let path = dir.path().join(format!("{preset}.safetensors"));
+        save(&net, &path, &WeightsMeta::for_config(&config)).unwrap();
+        let runtime_preset: Preset = preset.to_string().parse().unwrap();
+        let mut engine = Engine::new(
+            stereodnn_runtime::Network::load(&path, Some(runtime_preset)).unwrap().with_readout(readout),
+        );
+        for view in [View::Left, View::Right] {
+            let (_, ours) = engine.infer_view_with_confidence(&left, &right, view).unwrap();
+            let (_, theirs) = net
+                .try_infer_view_with_confidence(
+                    to_tensor(&left, &device),
+                    to_tensor(&right, &device),
+                    view,
+                    readout,
+                )
+                .unwrap();
+            match (ours, theirs) {
+                (Some(ours), Some(theirs)) => {
+                    let theirs = theirs.into_data().try_into_vec::<f32>().unwrap();
+                    assert_eq!(ours.len(), theirs.len());
+                    let err = ours.iter().zip(&theirs).map(|(a, b)| (a - b).abs()).fold(0.0, f32::max);
+                    assert!(err <= 1e-4, "{preset} {view:?}: confidences differ by {err}");
+                    // A random network is unsure: the mass is a fraction, not a constant 1.
+                    assert!(
+                        ours.iter().all(|m| (0.0..=1.0 + 1e-6).contains(m)) && ours.iter().any(|&m| m < 0.99)
+                    );
+                }
+                (None, None) => assert_eq!(preset, ModelPreset::MlArgmax),
+                (a, b) => panic!("{preset} {view:?}: runtime {:?} but Burn {:?}", a.is_some(), b.is_some()),
+            }
+        }
+    }
+}
+
 /// Box-downscale by an integer factor.
 fn downscale(img: &ImageRgb, factor: usize) -> ImageRgb {
     let (w, h) = (img.width() / factor, img.height() / factor);

@@ -140,11 +140,23 @@ fn time_refine(
     right: &ImageRgb,
     repeats: usize,
 ) -> Result<f64> {
-    let disparity = engine.infer(left, right)?;
+    let confident = refine.uses_confidence();
+    let view = stereodnn_runtime::View::Left;
+    let raw = if confident {
+        engine.infer_view_with_confidence(left, right, view)?
+    } else {
+        (engine.infer(left, right)?, None)
+    };
     let mut times = Vec::with_capacity(repeats);
     for _ in 0..repeats {
         let t = Instant::now();
-        refine.apply(&disparity, left, || Ok(engine.infer_mirrored(left, right)?))?;
+        refine.apply(&raw, left, || {
+            Ok(if confident {
+                engine.infer_mirrored_with_confidence(left, right)?
+            } else {
+                (engine.infer_mirrored(left, right)?, None)
+            })
+        })?;
         times.push(t.elapsed().as_secs_f64() * 1e3);
     }
     Ok(median(times))

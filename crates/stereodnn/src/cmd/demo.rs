@@ -86,6 +86,7 @@ pub fn run(args: Args) -> Result<()> {
                 "radius_px": m.filter.radius_px(),
                 "sigma_color_levels": m.filter.sigma_color_levels(),
                 "mirrored_pair": m.mirrored_pair,
+                "confidence_exponent": m.filter.confidence_exponent(),
             })),
             "scale": args.scale,
             "network_ms": result.network_ms,
