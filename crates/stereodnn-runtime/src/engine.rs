@@ -333,11 +333,12 @@ impl Engine {
         right: &ImageRgb,
     ) -> Result<(DisparityMap, Option<Vec<f32>>), RuntimeError> {
         self.check_twin()?;
-        let (disparity, mass) =
+        let (disparity, mut mass) =
             self.infer_view_with_confidence(&right.mirrored(), &left.mirrored(), View::Right)?;
-        let w = left.width();
-        let mirror = |m: Vec<f32>| m.chunks(w).flat_map(|row| row.iter().rev().copied()).collect();
-        Ok((disparity.mirrored(), mass.map(mirror)))
+        for row in mass.iter_mut().flat_map(|m| m.chunks_exact_mut(left.width())) {
+            row.reverse();
+        }
+        Ok((disparity.mirrored(), mass))
     }
 
     /// Left-view disparity (px), `[H][W]`, borrowed from the workspace (no allocation after the first
@@ -570,10 +571,7 @@ pub fn soft_argmax(
     assert!(cost.len() >= planes * height * width && out.len() >= height * width, "soft_argmax: sizes");
     let hw = height * width;
     // Full is the window that holds every plane, so both readouts share one kernel.
-    let radius = match readout {
-        Readout::Full => planes,
-        Readout::Peak { radius_px } => radius_px.min(planes),
-    };
+    let radius = window_radius(readout, planes);
     let rows = CostRows { cost, planes, radius, hw };
     out[..hw].par_chunks_mut(width).enumerate().for_each(|(y, row)| match isa {
         // SAFETY: `isa` was detected on this CPU.
@@ -584,6 +582,15 @@ pub fn soft_argmax(
         // SAFETY: plain Rust.
         _ => unsafe { soft_argmax_row::<simd::Portable>(&rows, y * width, row) },
     });
+}
+
+/// Half-width in planes of `readout`'s window around the least-cost plane: every plane for
+/// [`Readout::Full`].
+fn window_radius(readout: Readout, planes: usize) -> usize {
+    match readout {
+        Readout::Full => planes,
+        Readout::Peak { radius_px } => radius_px.min(planes),
+    }
 }
 
 /// The probability mass that the softmax of `−cost` puts inside `readout`'s window around the
@@ -600,10 +607,7 @@ pub fn peak_mass(
 ) {
     assert!(cost.len() >= planes * height * width && out.len() >= height * width, "peak_mass: sizes");
     let hw = height * width;
-    let radius = match readout {
-        Readout::Full => planes,
-        Readout::Peak { radius_px } => radius_px.min(planes),
-    };
+    let radius = window_radius(readout, planes);
     out[..hw].par_chunks_mut(width).enumerate().for_each(|(y, row)| {
         let at = |d: usize, x: usize| cost[d * hw + y * width + x];
         // Plane-major within the row, so each plane's costs are read in order.

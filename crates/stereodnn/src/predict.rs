@@ -416,11 +416,12 @@ impl Predictor {
                 (engine.infer_mirrored(left, right)?, None)
             });
         }
-        let (disparity, confidence) =
+        let (disparity, mut confidence) =
             self.predict_view(&right.mirrored(), &left.mirrored(), stereodnn_core::View::Right, confident)?;
-        let w = left.width();
-        let mirror = |m: Vec<f32>| m.chunks(w).flat_map(|row| row.iter().rev().copied()).collect();
-        Ok((disparity.mirrored(), confidence.map(mirror)))
+        for row in confidence.iter_mut().flat_map(|m| m.chunks_exact_mut(left.width())) {
+            row.reverse();
+        }
+        Ok((disparity.mirrored(), confidence))
     }
 
     /// The network's own disparity of `view`, before any refinement, with its confidence when
