@@ -38,6 +38,15 @@ impl Readout {
     /// `Default`: the runtime's `Network` and training configs start from [`Readout::Full`], the
     /// network as trained.
     pub const DEFAULT: Readout = Readout::Peak { radius_px: Readout::DEFAULT_RADIUS_PX };
+
+    /// Half-width in planes of the window around the least-cost plane, of a cost with `planes`
+    /// planes: every plane for [`Readout::Full`].
+    pub fn window_radius_px(self, planes: usize) -> usize {
+        match self {
+            Readout::Full => planes,
+            Readout::Peak { radius_px } => radius_px.min(planes),
+        }
+    }
 }
 
 impl fmt::Display for Readout {
@@ -58,6 +67,8 @@ mod tests {
         assert_eq!(Readout::DEFAULT, Readout::Peak { radius_px: Readout::DEFAULT_RADIUS_PX });
         assert_eq!(Readout::DEFAULT.to_string(), "soft argmax within ±6 px of the peak");
         assert_eq!(Readout::Full.to_string(), "full soft argmax");
+        assert_eq!((Readout::Full.window_radius_px(9), Readout::DEFAULT.window_radius_px(9)), (9, 6));
+        assert_eq!(Readout::DEFAULT.window_radius_px(4), 4);
     }
 
     #[test]

@@ -29,12 +29,7 @@ pub fn soft_argmax(cost: Tensor<4>) -> Tensor<4> {
 /// # Shapes
 /// - cost: `[B, D, H, W]` → `[B, 1, H, W]`
 pub fn soft_argmax_peak(cost: Tensor<4>, radius_px: usize) -> Tensor<4> {
-    let d = cost.dims()[1];
-    let values: Vec<f32> = (0..d).map(|i| i as f32).collect();
-    let planes = Tensor::<4>::from_data(TensorData::new(values, [1, d, 1, 1]), &cost.device());
-    let peak = cost.clone().argmin(1).float(); // [B, 1, H, W]
-                                               // Plane indices are small integers, exact in f32: |d − k| > r is exact.
-    let outside = (planes.clone() - peak).abs().greater_elem(radius_px as f32); // [B, D, H, W]
+    let (planes, outside) = outside_peak_window(&cost, radius_px);
     let least = cost.clone().min_dim(1); // [B, 1, H, W]
     let weights = (least - cost).exp().mask_fill(outside, 0.0); // [B, D, H, W], 1 at the peak
     (weights.clone() * planes).sum_dim(1) / weights.sum_dim(1) // [B, 1, H, W]
@@ -47,16 +42,20 @@ pub fn soft_argmax_peak(cost: Tensor<4>, radius_px: usize) -> Tensor<4> {
 /// # Shapes
 /// - cost: `[B, D, H, W]` → `[B, 1, H, W]`
 pub fn peak_mass(cost: Tensor<4>, readout: Readout) -> Tensor<4> {
+    let (_, outside) = outside_peak_window(&cost, readout.window_radius_px(cost.dims()[1]));
+    softmax(cost.neg(), 1).mask_fill(outside, 0.0).sum_dim(1) // [B, 1, H, W]
+}
+
+/// The plane indices `[1, D, 1, 1]` and where each plane lies outside `radius_px` of its pixel's
+/// least-cost plane, `[B, D, H, W]`.
+fn outside_peak_window(cost: &Tensor<4>, radius_px: usize) -> (Tensor<4>, Tensor<4, Bool>) {
     let d = cost.dims()[1];
-    let radius_px = match readout {
-        Readout::Full => d,
-        Readout::Peak { radius_px } => radius_px,
-    };
     let values: Vec<f32> = (0..d).map(|i| i as f32).collect();
     let planes = Tensor::<4>::from_data(TensorData::new(values, [1, d, 1, 1]), &cost.device());
     let peak = cost.clone().argmin(1).float(); // [B, 1, H, W]
-    let outside = (planes - peak).abs().greater_elem(radius_px as f32); // [B, D, H, W]
-    softmax(cost.neg(), 1).mask_fill(outside, 0.0).sum_dim(1) // [B, 1, H, W]
+                                               // Plane indices are small integers, exact in f32: |d − k| > r is exact.
+    let outside = (planes.clone() - peak).abs().greater_elem(radius_px as f32); // [B, D, H, W]
+    (planes, outside)
 }
 
 /// The aggregator: no tensors for soft argmax; `aggregator.convs.{0..4}` for ML-argmax.

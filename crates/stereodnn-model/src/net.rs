@@ -68,6 +68,16 @@ impl StereoNetConfig {
     }
 }
 
+/// `x` `[N, C, Hp, Wp]` cut to its top-left `[N, C, h, w]` (the size before padding).
+fn crop_to(x: Tensor<4>, h: usize, w: usize) -> Tensor<4> {
+    let [n, c, hp, wp] = x.dims();
+    if (hp, wp) == (h, w) {
+        x
+    } else {
+        x.slice([0..n, 0..c, 0..h, 0..w])
+    }
+}
+
 impl StereoNet {
     /// The network's structure.
     pub fn config(&self) -> &StereoNetConfig {
@@ -289,9 +299,9 @@ impl StereoNet {
         view: View,
         readout: Readout,
     ) -> Result<(Tensor<4>, Option<Tensor<4>>), ModelError> {
-        let [b, _, h, w] = left.dims();
+        let [_, _, h, w] = left.dims();
         let cost = self.costs(left, right, &[view])?; // [B, D, Hp, Wp]
-        let crop = |x: Tensor<4>| if x.dims()[2..] == [h, w] { x } else { x.slice([0..b, 0..1, 0..h, 0..w]) };
+        let crop = |x| crop_to(x, h, w);
         let confidence = match self.config.aggregator {
             AggregatorKind::MlArgmax => None,
             AggregatorKind::SoftArgmax => Some(crop(crate::aggregator::peak_mass(cost.clone(), readout))),
@@ -309,10 +319,8 @@ impl StereoNet {
         readout: Readout,
     ) -> Result<Vec<Tensor<4>>, ModelError> {
         let [b, _, h, w] = left.dims();
-        let (hp, wp) = self.config.padded_size(h, w);
         let cost = self.costs(left, right, views)?;
-        let disp = self.aggregator.forward_with(cost, readout); // [V·B, 1, Hp, Wp]
-        let disp = if (hp, wp) == (h, w) { disp } else { disp.slice([0..views.len() * b, 0..1, 0..h, 0..w]) };
+        let disp = crop_to(self.aggregator.forward_with(cost, readout), h, w); // [V·B, 1, H, W]
         Ok((0..views.len()).map(|v| disp.clone().narrow(0, v * b, b)).collect())
     }
 

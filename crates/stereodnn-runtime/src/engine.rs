@@ -571,7 +571,7 @@ pub fn soft_argmax(
     assert!(cost.len() >= planes * height * width && out.len() >= height * width, "soft_argmax: sizes");
     let hw = height * width;
     // Full is the window that holds every plane, so both readouts share one kernel.
-    let radius = window_radius(readout, planes);
+    let radius = readout.window_radius_px(planes);
     let rows = CostRows { cost, planes, radius, hw };
     out[..hw].par_chunks_mut(width).enumerate().for_each(|(y, row)| match isa {
         // SAFETY: `isa` was detected on this CPU.
@@ -582,15 +582,6 @@ pub fn soft_argmax(
         // SAFETY: plain Rust.
         _ => unsafe { soft_argmax_row::<simd::Portable>(&rows, y * width, row) },
     });
-}
-
-/// Half-width in planes of `readout`'s window around the least-cost plane: every plane for
-/// [`Readout::Full`].
-fn window_radius(readout: Readout, planes: usize) -> usize {
-    match readout {
-        Readout::Full => planes,
-        Readout::Peak { radius_px } => radius_px.min(planes),
-    }
 }
 
 /// The probability mass that the softmax of `−cost` puts inside `readout`'s window around the
@@ -607,7 +598,7 @@ pub fn peak_mass(
 ) {
     assert!(cost.len() >= planes * height * width && out.len() >= height * width, "peak_mass: sizes");
     let hw = height * width;
-    let radius = window_radius(readout, planes);
+    let radius = readout.window_radius_px(planes);
     out[..hw].par_chunks_mut(width).enumerate().for_each(|(y, row)| {
         let at = |d: usize, x: usize| cost[d * hw + y * width + x];
         // Plane-major within the row, so each plane's costs are read in order.

@@ -228,6 +228,24 @@ pub struct Refinement {
 /// A left disparity and, where the network gives one, its confidence per pixel (row-major, [0, 1]).
 pub type Estimate = (DisparityMap, Option<Vec<f32>>);
 
+/// The runtime's estimate of the left disparity: the network's own (`mirrored` false) or the
+/// mirrored pair's, with its confidence when `confident`.
+pub fn runtime_estimate(
+    engine: &mut stereodnn_runtime::Engine,
+    left: &ImageRgb,
+    right: &ImageRgb,
+    mirrored: bool,
+    confident: bool,
+) -> Result<Estimate> {
+    let view = stereodnn_core::View::Left;
+    Ok(match (mirrored, confident) {
+        (false, false) => (engine.infer_view(left, right, view)?, None),
+        (false, true) => engine.infer_view_with_confidence(left, right, view)?,
+        (true, false) => (engine.infer_mirrored(left, right)?, None),
+        (true, true) => engine.infer_mirrored_with_confidence(left, right)?,
+    })
+}
+
 impl Refinement {
     /// Whether the filter weighs votes by the network's confidence (so the estimates need it).
     pub fn uses_confidence(&self) -> bool {
@@ -410,11 +428,7 @@ impl Predictor {
     /// its confidence mirrored back too when asked.
     fn predict_mirrored(&mut self, left: &ImageRgb, right: &ImageRgb, confident: bool) -> Result<Estimate> {
         if let Inner::Runtime(engine) = &mut self.inner {
-            return Ok(if confident {
-                engine.infer_mirrored_with_confidence(left, right)?
-            } else {
-                (engine.infer_mirrored(left, right)?, None)
-            });
+            return runtime_estimate(engine, left, right, true, confident);
         }
         let (disparity, mut confidence) =
             self.predict_view(&right.mirrored(), &left.mirrored(), stereodnn_core::View::Right, confident)?;

@@ -1,7 +1,9 @@
 //! `stereodnn bench`: inference time of the paper's Table 5 rows on the runtime and on the Burn
 //! model (same weights), optionally beside ONNX Runtime, and training-step time (`--train`).
 
-use crate::predict::{refine_label, ModelSource, Predictor, ReadoutArgs, RefineArgs, Refinement};
+use crate::predict::{
+    refine_label, runtime_estimate, ModelSource, Predictor, ReadoutArgs, RefineArgs, Refinement,
+};
 use anyhow::{bail, Context, Result};
 use std::time::Instant;
 use stereodnn_core::{ImageRgb, Readout};
@@ -141,22 +143,11 @@ fn time_refine(
     repeats: usize,
 ) -> Result<f64> {
     let confident = refine.uses_confidence();
-    let view = stereodnn_runtime::View::Left;
-    let raw = if confident {
-        engine.infer_view_with_confidence(left, right, view)?
-    } else {
-        (engine.infer(left, right)?, None)
-    };
+    let raw = runtime_estimate(engine, left, right, false, confident)?;
     let mut times = Vec::with_capacity(repeats);
     for _ in 0..repeats {
         let t = Instant::now();
-        refine.apply(&raw, left, || {
-            Ok(if confident {
-                engine.infer_mirrored_with_confidence(left, right)?
-            } else {
-                (engine.infer_mirrored(left, right)?, None)
-            })
-        })?;
+        refine.apply(&raw, left, || runtime_estimate(engine, left, right, true, confident))?;
         times.push(t.elapsed().as_secs_f64() * 1e3);
     }
     Ok(median(times))
