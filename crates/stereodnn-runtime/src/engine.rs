@@ -137,7 +137,8 @@ impl Plan {
         n += 2 * len(self.mid);
         n += net.upsampler.scratch_len(self.planes, self.h, self.w);
         n += self.ml_in.map_or(0, len) + 2 * self.ml_hidden.map_or(0, len) + self.ml_out.map_or(0, len);
-        n + self.cost_len + self.height * self.width
+        // The disparity and the readout's mass.
+        n + self.cost_len + 2 * self.height * self.width
     }
 }
 
@@ -163,6 +164,8 @@ struct Workspace {
     ml_out: Option<Volume>,
     cost: Vec<f32>,
     disparity: Vec<f32>,
+    /// The readout window's probability mass per pixel, from the soft-argmax pass.
+    mass: Vec<f32>,
 }
 
 impl Workspace {
@@ -191,6 +194,7 @@ impl Workspace {
             ml_out: plan.ml_out.map(alloc),
             cost: vec![0.0; plan.cost_len],
             disparity: vec![0.0; plan.height * plan.width],
+            mass: vec![0.0; plan.height * plan.width],
             plan,
         })
     }
@@ -203,7 +207,7 @@ impl Workspace {
         n += self.mid_a.bytes() + self.mid_b.bytes() + self.up_scratch.bytes();
         n += self.ml_in.as_ref().map_or(0, Volume::bytes) + self.ml_out.as_ref().map_or(0, Volume::bytes);
         n += self.ml_h.as_ref().map_or(0, |v| v[0].bytes() + v[1].bytes());
-        n += (self.cost.len() + self.disparity.len()) * 4;
+        n += (self.cost.len() + self.disparity.len() + self.mass.len()) * 4;
         n + self.fused.as_ref().map_or(0, FusedScratch::bytes)
     }
 }
@@ -307,8 +311,9 @@ impl Engine {
     }
 
     /// [`Engine::infer_view`] and the network's confidence in each pixel: the probability mass of
-    /// the readout's window ([`peak_mass`]; 1 everywhere with [`Readout::Full`]). `None` for
-    /// ML-argmax networks, which regress disparity without a distribution over it.
+    /// the readout's window (the second output of [`soft_argmax`]; 1 everywhere with
+    /// [`Readout::Full`]). `None` for ML-argmax networks, which regress disparity without a
+    /// distribution over it.
     pub fn infer_view_with_confidence(
         &mut self,
         left: &ImageRgb,
@@ -320,10 +325,7 @@ impl Engine {
             return Ok((disparity, None));
         }
         let ws = self.ws.as_ref().ok_or_else(|| RuntimeError::BadSize("no workspace".into()))?;
-        let (w, h) = (left.width(), left.height());
-        let mut mass = vec![0.0; w * h];
-        peak_mass(self.net.readout, &ws.cost, self.net.max_disp, h, w, &mut mass);
-        Ok((disparity, Some(mass)))
+        Ok((disparity, Some(ws.mass[..left.width() * left.height()].to_vec())))
     }
 
     /// [`Engine::infer_mirrored`] with its confidence, mirrored back like the map.
@@ -549,16 +551,22 @@ fn run(
         let dst = Strided { base: 0, sd: height * width, sy: width, sx: 1 };
         net.upsampler.forward(u, &mut ws.up_scratch, (d, height, width), &mut ws.cost, dst)?;
         prof.step("upsampler");
-        soft_argmax(net.isa, net.readout, &ws.cost, d, height, width, &mut ws.disparity);
+        soft_argmax(net.isa, net.readout, &ws.cost, d, height, width, &mut ws.disparity, &mut ws.mass);
         prof.step("soft argmax");
     }
     Ok(())
 }
 
-/// Disparity from the upsampled cost `[planes][height][width]` by `readout`: the expectation
-/// `Σ d · e^{−cost[d]} / Σ e^{−cost[d]}` over all planes ([`Readout::Full`]), or over the planes within
-/// the radius of the first plane of least cost ([`Readout::Peak`]). Max-subtracted, so stable for
-/// any cost.
+/// Disparity from the upsampled cost `[planes][height][width]` by `readout` into `out`: the
+/// expectation `Σ d · e^{−cost[d]} / Σ e^{−cost[d]}` over all planes ([`Readout::Full`]), or over
+/// the planes within the radius of the first plane of least cost ([`Readout::Peak`]). Max-subtracted,
+/// so stable for any cost.
+///
+/// Into `mass`, the probability mass that the softmax of `−cost` puts inside that window: the
+/// network's confidence in the disparity read there (1 when one surface explains the cost, about ½
+/// when two do; 1 everywhere with [`Readout::Full`]). It shares the pass because it needs the same
+/// least-cost plane and exponentials, plus one sum over every plane.
+#[allow(clippy::too_many_arguments)]
 pub fn soft_argmax(
     isa: Isa,
     readout: Readout,
@@ -567,65 +575,24 @@ pub fn soft_argmax(
     height: usize,
     width: usize,
     out: &mut [f32],
+    mass: &mut [f32],
 ) {
-    assert!(cost.len() >= planes * height * width && out.len() >= height * width, "soft_argmax: sizes");
     let hw = height * width;
+    assert!(cost.len() >= planes * hw && out.len() >= hw && mass.len() >= hw, "soft_argmax: sizes");
     // Full is the window that holds every plane, so both readouts share one kernel.
     let radius = readout.window_radius_px(planes);
     let rows = CostRows { cost, planes, radius, hw };
-    out[..hw].par_chunks_mut(width).enumerate().for_each(|(y, row)| match isa {
-        // SAFETY: `isa` was detected on this CPU.
-        #[cfg(target_arch = "x86_64")]
-        Isa::Avx512 => unsafe { soft_argmax_row_avx512(&rows, y * width, row) },
-        #[cfg(target_arch = "x86_64")]
-        Isa::Avx2 => unsafe { soft_argmax_row_avx2(&rows, y * width, row) },
-        // SAFETY: plain Rust.
-        _ => unsafe { soft_argmax_row::<simd::Portable>(&rows, y * width, row) },
-    });
-}
-
-/// The probability mass that the softmax of `−cost` puts inside `readout`'s window around the
-/// least-cost plane, per pixel of the upsampled cost `[planes][height][width]`: the network's
-/// confidence in the disparity [`soft_argmax`] reads there (1 when one surface explains the cost,
-/// about ½ when two do). [`Readout::Full`]'s window holds every plane, so its mass is 1.
-pub fn peak_mass(
-    readout: Readout,
-    cost: &[f32],
-    planes: usize,
-    height: usize,
-    width: usize,
-    out: &mut [f32],
-) {
-    assert!(cost.len() >= planes * height * width && out.len() >= height * width, "peak_mass: sizes");
-    let hw = height * width;
-    let radius = readout.window_radius_px(planes);
-    out[..hw].par_chunks_mut(width).enumerate().for_each(|(y, row)| {
-        let at = |d: usize, x: usize| cost[d * hw + y * width + x];
-        // Plane-major within the row, so each plane's costs are read in order.
-        let mut least: Vec<(f32, usize)> = (0..width).map(|x| (at(0, x), 0)).collect();
-        for d in 1..planes {
-            for (x, l) in least.iter_mut().enumerate() {
-                if at(d, x) < l.0 {
-                    *l = (at(d, x), d);
-                }
-            }
-        }
-        let mut total = vec![0.0f32; width];
-        row.fill(0.0);
-        for d in 0..planes {
-            for x in 0..width {
-                let (m, k) = least[x];
-                let e = simd::exp_neg(m - at(d, x));
-                total[x] += e;
-                if d.abs_diff(k) <= radius {
-                    row[x] += e;
-                }
-            }
-        }
-        for (r, t) in row.iter_mut().zip(&total) {
-            *r /= t;
-        }
-    });
+    out[..hw].par_chunks_mut(width).zip(mass[..hw].par_chunks_mut(width)).enumerate().for_each(
+        |(y, (row, mass_row))| match isa {
+            // SAFETY: `isa` was detected on this CPU.
+            #[cfg(target_arch = "x86_64")]
+            Isa::Avx512 => unsafe { soft_argmax_row_avx512(&rows, y * width, row, mass_row) },
+            #[cfg(target_arch = "x86_64")]
+            Isa::Avx2 => unsafe { soft_argmax_row_avx2(&rows, y * width, row, mass_row) },
+            // SAFETY: plain Rust.
+            _ => unsafe { soft_argmax_row::<simd::Portable>(&rows, y * width, row, mass_row) },
+        },
+    );
 }
 
 /// The upsampled cost `[planes][H·W]` and the readout's window radius (≥ planes: every plane).
@@ -638,19 +605,19 @@ struct CostRows<'a> {
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f,fma")]
-unsafe fn soft_argmax_row_avx512(rows: &CostRows, start: usize, row: &mut [f32]) {
-    soft_argmax_row::<simd::x86::Avx512>(rows, start, row)
+unsafe fn soft_argmax_row_avx512(rows: &CostRows, start: usize, row: &mut [f32], mass: &mut [f32]) {
+    soft_argmax_row::<simd::x86::Avx512>(rows, start, row, mass)
 }
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
-unsafe fn soft_argmax_row_avx2(rows: &CostRows, start: usize, row: &mut [f32]) {
-    soft_argmax_row::<simd::x86::Avx2>(rows, start, row)
+unsafe fn soft_argmax_row_avx2(rows: &CostRows, start: usize, row: &mut [f32], mass: &mut [f32]) {
+    soft_argmax_row::<simd::x86::Avx2>(rows, start, row, mass)
 }
 
 /// One row of [`soft_argmax`]: pixels `start .. start + row.len()` of every plane.
 #[inline(always)]
-unsafe fn soft_argmax_row<S: Simd>(rows: &CostRows, start: usize, row: &mut [f32]) {
+unsafe fn soft_argmax_row<S: Simd>(rows: &CostRows, start: usize, row: &mut [f32], mass: &mut [f32]) {
     let CostRows { cost, planes, radius, hw } = *rows;
     let n = row.len();
     let body = n - n % S::LANES;
@@ -667,7 +634,7 @@ unsafe fn soft_argmax_row<S: Simd>(rows: &CostRows, start: usize, row: &mut [f32
             k = S::select_pos(S::add(m, S::mul(v, S::splat(-1.0))), S::splat(d as f32), k);
             m = S::min(m, v);
         }
-        let (mut s, mut t) = (S::zero(), S::zero());
+        let (mut s, mut t, mut all) = (S::zero(), S::zero(), S::zero());
         for d in 0..planes {
             let dv = S::splat(d as f32);
             let off = S::add(dv, S::mul(k, S::splat(-1.0)));
@@ -675,20 +642,24 @@ unsafe fn soft_argmax_row<S: Simd>(rows: &CostRows, start: usize, row: &mut [f32
             let inside = S::add(S::splat(reach), S::mul(dist, S::splat(-1.0)));
             // exp(−cost + min) ≤ 1
             let e = simd::exp_v::<S>(S::fmadd(S::load(c.add(d * hw + x)), S::splat(-1.0), m));
+            all = S::add(all, e);
             let e = S::select_pos(inside, e, S::zero());
             s = S::add(s, e);
             t = S::fmadd(e, dv, t);
         }
         let mut sv = [0.0f32; 16];
         let mut tv = [0.0f32; 16];
+        let mut av = [0.0f32; 16];
         S::store(sv.as_mut_ptr(), s);
         S::store(tv.as_mut_ptr(), t);
+        S::store(av.as_mut_ptr(), all);
         for i in 0..S::LANES {
             row[x + i] = tv[i] / sv[i];
+            mass[x + i] = sv[i] / av[i];
         }
         x += S::LANES;
     }
-    for (x, out) in row.iter_mut().enumerate().skip(body) {
+    for (x, (out, mass)) in row.iter_mut().zip(mass.iter_mut()).enumerate().skip(body) {
         let at = |d: usize| *c.add(d * hw + x);
         let mut k = 0;
         for d in 1..planes {
@@ -697,13 +668,17 @@ unsafe fn soft_argmax_row<S: Simd>(rows: &CostRows, start: usize, row: &mut [f32
             }
         }
         let m = at(k);
-        let (mut s, mut t) = (0.0f32, 0.0f32);
-        for d in k.saturating_sub(radius)..=(k + radius).min(planes - 1) {
+        let (mut s, mut t, mut all) = (0.0f32, 0.0f32, 0.0f32);
+        for d in 0..planes {
             let e = simd::exp_neg(m - at(d));
-            s += e;
-            t += d as f32 * e;
+            all += e;
+            if d.abs_diff(k) <= radius {
+                s += e;
+                t += d as f32 * e;
+            }
         }
         *out = t / s;
+        *mass = s / all;
     }
 }
 
@@ -720,27 +695,34 @@ mod tests {
     use crate::testutil::{max_abs_diff, rand_vec};
 
     #[test]
-    fn peak_mass_matches_its_definition() {
+    fn soft_argmax_mass_matches_its_definition() {
+        // 21 pixels a row: a SIMD body and a scalar tail for every ISA.
         let (d, h, w) = (9, 3, 21);
         let mut cost = rand_vec(d * h * w, 52);
         for v in cost.iter_mut() {
             *v *= 6.0;
         }
         cost[7] = 1e4; // huge costs must not overflow
-        let mut out = vec![0.0; h * w];
-        for radius_px in [0, 1, 3, 20] {
-            peak_mass(Readout::Peak { radius_px }, &cost, d, h, w, &mut out);
-            for (p, &got) in out.iter().enumerate() {
-                let at = |i: usize| cost[i * h * w + p] as f64;
-                let k = (0..d).fold(0, |k, i| if at(i) < at(k) { i } else { k });
-                let e = |i: usize| (at(k) - at(i)).exp();
-                let inside: f64 = (0..d).filter(|i| i.abs_diff(k) <= radius_px).map(e).sum();
-                let want = inside / (0..d).map(e).sum::<f64>();
-                assert!((got as f64 - want).abs() < 1e-4, "radius {radius_px}, pixel {p}: {got} vs {want}");
+        let mut disparity = vec![0.0; h * w];
+        let mut mass = vec![0.0; h * w];
+        for isa in Isa::available() {
+            for radius_px in [0, 1, 3, 20] {
+                soft_argmax(isa, Readout::Peak { radius_px }, &cost, d, h, w, &mut disparity, &mut mass);
+                for (p, &got) in mass.iter().enumerate() {
+                    let at = |i: usize| cost[i * h * w + p] as f64;
+                    let k = (0..d).fold(0, |k, i| if at(i) < at(k) { i } else { k });
+                    let e = |i: usize| (at(k) - at(i)).exp();
+                    let inside: f64 = (0..d).filter(|i| i.abs_diff(k) <= radius_px).map(e).sum();
+                    let want = inside / (0..d).map(e).sum::<f64>();
+                    assert!(
+                        (got as f64 - want).abs() < 1e-4,
+                        "{isa:?} radius {radius_px}, pixel {p}: {got} vs {want}"
+                    );
+                }
             }
+            soft_argmax(isa, Readout::Full, &cost, d, h, w, &mut disparity, &mut mass);
+            assert!(mass.iter().all(|&m| (m - 1.0).abs() < 1e-6), "{isa:?}");
         }
-        peak_mass(Readout::Full, &cost, d, h, w, &mut out);
-        assert!(out.iter().all(|&m| (m - 1.0).abs() < 1e-6));
     }
 
     #[test]
@@ -754,12 +736,13 @@ mod tests {
         cost[h * w + 5] = -1e4;
         for isa in Isa::available() {
             let mut out = vec![0.0; h * w];
-            soft_argmax(isa, Readout::Full, &cost, d, h, w, &mut out);
+            let mut mass = vec![0.0; h * w];
+            soft_argmax(isa, Readout::Full, &cost, d, h, w, &mut out, &mut mass);
             let want = reference::soft_argmax(&cost, d, h, w);
             assert!(max_abs_diff(&out, &want) < 1e-4, "{isa:?}");
             assert!((out[5] - 1.0).abs() < 1e-4);
             for radius_px in [0, 1, 3, 8, 20] {
-                soft_argmax(isa, Readout::Peak { radius_px }, &cost, d, h, w, &mut out);
+                soft_argmax(isa, Readout::Peak { radius_px }, &cost, d, h, w, &mut out, &mut mass);
                 let want = reference::soft_argmax_peak(&cost, d, h, w, radius_px);
                 assert!(max_abs_diff(&out, &want) < 1e-4, "{isa:?} radius {radius_px}");
             }
@@ -782,8 +765,9 @@ mod tests {
         for isa in Isa::available() {
             let mut full = vec![0.0; h * w];
             let mut peak = vec![0.0; h * w];
-            soft_argmax(isa, Readout::Full, &cost, d, h, w, &mut full);
-            soft_argmax(isa, Readout::Peak { radius_px: 6 }, &cost, d, h, w, &mut peak);
+            let mut mass = vec![0.0; h * w];
+            soft_argmax(isa, Readout::Full, &cost, d, h, w, &mut full, &mut mass);
+            soft_argmax(isa, Readout::Peak { radius_px: 6 }, &cost, d, h, w, &mut peak, &mut mass);
             for p in (0..h * w).filter(|&p| p != tie) {
                 assert!((full[p] - 22.0).abs() < 0.01, "{isa:?}: full {} at {p}", full[p]);
                 assert!((peak[p] - 10.0).abs() < 0.01, "{isa:?}: peak {} at {p}", peak[p]);

@@ -31,7 +31,9 @@
 //! 4. 3D encoder-decoder ([`conv::Conv`], [`conv::Deconv3d`] with fused ELU / skip-add-ELU).
 //! 5. Upsampler ([`conv::Upsampler`]) written cropped into the cost, then soft argmax
 //!    ([`engine::soft_argmax`], over all planes as the paper and training do, or around the peak:
-//!    [`Network::with_readout`]) or the ML-argmax convolutions; disparity cropped to the input size.
+//!    [`Network::with_readout`]; the same pass gives the window's probability mass, the confidence
+//!    that [`WeightedMedian::apply_votes`] can weigh by) or the ML-argmax convolutions; disparity
+//!    cropped to the input size.
 //!
 //! Every buffer is allocated once per input size and reused ([`Engine`]);
 //! [`estimate_peak_bytes`] predicts the memory of a request without allocating it.

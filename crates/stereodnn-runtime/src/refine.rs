@@ -33,7 +33,7 @@ pub struct WeightedMedian {
 
 /// One estimate of a view's disparity, with the network's confidence in it where known: per pixel,
 /// in [0, 1], row-major like the map (the probability mass of the readout's window, see
-/// [`crate::engine::peak_mass`]).
+/// [`crate::engine::soft_argmax`]).
 #[derive(Debug, Clone, Copy)]
 pub struct Vote<'a> {
     /// The estimate.
@@ -128,12 +128,11 @@ impl WeightedMedian {
     /// raised to the filter's exponent: where the network was unsure (occlusions, plain regions,
     /// the side of an edge it blurred) the surer neighbours and the other estimate outvote it.
     pub fn apply_votes(&self, votes: &[Vote], guide: &ImageRgb) -> Result<DisparityMap, RuntimeError> {
-        let maps: Vec<&DisparityMap> = votes.iter().map(|v| v.disparity).collect();
-        let Some(first) = maps.first() else {
+        let Some(first) = votes.first() else {
             return Err(RuntimeError::BadSetting("weighted median: no disparity map to filter".into()));
         };
-        let (w, h) = (first.width(), first.height());
-        for (i, m) in maps.iter().enumerate() {
+        let (w, h) = (first.disparity.width(), first.disparity.height());
+        for (i, m) in votes.iter().map(|v| v.disparity).enumerate() {
             if (m.width(), m.height()) != (w, h) {
                 return Err(RuntimeError::BadSize(format!(
                     "weighted median: disparity map {i} is {}×{} but map 0 is {w}×{h}",
@@ -171,10 +170,14 @@ impl WeightedMedian {
         let sigma = self.sigma_color_levels / 255.0;
         let neg_inv_two_sigma_sq = -1.0 / (2.0 * sigma * sigma);
         let planes = [guide.plane(0), guide.plane(1), guide.plane(2)];
-        let sources: Vec<Source> = maps
+        let sources: Vec<Source> = votes
             .iter()
             .zip(&factors)
-            .map(|(m, f)| Source { values: m.values_px(), valid: m.valid(), factor: f.as_deref() })
+            .map(|(v, f)| Source {
+                values: v.disparity.values_px(),
+                valid: v.disparity.valid(),
+                factor: f.as_deref(),
+            })
             .collect();
         let valid: Vec<bool> = (0..w * h).map(|p| sources.iter().any(|s| s.valid[p])).collect();
         let r = self.radius_px;
