@@ -551,29 +551,26 @@ fn run(
         let dst = Strided { base: 0, sd: height * width, sy: width, sx: 1 };
         net.upsampler.forward(u, &mut ws.up_scratch, (d, height, width), &mut ws.cost, dst)?;
         prof.step("upsampler");
-        soft_argmax(net.isa, net.readout, &ws.cost, d, height, width, &mut ws.disparity, &mut ws.mass);
+        soft_argmax(net.isa, net.readout, &ws.cost, (d, height, width), &mut ws.disparity, &mut ws.mass);
         prof.step("soft argmax");
     }
     Ok(())
 }
 
-/// Disparity from the upsampled cost `[planes][height][width]` by `readout` into `out`: the
-/// expectation `Σ d · e^{−cost[d]} / Σ e^{−cost[d]}` over all planes ([`Readout::Full`]), or over
-/// the planes within the radius of the first plane of least cost ([`Readout::Peak`]). Max-subtracted,
-/// so stable for any cost.
+/// Disparity from the upsampled cost `[planes][height][width]` (its shape given as that triple) by
+/// `readout` into `out`: the expectation `Σ d · e^{−cost[d]} / Σ e^{−cost[d]}` over all planes
+/// ([`Readout::Full`]), or over the planes within the radius of the first plane of least cost
+/// ([`Readout::Peak`]). Max-subtracted, so stable for any cost.
 ///
 /// Into `mass`, the probability mass that the softmax of `−cost` puts inside that window: the
 /// network's confidence in the disparity read there (1 when one surface explains the cost, about ½
 /// when two do; 1 everywhere with [`Readout::Full`]). It shares the pass because it needs the same
 /// least-cost plane and exponentials, plus one sum over every plane.
-#[allow(clippy::too_many_arguments)]
 pub fn soft_argmax(
     isa: Isa,
     readout: Readout,
     cost: &[f32],
-    planes: usize,
-    height: usize,
-    width: usize,
+    (planes, height, width): (usize, usize, usize),
     out: &mut [f32],
     mass: &mut [f32],
 ) {
@@ -707,7 +704,7 @@ mod tests {
         let mut mass = vec![0.0; h * w];
         for isa in Isa::available() {
             for radius_px in [0, 1, 3, 20] {
-                soft_argmax(isa, Readout::Peak { radius_px }, &cost, d, h, w, &mut disparity, &mut mass);
+                soft_argmax(isa, Readout::Peak { radius_px }, &cost, (d, h, w), &mut disparity, &mut mass);
                 for (p, &got) in mass.iter().enumerate() {
                     let at = |i: usize| cost[i * h * w + p] as f64;
                     let k = (0..d).fold(0, |k, i| if at(i) < at(k) { i } else { k });
@@ -720,7 +717,7 @@ mod tests {
                     );
                 }
             }
-            soft_argmax(isa, Readout::Full, &cost, d, h, w, &mut disparity, &mut mass);
+            soft_argmax(isa, Readout::Full, &cost, (d, h, w), &mut disparity, &mut mass);
             assert!(mass.iter().all(|&m| (m - 1.0).abs() < 1e-6), "{isa:?}");
         }
     }
@@ -737,12 +734,12 @@ mod tests {
         for isa in Isa::available() {
             let mut out = vec![0.0; h * w];
             let mut mass = vec![0.0; h * w];
-            soft_argmax(isa, Readout::Full, &cost, d, h, w, &mut out, &mut mass);
+            soft_argmax(isa, Readout::Full, &cost, (d, h, w), &mut out, &mut mass);
             let want = reference::soft_argmax(&cost, d, h, w);
             assert!(max_abs_diff(&out, &want) < 1e-4, "{isa:?}");
             assert!((out[5] - 1.0).abs() < 1e-4);
             for radius_px in [0, 1, 3, 8, 20] {
-                soft_argmax(isa, Readout::Peak { radius_px }, &cost, d, h, w, &mut out, &mut mass);
+                soft_argmax(isa, Readout::Peak { radius_px }, &cost, (d, h, w), &mut out, &mut mass);
                 let want = reference::soft_argmax_peak(&cost, d, h, w, radius_px);
                 assert!(max_abs_diff(&out, &want) < 1e-4, "{isa:?} radius {radius_px}");
             }
@@ -766,8 +763,8 @@ mod tests {
             let mut full = vec![0.0; h * w];
             let mut peak = vec![0.0; h * w];
             let mut mass = vec![0.0; h * w];
-            soft_argmax(isa, Readout::Full, &cost, d, h, w, &mut full, &mut mass);
-            soft_argmax(isa, Readout::Peak { radius_px: 6 }, &cost, d, h, w, &mut peak, &mut mass);
+            soft_argmax(isa, Readout::Full, &cost, (d, h, w), &mut full, &mut mass);
+            soft_argmax(isa, Readout::Peak { radius_px: 6 }, &cost, (d, h, w), &mut peak, &mut mass);
             for p in (0..h * w).filter(|&p| p != tie) {
                 assert!((full[p] - 22.0).abs() < 0.01, "{isa:?}: full {} at {p}", full[p]);
                 assert!((peak[p] - 10.0).abs() < 0.01, "{isa:?}: peak {} at {p}", peak[p]);
