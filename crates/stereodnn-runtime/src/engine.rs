@@ -691,14 +691,16 @@ mod tests {
     use crate::reference;
     use crate::testutil::{max_abs_diff, rand_vec};
 
+    /// A random cost volume of `len` values in `scale` times `rand_vec`'s range.
+    fn scaled_cost(len: usize, seed: u64, scale: f32) -> Vec<f32> {
+        rand_vec(len, seed).into_iter().map(|v| v * scale).collect()
+    }
+
     #[test]
     fn soft_argmax_mass_matches_its_definition() {
         // 21 pixels a row: a SIMD body and a scalar tail for every ISA.
         let (d, h, w) = (9, 3, 21);
-        let mut cost = rand_vec(d * h * w, 52);
-        for v in cost.iter_mut() {
-            *v *= 6.0;
-        }
+        let mut cost = scaled_cost(d * h * w, 52, 6.0);
         cost[7] = 1e4; // huge costs must not overflow
         let mut disparity = vec![0.0; h * w];
         let mut mass = vec![0.0; h * w];
@@ -725,10 +727,7 @@ mod tests {
     #[test]
     fn soft_argmax_matches_reference_and_is_stable() {
         let (d, h, w) = (9, 3, 21);
-        let mut cost = rand_vec(d * h * w, 51);
-        for v in cost.iter_mut() {
-            *v *= 30.0;
-        }
+        let mut cost = scaled_cost(d * h * w, 51, 30.0);
         cost[5] = 1e4; // huge costs must not overflow
         cost[h * w + 5] = -1e4;
         for isa in Isa::available() {
