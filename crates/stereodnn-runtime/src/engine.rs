@@ -21,6 +21,7 @@ use crate::conv::{Conv, Epilogue, Strided, SyncPtr};
 use crate::error::RuntimeError;
 use crate::first_layer::{correlation_volume, FusedScratch};
 use crate::net::{First, Network, Preset, Readout, Tower, FEATURES};
+use crate::refine::Estimate;
 use crate::simd::{self, Isa, Simd};
 use crate::volume::{round_up, Volume};
 
@@ -56,6 +57,8 @@ struct Plan {
     ml_out: Option<Shape>,
     /// Floats of the soft-argmax cost `D × H × W` (0 for ML-argmax).
     cost_len: usize,
+    /// Floats of the readout window's mass, `H × W` (0 for ML-argmax, which has no readout).
+    mass_len: usize,
 }
 
 impl Plan {
@@ -92,16 +95,17 @@ impl Plan {
         let (dm, hm, wm) = grid(s_count);
         let mid = (dm, hm, wm, widths[s_count], net.mid_b.out_cs(), 1, 1);
         let d = net.max_disp;
-        let (ml_in, ml_hidden, ml_out, cost_len) = if preset.ml_argmax() {
+        let (ml_in, ml_hidden, ml_out, cost_len, mass_len) = if preset.ml_argmax() {
             let hidden = net.aggregator[0].out_cs();
             (
                 Some((1, hp, wp, d, round_up(d, 16), 0, 1)),
                 Some((1, hp, wp, d, hidden, 0, 1)),
                 Some((1, hp, wp, 1, net.aggregator[4].out_cs(), 0, 1)),
                 0,
+                0,
             )
         } else {
-            (None, None, None, d * height * width)
+            (None, None, None, d * height * width, height * width)
         };
         Ok(Plan {
             height,
@@ -122,6 +126,7 @@ impl Plan {
             ml_hidden,
             ml_out,
             cost_len,
+            mass_len,
         })
     }
 
@@ -137,8 +142,7 @@ impl Plan {
         n += 2 * len(self.mid);
         n += net.upsampler.scratch_len(self.planes, self.h, self.w);
         n += self.ml_in.map_or(0, len) + 2 * self.ml_hidden.map_or(0, len) + self.ml_out.map_or(0, len);
-        // The disparity and the readout's mass.
-        n + self.cost_len + 2 * self.height * self.width
+        n + self.cost_len + self.height * self.width + self.mass_len
     }
 }
 
@@ -194,7 +198,7 @@ impl Workspace {
             ml_out: plan.ml_out.map(alloc),
             cost: vec![0.0; plan.cost_len],
             disparity: vec![0.0; plan.height * plan.width],
-            mass: vec![0.0; plan.height * plan.width],
+            mass: vec![0.0; plan.mass_len],
             plan,
         })
     }
@@ -319,13 +323,13 @@ impl Engine {
         left: &ImageRgb,
         right: &ImageRgb,
         view: View,
-    ) -> Result<(DisparityMap, Option<Vec<f32>>), RuntimeError> {
+    ) -> Result<Estimate, RuntimeError> {
         let disparity = self.infer_view(left, right, view)?;
         if self.net.preset.ml_argmax() {
-            return Ok((disparity, None));
+            return Ok(Estimate { disparity, confidence: None });
         }
         let ws = self.ws.as_ref().ok_or_else(|| RuntimeError::BadSize("no workspace".into()))?;
-        Ok((disparity, Some(ws.mass[..left.width() * left.height()].to_vec())))
+        Ok(Estimate { disparity, confidence: Some(ws.mass[..left.width() * left.height()].to_vec()) })
     }
 
     /// [`Engine::infer_mirrored`] with its confidence, mirrored back like the map.
@@ -333,14 +337,9 @@ impl Engine {
         &mut self,
         left: &ImageRgb,
         right: &ImageRgb,
-    ) -> Result<(DisparityMap, Option<Vec<f32>>), RuntimeError> {
+    ) -> Result<Estimate, RuntimeError> {
         self.check_twin()?;
-        let (disparity, mut mass) =
-            self.infer_view_with_confidence(&right.mirrored(), &left.mirrored(), View::Right)?;
-        for row in mass.iter_mut().flat_map(|m| m.chunks_exact_mut(left.width())) {
-            row.reverse();
-        }
-        Ok((disparity.mirrored(), mass))
+        Ok(self.infer_view_with_confidence(&right.mirrored(), &left.mirrored(), View::Right)?.mirrored())
     }
 
     /// Left-view disparity (px), `[H][W]`, borrowed from the workspace (no allocation after the first

@@ -59,6 +59,6 @@ pub(crate) mod testutil;
 pub use engine::{estimate_peak_bytes, Engine, View};
 pub use error::RuntimeError;
 pub use net::{Network, Preset, Readout};
-pub use refine::{Vote, WeightedMedian};
+pub use refine::{Estimate, Vote, WeightedMedian};
 pub use simd::Isa;
 pub use volume::Volume;

@@ -42,6 +42,33 @@ pub struct Vote<'a> {
     pub confidence: Option<&'a [f32]>,
 }
 
+/// An owned estimate of a view's disparity and, where the network gives one, its confidence (as in
+/// [`Vote`]): what [`crate::Engine::infer_view_with_confidence`] returns, whichever engine made it.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Estimate {
+    /// The disparity.
+    pub disparity: DisparityMap,
+    /// Its confidence per pixel, row-major; `None` where the network has none (ML-argmax).
+    pub confidence: Option<Vec<f32>>,
+}
+
+impl Estimate {
+    /// This estimate as one vote of [`WeightedMedian::apply_votes`].
+    pub fn vote(&self) -> Vote<'_> {
+        Vote { disparity: &self.disparity, confidence: self.confidence.as_deref() }
+    }
+
+    /// The estimate mirrored left-right, its confidence with it: how an estimate of the mirrored
+    /// pair is brought back to the original image.
+    pub fn mirrored(mut self) -> Estimate {
+        let width = self.disparity.width();
+        for row in self.confidence.iter_mut().flat_map(|m| m.chunks_exact_mut(width)) {
+            row.reverse();
+        }
+        Estimate { disparity: self.disparity.mirrored(), confidence: self.confidence }
+    }
+}
+
 impl WeightedMedian {
     /// Window half-width the commands use: fixed on the synthetic validation set (NOTES.md,
     /// session 19) among radii up to 5, the largest whose cost stays a tenth of the small
@@ -558,5 +585,24 @@ mod tests {
         let err = WeightedMedian::DEFAULT.apply_pooled(&[&a, &b], &grey(8, 6, |_, _| 0.0)).unwrap_err();
         assert!(err.to_string().contains("map 1 is 7×6"), "{err}");
         assert!(WeightedMedian::DEFAULT.apply_pooled(&[], &grey(8, 6, |_, _| 0.0)).is_err());
+    }
+
+    #[test]
+    fn a_mirrored_estimate_reverses_each_row_of_the_map_and_its_confidence() {
+        let (w, h) = (5, 3);
+        let confidence: Vec<f32> = (0..w * h).map(|i| i as f32 / 100.0).collect();
+        let e = Estimate { disparity: map(w, h, |x, y| (10 * y + x) as f32), confidence: Some(confidence) };
+        let m = e.clone().mirrored();
+        let c = m.confidence.as_deref().unwrap();
+        for y in 0..h {
+            for x in 0..w {
+                assert_eq!(m.disparity.get(x, y), e.disparity.get(w - 1 - x, y));
+                assert_eq!(c[y * w + x], ((y * w + w - 1 - x) as f32) / 100.0);
+            }
+        }
+        assert_eq!(m.mirrored(), e);
+        let plain = Estimate { disparity: map(w, h, |x, _| x as f32), confidence: None };
+        assert_eq!(plain.clone().mirrored().vote().confidence, None);
+        assert_eq!(plain.clone().mirrored().mirrored(), plain);
     }
 }

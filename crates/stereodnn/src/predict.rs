@@ -4,7 +4,7 @@
 use anyhow::{bail, Context, Result};
 use std::path::{Path, PathBuf};
 use stereodnn_core::{DisparityMap, ImageRgb, Readout};
-use stereodnn_runtime::{Vote, WeightedMedian};
+use stereodnn_runtime::{Estimate, WeightedMedian};
 
 /// A trained model compiled into the binary.
 pub struct EmbeddedModel {
@@ -225,9 +225,6 @@ pub struct Refinement {
     pub mirrored_pair: bool,
 }
 
-/// A left disparity and, where the network gives one, its confidence per pixel (row-major, [0, 1]).
-pub type Estimate = (DisparityMap, Option<Vec<f32>>);
-
 /// The runtime's estimate of the left disparity: the network's own (`mirrored` false) or the
 /// mirrored pair's, with its confidence when `confident`.
 pub fn runtime_estimate(
@@ -238,10 +235,11 @@ pub fn runtime_estimate(
     confident: bool,
 ) -> Result<Estimate> {
     let view = stereodnn_core::View::Left;
+    let plain = |disparity| Estimate { disparity, confidence: None };
     Ok(match (mirrored, confident) {
-        (false, false) => (engine.infer_view(left, right, view)?, None),
+        (false, false) => plain(engine.infer_view(left, right, view)?),
         (false, true) => engine.infer_view_with_confidence(left, right, view)?,
-        (true, false) => (engine.infer_mirrored(left, right)?, None),
+        (true, false) => plain(engine.infer_mirrored(left, right)?),
         (true, true) => engine.infer_mirrored_with_confidence(left, right)?,
     })
 }
@@ -260,14 +258,11 @@ impl Refinement {
         left: &ImageRgb,
         mirrored: impl FnOnce() -> Result<Estimate>,
     ) -> Result<DisparityMap> {
-        fn vote(e: &Estimate) -> Vote<'_> {
-            Vote { disparity: &e.0, confidence: e.1.as_deref() }
-        }
         if self.mirrored_pair {
             let second = mirrored()?;
-            Ok(self.filter.apply_votes(&[vote(raw), vote(&second)], left)?)
+            Ok(self.filter.apply_votes(&[raw.vote(), second.vote()], left)?)
         } else {
-            Ok(self.filter.apply_votes(&[vote(raw)], left)?)
+            Ok(self.filter.apply_votes(&[raw.vote()], left)?)
         }
     }
 }
@@ -417,52 +412,59 @@ impl Predictor {
     /// Left disparity of a rectified pair (same size), in pixels.
     pub fn predict(&mut self, left: &ImageRgb, right: &ImageRgb) -> Result<DisparityMap> {
         let Some(refine) = self.refine else {
-            return Ok(self.predict_view(left, right, stereodnn_core::View::Left, false)?.0);
+            return Ok(self.estimate(left, right, false, false)?.disparity);
         };
         let confident = refine.uses_confidence();
-        let raw = self.predict_view(left, right, stereodnn_core::View::Left, confident)?;
-        refine.apply(&raw, left, || self.predict_mirrored(left, right, confident))
+        let raw = self.estimate(left, right, false, confident)?;
+        refine.apply(&raw, left, || self.estimate(left, right, true, confident))
     }
 
-    /// The second left disparity, from the mirrored pair (see [`RefineKind::MirrorMedian`]), with
-    /// its confidence mirrored back too when asked.
-    fn predict_mirrored(&mut self, left: &ImageRgb, right: &ImageRgb, confident: bool) -> Result<Estimate> {
-        if let Inner::Runtime(engine) = &mut self.inner {
-            return runtime_estimate(engine, left, right, true, confident);
-        }
-        let (disparity, mut confidence) =
-            self.predict_view(&right.mirrored(), &left.mirrored(), stereodnn_core::View::Right, confident)?;
-        for row in confidence.iter_mut().flat_map(|m| m.chunks_exact_mut(left.width())) {
-            row.reverse();
-        }
-        Ok((disparity.mirrored(), confidence))
-    }
-
-    /// The network's own disparity of `view`, before any refinement, with its confidence when
+    /// The network's own left disparity before any refinement (`mirrored` false), or the second
+    /// one from the mirrored pair (see [`RefineKind::MirrorMedian`]), with its confidence when
     /// `confident` (and the network has one).
-    fn predict_view(
+    fn estimate(
         &mut self,
         left: &ImageRgb,
         right: &ImageRgb,
-        view: stereodnn_core::View,
+        mirrored: bool,
         confident: bool,
     ) -> Result<Estimate> {
-        let (w, h) = (left.width(), left.height());
+        use stereodnn_core::View;
+        let readout = self.readout;
         match &mut self.inner {
-            Inner::Runtime(engine) if confident => Ok(engine.infer_view_with_confidence(left, right, view)?),
-            Inner::Runtime(engine) => Ok((engine.infer_view(left, right, view)?, None)),
+            Inner::Runtime(engine) => runtime_estimate(engine, left, right, mirrored, confident),
+            Inner::Burn(net, device) if mirrored => {
+                let (l, r) = (right.mirrored(), left.mirrored());
+                Ok(burn_estimate(net, device, (&l, &r), View::Right, readout, confident)?.mirrored())
+            }
             Inner::Burn(net, device) => {
-                let (l, r) = (burn_image(left, device), burn_image(right, device));
-                let (out, confidence) = if confident {
-                    net.try_infer_view_with_confidence(l, r, view, self.readout)?
-                } else {
-                    (net.try_infer_view_with(l, r, view, self.readout)?, None)
-                };
-                let confidence = confidence.map(burn_values).transpose()?;
-                Ok((DisparityMap::from_dense(w, h, burn_values(out)?)?, confidence))
+                burn_estimate(net, device, (left, right), View::Left, readout, confident)
             }
         }
     }
+}
+
+/// The Burn network's own disparity of `view` of the pair `(left, right)`, with its confidence when
+/// `confident` (and the network has one).
+fn burn_estimate(
+    net: &stereodnn_model::StereoNet,
+    device: &burn::prelude::Device,
+    (left, right): (&ImageRgb, &ImageRgb),
+    view: stereodnn_core::View,
+    readout: Readout,
+    confident: bool,
+) -> Result<Estimate> {
+    let (l, r) = (burn_image(left, device), burn_image(right, device));
+    let (out, confidence) = if confident {
+        net.try_infer_view_with_confidence(l, r, view, readout)?
+    } else {
+        (net.try_infer_view_with(l, r, view, readout)?, None)
+    };
+    let confidence = confidence.map(burn_values).transpose()?;
+    Ok(Estimate {
+        disparity: DisparityMap::from_dense(left.width(), left.height(), burn_values(out)?)?,
+        confidence,
+    })
 }
 
 /// An image as the Burn model's input, `[1, 3, H, W]`.

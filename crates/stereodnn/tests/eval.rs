@@ -284,18 +284,13 @@ fn the_readout_and_the_refinement_reach_both_engines_and_eval() {
     let net = stereodnn_runtime::Network::load(&model, None).unwrap().with_readout(readout);
     let mut engine = stereodnn_runtime::Engine::new(net);
     let right_img = stereodnn_io::read_image(&right).unwrap();
-    let (first, c0) =
-        engine.infer_view_with_confidence(&guide, &right_img, stereodnn_runtime::View::Left).unwrap();
-    assert_eq!(first.values_px(), &raw[..]);
-    let (second, c1) = engine.infer_mirrored_with_confidence(&guide, &right_img).unwrap();
-    let votes = [
-        stereodnn_runtime::Vote { disparity: &first, confidence: c0.as_deref() },
-        stereodnn_runtime::Vote { disparity: &second, confidence: c1.as_deref() },
-    ];
-    let pooled = filter.apply_votes(&votes, &guide).unwrap();
+    let first = engine.infer_view_with_confidence(&guide, &right_img, stereodnn_runtime::View::Left).unwrap();
+    assert_eq!(first.disparity.values_px(), &raw[..]);
+    let second = engine.infer_mirrored_with_confidence(&guide, &right_img).unwrap();
+    let pooled = filter.apply_votes(&[first.vote(), second.vote()], &guide).unwrap();
     assert_eq!(pooled.values_px(), &peak[..], "infer's mirror-median is not the library's");
     assert!(single != peak, "the mirrored pair changed nothing");
-    let colour_only = filter.apply_pooled(&[&first, &second], &guide).unwrap();
+    let colour_only = filter.apply_pooled(&[&first.disparity, &second.disparity], &guide).unwrap();
     assert!(colour_only.values_px() != &peak[..], "the confidences changed nothing");
     let narrow = infer("narrow", &["--refine-radius-px", "1", "--refine-sigma-color", "5"]);
     assert!(narrow != peak, "--refine-radius-px / --refine-sigma-color are ignored");

@@ -118,7 +118,7 @@ fn runtime_confidence_matches_burn() {
             stereodnn_runtime::Network::load(&path, Some(runtime_preset)).unwrap().with_readout(readout),
         );
         for view in [View::Left, View::Right] {
-            let (_, ours) = engine.infer_view_with_confidence(&left, &right, view).unwrap();
+            let ours = engine.infer_view_with_confidence(&left, &right, view).unwrap().confidence;
             let (_, theirs) = net
                 .try_infer_view_with_confidence(
                     to_tensor(&left, &device),
