@@ -20,9 +20,9 @@ pub struct EmbeddedModel {
 /// its config, training log and the command that reproduces it (see `models/README.md`).
 pub const EMBEDDED: &[EmbeddedModel] = &[
     EmbeddedModel {
-        name: "small-synth-v20",
-        summary: "small preset, D = 64: random dots (correlation warm start), then near/far synthetic pairs with lidar+photo, three cosine decays, two fine-tunes on larger crops, sixteen on whole frames, the last thirteen with thin blades, the last five at half the rate, averaged with the stage before (models/small-synth-v20)",
-        bytes: include_bytes!("../../../models/small-synth-v20/weights.safetensors"),
+        name: "small-synth-v21",
+        summary: "small preset, D = 64: random dots (correlation warm start), then near/far synthetic pairs with lidar+photo, three cosine decays, two fine-tunes on larger crops, seventeen on whole frames, the last fourteen with thin blades, the last six at half the rate (models/small-synth-v21)",
+        bytes: include_bytes!("../../../models/small-synth-v21/weights.safetensors"),
     },
     EmbeddedModel {
         name: "tiny-synth-v6",
