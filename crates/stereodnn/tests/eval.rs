@@ -299,21 +299,27 @@ fn the_readout_and_the_refinement_reach_both_engines_and_eval() {
     let gap = |a: &[f32], b: &[f32]| a.iter().zip(b).map(|(x, y)| (x - y).abs()).fold(0.0, f32::max);
     assert!(gap(&peak, &full) > 0.1, "the default (peak) readout equals the full one");
     assert!(argmax.iter().all(|d| d.fract() == 0.0), "radius 0 is the plain argmax");
-    // The Burn model reads out alike; the peak readout may flip where two disparities nearly tie,
-    // so compare the median there.
-    let full_burn = infer("full-burn", &["--readout", "full", "--engine", "burn"]);
+    // The Burn model reads out alike. Only the full readout without refinement is close
+    // everywhere: the peak readout may flip where two disparities nearly tie, and the weighted
+    // median may pick a neighbour's vote where two nearly tie in weight (the random weights
+    // differ per run, so some runs have such ties), so compare the median gap there.
+    let full_raw = infer("full-raw", &["--readout", "full", "--refine", "none"]);
     let full_burn_raw =
         infer("full-burn-raw", &["--readout", "full", "--engine", "burn", "--refine", "none"]);
-    assert!(full_burn_raw != full_burn, "the Burn engine skips the refinement");
-    assert!(gap(&full, &full_burn) < 1e-2, "full: runtime and Burn differ by {}", gap(&full, &full_burn));
-    let peak_burn = infer("peak-burn", &["--engine", "burn"]);
-    let mut diffs: Vec<f32> = peak.iter().zip(&peak_burn).map(|(a, b)| (a - b).abs()).collect();
-    diffs.sort_by(f32::total_cmp);
-    assert!(
-        diffs[diffs.len() / 2] < 1e-3,
-        "peak: runtime and Burn differ, median {}",
+    let gap_raw = gap(&full_raw, &full_burn_raw);
+    assert!(gap_raw < 1e-3, "full, unrefined: runtime and Burn differ by {gap_raw}");
+    let median_gap = |a: &[f32], b: &[f32]| {
+        let mut diffs: Vec<f32> = a.iter().zip(b).map(|(x, y)| (x - y).abs()).collect();
+        diffs.sort_by(f32::total_cmp);
         diffs[diffs.len() / 2]
-    );
+    };
+    let full_burn = infer("full-burn", &["--readout", "full", "--engine", "burn"]);
+    assert!(full_burn_raw != full_burn, "the Burn engine skips the refinement");
+    let full_median = median_gap(&full, &full_burn);
+    assert!(full_median < 1e-3, "full: runtime and Burn differ, median {full_median}");
+    let peak_burn = infer("peak-burn", &["--engine", "burn"]);
+    let peak_median = median_gap(&peak, &peak_burn);
+    assert!(peak_median < 1e-3, "peak: runtime and Burn differ, median {peak_median}");
     // eval scores what infer writes, readout included.
     let out = dir.path().join("eval");
     for (readout, want) in [("full", &full), ("peak", &peak)] {
