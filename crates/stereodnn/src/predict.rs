@@ -4,7 +4,7 @@
 use anyhow::{bail, Context, Result};
 use std::path::{Path, PathBuf};
 use stereodnn_core::{DisparityMap, ImageRgb, Readout};
-use stereodnn_runtime::{Estimate, WeightedMedian};
+use stereodnn_runtime::{Estimate, SegmentPlanes, WeightedMedian};
 
 /// A trained model compiled into the binary.
 pub struct EmbeddedModel {
@@ -184,6 +184,12 @@ pub struct RefineArgs {
     /// e^(-1/2); default 15.
     #[arg(long)]
     pub refine_sigma_color: Option<f32>,
+    /// Leave out the plane fits that follow the median: by default, each plain colour region of
+    /// the left image (neighbours within 2 levels, at least 500 px) whose estimate lies mostly
+    /// (half or more within 1 px) on one plane is set to that plane, since the network has no cue
+    /// to match inside a surface without texture.
+    #[arg(long)]
+    pub no_planes: bool,
 }
 
 impl RefineArgs {
@@ -194,8 +200,8 @@ impl RefineArgs {
             RefineKind::MirrorMedian => true,
             RefineKind::Median => false,
             RefineKind::None => {
-                if self.refine_radius_px.is_some() || self.refine_sigma_color.is_some() {
-                    bail!("--refine-radius-px and --refine-sigma-color apply to --refine median and mirror-median only (given with --refine none)")
+                if self.refine_radius_px.is_some() || self.refine_sigma_color.is_some() || self.no_planes {
+                    bail!("--refine-radius-px, --refine-sigma-color and --no-planes apply to --refine median and mirror-median only (given with --refine none)")
                 }
                 return Ok(None);
             }
@@ -211,7 +217,8 @@ impl RefineArgs {
         } else {
             filter
         };
-        Ok(Some(Refinement { filter, mirrored_pair }))
+        let planes = (!self.no_planes).then_some(SegmentPlanes::DEFAULT);
+        Ok(Some(Refinement { filter, mirrored_pair, planes }))
     }
 }
 
@@ -223,6 +230,8 @@ pub struct Refinement {
     pub filter: WeightedMedian,
     /// Whether the mirrored pair's estimate votes too (a second network run).
     pub mirrored_pair: bool,
+    /// The plane fits over plain segments that follow the filter, if any.
+    pub planes: Option<SegmentPlanes>,
 }
 
 /// The runtime's estimate of the left disparity: the network's own (`mirrored` false) or the
@@ -258,11 +267,15 @@ impl Refinement {
         left: &ImageRgb,
         mirrored: impl FnOnce() -> Result<Estimate>,
     ) -> Result<DisparityMap> {
-        if self.mirrored_pair {
+        let filtered = if self.mirrored_pair {
             let second = mirrored()?;
-            Ok(self.filter.apply_votes(&[raw.vote(), second.vote()], left)?)
+            self.filter.apply_votes(&[raw.vote(), second.vote()], left)?
         } else {
-            Ok(self.filter.apply_votes(&[raw.vote()], left)?)
+            self.filter.apply_votes(&[raw.vote()], left)?
+        };
+        match &self.planes {
+            Some(planes) => Ok(planes.apply(&filtered, left)?),
+            None => Ok(filtered),
         }
     }
 }
@@ -272,6 +285,9 @@ impl std::fmt::Display for Refinement {
         write!(f, "{}", self.filter)?;
         if self.mirrored_pair {
             write!(f, " pooled with the mirrored pair's estimate")?;
+        }
+        if let Some(planes) = &self.planes {
+            write!(f, ", then {planes}")?;
         }
         Ok(())
     }

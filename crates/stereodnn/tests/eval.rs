@@ -275,8 +275,13 @@ fn the_readout_and_the_refinement_reach_both_engines_and_eval() {
     let guide = stereodnn_io::read_image(&left).unwrap();
     let raw_map = DisparityMap::from_dense(96, 48, raw.clone()).unwrap();
     let filter = stereodnn_runtime::WeightedMedian::DEFAULT;
+    // Both are followed by the plane fits over plain segments unless --no-planes.
+    let planes = stereodnn_runtime::SegmentPlanes::DEFAULT;
     let refined = filter.apply(&raw_map, &guide).unwrap();
-    assert_eq!(refined.values_px(), &single[..], "infer's median is not the library's");
+    let unplaned = infer("median-no-planes", &["--refine", "median", "--no-planes"]);
+    assert_eq!(refined.values_px(), &unplaned[..], "infer's median is not the library's");
+    let planed = planes.apply(&refined, &guide).unwrap();
+    assert_eq!(planed.values_px(), &single[..], "infer's median and planes are not the library's");
     assert!(raw != single, "the refinement changed nothing");
     // The default pools the mirrored pair's estimate into the same filter, each vote weighted by
     // the network's confidence.
@@ -288,14 +293,17 @@ fn the_readout_and_the_refinement_reach_both_engines_and_eval() {
     assert_eq!(first.disparity.values_px(), &raw[..]);
     let second = engine.infer_mirrored_with_confidence(&guide, &right_img).unwrap();
     let pooled = filter.apply_votes(&[first.vote(), second.vote()], &guide).unwrap();
+    let pooled = planes.apply(&pooled, &guide).unwrap();
     assert_eq!(pooled.values_px(), &peak[..], "infer's mirror-median is not the library's");
     assert!(single != peak, "the mirrored pair changed nothing");
     let colour_only = filter.apply_pooled(&[&first.disparity, &second.disparity], &guide).unwrap();
+    let colour_only = planes.apply(&colour_only, &guide).unwrap();
     assert!(colour_only.values_px() != &peak[..], "the confidences changed nothing");
     let narrow = infer("narrow", &["--refine-radius-px", "1", "--refine-sigma-color", "5"]);
     assert!(narrow != peak, "--refine-radius-px / --refine-sigma-color are ignored");
     let full = infer("full", &["--readout", "full"]);
-    let argmax = infer("argmax", &["--peak-radius-px", "0"]);
+    // The median keeps the taps' whole values; the plane fits would not.
+    let argmax = infer("argmax", &["--peak-radius-px", "0", "--no-planes"]);
     let gap = |a: &[f32], b: &[f32]| a.iter().zip(b).map(|(x, y)| (x - y).abs()).fold(0.0, f32::max);
     assert!(gap(&peak, &full) > 0.1, "the default (peak) readout equals the full one");
     assert!(argmax.iter().all(|d| d.fract() == 0.0), "radius 0 is the plain argmax");

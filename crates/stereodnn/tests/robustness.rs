@@ -342,6 +342,8 @@ fn infer_refuses_bad_max_disp() {
         &["--refine-radius-px", "--refine median"],
         Some(&out),
     );
+    let o = infer(&l, &r, &out, &["--refine", "none", "--no-planes"]);
+    refused("--no-planes with --refine none", &o, &["--no-planes", "--refine median"], Some(&out));
     for (flag, v, needle) in [
         ("--refine-radius-px", "0", "radius 0 px"),
         ("--refine-radius-px", "-1", "--refine-radius-px"),
