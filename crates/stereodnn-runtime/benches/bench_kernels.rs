@@ -145,6 +145,16 @@ fn bench_refine(c: &mut Criterion) {
             b.iter(|| f.apply(&disparity, &guide).unwrap())
         });
     }
+    // The plane fits: over a plain guide every block is one segment and is fitted (the most work),
+    // over the textured one no segment is large enough (the union-find pass alone).
+    let plain: Vec<f32> = (0..3 * w * h).map(|i| 0.2 + 0.25 * step(i % w, (i / w) % h)).collect();
+    let plain = stereodnn_core::ImageRgb::from_planar(w, h, plain).unwrap();
+    let planes = stereodnn_runtime::SegmentPlanes::DEFAULT;
+    for (name, image) in [("plain", &plain), ("textured", &guide)] {
+        group.bench_with_input(BenchmarkId::new("segment_planes_384x192", name), image, |b, g| {
+            b.iter(|| planes.apply(&disparity, g).unwrap())
+        });
+    }
     group.finish();
 }
 
