@@ -260,22 +260,11 @@ impl DisjointSets {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::testutil::{grey, map};
 
-    /// A guide with colour `colour(x, y)` in 8-bit levels (all three channels alike).
-    fn guide(w: usize, h: usize, colour: impl Fn(usize, usize) -> u8) -> ImageRgb {
-        let mut img = ImageRgb::filled(w, h, [0.0; 3]).unwrap();
-        for y in 0..h {
-            for x in 0..w {
-                for c in 0..3 {
-                    img.set(c, x, y, colour(x, y) as f32 / 255.0);
-                }
-            }
-        }
-        img
-    }
-
-    fn map(w: usize, h: usize, d: impl Fn(usize, usize) -> f32) -> DisparityMap {
-        DisparityMap::from_dense(w, h, (0..w * h).map(|i| d(i % w, i / w)).collect()).unwrap()
+    /// A grey guide with level `level(x, y)` in 8-bit levels.
+    fn guide(w: usize, h: usize, level: impl Fn(usize, usize) -> u8) -> ImageRgb {
+        grey(w, h, |x, y| level(x, y) as f32 / 255.0)
     }
 
     /// A deterministic hash in [0, 1) per pixel, for noise and textures.

@@ -325,22 +325,7 @@ fn median_of_three(a: f32, b: f32, c: f32) -> f32 {
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    fn grey(w: usize, h: usize, level: impl Fn(usize, usize) -> f32) -> ImageRgb {
-        let mut img = ImageRgb::filled(w, h, [0.0; 3]).unwrap();
-        for y in 0..h {
-            for x in 0..w {
-                for c in 0..3 {
-                    img.set(c, x, y, level(x, y));
-                }
-            }
-        }
-        img
-    }
-
-    fn map(w: usize, h: usize, d: impl Fn(usize, usize) -> f32) -> DisparityMap {
-        DisparityMap::from_dense(w, h, (0..w * h).map(|i| d(i % w, i / w)).collect()).unwrap()
-    }
+    use crate::testutil::{grey, map};
 
     /// The filter written as its definition: every window pixel with its weight, sorted, walked.
     /// Outside the image, the nearest border pixel stands in.
