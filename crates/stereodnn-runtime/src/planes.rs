@@ -113,14 +113,21 @@ impl SegmentPlanes {
                 }
             }
         }
-        let mut members: std::collections::HashMap<usize, Vec<usize>> = std::collections::HashMap::new();
+        // Only valid pixels join, so a set's size counts its valid pixels; the segments come in
+        // the order of their first pixel.
+        let mut slot = vec![usize::MAX; w * h];
+        let mut segments: Vec<Vec<usize>> = Vec::new();
         for p in (0..w * h).filter(|&p| valid[p]) {
-            members.entry(sets.root(p)).or_default().push(p);
+            let root = sets.root(p);
+            if (sets.size[root] as usize) < self.min_area_px {
+                continue;
+            }
+            if slot[root] == usize::MAX {
+                slot[root] = segments.len();
+                segments.push(Vec::with_capacity(sets.size[root] as usize));
+            }
+            segments[slot[root]].push(p);
         }
-        let mut segments: Vec<Vec<usize>> =
-            members.into_values().filter(|s| s.len() >= self.min_area_px).collect();
-        // Segments are disjoint, so the order only fixes the output's bits for a given input.
-        segments.sort_unstable_by_key(|s| s[0]);
         segments
     }
 
