@@ -20,9 +20,9 @@ pub struct EmbeddedModel {
 /// its config, training log and the command that reproduces it (see `models/README.md`).
 pub const EMBEDDED: &[EmbeddedModel] = &[
     EmbeddedModel {
-        name: "small-synth-v21",
-        summary: "small preset, D = 64: random dots (correlation warm start), then near/far synthetic pairs with lidar+photo, three cosine decays, two fine-tunes on larger crops, seventeen on whole frames, the last fourteen with thin blades, the last six at half the rate (models/small-synth-v21)",
-        bytes: include_bytes!("../../../models/small-synth-v21/weights.safetensors"),
+        name: "small-synth-v22",
+        summary: "small preset, D = 64: random dots (correlation warm start), then near/far synthetic pairs with lidar+photo, three cosine decays, two fine-tunes on larger crops, eighteen on whole frames, the last fifteen with thin blades, the last seven at half the rate, averaged with the stage before (models/small-synth-v22)",
+        bytes: include_bytes!("../../../models/small-synth-v22/weights.safetensors"),
     },
     EmbeddedModel {
         name: "tiny-synth-v6",
