@@ -139,6 +139,11 @@ impl SegmentPlanes {
             segment.iter().fold((0.0, 0.0), |(sx, sy), &p| (sx + (p % w) as f64, sy + (p / w) as f64));
         let (cx, cy) = (cx / n, cy / n);
         let point = |p: usize| ((p % w) as f64 - cx, (p / w) as f64 - cy, values[p] as f64);
+        // How far the estimate at `p` lies from the centred plane `[a, b, c]`.
+        let residual = |p: usize, [a, b, c]: [f64; 3]| {
+            let (u, v, d) = point(p);
+            (d - (a * u + b * v + c)).abs()
+        };
         // The inlier distance is also the Huber scale: residuals within it count fully.
         let huber = self.inlier_px as f64;
         let mut plane: Option<[f64; 3]> = None;
@@ -148,8 +153,8 @@ impl SegmentPlanes {
             let mut rhs = [0.0f64; 3];
             for &p in segment {
                 let (u, v, d) = point(p);
-                let weight = plane.map_or(1.0, |[a, b, c]| {
-                    let r = (d - (a * u + b * v + c)).abs();
+                let weight = plane.map_or(1.0, |plane| {
+                    let r = residual(p, plane);
                     if r <= huber {
                         1.0
                     } else {
@@ -166,14 +171,9 @@ impl SegmentPlanes {
             }
             plane = Some(solve3(m, rhs)?);
         }
-        let [a, b, c] = plane?;
-        let inliers = segment
-            .iter()
-            .filter(|&&p| {
-                let (u, v, d) = point(p);
-                (d - (a * u + b * v + c)).abs() <= huber
-            })
-            .count();
+        let plane = plane?;
+        let inliers = segment.iter().filter(|&&p| residual(p, plane) <= huber).count();
+        let [a, b, c] = plane;
         (inliers as f64 >= self.min_inlier_fraction as f64 * n).then_some(Plane {
             a,
             b,
