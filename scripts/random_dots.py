@@ -1,5 +1,5 @@
 """Random-dot stereo pairs in the KITTI 2015 layout (image_2, image_3, disp_occ_0, disp_noc_0), for
-the first stage of the default model's curriculum (docs: NOTES.md, session 3). Random dots carry no
+the first stage of the default model's curriculum. Random dots carry no
 monocular cue, so a network can only lower its error on them by matching.
 
     .venv/bin/python scripts/random_dots.py OUT [COUNT] [WIDTH] [HEIGHT] [SEED] [--soft]
@@ -8,7 +8,7 @@ Needs numpy and opencv-python-headless (the project's .venv has both). The left 
 one at x - d over a background and 1-3 fronto-parallel rectangles; disparities stay below 16 px.
 By default the dots are sharp (one random colour per pixel) and disparities whole pixels; --soft
 blurs the dots (sigma 0.8 px) and uses a slanted background with sub-pixel disparities, which the
-half-resolution features of tiny did not learn to match in 800 steps (NOTES.md, session 3).
+half-resolution features of tiny did not learn to match in 800 steps.
 Superseded by `stereodnn synth --random-dots` (--soft-dots); kept: models/tiny-synth-v3 used it.
 """
 import os

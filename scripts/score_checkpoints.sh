@@ -10,9 +10,8 @@
 # goes to runs/RUN/aloe.tsv. Why: the run's 16-pair validation set and Aloe
 # disagree at the level we now train at, so a checkpoint to embed is chosen by
 # both, and `best.safetensors` only follows the validation set. It stops once the run's last
-# step is scored. Scores use the commands' default readout and refinement (the peak readout since
-# session 16, the weighted-median refinement since session 19; tables of earlier runs have the full
-# soft argmax, then no refinement).
+# step is scored. Scores use the commands' default readout and refinement (the peak readout and
+# the weighted-median refinement).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 run=${1:?usage: score_checkpoints.sh RUN [EVERY] [HELDOUT_EVERY]}

@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Applies the model-selection rule of session 17 (NOTES.md) to a finished curriculum stage.
+# Applies the synthetic model-selection rule (docs/TRAINING.md) to a finished curriculum stage.
 #
 #   bash scripts/select_stage.sh RUN DEFAULT_WEIGHTS
 #

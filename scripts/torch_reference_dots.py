@@ -1,6 +1,6 @@
 # An independent PyTorch copy of the `tiny` preset (concat or correlation volume) trained on fresh
 # random-dot pairs, as a reference for crates/stereodnn-model/examples/learn_dots.rs: it tells a bug
-# in our stack from a property of the architecture (NOTES.md, session 3). Not part of the product.
+# in our stack from a property of the architecture. Not part of the product.
 #   python scripts/torch_reference_dots.py concat|correlation STEPS LR [he]   (env: BN=1, LINEAR_LAST=1)
 # Needs torch (pip install torch), which the project's venv does not install.
 import torch, torch.nn as nn, torch.nn.functional as F, sys

@@ -30,8 +30,8 @@ pub enum Readout {
 
 impl Readout {
     /// Radius of the default readout, in planes: the best of 1, 2, 3, 4, 6 and 8 on our synthetic
-    /// validation set (64 pairs at 384×192, D = 64) with the embedded small model (NOTES.md,
-    /// session 16); 4 to 8 are within 0.05 points of D1 of each other.
+    /// validation set (64 pairs at 384×192, D = 64) with the embedded small model; 4 to 8 are
+    /// within 0.05 points of D1 of each other.
     pub const DEFAULT_RADIUS_PX: usize = 6;
 
     /// What the commands (`infer`, `demo`, `eval`, `export-onnx`) use unless told otherwise. Not a

@@ -185,7 +185,7 @@ impl TrainBatch {
     /// The dense-truth masks of both views with the weights of `weights` in place of 1 at occluded
     /// pixels ([`crate::occlusion::visibility`], found from the truth after augmentation), for a
     /// loss that averages with these as weights. Occluded pixels are a tenth of the truth but a
-    /// third or more of the errors of a trained network (NOTES.md, session 17), and the plain mean
+    /// third or more of the errors of a trained network, and the plain mean
     /// lets the visible pixels drown their gradient.
     /// With [`OcclusionWeights::NONE`] these are the masks themselves, and no visibility is found.
     pub fn dense_weights(&self, weights: OcclusionWeights) -> (Vec<f32>, Vec<f32>) {

@@ -3,7 +3,7 @@
 //!
 //! `cargo run --release -p stereodnn-model --example learn_dots -- [PRESET] [STEPS] [LR] [concat|correlation] [BATCH]`
 //!
-//! Switches of the session-3 and session-6 experiments (NOTES.md), set in the environment:
+//! Switches of the random-dot learning experiments, set in the environment:
 //! - `UNFUSED=1`: build the cost volume instead of the fused first layer;
 //! - `DIFFERENCE_FIRST_CONV=1`: start the first 3D conv as a feature difference
 //!   (`StereoNet::with_difference_first_conv`);

@@ -143,7 +143,7 @@ impl StereoNetConfig {
     /// of roughly independent features, so its spread is about √F times theirs; dividing by the
     /// full √F, though, delayed learning on random dots past 800 steps (it starts within ~150
     /// undivided), while undivided activations put the ONNX equivalence at 1.2e-3 px. 2 keeps
-    /// most of the signal (NOTES.md, session 3).
+    /// most of the signal.
     pub fn volume_scale(&self) -> f64 {
         match self.cost_volume {
             CostVolumeKind::Concat => 1.0,

@@ -6,7 +6,7 @@
 //! about 6× per ELU layer: through the ~13 layers of `tiny` the disparity at initialization hardly
 //! depended on the images (0.005 px change when the right image was replaced by the left), and even
 //! the correlation variant did not learn random-dot pairs in 300 steps, which it does in 200 with
-//! this one (NOTES.md, session 3). `fan_in` counts the taps that reach one output: for a stride-2
+//! this one. `fan_in` counts the taps that reach one output: for a stride-2
 //! transposed conv 1/8 of the 27, on average.
 
 use burn::module::Param;

@@ -90,8 +90,7 @@ impl StereoNet {
     /// The concat presets do not learn to match from random weights on the budgets we train with
     /// (random-dot pairs: none in 4600 steps, here and in an independent PyTorch copy), while the
     /// same network with a correlation volume learns within a few hundred steps; starting the concat
-    /// network from the correlation network's features and 3D stack, it matches within ~200 more
-    /// (NOTES.md, session 3).
+    /// network from the correlation network's features and 3D stack, it matches within ~200 more.
     pub fn warm_started_from(mut self, warm: StereoNet) -> Result<StereoNet, ModelError> {
         let (a, b) = (&self.config, &warm.config);
         if a.preset != b.preset
@@ -124,8 +123,8 @@ impl StereoNet {
     /// Why: after [`Self::warm_started_from`], a fresh first conv feeds the trained 3D stack a
     /// signal with no matching in it, and the concat network may settle on the image-independent
     /// mean disparity before it learns to match: on our random dots it did in every run of
-    /// session 6 (tiny and small, three seeds, both kernels), while the same stage took off in
-    /// sessions 3–4 (NOTES.md, session 6).
+    /// one trial (tiny and small, three seeds, both kernels), while the same stage had taken off
+    /// before the warm start was added.
     ///
     /// # Shapes
     /// - first conv weight `[C_out, 2F, 3, 3, 3]` → the same shape

@@ -37,7 +37,7 @@ pub struct SegmentPlanes {
 const ROUNDS: usize = 10;
 
 impl SegmentPlanes {
-    /// The fit the commands use: fixed on the synthetic validation set (NOTES.md, session 27).
+    /// The fit the commands use: fixed on the synthetic validation set.
     /// A step of 2 levels joins the smooth shading of a plain surface but not an 8-bit photo's
     /// noise; 500 px (about 0.7 % of a 384×192 frame) is enough pixels for three parameters.
     pub const DEFAULT: Self =

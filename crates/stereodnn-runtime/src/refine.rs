@@ -70,14 +70,13 @@ impl Estimate {
 }
 
 impl WeightedMedian {
-    /// Window half-width the commands use: fixed on the synthetic validation set (NOTES.md,
-    /// session 19) among radii up to 5, the largest whose cost stays a tenth of the small
-    /// network's.
+    /// Window half-width the commands use: fixed on the synthetic validation set among radii up to 5,
+    /// the largest whose cost stays a tenth of the small network's.
     pub const DEFAULT_RADIUS_PX: usize = 5;
     /// Colour scale the commands use, in 8-bit levels (fixed with the radius).
     pub const DEFAULT_SIGMA_COLOR_LEVELS: f32 = 15.0;
-    /// Exponent of the confidence in a vote's weight: of 0, 4, 8 and 16 on the synthetic sets
-    /// (NOTES.md, session 24) 8 and 16 gain a little more D1 but lose more EPE; 0 is colour only.
+    /// Exponent of the confidence in a vote's weight: of 0, 4, 8 and 16 on the synthetic sets,
+    /// 8 and 16 gain a little more D1 but lose more EPE; 0 is colour only.
     pub const DEFAULT_CONFIDENCE_EXPONENT: f32 = 4.0;
     /// The filter the commands use unless told otherwise.
     pub const DEFAULT: Self = Self {

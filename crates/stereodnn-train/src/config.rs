@@ -248,7 +248,7 @@ pub struct LossSection {
     #[serde(skip_serializing_if = "Option::is_none")]
     pub without_target: Option<String>,
     /// A factor on all four λ of the batches without a target pixel. Their photometric loss is
-    /// several times the supervised one of the other batches (NOTES.md, session 5), so under
+    /// several times the supervised one of the other batches, so under
     /// Adam they set the step size and direction for the whole mix; a factor below 1 evens that
     /// out. `None`: 1.
     #[serde(skip_serializing_if = "Option::is_none")]
@@ -329,13 +329,13 @@ pub struct OptimSection {
     /// Cosine schedule: the step where the decay starts, `lr` held constant before it (0: decay
     /// over the whole run). A run continued with `--resume --set optim.decay_start=…
     /// --set run.steps=…` anneals with its Adam state kept: a fresh start of the anneal from the
-    /// weights alone lost ~500 steps to Adam's restart (NOTES.md, sessions 7–8).
+    /// weights alone lost ~500 steps to Adam's restart.
     #[serde(skip_serializing_if = "is_default")]
     pub decay_start: u64,
     /// Steps over which the learning rate ramps linearly up to the schedule's value (0: none).
     /// For a run started from trained weights with a fresh Adam: its first updates are ~`lr` on
-    /// every weight at once, whatever the gradient's size, and session 7's fresh-Adam anneal lost
-    /// ~500 steps recovering from them (NOTES.md, sessions 7 and 9).
+    /// every weight at once, whatever the gradient's size, and a fresh-Adam anneal of ours lost
+    /// ~500 steps recovering from them.
     #[serde(skip_serializing_if = "is_default")]
     pub warmup_steps: u64,
     /// Adam β1.
@@ -348,7 +348,7 @@ pub struct OptimSection {
     /// network frozen, at `first_conv_only_lr`. For a first conv that is new to a loaded 3D
     /// stack (a warm start across cost volumes): trained all at once from the first step, small
     /// settled on the mean disparity; the conv trained alone first learns to feed the stack a
-    /// matching signal (NOTES.md, session 6).
+    /// matching signal.
     #[serde(skip_serializing_if = "is_default")]
     pub first_conv_only_steps: u64,
     /// Learning rate of the `first_conv_only_steps` (constant; 0: `lr`).

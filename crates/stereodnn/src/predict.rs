@@ -211,7 +211,7 @@ impl RefineArgs {
             self.refine_sigma_color.unwrap_or(WeightedMedian::DEFAULT_SIGMA_COLOR_LEVELS),
         )?;
         // The confidences decide between the two estimates; over the single map they were measured
-        // to change little (NOTES.md, session 24), so `median` stays the filter it was.
+        // to change little, so `median` stays the filter it was.
         let filter = if mirrored_pair {
             filter.with_confidence_exponent(WeightedMedian::DEFAULT_CONFIDENCE_EXPONENT)?
         } else {
