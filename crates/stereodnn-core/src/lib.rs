@@ -17,7 +17,9 @@ mod disparity;
 mod error;
 mod image;
 pub mod preset;
+pub mod process;
 mod readout;
+pub mod table5;
 
 pub use calib::StereoCalibration;
 pub use disparity::{DisparityMap, View};

@@ -189,7 +189,8 @@ impl TrainBatch {
     /// lets the visible pixels drown their gradient.
     /// With [`OcclusionWeights::NONE`] these are the masks themselves, and no visibility is found.
     pub fn dense_weights(&self, weights: OcclusionWeights) -> (Vec<f32>, Vec<f32>) {
-        use crate::occlusion::{visibility, View, Visibility};
+        use crate::occlusion::{visibility, Visibility};
+        use stereodnn_core::View;
         if weights == OcclusionWeights::NONE {
             return (self.disp_left_mask.clone(), self.disp_right_mask.clone());
         }

@@ -22,14 +22,7 @@ impl OcclusionWeights {
     pub const NONE: Self = Self { hidden: 1.0, out_of_view: 1.0 };
 }
 
-/// Which view a disparity map belongs to: it sets the direction in which matches lie.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum View {
-    /// `left(x, y) ≈ right(x − d, y)`.
-    Left,
-    /// `right(x, y) ≈ left(x + d, y)`.
-    Right,
-}
+use stereodnn_core::View;
 
 /// Neighbours whose disparities differ by more than this lie on different surfaces: the right
 /// view shows no surface between them.

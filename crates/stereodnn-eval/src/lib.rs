@@ -30,12 +30,14 @@
 
 mod outputs;
 mod report;
+mod result;
 mod run;
 pub mod split;
 
 pub use outputs::{file_stem_for, ImageSink, ImageWriter, KittiSubmission};
 pub use report::{model_slugs, scale_label, write_report, EvalReport, Inference, WORST_SHOWN};
-pub use run::{evaluate, quantize_kitti_png, to_resolution, EvalOptions, ImageResult, ModelReport, Protocol};
+pub use result::{ImageResult, ModelReport, Protocol, PHOTOMETRIC_METRIC};
+pub use run::{evaluate, quantize_kitti_png, to_resolution, EvalOptions};
 
 use std::path::PathBuf;
 pub use stereodnn_data::StereoDataset;

@@ -1,7 +1,7 @@
 //! What is written for every image: colour disparity, KITTI error map, raw prediction, and the
 //! KITTI benchmark's submission files.
 
-use crate::run::ImageResult;
+use crate::result::ImageResult;
 use crate::EvalError;
 use std::path::{Path, PathBuf};
 use stereodnn_core::DisparityMap;

@@ -1,7 +1,7 @@
 //! The dataset's table (a row per model), `metrics.json`, the per-image CSV and the index page.
 
 use crate::outputs::{create_dir, file_stem_for, ImageWriter};
-use crate::run::{ImageResult, ModelReport, Protocol};
+use crate::result::{ImageResult, ModelReport, Protocol};
 use crate::EvalError;
 use serde::Serialize;
 use std::fmt::Write as _;
@@ -473,7 +473,8 @@ pub fn write_report(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::run::{evaluate, EvalOptions, PHOTOMETRIC_METRIC};
+    use crate::result::PHOTOMETRIC_METRIC;
+    use crate::run::{evaluate, EvalOptions};
     use crate::ImageSink;
     use stereodnn_core::{DisparityMap, ImageRgb};
     use stereodnn_data::{InMemoryDataset, StereoSample};

@@ -13,17 +13,17 @@
 //! `runs/<arm>/`.
 #![deny(missing_docs)]
 
-pub mod chart;
 mod error;
-pub mod font;
 pub mod mono_train;
 pub mod paper;
 pub mod report;
+pub mod results;
 pub mod run;
 pub mod score;
 pub mod spec;
 pub mod topdown;
 
 pub use error::ExperimentError;
-pub use run::{run_experiment, ArmResult, ExperimentResults};
+pub use results::{ArmResult, ExperimentResults};
+pub use run::run_experiment;
 pub use spec::{Arm, ArmModel, DataChoice, ExperimentConfig, ExperimentKind};

@@ -1,9 +1,9 @@
 //! `table.md` and the chart of an experiment's results.
 
-use crate::chart::{BarChart, Panel, SERIES_COLOURS};
-use crate::run::ExperimentResults;
+use crate::results::ExperimentResults;
 use crate::spec::ExperimentKind;
 use std::fmt::Write;
+use stereodnn_viz::chart::{BarChart, Panel, SERIES_COLOURS};
 
 const LOSSES: [&str; 3] = ["lidar", "photo", "lidar+photo"];
 

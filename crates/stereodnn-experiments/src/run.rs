@@ -4,11 +4,11 @@
 use crate::mono_train::train_mono;
 use crate::paper::paper_d1_pct;
 use crate::report::{chart_for, table_markdown};
+use crate::results::{ArmResult, ExperimentResults};
 use crate::score::Score;
 use crate::spec::{arms, run_config, ArmModel, ExperimentConfig, ExperimentKind};
 use crate::ExperimentError;
 use burn::tensor::{Tensor, TensorData};
-use serde::{Deserialize, Serialize};
 use std::path::Path;
 use std::time::Instant;
 use stereodnn_data::StereoSample;
@@ -25,50 +25,6 @@ pub const TABLE_FILE: &str = "table.md";
 pub const CHART_FILE: &str = "chart.png";
 /// Fig. 3-like picture of mono-vs-stereo.
 pub const TOPDOWN_FILE: &str = "topdown.png";
-
-/// One trained and scored arm.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-pub struct ArmResult {
-    /// `model/loss`.
-    pub name: String,
-    /// `mono` or the stereo preset.
-    pub model: String,
-    /// λ preset.
-    pub loss: String,
-    /// Weights of the network.
-    pub params: usize,
-    /// Score of the untrained network (same seed).
-    pub untrained: Score,
-    /// Score after the last step (the reported number; not the best-of-run).
-    pub val: Score,
-    /// Total loss of the last step.
-    pub final_loss: Option<f32>,
-    /// Mean seconds per training step.
-    pub step_s: f64,
-    /// Wall-clock seconds of the arm (training and both scorings).
-    pub wall_s: f64,
-    /// The paper's D1-all % for this arm (Table 2/3, KITTI), if it has one.
-    pub paper_d1_pct: Option<f64>,
-    /// The arm's run directory (log, curves), relative to the output directory.
-    pub run_dir: String,
-}
-
-/// Everything `results.json` holds.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-pub struct ExperimentResults {
-    /// The experiment.
-    pub experiment: ExperimentKind,
-    /// Budget and data of every arm.
-    pub budget: serde_json::Value,
-    /// Where it ran.
-    pub machine: String,
-    /// The arms, in table order.
-    pub arms: Vec<ArmResult>,
-    /// Wall-clock seconds of the whole experiment.
-    pub total_s: f64,
-    /// `topdown.png` when written.
-    pub topdown: Option<String>,
-}
 
 fn machine() -> String {
     let cpus = std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1);
@@ -257,5 +213,6 @@ pub fn write_outputs(out: &Path, res: &ExperimentResults) -> Result<(), Experime
     let table_path = out.join(TABLE_FILE);
     stereodnn_io::atomic::write_atomic(&table_path, table_markdown(res).as_bytes())
         .map_err(|e| ExperimentError::write(&table_path, e))?;
-    crate::chart::write_chart(&out.join(CHART_FILE), &chart_for(res))
+    stereodnn_viz::chart::write_chart(&out.join(CHART_FILE), &chart_for(res))
+        .map_err(|e| ExperimentError::write(&out.join(CHART_FILE), e))
 }

@@ -1,11 +1,11 @@
 //! A Fig. 3-like comparison: disparity maps and top-down (bird's-eye) point clouds of several
 //! predictors for one held-out pair, with the ground truth overlaid in green.
 
-use crate::font::{text_width, Canvas, GLYPH_H};
 use crate::ExperimentError;
 use std::path::Path;
 use stereodnn_core::{DisparityMap, StereoCalibration};
 use stereodnn_data::StereoSample;
+use stereodnn_viz::canvas::{text_width, Canvas, GLYPH_H};
 use stereodnn_viz::topdown::{render_topdown, TopDownConfig};
 use stereodnn_viz::{colorize, point_cloud_from_disparity, Colormap, PointCloud};
 

@@ -14,6 +14,7 @@ pub mod masks;
 pub mod middlebury_png;
 pub mod npy;
 pub mod pfm;
+pub mod progress;
 
 pub use disparity::{read_disparity, read_disparity_with_format, DisparityFormat, DisparityHint};
 pub use error::IoError;

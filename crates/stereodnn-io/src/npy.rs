@@ -73,14 +73,24 @@ fn parse_header(path: &Path, header: &str) -> Result<(bool, Vec<u64>), IoError> 
     Ok((big_endian, dims))
 }
 
+/// A float32 array of any rank in C order, as `.npy` files hold it (also what crosses the process
+/// boundary to ONNX Runtime).
+#[derive(Clone, Debug, PartialEq)]
+pub struct NpyArray {
+    /// Shape, C order.
+    pub shape: Vec<usize>,
+    /// Values, `shape.iter().product()` of them.
+    pub values: Vec<f32>,
+}
+
 /// Reads a float32 2D array as a disparity map; non-finite values are invalid.
 pub fn read_npy(path: &Path) -> Result<DisparityMap, IoError> {
     let bytes = std::fs::read(path).map_err(|e| IoError::io(path, e))?;
     decode_npy(path, &bytes)
 }
 
-/// [`read_npy`] of bytes in memory (`path` only names them in messages).
-pub fn decode_npy(path: &Path, bytes: &[u8]) -> Result<DisparityMap, IoError> {
+/// The header dict and where the data starts, of `.npy` bytes (versions 1–3).
+fn split_header<'a>(path: &Path, bytes: &'a [u8]) -> Result<(&'a str, usize), IoError> {
     if bytes.len() < 10 || &bytes[..6] != MAGIC {
         return Err(IoError::format(path, "not a NumPy .npy file (magic \\x93NUMPY missing)"));
     }
@@ -103,6 +113,50 @@ pub fn decode_npy(path: &Path, bytes: &[u8]) -> Result<DisparityMap, IoError> {
         .ok_or_else(|| IoError::format(path, "NPY header truncated"))?;
     let header = std::str::from_utf8(&bytes[header_start..header_end])
         .map_err(|_| IoError::format(path, "NPY header is not text"))?;
+    Ok((header, header_end))
+}
+
+/// The float32 values of a `.npy` body that `shape_text` says holds `count` of them.
+fn body_values(
+    path: &Path,
+    body: &[u8],
+    count: u64,
+    big_endian: bool,
+    shape_text: &str,
+) -> Result<Vec<f32>, IoError> {
+    let need = count
+        .checked_mul(4)
+        .filter(|n| *n <= usize::MAX as u64)
+        .ok_or_else(|| IoError::format(path, format!("NPY shape {shape_text} is too large")))?
+        as usize;
+    if body.len() < need {
+        return Err(IoError::format(
+            path,
+            format!("NPY data truncated: shape {shape_text} needs {need} bytes, file has {}", body.len()),
+        ));
+    }
+    if body.len() > need {
+        return Err(IoError::format(
+            path,
+            format!("NPY data has {} bytes but shape {shape_text} needs {need}", body.len()),
+        ));
+    }
+    Ok(body
+        .chunks_exact(4)
+        .map(|b| {
+            let b = [b[0], b[1], b[2], b[3]];
+            if big_endian {
+                f32::from_be_bytes(b)
+            } else {
+                f32::from_le_bytes(b)
+            }
+        })
+        .collect())
+}
+
+/// [`read_npy`] of bytes in memory (`path` only names them in messages).
+pub fn decode_npy(path: &Path, bytes: &[u8]) -> Result<DisparityMap, IoError> {
+    let (header, header_end) = split_header(path, bytes)?;
     let (big_endian, dims) = parse_header(path, header)?;
     let shape_text = format!("{dims:?}");
     if dims.len() < 2 || dims[..dims.len() - 2].iter().any(|d| *d != 1) {
@@ -123,58 +177,59 @@ pub fn decode_npy(path: &Path, bytes: &[u8]) -> Result<DisparityMap, IoError> {
             limit_pixels: MAX_IMAGE_PIXELS,
         });
     }
-    let (w, h) = (width as usize, height as usize);
-    let need = w * h * 4;
-    let body = &bytes[header_end..];
-    if body.len() < need {
-        return Err(IoError::format(
-            path,
-            format!("NPY data truncated: shape {shape_text} needs {need} bytes, file has {}", body.len()),
-        ));
-    }
-    if body.len() > need {
-        return Err(IoError::format(
-            path,
-            format!("NPY data has {} bytes but shape {shape_text} needs {need}", body.len()),
-        ));
-    }
-    let values: Vec<f32> = body
-        .chunks_exact(4)
-        .map(|b| {
-            let b = [b[0], b[1], b[2], b[3]];
-            if big_endian {
-                f32::from_be_bytes(b)
-            } else {
-                f32::from_le_bytes(b)
-            }
-        })
-        .collect();
-    DisparityMap::from_dense(w, h, values).map_err(|e| IoError::core(path, e))
+    let values = body_values(path, &bytes[header_end..], width * height, big_endian, &shape_text)?;
+    DisparityMap::from_dense(width as usize, height as usize, values).map_err(|e| IoError::core(path, e))
 }
 
-/// Encodes a disparity map as `.npy` bytes (version 1.0, `<f4`, shape `(H, W)`, invalid = `+inf`).
-pub fn encode_npy(disp: &DisparityMap) -> Vec<u8> {
-    let dict = format!(
-        "{{'descr': '<f4', 'fortran_order': False, 'shape': ({}, {}), }}",
-        disp.height(),
-        disp.width()
-    );
+/// A float32 array of any shape from `.npy` bytes (`path` only names them in messages).
+pub fn decode_npy_array(path: &Path, bytes: &[u8]) -> Result<NpyArray, IoError> {
+    let (header, header_end) = split_header(path, bytes)?;
+    let (big_endian, dims) = parse_header(path, header)?;
+    let shape_text = format!("{dims:?}");
+    let count = dims
+        .iter()
+        .try_fold(1u64, |n, d| n.checked_mul(*d))
+        .ok_or_else(|| IoError::format(path, format!("NPY shape {shape_text} is too large")))?;
+    let values = body_values(path, &bytes[header_end..], count, big_endian, &shape_text)?;
+    let shape = dims.iter().map(|d| *d as usize).collect();
+    Ok(NpyArray { shape, values })
+}
+
+/// `.npy` bytes (version 1.0, `<f4`, C order) of `values` with `shape`.
+fn encode_values(shape: &[usize], values: impl ExactSizeIterator<Item = f32>) -> Vec<u8> {
+    let dims: Vec<String> = shape.iter().map(|d| d.to_string()).collect();
+    let shape = match dims.len() {
+        1 => format!("({},)", dims[0]),
+        _ => format!("({})", dims.join(", ")),
+    };
+    let dict = format!("{{'descr': '<f4', 'fortran_order': False, 'shape': {shape}, }}");
     // Total header (magic + version + length + dict + padding + newline) is a multiple of 64.
     let unpadded = MAGIC.len() + 2 + 2 + dict.len() + 1;
     let pad = (64 - unpadded % 64) % 64;
     let header_len = dict.len() + pad + 1;
-    let mut out = Vec::with_capacity(unpadded + pad + 4 * disp.values_px().len());
+    let mut out = Vec::with_capacity(unpadded + pad + 4 * values.len());
     out.extend_from_slice(MAGIC);
     out.extend_from_slice(&[1, 0]);
     out.extend_from_slice(&(header_len as u16).to_le_bytes());
     out.extend_from_slice(dict.as_bytes());
     out.extend(std::iter::repeat_n(b' ', pad));
     out.push(b'\n');
-    for (v, ok) in disp.values_px().iter().zip(disp.valid()) {
-        let v = if *ok { *v } else { f32::INFINITY };
+    for v in values {
         out.extend_from_slice(&v.to_le_bytes());
     }
     out
+}
+
+/// Encodes `array` as `.npy` bytes (version 1.0, `<f4`, C order).
+pub fn encode_npy_array(array: &NpyArray) -> Vec<u8> {
+    encode_values(&array.shape, array.values.iter().copied())
+}
+
+/// Encodes a disparity map as `.npy` bytes (version 1.0, `<f4`, shape `(H, W)`, invalid = `+inf`).
+pub fn encode_npy(disp: &DisparityMap) -> Vec<u8> {
+    let values =
+        disp.values_px().iter().zip(disp.valid()).map(|(v, ok)| if *ok { *v } else { f32::INFINITY });
+    encode_values(&[disp.height(), disp.width()], values)
 }
 
 /// Writes a disparity map as `.npy` (float32, C order, `(H, W)`, invalid = `+inf`), atomically.
@@ -194,6 +249,22 @@ mod tests {
         out.push(b'\n');
         out.extend_from_slice(body);
         out
+    }
+
+    #[test]
+    fn arrays_of_any_rank_round_trip_with_aligned_headers() {
+        for shape in [vec![5], vec![1, 1, 2, 3], vec![0, 4]] {
+            let n = shape.iter().product();
+            let a = NpyArray { shape: shape.clone(), values: (0..n).map(|i| i as f32 - 0.5).collect() };
+            let bytes = encode_npy_array(&a);
+            let header_len = u16::from_le_bytes([bytes[8], bytes[9]]) as usize;
+            assert_eq!((10 + header_len) % 64, 0);
+            assert_eq!(decode_npy_array(Path::new("t"), &bytes).unwrap(), a);
+        }
+        let mut bytes = encode_npy_array(&NpyArray { shape: vec![2], values: vec![1.0, 2.0] });
+        bytes.pop();
+        assert!(decode_npy_array(Path::new("t"), &bytes).is_err());
+        assert!(decode_npy_array(Path::new("t"), b"nonsense!!!!").is_err());
     }
 
     #[test]

@@ -21,9 +21,7 @@ use stereodnn_model::{Preset, StereoNetConfig};
 const MAX_DISP: usize = 64;
 
 fn peak_rss_mb() -> Option<f64> {
-    let status = std::fs::read_to_string("/proc/self/status").ok()?;
-    let line = status.lines().find(|l| l.starts_with("VmHWM:"))?;
-    Some(line.split_whitespace().nth(1)?.parse::<f64>().ok()? / 1024.0)
+    stereodnn_core::process::peak_rss_bytes().map(|b| b as f64 / 1048576.0)
 }
 
 fn case(preset: Preset, width: usize, height: usize, steps: usize) -> Result<(), Box<dyn std::error::Error>> {
@@ -37,8 +35,7 @@ fn case(preset: Preset, width: usize, height: usize, steps: usize) -> Result<(),
         Tensor::<4>::random([1, 1, height, width], Distribution::Uniform(0.0, MAX_DISP as f64), &device);
     let mask = Tensor::<4>::random([1, 1, height, width], Distribution::Bernoulli(0.05), &device);
     let mut optim = AdamConfig::new().init();
-    // "5" resets VmHWM to the current RSS (Linux ≥ 4.0).
-    let _ = std::fs::write("/proc/self/clear_refs", "5");
+    stereodnn_core::process::reset_peak_rss();
     let mut times = Vec::new();
     for step in 0..=steps {
         let start = Instant::now();

@@ -21,18 +21,11 @@ fn sync<const D: usize>(t: &Tensor<D>) {
 }
 
 fn peak_rss_mb() -> f64 {
-    let status = std::fs::read_to_string("/proc/self/status").unwrap_or_default();
-    let kb = status
-        .lines()
-        .find(|l| l.starts_with("VmHWM:"))
-        .and_then(|l| l.split_whitespace().nth(1))
-        .and_then(|v| v.parse::<f64>().ok())
-        .unwrap_or(0.0);
-    kb / 1024.0
+    stereodnn_core::process::peak_rss_bytes().map_or(0.0, |b| b as f64 / 1048576.0)
 }
 
 fn reset_peak_rss() {
-    let _ = std::fs::write("/proc/self/clear_refs", "5");
+    stereodnn_core::process::reset_peak_rss();
 }
 
 /// Forward and backward seconds of `f` on a detached copy of `x` (gradients of `sum(f(x) · probe)`).

@@ -9,17 +9,31 @@ use std::process::Command;
 
 use crate::error::OnnxError;
 
-/// The repository root: `STEREODNN_REPO` if set, else the checkout this crate was built from.
-pub fn repo_root() -> PathBuf {
-    match std::env::var_os("STEREODNN_REPO") {
-        Some(p) => PathBuf::from(p),
-        None => Path::new(env!("CARGO_MANIFEST_DIR")).join("../.."),
+/// The repository root, whose `scripts/` and `.venv` the helpers use: `STEREODNN_REPO` if set,
+/// else the nearest folder holding `scripts/onnx_venv.sh` above the current directory, then
+/// above the executable (a binary run from `target/…` of a checkout). Never the build machine's
+/// path: a binary copied elsewhere must not reach into a checkout it was built from.
+pub fn repo_root() -> Result<PathBuf, OnnxError> {
+    if let Some(p) = std::env::var_os("STEREODNN_REPO") {
+        return Ok(PathBuf::from(p));
     }
+    let is_root = |d: &Path| d.join("scripts").join("onnx_venv.sh").is_file();
+    let starts = [std::env::current_dir().ok(), std::env::current_exe().ok()];
+    starts
+        .iter()
+        .flatten()
+        .find_map(|start| start.ancestors().find(|d| is_root(d)).map(Path::to_path_buf))
+        .ok_or_else(|| {
+            runtime_err(
+                "scripts/onnx_venv.sh",
+                "not found above the current directory or the executable; run from a stereodnn checkout or set STEREODNN_REPO",
+            )
+        })
 }
 
 /// Path of a helper script under `<repo>/scripts/`.
-pub fn script(name: &str) -> PathBuf {
-    repo_root().join("scripts").join(name)
+pub fn script(name: &str) -> Result<PathBuf, OnnxError> {
+    Ok(repo_root()?.join("scripts").join(name))
 }
 
 fn runtime_err(what: &str, reason: impl Into<String>) -> OnnxError {
@@ -39,7 +53,7 @@ fn run_checked(what: &str, cmd: &mut Command) -> Result<String, OnnxError> {
 /// Creates the virtual environment with onnxruntime, numpy and onnx if it is missing
 /// (`scripts/onnx_venv.sh`, needs python3 and PyPI the first time); returns its python.
 pub fn ensure_python() -> Result<PathBuf, OnnxError> {
-    let sh = script("onnx_venv.sh");
+    let sh = script("onnx_venv.sh")?;
     let stdout = run_checked("scripts/onnx_venv.sh", Command::new("bash").arg(&sh))?;
     let python = stdout.lines().last().map(str::trim).unwrap_or_default();
     if python.is_empty() {
@@ -48,71 +62,17 @@ pub fn ensure_python() -> Result<PathBuf, OnnxError> {
     Ok(PathBuf::from(python))
 }
 
-/// A float32 array for `.npy` exchange.
-#[derive(Clone, Debug, PartialEq)]
-pub struct Array {
-    /// Shape, C order.
-    pub shape: Vec<usize>,
-    /// Values, `shape.iter().product()` of them.
-    pub values: Vec<f32>,
+pub use stereodnn_io::npy::NpyArray as Array;
+
+/// The `.npy` bytes of `array`.
+fn encode_npy(array: &Array) -> Vec<u8> {
+    stereodnn_io::npy::encode_npy_array(array)
 }
 
-/// Encodes `array` as a version 1.0 `.npy` file (`<f4`, C order).
-pub fn encode_npy(array: &Array) -> Vec<u8> {
-    let dims: Vec<String> = array.shape.iter().map(|d| d.to_string()).collect();
-    let shape = match dims.len() {
-        1 => format!("({},)", dims[0]),
-        _ => format!("({})", dims.join(", ")),
-    };
-    let mut header = format!("{{'descr': '<f4', 'fortran_order': False, 'shape': {shape}, }}");
-    // Magic (6) + version (2) + length (2) + header + '\n' is a multiple of 64.
-    let total = 10 + header.len() + 1;
-    header.push_str(&" ".repeat(total.div_ceil(64) * 64 - total));
-    header.push('\n');
-    let mut out = b"\x93NUMPY\x01\x00".to_vec();
-    out.extend_from_slice(&(header.len() as u16).to_le_bytes());
-    out.extend_from_slice(header.as_bytes());
-    out.extend(array.values.iter().flat_map(|v| v.to_le_bytes()));
-    out
-}
-
-/// Decodes a `.npy` file holding little-endian float32 in C order (versions 1–3).
-pub fn decode_npy(bytes: &[u8], what: &str) -> Result<Array, OnnxError> {
-    let bad = |reason: &str| runtime_err(what, format!("bad .npy: {reason}"));
-    if bytes.len() < 10 || &bytes[..6] != b"\x93NUMPY" {
-        return Err(bad("no NUMPY magic"));
-    }
-    let (header_len, start) = match bytes[6] {
-        1 => (u16::from_le_bytes([bytes[8], bytes[9]]) as usize, 10),
-        2 | 3 if bytes.len() >= 12 => {
-            (u32::from_le_bytes([bytes[8], bytes[9], bytes[10], bytes[11]]) as usize, 12)
-        }
-        _ => return Err(bad("unsupported version")),
-    };
-    let header = bytes.get(start..start + header_len).ok_or_else(|| bad("truncated header"))?;
-    let header = std::str::from_utf8(header).map_err(|_| bad("header not UTF-8"))?;
-    if !header.contains("'descr': '<f4'") || !header.contains("'fortran_order': False") {
-        return Err(bad(&format!("expected little-endian float32 in C order, header {header:?}")));
-    }
-    let shape_text = header
-        .split("'shape':")
-        .nth(1)
-        .and_then(|s| s.split('(').nth(1))
-        .and_then(|s| s.split(')').next())
-        .ok_or_else(|| bad("no shape"))?;
-    let shape = shape_text
-        .split(',')
-        .map(str::trim)
-        .filter(|s| !s.is_empty())
-        .map(|s| s.parse::<usize>().map_err(|_| bad("shape is not integers")))
-        .collect::<Result<Vec<_>, _>>()?;
-    let data = &bytes[start + header_len..];
-    let n: usize = shape.iter().product();
-    if data.len() != 4 * n {
-        return Err(bad(&format!("shape {shape:?} needs {} bytes of data, found {}", 4 * n, data.len())));
-    }
-    let values = data.chunks_exact(4).map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]])).collect();
-    Ok(Array { shape, values })
+/// The array of `.npy` bytes that `what` wrote.
+fn decode_npy(bytes: &[u8], what: &str) -> Result<Array, OnnxError> {
+    stereodnn_io::npy::decode_npy_array(Path::new(what), bytes)
+        .map_err(|e| runtime_err(what, format!("bad .npy: {e}")))
 }
 
 /// Options of [`run_model`].
@@ -140,7 +100,7 @@ pub fn run_model(
     let tmp = tempfile::tempdir().map_err(|e| runtime_err("temp dir", format!("{e}")))?;
     let dir = tmp.path();
     let mut cmd = Command::new(python);
-    cmd.arg(script("ort_run.py")).arg("--model").arg(model);
+    cmd.arg(script("ort_run.py")?).arg("--model").arg(model);
     for (name, array) in inputs {
         let path = dir.join(format!("{name}.npy"));
         std::fs::write(&path, encode_npy(array)).map_err(|e| runtime_err("ort_run.py", format!("{e}")))?;
@@ -193,7 +153,7 @@ pub fn bench_model(
     let stdout = run_checked(
         "scripts/bench_ort.py",
         Command::new(python)
-            .arg(script("bench_ort.py"))
+            .arg(script("bench_ort.py")?)
             .arg("--json")
             .arg("--model")
             .arg(model)
@@ -228,18 +188,11 @@ mod tests {
     use super::*;
 
     #[test]
-    fn npy_round_trip_and_header_alignment() {
-        for shape in [vec![5], vec![1, 1, 2, 3], vec![0, 4]] {
-            let n = shape.iter().product();
-            let a = Array { shape: shape.clone(), values: (0..n).map(|i| i as f32 - 0.5).collect() };
-            let bytes = encode_npy(&a);
-            let header_len = u16::from_le_bytes([bytes[8], bytes[9]]) as usize;
-            assert_eq!((10 + header_len) % 64, 0);
-            assert_eq!(decode_npy(&bytes, "t").unwrap(), a);
-        }
-        let mut bytes = encode_npy(&Array { shape: vec![2], values: vec![1.0, 2.0] });
-        bytes.pop();
-        assert!(decode_npy(&bytes, "t").is_err());
-        assert!(decode_npy(b"nonsense!!!!", "t").is_err());
+    fn the_repository_is_found_from_inside_it_and_never_from_the_build_path() {
+        let here = std::env::current_dir().unwrap();
+        let root = repo_root().unwrap();
+        assert!(here.starts_with(&root) && root.join("scripts/onnx_venv.sh").is_file(), "{}", root.display());
+        assert!(script("ort_run.py").unwrap().is_file());
+        assert!(!include_str!("ort.rs").contains(concat!("CARGO_MANIFEST", "_DIR")));
     }
 }

@@ -43,17 +43,7 @@ pub struct InferenceTiming {
     pub threads: usize,
 }
 
-fn reset_peak_rss() {
-    // "5" resets VmHWM to the current RSS (Linux ≥ 4.0); ignore failure elsewhere.
-    let _ = std::fs::write("/proc/self/clear_refs", "5");
-}
-
-fn peak_rss_bytes() -> Option<u64> {
-    let status = std::fs::read_to_string("/proc/self/status").ok()?;
-    let line = status.lines().find(|l| l.starts_with("VmHWM:"))?;
-    let kb: u64 = line.split_whitespace().nth(1)?.parse().ok()?;
-    Some(kb * 1024)
-}
+use stereodnn_core::process::{peak_rss_bytes, reset_peak_rss};
 
 /// Time `repeats` inferences of `engine` on one pair after `warmup` untimed ones (at least one, which
 /// allocates the workspace). Returns the median and the effective GFLOP/s.

@@ -57,28 +57,7 @@ pub struct OpTime {
     pub fallback_calls_per_step: f64,
 }
 
-/// Resets the kernel's peak-RSS counter of this process (Linux ≥ 4.0); false if unsupported.
-pub fn reset_peak_rss() -> bool {
-    std::fs::write("/proc/self/clear_refs", "5").is_ok()
-}
-
-/// CPU seconds (user + system) this process has used (Linux `/proc/self/stat`, 100 ticks/s).
-pub fn process_cpu_s() -> Option<f64> {
-    let stat = std::fs::read_to_string("/proc/self/stat").ok()?;
-    // Fields after the command name in parentheses; utime and stime are fields 14 and 15.
-    let rest = &stat[stat.rfind(')')? + 2..];
-    let f: Vec<&str> = rest.split_whitespace().collect();
-    let ticks: f64 = f.get(11)?.parse::<f64>().ok()? + f.get(12)?.parse::<f64>().ok()?;
-    Some(ticks / 100.0)
-}
-
-/// Peak resident set size of this process, bytes (`VmHWM`, Linux).
-pub fn peak_rss_bytes() -> Option<u64> {
-    let status = std::fs::read_to_string("/proc/self/status").ok()?;
-    let line = status.lines().find(|l| l.starts_with("VmHWM:"))?;
-    let kb: u64 = line.split_whitespace().nth(1)?.parse().ok()?;
-    Some(kb * 1024)
-}
+pub use stereodnn_core::process::{peak_rss_bytes, process_cpu_s, reset_peak_rss};
 
 fn pseudo_random(n: usize, seed: u64) -> Vec<f32> {
     let mut s = seed | 1;

@@ -7,6 +7,7 @@
 
 use crate::TrainError;
 use std::path::Path;
+use stereodnn_viz::canvas::Canvas;
 
 /// One point of a curve.
 pub type Point = (f64, f64);
@@ -40,93 +41,6 @@ pub const COLOURS: [[u8; 3]; 7] = [
     [148, 103, 189],
     [23, 190, 207],
 ];
-
-struct Canvas {
-    rgb: Vec<u8>,
-}
-
-impl Canvas {
-    fn new() -> Self {
-        Self { rgb: vec![255; W * H * 3] }
-    }
-
-    fn put(&mut self, x: i64, y: i64, c: [u8; 3]) {
-        if x >= 0 && y >= 0 && (x as usize) < W && (y as usize) < H {
-            let i = (y as usize * W + x as usize) * 3;
-            self.rgb[i..i + 3].copy_from_slice(&c);
-        }
-    }
-
-    fn line(&mut self, (x0, y0): (i64, i64), (x1, y1): (i64, i64), c: [u8; 3]) {
-        // Bresenham.
-        let (dx, dy) = ((x1 - x0).abs(), -(y1 - y0).abs());
-        let (sx, sy) = (if x0 < x1 { 1 } else { -1 }, if y0 < y1 { 1 } else { -1 });
-        let (mut x, mut y, mut err) = (x0, y0, dx + dy);
-        loop {
-            self.put(x, y, c);
-            if x == x1 && y == y1 {
-                break;
-            }
-            let e2 = 2 * err;
-            if e2 >= dy {
-                err += dy;
-                x += sx;
-            }
-            if e2 <= dx {
-                err += dx;
-                y += sy;
-            }
-        }
-    }
-
-    fn rect(&mut self, x0: usize, y0: usize, x1: usize, y1: usize, c: [u8; 3]) {
-        let (x0, y0, x1, y1) = (x0 as i64, y0 as i64, x1 as i64, y1 as i64);
-        self.line((x0, y0), (x1, y0), c);
-        self.line((x1, y0), (x1, y1), c);
-        self.line((x1, y1), (x0, y1), c);
-        self.line((x0, y1), (x0, y0), c);
-    }
-
-    fn text(&mut self, x: usize, y: usize, s: &str, c: [u8; 3]) {
-        let mut cx = x as i64;
-        for ch in s.chars() {
-            let glyph = glyph(ch);
-            for (row, bits) in glyph.iter().enumerate() {
-                for col in 0..3 {
-                    if bits & (0b100 >> col) != 0 {
-                        for (ox, oy) in [(0, 0), (1, 0), (0, 1), (1, 1)] {
-                            self.put(cx + 2 * col as i64 + ox, y as i64 + 2 * row as i64 + oy, c);
-                        }
-                    }
-                }
-            }
-            cx += 8;
-        }
-    }
-}
-
-/// 3×5 glyphs for numbers and a few letters (rows top to bottom, 3 bits each).
-fn glyph(c: char) -> [u8; 5] {
-    match c {
-        '0' => [0b111, 0b101, 0b101, 0b101, 0b111],
-        '1' => [0b010, 0b110, 0b010, 0b010, 0b111],
-        '2' => [0b111, 0b001, 0b111, 0b100, 0b111],
-        '3' => [0b111, 0b001, 0b111, 0b001, 0b111],
-        '4' => [0b101, 0b101, 0b111, 0b001, 0b001],
-        '5' => [0b111, 0b100, 0b111, 0b001, 0b111],
-        '6' => [0b111, 0b100, 0b111, 0b101, 0b111],
-        '7' => [0b111, 0b001, 0b010, 0b010, 0b010],
-        '8' => [0b111, 0b101, 0b111, 0b101, 0b111],
-        '9' => [0b111, 0b101, 0b111, 0b001, 0b111],
-        '.' => [0b000, 0b000, 0b000, 0b000, 0b010],
-        '-' => [0b000, 0b000, 0b111, 0b000, 0b000],
-        'e' => [0b111, 0b101, 0b111, 0b100, 0b111],
-        '%' => [0b101, 0b001, 0b010, 0b100, 0b101],
-        'p' => [0b111, 0b101, 0b111, 0b100, 0b100],
-        'x' => [0b000, 0b101, 0b010, 0b101, 0b000],
-        _ => [0; 5],
-    }
-}
 
 fn fmt_num(v: f64) -> String {
     if v != 0.0 && (v.abs() < 0.01 || v.abs() >= 1e5) {
@@ -202,9 +116,14 @@ fn range(values: impl Iterator<Item = f64>) -> Option<(f64, f64)> {
     (lo <= hi).then_some(if hi - lo < 1e-12 { (lo - 0.5, hi + 0.5) } else { (lo, hi) })
 }
 
+/// Draws `text` at `(x, y)` in the canvas font.
+fn label(canvas: &mut Canvas, x: usize, y: usize, text: &str, colour: [u8; 3]) {
+    canvas.text(x as i64, y as i64, text, 1, colour);
+}
+
 /// Renders `curves` to an RGB buffer of `900 × 600`.
 pub fn render(curves: &Curves) -> (usize, usize, Vec<u8>) {
-    let mut canvas = Canvas::new();
+    let mut canvas = Canvas::new(W, H, [255, 255, 255]);
     let x_max = curves
         .train
         .iter()
@@ -214,8 +133,9 @@ pub fn render(curves: &Curves) -> (usize, usize, Vec<u8>) {
     let grey = [160, 160, 160];
     let top = Panel { top: TOP1, x_max };
     let bottom = Panel { top: TOP2, x_max };
-    canvas.rect(MARGIN_L, TOP1, W - MARGIN_R, TOP1 + PANEL_H, grey);
-    canvas.rect(MARGIN_L, TOP2, W - MARGIN_R, TOP2 + PANEL_H, grey);
+    let corner = |x: usize, y: usize| (x as i64, y as i64);
+    canvas.outline(corner(MARGIN_L, TOP1), corner(W - MARGIN_R, TOP1 + PANEL_H), grey);
+    canvas.outline(corner(MARGIN_L, TOP2), corner(W - MARGIN_R, TOP2 + PANEL_H), grey);
 
     // Training losses, log10.
     let n = curves.train.iter().map(|(_, _, p)| p.len()).max().unwrap_or(0);
@@ -226,8 +146,8 @@ pub fn render(curves: &Curves) -> (usize, usize, Vec<u8>) {
         for (c, p) in &smoothed {
             top.curve(&mut canvas, p, lo, hi, positive, *c);
         }
-        canvas.text(4, TOP1, &fmt_num(10f64.powf(hi)), [0, 0, 0]);
-        canvas.text(4, TOP1 + PANEL_H - 10, &fmt_num(10f64.powf(lo)), [0, 0, 0]);
+        label(&mut canvas, 4, TOP1, &fmt_num(10f64.powf(hi)), [0, 0, 0]);
+        label(&mut canvas, 4, TOP1 + PANEL_H - 10, &fmt_num(10f64.powf(lo)), [0, 0, 0]);
     }
     for (i, (_, c, _)) in curves.train.iter().enumerate() {
         let x = MARGIN_L + 10 + i * 30;
@@ -240,16 +160,22 @@ pub fn render(curves: &Curves) -> (usize, usize, Vec<u8>) {
     let ident = |v: f64| v;
     if let Some((lo, hi)) = range(curves.val_epe.iter().map(|q| q.1)) {
         bottom.curve(&mut canvas, &curves.val_epe, lo, hi, ident, COLOURS[5]);
-        canvas.text(4, TOP2, &fmt_num(hi), COLOURS[5]);
-        canvas.text(4, TOP2 + PANEL_H - 10, &fmt_num(lo), COLOURS[5]);
+        label(&mut canvas, 4, TOP2, &fmt_num(hi), COLOURS[5]);
+        label(&mut canvas, 4, TOP2 + PANEL_H - 10, &fmt_num(lo), COLOURS[5]);
     }
     if let Some((lo, hi)) = range(curves.val_d1.iter().map(|q| q.1)) {
         bottom.curve(&mut canvas, &curves.val_d1, lo, hi, ident, COLOURS[6]);
-        canvas.text(4, TOP2 + 14, &format!("{}%", fmt_num(hi)), COLOURS[6]);
-        canvas.text(4, TOP2 + PANEL_H - 24, &format!("{}%", fmt_num(lo)), COLOURS[6]);
+        label(&mut canvas, 4, TOP2 + 14, &format!("{}%", fmt_num(hi)), COLOURS[6]);
+        label(&mut canvas, 4, TOP2 + PANEL_H - 24, &format!("{}%", fmt_num(lo)), COLOURS[6]);
     }
-    canvas.text(W - MARGIN_R - 60, TOP2 + PANEL_H + 6, &format!("{}", x_max.round() as u64), [0, 0, 0]);
-    canvas.text(MARGIN_L, TOP2 + PANEL_H + 6, "0", [0, 0, 0]);
+    label(
+        &mut canvas,
+        W - MARGIN_R - 60,
+        TOP2 + PANEL_H + 6,
+        &format!("{}", x_max.round() as u64),
+        [0, 0, 0],
+    );
+    label(&mut canvas, MARGIN_L, TOP2 + PANEL_H + 6, "0", [0, 0, 0]);
     (W, H, canvas.rgb)
 }
 

@@ -355,15 +355,7 @@ impl Log {
 }
 
 fn progress_bar(total: u64, start: u64, show: bool) -> indicatif::ProgressBar {
-    if !show {
-        return indicatif::ProgressBar::hidden();
-    }
-    let pb = indicatif::ProgressBar::new(total);
-    let style = indicatif::ProgressStyle::with_template(
-        "{elapsed_precise} {wide_bar} {pos}/{len} {per_sec} ETA {eta} {msg}",
-    )
-    .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar());
-    pb.set_style(style);
+    let pb = stereodnn_io::progress::bar(total, "train", show);
     pb.set_position(start);
     pb.reset_eta();
     pb
@@ -400,20 +392,19 @@ fn save_best(out: &Path, net: &StereoNet, step: u64, m: &ValMetrics) -> Result<B
     Ok(best)
 }
 
-/// Runs (or continues) a training run; see the module documentation.
-pub fn train(cfg: &RunConfig, opts: &TrainOptions) -> Result<TrainSummary, TrainError> {
-    cfg.validate()?;
-    let out = cfg.run.out.clone();
-    std::fs::create_dir_all(&out).map_err(|e| TrainError::io(&out, e))?;
-    let device = training_device(cfg)?;
-    let plain = device_from_name(&cfg.run.device).map_err(|e| TrainError::Model(e.to_string()))?;
-    stereodnn_model::train_ops::prepare_for_training();
-
-    // Network, optimizer and state: fresh or from a checkpoint.
-    let (mut net, mut optim, state) = match &opts.resume {
+/// The network, optimizer and state a run starts from: the checkpoint of `opts.resume` (which
+/// must be of the same network and seed), or fresh ones (refused where `out` already holds
+/// checkpoints, so a run is never silently restarted over its own history).
+fn starting_point(
+    cfg: &RunConfig,
+    opts: &TrainOptions,
+    out: &Path,
+    device: &Device,
+) -> Result<(StereoNet, ModuleOptimizer, TrainState), TrainError> {
+    Ok(match &opts.resume {
         Some(path) => {
             let dir = checkpoint::find_checkpoint(path)?;
-            let ck = checkpoint::load_checkpoint(&dir, &device, optimizer(cfg))?;
+            let ck = checkpoint::load_checkpoint(&dir, device, optimizer(cfg))?;
             if ck.state.preset != cfg.model.preset || ck.state.max_disp != cfg.model.max_disp {
                 return Err(TrainError::Checkpoint {
                     path: dir,
@@ -444,21 +435,37 @@ pub fn train(cfg: &RunConfig, opts: &TrainOptions) -> Result<TrainSummary, Train
                     ),
                 });
             }
-            let net = initial_network(cfg, &device)?;
-            let state = TrainState {
-                format_version: CHECKPOINT_FORMAT,
-                step: 0,
-                seed: cfg.run.seed,
-                data_next_step: 0,
-                lr: cfg.learning_rate(0),
-                best: None,
-                elapsed_s: 0.0,
-                preset: cfg.model.preset.clone(),
-                max_disp: cfg.model.max_disp,
-            };
-            (net, optimizer(cfg), state)
+            let net = initial_network(cfg, device)?;
+            (net, optimizer(cfg), state_at(cfg, 0, cfg.learning_rate(0), None, 0.0))
         }
-    };
+    })
+}
+
+/// The state saved with a checkpoint at `step` (the data stream resumes where the step count is).
+fn state_at(cfg: &RunConfig, step: u64, lr: f64, best: Option<BestRecord>, elapsed_s: f64) -> TrainState {
+    TrainState {
+        format_version: CHECKPOINT_FORMAT,
+        step,
+        seed: cfg.run.seed,
+        data_next_step: step,
+        lr,
+        best,
+        elapsed_s,
+        preset: cfg.model.preset.clone(),
+        max_disp: cfg.model.max_disp,
+    }
+}
+
+/// Runs (or continues) a training run; see the module documentation.
+pub fn train(cfg: &RunConfig, opts: &TrainOptions) -> Result<TrainSummary, TrainError> {
+    cfg.validate()?;
+    let out = cfg.run.out.clone();
+    std::fs::create_dir_all(&out).map_err(|e| TrainError::io(&out, e))?;
+    let device = training_device(cfg)?;
+    let plain = device_from_name(&cfg.run.device).map_err(|e| TrainError::Model(e.to_string()))?;
+    stereodnn_model::train_ops::prepare_for_training();
+
+    let (mut net, mut optim, state) = starting_point(cfg, opts, &out, &device)?;
     let start_step = state.step;
     let mut best = state.best;
     stereodnn_io::atomic::write_atomic(&out.join("config.toml"), cfg.to_toml_string()?.as_bytes())?;
@@ -493,17 +500,7 @@ pub fn train(cfg: &RunConfig, opts: &TrainOptions) -> Result<TrainSummary, Train
     let mut plot_dirty = false;
 
     let save = |net: &StereoNet, optim: &ModuleOptimizer, step: u64, lr: f64, best, elapsed_s| {
-        let st = TrainState {
-            format_version: CHECKPOINT_FORMAT,
-            step,
-            seed: cfg.run.seed,
-            data_next_step: step,
-            lr,
-            best,
-            elapsed_s,
-            preset: cfg.model.preset.clone(),
-            max_disp: cfg.model.max_disp,
-        };
+        let st = state_at(cfg, step, lr, best, elapsed_s);
         checkpoint::save_checkpoint(&out, net, optim, &st, cfg, cfg.run.keep_checkpoints)
     };
 

@@ -5,6 +5,8 @@
 //! to write them; the writers here go through `stereodnn_io::atomic`.
 #![deny(missing_docs)]
 
+pub mod canvas;
+pub mod chart;
 pub mod cloud;
 pub mod colormap;
 pub mod depth;

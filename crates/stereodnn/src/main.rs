@@ -4,7 +4,11 @@
 use clap::{CommandFactory, FromArgMatches, Parser, Subcommand};
 use std::process::ExitCode;
 
+#[cfg(feature = "burn")]
+mod burn_engine;
 mod cmd;
+mod disparity_input;
+mod pair;
 mod predict;
 mod progress;
 
@@ -29,18 +33,23 @@ enum Command {
     /// Render a disparity file with the KITTI or the paper's colour map.
     Colorize(cmd::colorize::Args),
     /// Train a network with the paper's semi-supervised loss.
+    #[cfg(feature = "burn")]
     Train(cmd::train::Args),
     /// Write a synthetic stereo dataset with dense truth and simulated LIDAR.
     Synth(cmd::synth::Args),
     /// Weights, multiply-accumulates and memory of the network presets.
+    #[cfg(feature = "burn")]
     Info(cmd::info::Args),
     /// Time inference (and training steps) of the network presets.
     Bench(cmd::bench::Args),
     /// Export a network to ONNX.
+    #[cfg(feature = "burn")]
     ExportOnnx(cmd::export_onnx::Args),
     /// Average several weights files of one network (e.g. a run's last checkpoints) into one.
+    #[cfg(feature = "burn")]
     Average(cmd::average::Args),
     /// Reproduce the paper's experiments (supervision, architecture, mono versus stereo).
+    #[cfg(feature = "burn")]
     Experiment(cmd::experiment::Args),
 }
 
@@ -123,12 +132,17 @@ fn main() -> ExitCode {
         Command::Eval(a) => cmd::eval::run(a),
         Command::Score(a) => cmd::score::run(a),
         Command::Colorize(a) => cmd::colorize::run(a),
+        #[cfg(feature = "burn")]
         Command::Train(a) => cmd::train::run(a),
         Command::Synth(a) => cmd::synth::run(a),
+        #[cfg(feature = "burn")]
         Command::Info(a) => cmd::info::run(a),
         Command::Bench(a) => cmd::bench::run(a),
+        #[cfg(feature = "burn")]
         Command::ExportOnnx(a) => cmd::export_onnx::run(a),
+        #[cfg(feature = "burn")]
         Command::Average(a) => cmd::average::run(a),
+        #[cfg(feature = "burn")]
         Command::Experiment(a) => cmd::experiment::run(a),
     };
     match result {

@@ -1,13 +1,13 @@
 //! `stereodnn bench`: inference time of the paper's Table 5 rows on the runtime and on the Burn
 //! model (same weights), optionally beside ONNX Runtime, and training-step time (`--train`).
 
-use crate::predict::{
-    refine_label, runtime_estimate, ModelSource, Predictor, ReadoutArgs, RefineArgs, Refinement,
-};
-use anyhow::{bail, Context, Result};
+use crate::predict::{refine_label, ModelSource, ReadoutArgs, RefineArgs, Refinement};
+use anyhow::{bail, Result};
 use std::time::Instant;
-use stereodnn_core::{ImageRgb, Readout};
-use stereodnn_onnx::bench::{BenchRow, TABLE5};
+use stereodnn_core::table5::{BenchRow, TABLE5};
+use stereodnn_core::{ImageRgb, Preset, Readout};
+use stereodnn_predict::DisparityEngine;
+use stereodnn_runtime::{Engine, Isa, Network};
 
 /// Arguments of `stereodnn bench`.
 #[derive(clap::Args, Debug)]
@@ -24,8 +24,9 @@ pub struct Args {
     /// Maximum disparity, px.
     #[arg(long)]
     pub max_disp: Option<usize>,
-    /// Engines to time.
-    #[arg(long, value_enum, default_value_t = BenchEngines::Both)]
+    /// Engines to time (builds without the Burn engine time the runtime only).
+    #[cfg_attr(feature = "burn", arg(long, value_enum, default_value_t = BenchEngines::Both))]
+    #[cfg_attr(not(feature = "burn"), arg(long, value_enum, default_value_t = BenchEngines::Runtime))]
     pub engine: BenchEngines,
     /// Timed runs per row (after one warm-up run).
     #[arg(long, default_value_t = 3)]
@@ -50,6 +51,12 @@ pub struct Args {
     pub refine: RefineArgs,
 }
 
+/// The Burn model's median time (ms) and peak memory (bytes) on a row.
+type BurnTiming = (f64, Option<u64>);
+/// ONNX Runtime's median time (ms) and peak memory (MiB) on a row.
+#[cfg(not(feature = "burn"))]
+type OrtColumn = (f64, f64);
+
 /// Which engines a bench times.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
 pub enum BenchEngines {
@@ -62,8 +69,9 @@ pub enum BenchEngines {
 }
 
 /// A training-step row (training has no readout to choose: it is the config's).
+#[cfg(feature = "burn")]
 struct TrainRow {
-    preset: stereodnn_model::Preset,
+    preset: Preset,
     width: usize,
     height: usize,
     max_disp: usize,
@@ -90,17 +98,48 @@ fn bench_pair(width: usize, height: usize) -> Result<(ImageRgb, ImageRgb)> {
     Ok((ImageRgb::from_planar(width, height, l)?, ImageRgb::from_planar(width, height, r)?))
 }
 
-fn weights_bytes(model: Option<&str>, row: &BenchRow) -> Result<(Vec<u8>, String)> {
+/// The weights a row is timed with: a bundled model or a file (`--model`), else random weights of
+/// the row's preset (Burn's initialisation where the build has Burn, so that the Burn and ONNX
+/// columns time the same file; otherwise [`random_network`]'s). `None`: the runtime's own random
+/// network.
+fn row_weights(model: Option<&str>, row: &BenchRow) -> Result<(Option<Vec<u8>>, String)> {
     if let Some(spec) = model {
-        if spec.parse::<stereodnn_model::Preset>().is_err() {
+        if spec.parse::<Preset>().is_err() {
             let source = ModelSource::resolve(Some(spec))?;
-            return Ok((source.bytes().to_vec(), source.label()));
+            return Ok((Some(source.bytes().to_vec()), source.label()));
         }
     }
-    let device = stereodnn_model::device_from_name("cpu")?;
-    let net = stereodnn_model::StereoNetConfig::preset(row.preset, row.max_disp).try_init(&device)?;
-    let meta = stereodnn_model::WeightsMeta::for_config(net.config());
-    Ok((stereodnn_model::weights::to_bytes(&net, &meta)?, "random weights".into()))
+    #[cfg(feature = "burn")]
+    {
+        let device = stereodnn_model::device_from_name("cpu")?;
+        let net = stereodnn_model::StereoNetConfig::preset(row.preset, row.max_disp).try_init(&device)?;
+        let meta = stereodnn_model::WeightsMeta::for_config(net.config());
+        Ok((Some(stereodnn_model::weights::to_bytes(&net, &meta)?), "random weights".into()))
+    }
+    #[cfg(not(feature = "burn"))]
+    {
+        let _ = row;
+        Ok((None, "random weights".into()))
+    }
+}
+
+/// A network of `preset` with random weights, each tensor's values uniform with spread
+/// `1 / √fan_in` (so activations neither vanish nor overflow: the time does not depend on the
+/// values, but denormals and infinities would slow some kernels).
+fn random_network(preset: Preset, max_disp: usize) -> Result<Network> {
+    let mut state = 0x9E37_79B9_7F4A_7C15u64;
+    Ok(Network::from_fn(preset, max_disp, Isa::detect(), |_, shape| {
+        let fan_in: usize = shape.iter().skip(1).product::<usize>().max(1);
+        let spread = (1.0 / fan_in as f64).sqrt() as f32;
+        (0..shape.iter().product::<usize>())
+            .map(|_| {
+                state ^= state << 13;
+                state ^= state >> 7;
+                state ^= state << 17;
+                ((state >> 40) as f32 / (1u64 << 24) as f32 * 2.0 - 1.0) * spread
+            })
+            .collect()
+    })?)
 }
 
 fn median(mut v: Vec<f64>) -> f64 {
@@ -113,16 +152,18 @@ fn median(mut v: Vec<f64>) -> f64 {
     }
 }
 
+#[cfg(feature = "burn")]
 fn time_burn(
     bytes: &[u8],
     row: &BenchRow,
     left: &ImageRgb,
     right: &ImageRgb,
     repeats: usize,
-) -> Result<(f64, Option<u64>)> {
+) -> Result<BurnTiming> {
     let source = ModelSource::File("bench".into(), bytes.to_vec());
-    let mut p = Predictor::load(&source, crate::predict::EngineKind::Burn, Some(row.max_disp), row.readout)?;
-    stereodnn_train::bench::reset_peak_rss();
+    let mut p =
+        crate::predict::load(&source, crate::predict::EngineKind::Burn, Some(row.max_disp), row.readout)?;
+    stereodnn_core::process::reset_peak_rss();
     p.predict(left, right)?;
     let mut times = Vec::new();
     for _ in 0..repeats {
@@ -130,24 +171,24 @@ fn time_burn(
         p.predict(left, right)?;
         times.push(t.elapsed().as_secs_f64() * 1e3);
     }
-    Ok((median(times), stereodnn_train::bench::peak_rss_bytes()))
+    Ok((median(times), stereodnn_core::process::peak_rss_bytes()))
 }
 
 /// Median time of `refine` on the runtime's disparity of the pair, ms: the filter, and with the
 /// mirrored pair its network run too (all that the refinement adds to the network's time).
 fn time_refine(
     refine: Refinement,
-    engine: &mut stereodnn_runtime::Engine,
+    engine: &mut Engine,
     left: &ImageRgb,
     right: &ImageRgb,
     repeats: usize,
 ) -> Result<f64> {
     let confident = refine.uses_confidence();
-    let raw = runtime_estimate(engine, left, right, false, confident)?;
+    let raw = engine.estimate(left, right, false, confident)?;
     let mut times = Vec::with_capacity(repeats);
     for _ in 0..repeats {
         let t = Instant::now();
-        refine.apply(&raw, left, || runtime_estimate(engine, left, right, true, confident))?;
+        refine.apply(&raw, left, || engine.estimate(left, right, true, confident))?;
         times.push(t.elapsed().as_secs_f64() * 1e3);
     }
     Ok(median(times))
@@ -158,16 +199,13 @@ fn rows(args: &Args, readout: Readout) -> Result<Vec<BenchRow>> {
         let preset = match args.model.as_deref() {
             Some(s) => match s.parse() {
                 Ok(p) => p,
-                Err(_) => {
-                    let meta = stereodnn_model::weights::read_meta(std::path::Path::new(s))?;
-                    meta.preset
-                }
+                Err(_) => Network::from_bytes(ModelSource::resolve(Some(s))?.bytes(), None)?.preset(),
             },
-            None => stereodnn_model::Preset::Tiny,
+            None => Preset::Tiny,
         };
         return Ok(vec![BenchRow { preset, width, height, max_disp, readout }]);
     }
-    let only = match args.model.as_deref().map(str::parse::<stereodnn_model::Preset>) {
+    let only = match args.model.as_deref().map(str::parse::<Preset>) {
         Some(Ok(p)) => Some(p),
         Some(Err(_)) => bail!("--model FILE needs --height, --width and --max-disp"),
         None => None,
@@ -181,14 +219,15 @@ fn rows(args: &Args, readout: Readout) -> Result<Vec<BenchRow>> {
 
 /// The training rows: the issue's four (tiny and small at 512×256 and 256×128, D = 64), or one
 /// preset, or one size.
+#[cfg(feature = "burn")]
 fn train_rows(args: &Args) -> Result<Vec<TrainRow>> {
     let presets = match args.model.as_deref() {
-        Some(s) => vec![s.parse::<stereodnn_model::Preset>().map_err(|_| {
+        Some(s) => vec![s.parse::<Preset>().map_err(|_| {
             anyhow::anyhow!(
                 "--train times a preset from random weights: --model must be a preset name, got {s:?}"
             )
         })?],
-        None => vec![stereodnn_model::Preset::Tiny, stereodnn_model::Preset::Small],
+        None => vec![Preset::Tiny, Preset::Small],
     };
     let sizes = match (args.width, args.height) {
         (Some(w), Some(h)) => vec![(w, h)],
@@ -203,6 +242,7 @@ fn train_rows(args: &Args) -> Result<Vec<TrainRow>> {
         .collect())
 }
 
+#[cfg(feature = "burn")]
 fn run_train(args: &Args) -> Result<()> {
     let rows = train_rows(args)?;
     if !args.json {
@@ -248,10 +288,20 @@ pub fn run(args: Args) -> Result<()> {
     if args.repeats == 0 {
         bail!("--repeats must be at least 1");
     }
+    #[cfg(feature = "burn")]
     if args.train {
         return run_train(&args);
     }
+    #[cfg(not(feature = "burn"))]
+    if args.train || args.vs_onnxruntime || args.engine != BenchEngines::Runtime {
+        bail!(
+            "--train, --vs-onnxruntime and --engine burn|both need the Burn engine: this stereodnn was built \
+             without it (cargo feature `burn`)"
+        );
+    }
+    #[cfg(feature = "burn")]
     let python = if args.vs_onnxruntime {
+        use anyhow::Context;
         Some(stereodnn_onnx::ort::ensure_python().context("preparing ONNX Runtime (scripts/onnx_venv.sh)")?)
     } else {
         None
@@ -269,13 +319,14 @@ pub fn run(args: Args) -> Result<()> {
     let mib = |b: Option<u64>| b.map_or("n/a".to_string(), |b| format!("{:.0}", b as f64 / 1048576.0));
     for row in rows(&args, readout)? {
         let label = row.label();
-        let (bytes, weights) = weights_bytes(args.model.as_deref(), &row)?;
+        let (bytes, weights) = row_weights(args.model.as_deref(), &row)?;
         let (left, right) = bench_pair(row.width, row.height)?;
         let (rt, refine_ms) = if args.engine != BenchEngines::Burn {
-            let net = stereodnn_runtime::Network::from_bytes(&bytes, None)?
-                .with_max_disp(row.max_disp)?
-                .with_readout(row.readout);
-            let mut engine = stereodnn_runtime::Engine::new(net);
+            let net = match &bytes {
+                Some(b) => Network::from_bytes(b, None)?,
+                None => random_network(row.preset, row.max_disp)?,
+            };
+            let mut engine = Engine::new(net.with_max_disp(row.max_disp)?.with_readout(row.readout));
             let timing =
                 stereodnn_runtime::bench::time_inference(&mut engine, &left, &right, 1, args.repeats)?;
             let refine_ms = match refine {
@@ -286,15 +337,25 @@ pub fn run(args: Args) -> Result<()> {
         } else {
             (None, None)
         };
-        let burn = if args.engine != BenchEngines::Runtime {
-            Some(time_burn(&bytes, &row, &left, &right, args.repeats)?)
-        } else {
-            None
+        #[cfg(feature = "burn")]
+        let (burn, ort) = {
+            let burn = match &bytes {
+                Some(b) if args.engine != BenchEngines::Runtime => {
+                    Some(time_burn(b, &row, &left, &right, args.repeats)?)
+                }
+                _ => None,
+            };
+            let ort = match &python {
+                Some(py) => {
+                    let o = stereodnn_onnx::bench::time_row(py, &row, &onnx_dir, 2, args.repeats, 120.0)?;
+                    Some((o.median_ms, o.peak_rss_mib))
+                }
+                None => None,
+            };
+            (burn, ort)
         };
-        let ort = match &python {
-            Some(py) => Some(stereodnn_onnx::bench::time_row(py, &row, &onnx_dir, 2, args.repeats, 120.0)?),
-            None => None,
-        };
+        #[cfg(not(feature = "burn"))]
+        let (burn, ort): (Option<BurnTiming>, Option<OrtColumn>) = (None, None);
         if args.json {
             let json = serde_json::json!({
                 "row": label,
@@ -307,8 +368,8 @@ pub fn run(args: Args) -> Result<()> {
                 "refine_ms": refine_ms,
                 "burn_ms": burn.map(|b| b.0),
                 "burn_peak_bytes": burn.and_then(|b| b.1),
-                "ort_ms": ort.as_ref().map(|o| o.median_ms),
-                "ort_peak_mib": ort.as_ref().map(|o| o.peak_rss_mib),
+                "ort_ms": ort.map(|o| o.0),
+                "ort_peak_mib": ort.map(|o| o.1),
             });
             println!("{json}");
         } else {
@@ -323,9 +384,9 @@ pub fn run(args: Args) -> Result<()> {
                 f(burn.map(|b| b.0), 0),
                 mib(burn.and_then(|b| b.1)),
                 f(rt_ms.zip(burn.map(|b| b.0)).map(|(r, b)| b / r), 2),
-                f(ort.as_ref().map(|o| o.median_ms), 0),
-                ort.as_ref().map_or("n/a".into(), |o| format!("{:.0}", o.peak_rss_mib)),
-                f(rt_ms.zip(ort.as_ref().map(|o| o.median_ms)).map(|(r, o)| o / r), 2),
+                f(ort.map(|o| o.0), 0),
+                ort.map_or("n/a".into(), |o| format!("{:.0}", o.1)),
+                f(rt_ms.zip(ort.map(|o| o.0)).map(|(r, o)| o / r), 2),
             );
         }
     }

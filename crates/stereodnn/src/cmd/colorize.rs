@@ -4,7 +4,7 @@
 //! Every output is computed before the first one is written, and each is written atomically, so
 //! a bad input leaves no output behind.
 
-use crate::cmd::score::{check_disparity_values, read_noc, read_scaled};
+use crate::disparity_input::{check_disparity_values, read_noc, read_scaled};
 use anyhow::{bail, Context, Result};
 use std::path::{Path, PathBuf};
 use stereodnn_core::StereoCalibration;

@@ -3,7 +3,7 @@
 //! The pair is Middlebury 2006 "Aloe" at quarter resolution (320×277), embedded in the binary so
 //! the demo runs from any folder (see `fixtures/aloe/README.md` for provenance and licence).
 
-use crate::cmd::infer::{infer_pair, load_predictor, write_outputs};
+use crate::pair::{check_out_dir, check_scale, infer_pair, load_predictor, write_outputs};
 use crate::predict::{refine_label, EngineKind, ReadoutArgs, RefineArgs};
 use anyhow::{Context, Result};
 use std::path::PathBuf;
@@ -42,10 +42,10 @@ pub struct Args {
 
 /// Runs the subcommand.
 pub fn run(args: Args) -> Result<()> {
-    crate::cmd::infer::check_scale(args.scale)?;
+    check_scale(args.scale)?;
     // Check the output folder and load the model before writing anything: a bad --out or --model
     // leaves no files behind.
-    crate::cmd::infer::check_out_dir(&args.out)?;
+    check_out_dir(&args.out)?;
     // The networks take an even maximum disparity.
     let max_disp = (((DEMO_MAX_DISP as f64 * args.scale) / 2.0).round() as usize * 2).max(2);
     let refine = args.refine.refine()?;
@@ -77,7 +77,7 @@ pub fn run(args: Args) -> Result<()> {
     let pct = |v: Option<f64>| v.map_or("n/a".to_string(), |v| format!("{v:.2} %"));
     if args.json {
         let json = serde_json::json!({
-            "model": predictor.label(),
+            "model": predictor.name(),
             "preset": predictor.preset().to_string(),
             "max_disp": predictor.max_disp(),
             "readout": predictor.readout(),
@@ -102,7 +102,12 @@ pub fn run(args: Args) -> Result<()> {
             format!(", network at {} size", stereodnn_eval::scale_label(args.scale))
         };
         println!("Aloe (Middlebury 2006, 320×277, max disparity {} px{at})", predictor.max_disp());
-        println!("model       {} ({})", predictor.label(), predictor.preset());
+        println!(
+            "model       {}: {} preset, D = {} px",
+            predictor.label(),
+            predictor.preset(),
+            predictor.max_disp()
+        );
         if let Some(readout) = predictor.readout() {
             println!("readout     {readout}");
         }

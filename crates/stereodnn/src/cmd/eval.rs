@@ -201,7 +201,7 @@ fn open(args: &Args) -> Result<Opened> {
 fn model_name(spec: Option<&str>) -> String {
     match spec {
         None => "default".to_string(),
-        Some(s) if crate::predict::EMBEDDED.iter().any(|m| m.name == s) => s.to_string(),
+        Some(s) if ModelSource::is_embedded_name(s) => s.to_string(),
         Some(s) => {
             Path::new(s).file_stem().map_or_else(|| s.to_string(), |f| f.to_string_lossy().into_owned())
         }
@@ -214,7 +214,7 @@ pub fn run(args: Args) -> Result<()> {
         (Some(n), _) if !(1..=8).contains(&n) => bail!("--downscale {n}: must be between 1 and 8"),
         (Some(n), _) => 1.0 / n as f64,
         (None, Some(s)) => {
-            crate::cmd::infer::check_scale(s)?;
+            crate::pair::check_scale(s)?;
             s
         }
         (None, None) => 1.0,
@@ -261,7 +261,8 @@ pub fn run(args: Args) -> Result<()> {
     let mut predictors = Vec::with_capacity(specs.len());
     for spec in &specs {
         let source = ModelSource::resolve(*spec)?;
-        predictors.push(Predictor::load(&source, args.engine, args.max_disp, readout)?.with_refine(refine)?);
+        predictors
+            .push(crate::predict::load(&source, args.engine, args.max_disp, readout)?.with_refine(refine)?);
     }
     let names: Vec<String> = specs.iter().map(|s| model_name(*s)).collect();
     // The readout that applies: none when every model is an ML-argmax one.
@@ -290,7 +291,7 @@ pub fn run(args: Args) -> Result<()> {
         let s = dataset.get(first)?;
         let (w, h) = stereodnn_data::augment::scaled_size(s.width(), s.height(), scale);
         for p in &predictors {
-            crate::cmd::infer::check_memory(p, h, w, None)?;
+            crate::pair::check_memory(p, h, w, None)?;
         }
     }
 

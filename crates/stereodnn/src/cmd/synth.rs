@@ -92,17 +92,7 @@ pub fn run(args: Args) -> Result<()> {
     }
     std::fs::create_dir_all(&args.out).with_context(|| format!("creating {}", args.out.display()))?;
 
-    let bar = if args.quiet {
-        indicatif::ProgressBar::hidden()
-    } else {
-        let bar = indicatif::ProgressBar::new(args.count as u64);
-        let style = indicatif::ProgressStyle::with_template(
-            "{spinner} synth [{elapsed_precise}] {wide_bar} {pos}/{len} pairs ({per_sec}, eta {eta})",
-        )
-        .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar());
-        bar.set_style(style);
-        bar
-    };
+    let bar = stereodnn_io::progress::bar(args.count as u64, "synth", !args.quiet);
     let start = std::time::Instant::now();
     let threads = match args.threads {
         0 => 4 * std::thread::available_parallelism().map_or(1, |n| n.get()),

@@ -1,5 +1,6 @@
-//! A 5×7 bitmap font for chart labels (digits, capitals, a little punctuation; lower case is drawn
-//! as upper case, unknown characters as a box).
+//! An interleaved RGB8 canvas for charts and plots (pixels, rectangles, lines) with a 5×7 bitmap
+//! font for their labels (digits, capitals, a little punctuation; lower case is drawn as upper
+//! case, unknown characters as a box).
 
 /// Glyph width, px (plus 1 px spacing when drawn).
 pub const GLYPH_W: usize = 5;
@@ -100,6 +101,36 @@ impl Canvas {
         }
     }
 
+    /// Draws a one-pixel line from `(x0, y0)` to `(x1, y1)`, both ends included (Bresenham).
+    pub fn line(&mut self, (x0, y0): (i64, i64), (x1, y1): (i64, i64), colour: [u8; 3]) {
+        let (dx, dy) = ((x1 - x0).abs(), -(y1 - y0).abs());
+        let (sx, sy) = (if x0 < x1 { 1 } else { -1 }, if y0 < y1 { 1 } else { -1 });
+        let (mut x, mut y, mut err) = (x0, y0, dx + dy);
+        loop {
+            self.put(x, y, colour);
+            if x == x1 && y == y1 {
+                break;
+            }
+            let e2 = 2 * err;
+            if e2 >= dy {
+                err += dy;
+                x += sx;
+            }
+            if e2 <= dx {
+                err += dx;
+                y += sy;
+            }
+        }
+    }
+
+    /// Draws the outline of the rectangle with corners `(x0, y0)` and `(x1, y1)`.
+    pub fn outline(&mut self, (x0, y0): (i64, i64), (x1, y1): (i64, i64), colour: [u8; 3]) {
+        self.line((x0, y0), (x1, y0), colour);
+        self.line((x1, y0), (x1, y1), colour);
+        self.line((x1, y1), (x0, y1), colour);
+        self.line((x0, y1), (x0, y0), colour);
+    }
+
     /// Draws `text` with its top-left corner at `(x, y)`, each font pixel `scale`×`scale`.
     pub fn text(&mut self, x: i64, y: i64, text: &str, scale: usize, colour: [u8; 3]) {
         let s = scale.max(1) as i64;
@@ -153,5 +184,18 @@ mod tests {
         assert_eq!(c.rgb[3 * (20 + 3)], 255);
         assert_eq!(text_width("ab", 2), 22);
         assert_eq!(glyph('a'), glyph('A'));
+    }
+
+    #[test]
+    fn lines_include_both_ends_and_nothing_off_them() {
+        let mut c = Canvas::new(10, 10, [0, 0, 0]);
+        c.line((1, 1), (8, 5), [9, 9, 9]);
+        let lit: Vec<(usize, usize)> =
+            (0..100).filter(|i| c.rgb[3 * i] == 9).map(|i| (i % 10, i / 10)).collect();
+        assert_eq!(lit.len(), 8, "one pixel per column of the longer axis");
+        assert!(lit.contains(&(1, 1)) && lit.contains(&(8, 5)));
+        let mut c = Canvas::new(6, 6, [0, 0, 0]);
+        c.outline((0, 0), (5, 5), [9, 9, 9]);
+        assert_eq!(c.rgb.chunks(3).filter(|p| p[0] == 9).count(), 20);
     }
 }

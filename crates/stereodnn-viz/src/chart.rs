@@ -1,8 +1,8 @@
 //! Grouped bar charts drawn by hand into an RGB buffer (one panel per metric, stacked), written with
 //! `stereodnn_io::write_rgb_png`.
 
-use crate::font::{text_width, Canvas, GLYPH_H};
-use crate::ExperimentError;
+use crate::canvas::{text_width, Canvas, GLYPH_H};
+use crate::VizError;
 use std::path::Path;
 
 /// One metric panel: `values[group][series]` (`None`: no bar).
@@ -126,9 +126,9 @@ pub fn render(chart: &BarChart) -> Canvas {
 }
 
 /// Renders `chart` and writes it as PNG (atomically).
-pub fn write_chart(path: &Path, chart: &BarChart) -> Result<(), ExperimentError> {
+pub fn write_chart(path: &Path, chart: &BarChart) -> Result<(), VizError> {
     let c = render(chart);
-    stereodnn_io::write_rgb_png(path, c.width, c.height, &c.rgb).map_err(|e| ExperimentError::write(path, e))
+    Ok(stereodnn_io::write_rgb_png(path, c.width, c.height, &c.rgb)?)
 }
 
 #[cfg(test)]

@@ -1,0 +1,242 @@
+//! A loaded network, its readout and refinement, predicting left disparities.
+
+use crate::{ModelSource, PredictError, Refinement};
+use stereodnn_core::{DisparityMap, ImageRgb, Preset, Readout, View};
+use stereodnn_runtime::{Engine, Estimate, Network, RuntimeError};
+
+/// What runs the network: the pure-Rust runtime ([`Engine`]), or another engine (the binary's
+/// Burn model).
+pub trait DisparityEngine: Send {
+    /// The network's own left disparity of the pair (`mirrored` false), or the second estimate
+    /// from the mirrored pair (both images mirrored left-right and swapped, the right view of
+    /// that mirrored back), with its confidence when `confident` (and the network has one).
+    fn estimate(
+        &mut self,
+        left: &ImageRgb,
+        right: &ImageRgb,
+        mirrored: bool,
+        confident: bool,
+    ) -> Result<Estimate, PredictError>;
+}
+
+impl DisparityEngine for Engine {
+    fn estimate(
+        &mut self,
+        left: &ImageRgb,
+        right: &ImageRgb,
+        mirrored: bool,
+        confident: bool,
+    ) -> Result<Estimate, PredictError> {
+        let plain = |disparity| Estimate { disparity, confidence: None };
+        Ok(match (mirrored, confident) {
+            (false, false) => plain(self.infer_view(left, right, View::Left)?),
+            (false, true) => self.infer_view_with_confidence(left, right, View::Left)?,
+            (true, false) => plain(self.infer_mirrored(left, right)?),
+            (true, true) => self.infer_mirrored_with_confidence(left, right)?,
+        })
+    }
+}
+
+/// The runtime network of `source`, with errors naming the model (the runtime reads bytes and
+/// calls them `<memory>`). Also the validating reader for other engines: it checks names, shapes,
+/// dtypes and values without allocating beyond the file's own tensors.
+pub(crate) fn runtime_network(source: &ModelSource) -> Result<Network, PredictError> {
+    let label = source.label();
+    Network::from_bytes(source.bytes(), None).map_err(|e| match e {
+        RuntimeError::Format { reason, .. } if reason.starts_with("unexpected") => {
+            PredictError::Invalid { label, reason }
+        }
+        RuntimeError::Format { reason, .. } => {
+            PredictError::Invalid { label, reason: format!("not a valid safetensors file: {reason}") }
+        }
+        source => PredictError::Load { label, source },
+    })
+}
+
+/// A loaded model ready to predict left disparities.
+pub struct Predictor {
+    engine: Box<dyn DisparityEngine>,
+    preset: Preset,
+    max_disp_px: usize,
+    trained_max_disp_px: usize,
+    readout: Readout,
+    refine: Option<Refinement>,
+    label: String,
+    name: String,
+}
+
+impl Predictor {
+    /// `source` on the pure-Rust runtime; `max_disp_px` overrides the file's maximum disparity
+    /// (soft-argmax presets only: their weights do not depend on it); soft-argmax networks read
+    /// disparity out by `readout`.
+    pub fn runtime(
+        source: &ModelSource,
+        max_disp_px: Option<usize>,
+        readout: Readout,
+    ) -> Result<Self, PredictError> {
+        let net = runtime_network(source)?;
+        let trained = net.max_disp();
+        let net = match max_disp_px {
+            Some(d) if d != trained => net.with_max_disp(d).map_err(|e| PredictError::MaxDisparity {
+                label: source.label(),
+                max_disp_px: d,
+                source: e,
+            })?,
+            _ => net,
+        };
+        let (preset, max_disp) = (net.preset(), net.max_disp());
+        let engine = Box::new(Engine::new(net.with_readout(readout)));
+        Ok(Self::from_engine(engine, source, preset, max_disp, trained, readout))
+    }
+
+    /// Checks that `source` holds a network this build can run, without keeping it: the
+    /// validation other engines' readers rely on.
+    pub fn validate(source: &ModelSource) -> Result<(), PredictError> {
+        runtime_network(source).map(drop)
+    }
+
+    /// A predictor over another engine, already loaded from `source` at `max_disp_px`
+    /// (`trained_max_disp_px` being the file's).
+    pub fn from_engine(
+        engine: Box<dyn DisparityEngine>,
+        source: &ModelSource,
+        preset: Preset,
+        max_disp_px: usize,
+        trained_max_disp_px: usize,
+        readout: Readout,
+    ) -> Self {
+        Self {
+            engine,
+            preset,
+            max_disp_px,
+            trained_max_disp_px,
+            readout,
+            refine: None,
+            label: source.label(),
+            name: source.name(),
+        }
+    }
+
+    /// The network.
+    pub fn preset(&self) -> Preset {
+        self.preset
+    }
+
+    /// Maximum disparity this predictor runs at, px at network resolution.
+    pub fn max_disp(&self) -> usize {
+        self.max_disp_px
+    }
+
+    /// Maximum disparity the weights were trained at.
+    pub fn trained_max_disp(&self) -> usize {
+        self.trained_max_disp_px
+    }
+
+    /// Whether the maximum disparity can be changed (soft-argmax weights do not depend on it;
+    /// ML-argmax regresses disparity with D-channel convolutions).
+    pub fn max_disp_is_free(&self) -> bool {
+        !self.preset.ml_argmax()
+    }
+
+    /// The readout this predictor uses, `None` for ML-argmax networks (which have none).
+    pub fn readout(&self) -> Option<Readout> {
+        (!self.preset.ml_argmax()).then_some(self.readout)
+    }
+
+    /// The refinement applied to every prediction (`None`: the network's own).
+    pub fn refine(&self) -> Option<Refinement> {
+        self.refine
+    }
+
+    /// This predictor with `refine` applied to every prediction (`None`: the network's own).
+    /// The mirrored pair needs a network trained with a right view.
+    pub fn with_refine(mut self, refine: Option<Refinement>) -> Result<Self, PredictError> {
+        if refine.is_some_and(|r| r.mirrored_pair) && !self.preset.twin() {
+            return Err(PredictError::NoRightView { label: self.label, preset: self.preset });
+        }
+        self.refine = refine;
+        Ok(self)
+    }
+
+    /// The model in one line for messages (name, and where its card is for a bundled model).
+    pub fn label(&self) -> &str {
+        &self.label
+    }
+
+    /// The model's short name (bundled name or file path) for reports.
+    pub fn name(&self) -> &str {
+        &self.name
+    }
+
+    /// Left disparity of a rectified pair (same size), in pixels, refined.
+    pub fn predict(&mut self, left: &ImageRgb, right: &ImageRgb) -> Result<DisparityMap, PredictError> {
+        let Some(refine) = self.refine else {
+            return Ok(self.engine.estimate(left, right, false, false)?.disparity);
+        };
+        let confident = refine.uses_confidence();
+        let raw = self.engine.estimate(left, right, false, confident)?;
+        refine.apply(&raw, left, || self.engine.estimate(left, right, true, confident))
+    }
+
+    /// The network's own estimate before any refinement (see [`DisparityEngine::estimate`]).
+    pub fn estimate(
+        &mut self,
+        left: &ImageRgb,
+        right: &ImageRgb,
+        mirrored: bool,
+        confident: bool,
+    ) -> Result<Estimate, PredictError> {
+        self.engine.estimate(left, right, mirrored, confident)
+    }
+}
+
+/// A maximum disparity that fits an image `width_px` wide when the user gives none: a fifth of
+/// the width (the range of KITTI and Middlebury scenes), rounded up to a multiple of 16, within
+/// [16, 256].
+pub fn auto_max_disp(width_px: usize) -> usize {
+    (width_px / 5).div_ceil(16).clamp(1, 16) * 16
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn auto_max_disp_is_a_fifth_of_the_width() {
+        assert_eq!(auto_max_disp(320), 64);
+        assert_eq!(auto_max_disp(1242), 256);
+        assert_eq!(auto_max_disp(40), 16);
+        assert_eq!(auto_max_disp(640), 128);
+    }
+
+    #[test]
+    fn the_runtime_predictor_matches_the_engine_and_refines() {
+        let source = ModelSource::resolve(Some("tiny-synth-v6")).unwrap();
+        let mut p = Predictor::runtime(&source, Some(16), Readout::DEFAULT).unwrap();
+        assert_eq!((p.preset(), p.max_disp(), p.trained_max_disp()), (Preset::Tiny, 16, 64));
+        let texture = |x: usize, y: usize| (((x * 7 + y * 13) % 17) as f32) / 16.0;
+        let image = |shift: usize| {
+            let mut img = ImageRgb::filled(64, 32, [0.5; 3]).unwrap();
+            for y in 0..32 {
+                for x in 0..64 {
+                    let v = texture((x + shift).min(63), y);
+                    img.set(0, x, y, v);
+                    img.set(1, x, y, 1.0 - v);
+                }
+            }
+            img
+        };
+        let (left, right) = (image(0), image(3));
+        let raw = p.predict(&left, &right).unwrap();
+        let mut engine = Engine::new(
+            runtime_network(&source).unwrap().with_max_disp(16).unwrap().with_readout(Readout::DEFAULT),
+        );
+        assert_eq!(raw.values_px(), engine.infer(&left, &right).unwrap().values_px());
+        let mut p = p.with_refine(Some(Refinement::DEFAULT)).unwrap();
+        let refined = p.predict(&left, &right).unwrap();
+        let est = engine.estimate(&left, &right, false, true).unwrap();
+        let expected =
+            Refinement::DEFAULT.apply(&est, &left, || engine.estimate(&left, &right, true, true)).unwrap();
+        assert_eq!(refined.values_px(), expected.values_px());
+    }
+}

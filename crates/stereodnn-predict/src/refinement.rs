@@ -1,0 +1,67 @@
+//! What runs after the network: the weighted median over its estimate (alone or pooled with the
+//! mirrored pair's), then plane fits over plain regions.
+
+use crate::PredictError;
+use stereodnn_core::{DisparityMap, ImageRgb};
+use stereodnn_runtime::{Estimate, SegmentPlanes, WeightedMedian};
+
+/// A refinement of the network's left disparity, engine-independent.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Refinement {
+    /// The filter.
+    pub filter: WeightedMedian,
+    /// Whether the mirrored pair's estimate votes too (a second network run).
+    pub mirrored_pair: bool,
+    /// The plane fits over plain segments that follow the filter, if any.
+    pub planes: Option<SegmentPlanes>,
+}
+
+impl Refinement {
+    /// The default of the commands (`mirror-median`): the median pooled from the network's
+    /// estimate and the mirrored pair's, votes weighted by confidence, then the plane fits.
+    pub const DEFAULT: Self =
+        Self { filter: WeightedMedian::DEFAULT, mirrored_pair: true, planes: Some(SegmentPlanes::DEFAULT) };
+
+    /// Whether the filter weighs votes by the network's confidence (so the estimates need it).
+    pub fn uses_confidence(&self) -> bool {
+        self.filter.confidence_exponent() > 0.0
+    }
+
+    /// The refined map of the network's `raw` left estimate; `mirrored` computes the mirrored
+    /// pair's estimate, called only when this refinement pools it.
+    pub fn apply(
+        &self,
+        raw: &Estimate,
+        left: &ImageRgb,
+        mirrored: impl FnOnce() -> Result<Estimate, PredictError>,
+    ) -> Result<DisparityMap, PredictError> {
+        let filtered = if self.mirrored_pair {
+            let second = mirrored()?;
+            self.filter.apply_votes(&[raw.vote(), second.vote()], left)?
+        } else {
+            self.filter.apply_votes(&[raw.vote()], left)?
+        };
+        match &self.planes {
+            Some(planes) => Ok(planes.apply(&filtered, left)?),
+            None => Ok(filtered),
+        }
+    }
+
+    /// How a refinement (or none) reads in messages.
+    pub fn label(refine: Option<Refinement>) -> String {
+        refine.map_or_else(|| "none".to_string(), |m| m.to_string())
+    }
+}
+
+impl std::fmt::Display for Refinement {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "{}", self.filter)?;
+        if self.mirrored_pair {
+            write!(f, " pooled with the mirrored pair's estimate")?;
+        }
+        if let Some(planes) = &self.planes {
+            write!(f, ", then {planes}")?;
+        }
+        Ok(())
+    }
+}
