@@ -9,7 +9,7 @@ one at x - d over a background and 1-3 fronto-parallel rectangles; disparities s
 By default the dots are sharp (one random colour per pixel) and disparities whole pixels; --soft
 blurs the dots (sigma 0.8 px) and uses a slanted background with sub-pixel disparities, which the
 half-resolution features of tiny did not learn to match in 800 steps.
-Superseded by `stereodnn synth --random-dots` (--soft-dots); kept: models/tiny-synth-v3 used it.
+Superseded by `stereodnn synth --random-dots` (--soft-dots); kept because tiny-synth-v3 and v4 (in git history) were trained on its output.
 """
 import os
 import sys

@@ -4,7 +4,7 @@
 #   bash scripts/select_stage.sh RUN DEFAULT_WEIGHTS
 #
 # RUN is a run directory (runs/small-24-blades7); DEFAULT_WEIGHTS the model it must beat (the
-# embedded default's file, models/small-synth-vN/weights.safetensors). Candidates, all fixed here
+# embedded default's file, models/small-synth-v22/weights.safetensors). Candidates, all fixed here
 # before anything is scored:
 #   - the stage's pick: its last step, unless the mean of its kept checkpoints is better on
 #     synth-val by at least 0.1 points of D1-all;
