@@ -61,7 +61,8 @@ fn run_outputs(cfg: &RunConfig) -> Vec<PathBuf> {
     let out = &cfg.run.out;
     let mut files = vec![out.join("best.safetensors")];
     let every = cfg.run.checkpoint_every;
-    let mut steps: Vec<u64> = if every > 0 { (1..=cfg.run.steps / every).map(|k| k * every).collect() } else { vec![] };
+    let mut steps: Vec<u64> =
+        if every > 0 { (1..=cfg.run.steps / every).map(|k| k * every).collect() } else { vec![] };
     steps.push(cfg.run.steps);
     for s in steps {
         files.push(out.join("checkpoints").join(format!("step-{s:08}")).join("weights.safetensors"));
@@ -93,7 +94,7 @@ fn check_paths(root: &Path, name: &str, cfg: &RunConfig, provided: &Provided, pr
         let Some(path) = &source.path else { continue };
         let text = path.to_string_lossy();
         let ok = if text.starts_with("data/") {
-            provided.data.contains(text.as_ref())
+            provided.data.contains(&*text)
         } else if text.starts_with("../shared/") {
             !shared.is_dir() || root.join(path).exists()
         } else {
@@ -115,7 +116,7 @@ fn problems(root: &Path) -> (Vec<String>, usize) {
     files.sort();
     let rel = |p: &Path| p.strip_prefix(root).unwrap_or(p).display().to_string();
     let mut problems = Vec::new();
-    let mut load = |p: &Path, problems: &mut Vec<String>| match RunConfig::load(p, &[]) {
+    let load = |p: &Path, problems: &mut Vec<String>| match RunConfig::load(p, &[]) {
         Ok(c) => Some(c),
         Err(e) => {
             problems.push(format!("{}: {e}", rel(p)));
@@ -198,14 +199,18 @@ fn a_path_that_nothing_makes_is_reported() {
     let stage = |init: &str, data: &str, out: &str| {
         format!(
             "#   stereodnn synth --out data/made --count 4\n\n[model]\npreset = \"tiny\"\nmax_disp = 16\n{init}\n\
-             [data.train]\nkind = \"synth\"\npath = \"{data}\"\n\n[run]\nsteps = 200\nout = \"{out}\"\n"
+             [data.train]\nkind = \"synth\"\npath = \"{data}\"\nholdout = 0.1\n\n[run]\nsteps = 200\nout = \"{out}\"\n"
         )
     };
     let write = |p: &str, t: String| std::fs::write(root.join(p), t).unwrap();
     write("configs/curriculum/tiny-1-a.toml", stage("", "data/made", "runs/tiny-1-a"));
     write(
         "configs/curriculum/tiny-2-b.toml",
-        stage("init_weights = \"runs/tiny-1-a/checkpoints/step-00000200/weights.safetensors\"", "data/made", "runs/tiny-2-b"),
+        stage(
+            "init_weights = \"runs/tiny-1-a/checkpoints/step-00000200/weights.safetensors\"",
+            "data/made",
+            "runs/tiny-2-b",
+        ),
     );
     assert_eq!(problems(root).0, Vec::<String>::new());
 
