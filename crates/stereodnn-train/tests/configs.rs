@@ -61,8 +61,8 @@ fn run_outputs(cfg: &RunConfig) -> Vec<PathBuf> {
     let out = &cfg.run.out;
     let mut files = vec![out.join("best.safetensors")];
     let every = cfg.run.checkpoint_every;
-    let mut steps: Vec<u64> =
-        if every > 0 { (1..=cfg.run.steps / every).map(|k| k * every).collect() } else { vec![] };
+    let checkpoints = cfg.run.steps.checked_div(every).unwrap_or(0);
+    let mut steps: Vec<u64> = (1..=checkpoints).map(|k| k * every).collect();
     steps.push(cfg.run.steps);
     for s in steps {
         files.push(out.join("checkpoints").join(format!("step-{s:08}")).join("weights.safetensors"));
