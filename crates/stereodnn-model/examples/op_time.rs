@@ -80,20 +80,19 @@ fn main() {
         });
         let xs = x.clone().into_data().try_into_vec_as::<f32>().expect("f32");
         let ws = conv.weight.val().into_data().try_into_vec_as::<f32>().expect("f32");
-        let isa = stereodnn_runtime::Isa::detect();
-        time("conv3d forward (runtime ncdhw alone)", reps, || {
-            let (o, od) = stereodnn_runtime::ncdhw::conv(
-                isa,
-                &xs,
-                [b, ci, d, h, w],
-                &ws,
-                [co, ci, 3, 3, 3],
-                None,
-                (1, 1),
-                (1, 1),
-                false,
-            )
-            .expect("conv");
+        let isa = stereodnn_kernels::Isa::detect();
+        let layer = stereodnn_kernels::ncdhw::BatchConv {
+            weight: &ws,
+            weight_dims: [co, ci, 3, 3, 3],
+            bias: None,
+            stride_d: 1,
+            stride_hw: 1,
+            pad_d: 1,
+            pad_hw: 1,
+            elu: false,
+        };
+        time("conv3d forward (kernels' ncdhw alone)", reps, || {
+            let (o, od) = stereodnn_kernels::ncdhw::conv(isa, &xs, [b, ci, d, h, w], &layer).expect("conv");
             Tensor::<1>::from_data(burn::tensor::TensorData::new(o, [od.iter().product::<usize>()]), &dev)
         });
     }
@@ -118,9 +117,9 @@ fn main() {
     });
     let xs = x.clone().into_data().try_into_vec_as::<f32>().expect("f32");
     let gs = gr.clone().into_data().try_into_vec_as::<f32>().expect("f32");
-    let geo = stereodnn_model::wgrad::ConvGeometry { kernel: [3; 3], stride: [1; 3], pad: [1; 3] };
+    let geo = stereodnn_kernels::wgrad::ConvGeometry { kernel: [3; 3], stride: [1; 3], pad: [1; 3] };
     time("w grad: stereodnn_model::wgrad (ours)", reps, || {
-        let g = stereodnn_model::wgrad::weight_grad(&gs, [b, co, d, h, w], &xs, [b, ci, d, h, w], geo);
+        let g = stereodnn_kernels::wgrad::weight_grad(&gs, [b, co, d, h, w], &xs, [b, ci, d, h, w], geo);
         Tensor::<1>::from_data(burn::tensor::TensorData::new(g, [co * ci * 27]), &dev)
     });
     {

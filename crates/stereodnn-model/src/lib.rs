@@ -30,7 +30,6 @@ pub mod net;
 pub mod train_ops;
 pub mod upsampler;
 pub mod weights;
-pub mod wgrad;
 
 pub use config::{AggregatorKind, CostVolumeKind, FeatureTowerKind, Preset, StereoNetConfig};
 pub use cost_volume::{CostVolume, View};

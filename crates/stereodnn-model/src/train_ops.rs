@@ -4,8 +4,8 @@
 //!
 //! Burn's autodiff would compute these with flex's im2col + GEMM and, for the weight gradient,
 //! a generic fallback that dominated the training step (docs/PERF_TRAINING.md). Here the forward
-//! and input gradients run on the runtime's micro-kernels ([`stereodnn_runtime::ncdhw`]), the
-//! weight gradient on [`crate::wgrad`], as a Burn backend extension with handwritten backward
+//! and input gradients run on the runtime's micro-kernels ([`stereodnn_kernels::ncdhw`]), the
+//! weight gradient on [`stereodnn_kernels::wgrad`], as a Burn backend extension with handwritten backward
 //! steps. The values are those of the ordinary modules (tests below compare outputs and all three
 //! gradients with Burn's own ops). Each op adds its wall time to a counter
 //! ([`take_op_times`]) so a step's time can be split by op.
@@ -29,10 +29,11 @@ use burn::tensor::{DType, Shape, TensorData};
 
 use rayon::prelude::*;
 
-use stereodnn_runtime::{ncdhw, Isa};
+use stereodnn_kernels::ncdhw::{self, BatchConv};
+use stereodnn_kernels::wgrad::{self, ConvGeometry};
+use stereodnn_kernels::Isa;
 
 use crate::fused::{self, Assembly, Partials};
-use crate::wgrad::{self, ConvGeometry};
 
 /// Convolutions with a fast weight gradient (flex, and autodiff over flex).
 #[backend_extension(Flex, Autodiff)]
@@ -210,17 +211,17 @@ impl TrainConvOps for Flex {
             let fast = rt_geometry(&options).and_then(|(stride, pad)| {
                 let (w, wd) = (contiguous(weight.clone()), dims5(&weight));
                 let b = contiguous(bias.clone());
-                rt_conv(
-                    x.clone(),
-                    dims5(&x),
-                    w.storage::<f32>(),
-                    wd,
-                    Some(b.storage::<f32>()),
-                    stride,
-                    pad,
-                    None,
+                let layer = BatchConv {
+                    weight: w.storage::<f32>(),
+                    weight_dims: wd,
+                    bias: Some(b.storage::<f32>()),
+                    stride_d: stride.0,
+                    stride_hw: stride.1,
+                    pad_d: pad.0,
+                    pad_hw: pad.1,
                     elu,
-                )
+                };
+                rt_conv(x.clone(), dims5(&x), &layer, None)
             });
             fast.unwrap_or_else(|| {
                 fallback(Op::TrainConv3d, || elu_if(elu, Self::conv3d(x, weight, Some(bias), options)))
@@ -263,8 +264,17 @@ impl TrainConvOps for Flex {
                 let xs = x.shape();
                 let xd = [xs[0], xs[1], 1, xs[2], xs[3]];
                 let wd = [ws[0], ws[1], 1, ws[2], ws[3]];
-                let b = Some(b.storage::<f32>());
-                rt_conv(x.clone(), xd, w.storage::<f32>(), wd, b, stride, pad, Some(4), elu)
+                let layer = BatchConv {
+                    weight: w.storage::<f32>(),
+                    weight_dims: wd,
+                    bias: Some(b.storage::<f32>()),
+                    stride_d: stride.0,
+                    stride_hw: stride.1,
+                    pad_d: pad.0,
+                    pad_hw: pad.1,
+                    elu,
+                };
+                rt_conv(x.clone(), xd, &layer, Some(4))
             });
             fast.unwrap_or_else(|| {
                 fallback(Op::TrainConv2d, || elu_if(elu, Self::conv2d(x, weight, Some(bias), options)))
@@ -296,7 +306,17 @@ impl TrainConvOps for Flex {
             // with the same weight tensor read as [out = its c_in][in = its c_out].
             let fast = is_deconv2x(&options, &weight).then(|| {
                 let (w, wd) = (contiguous(weight.clone()), dims5(&weight));
-                rt_conv(grad.clone(), dims5(&grad), w.storage::<f32>(), wd, None, (2, 2), (1, 1), None, false)
+                let layer = BatchConv {
+                    weight: w.storage::<f32>(),
+                    weight_dims: wd,
+                    bias: None,
+                    stride_d: 2,
+                    stride_hw: 2,
+                    pad_d: 1,
+                    pad_hw: 1,
+                    elu: false,
+                };
+                rt_conv(grad.clone(), dims5(&grad), &layer, None)
             });
             fast.flatten().unwrap_or_else(|| {
                 fallback(Op::TrainConvTranspose3dXBackward, || {
@@ -493,24 +513,17 @@ fn is_deconv2x(o: &ConvTransposeOptions<3>, weight: &FloatTensor<Flex>) -> bool 
         && ws[1] >= 8
 }
 
-/// The runtime's convolution (then ELU if `elu`) of a planar flex tensor; `rank = Some(4)` returns
+/// The kernels' convolution `layer` of a planar flex tensor; `rank = Some(4)` returns
 /// `[n, c, h, w]`.
-#[allow(clippy::too_many_arguments)]
 fn rt_conv(
     x: FloatTensor<Flex>,
     xd: [usize; 5],
-    weight: &[f32],
-    wd: [usize; 5],
-    bias: Option<&[f32]>,
-    stride: (usize, usize),
-    pad: (usize, usize),
+    layer: &BatchConv,
     rank: Option<usize>,
-    elu: bool,
 ) -> Option<FloatTensor<Flex>> {
     let device = x.device();
     let x = contiguous(x);
-    let (out, od) =
-        ncdhw::conv(Isa::detect(), x.storage::<f32>(), xd, weight, wd, bias, stride, pad, elu).ok()?;
+    let (out, od) = ncdhw::conv(Isa::detect(), x.storage::<f32>(), xd, layer).ok()?;
     let shape: Vec<usize> = if rank == Some(4) { vec![od[0], od[1], od[3], od[4]] } else { od.to_vec() };
     Some(Flex::float_from_data(TensorData::new(out, shape), &device))
 }
@@ -568,8 +581,17 @@ fn conv_x_grad(
                 }
             }
         }
-        let pad = (kd - 1 - pd, kh - 1 - phw);
-        rt_conv(grad.clone(), gd, &flipped, [ci, co, kd, kh, kw], None, (1, 1), pad, rank, false)?
+        let layer = BatchConv {
+            weight: &flipped,
+            weight_dims: [ci, co, kd, kh, kw],
+            bias: None,
+            stride_d: 1,
+            stride_hw: 1,
+            pad_d: kd - 1 - pd,
+            pad_hw: kh - 1 - phw,
+            elu: false,
+        };
+        rt_conv(grad.clone(), gd, &layer, rank)?
     } else if (sd, shw, pd, phw, kd, kh, kw) == (2, 2, 1, 1, 3, 3, 3)
         && [xd[2], xd[3], xd[4]] == [2 * gd[2], 2 * gd[3], 2 * gd[4]]
         && ci >= 8
@@ -1107,7 +1129,7 @@ mod tests {
     use burn::module::Param;
 
     fn random<const D: usize>(dims: [usize; D], seed: u64, device: &Device) -> Tensor<D> {
-        let v = crate::wgrad::tests::values(dims.iter().product(), seed);
+        let v = stereodnn_kernels::reference::xorshift_values(dims.iter().product(), seed);
         Tensor::from_data(TensorData::new(v, dims), device)
     }
 

@@ -7,7 +7,8 @@ use stereodnn_core::ImageRgb;
 use crate::engine::{estimate_peak_bytes, Engine};
 use crate::error::RuntimeError;
 use crate::net::{Network, Preset};
-use crate::simd::Isa;
+use stereodnn_kernels::reference::splitmix_values as splitmix;
+use stereodnn_kernels::Isa;
 
 /// Result of [`time_inference`].
 #[derive(Clone, Debug)]
@@ -103,21 +104,6 @@ pub fn time_inference(
         isa: net.isa(),
         threads: rayon::current_num_threads(),
     })
-}
-
-/// Deterministic pseudo-random values in `[-1, 1)` (SplitMix64).
-pub(crate) fn splitmix(n: usize, seed: u64) -> Vec<f32> {
-    let mut s = seed.wrapping_mul(0x9E37_79B9_7F4A_7C15).wrapping_add(1);
-    (0..n)
-        .map(|_| {
-            s = s.wrapping_add(0x9E37_79B9_7F4A_7C15);
-            let mut z = s;
-            z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-            z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-            z ^= z >> 31;
-            ((z >> 40) as f32 / (1u64 << 24) as f32) * 2.0 - 1.0
-        })
-        .collect()
 }
 
 /// A network of `preset` with random weights (scaled by fan-in, deterministic in `seed`).

@@ -76,13 +76,6 @@ pub enum RuntimeError {
     #[error("{0}")]
     BadSetting(String),
     /// A kernel was called with mismatching volumes (a bug in the caller).
-    #[error("{what}: expected {expected}, got {got}")]
-    Shape {
-        /// Which layer / argument.
-        what: String,
-        /// What it needed.
-        expected: String,
-        /// What it got.
-        got: String,
-    },
+    #[error(transparent)]
+    Kernel(#[from] stereodnn_kernels::KernelError),
 }

@@ -18,39 +18,33 @@
 //! ```
 //!
 //! # Layout
-//! Activations are [`Volume`]s: channels-last `[d][h][w][c]` with a zero border (1 voxel for the
+//! Activations are [`Volume`]s (from `stereodnn-kernels`, like every kernel): channels-last `[d][h][w][c]` with a zero border (1 voxel for the
 //! 3D volumes, 2 pixels for feature maps) and channels padded to the kernel tile width. A
 //! convolution tap is then a pointer offset and every layer is an implicit GEMM (no im2col).
 //!
 //! # Data flow (one frame, [`Engine::infer`])
 //! 1. Both images are copied into padded channels-last buffers (edge replication to multiples of
 //!    `2^(S+1)`).
-//! 2. Feature towers ([`conv::Conv`], 2D), for the left and the right image.
-//! 3. The first 3D convolution straight from the two feature maps ([`first_layer`]): the 4D concat
-//!    volume is never built. Correlation presets build their one-channel volume directly.
-//! 4. 3D encoder-decoder ([`conv::Conv`], [`conv::Deconv3d`] with fused ELU / skip-add-ELU).
-//! 5. Upsampler ([`conv::Upsampler`]) written cropped into the cost, then soft argmax
-//!    ([`engine::soft_argmax`], over all planes as the paper and training do, or around the peak:
-//!    [`Network::with_readout`]; the same pass gives the window's probability mass, the confidence
-//!    that [`WeightedMedian::apply_votes`] can weigh by) or the ML-argmax convolutions; disparity
-//!    cropped to the input size.
+//! 2. Feature towers ([`stereodnn_kernels::conv::Conv`], 2D), for the left and the right image.
+//! 3. The first 3D convolution straight from the two feature maps
+//!    ([`stereodnn_kernels::first_layer`]): the 4D concat volume is never built. Correlation
+//!    presets build their one-channel volume directly.
+//! 4. 3D encoder-decoder ([`stereodnn_kernels::conv::Conv`], [`stereodnn_kernels::conv::Deconv3d`]
+//!    with fused ELU / skip-add-ELU).
+//! 5. Upsampler ([`stereodnn_kernels::conv::Upsampler`]) written cropped into the cost, then soft
+//!    argmax ([`engine::soft_argmax`], over all planes as the paper and training do, or around the
+//!    peak: [`Network::with_readout`]; the same pass gives the window's probability mass, the
+//!    confidence that `stereodnn_refine::WeightedMedian::apply_votes` can weigh by) or the
+//!    ML-argmax convolutions; disparity cropped to the input size.
 //!
 //! Every buffer is allocated once per input size and reused ([`Engine`]);
 //! [`estimate_peak_bytes`] predicts the memory of a request without allocating it.
 #![deny(missing_docs)]
 
 pub mod bench;
-pub mod conv;
 pub mod engine;
 pub mod error;
-pub mod first_layer;
-pub mod ncdhw;
 pub mod net;
-pub mod planes;
-pub mod reference;
-pub mod refine;
-pub mod simd;
-pub mod volume;
 
 #[cfg(test)]
 mod tests_net;
@@ -60,7 +54,4 @@ pub(crate) mod testutil;
 pub use engine::{estimate_peak_bytes, Engine, View};
 pub use error::RuntimeError;
 pub use net::{Network, Preset, Readout};
-pub use planes::SegmentPlanes;
-pub use refine::{Estimate, Vote, WeightedMedian};
-pub use simd::Isa;
-pub use volume::Volume;
+pub use stereodnn_kernels::{Isa, Volume};

@@ -5,10 +5,11 @@ use std::path::Path;
 
 use safetensors::{Dtype, SafeTensors};
 
-use crate::conv::{Conv, Deconv3d, Upsampler};
+use stereodnn_kernels::conv::{Conv, ConvSpec, Deconv3d, Upsampler};
+use stereodnn_kernels::first_layer::FusedConcatConv;
+use stereodnn_kernels::Isa;
+
 use crate::error::RuntimeError;
-use crate::first_layer::FusedConcatConv;
-use crate::simd::Isa;
 
 pub use stereodnn_core::{Preset, Readout};
 
@@ -300,7 +301,21 @@ impl Network {
         let conv2d =
             |r: &mut dyn WeightSource, name: &str, ci: usize, co: usize| -> Result<Conv, RuntimeError> {
                 let (w, b) = r.layer(name, &[co, ci, 3, 3], co)?;
-                Ok(Conv::new(isa, name, (co, ci, 1, 3, 3), &w, &b, (1, 1), (0, 1)))
+                Ok(Conv::new(
+                    isa,
+                    ConvSpec {
+                        name,
+                        weight: &w,
+                        bias: &b,
+                        co,
+                        ci,
+                        kernel: [1, 3, 3],
+                        stride_d: 1,
+                        stride_hw: 1,
+                        pad_d: 0,
+                        pad_hw: 1,
+                    },
+                ))
             };
         let conv3d = |r: &mut dyn WeightSource,
                       name: &str,
@@ -309,10 +324,38 @@ impl Network {
                       s: usize|
          -> Result<Conv, RuntimeError> {
             let (w, b) = r.layer(name, &[co, ci, 3, 3, 3], co)?;
-            Ok(Conv::new(isa, name, (co, ci, 3, 3, 3), &w, &b, (s, s), (1, 1)))
+            Ok(Conv::new(
+                isa,
+                ConvSpec {
+                    name,
+                    weight: &w,
+                    bias: &b,
+                    co,
+                    ci,
+                    kernel: [3, 3, 3],
+                    stride_d: s,
+                    stride_hw: s,
+                    pad_d: 1,
+                    pad_hw: 1,
+                },
+            ))
         };
         let (w1, b1) = r.layer("features.conv1", &[f, 3, 5, 5], f)?;
-        let conv1 = Conv::new(isa, "features.conv1", (f, 3, 1, 5, 5), &w1, &b1, (1, 2), (0, 2));
+        let conv1 = Conv::new(
+            isa,
+            ConvSpec {
+                name: "features.conv1",
+                weight: &w1,
+                bias: &b1,
+                co: f,
+                ci: 3,
+                kernel: [1, 5, 5],
+                stride_d: 1,
+                stride_hw: 2,
+                pad_d: 0,
+                pad_hw: 2,
+            },
+        );
         let tower = if preset.residual_tower() {
             let mut blocks = Vec::with_capacity(8);
             for i in 0..8 {
@@ -335,7 +378,21 @@ impl Network {
             let co = widths[0];
             let (w, b) = r.layer(&first_name, &[co, cin, 3, 3, 3], co)?;
             if preset.correlation() {
-                First::Correlation(Conv::new(isa, &first_name, (co, 1, 3, 3, 3), &w, &b, (1, 1), (1, 1)))
+                First::Correlation(Conv::new(
+                    isa,
+                    ConvSpec {
+                        name: &first_name,
+                        weight: &w,
+                        bias: &b,
+                        co,
+                        ci: 1,
+                        kernel: [3, 3, 3],
+                        stride_d: 1,
+                        stride_hw: 1,
+                        pad_d: 1,
+                        pad_hw: 1,
+                    },
+                ))
             } else {
                 let mirrored = mirror_kernels_x(&w, 3);
                 First::Concat {

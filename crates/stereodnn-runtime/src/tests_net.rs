@@ -9,10 +9,10 @@ use stereodnn_core::ImageRgb;
 
 use crate::engine::{estimate_peak_bytes, Engine, View};
 use crate::net::{Network, Preset, Readout, FEATURES};
-use crate::reference as r;
-use crate::simd::Isa;
 use crate::testutil::{max_abs_diff, rand_vec};
 use crate::RuntimeError;
+use stereodnn_kernels::reference as r;
+use stereodnn_kernels::Isa;
 
 /// Random weights for every tensor the runtime asks for, scaled by fan-in.
 pub(crate) fn random_weights(
@@ -22,7 +22,7 @@ pub(crate) fn random_weights(
 ) -> HashMap<String, (Vec<usize>, Vec<f32>)> {
     let mut map = HashMap::new();
     let mut n = 0u64;
-    Network::from_fn(preset, max_disp, Isa::Portable, |name, shape| {
+    Network::from_fn(preset, max_disp, Isa::portable(), |name, shape| {
         n += 1;
         let count: usize = shape.iter().product();
         let fan_in: usize = if shape.len() > 1 { shape[1..].iter().product() } else { 1 };
@@ -104,24 +104,24 @@ fn reference_forward(
     let f = FEATURES;
     let tower = |img: &[f32]| {
         let (w1, b1) = wb("features.conv1");
-        let mut x = r::conv2d(&pad(img), (3, hp, wp), w1, f, 5, b1, 2, 2);
+        let mut x = r::conv2d(&pad(img), (3, hp, wp), w1, f, b1, r::Window { k: 5, stride: 2, pad: 2 });
         elu_all(&mut x);
         if preset.residual_tower() {
             for i in 0..8 {
                 let (wa, ba) = wb(&format!("features.blocks.{i}.conv_a"));
-                let mut t = r::conv2d(&x, (f, h, w), wa, f, 3, ba, 1, 1);
+                let mut t = r::conv2d(&x, (f, h, w), wa, f, ba, r::Window { k: 3, stride: 1, pad: 1 });
                 elu_all(&mut t);
                 let (wbb, bb) = wb(&format!("features.blocks.{i}.conv_b"));
-                let mut y = r::conv2d(&t, (f, h, w), wbb, f, 3, bb, 1, 1);
+                let mut y = r::conv2d(&t, (f, h, w), wbb, f, bb, r::Window { k: 3, stride: 1, pad: 1 });
                 r::epilogue(&mut y, false, Some(&x));
                 x = y;
             }
             let (wo, bo) = wb("features.conv_out");
-            r::conv2d(&x, (f, h, w), wo, f, 3, bo, 1, 1)
+            r::conv2d(&x, (f, h, w), wo, f, bo, r::Window { k: 3, stride: 1, pad: 1 })
         } else {
             for i in 0..4 {
                 let (wc, bc) = wb(&format!("features.convs.{i}"));
-                x = r::conv2d(&x, (f, h, w), wc, f, 3, bc, 1, 1);
+                x = r::conv2d(&x, (f, h, w), wc, f, bc, r::Window { k: 3, stride: 1, pad: 1 });
                 elu_all(&mut x);
             }
             x
@@ -171,11 +171,11 @@ fn reference_forward(
         let mut x = cost.to_vec();
         for i in 0..4 {
             let (wt, b) = wb(&format!("aggregator.convs.{i}"));
-            x = r::conv2d(&x, (max_disp, hp, wp), wt, max_disp, 3, b, 1, 1);
+            x = r::conv2d(&x, (max_disp, hp, wp), wt, max_disp, b, r::Window { k: 3, stride: 1, pad: 1 });
             elu_all(&mut x);
         }
         let (wt, b) = wb("aggregator.convs.4");
-        let y = r::conv2d(&x, (max_disp, hp, wp), wt, 1, 3, b, 1, 1);
+        let y = r::conv2d(&x, (max_disp, hp, wp), wt, 1, b, r::Window { k: 3, stride: 1, pad: 1 });
         y.iter().map(|v| max_disp as f32 / (1.0 + (-(*v as f64)).exp() as f32)).collect()
     } else {
         match readout {

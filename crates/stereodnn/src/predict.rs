@@ -4,7 +4,7 @@
 use anyhow::{bail, Context, Result};
 use std::path::{Path, PathBuf};
 use stereodnn_core::{DisparityMap, ImageRgb, Readout};
-use stereodnn_runtime::{Estimate, SegmentPlanes, WeightedMedian};
+use stereodnn_refine::{Estimate, SegmentPlanes, WeightedMedian};
 
 /// A trained model compiled into the binary.
 pub struct EmbeddedModel {

@@ -274,9 +274,9 @@ fn the_readout_and_the_refinement_reach_both_engines_and_eval() {
     let single = infer("median", &["--refine", "median"]);
     let guide = stereodnn_io::read_image(&left).unwrap();
     let raw_map = DisparityMap::from_dense(96, 48, raw.clone()).unwrap();
-    let filter = stereodnn_runtime::WeightedMedian::DEFAULT;
+    let filter = stereodnn_refine::WeightedMedian::DEFAULT;
     // Both are followed by the plane fits over plain segments unless --no-planes.
-    let planes = stereodnn_runtime::SegmentPlanes::DEFAULT;
+    let planes = stereodnn_refine::SegmentPlanes::DEFAULT;
     let refined = filter.apply(&raw_map, &guide).unwrap();
     let unplaned = infer("median-no-planes", &["--refine", "median", "--no-planes"]);
     assert_eq!(refined.values_px(), &unplaned[..], "infer's median is not the library's");

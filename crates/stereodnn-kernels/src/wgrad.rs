@@ -27,19 +27,8 @@ const MIN_RUN: usize = 32;
 /// Work groups (independent of the thread count, for reproducible sums).
 const GROUPS: usize = 16;
 
-/// `[n, c, d, h, w]` of a contiguous NCDHW tensor (2D maps: `d = 1`).
-pub use stereodnn_runtime::ncdhw::Dims5;
-
-/// The geometry of one weight gradient: kernel size, stride and padding per axis (d, h, w).
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub struct ConvGeometry {
-    /// Kernel extent per axis.
-    pub kernel: [usize; 3],
-    /// Stride per axis (coarse → fine).
-    pub stride: [usize; 3],
-    /// Zero padding per axis.
-    pub pad: [usize; 3],
-}
+pub use crate::ncdhw::{ConvGeometry, Dims5};
+use crate::simd::Isa;
 
 /// `grad[a][b][kd][kh][kw]` of the module docs, `a = coarse channels`, `b = fine channels`.
 ///
@@ -51,18 +40,9 @@ pub fn weight_grad(coarse: &[f32], cd: Dims5, fine: &[f32], fd: Dims5, geo: Conv
     assert_eq!(n, nf, "weight_grad: batch sizes differ");
     assert_eq!(coarse.len(), cd.iter().product::<usize>(), "weight_grad: coarse length");
     assert_eq!(fine.len(), fd.iter().product::<usize>(), "weight_grad: fine length");
-    // Channel counts that fill the runtime's vectors (16/32 with AVX-512, the 3D stacks and the
+    // Channel counts that fill the vector kernels' registers (16/32 with AVX-512, the 3D stacks and the
     // feature tower) take its register-blocked kernel: about twice as fast as im2col + GEMM here.
-    if let Some(grad) = stereodnn_runtime::ncdhw::weight_grad(
-        stereodnn_runtime::Isa::detect(),
-        coarse,
-        cd,
-        fine,
-        fd,
-        geo.kernel,
-        geo.stride,
-        geo.pad,
-    ) {
+    if let Some(grad) = crate::ncdhw::weight_grad(Isa::detect(), coarse, cd, fine, fd, geo) {
         return grad;
     }
     let taps = geo.kernel.iter().product::<usize>();
@@ -215,8 +195,9 @@ fn gather_run(
 }
 
 #[cfg(test)]
-pub(crate) mod tests {
+mod tests {
     use super::*;
+    use crate::reference::xorshift_values as values;
 
     /// The definition, summed in f64.
     fn naive(coarse: &[f32], cd: Dims5, fine: &[f32], fd: Dims5, geo: ConvGeometry) -> Vec<f32> {
@@ -264,19 +245,6 @@ pub(crate) mod tests {
         out.into_iter().map(|v| v as f32).collect()
     }
 
-    /// Deterministic values in [−1, 1] for test inputs.
-    pub(crate) fn values(len: usize, seed: u64) -> Vec<f32> {
-        let mut s = seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) | 1;
-        (0..len)
-            .map(|_| {
-                s ^= s << 13;
-                s ^= s >> 7;
-                s ^= s << 17;
-                (s % 2001) as f32 / 1000.0 - 1.0
-            })
-            .collect()
-    }
-
     fn check(cd: Dims5, fd: Dims5, geo: ConvGeometry) {
         let coarse = values(cd.iter().product(), 1);
         let fine = values(fd.iter().product(), 2);
@@ -317,13 +285,12 @@ pub(crate) mod tests {
 
     #[test]
     fn network_channel_counts_take_the_vector_kernel_and_match_naive() {
-        // 16 and 32 channels (the 3D stacks, the feature tower): the runtime's kernel serves them
+        // 16 and 32 channels (the 3D stacks, the feature tower): the vector kernel serves them
         // where the CPU has AVX-512 or AVX2 (the portable build too, for 16 on the fine side).
-        let isa = stereodnn_runtime::Isa::detect();
+        let isa = Isa::detect();
         let (cd, fd) = ([2, 16, 2, 3, 5], [2, 16, 2, 3, 5]);
         let (c, f) = (values(cd.iter().product(), 3), values(fd.iter().product(), 4));
-        assert!(stereodnn_runtime::ncdhw::weight_grad(isa, &c, cd, &f, fd, K3.kernel, K3.stride, K3.pad)
-            .is_some());
+        assert!(crate::ncdhw::weight_grad(isa, &c, cd, &f, fd, K3).is_some());
         check(cd, fd, K3);
         check([1, 32, 2, 3, 4], [1, 16, 4, 6, 7], ConvGeometry { stride: [2; 3], ..K3 });
     }

@@ -8,16 +8,27 @@
 
 use rayon::prelude::*;
 
-use crate::conv::{Conv, Deconv3d, Epilogue, SyncPtr};
-use crate::error::RuntimeError;
+use crate::conv::{Conv, ConvSpec, Deconv3d, Epilogue, SyncPtr, MAX_TAPS};
 use crate::simd::Isa;
-use crate::volume::Volume;
+use crate::volume::{Volume, VolumeShape};
+use crate::KernelError;
 
 /// `[n, c, d, h, w]` of a planar batch (2D maps: `d = 1`).
 pub type Dims5 = [usize; 5];
 
-fn shape_error(what: &str, expected: String, got: String) -> RuntimeError {
-    RuntimeError::Shape { what: what.to_string(), expected, got }
+/// The geometry of one weight gradient: kernel size, stride and padding per axis (d, h, w).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct ConvGeometry {
+    /// Kernel extent per axis.
+    pub kernel: [usize; 3],
+    /// Stride per axis (coarse → fine).
+    pub stride: [usize; 3],
+    /// Zero padding per axis.
+    pub pad: [usize; 3],
+}
+
+fn shape_error(what: &str, expected: String, got: String) -> KernelError {
+    KernelError::Shape { what: what.to_string(), expected, got }
 }
 
 /// Copies batch item `planar` (`[c][d][h][w]`) into a volume with the given zero padding and
@@ -28,7 +39,7 @@ fn shape_error(what: &str, expected: String, got: String) -> RuntimeError {
 /// included) is written once, into uninitialised memory: zeroing the whole volume first was one
 /// more pass over it.
 fn to_volume(planar: &[f32], [_, c, d, h, w]: Dims5, pad_d: usize, pad_hw: usize) -> Volume {
-    let len = Volume::stored_len(d, h, w, c, pad_d, pad_hw);
+    let len = VolumeShape { d, h, w, c, cs: c, pad_d, pad_hw }.stored_len();
     let (row, plane) = ((w + 2 * pad_hw) * c, (h + 2 * pad_hw) * (w + 2 * pad_hw) * c);
     let planes = d + 2 * pad_d;
     let mut data: Vec<f32> = Vec::with_capacity(len);
@@ -103,8 +114,8 @@ std::thread_local! {
 }
 
 /// An output volume for a kernel that overwrites its whole interior, in recycled memory.
-fn output_volume(dhw: (usize, usize, usize), c_cs: (usize, usize), pad: (usize, usize)) -> Volume {
-    Volume::overwritten(dhw, c_cs, pad, SPARE_OUTPUT.with(|s| s.take()))
+fn output_volume(shape: VolumeShape) -> Volume {
+    Volume::overwritten(shape, SPARE_OUTPUT.with(|s| s.take()))
 }
 
 /// Keeps `v`'s memory for the next [`output_volume`] on this thread.
@@ -123,8 +134,8 @@ fn per_item(
     xd: Dims5,
     (pad_d, pad_hw): (usize, usize),
     len: usize,
-    layer: impl Fn(&Volume) -> Result<Volume, RuntimeError>,
-) -> Result<Vec<f32>, RuntimeError> {
+    layer: impl Fn(&Volume) -> Result<Volume, KernelError>,
+) -> Result<Vec<f32>, KernelError> {
     let item = xd[1] * xd[2] * xd[3] * xd[4];
     let mut out = Vec::with_capacity(len);
     for b in 0..xd[0] {
@@ -136,23 +147,34 @@ fn per_item(
     Ok(out)
 }
 
-/// Convolution `[co][ci][kd][kh][kw]` (2D: `kd = 1`) with stride `(stride_d, stride_hw)` and zero
-/// padding `(pad_d, pad_hw)`, plus `bias` if given, on every item of the batch `x`; with `elu`,
-/// ELU(α = 1) of that, applied to each output tile while it is in registers.
+/// One convolution of [`conv`]: its weights, geometry and whether ELU follows.
+#[derive(Clone, Copy, Debug)]
+pub struct BatchConv<'a> {
+    /// Weight `[co][ci][kd][kh][kw]` (2D: `kd = 1`).
+    pub weight: &'a [f32],
+    /// `[co, ci, kd, kh, kw]` of the weight.
+    pub weight_dims: Dims5,
+    /// Bias `[co]`; `None` adds nothing.
+    pub bias: Option<&'a [f32]>,
+    /// Stride along depth.
+    pub stride_d: usize,
+    /// Stride along height and width.
+    pub stride_hw: usize,
+    /// Zero padding along depth.
+    pub pad_d: usize,
+    /// Zero padding along height and width.
+    pub pad_hw: usize,
+    /// Apply ELU (α = 1) to each output tile while it is in registers.
+    pub elu: bool,
+}
+
+/// The convolution `layer` on every item of the batch `x`, plus its bias if given, then ELU if
+/// `layer.elu`.
 ///
 /// Returns the planar output and its dims.
-#[allow(clippy::too_many_arguments)]
-pub fn conv(
-    isa: Isa,
-    x: &[f32],
-    xd: Dims5,
-    weight: &[f32],
-    [co, ci, kd, kh, kw]: Dims5,
-    bias: Option<&[f32]>,
-    (stride_d, stride_hw): (usize, usize),
-    (pad_d, pad_hw): (usize, usize),
-    elu: bool,
-) -> Result<(Vec<f32>, Dims5), RuntimeError> {
+pub fn conv(isa: Isa, x: &[f32], xd: Dims5, layer: &BatchConv) -> Result<(Vec<f32>, Dims5), KernelError> {
+    let BatchConv { weight, weight_dims, bias, stride_d, stride_hw, pad_d, pad_hw, elu } = *layer;
+    let [co, ci, kd, kh, kw] = weight_dims;
     let [n, c, d, h, w] = xd;
     let fits = |len: usize, k: usize, p: usize| len + 2 * p >= k;
     if c != ci
@@ -161,6 +183,7 @@ pub fn conv(
         || bias.is_some_and(|b| b.len() != co)
         || stride_d == 0
         || stride_hw == 0
+        || kd * kh * kw > MAX_TAPS
         || !fits(d, kd, pad_d)
         || !fits(h, kh, pad_hw)
         || !fits(w, kw, pad_hw)
@@ -168,7 +191,8 @@ pub fn conv(
         return Err(shape_error(
             "ncdhw::conv",
             format!(
-                "weight [{co},{ci},{kd},{kh},{kw}] with input channels {ci}, kernel inside the padded input"
+                "weight [{co},{ci},{kd},{kh},{kw}] (at most {MAX_TAPS} taps) with input channels {ci}, \
+                 kernel inside the padded input"
             ),
             format!("input {xd:?} ({} values), weight {} values", x.len(), weight.len()),
         ));
@@ -176,17 +200,23 @@ pub fn conv(
     let bias = bias.map_or_else(|| std::borrow::Cow::Owned(vec![0.0; co]), std::borrow::Cow::Borrowed);
     let layer = Conv::new(
         isa,
-        "ncdhw conv",
-        (co, ci, kd, kh, kw),
-        weight,
-        &bias,
-        (stride_d, stride_hw),
-        (pad_d, pad_hw),
+        ConvSpec {
+            name: "ncdhw conv",
+            weight,
+            bias: &bias,
+            co,
+            ci,
+            kernel: [kd, kh, kw],
+            stride_d,
+            stride_hw,
+            pad_d,
+            pad_hw,
+        },
     );
     let (od, oh, ow) = layer.out_dims(d, h, w);
     let out = per_item(x, xd, (pad_d, pad_hw), n * co * od * oh * ow, |input| {
-        let dhw = layer.out_dims(input.d, input.h, input.w);
-        let mut y = output_volume(dhw, (co, layer.out_cs()), (0, 0));
+        let (d, h, w) = layer.out_dims(input.d, input.h, input.w);
+        let mut y = output_volume(VolumeShape { d, h, w, c: co, cs: layer.out_cs(), pad_d: 0, pad_hw: 0 });
         layer.forward(input, &mut y, if elu { Epilogue::ELU } else { Epilogue::NONE })?;
         Ok(y)
     })?;
@@ -204,7 +234,7 @@ pub fn deconv2x(
     co: usize,
     bias: Option<&[f32]>,
     elu: bool,
-) -> Result<(Vec<f32>, Dims5), RuntimeError> {
+) -> Result<(Vec<f32>, Dims5), KernelError> {
     let [n, ci, d, h, w] = xd;
     if x.len() != xd.iter().product::<usize>()
         || weight.len() != ci * co * 27
@@ -220,7 +250,8 @@ pub fn deconv2x(
     let bias = bias.map_or_else(|| std::borrow::Cow::Owned(vec![0.0; co]), std::borrow::Cow::Borrowed);
     let layer = Deconv3d::new(isa, "ncdhw deconv", (ci, co), weight, &bias);
     let out = per_item(x, xd, (1, 1), n * co * 8 * d * h * w, |input| {
-        let mut y = output_volume((2 * input.d, 2 * input.h, 2 * input.w), (co, layer.out_cs()), (1, 1));
+        let (d, h, w) = (2 * input.d, 2 * input.h, 2 * input.w);
+        let mut y = output_volume(VolumeShape { d, h, w, c: co, cs: layer.out_cs(), pad_d: 1, pad_hw: 1 });
         layer.forward(input, &mut y, if elu { Epilogue::ELU } else { Epilogue::NONE })?;
         Ok(y)
     })?;
@@ -240,17 +271,15 @@ const WGRAD_GROUPS: usize = 16;
 /// is one pass of [`crate::simd::wgrad_rows`] over contiguous positions, with the `[a][b]`
 /// accumulators in registers: no im2col patch and no GEMM packing. Rows are cut into a fixed number
 /// of groups summed in a fixed order, so the result does not depend on scheduling.
-#[allow(clippy::too_many_arguments)]
 pub fn weight_grad(
     isa: Isa,
     coarse: &[f32],
     cd: Dims5,
     fine: &[f32],
     fd: Dims5,
-    kernel: [usize; 3],
-    stride: [usize; 3],
-    pad: [usize; 3],
+    geometry: ConvGeometry,
 ) -> Option<Vec<f32>> {
+    let ConvGeometry { kernel, stride, pad } = geometry;
     let [n, a, dc, hc, wc] = cd;
     let [nf, b, df, hf, wf] = fd;
     // Every tap of every coarse position must land inside the padded fine grid.
@@ -355,22 +384,19 @@ pub fn elu(isa: Isa, src: &[f32]) -> Vec<f32> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::bench::splitmix;
+    use crate::reference::splitmix_values;
 
     fn values(len: usize, seed: u64) -> Vec<f32> {
-        splitmix(len, seed)
+        splitmix_values(len, seed)
     }
 
     /// Direct definition of a (transposed) convolution on one axis-generic grid, f64 sums.
-    #[allow(clippy::too_many_arguments)]
     fn naive(
         x: &[f32],
         [n, ci, d, h, w]: Dims5,
         weight: &[f32],
         co: usize,
-        k: [usize; 3],
-        stride: [usize; 3],
-        pad: [usize; 3],
+        ConvGeometry { kernel: k, stride, pad }: ConvGeometry,
         out_dims: [usize; 3],
         transposed: bool,
     ) -> Vec<f32> {
@@ -439,14 +465,50 @@ mod tests {
             let xd = [2, 3, 4, 6, 7];
             let x = values(xd.iter().product(), 1);
             let w = values(5 * 3 * 27, 2);
-            let (got, od) =
-                conv(isa, &x, xd, &w, [5, 3, 3, 3, 3], None, (stride, stride), (pad, pad), false).unwrap();
+            let (got, od) = conv(
+                isa,
+                &x,
+                xd,
+                &BatchConv {
+                    weight: &w,
+                    weight_dims: [5, 3, 3, 3, 3],
+                    bias: None,
+                    stride_d: stride,
+                    stride_hw: stride,
+                    pad_d: pad,
+                    pad_hw: pad,
+                    elu: false,
+                },
+            )
+            .unwrap();
             let o = |n: usize| (n + 2 * pad - 3) / stride + 1;
             assert_eq!(od, [2, 5, o(4), o(6), o(7)]);
-            let want = naive(&x, xd, &w, 5, [3; 3], [stride; 3], [pad; 3], [od[2], od[3], od[4]], false);
+            let want = naive(
+                &x,
+                xd,
+                &w,
+                5,
+                ConvGeometry { kernel: [3; 3], stride: [stride; 3], pad: [pad; 3] },
+                [od[2], od[3], od[4]],
+                false,
+            );
             assert!(max_err(&got, &want) < 1e-4, "stride {stride} pad {pad}");
-            let (got, _) =
-                conv(isa, &x, xd, &w, [5, 3, 3, 3, 3], None, (stride, stride), (pad, pad), true).unwrap();
+            let (got, _) = conv(
+                isa,
+                &x,
+                xd,
+                &BatchConv {
+                    weight: &w,
+                    weight_dims: [5, 3, 3, 3, 3],
+                    bias: None,
+                    stride_d: stride,
+                    stride_hw: stride,
+                    pad_d: pad,
+                    pad_hw: pad,
+                    elu: true,
+                },
+            )
+            .unwrap();
             let want = elu_ref(&want);
             assert!(max_err(&got, &want) < 1e-4, "with ELU: stride {stride} pad {pad}");
         }
@@ -459,9 +521,32 @@ mod tests {
         let x = values(xd.iter().product(), 3);
         let w = values(4 * 3 * 25, 4);
         let b = values(4, 5);
-        let (got, od) = conv(isa, &x, xd, &w, [4, 3, 1, 5, 5], Some(&b), (1, 2), (0, 2), false).unwrap();
+        let (got, od) = conv(
+            isa,
+            &x,
+            xd,
+            &BatchConv {
+                weight: &w,
+                weight_dims: [4, 3, 1, 5, 5],
+                bias: Some(&b),
+                stride_d: 1,
+                stride_hw: 2,
+                pad_d: 0,
+                pad_hw: 2,
+                elu: false,
+            },
+        )
+        .unwrap();
         assert_eq!(od, [1, 4, 1, 5, 6]);
-        let mut want = naive(&x, xd, &w, 4, [1, 5, 5], [1, 2, 2], [0, 2, 2], [1, 5, 6], false);
+        let mut want = naive(
+            &x,
+            xd,
+            &w,
+            4,
+            ConvGeometry { kernel: [1, 5, 5], stride: [1, 2, 2], pad: [0, 2, 2] },
+            [1, 5, 6],
+            false,
+        );
         for (i, v) in want.iter_mut().enumerate() {
             *v += b[i / 30];
         }
@@ -476,7 +561,15 @@ mod tests {
         let w = values(4 * 3 * 27, 7);
         let (got, od) = deconv2x(isa, &x, xd, &w, 3, None, false).unwrap();
         assert_eq!(od, [2, 3, 4, 6, 10]);
-        let want = naive(&x, xd, &w, 3, [3; 3], [2; 3], [1; 3], [4, 6, 10], true);
+        let want = naive(
+            &x,
+            xd,
+            &w,
+            3,
+            ConvGeometry { kernel: [3; 3], stride: [2; 3], pad: [1; 3] },
+            [4, 6, 10],
+            true,
+        );
         assert!(max_err(&got, &want) < 1e-4);
         let (got, _) = deconv2x(isa, &x, xd, &w, 3, None, true).unwrap();
         let want = elu_ref(&want);
@@ -502,7 +595,7 @@ mod tests {
         {
             let [_, c, d, h, w] = xd;
             let x = values(xd.iter().product(), 9);
-            let len = Volume::stored_len(d, h, w, c, pad_d, pad_hw);
+            let len = VolumeShape { d, h, w, c, cs: c, pad_d, pad_hw }.stored_len();
             drop(std::hint::black_box(vec![f32::NAN; len]));
             let v = to_volume(&x, xd, pad_d, pad_hw);
             assert_eq!(v.data.len(), len);
@@ -533,11 +626,41 @@ mod tests {
         let xd = [2, 8, 4, 6, 10];
         let x = values(xd.iter().product(), 11);
         let w = values(8 * 8 * 27, 12);
-        let (want_conv, _) = conv(isa, &x, xd, &w, [8, 8, 3, 3, 3], None, (1, 1), (1, 1), false).unwrap();
+        let (want_conv, _) = conv(
+            isa,
+            &x,
+            xd,
+            &BatchConv {
+                weight: &w,
+                weight_dims: [8, 8, 3, 3, 3],
+                bias: None,
+                stride_d: 1,
+                stride_hw: 1,
+                pad_d: 1,
+                pad_hw: 1,
+                elu: false,
+            },
+        )
+        .unwrap();
         let (want_deconv, _) = deconv2x(isa, &x, xd, &w, 8, None, false).unwrap();
         for _ in 0..2 {
             SPARE_OUTPUT.with(|s| s.replace(vec![f32::NAN; 1 << 16]));
-            let (got, _) = conv(isa, &x, xd, &w, [8, 8, 3, 3, 3], None, (1, 1), (1, 1), false).unwrap();
+            let (got, _) = conv(
+                isa,
+                &x,
+                xd,
+                &BatchConv {
+                    weight: &w,
+                    weight_dims: [8, 8, 3, 3, 3],
+                    bias: None,
+                    stride_d: 1,
+                    stride_hw: 1,
+                    pad_d: 1,
+                    pad_hw: 1,
+                    elu: false,
+                },
+            )
+            .unwrap();
             assert_eq!(got, want_conv);
             SPARE_OUTPUT.with(|s| s.replace(vec![f32::NAN; 1 << 16]));
             let (got, _) = deconv2x(isa, &x, xd, &w, 8, None, false).unwrap();
@@ -598,11 +721,12 @@ mod tests {
             ([1, 4, 2, 3, 4], [1, 128, 2, 3, 4], [3, 3, 3], [1; 3], [1; 3]),
             ([1, 16, 2, 3, 4], [1, 48, 2, 3, 4], [3, 3, 3], [1; 3], [1; 3]),
         ];
-        for isa in [Isa::detect(), Isa::Portable] {
+        for isa in [Isa::detect(), Isa::portable()] {
             for (i, &(cd, fd, k, st, pd)) in cases.iter().enumerate() {
                 let coarse = values(cd.iter().product(), 20 + i as u64);
                 let fine = values(fd.iter().product(), 40 + i as u64);
-                let got = weight_grad(isa, &coarse, cd, &fine, fd, k, st, pd);
+                let got =
+                    weight_grad(isa, &coarse, cd, &fine, fd, ConvGeometry { kernel: k, stride: st, pad: pd });
                 if !crate::simd::wgrad_supported(isa, cd[1], fd[1]) {
                     assert!(got.is_none(), "case {i} on {isa:?} is not covered");
                     continue;
@@ -618,9 +742,22 @@ mod tests {
     fn mismatched_shapes_are_errors() {
         let isa = Isa::detect();
         let x = values(2 * 3 * 4 * 4 * 4, 1);
-        assert!(
-            conv(isa, &x, [2, 3, 4, 4, 4], &[0.0; 10], [5, 3, 3, 3, 3], None, (1, 1), (1, 1), false).is_err()
-        );
+        assert!(conv(
+            isa,
+            &x,
+            [2, 3, 4, 4, 4],
+            &BatchConv {
+                weight: &[0.0; 10],
+                weight_dims: [5, 3, 3, 3, 3],
+                bias: None,
+                stride_d: 1,
+                stride_hw: 1,
+                pad_d: 1,
+                pad_hw: 1,
+                elu: false
+            }
+        )
+        .is_err());
         assert!(deconv2x(isa, &x, [2, 3, 4, 4, 4], &[0.0; 10], 3, None, false).is_err());
     }
 }

@@ -13,9 +13,9 @@
 
 use rayon::prelude::*;
 
-use crate::error::RuntimeError;
 use crate::simd::{self, Isa, RowJob};
-use crate::volume::{round_up, Volume};
+use crate::volume::{round_up, Volume, VolumeShape};
+use crate::KernelError;
 
 /// Weights packed for the micro-kernel: `[block][tap][ci][nr]`, output channels padded to `nr`.
 #[derive(Clone, Debug)]
@@ -69,12 +69,14 @@ impl Packed {
     }
 }
 
-/// Raw pointer that may cross to rayon workers: every row task writes a disjoint part of the output.
+/// Raw pointer that may cross to rayon workers, for tasks that each write a disjoint part of one
+/// output (dereferencing it stays `unsafe`, with that disjointness as its justification).
 #[derive(Clone, Copy)]
-pub(crate) struct SyncPtr(pub *mut f32);
-// SAFETY: used only for disjoint per-row writes, see the call sites.
+pub struct SyncPtr(pub *mut f32);
+// SAFETY: the pointer is only data here; every dereference is an `unsafe` block of its own whose
+// SAFETY note says why the tasks' accesses are disjoint.
 unsafe impl Send for SyncPtr {}
-// SAFETY: as above.
+// SAFETY: as for `Send`: sharing the address is harmless, the accesses are justified where made.
 unsafe impl Sync for SyncPtr {}
 
 impl SyncPtr {
@@ -101,10 +103,10 @@ impl<'a> Epilogue<'a> {
     pub const ELU: Epilogue<'static> = Epilogue { pre_elu: true, residual: None };
 }
 
-fn check_residual(out: &Volume, ep: &Epilogue, layer: &str) -> Result<(), RuntimeError> {
+fn check_residual(out: &Volume, ep: &Epilogue, layer: &str) -> Result<(), KernelError> {
     if let Some(r) = ep.residual {
         if r.dims() != out.dims() || r.cs != out.cs || r.pad_d != out.pad_d || r.pad_hw != out.pad_hw {
-            return Err(RuntimeError::Shape {
+            return Err(KernelError::Shape {
                 what: format!("{layer}: residual"),
                 expected: format!("{:?}", out.dims()),
                 got: format!("{:?}", r.dims()),
@@ -125,6 +127,9 @@ fn row_epilogue(isa: Isa, out: SyncPtr, len: usize, ep: &Epilogue, row_off: usiz
     simd::epilogue(isa, o, r, ep.pre_elu);
 }
 
+/// Most taps of one [`Conv`] (a 3×3×3 kernel).
+pub(crate) const MAX_TAPS: usize = 27;
+
 /// A 2D or 3D convolution (`kd = 1` for 2D), same stride and padding on the spatial axes.
 #[derive(Clone, Debug)]
 pub struct Conv {
@@ -141,39 +146,52 @@ pub struct Conv {
     pub(crate) packed: Packed,
 }
 
+/// What a [`Conv`] computes: its weights in PyTorch layout and its geometry.
+#[derive(Clone, Copy, Debug)]
+pub struct ConvSpec<'a> {
+    /// Layer name, for error messages.
+    pub name: &'a str,
+    /// Weight `[co][ci][kd][kh][kw]` (2D: `kd = 1`).
+    pub weight: &'a [f32],
+    /// Bias `[co]`.
+    pub bias: &'a [f32],
+    /// Output channels.
+    pub co: usize,
+    /// Input channels.
+    pub ci: usize,
+    /// Kernel extent `[kd, kh, kw]`; at most 27 taps.
+    pub kernel: [usize; 3],
+    /// Stride along depth.
+    pub stride_d: usize,
+    /// Stride along height and width.
+    pub stride_hw: usize,
+    /// Zero padding along depth.
+    pub pad_d: usize,
+    /// Zero padding along height and width.
+    pub pad_hw: usize,
+}
+
 impl Conv {
-    /// From a PyTorch-layout weight `[co][ci][kd][kh][kw]` (2D: `kd = 1`) and bias `[co]`.
-    #[allow(clippy::too_many_arguments)]
-    pub fn new(
-        isa: Isa,
-        name: &str,
-        (co, ci, kd, kh, kw): (usize, usize, usize, usize, usize),
-        weight: &[f32],
-        bias: &[f32],
-        stride: (usize, usize),
-        pad: (usize, usize),
-    ) -> Self {
+    /// The layer of `spec`, its weights packed for `isa`.
+    ///
+    /// Panics if the weight or bias length disagrees with the shape, or the kernel has more than
+    /// 27 taps (the callers build specs from shapes they have checked).
+    pub fn new(isa: Isa, spec: ConvSpec) -> Self {
+        let ConvSpec { name, weight, bias, co, ci, kernel: [kd, kh, kw], stride_d, stride_hw, pad_d, pad_hw } =
+            spec;
         assert_eq!(weight.len(), co * ci * kd * kh * kw, "{name}: weight length");
         assert_eq!(bias.len(), co, "{name}: bias length");
         let ntaps = kd * kh * kw;
+        assert!(ntaps <= MAX_TAPS, "{name}: {ntaps} taps, at most {MAX_TAPS}");
         // Stride-1 3-wide kernels on AVX-512 use one-register blocks at any width: the
         // input-reusing tile (`simd::tile_kw3`) beats the two-register tile (~190 vs ~120 GFLOP/s).
-        let nr =
-            if isa == Isa::Avx512 && kw == 3 && stride.1 == 1 { isa.lanes() } else { isa.tile_for(co).1 };
+        let nr = if isa.prefers_kw3_blocks() && kw == 3 && stride_hw == 1 {
+            isa.lanes()
+        } else {
+            isa.tile_for(co).1
+        };
         let packed = Packed::new(isa, nr, ntaps, ci, co, bias, |t, i, o| weight[(o * ci + i) * ntaps + t]);
-        Conv {
-            name: name.to_string(),
-            kd,
-            kh,
-            kw,
-            stride_d: stride.0,
-            stride_hw: stride.1,
-            pad_d: pad.0,
-            pad_hw: pad.1,
-            ci,
-            co,
-            packed,
-        }
+        Conv { name: name.to_string(), kd, kh, kw, stride_d, stride_hw, pad_d, pad_hw, ci, co, packed }
     }
 
     /// Output grid `(d, h, w)` for an input grid.
@@ -202,26 +220,27 @@ impl Conv {
         (a * b * c) as u64 * (self.ci * self.co * self.kd * self.kh * self.kw) as u64
     }
 
-    pub(crate) fn weight_bytes(&self) -> usize {
+    /// Bytes of the packed weights.
+    pub fn weight_bytes(&self) -> usize {
         self.packed.bytes()
     }
 
     /// A zero output volume for `input` with padding `(pad_d, pad_hw)`.
     pub fn alloc_out(&self, input: &Volume, pad_d: usize, pad_hw: usize) -> Volume {
         let (d, h, w) = self.out_dims(input.d, input.h, input.w);
-        Volume::zeros(d, h, w, self.co, self.out_cs(), pad_d, pad_hw)
+        Volume::zeros(VolumeShape { d, h, w, c: self.co, cs: self.out_cs(), pad_d, pad_hw })
     }
 
     /// `out = epilogue(conv(input) + bias)`. `out` must have the grid of [`Conv::out_dims`], `co`
     /// channels and channel stride [`Conv::out_cs`]; its border stays untouched (zero).
-    pub fn forward(&self, input: &Volume, out: &mut Volume, ep: Epilogue) -> Result<(), RuntimeError> {
+    pub fn forward(&self, input: &Volume, out: &mut Volume, ep: Epilogue) -> Result<(), KernelError> {
         let want = self.out_dims(input.d, input.h, input.w);
         if input.c != self.ci
             || (out.d, out.h, out.w) != want
             || input.pad_hw < self.pad_hw
             || input.pad_d < self.pad_d
         {
-            return Err(RuntimeError::Shape {
+            return Err(KernelError::Shape {
                 what: format!("{}: input/output", self.name),
                 expected: format!(
                     "input c={} (pad ≥ {}), output {:?}x{}",
@@ -243,7 +262,7 @@ impl Conv {
         out: &mut Volume,
         ep: Epilogue,
         origin: (isize, isize, isize),
-    ) -> Result<(), RuntimeError> {
+    ) -> Result<(), KernelError> {
         let fits = |o: isize, n_out: usize, s: usize, k: usize, n_in: usize, pad: usize| {
             o >= -(pad as isize) && o + (((n_out - 1) * s + k - 1) as isize) < (n_in + pad) as isize
         };
@@ -257,7 +276,7 @@ impl Conv {
             || !fits(origin.1, out.h, self.stride_hw, self.kh, input.h, input.pad_hw)
             || !fits(origin.2, out.w, self.stride_hw, self.kw, input.w, input.pad_hw)
         {
-            return Err(RuntimeError::Shape {
+            return Err(KernelError::Shape {
                 what: format!("{}: input/output", self.name),
                 expected: format!(
                     "input c={}, output c={} cs={} inside the padded input",
@@ -276,7 +295,7 @@ impl Conv {
         check_residual(out, &ep, &self.name)?;
         let (ps, rs, cs) = (input.plane_stride() as isize, input.row_stride() as isize, input.cs as isize);
         // A stack array: a stream of frames allocates nothing.
-        let mut tap_buf = [0isize; 27];
+        let mut tap_buf = [0isize; MAX_TAPS];
         let mut nt = 0;
         for a in 0..self.kd as isize {
             for b in 0..self.kh as isize {
@@ -404,17 +423,26 @@ impl Deconv3d {
         (d * h * w) as u64 * (self.ci * self.co * 27) as u64
     }
 
-    pub(crate) fn weight_bytes(&self) -> usize {
+    /// Bytes of the packed weights.
+    pub fn weight_bytes(&self) -> usize {
         self.classes.iter().map(Packed::bytes).sum()
     }
 
     /// A zero output volume (2× grid) with padding 1.
     pub fn alloc_out(&self, input: &Volume) -> Volume {
-        Volume::zeros(2 * input.d, 2 * input.h, 2 * input.w, self.co, self.out_cs(), 1, 1)
+        Volume::zeros(VolumeShape {
+            d: 2 * input.d,
+            h: 2 * input.h,
+            w: 2 * input.w,
+            c: self.co,
+            cs: self.out_cs(),
+            pad_d: 1,
+            pad_hw: 1,
+        })
     }
 
     /// `out = epilogue(deconv(input) + bias)`; `out` has grid `2d × 2h × 2w`.
-    pub fn forward(&self, input: &Volume, out: &mut Volume, ep: Epilogue) -> Result<(), RuntimeError> {
+    pub fn forward(&self, input: &Volume, out: &mut Volume, ep: Epilogue) -> Result<(), KernelError> {
         if input.c != self.ci
             || (out.d, out.h, out.w) != (2 * input.d, 2 * input.h, 2 * input.w)
             || out.c != self.co
@@ -422,7 +450,7 @@ impl Deconv3d {
             || input.pad_hw < 1
             || input.pad_d < 1
         {
-            return Err(RuntimeError::Shape {
+            return Err(KernelError::Shape {
                 what: format!("{}: input/output", self.name),
                 expected: format!("input c={}, output 2x grid with c={}", self.ci, self.co),
                 got: format!("input {:?}, output {:?}", input.dims(), out.dims()),
@@ -524,17 +552,23 @@ impl Upsampler {
         (d * h * w * self.ci * 27) as u64
     }
 
-    pub(crate) fn weight_bytes(&self) -> usize {
+    /// Bytes of the packed weights.
+    pub fn weight_bytes(&self) -> usize {
         self.packed.bytes()
     }
 
     /// Scratch for an input grid `d × h × w`: four rolling P rows per input plane.
-    pub fn alloc_scratch(&self, d: usize, _h: usize, w: usize) -> Volume {
-        Volume::zeros(1, 4 * d, w, 27, self.packed.co_pad, 0, 1)
+    pub fn alloc_scratch(&self, d: usize, h: usize, w: usize) -> Volume {
+        Volume::zeros(self.scratch_shape(d, h, w))
     }
 
-    pub(crate) fn scratch_len(&self, d: usize, _h: usize, w: usize) -> usize {
-        Volume::stored_len(1, 4 * d, w, self.packed.co_pad, 0, 1)
+    /// Floats of [`Upsampler::alloc_scratch`]'s volume.
+    pub fn scratch_len(&self, d: usize, h: usize, w: usize) -> usize {
+        self.scratch_shape(d, h, w).stored_len()
+    }
+
+    fn scratch_shape(&self, d: usize, _h: usize, w: usize) -> VolumeShape {
+        VolumeShape { d: 1, h: 4 * d, w, c: 27, cs: self.packed.co_pad, pad_d: 0, pad_hw: 1 }
     }
 
     /// Compute outputs `(od, oy, ox)` for `od < crop.0, oy < crop.1, ox < crop.2` (each ≤ 2× input)
@@ -550,7 +584,7 @@ impl Upsampler {
         crop: (usize, usize, usize),
         target: &mut [f32],
         dst: Strided,
-    ) -> Result<(), RuntimeError> {
+    ) -> Result<(), KernelError> {
         let (cd, ch, cw) = crop;
         if input.c != self.ci
             || cd == 0
@@ -564,7 +598,7 @@ impl Upsampler {
             || scratch.cs != self.packed.co_pad
             || scratch.pad_hw < 1
         {
-            return Err(RuntimeError::Shape {
+            return Err(KernelError::Shape {
                 what: format!("{}: input/crop", self.name),
                 expected: format!("input c={}, crop within 2x input", self.ci),
                 got: format!("input {:?}, crop {:?}", input.dims(), crop),
@@ -572,7 +606,7 @@ impl Upsampler {
         }
         let max_index = dst.base + (cd - 1) * dst.sd + (ch - 1) * dst.sy + (cw - 1) * dst.sx;
         if max_index >= target.len() {
-            return Err(RuntimeError::Shape {
+            return Err(KernelError::Shape {
                 what: format!("{}: target", self.name),
                 expected: format!("at least {} floats", max_index + 1),
                 got: format!("{}", target.len()),
@@ -649,9 +683,10 @@ impl Upsampler {
                             }
                         }
                         let row = target_ptr.get().wrapping_add(dst.base + od * dst.sd + oy * dst.sy);
+                        let p_rows = PRows { ptr: s_ptr.get(), len: s_len, pcs };
                         // SAFETY: output rows (od, oy) belong to this task (od ∈ {2jd, 2jd+1}); indices
                         // were checked against `max_index`; slot reads stay inside the scratch.
-                        unsafe { gather_row(s_ptr.get(), s_len, &srcs[..n], cw, bias, row, dst.sx, pcs) };
+                        unsafe { gather_row(p_rows, &srcs[..n], cw, bias, (row, dst.sx)) };
                     }
                 }
             }
@@ -660,44 +695,53 @@ impl Upsampler {
     }
 }
 
+/// The upsampler's scratch of P rows: `len` floats from `ptr`, `pcs` floats per position.
+#[derive(Clone, Copy)]
+struct PRows {
+    ptr: *const f32,
+    len: usize,
+    pcs: usize,
+}
+
 /// One output row of the upsampler from P rows `srcs` = (row offset, first tap of the (kd, ky) pair).
 ///
 /// # Safety
 /// `row + ox·sx` for `ox < cw` must be writable by the caller alone; every source row must hold
-/// `cw / 2 + 1` positions of `pcs` floats inside `s[..s_len]`.
+/// `cw / 2 + 1` positions of `pcs` floats inside the scratch `p_rows`.
 #[inline(always)]
-#[allow(clippy::too_many_arguments)]
 unsafe fn gather_row(
-    s: *const f32,
-    s_len: usize,
+    p_rows: PRows,
     srcs: &[(usize, usize)],
     cw: usize,
     bias: f32,
-    row: *mut f32,
-    sx: usize,
-    pcs: usize,
+    (row, sx): (*mut f32, usize),
 ) {
-    let half = cw / 2;
-    debug_assert!(srcs.iter().all(|&(o, t)| o + (half + 1) * pcs + t + 2 <= s_len));
-    let _ = s_len;
-    for jx in 0..half {
-        let mut even = bias;
-        let mut odd = bias;
-        for &(o, t) in srcs {
-            let here = s.add(o + jx * pcs + t);
-            even += *here.add(1);
-            odd += *here.add(2) + *here.add(pcs);
+    // SAFETY: the caller's contract above: every source row read and output position written is
+    // inside its buffer, and the output row is this caller's alone.
+    unsafe {
+        let PRows { ptr: s, len: s_len, pcs } = p_rows;
+        let half = cw / 2;
+        debug_assert!(srcs.iter().all(|&(o, t)| o + (half + 1) * pcs + t + 2 <= s_len));
+        let _ = s_len;
+        for jx in 0..half {
+            let mut even = bias;
+            let mut odd = bias;
+            for &(o, t) in srcs {
+                let here = s.add(o + jx * pcs + t);
+                even += *here.add(1);
+                odd += *here.add(2) + *here.add(pcs);
+            }
+            *row.add(2 * jx * sx) = even;
+            *row.add((2 * jx + 1) * sx) = odd;
         }
-        *row.add(2 * jx * sx) = even;
-        *row.add((2 * jx + 1) * sx) = odd;
-    }
-    if cw % 2 == 1 {
-        let jx = half;
-        let mut even = bias;
-        for &(o, t) in srcs {
-            even += *s.add(o + jx * pcs + t + 1);
+        if cw % 2 == 1 {
+            let jx = half;
+            let mut even = bias;
+            for &(o, t) in srcs {
+                even += *s.add(o + jx * pcs + t + 1);
+            }
+            *row.add(2 * jx * sx) = even;
         }
-        *row.add(2 * jx * sx) = even;
     }
 }
 
@@ -719,7 +763,21 @@ mod tests {
         let b = rand_vec(co, seed + 2);
         let res_dims = ((d - 1) / stride + 1, (h - 1) / stride + 1, (w - 1) / stride + 1);
         let res = rand_vec(co * res_dims.0 * res_dims.1 * res_dims.2, seed + 3);
-        let conv = Conv::new(isa, "t", (co, ci, 3, 3, 3), &wt, &b, (stride, stride), (1, 1));
+        let conv = Conv::new(
+            isa,
+            ConvSpec {
+                name: "t",
+                weight: &wt,
+                bias: &b,
+                co,
+                ci,
+                kernel: [3, 3, 3],
+                stride_d: stride,
+                stride_hw: stride,
+                pad_d: 1,
+                pad_hw: 1,
+            },
+        );
         let input = Volume::from_planar(&x, (d, h, w, ci), round_up(ci, 16), 1, 1);
         let (od, oh, ow) = conv.out_dims(d, h, w);
         assert_eq!((od, oh, ow), res_dims);
@@ -763,11 +821,26 @@ mod tests {
                 let x = rand_vec(ci * h * w, 7);
                 let wt = rand_vec(co * ci * k * k, 8);
                 let b = rand_vec(co, 9);
-                let conv = Conv::new(isa, "t", (co, ci, 1, k, k), &wt, &b, (1, s), (0, p));
+                let conv = Conv::new(
+                    isa,
+                    ConvSpec {
+                        name: "t",
+                        weight: &wt,
+                        bias: &b,
+                        co,
+                        ci,
+                        kernel: [1, k, k],
+                        stride_d: 1,
+                        stride_hw: s,
+                        pad_d: 0,
+                        pad_hw: p,
+                    },
+                );
                 let input = Volume::from_planar(&x, (1, h, w, ci), ci, 0, p);
                 let mut out = conv.alloc_out(&input, 0, 1);
                 conv.forward(&input, &mut out, Epilogue::ELU).unwrap();
-                let mut want = reference::conv2d(&x, (ci, h, w), &wt, co, k, &b, s, p);
+                let window = reference::Window { k, stride: s, pad: p };
+                let mut want = reference::conv2d(&x, (ci, h, w), &wt, co, &b, window);
                 reference::epilogue(&mut want, true, None);
                 let err = max_abs_diff(&out.to_planar(), &want);
                 assert!(err < 1e-4, "{isa:?} conv2d {ci}->{co} k{k} s{s} {h}x{w}: {err}");
@@ -834,9 +907,23 @@ mod tests {
     #[test]
     fn shape_errors_are_reported() {
         let isa = Isa::detect();
-        let conv = Conv::new(isa, "x", (16, 4, 3, 3, 3), &[0.0; 16 * 4 * 27], &[0.0; 16], (1, 1), (1, 1));
-        let input = Volume::zeros(2, 3, 4, 5, 16, 1, 1);
-        let mut out = Volume::zeros(2, 3, 4, 16, 16, 1, 1);
-        assert!(matches!(conv.forward(&input, &mut out, Epilogue::NONE), Err(RuntimeError::Shape { .. })));
+        let conv = Conv::new(
+            isa,
+            ConvSpec {
+                name: "x",
+                weight: &[0.0; 16 * 4 * 27],
+                bias: &[0.0; 16],
+                co: 16,
+                ci: 4,
+                kernel: [3, 3, 3],
+                stride_d: 1,
+                stride_hw: 1,
+                pad_d: 1,
+                pad_hw: 1,
+            },
+        );
+        let input = Volume::zeros(VolumeShape { d: 2, h: 3, w: 4, c: 5, cs: 16, pad_d: 1, pad_hw: 1 });
+        let mut out = Volume::zeros(VolumeShape { d: 2, h: 3, w: 4, c: 16, cs: 16, pad_d: 1, pad_hw: 1 });
+        assert!(matches!(conv.forward(&input, &mut out, Epilogue::NONE), Err(KernelError::Shape { .. })));
     }
 }

@@ -8,17 +8,25 @@ use stereodnn_core::View;
 
 use crate::simd::elu;
 
-/// 2D convolution: `x` is `[ci][h][w]`, `wt` `[co][ci][k][k]`; zero padding `pad`. Returns `[co][ho][wo]`.
-#[allow(clippy::too_many_arguments)]
+/// A square 2D window: kernel size, stride and zero padding, alike on both axes.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Window {
+    /// Kernel size.
+    pub k: usize,
+    /// Stride.
+    pub stride: usize,
+    /// Zero padding.
+    pub pad: usize,
+}
+
+/// 2D convolution: `x` is `[ci][h][w]`, `wt` `[co][ci][k][k]`. Returns `[co][ho][wo]`.
 pub fn conv2d(
     x: &[f32],
     (ci, h, w): (usize, usize, usize),
     wt: &[f32],
     co: usize,
-    k: usize,
     bias: &[f32],
-    stride: usize,
-    pad: usize,
+    Window { k, stride, pad }: Window,
 ) -> Vec<f32> {
     let ho = (h + 2 * pad - k) / stride + 1;
     let wo = (w + 2 * pad - k) / stride + 1;
@@ -274,4 +282,33 @@ pub fn soft_argmax_peak(cost: &[f32], planes: usize, h: usize, w: usize, radius:
         *o = (t / s) as f32;
     }
     out
+}
+
+/// Deterministic pseudo-random values in `[-1, 1)` (SplitMix64): inputs of the kernel tests, the
+/// benches and the runtime's random-weights networks.
+pub fn splitmix_values(n: usize, seed: u64) -> Vec<f32> {
+    let mut s = seed.wrapping_mul(0x9E37_79B9_7F4A_7C15).wrapping_add(1);
+    (0..n)
+        .map(|_| {
+            s = s.wrapping_add(0x9E37_79B9_7F4A_7C15);
+            let mut z = s;
+            z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+            z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+            z ^= z >> 31;
+            ((z >> 40) as f32 / (1u64 << 24) as f32) * 2.0 - 1.0
+        })
+        .collect()
+}
+
+/// Deterministic values in `[-1, 1]` in steps of 0.001 (xorshift): inputs of the gradient tests.
+pub fn xorshift_values(len: usize, seed: u64) -> Vec<f32> {
+    let mut s = seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) | 1;
+    (0..len)
+        .map(|_| {
+            s ^= s << 13;
+            s ^= s >> 7;
+            s ^= s << 17;
+            (s % 2001) as f32 / 1000.0 - 1.0
+        })
+        .collect()
 }

@@ -1,12 +1,12 @@
-//! Criterion benches of the runtime's kernels against their naive references.
+//! Criterion benches of the kernels against their naive references.
 //!
 //! Throughput is reported in elements = floating-point operations (2 × multiply-accumulates), so
 //! criterion's "Gelem/s" reads as GFLOP/s. The naive references run on small shapes only.
 
 use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion, Throughput};
-use stereodnn_runtime::conv::{Conv, Deconv3d, Epilogue};
-use stereodnn_runtime::first_layer::FusedConcatConv;
-use stereodnn_runtime::{reference, Isa, Volume};
+use stereodnn_kernels::conv::{Conv, ConvSpec, Deconv3d, Epilogue};
+use stereodnn_kernels::first_layer::FusedConcatConv;
+use stereodnn_kernels::{reference, Isa, Volume, VolumeShape};
 
 fn values(n: usize, seed: u32) -> Vec<f32> {
     (0..n)
@@ -34,7 +34,8 @@ fn bench_first_layer(c: &mut Criterion) {
         let vl = Volume::from_planar(&fl, (1, h, w, f), f, 0, 2);
         let vr = Volume::from_planar(&fr, (1, h, w, f), f, 0, 2);
         let mut scratch = layer.alloc_scratch(h, w);
-        let mut out = Volume::zeros(planes, h, w, co, layer.out_cs(), 1, 1);
+        let mut out =
+            Volume::zeros(VolumeShape { d: planes, h, w, c: co, cs: layer.out_cs(), pad_d: 1, pad_hw: 1 });
         let id = format!("{planes}x{h}x{w} {}->{co}", 2 * f);
         g.bench_function(BenchmarkId::new("fused", &id), |bch| {
             bch.iter(|| layer.forward(&vl, &vr, &mut scratch, &mut out).unwrap())
@@ -42,7 +43,21 @@ fn bench_first_layer(c: &mut Criterion) {
         // The unfused fast path: build the volume, then the fast conv3d.
         let vol = reference::concat_volume(&fl, &fr, (f, h, w), planes, stereodnn_core::View::Left);
         let vv = Volume::from_planar(&vol, (planes, h, w, 2 * f), 2 * f, 1, 1);
-        let conv = Conv::new(isa, "first", (co, 2 * f, 3, 3, 3), &wt, &b, (1, 1), (1, 1));
+        let conv = Conv::new(
+            isa,
+            ConvSpec {
+                name: "first",
+                weight: &wt,
+                bias: &b,
+                co,
+                ci: 2 * f,
+                kernel: [3, 3, 3],
+                stride_d: 1,
+                stride_hw: 1,
+                pad_d: 1,
+                pad_hw: 1,
+            },
+        );
         let mut out2 = conv.alloc_out(&vv, 1, 1);
         g.bench_function(BenchmarkId::new("volume+conv3d", &id), |bch| {
             bch.iter(|| conv.forward(&vv, &mut out2, Epilogue::ELU).unwrap())
@@ -75,7 +90,21 @@ fn bench_conv3d(c: &mut Criterion) {
     ] {
         let conv_w = values(co * ci * 27, 5);
         let b = values(co, 6);
-        let conv = Conv::new(isa, "c", (co, ci, 3, 3, 3), &conv_w, &b, (s, s), (1, 1));
+        let conv = Conv::new(
+            isa,
+            ConvSpec {
+                name: "c",
+                weight: &conv_w,
+                bias: &b,
+                co,
+                ci,
+                kernel: [3, 3, 3],
+                stride_d: s,
+                stride_hw: s,
+                pad_d: 1,
+                pad_hw: 1,
+            },
+        );
         let x = values(ci * d * h * w, 7);
         let input = Volume::from_planar(&x, (d, h, w, ci), ci, 1, 1);
         let mut out = conv.alloc_out(&input, 1, 1);
@@ -125,38 +154,5 @@ fn bench_deconv3d(c: &mut Criterion) {
     g.finish();
 }
 
-/// The weighted-median refinement on a 384×192 map shaped like a network's: planes with steps,
-/// guided by an image whose colour edges sit on the steps, with texture inside.
-fn bench_refine(c: &mut Criterion) {
-    let (w, h) = (384, 192);
-    let noise = values(w * h * 3, 7);
-    let step = |x: usize, y: usize| ((x / 48 + y / 32) % 3) as f32;
-    let disparity: Vec<f32> =
-        (0..w * h).map(|i| 8.0 + 12.0 * step(i % w, i / w) + 0.01 * (i % w) as f32).collect();
-    let guide: Vec<f32> =
-        (0..3 * w * h).map(|i| 0.2 + 0.25 * step(i % w, (i / w) % h) + 0.02 * noise[i]).collect();
-    let disparity = stereodnn_core::DisparityMap::from_dense(w, h, disparity).unwrap();
-    let guide = stereodnn_core::ImageRgb::from_planar(w, h, guide).unwrap();
-    let mut group = c.benchmark_group("refine");
-    group.throughput(Throughput::Elements((w * h) as u64));
-    for radius_px in [3, 5] {
-        let filter = stereodnn_runtime::WeightedMedian::new(radius_px, 15.0).unwrap();
-        group.bench_with_input(BenchmarkId::new("weighted_median_384x192", radius_px), &filter, |b, f| {
-            b.iter(|| f.apply(&disparity, &guide).unwrap())
-        });
-    }
-    // The plane fits: over a plain guide every block is one segment and is fitted (the most work),
-    // over the textured one no segment is large enough (the union-find pass alone).
-    let plain: Vec<f32> = (0..3 * w * h).map(|i| 0.2 + 0.25 * step(i % w, (i / w) % h)).collect();
-    let plain = stereodnn_core::ImageRgb::from_planar(w, h, plain).unwrap();
-    let planes = stereodnn_runtime::SegmentPlanes::DEFAULT;
-    for (name, image) in [("plain", &plain), ("textured", &guide)] {
-        group.bench_with_input(BenchmarkId::new("segment_planes_384x192", name), image, |b, g| {
-            b.iter(|| planes.apply(&disparity, g).unwrap())
-        });
-    }
-    group.finish();
-}
-
-criterion_group!(benches, bench_first_layer, bench_conv3d, bench_deconv3d, bench_refine);
+criterion_group!(benches, bench_first_layer, bench_conv3d, bench_deconv3d);
 criterion_main!(benches);

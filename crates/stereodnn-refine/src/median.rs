@@ -18,7 +18,8 @@
 use rayon::prelude::*;
 use stereodnn_core::{DisparityMap, ImageRgb};
 
-use crate::RuntimeError;
+use crate::estimate::Vote;
+use crate::RefineError;
 
 /// A weighted median of the disparity over a `(2r + 1)²` window, each neighbour weighted by
 /// `exp(−‖c_q − c_p‖² / 2σ²)` of its colour `c_q` against the centre's `c_p` (RGB, 8-bit levels).
@@ -29,44 +30,6 @@ pub struct WeightedMedian {
     radius_px: usize,
     sigma_color_levels: f32,
     confidence_exponent: f32,
-}
-
-/// One estimate of a view's disparity, with the network's confidence in it where known: per pixel,
-/// in [0, 1], row-major like the map (the probability mass of the readout's window, see
-/// [`crate::engine::soft_argmax`]).
-#[derive(Debug, Clone, Copy)]
-pub struct Vote<'a> {
-    /// The estimate.
-    pub disparity: &'a DisparityMap,
-    /// Its confidence per pixel; `None` weighs every pixel alike.
-    pub confidence: Option<&'a [f32]>,
-}
-
-/// An owned estimate of a view's disparity and, where the network gives one, its confidence (as in
-/// [`Vote`]): what [`crate::Engine::infer_view_with_confidence`] returns, whichever engine made it.
-#[derive(Debug, Clone, PartialEq)]
-pub struct Estimate {
-    /// The disparity.
-    pub disparity: DisparityMap,
-    /// Its confidence per pixel, row-major; `None` where the network has none (ML-argmax).
-    pub confidence: Option<Vec<f32>>,
-}
-
-impl Estimate {
-    /// This estimate as one vote of [`WeightedMedian::apply_votes`].
-    pub fn vote(&self) -> Vote<'_> {
-        Vote { disparity: &self.disparity, confidence: self.confidence.as_deref() }
-    }
-
-    /// The estimate mirrored left-right, its confidence with it: how an estimate of the mirrored
-    /// pair is brought back to the original image.
-    pub fn mirrored(mut self) -> Estimate {
-        let width = self.disparity.width();
-        for row in self.confidence.iter_mut().flat_map(|m| m.chunks_exact_mut(width)) {
-            row.reverse();
-        }
-        Estimate { disparity: self.disparity.mirrored(), confidence: self.confidence }
-    }
 }
 
 impl WeightedMedian {
@@ -88,16 +51,16 @@ impl WeightedMedian {
     /// A filter of half-width `radius_px` (≥ 1) and colour scale `sigma_color_levels` (> 0, in
     /// 8-bit levels), with colour weights only ([`WeightedMedian::with_confidence_exponent`] adds
     /// the confidences; [`WeightedMedian::DEFAULT`] has them).
-    pub fn new(radius_px: usize, sigma_color_levels: f32) -> Result<Self, RuntimeError> {
+    pub fn new(radius_px: usize, sigma_color_levels: f32) -> Result<Self, RefineError> {
         // A radius beyond this would gather > 10⁴ taps per pixel: a typo, not a filter.
         const MAX_RADIUS_PX: usize = 50;
         if radius_px == 0 || radius_px > MAX_RADIUS_PX {
-            return Err(RuntimeError::BadSetting(format!(
+            return Err(RefineError::BadSetting(format!(
                 "weighted median radius {radius_px} px: must be 1 to {MAX_RADIUS_PX}"
             )));
         }
         if !(sigma_color_levels.is_finite() && sigma_color_levels > 0.0) {
-            return Err(RuntimeError::BadSetting(format!(
+            return Err(RefineError::BadSetting(format!(
                 "weighted median colour sigma {sigma_color_levels}: must be a positive number of 8-bit levels"
             )));
         }
@@ -105,10 +68,10 @@ impl WeightedMedian {
     }
 
     /// The same filter with confidence exponent `exponent` (0 to 64; 0 ignores confidences).
-    pub fn with_confidence_exponent(self, exponent: f32) -> Result<Self, RuntimeError> {
+    pub fn with_confidence_exponent(self, exponent: f32) -> Result<Self, RefineError> {
         const MAX_EXPONENT: f32 = 64.0;
         if !(exponent.is_finite() && (0.0..=MAX_EXPONENT).contains(&exponent)) {
-            return Err(RuntimeError::BadSetting(format!(
+            return Err(RefineError::BadSetting(format!(
                 "weighted median confidence exponent {exponent}: must be 0 to {MAX_EXPONENT}"
             )));
         }
@@ -132,7 +95,7 @@ impl WeightedMedian {
 
     /// The filtered map. Invalid pixels stay invalid and cast no vote; `guide` is the
     /// image `disparity` belongs to (the left image for a left disparity), at the same size.
-    pub fn apply(&self, disparity: &DisparityMap, guide: &ImageRgb) -> Result<DisparityMap, RuntimeError> {
+    pub fn apply(&self, disparity: &DisparityMap, guide: &ImageRgb) -> Result<DisparityMap, RefineError> {
         self.apply_pooled(&[disparity], guide)
     }
 
@@ -145,7 +108,7 @@ impl WeightedMedian {
         &self,
         maps: &[&DisparityMap],
         guide: &ImageRgb,
-    ) -> Result<DisparityMap, RuntimeError> {
+    ) -> Result<DisparityMap, RefineError> {
         let votes: Vec<Vote> = maps.iter().map(|&disparity| Vote { disparity, confidence: None }).collect();
         self.apply_votes(&votes, guide)
     }
@@ -153,14 +116,14 @@ impl WeightedMedian {
     /// [`WeightedMedian::apply_pooled`] with each map's votes also weighted by its confidence
     /// raised to the filter's exponent: where the network was unsure (occlusions, plain regions,
     /// the side of an edge it blurred) the surer neighbours and the other estimate outvote it.
-    pub fn apply_votes(&self, votes: &[Vote], guide: &ImageRgb) -> Result<DisparityMap, RuntimeError> {
+    pub fn apply_votes(&self, votes: &[Vote], guide: &ImageRgb) -> Result<DisparityMap, RefineError> {
         let Some(first) = votes.first() else {
-            return Err(RuntimeError::BadSetting("weighted median: no disparity map to filter".into()));
+            return Err(RefineError::BadSetting("weighted median: no disparity map to filter".into()));
         };
         let (w, h) = (first.disparity.width(), first.disparity.height());
         for (i, m) in votes.iter().map(|v| v.disparity).enumerate() {
             if (m.width(), m.height()) != (w, h) {
-                return Err(RuntimeError::BadSize(format!(
+                return Err(RefineError::BadSize(format!(
                     "weighted median: disparity map {i} is {}×{} but map 0 is {w}×{h}",
                     m.width(),
                     m.height()
@@ -168,7 +131,7 @@ impl WeightedMedian {
             }
         }
         if (guide.width(), guide.height()) != (w, h) {
-            return Err(RuntimeError::BadSize(format!(
+            return Err(RefineError::BadSize(format!(
                 "weighted median: disparity is {w}×{h} but its guide image is {}×{}",
                 guide.width(),
                 guide.height()
@@ -176,7 +139,7 @@ impl WeightedMedian {
         }
         for (i, v) in votes.iter().enumerate() {
             if let Some(c) = v.confidence.filter(|c| c.len() != w * h) {
-                return Err(RuntimeError::BadSize(format!(
+                return Err(RefineError::BadSize(format!(
                     "weighted median: confidence {i} has {} values for a {w}×{h} map",
                     c.len()
                 )));
@@ -239,7 +202,7 @@ impl WeightedMedian {
                 }
             },
         );
-        DisparityMap::new(w, h, out, valid).map_err(|e| RuntimeError::BadSize(e.to_string()))
+        DisparityMap::new(w, h, out, valid).map_err(|e| RefineError::BadSize(e.to_string()))
     }
 }
 
@@ -324,6 +287,7 @@ fn median_of_three(a: f32, b: f32, c: f32) -> f32 {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::estimate::Estimate;
     use crate::testutil::{grey, map};
 
     /// The filter written as its definition: every window pixel with its weight, sorted, walked.

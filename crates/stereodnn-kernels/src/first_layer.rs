@@ -21,10 +21,10 @@
 
 use rayon::prelude::*;
 
-use crate::conv::{Conv, Epilogue, SyncPtr};
-use crate::error::RuntimeError;
+use crate::conv::{Conv, ConvSpec, Epilogue, SyncPtr};
 use crate::simd::{self, Isa};
-use crate::volume::Volume;
+use crate::volume::{Volume, VolumeShape};
+use crate::KernelError;
 
 /// Fused first layer `conv3d(concat volume) + bias → ELU`, left view.
 #[derive(Clone, Debug)]
@@ -56,8 +56,13 @@ pub struct FusedScratch {
 }
 
 impl FusedScratch {
-    pub(crate) fn volumes(&self) -> impl Iterator<Item = &Volume> {
+    fn volumes(&self) -> impl Iterator<Item = &Volume> {
         self.lsum.iter().chain(std::iter::once(&self.l)).chain(&self.r).chain(&self.r01)
+    }
+
+    /// Bytes held.
+    pub fn bytes(&self) -> usize {
+        self.volumes().map(Volume::bytes).sum()
     }
 }
 
@@ -86,12 +91,18 @@ impl FusedConcatConv {
             let kw = kx.len();
             Conv::new(
                 isa,
-                &format!("{name}.{tag}{kd}"),
-                (co, f, 1, 3, kw),
-                &sub(kd, ch0, kx),
-                &zero,
-                (1, 1),
-                (0, 1),
+                ConvSpec {
+                    name: &format!("{name}.{tag}{kd}"),
+                    weight: &sub(kd, ch0, kx),
+                    bias: &zero,
+                    co,
+                    ci: f,
+                    kernel: [1, 3, kw],
+                    stride_d: 1,
+                    stride_hw: 1,
+                    pad_d: 0,
+                    pad_hw: 1,
+                },
             )
         };
         FusedConcatConv {
@@ -126,15 +137,15 @@ impl FusedConcatConv {
         (planes * h * w) as u64 * (2 * self.f * self.co * 27) as u64
     }
 
-    pub(crate) fn weight_bytes(&self) -> usize {
+    /// Bytes of the packed weights and the bias.
+    pub fn weight_bytes(&self) -> usize {
         self.left.iter().chain(&self.right01).chain(&self.right2).map(Conv::weight_bytes).sum::<usize>()
             + self.bias.len() * 4
     }
 
     /// Scratch maps for features of `h × w`.
     pub fn alloc_scratch(&self, h: usize, w: usize) -> FusedScratch {
-        let cs = self.out_cs();
-        let map = |w: usize| Volume::zeros(1, h, w, self.co, cs, 0, 0);
+        let map = |w: usize| Volume::zeros(self.map_shape(h, w));
         FusedScratch {
             lsum: (0..4).map(|_| map(w)).collect(),
             l: map(w),
@@ -143,9 +154,14 @@ impl FusedConcatConv {
         }
     }
 
-    pub(crate) fn scratch_len(&self, h: usize, w: usize) -> usize {
-        let cs = self.out_cs();
-        5 * Volume::stored_len(1, h, w, cs, 0, 0) + 6 * Volume::stored_len(1, h, w + 1, cs, 0, 0)
+    /// Floats of [`FusedConcatConv::alloc_scratch`]'s maps.
+    pub fn scratch_len(&self, h: usize, w: usize) -> usize {
+        5 * self.map_shape(h, w).stored_len() + 6 * self.map_shape(h, w + 1).stored_len()
+    }
+
+    /// One 2D map of the scratch, `h × w`.
+    fn map_shape(&self, h: usize, w: usize) -> VolumeShape {
+        VolumeShape { d: 1, h, w, c: self.co, cs: self.out_cs(), pad_d: 0, pad_hw: 0 }
     }
 
     /// `out = ELU(conv3d(concat volume of planes out.d) + bias)`. `fl`, `fr`: 2D feature maps
@@ -156,7 +172,7 @@ impl FusedConcatConv {
         fr: &Volume,
         scratch: &mut FusedScratch,
         out: &mut Volume,
-    ) -> Result<(), RuntimeError> {
+    ) -> Result<(), KernelError> {
         let (h, w) = (fl.h, fl.w);
         if fl.dims() != fr.dims()
             || fl.d != 1
@@ -167,7 +183,7 @@ impl FusedConcatConv {
             || out.d == 0
             || scratch.l.dims() != (1, h, w, self.co)
         {
-            return Err(RuntimeError::Shape {
+            return Err(KernelError::Shape {
                 what: format!("{}: features/output", self.name),
                 expected: format!("two [1, h, w, {}] maps (pad ≥ 2), output [P, h, w, {}]", self.f, self.co),
                 got: format!("{:?} / {:?} -> {:?}", fl.dims(), fr.dims(), out.dims()),
@@ -251,10 +267,10 @@ fn fill_bias(v: &mut Volume, bias: &[f32]) {
 /// Build the left-view correlation volume into `out` (`P × h × w`, one channel): plane `j` is
 /// `Σ_c f_L(c, y, x) · f_R(c, y, x − j)`, 0 where `x < j`. Every interior value is written, the
 /// zeros too: the right view mirrors the volume in place, so what the last frame left is not zero.
-pub fn correlation_volume(fl: &Volume, fr: &Volume, out: &mut Volume) -> Result<(), RuntimeError> {
+pub fn correlation_volume(fl: &Volume, fr: &Volume, out: &mut Volume) -> Result<(), KernelError> {
     let (h, w, c) = (fl.h, fl.w, fl.c);
     if fl.dims() != fr.dims() || fl.d != 1 || (out.h, out.w, out.c) != (h, w, 1) || out.d == 0 {
-        return Err(RuntimeError::Shape {
+        return Err(KernelError::Shape {
             what: "correlation volume".into(),
             expected: "two equal [1, h, w, c] maps, output [P, h, w, 1]".into(),
             got: format!("{:?} / {:?} -> {:?}", fl.dims(), fr.dims(), out.dims()),
@@ -317,7 +333,15 @@ mod tests {
                 let vl = Volume::from_planar(&fl, (1, h, w, f), round_up(f, 16), 0, 2);
                 let vr = Volume::from_planar(&fr, (1, h, w, f), round_up(f, 16), 0, 2);
                 let mut scratch = layer.alloc_scratch(h, w);
-                let mut out = Volume::zeros(planes, h, w, co, layer.out_cs(), 1, 1);
+                let mut out = Volume::zeros(VolumeShape {
+                    d: planes,
+                    h,
+                    w,
+                    c: co,
+                    cs: layer.out_cs(),
+                    pad_d: 1,
+                    pad_hw: 1,
+                });
                 layer.forward(&vl, &vr, &mut scratch, &mut out).unwrap();
                 // Twice: the scratch must not carry state.
                 layer.forward(&vl, &vr, &mut scratch, &mut out).unwrap();
@@ -338,7 +362,7 @@ mod tests {
         let fr = rand_vec(c * h * w, 42);
         let vl = Volume::from_planar(&fl, (1, h, w, c), 16, 0, 2);
         let vr = Volume::from_planar(&fr, (1, h, w, c), 16, 0, 2);
-        let mut out = Volume::zeros(planes, h, w, 1, 1, 1, 1);
+        let mut out = Volume::zeros(VolumeShape { d: planes, h, w, c: 1, cs: 1, pad_d: 1, pad_hw: 1 });
         correlation_volume(&vl, &vr, &mut out).unwrap();
         let want = reference::correlation_volume(&fl, &fr, (c, h, w), planes, stereodnn_core::View::Left);
         assert!(max_abs_diff(&out.to_planar(), &want) < 1e-5);

@@ -22,7 +22,7 @@
 
 use stereodnn_core::{DisparityMap, ImageRgb};
 
-use crate::RuntimeError;
+use crate::RefineError;
 
 /// Plane fits over the plain colour segments of the guide image (see the module's text).
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -52,8 +52,8 @@ impl SegmentPlanes {
         min_area_px: usize,
         inlier_px: f32,
         min_inlier_fraction: f32,
-    ) -> Result<Self, RuntimeError> {
-        let bad = |what: String| Err(RuntimeError::BadSetting(format!("segment planes: {what}")));
+    ) -> Result<Self, RefineError> {
+        let bad = |what: String| Err(RefineError::BadSetting(format!("segment planes: {what}")));
         if !(max_step_levels.is_finite() && max_step_levels >= 0.0) {
             return bad(format!("colour step {max_step_levels}: must be ≥ 0 levels"));
         }
@@ -71,10 +71,10 @@ impl SegmentPlanes {
 
     /// `disparity` with each accepted segment's pixels set to its plane. Invalid pixels stay
     /// invalid and belong to no segment; `guide` is the image the map belongs to, at its size.
-    pub fn apply(&self, disparity: &DisparityMap, guide: &ImageRgb) -> Result<DisparityMap, RuntimeError> {
+    pub fn apply(&self, disparity: &DisparityMap, guide: &ImageRgb) -> Result<DisparityMap, RefineError> {
         let (w, h) = (disparity.width(), disparity.height());
         if (guide.width(), guide.height()) != (w, h) {
-            return Err(RuntimeError::BadSize(format!(
+            return Err(RefineError::BadSize(format!(
                 "segment planes: disparity is {w}×{h} but its guide image is {}×{}",
                 guide.width(),
                 guide.height()
@@ -89,7 +89,7 @@ impl SegmentPlanes {
                 }
             }
         }
-        DisparityMap::new(w, h, values, valid.to_vec()).map_err(|e| RuntimeError::BadSize(e.to_string()))
+        DisparityMap::new(w, h, values, valid.to_vec()).map_err(|e| RefineError::BadSize(e.to_string()))
     }
 
     /// The pixel indices of every segment of at least `min_area_px` valid pixels.

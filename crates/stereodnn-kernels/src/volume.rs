@@ -4,7 +4,7 @@
 //! `[d + 2·pad_d][h + 2·pad_hw][w + 2·pad_hw][cs]` (row-major, channels fastest, `cs ≥ c` a multiple of
 //! the kernel tile width; channels `c..cs` stay zero). The border is zero and never written by the
 //! kernels, so a 3×3×3 convolution with padding 1 reads its zero padding straight from memory and a tap
-//! is just a pointer offset. The allocation carries [`slack`] extra zeros at the end because kernel
+//! is just a pointer offset. The allocation carries `slack` extra zeros at the end because kernel
 //! tiles may read a few positions past the end of the last row.
 
 use rayon::prelude::*;
@@ -25,40 +25,78 @@ pub struct Volume {
 }
 
 /// Extra zero floats at the end of every volume for tiles that read past the last position.
-pub(crate) fn slack(cs: usize) -> usize {
+fn slack(cs: usize) -> usize {
     // A tile reads ≤ MAX_MR positions at stride ≤ 2·cs past the last output plus up to 2 taps per axis.
     (MAX_MR + 4) * 2 * cs.max(32)
 }
 
+/// The shape of a [`Volume`]: its grid, channels and zero padding.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub struct VolumeShape {
+    /// Depth (planes; 1 for a 2D map).
+    pub d: usize,
+    /// Height.
+    pub h: usize,
+    /// Width.
+    pub w: usize,
+    /// Logical channels.
+    pub c: usize,
+    /// Stored channels per position (`≥ c`; a multiple of the consuming kernel's tile width).
+    pub cs: usize,
+    /// Zero planes before and after the grid (0 for a 2D map).
+    pub pad_d: usize,
+    /// Zero rows and columns around each plane.
+    pub pad_hw: usize,
+}
+
+impl VolumeShape {
+    /// Floats a volume of this shape allocates (padding and slack included).
+    pub fn stored_len(&self) -> usize {
+        let VolumeShape { d, h, w, cs, pad_d, pad_hw, .. } = *self;
+        (d + 2 * pad_d) * (h + 2 * pad_hw) * (w + 2 * pad_hw) * cs + slack(cs)
+    }
+}
+
 impl Volume {
-    /// A zero volume of `c` logical channels (stored `cs`) over `d × h × w`, with the given padding.
-    pub fn zeros(d: usize, h: usize, w: usize, c: usize, cs: usize, pad_d: usize, pad_hw: usize) -> Self {
-        let len = Self::stored_len(d, h, w, cs, pad_d, pad_hw);
-        Volume { d, h, w, c, cs, pad_d, pad_hw, data: vec![0.0; len] }
+    /// A zero volume of `shape`.
+    ///
+    /// Panics if `shape.cs < shape.c` (a channel would overlap the next position's).
+    pub fn zeros(shape: VolumeShape) -> Self {
+        assert!(shape.cs >= shape.c, "volume of {} channels stored in {}", shape.c, shape.cs);
+        let VolumeShape { d, h, w, c, cs, pad_d, pad_hw } = shape;
+        Volume { d, h, w, c, cs, pad_d, pad_hw, data: vec![0.0; shape.stored_len()] }
     }
 
-    /// A volume of this shape in `buffer`'s memory, for an output that a kernel overwrites: the
+    /// A volume of `shape` in `buffer`'s memory, for an output that a kernel overwrites: the
     /// interior holds whatever `buffer` held (stale but initialised floats), the border and the
     /// padded channels are not zero. Only for outputs whose interior is written whole and whose
     /// border is never read (the training step's per-call outputs in `ncdhw`).
-    pub(crate) fn overwritten(
-        (d, h, w): (usize, usize, usize),
-        (c, cs): (usize, usize),
-        (pad_d, pad_hw): (usize, usize),
-        mut buffer: Vec<f32>,
-    ) -> Self {
-        let len = Self::stored_len(d, h, w, cs, pad_d, pad_hw);
+    pub(crate) fn overwritten(shape: VolumeShape, mut buffer: Vec<f32>) -> Self {
+        let len = shape.stored_len();
         if buffer.len() < len {
             buffer.resize(len, 0.0);
         } else {
             buffer.truncate(len);
         }
+        let VolumeShape { d, h, w, c, cs, pad_d, pad_hw } = shape;
         Volume { d, h, w, c, cs, pad_d, pad_hw, data: buffer }
     }
 
-    /// Floats a volume of this shape allocates.
-    pub(crate) fn stored_len(d: usize, h: usize, w: usize, cs: usize, pad_d: usize, pad_hw: usize) -> usize {
-        (d + 2 * pad_d) * (h + 2 * pad_hw) * (w + 2 * pad_hw) * cs + slack(cs)
+    /// Its shape.
+    pub fn shape(&self) -> VolumeShape {
+        let Volume { d, h, w, c, cs, pad_d, pad_hw, .. } = *self;
+        VolumeShape { d, h, w, c, cs, pad_d, pad_hw }
+    }
+
+    /// The stored floats, `[d + 2·pad_d][h + 2·pad_hw][w + 2·pad_hw][cs]` then the slack.
+    pub fn data(&self) -> &[f32] {
+        &self.data
+    }
+
+    /// The stored floats, for writing in place (their number is fixed by the shape). Keep the
+    /// border and the padded channels zero: the kernels read them as the convolutions' padding.
+    pub fn data_mut(&mut self) -> &mut [f32] {
+        &mut self.data
     }
 
     /// `(d, h, w, c)`.
@@ -67,23 +105,23 @@ impl Volume {
     }
 
     /// Stored row length (floats between consecutive y).
-    pub(crate) fn row_stride(&self) -> usize {
+    pub fn row_stride(&self) -> usize {
         (self.w + 2 * self.pad_hw) * self.cs
     }
 
     /// Stored plane length (floats between consecutive d).
-    pub(crate) fn plane_stride(&self) -> usize {
+    pub fn plane_stride(&self) -> usize {
         (self.h + 2 * self.pad_hw) * self.row_stride()
     }
 
     /// Offset of interior position `(d, y, x)`, channel 0. Coordinates may be negative down to `-pad`.
     #[inline]
-    pub(crate) fn offset(&self, d: isize, y: isize, x: isize) -> usize {
+    pub fn offset(&self, d: isize, y: isize, x: isize) -> usize {
         self.geom().offset(d, y, x)
     }
 
     /// The addressing of this volume, detached from its data.
-    pub(crate) fn geom(&self) -> Geom {
+    pub fn geom(&self) -> Geom {
         Geom {
             pad_d: self.pad_d as isize,
             pad_hw: self.pad_hw as isize,
@@ -112,7 +150,7 @@ impl Volume {
         pad_d: usize,
         pad_hw: usize,
     ) -> Self {
-        let mut v = Volume::zeros(d, h, w, c, cs, pad_d, pad_hw);
+        let mut v = Volume::zeros(VolumeShape { d, h, w, c, cs, pad_d, pad_hw });
         for ci in 0..c {
             for z in 0..d {
                 for y in 0..h {
@@ -143,7 +181,7 @@ impl Volume {
 
     /// Mirror the interior along x (position `x` ↔ `w − 1 − x`, all stored channels of each
     /// position move together); the border stays where it is, so it stays zero.
-    pub(crate) fn mirror_w(&mut self) {
+    pub fn mirror_w(&mut self) {
         let (w, cs, pad) = (self.w, self.cs, self.pad_hw);
         let row = self.row_stride();
         let rows = (self.d + 2 * self.pad_d) * (self.h + 2 * pad);
@@ -158,7 +196,7 @@ impl Volume {
     }
 
     /// Bytes held.
-    pub(crate) fn bytes(&self) -> usize {
+    pub fn bytes(&self) -> usize {
         self.data.len() * 4
     }
 
@@ -183,18 +221,18 @@ impl Volume {
 /// Strides of a [`Volume`] (copyable, so parallel tasks can address a volume they write through a
 /// raw pointer).
 #[derive(Clone, Copy, Debug)]
-pub(crate) struct Geom {
-    pub pad_d: isize,
-    pub pad_hw: isize,
-    pub plane: usize,
-    pub row: usize,
-    pub cs: usize,
+pub struct Geom {
+    pub(crate) pad_d: isize,
+    pub(crate) pad_hw: isize,
+    pub(crate) plane: usize,
+    pub(crate) row: usize,
+    pub(crate) cs: usize,
 }
 
 impl Geom {
     /// Offset of interior position `(d, y, x)`, channel 0.
     #[inline]
-    pub(crate) fn offset(&self, d: isize, y: isize, x: isize) -> usize {
+    pub fn offset(&self, d: isize, y: isize, x: isize) -> usize {
         let dd = (d + self.pad_d) as usize;
         let yy = (y + self.pad_hw) as usize;
         let xx = (x + self.pad_hw) as usize;
@@ -203,7 +241,7 @@ impl Geom {
 }
 
 /// Round `n` up to a multiple of `m`.
-pub(crate) fn round_up(n: usize, m: usize) -> usize {
+pub fn round_up(n: usize, m: usize) -> usize {
     n.div_ceil(m) * m
 }
 

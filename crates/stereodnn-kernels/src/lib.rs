@@ -1,0 +1,52 @@
+//! The numeric kernels of stereodnn, shared by the inference runtime and the training step: no
+//! network plan and no training framework here, only layers on buffers.
+//!
+//! - [`simd`]: the instruction set ([`Isa`], a token only detection hands out) and the
+//!   register-blocked micro-kernel every convolution runs on (AVX-512, AVX2 + FMA, portable).
+//! - [`volume`]: the activation layout, a zero-padded channels-last [`Volume`].
+//! - [`conv`]: direct 2D/3D convolutions, the stride-2 transposed 3D convolution and the
+//!   upsampler, with fused bias, ELU and residual add-then-ELU.
+//! - [`first_layer`]: the first 3D convolution straight from two feature maps (the 4D concat
+//!   volume is never built), and the correlation volume.
+//! - [`soft_argmax()`]: the readout of disparity (and its confidence) from the upsampled cost.
+//! - [`ncdhw`]: the convolutions and ELU on planar batches `[n][c][d][h][w]`, and their vector
+//!   weight gradient, for the training step's custom ops.
+//! - [`wgrad`]: weight gradients of any (transposed) convolution, the vector kernel where it
+//!   applies and blocked GEMMs elsewhere.
+//! - [`reference`]: naive, obviously-correct versions (f64 sums) that the tests check each kernel
+//!   against, and deterministic test inputs.
+#![deny(missing_docs)]
+
+pub mod conv;
+pub mod first_layer;
+pub mod ncdhw;
+pub mod reference;
+pub mod simd;
+mod soft_argmax;
+pub mod volume;
+pub mod wgrad;
+
+#[cfg(test)]
+pub(crate) mod testutil;
+
+pub use simd::Isa;
+pub use soft_argmax::soft_argmax;
+pub use volume::{Volume, VolumeShape};
+
+use thiserror::Error;
+
+/// A kernel called with buffers that do not fit it (a bug in the caller, reported rather than
+/// read out of bounds).
+#[derive(Debug, Error)]
+pub enum KernelError {
+    /// The shapes of a layer's inputs and outputs disagree.
+    #[error("{what}: expected {expected}, got {got}")]
+    Shape {
+        /// Which layer / argument.
+        what: String,
+        /// What it needed.
+        expected: String,
+        /// What it got.
+        got: String,
+    },
+}
