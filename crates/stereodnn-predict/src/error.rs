@@ -65,9 +65,12 @@ pub enum PredictError {
         /// Its preset.
         preset: stereodnn_core::Preset,
     },
-    /// Running the runtime network or its refinement failed.
+    /// Running the runtime network failed.
     #[error(transparent)]
     Runtime(#[from] stereodnn_runtime::RuntimeError),
+    /// The refinement refused its settings or the maps it was given.
+    #[error(transparent)]
+    Refine(#[from] stereodnn_refine::RefineError),
     /// Another engine (the Burn model, in the binary) failed.
     #[error(transparent)]
     Engine(Box<dyn std::error::Error + Send + Sync>),

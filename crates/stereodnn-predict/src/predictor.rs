@@ -2,7 +2,8 @@
 
 use crate::{ModelSource, PredictError, Refinement};
 use stereodnn_core::{DisparityMap, ImageRgb, Preset, Readout, View};
-use stereodnn_runtime::{Engine, Estimate, Network, RuntimeError};
+use stereodnn_refine::Estimate;
+use stereodnn_runtime::{Engine, Network, RuntimeError};
 
 /// What runs the network: the pure-Rust runtime ([`Engine`]), or another engine (the binary's
 /// Burn model).

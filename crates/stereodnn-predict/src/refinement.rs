@@ -3,7 +3,7 @@
 
 use crate::PredictError;
 use stereodnn_core::{DisparityMap, ImageRgb};
-use stereodnn_runtime::{Estimate, SegmentPlanes, WeightedMedian};
+use stereodnn_refine::{Estimate, SegmentPlanes, WeightedMedian};
 
 /// A refinement of the network's left disparity, engine-independent.
 #[derive(Clone, Copy, Debug, PartialEq)]

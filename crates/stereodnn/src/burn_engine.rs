@@ -3,7 +3,7 @@
 use anyhow::{bail, Context, Result};
 use stereodnn_core::{DisparityMap, ImageRgb, Readout, View};
 use stereodnn_predict::{DisparityEngine, ModelSource, PredictError, Predictor};
-use stereodnn_runtime::Estimate;
+use stereodnn_refine::Estimate;
 
 /// A loaded Burn network with its device and readout.
 struct BurnEngine {

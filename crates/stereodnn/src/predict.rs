@@ -5,7 +5,7 @@
 use anyhow::{bail, Result};
 use stereodnn_core::Readout;
 pub use stereodnn_predict::{auto_max_disp, ModelSource, Predictor, Refinement};
-use stereodnn_runtime::{SegmentPlanes, WeightedMedian};
+use stereodnn_refine::{SegmentPlanes, WeightedMedian};
 
 /// Which implementation runs the network.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
