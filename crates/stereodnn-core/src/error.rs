@@ -49,6 +49,20 @@ pub enum CoreError {
         /// The valid names, comma separated.
         expected: String,
     },
+    /// A maximum disparity the networks cannot be built for (see [`crate::MaxDisparity`]).
+    #[error("{input}: max disparity {max_disp_px} px must be an even number from 2 to 2048")]
+    InvalidMaxDisparity {
+        /// Where the value came from (a flag, a metadata key, a config field).
+        input: String,
+        /// The value given.
+        max_disp_px: usize,
+    },
+    /// Encoder-decoder widths that describe no network.
+    #[error("bottleneck widths {widths:?} must be non-empty and positive")]
+    InvalidWidths {
+        /// The widths given.
+        widths: Vec<usize>,
+    },
     /// A calibration value that cannot describe a real stereo rig.
     #[error("calibration: {0}")]
     Calibration(String),

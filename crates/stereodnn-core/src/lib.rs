@@ -16,6 +16,8 @@ mod calib;
 mod disparity;
 mod error;
 mod image;
+mod max_disparity;
+pub mod network;
 pub mod preset;
 mod readout;
 
@@ -23,5 +25,7 @@ pub use calib::StereoCalibration;
 pub use disparity::{DisparityMap, View};
 pub use error::CoreError;
 pub use image::{ImageRgb, StereoPair};
+pub use max_disparity::MaxDisparity;
+pub use network::{Architecture, LayerTable, FEATURES};
 pub use preset::Preset;
 pub use readout::Readout;
