@@ -20,6 +20,7 @@ mod max_disparity;
 pub mod network;
 pub mod preset;
 mod readout;
+pub mod weights_format;
 
 pub use calib::StereoCalibration;
 pub use disparity::{DisparityMap, View};

@@ -436,6 +436,15 @@ impl LayerTable {
         Self { max_disp, features, cost_volume, down, mid, up, upsampler, aggregator }
     }
 
+    /// The kind of the cost volume (of the [`LayerTable::cost_volume`] row).
+    pub fn cost_volume_kind(&self) -> CostVolumeKind {
+        match self.cost_volume.kind {
+            LayerKind::CostVolume(kind) => kind,
+            // Every table is built with a volume row; a concat volume is the preset default.
+            _ => CostVolumeKind::Concat,
+        }
+    }
+
     /// Number of stride-2 stages `S` of the 3D encoder-decoder.
     pub fn stages(&self) -> usize {
         self.down.len()
