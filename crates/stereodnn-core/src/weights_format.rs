@@ -46,6 +46,9 @@ pub enum WeightsError {
         /// What is wrong, as a predicate ("is missing").
         reason: String,
     },
+    /// The preset named in the metadata is not one of [`Preset::ALL`].
+    #[error("metadata {KEY_PRESET} is invalid: {0}")]
+    UnknownPreset(crate::CoreError),
     /// A tensor the network needs is absent.
     #[error("missing tensor {name}")]
     MissingTensor {
@@ -108,8 +111,7 @@ impl WeightsHeader {
             ));
         }
         let preset_name = get(KEY_PRESET)?;
-        let preset =
-            preset_name.parse::<Preset>().map_err(|e| bad(KEY_PRESET, format!("is invalid: {e}")))?;
+        let preset = preset_name.parse::<Preset>().map_err(WeightsError::UnknownPreset)?;
         let max_disp_text = get(KEY_MAX_DISP)?;
         let max_disp = max_disp_text
             .parse::<usize>()
@@ -295,7 +297,12 @@ mod tests {
                 OK.iter().map(|(k, v)| (k.to_string(), v.to_string())).collect();
             meta.insert(key.into(), value.into());
             let err = WeightsHeader::from_map(&meta).unwrap_err();
-            assert!(matches!(&err, WeightsError::Metadata { key: k, .. } if *k == key), "{err}");
+            let named = match &err {
+                WeightsError::Metadata { key: k, .. } => *k == key,
+                WeightsError::UnknownPreset(_) => key == KEY_PRESET,
+                _ => false,
+            };
+            assert!(named, "{err}");
             meta.remove(key);
             if key != KEY_COST_VOLUME {
                 assert!(

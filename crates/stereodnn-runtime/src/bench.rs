@@ -26,7 +26,7 @@ pub struct InferenceTiming {
     pub median_ms: f64,
     /// Fastest frame (ms).
     pub min_ms: f64,
-    /// Multiply-accumulates of the unfused network ([`crate::net::macs`]).
+    /// Multiply-accumulates of the unfused network ([`stereodnn_core::LayerTable::macs`]).
     pub macs: u64,
     /// Effective GFLOP/s: `2 · macs / median time`.
     pub effective_gflops: f64,
@@ -163,7 +163,10 @@ mod tests {
         assert_eq!(t.repeats, 3);
         assert!(t.median_ms > 0.0 && t.min_ms <= t.median_ms);
         assert!(t.effective_gflops > 0.0);
-        assert_eq!(t.macs, crate::net::macs(Preset::Tiny, 8, 16, 24));
+        assert_eq!(
+            t.macs,
+            Preset::Tiny.layers(crate::net::MaxDisparity::new(8, "test").unwrap()).macs(16, 24)
+        );
         assert!(t.workspace_bytes > 0 && t.workspace_bytes <= t.estimated_peak_bytes);
         assert!(time_random_inference(Preset::Tiny, 8, 16, 24, 0, 0).is_err());
     }

@@ -20,10 +20,11 @@ use stereodnn_core::{DisparityMap, ImageRgb};
 use crate::conv::{Conv, Epilogue, Strided, SyncPtr};
 use crate::error::RuntimeError;
 use crate::first_layer::{correlation_volume, FusedScratch};
-use crate::net::{First, Network, Preset, Readout, Tower, FEATURES};
+use crate::net::{First, Network, Preset, Readout, Tower};
 use crate::refine::Estimate;
 use crate::simd::{self, Isa, Simd};
 use crate::volume::{round_up, Volume};
+use stereodnn_core::network::{CostVolumeKind, LayerKind};
 
 /// Shape of one volume buffer: `(d, h, w, c, cs, pad_d, pad_hw)`.
 type Shape = (usize, usize, usize, usize, usize, usize, usize);
@@ -66,16 +67,19 @@ impl Plan {
         if height == 0 || width == 0 {
             return Err(RuntimeError::BadSize(format!("{width}x{height}: images must not be empty")));
         }
-        let preset = net.preset;
-        let (hp, wp) = preset.padded_size(height, width);
+        let t = net.layers();
+        let s_count = t.stages();
+        let (hp, wp) = stereodnn_core::preset::padded_size(s_count, height, width);
         let (h, w) = (hp / 2, wp / 2);
-        let planes = preset.volume_planes(net.max_disp);
-        let widths = preset.widths();
-        let s_count = preset.stages();
-        let f = FEATURES;
-        let image = (1, hp, wp, 3, 3, 0, 2);
+        let planes = stereodnn_core::preset::volume_planes(s_count, net.max_disp());
+        // Channels of stage s's level (the last entry: the coarsest, the middle convs').
+        let widths: Vec<usize> =
+            t.down.iter().map(|s| s.conv_b.channels_out).chain([t.mid[1].channels_out]).collect();
+        let f = t.features.conv1.channels_out;
+        let image = (1, hp, wp, t.features.conv1.channels_in, 3, 0, 2);
         let feature = (1, h, w, f, net.conv1.out_cs(), 0, 2);
-        let corr = preset.correlation().then_some((planes, h, w, 1, 1, 1, 1));
+        let correlation = t.cost_volume.kind == LayerKind::CostVolume(CostVolumeKind::Correlation);
+        let corr = correlation.then_some((planes, h, w, 1, 1, 1, 1));
         let first_cs = match &net.first {
             First::Concat { conv, .. } => conv.out_cs(),
             First::Correlation(c) => c.out_cs(),
@@ -94,8 +98,8 @@ impl Plan {
         }
         let (dm, hm, wm) = grid(s_count);
         let mid = (dm, hm, wm, widths[s_count], net.mid_b.out_cs(), 1, 1);
-        let d = net.max_disp;
-        let (ml_in, ml_hidden, ml_out, cost_len, mass_len) = if preset.ml_argmax() {
+        let d = net.max_disp();
+        let (ml_in, ml_hidden, ml_out, cost_len, mass_len) = if !net.aggregator.is_empty() {
             let hidden = net.aggregator[0].out_cs();
             (
                 Some((1, hp, wp, d, round_up(d, 16), 0, 1)),
@@ -225,9 +229,6 @@ pub fn estimate_peak_bytes(
     height: usize,
     width: usize,
 ) -> Result<u64, RuntimeError> {
-    if max_disp < 2 || !max_disp.is_multiple_of(2) {
-        return Err(RuntimeError::BadSize(format!("max disparity {max_disp} must be even and ≥ 2")));
-    }
     let net = Network::zeros(preset, max_disp, Isa::detect())?;
     let plan = Plan::new(&net, height, width)?;
     let io = 2 * 3 * height * width + 2 * height * width;
@@ -523,8 +524,8 @@ fn run(
         prof.step("up deconv");
     }
     let u = if s_count == 0 { &ws.mid_b } else { &ws.a[0] };
-    let d = net.max_disp;
-    if net.preset.ml_argmax() {
+    let d = net.max_disp();
+    if !net.aggregator.is_empty() {
         let (Some(ml_in), Some([h0, h1]), Some(ml_out)) =
             (ws.ml_in.as_mut(), ws.ml_h.as_mut(), ws.ml_out.as_mut())
         else {

@@ -86,3 +86,27 @@ pub enum RuntimeError {
         got: String,
     },
 }
+
+impl From<stereodnn_core::CoreError> for RuntimeError {
+    /// A value core refused (a maximum disparity): the request cannot be run.
+    fn from(e: stereodnn_core::CoreError) -> Self {
+        RuntimeError::BadSize(e.to_string())
+    }
+}
+
+impl From<stereodnn_core::weights_format::WeightsError> for RuntimeError {
+    fn from(e: stereodnn_core::weights_format::WeightsError) -> Self {
+        use stereodnn_core::weights_format::WeightsError as W;
+        match e {
+            W::Format { reason } => RuntimeError::Format { path: "<memory>".into(), reason },
+            W::Metadata { key, reason } => RuntimeError::Metadata { key: key.to_string(), reason },
+            W::UnknownPreset(e) => RuntimeError::UnknownPreset(e),
+            W::MissingTensor { name } => RuntimeError::MissingTensor(name),
+            W::TensorDtype { name, dtype } => RuntimeError::TensorDtype { name, dtype },
+            W::TensorShape { name, expected, found } => {
+                RuntimeError::TensorShape { name, expected, got: found }
+            }
+            W::NonFinite { name, index, .. } => RuntimeError::NonFinite { name, index },
+        }
+    }
+}

@@ -1,55 +1,17 @@
 //! The networks, assembled from a safetensors weights file (docs/WEIGHTS.md).
 
-use std::collections::{HashMap, HashSet};
+use std::collections::HashSet;
 use std::path::Path;
 
-use safetensors::{Dtype, SafeTensors};
+use stereodnn_core::weights_format::WeightsFile;
 
 use crate::conv::{Conv, Deconv3d, Upsampler};
 use crate::error::RuntimeError;
 use crate::first_layer::FusedConcatConv;
 use crate::simd::Isa;
 
-pub use stereodnn_core::{Preset, Readout};
-
-/// Feature channels of every preset.
-pub const FEATURES: usize = 32;
-
-/// Multiply-accumulates of one left-disparity inference of the unfused network (both feature
-/// towers, the `P`-plane volume, the upsampler as a dense transposed convolution, the aggregator),
-/// at the padded size; the same count as `stereodnn_model`'s `StereoNetConfig::macs`.
-pub fn macs(preset: Preset, max_disp: usize, height: usize, width: usize) -> u64 {
-    let (hp, wp) = preset.padded_size(height, width);
-    let (h, w) = ((hp / 2) as u64, (wp / 2) as u64);
-    let f = FEATURES as u64;
-    let mut total = 2 * f * 3 * 25 * h * w;
-    let conv = 2 * f * f * 9 * h * w;
-    total += if preset.residual_tower() { 17 * conv } else { 4 * conv };
-    let p = preset.volume_planes(max_disp) as u64;
-    let cin = if preset.correlation() { 1 } else { 2 * f };
-    if preset.correlation() {
-        total += f * p * h * w;
-    }
-    let widths: Vec<u64> = preset.widths().iter().map(|&x| x as u64).collect();
-    let s_count = preset.stages();
-    let level = |s: usize| (p >> s) * (h >> s) * (w >> s);
-    for s in 0..s_count {
-        let a_in = if s == 0 { cin } else { widths[s] };
-        total += (a_in + widths[s]) * widths[s] * 27 * level(s);
-        total += widths[s] * widths[s + 1] * 27 * level(s + 1);
-    }
-    let ws = widths[s_count];
-    let mid_in = if s_count == 0 { cin } else { ws };
-    total += (mid_in + ws) * ws * 27 * level(s_count);
-    for s in 0..s_count {
-        total += widths[s + 1] * widths[s] * 27 * level(s + 1);
-    }
-    total += widths[0] * 27 * level(0);
-    let d = max_disp as u64;
-    let (hp, wp) = (hp as u64, wp as u64);
-    total += if preset.ml_argmax() { 4 * d * d * 9 * hp * wp + d * 9 * hp * wp } else { d * hp * wp };
-    total
-}
+use stereodnn_core::network::{CostVolumeKind, Layer, LayerKind};
+pub use stereodnn_core::{LayerTable, MaxDisparity, Preset, Readout, FEATURES};
 
 /// The feature tower after `conv1`.
 #[derive(Clone, Debug)]
@@ -82,7 +44,8 @@ pub(crate) struct Stage {
 #[derive(Clone, Debug)]
 pub struct Network {
     pub(crate) preset: Preset,
-    pub(crate) max_disp: usize,
+    /// The layers this network was packed from, at its maximum disparity.
+    pub(crate) table: LayerTable,
     /// How the soft-argmax presets read disparity out of the cost (ignored by ML-argmax).
     pub(crate) readout: Readout,
     pub(crate) isa: Isa,
@@ -115,14 +78,13 @@ fn mirror_kernels_x(weight: &[f32], kx: usize) -> Vec<f32> {
 trait WeightSource {
     fn get(&mut self, name: &str, shape: &[usize]) -> Result<Vec<f32>, RuntimeError>;
 
-    /// `(weight, bias)` of layer `name` with weight shape `shape` and bias length `bias`.
-    fn layer(
-        &mut self,
-        name: &str,
-        shape: &[usize],
-        bias: usize,
-    ) -> Result<(Vec<f32>, Vec<f32>), RuntimeError> {
-        Ok((self.get(&format!("{name}.weight"), shape)?, self.get(&format!("{name}.bias"), &[bias])?))
+    /// `(weight, bias)` of convolution `name` of table row `layer`.
+    fn layer(&mut self, name: &str, layer: &Layer) -> Result<(Vec<f32>, Vec<f32>), RuntimeError> {
+        let shape = layer.weight_shape().unwrap_or_default();
+        Ok((
+            self.get(&format!("{name}.weight"), &shape)?,
+            self.get(&format!("{name}.bias"), &[layer.channels_out])?,
+        ))
     }
 }
 
@@ -147,33 +109,15 @@ impl<F: FnMut(&str, &[usize]) -> Vec<f32>> WeightSource for FnSource<F> {
     }
 }
 
-/// Reads named tensors, checking dtype, shape and finiteness, and remembers which were used.
+/// Reads named tensors through the weights format's checks and remembers which were used.
 struct TensorReader<'a> {
-    st: SafeTensors<'a>,
+    file: WeightsFile<'a>,
     used: HashSet<String>,
 }
 
 impl WeightSource for TensorReader<'_> {
     fn get(&mut self, name: &str, shape: &[usize]) -> Result<Vec<f32>, RuntimeError> {
-        let t = self.st.tensor(name).map_err(|_| RuntimeError::MissingTensor(name.to_string()))?;
-        if t.dtype() != Dtype::F32 {
-            return Err(RuntimeError::TensorDtype {
-                name: name.to_string(),
-                dtype: format!("{:?}", t.dtype()),
-            });
-        }
-        if t.shape() != shape {
-            return Err(RuntimeError::TensorShape {
-                name: name.to_string(),
-                expected: shape.to_vec(),
-                got: t.shape().to_vec(),
-            });
-        }
-        let v: Vec<f32> =
-            t.data().chunks_exact(4).map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]])).collect();
-        if let Some(index) = v.iter().position(|x| !x.is_finite()) {
-            return Err(RuntimeError::NonFinite { name: name.to_string(), index });
-        }
+        let v = self.file.tensor(name, shape)?;
         self.used.insert(name.to_string());
         Ok(v)
     }
@@ -203,40 +147,10 @@ impl Network {
         expected: Option<Preset>,
         isa: Isa,
     ) -> Result<Network, RuntimeError> {
-        let format_err = |e: safetensors::SafeTensorError| RuntimeError::Format {
-            path: "<memory>".into(),
-            reason: e.to_string(),
-        };
-        let (_, meta) = SafeTensors::read_metadata(bytes).map_err(format_err)?;
-        let empty = HashMap::new();
-        let meta = meta.metadata().as_ref().unwrap_or(&empty);
-        let key = |k: &str| {
-            meta.get(k).ok_or_else(|| RuntimeError::Metadata { key: k.to_string(), reason: "missing".into() })
-        };
-        let version = key("stereodnn.format_version")?;
-        if version != "1" {
-            return Err(RuntimeError::Metadata {
-                key: "stereodnn.format_version".into(),
-                reason: format!("version {version:?} not supported (expected \"1\")"),
-            });
-        }
-        let input = key("stereodnn.input")?;
-        if input != "rgb01" {
-            return Err(RuntimeError::Metadata {
-                key: "stereodnn.input".into(),
-                reason: format!("{input:?} not supported (expected \"rgb01\")"),
-            });
-        }
-        let preset: Preset = key("stereodnn.preset")?.parse().map_err(RuntimeError::UnknownPreset)?;
-        if let Some(kind) = meta.get("stereodnn.cost_volume") {
-            return Err(RuntimeError::Metadata {
-                key: "stereodnn.cost_volume".into(),
-                reason: format!(
-                    "{kind:?}: a training variant of {preset} (a curriculum stage, docs/WEIGHTS.md), not one of \
-                     the paper's networks, which are all this runtime builds; run it with `--engine burn`"
-                ),
-            });
-        }
+        let file = WeightsFile::parse(bytes)?;
+        let header = file.header();
+        header.require_paper_network("this runtime")?;
+        let (preset, max_disp) = (header.preset, header.max_disp);
         if let Some(p) = expected {
             if p != preset {
                 return Err(RuntimeError::WrongVariant {
@@ -245,24 +159,9 @@ impl Network {
                 });
             }
         }
-        let md = key("stereodnn.max_disp")?;
-        let max_disp: usize = md.parse().map_err(|_| RuntimeError::Metadata {
-            key: "stereodnn.max_disp".into(),
-            reason: format!("{md:?} is not an integer"),
-        })?;
-        if max_disp < 2 || !max_disp.is_multiple_of(2) {
-            return Err(RuntimeError::Metadata {
-                key: "stereodnn.max_disp".into(),
-                reason: format!("{max_disp} must be even and ≥ 2"),
-            });
-        }
-        let st = SafeTensors::deserialize(bytes).map_err(format_err)?;
-        let mut r = TensorReader { st, used: HashSet::new() };
+        let mut r = TensorReader { file, used: HashSet::new() };
         let net = Self::build(&mut r, preset, max_disp, isa)?;
-        let mut extra: Vec<String> =
-            r.st.names().into_iter().filter(|n| !r.used.contains(*n)).map(|n| n.to_string()).collect();
-        extra.sort();
-        if let Some(name) = extra.first() {
+        if let Some(name) = r.file.unexpected(|n| r.used.contains(n)) {
             return Err(RuntimeError::Format {
                 path: "<memory>".into(),
                 reason: format!("unexpected tensor {name} for preset {preset}"),
@@ -279,9 +178,7 @@ impl Network {
         isa: Isa,
         weights: impl FnMut(&str, &[usize]) -> Vec<f32>,
     ) -> Result<Network, RuntimeError> {
-        if max_disp < 2 || !max_disp.is_multiple_of(2) {
-            return Err(RuntimeError::BadSize(format!("max disparity {max_disp} must be even and ≥ 2")));
-        }
+        let max_disp = MaxDisparity::new(max_disp, "max disparity")?;
         Self::build(&mut FnSource(weights), preset, max_disp, isa)
     }
 
@@ -293,94 +190,73 @@ impl Network {
     fn build(
         r: &mut dyn WeightSource,
         preset: Preset,
-        max_disp: usize,
+        max_disp: MaxDisparity,
         isa: Isa,
     ) -> Result<Network, RuntimeError> {
-        let f = FEATURES;
-        let conv2d =
-            |r: &mut dyn WeightSource, name: &str, ci: usize, co: usize| -> Result<Conv, RuntimeError> {
-                let (w, b) = r.layer(name, &[co, ci, 3, 3], co)?;
-                Ok(Conv::new(isa, name, (co, ci, 1, 3, 3), &w, &b, (1, 1), (0, 1)))
-            };
-        let conv3d = |r: &mut dyn WeightSource,
-                      name: &str,
-                      ci: usize,
-                      co: usize,
-                      s: usize|
-         -> Result<Conv, RuntimeError> {
-            let (w, b) = r.layer(name, &[co, ci, 3, 3, 3], co)?;
-            Ok(Conv::new(isa, name, (co, ci, 3, 3, 3), &w, &b, (s, s), (1, 1)))
+        let table = preset.layers(max_disp);
+        // One packed convolution of a table row (2D convs run as 3D ones with a depth-1 kernel).
+        let conv = |r: &mut dyn WeightSource, name: &str, layer: &Layer| -> Result<Conv, RuntimeError> {
+            let (w, b) = r.layer(name, layer)?;
+            let (co, ci, k, s, p) =
+                (layer.channels_out, layer.channels_in, layer.kernel, layer.stride, layer.padding);
+            Ok(match layer.kind {
+                LayerKind::Conv3d => Conv::new(isa, name, (co, ci, k, k, k), &w, &b, (s, s), (p, p)),
+                _ => Conv::new(isa, name, (co, ci, 1, k, k), &w, &b, (1, s), (0, p)),
+            })
         };
-        let (w1, b1) = r.layer("features.conv1", &[f, 3, 5, 5], f)?;
-        let conv1 = Conv::new(isa, "features.conv1", (f, 3, 1, 5, 5), &w1, &b1, (1, 2), (0, 2));
-        let tower = if preset.residual_tower() {
-            let mut blocks = Vec::with_capacity(8);
-            for i in 0..8 {
-                let a = conv2d(r, &format!("features.blocks.{i}.conv_a"), f, f)?;
-                let b = conv2d(r, &format!("features.blocks.{i}.conv_b"), f, f)?;
-                blocks.push((a, b));
-            }
-            Tower::Residual { blocks, conv_out: conv2d(r, "features.conv_out", f, f)? }
+        let of = |r: &mut dyn WeightSource, layer: &Layer| conv(r, &layer.name, layer);
+        let t = &table.features;
+        let conv1 = of(r, &t.conv1)?;
+        let tower = if t.blocks.is_empty() {
+            Tower::Plain(t.convs.iter().map(|c| of(r, c)).collect::<Result<_, _>>()?)
         } else {
-            Tower::Plain(
-                (0..4).map(|i| conv2d(r, &format!("features.convs.{i}"), f, f)).collect::<Result<_, _>>()?,
-            )
+            let mut blocks = Vec::with_capacity(t.blocks.len());
+            for block in &t.blocks {
+                let [a, b] =
+                    block.conv_names().try_into().map_err(|_| RuntimeError::BadSize(block.name.clone()))?;
+                blocks.push((conv(r, &a, block)?, conv(r, &b, block)?));
+            }
+            let conv_out = t.conv_out.as_ref().ok_or_else(|| RuntimeError::BadSize("conv_out".into()))?;
+            Tower::Residual { blocks, conv_out: of(r, conv_out)? }
         };
-        let widths = preset.widths();
-        let s_count = preset.stages();
-        let cin = if preset.correlation() { 1 } else { 2 * f };
-        let first_name =
-            if s_count == 0 { "matching.mid.conv_a".to_string() } else { "matching.down.0.conv_a".into() };
         let first = {
-            let co = widths[0];
-            let (w, b) = r.layer(&first_name, &[co, cin, 3, 3, 3], co)?;
-            if preset.correlation() {
-                First::Correlation(Conv::new(isa, &first_name, (co, 1, 3, 3, 3), &w, &b, (1, 1), (1, 1)))
+            let layer = table.first_conv3d();
+            if table.cost_volume.kind == LayerKind::CostVolume(CostVolumeKind::Correlation) {
+                First::Correlation(of(r, layer)?)
             } else {
-                let mirrored = mirror_kernels_x(&w, 3);
+                let (w, b) = r.layer(&layer.name, layer)?;
+                let (f, co, name) = (table.cost_volume.channels_in, layer.channels_out, &layer.name);
+                let mirrored = mirror_kernels_x(&w, layer.kernel);
                 First::Concat {
-                    conv: FusedConcatConv::new(isa, &first_name, f, co, &w, &b),
-                    mirrored: FusedConcatConv::new(
-                        isa,
-                        &format!("{first_name} (mirrored)"),
-                        f,
-                        co,
-                        &mirrored,
-                        &b,
-                    ),
+                    conv: FusedConcatConv::new(isa, name, f, co, &w, &b),
+                    mirrored: FusedConcatConv::new(isa, &format!("{name} (mirrored)"), f, co, &mirrored, &b),
                 }
             }
         };
-        let mut down = Vec::with_capacity(s_count);
-        for s in 0..s_count {
-            let ws = widths[s];
-            let conv_a =
-                if s == 0 { None } else { Some(conv3d(r, &format!("matching.down.{s}.conv_a"), ws, ws, 1)?) };
-            let conv_b = conv3d(r, &format!("matching.down.{s}.conv_b"), ws, ws, 1)?;
-            let conv_c = conv3d(r, &format!("matching.down.{s}.conv_c"), ws, widths[s + 1], 2)?;
-            down.push(Stage { conv_a, conv_b, conv_c });
+        let mut down = Vec::with_capacity(table.stages());
+        for (s, stage) in table.down.iter().enumerate() {
+            let conv_a = if s == 0 { None } else { Some(of(r, &stage.conv_a)?) };
+            down.push(Stage { conv_a, conv_b: of(r, &stage.conv_b)?, conv_c: of(r, &stage.conv_c)? });
         }
-        let wl = widths[s_count];
-        let mid_a = if s_count == 0 { None } else { Some(conv3d(r, "matching.mid.conv_a", wl, wl, 1)?) };
-        let mid_b = conv3d(r, "matching.mid.conv_b", wl, wl, 1)?;
-        let mut up = Vec::with_capacity(s_count);
-        for s in 0..s_count {
-            let name = format!("matching.up.{s}.deconv");
-            let (w, b) = r.layer(&name, &[widths[s + 1], widths[s], 3, 3, 3], widths[s])?;
-            up.push(Deconv3d::new(isa, &name, (widths[s + 1], widths[s]), &w, &b));
+        let mid_a = if down.is_empty() { None } else { Some(of(r, &table.mid[0])?) };
+        let mid_b = of(r, &table.mid[1])?;
+        let mut up = Vec::with_capacity(table.stages());
+        for layer in &table.up {
+            let (w, b) = r.layer(&layer.name, layer)?;
+            up.push(Deconv3d::new(isa, &layer.name, (layer.channels_in, layer.channels_out), &w, &b));
         }
-        let (wu, bu) = r.layer("upsampler.deconv", &[widths[0], 1, 3, 3, 3], 1)?;
-        let upsampler = Upsampler::new(isa, "upsampler.deconv", widths[0], &wu, &bu);
-        let mut aggregator = Vec::new();
-        if preset.ml_argmax() {
-            for i in 0..5 {
-                let co = if i < 4 { max_disp } else { 1 };
-                aggregator.push(conv2d(r, &format!("aggregator.convs.{i}"), max_disp, co)?);
-            }
-        }
+        let u = &table.upsampler;
+        let (wu, bu) = r.layer(&u.name, u)?;
+        let upsampler = Upsampler::new(isa, &u.name, u.channels_in, &wu, &bu);
+        let aggregator = table
+            .aggregator
+            .iter()
+            .filter(|l| l.kind == LayerKind::Conv2d)
+            .map(|l| of(r, l))
+            .collect::<Result<_, _>>()?;
         Ok(Network {
             preset,
-            max_disp,
+            table,
             readout: Readout::Full,
             isa,
             conv1,
@@ -402,22 +278,25 @@ impl Network {
 
     /// The maximum disparity D (px).
     pub fn max_disp(&self) -> usize {
-        self.max_disp
+        self.table.max_disp.px()
+    }
+
+    /// The layer table the network was packed from.
+    pub fn layers(&self) -> &LayerTable {
+        &self.table
     }
 
     /// The same network run at another maximum disparity. Only soft-argmax presets allow it (their
     /// weights do not depend on D); the ML-argmax's 2D convs have D channels.
     pub fn with_max_disp(mut self, max_disp: usize) -> Result<Network, RuntimeError> {
-        if max_disp < 2 || !max_disp.is_multiple_of(2) {
-            return Err(RuntimeError::BadSize(format!("max disparity {max_disp} must be even and ≥ 2")));
-        }
-        if self.preset.ml_argmax() && max_disp != self.max_disp {
+        let checked = MaxDisparity::new(max_disp, "max disparity")?;
+        if !self.aggregator.is_empty() && max_disp != self.max_disp() {
             return Err(RuntimeError::BadSize(format!(
                 "the ml-argmax weights are for max disparity {} only (asked for {max_disp})",
-                self.max_disp
+                self.max_disp()
             )));
         }
-        self.max_disp = max_disp;
+        self.table = self.preset.layers(checked);
         Ok(self)
     }
 
@@ -463,8 +342,9 @@ impl Network {
         n + self.aggregator.iter().map(Conv::weight_bytes).sum::<usize>()
     }
 
-    /// Multiply-accumulates of the unfused network for an input size (see [`macs`]).
+    /// Multiply-accumulates of the unfused network for an input size
+    /// ([`LayerTable::macs`]).
     pub fn macs(&self, height: usize, width: usize) -> u64 {
-        macs(self.preset, self.max_disp, height, width)
+        self.table.macs(height, width)
     }
 }
