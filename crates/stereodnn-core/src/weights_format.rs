@@ -49,6 +49,9 @@ pub enum WeightsError {
     /// The preset named in the metadata is not one of [`Preset::ALL`].
     #[error("metadata {KEY_PRESET} is invalid: {0}")]
     UnknownPreset(crate::CoreError),
+    /// The maximum disparity in the metadata breaks [`MaxDisparity`]'s rule.
+    #[error("metadata {KEY_MAX_DISP} is invalid: {0}")]
+    InvalidMaxDisparity(crate::CoreError),
     /// A tensor the network needs is absent.
     #[error("missing tensor {name}")]
     MissingTensor {
@@ -116,8 +119,8 @@ impl WeightsHeader {
         let max_disp = max_disp_text
             .parse::<usize>()
             .map_err(|_| bad(KEY_MAX_DISP, format!("is {max_disp_text:?}, not an integer")))?;
-        let max_disp = MaxDisparity::new(max_disp, KEY_MAX_DISP)
-            .map_err(|e| bad(KEY_MAX_DISP, format!("is invalid: {e}")))?;
+        let max_disp =
+            MaxDisparity::new(max_disp, KEY_MAX_DISP).map_err(WeightsError::InvalidMaxDisparity)?;
         let input = get(KEY_INPUT)?;
         if input != INPUT_RGB01 {
             return Err(bad(KEY_INPUT, format!("is {input:?}, this build reads {INPUT_RGB01:?}")));
@@ -225,6 +228,26 @@ impl<'a> WeightsFile<'a> {
         Ok(values)
     }
 
+    /// Every tensor as stored, `(name, shape, values)` sorted by name, each checked to be float32
+    /// (for readers that check names and shapes against the layers themselves).
+    pub fn all(&self) -> Result<Vec<(String, Vec<usize>, Vec<f32>)>, WeightsError> {
+        let mut out = Vec::new();
+        for name in self.names() {
+            let view = self
+                .tensors
+                .tensor(name)
+                .map_err(|_| WeightsError::MissingTensor { name: name.to_string() })?;
+            if view.dtype() != Dtype::F32 {
+                let dtype = format!("{:?}", view.dtype());
+                return Err(WeightsError::TensorDtype { name: name.to_string(), dtype });
+            }
+            let values =
+                view.data().chunks_exact(4).map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]])).collect();
+            out.push((name.to_string(), view.shape().to_vec(), values));
+        }
+        Ok(out)
+    }
+
     /// Every tensor name, sorted.
     pub fn names(&self) -> Vec<&str> {
         let mut names: Vec<&str> = self.tensors.names();
@@ -300,6 +323,7 @@ mod tests {
             let named = match &err {
                 WeightsError::Metadata { key: k, .. } => *k == key,
                 WeightsError::UnknownPreset(_) => key == KEY_PRESET,
+                WeightsError::InvalidMaxDisparity(_) => key == KEY_MAX_DISP,
                 _ => false,
             };
             assert!(named, "{err}");

@@ -178,7 +178,10 @@ pub fn run_experiment(
                         left_prediction_of_stereo(&ck.join(WEIGHTS_FILE), sample, &name)?,
                     ));
                 }
-                let params = StereoNetConfig::preset(p, cfg.max_disp).param_count();
+                let params = StereoNetConfig::preset(p, cfg.max_disp)
+                    .layer_table()
+                    .map_err(|e| ExperimentError::Model { arm: name.clone(), reason: e.to_string() })?
+                    .param_count();
                 (Score::from(first), Score::from(last), last_train_loss(&dir), s.mean_time.step_s, params)
             }
             ArmModel::Mono => {

@@ -7,8 +7,10 @@ use burn::tensor::TensorData;
 
 use stereodnn_core::Readout;
 
-use crate::config::AggregatorKind;
-use crate::layers::{conv2d, Gain};
+use stereodnn_core::network::{Activation, LayerKind};
+use stereodnn_core::LayerTable;
+
+use crate::layers::{conv2d_of, Gain};
 
 /// Soft argmax: `sum_d d · softmax(−cost)_d`, d = 0..D−1.
 ///
@@ -68,18 +70,19 @@ pub struct Aggregator {
 }
 
 impl Aggregator {
-    /// A randomly initialized aggregator for `max_disp` cost planes.
-    pub fn new(kind: AggregatorKind, max_disp: usize, device: &Device) -> Self {
-        let convs = match kind {
-            AggregatorKind::SoftArgmax => Vec::new(),
-            AggregatorKind::MlArgmax => (0..5)
-                .map(|i| {
-                    let (out, gain) = if i < 4 { (max_disp, Gain::HE) } else { (1, Gain::LOGITS) };
-                    conv2d(max_disp, out, 3, 1, gain, device)
-                })
-                .collect(),
-        };
-        Self { convs, max_disp }
+    /// A randomly initialized aggregator with the table's `aggregator` layers, for its D cost
+    /// planes.
+    pub fn new(table: &LayerTable, device: &Device) -> Self {
+        let convs = table
+            .aggregator
+            .iter()
+            .filter(|l| l.kind == LayerKind::Conv2d)
+            .map(|l| {
+                let gain = if l.activation == Activation::ScaledSigmoid { Gain::LOGITS } else { Gain::HE };
+                conv2d_of(l, gain, device)
+            })
+            .collect();
+        Self { convs, max_disp: table.max_disp.px() }
     }
 
     /// Disparity with the paper's readout (the one training uses).
@@ -113,6 +116,13 @@ impl Aggregator {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::config::{AggregatorKind, Preset};
+    use stereodnn_core::{Architecture, MaxDisparity};
+
+    fn aggregator(kind: AggregatorKind, max_disp: usize, device: &Device) -> Aggregator {
+        let arch = Architecture { aggregator: kind, ..Preset::Tiny.architecture() };
+        Aggregator::new(&arch.layers(MaxDisparity::new(max_disp, "test").unwrap()).unwrap(), device)
+    }
     use burn::tensor::Distribution;
 
     #[test]
@@ -193,11 +203,11 @@ mod tests {
         c[2] = -(0.6f32).ln();
         c[12] = -(0.4f32).ln();
         let cost = Tensor::<4>::from_data(TensorData::new(c, [1, 16, 1, 1]), &device);
-        let soft = Aggregator::new(AggregatorKind::SoftArgmax, 16, &device);
+        let soft = aggregator(AggregatorKind::SoftArgmax, 16, &device);
         let full = soft.forward(cost.clone()).into_scalar::<f32>();
         let peak = soft.forward_with(cost.clone(), Readout::Peak { radius_px: 3 }).into_scalar::<f32>();
         assert!((full - 6.0).abs() < 1e-3 && (peak - 2.0).abs() < 1e-3, "full {full}, peak {peak}");
-        let ml = Aggregator::new(AggregatorKind::MlArgmax, 16, &device);
+        let ml = aggregator(AggregatorKind::MlArgmax, 16, &device);
         let a = ml.forward(cost.clone()).into_scalar::<f32>();
         let b = ml.forward_with(cost, Readout::Peak { radius_px: 3 }).into_scalar::<f32>();
         assert_eq!(a, b);
@@ -206,7 +216,7 @@ mod tests {
     #[test]
     fn ml_argmax_shape_and_range() {
         let device = Device::flex();
-        let agg = Aggregator::new(AggregatorKind::MlArgmax, 6, &device);
+        let agg = aggregator(AggregatorKind::MlArgmax, 6, &device);
         assert_eq!(agg.convs.len(), 5);
         let cost = Tensor::<4>::random([2, 6, 5, 7], Distribution::Normal(0.0, 3.0), &device);
         let d = agg.forward(cost);

@@ -3,7 +3,9 @@
 use burn::nn::conv::{Conv3d, ConvTranspose3d};
 use burn::prelude::*;
 
-use crate::layers::{conv3d, deconv3d, elu, Gain};
+use stereodnn_core::LayerTable;
+
+use crate::layers::{conv3d_of, deconv3d_of, elu, Gain};
 use crate::train_ops;
 
 /// One encoder stage s: conv_a, conv_b (stride 1, output kept as skip_s), conv_c (stride 2).
@@ -46,31 +48,27 @@ pub struct Bottleneck {
 }
 
 impl Bottleneck {
-    /// A randomly initialized encoder-decoder taking `channels_in` volume channels; `volume_scale`
+    /// A randomly initialized encoder-decoder with the matching layers of `table`; `volume_scale`
     /// is the typical magnitude of the volume's values relative to the features' (1 for concat),
     /// by which the first conv's initial weights are divided.
-    pub fn new(channels_in: usize, volume_scale: f64, widths: &[usize], device: &Device) -> Self {
+    pub fn new(table: &LayerTable, volume_scale: f64, device: &Device) -> Self {
         let first = Gain(Gain::HE.0 / volume_scale);
-        let stages = widths.len().saturating_sub(1);
-        let down = (0..stages)
-            .map(|s| {
-                let (cin, gain) = if s == 0 { (channels_in, first) } else { (widths[s], Gain::HE) };
-                DownStage {
-                    conv_a: conv3d(cin, widths[s], 1, gain, device),
-                    conv_b: conv3d(widths[s], widths[s], 1, Gain::HE, device),
-                    conv_c: conv3d(widths[s], widths[s + 1], 2, Gain::HE, device),
-                }
+        let down = table
+            .down
+            .iter()
+            .enumerate()
+            .map(|(s, stage)| DownStage {
+                conv_a: conv3d_of(&stage.conv_a, if s == 0 { first } else { Gain::HE }, device),
+                conv_b: conv3d_of(&stage.conv_b, Gain::HE, device),
+                conv_c: conv3d_of(&stage.conv_c, Gain::HE, device),
             })
             .collect();
-        let last = widths[stages];
-        let (mid_in, mid_gain) = if stages == 0 { (channels_in, first) } else { (last, Gain::HE) };
+        let mid_gain = if table.down.is_empty() { first } else { Gain::HE };
         let mid = MidStage {
-            conv_a: conv3d(mid_in, last, 1, mid_gain, device),
-            conv_b: conv3d(last, last, 1, Gain::HE, device),
+            conv_a: conv3d_of(&table.mid[0], mid_gain, device),
+            conv_b: conv3d_of(&table.mid[1], Gain::HE, device),
         };
-        let up = (0..stages)
-            .map(|s| UpStage { deconv: deconv3d(widths[s + 1], widths[s], Gain::HE, device) })
-            .collect();
+        let up = table.up.iter().map(|l| UpStage { deconv: deconv3d_of(l, Gain::HE, device) }).collect();
         Self { down, mid, up }
     }
 
@@ -125,16 +123,23 @@ impl Bottleneck {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::layers::{conv3d, deconv3d};
+    use stereodnn_core::{Architecture, MaxDisparity, Preset};
+
+    fn table(widths: &[usize]) -> LayerTable {
+        let arch = Architecture { widths: widths.to_vec(), ..Preset::Tiny.architecture() };
+        arch.layers(MaxDisparity::new(8, "test").unwrap()).unwrap()
+    }
     use burn::tensor::Distribution;
 
     #[test]
     fn shapes_through_stages() {
         let device = Device::flex();
-        let net = Bottleneck::new(3, 1.0, &[2, 3, 4], &device);
-        let v = Tensor::<5>::random([1, 3, 4, 8, 12], Distribution::Default, &device);
+        let net = Bottleneck::new(&table(&[2, 3, 4]), 1.0, &device);
+        let v = Tensor::<5>::random([1, 64, 4, 8, 12], Distribution::Default, &device);
         assert_eq!(net.forward(v).dims(), [1, 2, 4, 8, 12]);
-        let flat = Bottleneck::new(3, 1.0, &[2], &device);
-        let v = Tensor::<5>::random([1, 3, 3, 5, 7], Distribution::Default, &device);
+        let flat = Bottleneck::new(&table(&[2]), 1.0, &device);
+        let v = Tensor::<5>::random([1, 64, 3, 5, 7], Distribution::Default, &device);
         assert_eq!(flat.forward(v).dims(), [1, 2, 3, 5, 7]);
     }
 

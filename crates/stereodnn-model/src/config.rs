@@ -1,63 +1,11 @@
 //! Network configuration: the seven presets of the paper as values of one [`StereoNetConfig`].
 
 use serde::{Deserialize, Serialize};
+pub use stereodnn_core::network::{AggregatorKind, CostVolumeKind, FeatureTowerKind};
 pub use stereodnn_core::Preset;
+use stereodnn_core::{Architecture, LayerTable, MaxDisparity};
 
 use crate::error::ModelError;
-
-/// The 2D feature tower.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "kebab-case")]
-pub enum FeatureTowerKind {
-    /// conv1, `blocks` residual blocks (conv_a ELU, conv_b, add, ELU), conv_out (layers 1–10).
-    Residual {
-        /// Number of residual blocks (paper: 8).
-        blocks: usize,
-    },
-    /// conv1 then `convs` plain 3×3 convs with ELU (small, tiny: 4).
-    Plain {
-        /// Number of 3×3 convs after conv1.
-        convs: usize,
-    },
-}
-
-/// How the two feature maps are combined into a volume.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "kebab-case")]
-pub enum CostVolumeKind {
-    /// `[f_main(x), f_other(x ∓ d)]`, 2F channels.
-    Concat,
-    /// `sum_c f_main(x) f_other(x ∓ d)`, 1 channel.
-    Correlation,
-}
-
-impl CostVolumeKind {
-    /// Both kinds.
-    pub const ALL: [CostVolumeKind; 2] = [CostVolumeKind::Concat, CostVolumeKind::Correlation];
-
-    /// The name in configs and weights metadata (as serde writes it).
-    pub fn name(self) -> &'static str {
-        match self {
-            CostVolumeKind::Concat => "concat",
-            CostVolumeKind::Correlation => "correlation",
-        }
-    }
-}
-
-/// How the cost `[B, D, H, W]` becomes a disparity.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "kebab-case")]
-pub enum AggregatorKind {
-    /// `sum_d d · softmax(−cost)_d`.
-    SoftArgmax,
-    /// Table 7: 4 × (conv 3×3 D→D, ELU), conv 3×3 D→1, sigmoid, × D.
-    MlArgmax,
-}
-
-/// Largest maximum disparity a configuration accepts, px: beyond any real rig at the image sizes
-/// this tool handles, and small enough that a weights file claiming more cannot make the ML-argmax
-/// reader allocate D × D kernels of hundreds of GB.
-pub const MAX_DISP_LIMIT_PX: usize = 2048;
 
 /// Structure of one stereo network. Build with [`StereoNetConfig::preset`], then
 /// [`StereoNetConfig::init`].
@@ -86,25 +34,37 @@ impl StereoNetConfig {
     /// The configuration of a preset at maximum disparity `max_disp` (validated by
     /// [`StereoNetConfig::validate`] at `init`).
     pub fn preset(preset: Preset, max_disp: usize) -> Self {
-        let features = if preset.residual_tower() {
-            FeatureTowerKind::Residual { blocks: 8 }
-        } else {
-            FeatureTowerKind::Plain { convs: 4 }
-        };
-        let cost_volume =
-            if preset.correlation() { CostVolumeKind::Correlation } else { CostVolumeKind::Concat };
-        let aggregator =
-            if preset.ml_argmax() { AggregatorKind::MlArgmax } else { AggregatorKind::SoftArgmax };
+        let Architecture { features, cost_volume, widths, aggregator } = preset.architecture();
         Self {
             preset,
             max_disp,
             features,
             cost_volume,
-            widths: preset.widths().to_vec(),
+            widths,
             aggregator,
             twin: preset.twin(),
             fused_first_layer: true,
         }
+    }
+
+    /// The network structure the layer table is built from.
+    pub fn architecture(&self) -> Architecture {
+        Architecture {
+            features: self.features,
+            cost_volume: self.cost_volume,
+            widths: self.widths.clone(),
+            aggregator: self.aggregator,
+        }
+    }
+
+    /// The layer table of this network: every layer's name, shape and connections, from which the
+    /// modules are built and the sizes and costs counted.
+    ///
+    /// # Errors
+    /// As [`StereoNetConfig::validate`].
+    pub fn layer_table(&self) -> Result<LayerTable, ModelError> {
+        let max_disp = MaxDisparity::new(self.max_disp, "max_disp")?;
+        Ok(self.architecture().layers(max_disp)?)
     }
 
     /// Same configuration with the fused first layer switched on or off.
@@ -115,15 +75,7 @@ impl StereoNetConfig {
 
     /// Checks the values a network cannot be built with.
     pub fn validate(&self) -> Result<(), ModelError> {
-        if self.max_disp < 2 || self.max_disp % 2 == 1 || self.max_disp > MAX_DISP_LIMIT_PX {
-            return Err(ModelError::InvalidMaxDisp { max_disp: self.max_disp });
-        }
-        if self.widths.is_empty() || self.widths.contains(&0) {
-            return Err(ModelError::InvalidInput {
-                reason: format!("bottleneck widths {:?} must be non-empty and positive", self.widths),
-            });
-        }
-        Ok(())
+        self.layer_table().map(|_| ())
     }
 
     /// Number of stride-2 stages of the 3D encoder-decoder (S).
@@ -133,10 +85,7 @@ impl StereoNetConfig {
 
     /// Input channels of the first 3D conv: 2F for concat, 1 for correlation.
     pub fn volume_channels(&self) -> usize {
-        match self.cost_volume {
-            CostVolumeKind::Concat => 2 * crate::FEATURES,
-            CostVolumeKind::Correlation => 1,
-        }
+        self.cost_volume.channels(crate::FEATURES)
     }
 
     /// By how much the first 3D conv's initial weights are divided. A correlation sums F products
@@ -174,7 +123,7 @@ mod tests {
 
     #[test]
     fn max_disp_is_bounded() {
-        assert!(StereoNetConfig::preset(Preset::MlArgmax, MAX_DISP_LIMIT_PX).validate().is_ok());
+        assert!(StereoNetConfig::preset(Preset::MlArgmax, MaxDisparity::LIMIT_PX).validate().is_ok());
         assert!(StereoNetConfig::preset(Preset::MlArgmax, 100_000).validate().is_err());
     }
 

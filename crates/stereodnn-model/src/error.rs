@@ -6,8 +6,10 @@ use std::path::PathBuf;
 #[derive(Debug, thiserror::Error)]
 pub enum ModelError {
     /// A maximum disparity the network cannot use.
-    #[error("invalid max disparity {max_disp}: must be an even number from 2 to 2048")]
+    #[error("{input}: max disparity {max_disp} px must be an even number from 2 to 2048")]
     InvalidMaxDisp {
+        /// Where the value came from.
+        input: String,
         /// The value given.
         max_disp: usize,
     },
@@ -130,4 +132,15 @@ pub enum ModelError {
         /// The preset named in the metadata.
         found: String,
     },
+}
+
+impl From<stereodnn_core::CoreError> for ModelError {
+    fn from(e: stereodnn_core::CoreError) -> Self {
+        match e {
+            stereodnn_core::CoreError::InvalidMaxDisparity { input, max_disp_px } => {
+                ModelError::InvalidMaxDisp { input, max_disp: max_disp_px }
+            }
+            other => ModelError::InvalidInput { reason: other.to_string() },
+        }
+    }
 }

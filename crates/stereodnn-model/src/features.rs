@@ -3,10 +3,10 @@
 use burn::nn::conv::Conv2d;
 use burn::prelude::*;
 
-use crate::config::FeatureTowerKind;
-use crate::layers::{conv2d, elu, Gain};
+use stereodnn_core::network::{FeatureLayers, Layer};
+
+use crate::layers::{conv2d_of, elu, Gain};
 use crate::train_ops::{conv2d_module, conv2d_module_elu};
-use crate::FEATURES;
 
 /// Feature maps of both images, `[B, F, H/2, W/2]` each.
 #[derive(Clone, Debug)]
@@ -27,10 +27,13 @@ pub struct ResidualBlock {
 }
 
 impl ResidualBlock {
-    fn new(device: &Device) -> Self {
+    fn new(block: &Layer, device: &Device) -> Self {
+        // conv_a maps the block's input to its output channels, conv_b keeps them (same as the
+        // input's, for the addition).
+        let conv_b = Layer { channels_in: block.channels_out, ..block.clone() };
         Self {
-            conv_a: conv2d(FEATURES, FEATURES, 3, 1, Gain::HE, device),
-            conv_b: conv2d(FEATURES, FEATURES, 3, 1, Gain::RESIDUAL, device),
+            conv_a: conv2d_of(block, Gain::HE, device),
+            conv_b: conv2d_of(&conv_b, Gain::RESIDUAL, device),
         }
     }
 
@@ -57,22 +60,13 @@ pub struct FeatureTower {
 }
 
 impl FeatureTower {
-    /// A randomly initialized tower of the given kind.
-    pub fn new(kind: FeatureTowerKind, device: &Device) -> Self {
-        let conv1 = conv2d(3, FEATURES, 5, 2, Gain::HE, device);
-        match kind {
-            FeatureTowerKind::Residual { blocks } => Self {
-                conv1,
-                blocks: (0..blocks).map(|_| ResidualBlock::new(device)).collect(),
-                convs: Vec::new(),
-                conv_out: Some(conv2d(FEATURES, FEATURES, 3, 1, Gain::LINEAR, device)),
-            },
-            FeatureTowerKind::Plain { convs } => Self {
-                conv1,
-                blocks: Vec::new(),
-                convs: (0..convs).map(|_| conv2d(FEATURES, FEATURES, 3, 1, Gain::HE, device)).collect(),
-                conv_out: None,
-            },
+    /// A randomly initialized tower with the layers of a table.
+    pub fn new(layers: &FeatureLayers, device: &Device) -> Self {
+        Self {
+            conv1: conv2d_of(&layers.conv1, Gain::HE, device),
+            blocks: layers.blocks.iter().map(|b| ResidualBlock::new(b, device)).collect(),
+            convs: layers.convs.iter().map(|c| conv2d_of(c, Gain::HE, device)).collect(),
+            conv_out: layers.conv_out.as_ref().map(|c| conv2d_of(c, Gain::LINEAR, device)),
         }
     }
 
@@ -106,12 +100,16 @@ impl FeatureTower {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use stereodnn_core::network::FeatureTowerKind;
+    use stereodnn_core::{Architecture, Preset, FEATURES};
 
     #[test]
     fn shapes_and_shared_weights() {
         let device = Device::flex();
+        let d = stereodnn_core::MaxDisparity::new(8, "test").unwrap();
         for kind in [FeatureTowerKind::Residual { blocks: 2 }, FeatureTowerKind::Plain { convs: 4 }] {
-            let tower = FeatureTower::new(kind, &device);
+            let arch = Architecture { features: kind, ..Preset::Tiny.architecture() };
+            let tower = FeatureTower::new(&arch.layers(d).unwrap().features, &device);
             let left = Tensor::<4>::random([2, 3, 8, 12], burn::tensor::Distribution::Default, &device);
             let right = Tensor::<4>::random([2, 3, 8, 12], burn::tensor::Distribution::Default, &device);
             let pair = tower.forward_pair(left.clone(), right.clone());

@@ -13,6 +13,7 @@ use burn::module::Param;
 use burn::nn::conv::{Conv2d, Conv2dConfig, Conv3d, Conv3dConfig, ConvTranspose3d, ConvTranspose3dConfig};
 use burn::nn::{Initializer, PaddingConfig2d, PaddingConfig3d};
 use burn::prelude::*;
+use stereodnn_core::network::{Layer, LayerKind};
 
 /// How large a layer's initial weights are, relative to He's `sqrt(2 / fan_in)`.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -53,7 +54,24 @@ pub(crate) fn conv2d(
     gain: Gain,
     device: &Device,
 ) -> Conv2d {
-    let p = k / 2;
+    conv2d_padded((channels_in, channels_out), k, stride, k / 2, gain, device)
+}
+
+/// The 2D conv of a table row ([`LayerKind::Conv2d`], or one conv of a
+/// [`LayerKind::ResidualBlock`]): its channels, kernel, stride and padding.
+pub(crate) fn conv2d_of(layer: &Layer, gain: Gain, device: &Device) -> Conv2d {
+    let channels = (layer.channels_in, layer.channels_out);
+    conv2d_padded(channels, layer.kernel, layer.stride, layer.padding, gain, device)
+}
+
+fn conv2d_padded(
+    (channels_in, channels_out): (usize, usize),
+    k: usize,
+    stride: usize,
+    p: usize,
+    gain: Gain,
+    device: &Device,
+) -> Conv2d {
     let mut conv = Conv2dConfig::new([channels_in, channels_out], [k, k])
         .with_stride([stride, stride])
         .with_padding(PaddingConfig2d::Explicit(p, p, p, p))
@@ -64,6 +82,7 @@ pub(crate) fn conv2d(
 }
 
 /// 3D conv 3×3×3, padding 1, stride `stride` on all axes, with bias.
+#[cfg(test)]
 pub(crate) fn conv3d(
     channels_in: usize,
     channels_out: usize,
@@ -71,28 +90,66 @@ pub(crate) fn conv3d(
     gain: Gain,
     device: &Device,
 ) -> Conv3d {
-    let mut conv = Conv3dConfig::new([channels_in, channels_out], [3, 3, 3])
+    conv3d_padded((channels_in, channels_out), 3, stride, 1, gain, device)
+}
+
+/// The 3D conv of a table row ([`LayerKind::Conv3d`]).
+pub(crate) fn conv3d_of(layer: &Layer, gain: Gain, device: &Device) -> Conv3d {
+    debug_assert_eq!(layer.kind, LayerKind::Conv3d, "{}", layer.name);
+    let channels = (layer.channels_in, layer.channels_out);
+    conv3d_padded(channels, layer.kernel, layer.stride, layer.padding, gain, device)
+}
+
+fn conv3d_padded(
+    (channels_in, channels_out): (usize, usize),
+    k: usize,
+    stride: usize,
+    p: usize,
+    gain: Gain,
+    device: &Device,
+) -> Conv3d {
+    let mut conv = Conv3dConfig::new([channels_in, channels_out], [k; 3])
         .with_stride([stride; 3])
-        .with_padding(PaddingConfig3d::Explicit(1, 1, 1))
-        .with_initializer(gain.normal(channels_in * 27))
+        .with_padding(PaddingConfig3d::Explicit(p, p, p))
+        .with_initializer(gain.normal(channels_in * k * k * k))
         .init(device);
     conv.bias = zero_bias(conv.bias, channels_out, device);
     conv
 }
 
 /// 3D transposed conv 3×3×3, stride 2, padding 1, output padding 1 (exact 2×), with bias.
+#[cfg(test)]
 pub(crate) fn deconv3d(
     channels_in: usize,
     channels_out: usize,
     gain: Gain,
     device: &Device,
 ) -> ConvTranspose3d {
-    // Each output voxel receives (3/2)³ = 27/8 taps per input channel on average.
-    let fan_in = (channels_in * 27).div_ceil(8);
-    let mut conv = ConvTranspose3dConfig::new([channels_in, channels_out], [3, 3, 3])
-        .with_stride([2; 3])
-        .with_padding([1; 3])
-        .with_padding_out([1; 3])
+    deconv3d_padded((channels_in, channels_out), 3, 2, 1, gain, device)
+}
+
+/// The transposed 3D conv of a table row ([`LayerKind::ConvTranspose3d`]).
+pub(crate) fn deconv3d_of(layer: &Layer, gain: Gain, device: &Device) -> ConvTranspose3d {
+    debug_assert_eq!(layer.kind, LayerKind::ConvTranspose3d, "{}", layer.name);
+    let channels = (layer.channels_in, layer.channels_out);
+    deconv3d_padded(channels, layer.kernel, layer.stride, layer.padding, gain, device)
+}
+
+fn deconv3d_padded(
+    (channels_in, channels_out): (usize, usize),
+    k: usize,
+    stride: usize,
+    p: usize,
+    gain: Gain,
+    device: &Device,
+) -> ConvTranspose3d {
+    // Each output voxel receives (k/stride)³ taps per input channel on average (27/8 for 3, 2).
+    let fan_in = (channels_in * k * k * k).div_ceil(stride * stride * stride);
+    // Output padding stride − 1 makes the output exactly `stride` times the input.
+    let mut conv = ConvTranspose3dConfig::new([channels_in, channels_out], [k; 3])
+        .with_stride([stride; 3])
+        .with_padding([p; 3])
+        .with_padding_out([stride - 1; 3])
         .with_initializer(gain.normal(fan_in))
         .init(device);
     conv.bias = zero_bias(conv.bias, channels_out, device);
@@ -116,16 +173,6 @@ pub fn elu<const D: usize>(x: Tensor<D>) -> Tensor<D> {
 pub(crate) fn elu_composed<const D: usize>(x: Tensor<D>) -> Tensor<D> {
     let negative = x.clone().clamp_max(0.0).exp().sub_scalar(1.0);
     burn::tensor::activation::relu(x) + negative
-}
-
-/// Parameters of a 2D conv `k`×`k` (weights + bias).
-pub(crate) fn conv2d_params(channels_in: usize, channels_out: usize, k: usize) -> usize {
-    channels_in * channels_out * k * k + channels_out
-}
-
-/// Parameters of a 3D conv or deconv 3×3×3 (weights + bias).
-pub(crate) fn conv3d_params(channels_in: usize, channels_out: usize) -> usize {
-    channels_in * channels_out * 27 + channels_out
 }
 
 #[cfg(test)]

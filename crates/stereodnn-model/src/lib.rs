@@ -18,7 +18,6 @@
 pub mod aggregator;
 pub mod bottleneck;
 pub mod config;
-pub mod cost;
 pub mod cost_volume;
 pub mod device;
 pub mod error;
@@ -39,7 +38,5 @@ pub use error::ModelError;
 pub use features::FeaturePair;
 pub use layers::elu;
 pub use net::{StereoNet, StereoOutput};
+pub use stereodnn_core::{LayerTable, MaxDisparity, FEATURES};
 pub use weights::WeightsMeta;
-
-/// Number of feature channels of the 2D tower (F in the paper).
-pub const FEATURES: usize = 32;

@@ -43,7 +43,9 @@ impl MonoNetConfig {
     /// Checks the values.
     pub fn validate(&self) -> Result<(), ModelError> {
         if self.max_disp == 0 {
-            return Err(ModelError::InvalidMaxDisp { max_disp: self.max_disp });
+            return Err(ModelError::InvalidInput {
+                reason: "the mono head's max_disp must be at least 1 px".into(),
+            });
         }
         if self.channels == 0 {
             return Err(ModelError::InvalidInput {

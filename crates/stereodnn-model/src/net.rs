@@ -57,12 +57,12 @@ impl StereoNetConfig {
 
     /// A randomly initialized network on `device`, or why the configuration is invalid.
     pub fn try_init(&self, device: &Device) -> Result<StereoNet, ModelError> {
-        self.validate()?;
+        let table = self.layer_table()?;
         Ok(StereoNet {
-            features: FeatureTower::new(self.features, device),
-            matching: Bottleneck::new(self.volume_channels(), self.volume_scale(), &self.widths, device),
-            upsampler: Upsampler::new(self.widths[0], device),
-            aggregator: Aggregator::new(self.aggregator, self.max_disp, device),
+            features: FeatureTower::new(&table.features, device),
+            matching: Bottleneck::new(&table, self.volume_scale(), device),
+            upsampler: Upsampler::new(&table.upsampler, device),
+            aggregator: Aggregator::new(&table, device),
             config: self.clone(),
         })
     }
@@ -380,7 +380,7 @@ mod tests {
         for preset in Preset::ALL {
             let config = StereoNetConfig::preset(preset, 96);
             let net = config.init(&device);
-            assert_eq!(net.num_params(), config.param_count(), "{preset}");
+            assert_eq!(net.num_params(), config.layer_table().unwrap().param_count(), "{preset}");
         }
     }
 

@@ -3,7 +3,9 @@
 use burn::nn::conv::ConvTranspose3d;
 use burn::prelude::*;
 
-use crate::layers::{deconv3d, Gain};
+use stereodnn_core::network::Layer;
+
+use crate::layers::{deconv3d_of, Gain};
 
 /// `upsampler.deconv`: w_0 → 1 channel, stride 2, no ELU.
 #[derive(Module, Debug)]
@@ -13,10 +15,10 @@ pub struct Upsampler {
 }
 
 impl Upsampler {
-    /// A randomly initialized upsampler from `channels_in` channels.
-    pub fn new(channels_in: usize, device: &Device) -> Self {
-        // Its output is the matching cost (logits of the soft argmax): no ELU after it.
-        Self { deconv: deconv3d(channels_in, 1, Gain::LOGITS, device) }
+    /// A randomly initialized upsampler with the table's `upsampler` layer.
+    pub fn new(layer: &Layer, device: &Device) -> Self {
+        // Its output is the matching cost (logits of the soft argmax), initialized small.
+        Self { deconv: deconv3d_of(layer, Gain::LOGITS, device) }
     }
 
     /// # Shapes

@@ -6,27 +6,45 @@ use std::path::{Path, PathBuf};
 use burn::module::{ModuleMapper, ModuleVisitor, Param};
 use burn::prelude::*;
 use burn::tensor::TensorData;
-use safetensors::tensor::{Dtype, SafeTensors, TensorView};
+use safetensors::tensor::{Dtype, TensorView};
 
 use crate::config::{CostVolumeKind, Preset, StereoNetConfig};
 use crate::error::ModelError;
 use crate::net::StereoNet;
 
-/// Metadata key: format version.
-pub const KEY_FORMAT_VERSION: &str = "stereodnn.format_version";
-/// Metadata key: preset name.
-pub const KEY_PRESET: &str = "stereodnn.preset";
-/// Metadata key: maximum disparity.
-pub const KEY_MAX_DISP: &str = "stereodnn.max_disp";
-/// Metadata key: input normalization.
-pub const KEY_INPUT: &str = "stereodnn.input";
-/// Metadata key, only in files of a training variant: the cost volume, where it is not the
-/// preset's (`correlation` for the warm-up stage of a concat preset; docs/WEIGHTS.md).
-pub const KEY_COST_VOLUME: &str = "stereodnn.cost_volume";
-/// The format version this crate writes and reads.
-pub const FORMAT_VERSION: &str = "1";
-/// Input normalization: RGB planes in [0, 1].
-pub const INPUT_RGB01: &str = "rgb01";
+use stereodnn_core::weights_format::{WeightsError, WeightsFile, WeightsHeader};
+pub use stereodnn_core::weights_format::{
+    FORMAT_VERSION, INPUT_RGB01, KEY_COST_VOLUME, KEY_FORMAT_VERSION, KEY_INPUT, KEY_MAX_DISP, KEY_PRESET,
+};
+
+/// A weights-format error of the file at `path`, as this crate's error (`preset`: the network the
+/// tensors were read for).
+fn weights_error(e: WeightsError, path: &Path, preset: &str) -> ModelError {
+    let path = path.to_path_buf();
+    match e {
+        WeightsError::Format { reason } => ModelError::Format { path, reason },
+        WeightsError::Metadata { key, reason } => ModelError::Metadata { path, key: key.to_string(), reason },
+        WeightsError::UnknownPreset(e) => {
+            ModelError::Metadata { path, key: KEY_PRESET.to_string(), reason: format!("is invalid: {e}") }
+        }
+        WeightsError::InvalidMaxDisparity(e) => {
+            ModelError::Metadata { path, key: KEY_MAX_DISP.to_string(), reason: format!("is invalid: {e}") }
+        }
+        WeightsError::MissingTensor { name } => {
+            ModelError::MissingTensor { path, preset: preset.to_string(), name }
+        }
+        WeightsError::TensorDtype { name, dtype } => {
+            ModelError::TensorMismatch { path, name, found: dtype, expected: "F32".to_string() }
+        }
+        WeightsError::TensorShape { name, expected, found } => ModelError::TensorMismatch {
+            path,
+            name,
+            found: format!("F32 {found:?}"),
+            expected: format!("F32 {expected:?}"),
+        },
+        WeightsError::NonFinite { name, count, .. } => ModelError::NonFinite { path, name, count },
+    }
+}
 
 /// What a weights file says about its network.
 #[derive(Clone, Debug, PartialEq, Eq)]
@@ -85,50 +103,9 @@ impl WeightsMeta {
         map
     }
 
-    fn from_map(map: &HashMap<String, String>, path: &Path) -> Result<Self, ModelError> {
-        let bad = |key: &str, reason: String| ModelError::Metadata {
-            path: path.to_path_buf(),
-            key: key.to_string(),
-            reason,
-        };
-        let get = |key: &str| map.get(key).ok_or_else(|| bad(key, "is missing".to_string()));
-        let version = get(KEY_FORMAT_VERSION)?;
-        if version != FORMAT_VERSION {
-            return Err(bad(
-                KEY_FORMAT_VERSION,
-                format!("is {version:?}, this build reads {FORMAT_VERSION:?}"),
-            ));
-        }
-        let preset_name = get(KEY_PRESET)?;
-        let preset =
-            preset_name.parse::<Preset>().map_err(|e| bad(KEY_PRESET, format!("is invalid: {e}")))?;
-        let max_disp_text = get(KEY_MAX_DISP)?;
-        let max_disp = max_disp_text
-            .parse::<usize>()
-            .map_err(|_| bad(KEY_MAX_DISP, format!("is {max_disp_text:?}, not an integer")))?;
-        StereoNetConfig::preset(preset, max_disp)
-            .validate()
-            .map_err(|e| bad(KEY_MAX_DISP, format!("is invalid: {e}")))?;
-        let input = get(KEY_INPUT)?;
-        if input != INPUT_RGB01 {
-            return Err(bad(KEY_INPUT, format!("is {input:?}, this build reads {INPUT_RGB01:?}")));
-        }
-        let cost_volume = match map.get(KEY_COST_VOLUME) {
-            None => None,
-            Some(name) => {
-                Some(CostVolumeKind::ALL.into_iter().find(|k| k.name() == name).ok_or_else(|| {
-                    let names = CostVolumeKind::ALL.map(|k| format!("{:?}", k.name())).join(" or ");
-                    bad(KEY_COST_VOLUME, format!("is {name:?}, not {names}"))
-                })?)
-            }
-        };
-        let held = [KEY_FORMAT_VERSION, KEY_PRESET, KEY_MAX_DISP, KEY_INPUT, KEY_COST_VOLUME];
-        let extra = map
-            .iter()
-            .filter(|(k, _)| !held.contains(&k.as_str()))
-            .map(|(k, v)| (k.clone(), v.clone()))
-            .collect();
-        Ok(Self { preset, max_disp, input: input.clone(), cost_volume, extra })
+    fn from_header(header: WeightsHeader) -> Self {
+        let WeightsHeader { preset, max_disp, cost_volume, extra } = header;
+        Self { preset, max_disp: max_disp.px(), input: INPUT_RGB01.to_string(), cost_volume, extra }
     }
 }
 
@@ -315,10 +292,9 @@ fn read_file(path: &Path) -> Result<Vec<u8>, ModelError> {
 }
 
 fn parse_meta(bytes: &[u8], path: &Path) -> Result<WeightsMeta, ModelError> {
-    let (_, metadata) = SafeTensors::read_metadata(bytes)
-        .map_err(|e| ModelError::Format { path: path.to_path_buf(), reason: e.to_string() })?;
-    let empty = HashMap::new();
-    WeightsMeta::from_map(metadata.metadata().as_ref().unwrap_or(&empty), path)
+    let header =
+        stereodnn_core::weights_format::read_header(bytes).map_err(|e| weights_error(e, path, ""))?;
+    Ok(WeightsMeta::from_header(header))
 }
 
 /// Reads only the metadata of a weights file.
@@ -329,7 +305,7 @@ pub fn read_meta(path: impl AsRef<Path>) -> Result<WeightsMeta, ModelError> {
 
 struct Loader<'a> {
     path: Vec<String>,
-    file: &'a SafeTensors<'a>,
+    file: &'a WeightsFile<'a>,
     file_path: &'a Path,
     preset: String,
     device: Device,
@@ -339,30 +315,11 @@ struct Loader<'a> {
 
 impl Loader<'_> {
     fn load<const D: usize>(&mut self, name: &str, expected: [usize; D]) -> Result<Tensor<D>, ModelError> {
-        let view = self.file.tensor(name).map_err(|_| ModelError::MissingTensor {
-            path: self.file_path.to_path_buf(),
-            preset: self.preset.clone(),
-            name: name.to_string(),
-        })?;
-        self.used.push(name.to_string());
-        if view.dtype() != Dtype::F32 || view.shape() != expected {
-            return Err(ModelError::TensorMismatch {
-                path: self.file_path.to_path_buf(),
-                name: name.to_string(),
-                found: format!("{:?} {:?}", view.dtype(), view.shape()),
-                expected: format!("F32 {expected:?}"),
-            });
+        let values = self.file.tensor(name, &expected);
+        if !matches!(values, Err(WeightsError::MissingTensor { .. })) {
+            self.used.push(name.to_string());
         }
-        let values: Vec<f32> =
-            view.data().chunks_exact(4).map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]])).collect();
-        let count = values.iter().filter(|v| !v.is_finite()).count();
-        if count > 0 {
-            return Err(ModelError::NonFinite {
-                path: self.file_path.to_path_buf(),
-                name: name.to_string(),
-                count,
-            });
-        }
+        let values = values.map_err(|e| weights_error(e, self.file_path, &self.preset))?;
         Ok(Tensor::from_data(TensorData::new(values, expected), &self.device))
     }
 }
@@ -401,9 +358,8 @@ pub fn from_bytes(
     device: &Device,
     path: &Path,
 ) -> Result<(StereoNet, WeightsMeta), ModelError> {
-    let meta = parse_meta(bytes, path)?;
-    let file = SafeTensors::deserialize(bytes)
-        .map_err(|e| ModelError::Format { path: path.to_path_buf(), reason: e.to_string() })?;
+    let file = WeightsFile::parse(bytes).map_err(|e| weights_error(e, path, ""))?;
+    let meta = WeightsMeta::from_header(file.header().clone());
     let net = meta.config().try_init(device)?;
     let mut loader = Loader {
         path: Vec::new(),
@@ -418,13 +374,11 @@ pub fn from_bytes(
     if let Some(err) = loader.error {
         return Err(err);
     }
-    let mut names = file.names();
-    names.sort();
-    if let Some(extra) = names.into_iter().find(|n| !loader.used.iter().any(|u| u == *n)) {
+    if let Some(name) = file.unexpected(|n| loader.used.iter().any(|u| u == n)) {
         return Err(ModelError::UnexpectedTensor {
             path: path.to_path_buf(),
             preset: meta.preset.to_string(),
-            name: extra.to_string(),
+            name,
         });
     }
     Ok((net, meta))
@@ -459,6 +413,7 @@ pub fn load_preset(
 mod tests {
     use super::*;
     use burn::tensor::Distribution;
+    use safetensors::tensor::SafeTensors;
 
     fn tmp() -> tempfile::TempDir {
         tempfile::tempdir().unwrap()
@@ -518,6 +473,21 @@ mod tests {
         assert_eq!(shape("matching.down.0.conv_a.weight"), vec![16, 64, 3, 3, 3]);
         assert_eq!(shape("matching.up.1.deconv.weight"), vec![64, 32, 3, 3, 3]);
         assert_eq!(shape("upsampler.deconv.weight"), vec![16, 1, 3, 3, 3]);
+    }
+
+    #[test]
+    fn the_layer_table_names_every_tensor_the_modules_record() {
+        let device = Device::flex();
+        for preset in Preset::ALL {
+            // D = 10 is not a multiple of the ML-argmax's D = 8 nor of any stage's plane multiple.
+            let config = StereoNetConfig::preset(preset, 10);
+            let mut recorded: Vec<(String, Vec<usize>)> =
+                named_tensors(&config.init(&device)).into_iter().map(|(n, s, _)| (n, s)).collect();
+            let mut table = config.layer_table().unwrap().tensors();
+            recorded.sort();
+            table.sort();
+            assert_eq!(recorded, table, "{preset}");
+        }
     }
 
     #[test]

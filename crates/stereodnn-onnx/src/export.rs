@@ -22,10 +22,9 @@ use std::collections::BTreeSet;
 use std::path::Path;
 
 use prost::Message;
+use stereodnn_core::network::{Activation, CostVolumeKind, Layer, LayerKind, LayerTable};
 use stereodnn_core::Readout;
-use stereodnn_model::{
-    AggregatorKind, CostVolumeKind, FeatureTowerKind, StereoNet, StereoNetConfig, FEATURES,
-};
+use stereodnn_model::{AggregatorKind, StereoNet, StereoNetConfig};
 
 use crate::error::OnnxError;
 use crate::graph::{value_info, Attr, GraphBuilder};
@@ -78,7 +77,7 @@ pub fn build_model(
     size: ExportSize,
     readout: Readout,
 ) -> Result<ModelProto, OnnxError> {
-    config.validate().map_err(OnnxError::Config)?;
+    let table = config.layer_table().map_err(OnnxError::Config)?;
     check_weights(config, weights, "in memory")?;
     let ExportSize { height, width } = size;
     if height == 0 || width == 0 {
@@ -91,8 +90,10 @@ pub fn build_model(
     if height > 1 << 16 || width > 1 << 16 {
         return Err(OnnxError::InputSize { height, width, reason: "larger than 65536 pixels".into() });
     }
-    let mut net = NetBuilder { g: GraphBuilder::default(), weights, added: BTreeSet::new(), readout };
-    let disparity = net.network(config, size);
+    let max_disp_px = table.max_disp.px();
+    let mut net =
+        NetBuilder { g: GraphBuilder::default(), weights, added: BTreeSet::new(), readout, max_disp_px };
+    let disparity = net.network(config, &table, size);
     let mut g = net.g;
     if !g.rename_last_output(&disparity, OUTPUT_NAME) {
         // Unreachable with the builder above (the crop or the aggregator is always last), kept
@@ -217,6 +218,8 @@ struct NetBuilder<'a> {
     weights: &'a Weights,
     added: BTreeSet<String>,
     readout: Readout,
+    /// D, the scale of the ML-argmax's sigmoid.
+    max_disp_px: usize,
 }
 
 impl NetBuilder<'_> {
@@ -230,47 +233,52 @@ impl NetBuilder<'_> {
         name
     }
 
-    /// Conv (2D or 3D by `spatial`) with symmetric padding `k / 2`; optional ELU.
-    fn conv(&mut self, x: &str, layer: &str, spatial: usize, k: i64, stride: i64, elu: bool) -> String {
-        let w = self.param(format!("{layer}.weight"));
-        let b = self.param(format!("{layer}.bias"));
-        let attrs = vec![
+    /// Convolution `name` of table row `layer` (Conv, or ConvTranspose that doubles every axis),
+    /// then the row's activation.
+    fn conv(&mut self, x: &str, name: &str, layer: &Layer) -> String {
+        let y = self.conv_linear(x, name, layer);
+        self.activation(&y, layer.activation)
+    }
+
+    /// [`NetBuilder::conv`] without the activation.
+    fn conv_linear(&mut self, x: &str, name: &str, layer: &Layer) -> String {
+        let w = self.param(format!("{name}.weight"));
+        let b = self.param(format!("{name}.bias"));
+        let spatial =
+            if layer.kind == LayerKind::Conv2d || layer.kind == LayerKind::ResidualBlock { 2 } else { 3 };
+        let (k, stride, pad) = (layer.kernel as i64, layer.stride as i64, layer.padding as i64);
+        let mut attrs = vec![
             ("kernel_shape", Attr::Ints(vec![k; spatial])),
             ("strides", Attr::Ints(vec![stride; spatial])),
-            ("pads", Attr::Ints(vec![k / 2; 2 * spatial])),
-            ("dilations", Attr::Ints(vec![1; spatial])),
-            ("group", Attr::Int(1)),
+            ("pads", Attr::Ints(vec![pad; 2 * spatial])),
         ];
-        let y = self.g.node("Conv", &[x, &w, &b], attrs, "conv");
-        if elu {
-            self.g.elu(&y)
+        if layer.kind == LayerKind::ConvTranspose3d {
+            // Output padding stride − 1 makes the output exactly `stride` times the input.
+            attrs.push(("output_padding", Attr::Ints(vec![stride - 1; spatial])));
+        }
+        attrs.push(("dilations", Attr::Ints(vec![1; spatial])));
+        attrs.push(("group", Attr::Int(1)));
+        if layer.kind == LayerKind::ConvTranspose3d {
+            self.g.node("ConvTranspose", &[x, &w, &b], attrs, "deconv")
         } else {
-            y
+            self.g.node("Conv", &[x, &w, &b], attrs, "conv")
         }
     }
 
-    /// ConvTranspose 3×3×3, stride 2, padding 1, output padding 1 (exact 2×); optional ELU.
-    fn deconv3d(&mut self, x: &str, layer: &str, elu: bool) -> String {
-        let w = self.param(format!("{layer}.weight"));
-        let b = self.param(format!("{layer}.bias"));
-        let attrs = vec![
-            ("kernel_shape", Attr::Ints(vec![3; 3])),
-            ("strides", Attr::Ints(vec![2; 3])),
-            ("pads", Attr::Ints(vec![1; 6])),
-            ("output_padding", Attr::Ints(vec![1; 3])),
-            ("dilations", Attr::Ints(vec![1; 3])),
-            ("group", Attr::Int(1)),
-        ];
-        let y = self.g.node("ConvTranspose", &[x, &w, &b], attrs, "deconv");
-        if elu {
-            self.g.elu(&y)
-        } else {
-            y
+    fn activation(&mut self, x: &str, activation: Activation) -> String {
+        match activation {
+            Activation::Identity => x.to_string(),
+            Activation::Elu => self.g.elu(x),
+            Activation::ScaledSigmoid => {
+                let sig = self.g.node("Sigmoid", &[x], vec![], "sigmoid");
+                let scale = self.g.f32_const("aggregator.max_disp_px", &[1], &[self.max_disp_px as f32]);
+                self.g.node("Mul", &[&sig, &scale], vec![], "disparity_px")
+            }
         }
     }
 
     /// The whole network; returns the name of the disparity value `[1, 1, H, W]`.
-    fn network(&mut self, config: &StereoNetConfig, size: ExportSize) -> String {
+    fn network(&mut self, config: &StereoNetConfig, table: &LayerTable, size: ExportSize) -> String {
         let (height, width) = (size.height, size.width);
         let (hp, wp) = config.padded_size(height, width);
         let (h, w) = (hp / 2, wp / 2);
@@ -285,25 +293,27 @@ impl NetBuilder<'_> {
             x = self.g.node("Pad", &[&x, &pads], vec![("mode", Attr::Str("edge"))], "padded");
             // [2,3,Hp,Wp]
         }
-        x = self.features(config, &x); // [2,F,h,w]
+        x = self.features(table, &x); // [2,F,h,w]
         let f_left = self.g.slice(&x, &[0], &[1], &[0], "f_left"); // [1,F,h,w]
         let f_right = self.g.slice(&x, &[1], &[2], &[0], "f_right"); // [1,F,h,w]
 
         let stack = self.slid_planes(&f_right, planes, w); // [1,F,P,h,w]
-        let first_layer = if config.stages() == 0 { "matching.mid.conv_a" } else { "matching.down.0.conv_a" };
-        let first = if config.cost_volume == CostVolumeKind::Concat && config.fused_first_layer {
-            self.fused_first_conv(&f_left, &stack, first_layer, planes, (h, w)) // [1,w_0,P,h,w]
+        let first_layer = table.first_conv3d();
+        let kind = table.cost_volume_kind();
+        let first = if kind == CostVolumeKind::Concat && config.fused_first_layer {
+            self.fused_first_conv(&f_left, &stack, &first_layer.name, planes, (h, w))
+        // [1,w_0,P,h,w]
         } else {
-            let volume = self.cost_volume(config.cost_volume, &f_left, &stack, planes, h, w);
-            self.conv(&volume, first_layer, 3, 3, 1, true) // [1,w_0,P,h,w]
+            let volume = self.cost_volume(kind, &f_left, &stack, planes, h, w);
+            self.conv(&volume, &first_layer.name, first_layer) // [1,w_0,P,h,w]
         };
-        let cost = self.matching(config, &first); // [1,1,2P,Hp,Wp]
+        let cost = self.matching(table, &first); // [1,1,2P,Hp,Wp]
         let shape = self.g.i64_const("shape", &[1, (2 * planes) as i64, hp as i64, wp as i64]);
         let mut cost = self.g.node("Reshape", &[&cost, &shape], vec![], "cost"); // [1,2P,Hp,Wp]
         if 2 * planes > d {
             cost = self.g.slice(&cost, &[0], &[d as i64], &[1], "cost_d"); // [1,D,Hp,Wp]
         }
-        let disparity = self.aggregator(config, &cost); // [1,1,Hp,Wp]
+        let disparity = self.aggregator(table, &cost); // [1,1,Hp,Wp]
         if (hp, wp) != (height, width) {
             self.g.slice(&disparity, &[0, 0], &[height as i64, width as i64], &[2, 3], "disparity_crop")
         } else {
@@ -313,23 +323,20 @@ impl NetBuilder<'_> {
 
     /// # Shapes
     /// - x: `[2, 3, Hp, Wp]` → `[2, F, Hp/2, Wp/2]`
-    fn features(&mut self, config: &StereoNetConfig, x: &str) -> String {
-        let mut x = self.conv(x, "features.conv1", 2, 5, 2, true);
-        match config.features {
-            FeatureTowerKind::Residual { blocks } => {
-                for i in 0..blocks {
-                    let y = self.conv(&x, &format!("features.blocks.{i}.conv_a"), 2, 3, 1, true);
-                    let y = self.conv(&y, &format!("features.blocks.{i}.conv_b"), 2, 3, 1, false);
+    fn features(&mut self, table: &LayerTable, x: &str) -> String {
+        let mut x = x.to_string();
+        for layer in table.feature_layers() {
+            x = match layer.conv_names().as_slice() {
+                [a, b] => {
+                    // A residual block: conv_a with ELU, conv_b, plus the block's input.
+                    let y = self.conv_linear(&x, a, layer);
+                    let y = self.g.elu(&y);
+                    let y = self.conv_linear(&y, b, layer);
                     let sum = self.g.node("Add", &[&y, &x], vec![], "residual");
-                    x = self.g.elu(&sum);
+                    self.activation(&sum, layer.activation)
                 }
-                x = self.conv(&x, "features.conv_out", 2, 3, 1, false);
-            }
-            FeatureTowerKind::Plain { convs } => {
-                for i in 0..convs {
-                    x = self.conv(&x, &format!("features.convs.{i}"), 2, 3, 1, true);
-                }
-            }
+                _ => self.conv(&x, &layer.name, layer),
+            };
         }
         x
     }
@@ -378,8 +385,10 @@ impl NetBuilder<'_> {
         let left5 = self.g.node("Unsqueeze", &[f_left, &axis2], vec![], "f_left5"); // [1,F,1,h,w]
         match kind {
             CostVolumeKind::Concat => {
-                let shape =
-                    self.g.i64_const("shape", &[1, FEATURES as i64, planes as i64, h as i64, w as i64]);
+                let shape = self.g.i64_const(
+                    "shape",
+                    &[1, stereodnn_core::FEATURES as i64, planes as i64, h as i64, w as i64],
+                );
                 let own = self.g.node("Expand", &[&left5, &shape], vec![], "f_left_planes"); // [1,F,P,h,w]
                 self.g.node("Concat", &[&own, stack], vec![("axis", Attr::Int(1))], "volume")
                 // [1,2F,P,h,w]
@@ -411,7 +420,7 @@ impl NetBuilder<'_> {
         planes: usize,
         hw: (usize, usize),
     ) -> String {
-        let f = FEATURES;
+        let f = stereodnn_core::FEATURES;
         let (weight, bias) = match (
             self.weights.tensors.get(&format!("{layer}.weight")),
             self.weights.tensors.get(&format!("{layer}.bias")),
@@ -486,36 +495,35 @@ impl NetBuilder<'_> {
     /// # Shapes
     /// - first: output of the first 3D conv + ELU (`down.0.conv_a`, or `mid.conv_a` without
     ///   stages), `[1, w_0, P, h, w]` → cost `[1, 1, 2P, 2h, 2w]`
-    fn matching(&mut self, config: &StereoNetConfig, first: &str) -> String {
-        let stages = config.stages();
+    fn matching(&mut self, table: &LayerTable, first: &str) -> String {
+        let first_layer = &table.first_conv3d().name;
+        let sources: BTreeSet<&str> =
+            table.matching_layers().filter_map(|l| l.skip.as_ref()).map(|s| s.from.as_str()).collect();
+        let mut outputs: std::collections::BTreeMap<&str, String> = Default::default();
         let mut x = first.to_string();
-        let mut skips = Vec::with_capacity(stages);
-        for s in 0..stages {
-            if s > 0 {
-                x = self.conv(&x, &format!("matching.down.{s}.conv_a"), 3, 3, 1, true);
+        for layer in table.matching_layers() {
+            if &layer.name != first_layer {
+                x = self.conv(&x, &layer.name, layer); // [1,w,P/2^s,h/2^s,w/2^s]
             }
-            x = self.conv(&x, &format!("matching.down.{s}.conv_b"), 3, 3, 1, true);
-            skips.push(x.clone()); // [1,w_s,P/2^s,h/2^s,w/2^s]
-            x = self.conv(&x, &format!("matching.down.{s}.conv_c"), 3, 3, 2, true);
+            if let Some(skip) = &layer.skip {
+                let from = outputs.get(skip.from.as_str()).cloned().unwrap_or_default();
+                let sum = self.g.node("Add", &[&x, &from], vec![], "skip_add");
+                x = self.activation(&sum, skip.activation);
+            }
+            if sources.contains(layer.name.as_str()) {
+                outputs.insert(&layer.name, x.clone());
+            }
         }
-        if stages > 0 {
-            x = self.conv(&x, "matching.mid.conv_a", 3, 3, 1, true);
-        }
-        x = self.conv(&x, "matching.mid.conv_b", 3, 3, 1, true);
-        for s in (0..stages).rev() {
-            let up = self.deconv3d(&x, &format!("matching.up.{s}.deconv"), true);
-            let sum = self.g.node("Add", &[&up, &skips[s]], vec![], "skip_add");
-            x = self.g.elu(&sum);
-        }
-        self.deconv3d(&x, "upsampler.deconv", false)
+        let u = &table.upsampler;
+        self.conv(&x, &u.name, u)
     }
 
     /// # Shapes
     /// - cost: `[1, D, Hp, Wp]` → disparity_px `[1, 1, Hp, Wp]`
-    fn aggregator(&mut self, config: &StereoNetConfig, cost: &str) -> String {
-        let d = config.max_disp;
-        match config.aggregator {
-            AggregatorKind::SoftArgmax => {
+    fn aggregator(&mut self, table: &LayerTable, cost: &str) -> String {
+        let d = table.max_disp.px();
+        match table.aggregator.as_slice() {
+            [soft] if soft.kind == LayerKind::SoftArgmax => {
                 let values: Vec<f32> = (0..d).map(|k| k as f32).collect();
                 let disp_values = self.g.f32_const("aggregator.disparity_values_px", &[1, d, 1, 1], &values);
                 let axis1 = self.g.i64_const("axes", &[1]);
@@ -549,17 +557,8 @@ impl NetBuilder<'_> {
                 let den = self.g.node("ReduceSum", &[&w, &axis1], keep(), "weight_sum");
                 self.g.node("Div", &[&num, &den], vec![], "disparity_px")
             }
-            AggregatorKind::MlArgmax => {
-                let mut x = cost.to_string();
-                for i in 0..4 {
-                    x = self.conv(&x, &format!("aggregator.convs.{i}"), 2, 3, 1, true);
-                    // [1,D,Hp,Wp]
-                }
-                x = self.conv(&x, "aggregator.convs.4", 2, 3, 1, false); // [1,1,Hp,Wp]
-                let sig = self.g.node("Sigmoid", &[&x], vec![], "sigmoid");
-                let scale = self.g.f32_const("aggregator.max_disp_px", &[1], &[d as f32]);
-                self.g.node("Mul", &[&sig, &scale], vec![], "disparity_px")
-            }
+            // The ML-argmax: convs [1,D,Hp,Wp] … [1,1,Hp,Wp], the last one's D · sigmoid.
+            convs => convs.iter().fold(cost.to_string(), |x, layer| self.conv(&x, &layer.name, layer)),
         }
     }
 }

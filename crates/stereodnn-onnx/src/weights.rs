@@ -4,7 +4,9 @@
 use std::collections::BTreeMap;
 use std::path::Path;
 
-use stereodnn_model::{AggregatorKind, FeatureTowerKind, Preset, StereoNet, StereoNetConfig, FEATURES};
+use stereodnn_model::{StereoNet, StereoNetConfig};
+
+use stereodnn_core::weights_format::{WeightsError as FormatError, WeightsFile as Format, KEY_PRESET};
 
 use crate::error::OnnxError;
 
@@ -44,89 +46,11 @@ pub struct WeightsFile {
     pub weights: Weights,
 }
 
-/// The layers of a network: name prefix and weight shape; each has `.weight` and `.bias` (bias
-/// shape `[out]`, out = dim 0 of a conv, dim 1 of a conv-transpose).
-#[derive(Clone, Debug, PartialEq, Eq)]
-pub struct LayerSpec {
-    /// Name prefix, e.g. `matching.down.0.conv_a`.
-    pub name: String,
-    /// Weight shape.
-    pub weight_shape: Vec<usize>,
-    /// Whether the layer is a transposed convolution (`[in, out, k..]` weights).
-    pub transposed: bool,
-}
-
-impl LayerSpec {
-    fn conv(name: impl Into<String>, weight_shape: Vec<usize>) -> Self {
-        Self { name: name.into(), weight_shape, transposed: false }
-    }
-
-    fn deconv(name: impl Into<String>, weight_shape: Vec<usize>) -> Self {
-        Self { name: name.into(), weight_shape, transposed: true }
-    }
-
-    /// Number of output channels (length of the bias).
-    pub fn out_channels(&self) -> usize {
-        if self.transposed {
-            self.weight_shape[1]
-        } else {
-            self.weight_shape[0]
-        }
-    }
-}
-
-/// Every layer of `config`, in the order of docs/WEIGHTS.md.
-pub fn layer_specs(config: &StereoNetConfig) -> Vec<LayerSpec> {
-    let f = FEATURES;
-    let mut out = vec![LayerSpec::conv("features.conv1", vec![f, 3, 5, 5])];
-    match config.features {
-        FeatureTowerKind::Residual { blocks } => {
-            for i in 0..blocks {
-                out.push(LayerSpec::conv(format!("features.blocks.{i}.conv_a"), vec![f, f, 3, 3]));
-                out.push(LayerSpec::conv(format!("features.blocks.{i}.conv_b"), vec![f, f, 3, 3]));
-            }
-            out.push(LayerSpec::conv("features.conv_out", vec![f, f, 3, 3]));
-        }
-        FeatureTowerKind::Plain { convs } => {
-            for i in 0..convs {
-                out.push(LayerSpec::conv(format!("features.convs.{i}"), vec![f, f, 3, 3]));
-            }
-        }
-    }
-    let w = &config.widths;
-    let stages = config.stages();
-    let c_in = config.volume_channels();
-    for s in 0..stages {
-        let a_in = if s == 0 { c_in } else { w[s] };
-        out.push(LayerSpec::conv(format!("matching.down.{s}.conv_a"), vec![w[s], a_in, 3, 3, 3]));
-        out.push(LayerSpec::conv(format!("matching.down.{s}.conv_b"), vec![w[s], w[s], 3, 3, 3]));
-        out.push(LayerSpec::conv(format!("matching.down.{s}.conv_c"), vec![w[s + 1], w[s], 3, 3, 3]));
-    }
-    let mid_in = if stages == 0 { c_in } else { w[stages] };
-    out.push(LayerSpec::conv("matching.mid.conv_a", vec![w[stages], mid_in, 3, 3, 3]));
-    out.push(LayerSpec::conv("matching.mid.conv_b", vec![w[stages], w[stages], 3, 3, 3]));
-    for s in (0..stages).rev() {
-        out.push(LayerSpec::deconv(format!("matching.up.{s}.deconv"), vec![w[s + 1], w[s], 3, 3, 3]));
-    }
-    out.push(LayerSpec::deconv("upsampler.deconv", vec![w[0], 1, 3, 3, 3]));
-    if config.aggregator == AggregatorKind::MlArgmax {
-        let d = config.max_disp;
-        for i in 0..4 {
-            out.push(LayerSpec::conv(format!("aggregator.convs.{i}"), vec![d, d, 3, 3]));
-        }
-        out.push(LayerSpec::conv("aggregator.convs.4", vec![1, d, 3, 3]));
-    }
-    out
-}
-
 /// Every tensor name of `config` with its shape.
+/// (the layer table's; empty for a configuration that describes no network, which
+/// [`check_weights`] refuses first).
 pub fn expected_tensors(config: &StereoNetConfig) -> BTreeMap<String, Vec<usize>> {
-    let mut out = BTreeMap::new();
-    for layer in layer_specs(config) {
-        out.insert(format!("{}.bias", layer.name), vec![layer.out_channels()]);
-        out.insert(format!("{}.weight", layer.name), layer.weight_shape);
-    }
-    out
+    config.layer_table().map(|t| t.tensors().into_iter().collect()).unwrap_or_default()
 }
 
 /// Checks that `weights` holds exactly the tensors of `config`, with the right shapes, lengths
@@ -136,6 +60,7 @@ pub fn check_weights(
     weights: &Weights,
     source_name: &str,
 ) -> Result<(), OnnxError> {
+    config.validate().map_err(OnnxError::Config)?;
     let expected = expected_tensors(config);
     for (name, shape) in &expected {
         let Some(t) = weights.tensors.get(name) else {
@@ -175,61 +100,37 @@ pub fn check_weights(
 /// disparity from its metadata, every tensor checked with [`check_weights`].
 pub fn read_weights_file(path: &Path) -> Result<WeightsFile, OnnxError> {
     let bytes = std::fs::read(path).map_err(|source| OnnxError::Read { path: path.to_path_buf(), source })?;
-    let bad = |reason: String| OnnxError::Safetensors { path: path.to_path_buf(), reason };
-    let (_, header) = safetensors::SafeTensors::read_metadata(&bytes).map_err(|e| bad(e.to_string()))?;
-    let meta = header.metadata().clone().unwrap_or_default();
-    let get = |key: &'static str| {
-        meta.get(key).ok_or_else(|| OnnxError::Metadata {
-            path: path.to_path_buf(),
-            key,
-            reason: "missing (not a stereodnn weights file?)".to_string(),
-        })
-    };
-    let meta_err =
-        |key: &'static str, reason: String| OnnxError::Metadata { path: path.to_path_buf(), key, reason };
-    let version = get("stereodnn.format_version")?;
-    if version != "1" {
-        return Err(meta_err(
-            "stereodnn.format_version",
-            format!("unsupported version {version:?}, expected \"1\""),
-        ));
-    }
-    if let Some(input) = meta.get("stereodnn.input") {
-        if input != "rgb01" {
-            return Err(meta_err(
-                "stereodnn.input",
-                format!("unsupported input {input:?}, expected \"rgb01\""),
-            ));
-        }
-    }
-    let preset: Preset =
-        get("stereodnn.preset")?.parse().map_err(|e| meta_err("stereodnn.preset", format!("{e}")))?;
-    if let Some(kind) = meta.get("stereodnn.cost_volume") {
-        return Err(meta_err(
-            "stereodnn.cost_volume",
-            format!(
-                "{kind:?}: a training variant of {preset} (a curriculum stage, docs/WEIGHTS.md), not one of the \
-                 paper's networks, which are all the ONNX export writes"
-            ),
-        ));
-    }
-    let max_disp_text = get("stereodnn.max_disp")?;
-    let max_disp: usize = max_disp_text
-        .parse()
-        .map_err(|_| meta_err("stereodnn.max_disp", format!("{max_disp_text:?} is not an integer")))?;
-    let config = StereoNetConfig::preset(preset, max_disp);
-    config.validate().map_err(OnnxError::Config)?;
-
-    let st = safetensors::SafeTensors::deserialize(&bytes).map_err(|e| bad(e.to_string()))?;
     let source_name = path.display().to_string();
-    let mut weights = Weights::default();
-    for (name, view) in st.tensors() {
-        if view.dtype() != safetensors::Dtype::F32 {
-            return Err(OnnxError::TensorDtype { source_name, name, found: format!("{:?}", view.dtype()) });
+    let error = |e: FormatError| match e {
+        FormatError::Format { reason } => OnnxError::Safetensors { path: path.to_path_buf(), reason },
+        FormatError::Metadata { key, reason } => {
+            OnnxError::Metadata { path: path.to_path_buf(), key, reason }
         }
-        let values: Vec<f32> =
-            view.data().chunks_exact(4).map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]])).collect();
-        weights.tensors.insert(name, WeightTensor { shape: view.shape().to_vec(), values });
+        FormatError::UnknownPreset(e) => {
+            OnnxError::Metadata { path: path.to_path_buf(), key: KEY_PRESET, reason: e.to_string() }
+        }
+        FormatError::InvalidMaxDisparity(e) => OnnxError::Config(e.into()),
+        FormatError::MissingTensor { name } => {
+            OnnxError::MissingTensor { source_name: source_name.clone(), name, expected: Vec::new() }
+        }
+        FormatError::TensorDtype { name, dtype } => {
+            OnnxError::TensorDtype { source_name: source_name.clone(), name, found: dtype }
+        }
+        FormatError::TensorShape { name, expected, found } => {
+            OnnxError::TensorShape { source_name: source_name.clone(), name, expected, found }
+        }
+        FormatError::NonFinite { name, index, .. } => {
+            OnnxError::NonFinite { source_name: source_name.clone(), name, index }
+        }
+    };
+    let file = Format::parse(&bytes).map_err(error)?;
+    let header = file.header();
+    header.require_paper_network("the ONNX export").map_err(error)?;
+    let config = StereoNetConfig::preset(header.preset, header.max_disp.px());
+    // Every tensor the file holds, as stored (its dtype checked), then checked against the layers.
+    let mut weights = Weights::default();
+    for (name, shape, values) in file.all().map_err(error)? {
+        weights.tensors.insert(name, WeightTensor { shape, values });
     }
     check_weights(&config, &weights, &source_name)?;
     Ok(WeightsFile { config, weights })
@@ -238,6 +139,7 @@ pub fn read_weights_file(path: &Path) -> Result<WeightsFile, OnnxError> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use stereodnn_model::Preset;
 
     fn count(config: &StereoNetConfig) -> usize {
         expected_tensors(config).values().map(|s| s.iter().product::<usize>()).sum()
@@ -334,15 +236,17 @@ mod tests {
         assert_eq!(file.weights, weights);
 
         // ml-argmax needs aggregator tensors this file lacks.
-        let p = write(&[ok[0], ("stereodnn.preset", "ml-argmax"), ok[2]], "ml.safetensors");
+        let p = write(&[ok[0], ("stereodnn.preset", "ml-argmax"), ok[2], ok[3]], "ml.safetensors");
         assert!(matches!(read_weights_file(&p), Err(OnnxError::MissingTensor { .. })));
-        let p = write(&[ok[0], ok[1], ("stereodnn.max_disp", "15")], "odd.safetensors");
+        let p = write(&[ok[0], ok[1], ("stereodnn.max_disp", "15"), ok[3]], "odd.safetensors");
         assert!(matches!(read_weights_file(&p), Err(OnnxError::Config(_))));
-        let p = write(&[ok[1], ok[2]], "nover.safetensors");
+        let p = write(&[ok[1], ok[2], ok[3]], "nover.safetensors");
         let err = read_weights_file(&p).unwrap_err();
         assert!(err.to_string().contains("stereodnn.format_version"), "{err}");
-        let p =
-            write(&[ok[0], ok[1], ok[2], ("stereodnn.cost_volume", "correlation")], "variant.safetensors");
+        let p = write(
+            &[ok[0], ok[1], ok[2], ok[3], ("stereodnn.cost_volume", "correlation")],
+            "variant.safetensors",
+        );
         let err = read_weights_file(&p).unwrap_err();
         assert!(matches!(err, OnnxError::Metadata { key: "stereodnn.cost_volume", .. }), "{err}");
         let p = dir.path().join("junk.safetensors");

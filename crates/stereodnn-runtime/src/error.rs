@@ -101,6 +101,10 @@ impl From<stereodnn_core::weights_format::WeightsError> for RuntimeError {
             W::Format { reason } => RuntimeError::Format { path: "<memory>".into(), reason },
             W::Metadata { key, reason } => RuntimeError::Metadata { key: key.to_string(), reason },
             W::UnknownPreset(e) => RuntimeError::UnknownPreset(e),
+            W::InvalidMaxDisparity(e) => RuntimeError::Metadata {
+                key: stereodnn_core::weights_format::KEY_MAX_DISP.into(),
+                reason: e.to_string(),
+            },
             W::MissingTensor { name } => RuntimeError::MissingTensor(name),
             W::TensorDtype { name, dtype } => RuntimeError::TensorDtype { name, dtype },
             W::TensorShape { name, expected, found } => {

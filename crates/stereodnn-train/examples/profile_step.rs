@@ -16,7 +16,8 @@ fn main() {
     let device = burn::tensor::Device::flex().autodiff();
     let fused = std::env::var("UNFUSED").is_err();
     let cfg = StereoNetConfig::preset(preset, d).with_fused_first_layer(fused);
-    println!("MACs per view {:.3} G (fused {fused})", cfg.macs(h, w) as f64 / 1e9 / 2.0);
+    let macs = cfg.layer_table().expect("a preset's table").macs(h, w);
+    println!("MACs per view {:.3} G (fused {fused})", macs as f64 / 1e9 / 2.0);
     let net = cfg.init(&device);
     let batch = synthetic_batch(w, h, d, &device);
     for _ in 0..n {

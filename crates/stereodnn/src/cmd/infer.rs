@@ -233,9 +233,7 @@ pub fn check_scale(scale: f64) -> Result<()> {
 
 /// Checks a max disparity against the image width (at network resolution).
 pub fn check_max_disp(max_disp: usize, width: usize) -> Result<()> {
-    if max_disp == 0 || !max_disp.is_multiple_of(2) {
-        bail!("--max-disp {max_disp}: must be even and at least 2");
-    }
+    stereodnn_core::MaxDisparity::new(max_disp, "--max-disp")?;
     if max_disp > width {
         bail!("--max-disp {max_disp}: larger than the image width ({width} px at network resolution)");
     }

@@ -3,7 +3,7 @@
 use std::path::Path;
 
 use anyhow::Context;
-use stereodnn_model::{weights, Preset, StereoNetConfig};
+use stereodnn_model::{weights, LayerTable, MaxDisparity, Preset, StereoNetConfig};
 
 /// Arguments of `stereodnn info`.
 #[derive(clap::Args)]
@@ -49,12 +49,12 @@ struct Row {
     peak_inference_bytes: u64,
 }
 
-fn row(config: &StereoNetConfig, source: String, height: usize, width: usize) -> Row {
+fn row(config: &StereoNetConfig, table: &LayerTable, source: String, height: usize, width: usize) -> Row {
     let (padded_height, padded_width) = config.padded_size(height, width);
     Row {
         name: config.preset.to_string(),
         source,
-        params: config.param_count(),
+        params: table.param_count(),
         max_disp: config.max_disp,
         height,
         width,
@@ -62,10 +62,10 @@ fn row(config: &StereoNetConfig, source: String, height: usize, width: usize) ->
         padded_width,
         volume_planes: config.volume_planes(),
         right_view: config.twin,
-        macs: config.macs(height, width),
-        macs_as_run: config.macs_as_run(height, width),
-        activation_bytes: config.activation_bytes(height, width),
-        peak_inference_bytes: config.peak_inference_bytes(height, width),
+        macs: table.macs(height, width),
+        macs_as_run: table.macs_as_run(height, width, config.fused_first_layer),
+        activation_bytes: table.activation_bytes(height, width),
+        peak_inference_bytes: table.peak_inference_bytes(height, width),
     }
 }
 
@@ -97,11 +97,12 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     if args.height == 0 || args.width == 0 {
         anyhow::bail!("--height and --width must be at least 1 (got {}x{})", args.height, args.width);
     }
-    let configs = configs(&args)?;
-    for (config, _) in &configs {
-        config.validate().with_context(|| format!("--max-disp for {}", config.preset))?;
+    let mut rows = Vec::new();
+    for (config, source) in configs(&args)? {
+        let max_disp = MaxDisparity::new(config.max_disp, "--max-disp")?;
+        let table = config.architecture().layers(max_disp).with_context(|| format!("{}", config.preset))?;
+        rows.push(row(&config, &table, source, args.height, args.width));
     }
-    let rows: Vec<Row> = configs.into_iter().map(|(c, s)| row(&c, s, args.height, args.width)).collect();
     if args.json {
         for r in &rows {
             println!("{}", serde_json::to_string(r)?);
