@@ -182,6 +182,9 @@ pub fn read_header(bytes: &[u8]) -> Result<WeightsHeader, WeightsError> {
     WeightsHeader::from_map(metadata.metadata().as_ref().unwrap_or(&empty))
 }
 
+/// One tensor as a file stores it: `(name, shape, values)` in C order.
+pub type StoredTensor = (String, Vec<usize>, Vec<f32>);
+
 /// A parsed weights file, borrowing its bytes.
 pub struct WeightsFile<'a> {
     header: WeightsHeader,
@@ -230,7 +233,7 @@ impl<'a> WeightsFile<'a> {
 
     /// Every tensor as stored, `(name, shape, values)` sorted by name, each checked to be float32
     /// (for readers that check names and shapes against the layers themselves).
-    pub fn all(&self) -> Result<Vec<(String, Vec<usize>, Vec<f32>)>, WeightsError> {
+    pub fn all(&self) -> Result<Vec<StoredTensor>, WeightsError> {
         let mut out = Vec::new();
         for name in self.names() {
             let view = self
