@@ -79,3 +79,31 @@ pub enum RuntimeError {
     #[error(transparent)]
     Kernel(#[from] stereodnn_kernels::KernelError),
 }
+
+impl From<stereodnn_core::CoreError> for RuntimeError {
+    /// A value core refused (a maximum disparity): the request cannot be run.
+    fn from(e: stereodnn_core::CoreError) -> Self {
+        RuntimeError::BadSize(e.to_string())
+    }
+}
+
+impl From<stereodnn_core::weights_format::WeightsError> for RuntimeError {
+    fn from(e: stereodnn_core::weights_format::WeightsError) -> Self {
+        use stereodnn_core::weights_format::WeightsError as W;
+        match e {
+            W::Format { reason } => RuntimeError::Format { path: "<memory>".into(), reason },
+            W::Metadata { key, reason } => RuntimeError::Metadata { key: key.to_string(), reason },
+            W::UnknownPreset(e) => RuntimeError::UnknownPreset(e),
+            W::InvalidMaxDisparity(e) => RuntimeError::Metadata {
+                key: stereodnn_core::weights_format::KEY_MAX_DISP.into(),
+                reason: e.to_string(),
+            },
+            W::MissingTensor { name } => RuntimeError::MissingTensor(name),
+            W::TensorDtype { name, dtype } => RuntimeError::TensorDtype { name, dtype },
+            W::TensorShape { name, expected, found } => {
+                RuntimeError::TensorShape { name, expected, got: found }
+            }
+            W::NonFinite { name, index, .. } => RuntimeError::NonFinite { name, index },
+        }
+    }
+}
