@@ -179,7 +179,7 @@ impl Network {
         isa: Isa,
         weights: impl FnMut(&str, &[usize]) -> Vec<f32>,
     ) -> Result<Network, RuntimeError> {
-        let max_disp = MaxDisparity::new(max_disp, "max disparity")?;
+        let max_disp = MaxDisparity::new(max_disp, "requested")?;
         Self::build(&mut FnSource(weights), preset, max_disp, isa)
     }
 
@@ -318,7 +318,7 @@ impl Network {
     /// The same network run at another maximum disparity. Only soft-argmax presets allow it (their
     /// weights do not depend on D); the ML-argmax's 2D convs have D channels.
     pub fn with_max_disp(mut self, max_disp: usize) -> Result<Network, RuntimeError> {
-        let checked = MaxDisparity::new(max_disp, "max disparity")?;
+        let checked = MaxDisparity::new(max_disp, "requested")?;
         if !self.aggregator.is_empty() && max_disp != self.max_disp() {
             return Err(RuntimeError::BadSize(format!(
                 "the ml-argmax weights are for max disparity {} only (asked for {max_disp})",

@@ -314,7 +314,7 @@ fn infer_refuses_bad_max_disp() {
         ("-2", &["-2", "--max-disp"][..]),
         ("7", &["max disparity 7", "even"][..]),
         ("66", &["--max-disp 66", "larger than the image width", "64 px"][..]),
-        ("100000", &["--max-disp 100000", "larger than the image width"][..]),
+        ("100000", &["--max-disp 100000", "from 2 to 2048"][..]),
     ] {
         let o = infer(&l, &r, &out, &["--max-disp", d]);
         refused(&format!("--max-disp {d}"), &o, needles, Some(&out));
@@ -485,7 +485,7 @@ fn infer_refuses_bad_weights() {
         let args = ["infer", "--left", p(&l), "--right", p(&r), "--model", p(&big_d), "--engine", engine];
         let o = run(&[&args[..], &["--out", p(&out)]].concat());
         let needles =
-            ["ml_argmax_d100000.safetensors", "aggregator.convs.0.weight", "[100000, 100000, 3, 3]"];
+            ["ml_argmax_d100000.safetensors", "stereodnn.max_disp", "100000", "from 2 to 2048"];
         refused(&format!("ml-argmax D=100000 ({engine})"), &o, &needles, Some(&out));
     }
 
