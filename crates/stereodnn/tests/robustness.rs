@@ -484,8 +484,7 @@ fn infer_refuses_bad_weights() {
         let (l, r) = (fx("left.png"), fx("right.png"));
         let args = ["infer", "--left", p(&l), "--right", p(&r), "--model", p(&big_d), "--engine", engine];
         let o = run(&[&args[..], &["--out", p(&out)]].concat());
-        let needles =
-            ["ml_argmax_d100000.safetensors", "stereodnn.max_disp", "100000", "from 2 to 2048"];
+        let needles = ["ml_argmax_d100000.safetensors", "stereodnn.max_disp", "100000", "from 2 to 2048"];
         refused(&format!("ml-argmax D=100000 ({engine})"), &o, &needles, Some(&out));
     }
 
