@@ -7,7 +7,7 @@ and scale; SGBM's holes are black. Their photometric error, which needs no truth
 `stereodnn eval --dataset folder --root ../shared/data/oakd-unlabeled` reports.
 
     bash scripts/onnx_venv.sh && .venv/bin/pip install opencv-python-headless
-    .venv/bin/python scripts/oakd_contact_sheet.py --out docs/images/oakd_contact_sheet.png \
+    .venv/bin/python scripts/oakd_contact_sheet.py --out docs/images/oakd_contact_sheet.jpg --thumb-width 240 \
         [--bin target/release/stereodnn] [--model M] [--max-disp 64] [-- extra infer flags]
 """
 
@@ -69,8 +69,9 @@ def main():
         cv2.putText(header, label, (k * a.thumb_width + 6, 19), cv2.FONT_HERSHEY_SIMPLEX, 0.6, (0, 0, 0), 1,
                     cv2.LINE_AA)
     sheet = np.concatenate([header] + rows, axis=0)
-    tmp_out = a.out + ".tmp.png"
-    cv2.imwrite(tmp_out, sheet)
+    stem, ext = os.path.splitext(a.out)
+    tmp_out = stem + ".tmp" + (ext or ".png")
+    cv2.imwrite(tmp_out, sheet, [cv2.IMWRITE_JPEG_QUALITY, 88])
     os.replace(tmp_out, a.out)
     print(f"{a.out}: {len(rows)} pairs", file=sys.stderr)
 
