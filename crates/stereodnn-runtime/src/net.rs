@@ -200,38 +200,24 @@ impl Network {
             let (w, b) = r.layer(name, layer)?;
             let (co, ci, k, s, p) =
                 (layer.channels_out, layer.channels_in, layer.kernel, layer.stride, layer.padding);
-            Ok(match layer.kind {
-                LayerKind::Conv3d => Conv::new(
-                    isa,
-                    ConvSpec {
-                        name,
-                        weight: &w,
-                        bias: &b,
-                        co,
-                        ci,
-                        kernel: [k, k, k],
-                        stride_d: s,
-                        stride_hw: s,
-                        pad_d: p,
-                        pad_hw: p,
-                    },
-                ),
-                _ => Conv::new(
-                    isa,
-                    ConvSpec {
-                        name,
-                        weight: &w,
-                        bias: &b,
-                        co,
-                        ci,
-                        kernel: [1, k, k],
-                        stride_d: 1,
-                        stride_hw: s,
-                        pad_d: 0,
-                        pad_hw: p,
-                    },
-                ),
-            })
+            // A 3D conv strides and pads every axis alike; a 2D one has a depth-1 kernel and none.
+            let (kernel, stride_d, pad_d) = match layer.kind {
+                LayerKind::Conv3d => ([k, k, k], s, p),
+                _ => ([1, k, k], 1, 0),
+            };
+            let spec = ConvSpec {
+                name,
+                weight: &w,
+                bias: &b,
+                co,
+                ci,
+                kernel,
+                stride_d,
+                stride_hw: s,
+                pad_d,
+                pad_hw: p,
+            };
+            Ok(Conv::new(isa, spec))
         };
         let of = |r: &mut dyn WeightSource, layer: &Layer| conv(r, &layer.name, layer);
         let t = &table.features;

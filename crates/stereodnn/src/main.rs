@@ -10,7 +10,6 @@ mod cmd;
 mod disparity_input;
 mod pair;
 mod predict;
-mod progress;
 
 /// Depth from a rectified stereo pair (Smolyanskiy, Kamenev & Birchfield, CVPR-W 2018).
 #[derive(Parser)]

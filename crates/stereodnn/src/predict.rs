@@ -143,8 +143,3 @@ pub fn load(
         }
     }
 }
-
-/// How a refinement reads in messages.
-pub fn refine_label(refine: Option<Refinement>) -> String {
-    Refinement::label(refine)
-}

@@ -1,7 +1,7 @@
 //! `stereodnn bench`: inference time of the paper's Table 5 rows on the runtime and on the Burn
 //! model (same weights), optionally beside ONNX Runtime, and training-step time (`--train`).
 
-use crate::predict::{refine_label, ModelSource, ReadoutArgs, RefineArgs, Refinement};
+use crate::predict::{ModelSource, ReadoutArgs, RefineArgs, Refinement};
 use anyhow::{bail, Result};
 use std::time::Instant;
 use stereodnn_core::table5::{BenchRow, TABLE5};
@@ -310,7 +310,7 @@ pub fn run(args: Args) -> Result<()> {
     let readout = args.readout.readout()?;
     let refine = args.refine.refine()?;
     if !args.json {
-        println!("Readout: {readout} (ML-argmax has none). Refinement: {}.", refine_label(refine));
+        println!("Readout: {readout} (ML-argmax has none). Refinement: {}.", Refinement::label(refine));
         println!(
             "| row | runtime ms | runtime GFLOP/s | runtime peak MiB | refine ms | Burn ms | Burn peak MiB | speed-up | ORT ms | ORT peak MiB | runtime vs ORT |"
         );

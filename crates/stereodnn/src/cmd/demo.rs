@@ -4,7 +4,7 @@
 //! the demo runs from any folder (see `fixtures/aloe/README.md` for provenance and licence).
 
 use crate::pair::{check_out_dir, check_scale, infer_pair, load_predictor, write_outputs};
-use crate::predict::{refine_label, EngineKind, ReadoutArgs, RefineArgs};
+use crate::predict::{EngineKind, ReadoutArgs, RefineArgs, Refinement};
 use anyhow::{Context, Result};
 use std::path::PathBuf;
 
@@ -111,7 +111,7 @@ pub fn run(args: Args) -> Result<()> {
         if let Some(readout) = predictor.readout() {
             println!("readout     {readout}");
         }
-        println!("refinement  {}", refine_label(refine));
+        println!("refinement  {}", Refinement::label(refine));
         let with = if refine.is_some() { " (with the refinement)" } else { "" };
         println!("network     {:.0} ms{with}", result.network_ms);
         println!("D1-all      {}   (KITTI rule, background interpolation)", pct(s.d1_all_pct));

@@ -2,7 +2,7 @@
 //! error maps, and KITTI submissions. The work is done by `stereodnn-eval`; this file picks the
 //! dataset reader, loads the models and prints.
 
-use crate::predict::{refine_label, EngineKind, ModelSource, Predictor, ReadoutArgs, RefineArgs};
+use crate::predict::{EngineKind, ModelSource, Predictor, ReadoutArgs, RefineArgs, Refinement};
 use anyhow::{bail, Context, Result};
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
@@ -271,7 +271,7 @@ pub fn run(args: Args) -> Result<()> {
         if let Some(readout) = soft_argmax_readout {
             eprintln!("stereodnn: readout of soft-argmax networks: {readout}");
         }
-        eprintln!("stereodnn: refinement: {}", refine_label(refine));
+        eprintln!("stereodnn: refinement: {}", Refinement::label(refine));
     }
     if let Some((scene, ndisp)) = options.max_disp_by_image.iter().max_by(|a, b| a.1.total_cmp(b.1)) {
         let reach = full_size_px(predictors.iter().map(|p| p.max_disp()).min().unwrap_or(0));
@@ -320,7 +320,7 @@ pub fn run(args: Args) -> Result<()> {
     let mut report = EvalReport::new(reports)?;
     report.inference = stereodnn_eval::Inference {
         readout: soft_argmax_readout.map(|r| r.to_string()),
-        refinement: Some(refine_label(refine)),
+        refinement: Some(Refinement::label(refine)),
     };
     if let Some(out) = &args.out {
         write_report(out, &report, dataset, &slugs)

@@ -1,7 +1,7 @@
 //! `stereodnn infer`: disparity, depth, point cloud and top-down view of rectified pairs.
 
 use crate::pair::{check_mem_limit, check_out_dir, check_scale, infer_pair, load_predictor, write_outputs};
-use crate::predict::{refine_label, EngineKind, ReadoutArgs, RefineArgs};
+use crate::predict::{EngineKind, ReadoutArgs, RefineArgs, Refinement};
 use anyhow::{bail, Context, Result};
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -181,12 +181,12 @@ pub fn run(args: Args) -> Result<()> {
         predictor.max_disp(),
         args.engine,
         predictor.readout().map(|r| format!(", {r}")).unwrap_or_default(),
-        refine_label(refine)
+        Refinement::label(refine)
     );
 
     // The network's reach in output pixels, so a scaled run keeps the colours of a plain one.
     let colour_max_px = predictor.max_disp() as f32 / args.scale as f32;
-    let bar = (jobs.len() > 1).then(|| crate::progress::bar(jobs.len() as u64, "infer"));
+    let bar = (jobs.len() > 1).then(|| stereodnn_io::progress::bar(jobs.len() as u64, "infer", true));
     let t_all = Instant::now();
     let mut network_ms = Vec::with_capacity(jobs.len());
     for job in &jobs {
