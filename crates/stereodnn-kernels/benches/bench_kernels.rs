@@ -6,6 +6,7 @@
 use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion, Throughput};
 use stereodnn_kernels::conv::{Conv, ConvSpec, Deconv3d, Epilogue};
 use stereodnn_kernels::first_layer::FusedConcatConv;
+use stereodnn_kernels::winograd::Winograd3d;
 use stereodnn_kernels::{reference, Isa, Volume, VolumeShape};
 
 fn values(n: usize, seed: u32) -> Vec<f32> {
@@ -90,7 +91,7 @@ fn bench_conv3d(c: &mut Criterion) {
     ] {
         let conv_w = values(co * ci * 27, 5);
         let b = values(co, 6);
-        let conv = Conv::new(
+        let conv = Conv::new_direct(
             isa,
             ConvSpec {
                 name: "c",
@@ -110,9 +111,26 @@ fn bench_conv3d(c: &mut Criterion) {
         let mut out = conv.alloc_out(&input, 1, 1);
         g.throughput(Throughput::Elements(2 * conv.macs(d, h, w)));
         let id = format!("{d}x{h}x{w} {ci}->{co} s{s}");
-        g.bench_function(BenchmarkId::new("fast", &id), |bch| {
+        g.bench_function(BenchmarkId::new("direct", &id), |bch| {
             bch.iter(|| conv.forward(&input, &mut out, Epilogue::ELU).unwrap())
         });
+        let spec = ConvSpec {
+            name: "c",
+            weight: &conv_w,
+            bias: &b,
+            co,
+            ci,
+            kernel: [3, 3, 3],
+            stride_d: s,
+            stride_hw: s,
+            pad_d: 1,
+            pad_hw: 1,
+        };
+        if let Some(wino) = Winograd3d::new(isa, spec) {
+            g.bench_function(BenchmarkId::new("winograd", &id), |bch| {
+                bch.iter(|| wino.forward(&input, &mut out, Epilogue::ELU).unwrap())
+            });
+        }
         if naive {
             g.bench_function(BenchmarkId::new("naive", &id), |bch| {
                 bch.iter(|| reference::conv3d(&x, (ci, d, h, w), &conv_w, co, &b, s, 1))

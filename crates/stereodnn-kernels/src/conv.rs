@@ -15,6 +15,7 @@ use rayon::prelude::*;
 
 use crate::simd::{self, Isa, RowJob};
 use crate::volume::{round_up, Volume, VolumeShape};
+use crate::winograd::Winograd3d;
 use crate::KernelError;
 
 /// Weights packed for the micro-kernel: `[block][tap][ci][nr]`, output channels padded to `nr`.
@@ -103,7 +104,7 @@ impl<'a> Epilogue<'a> {
     pub const ELU: Epilogue<'static> = Epilogue { pre_elu: true, residual: None };
 }
 
-fn check_residual(out: &Volume, ep: &Epilogue, layer: &str) -> Result<(), KernelError> {
+pub(crate) fn check_residual(out: &Volume, ep: &Epilogue, layer: &str) -> Result<(), KernelError> {
     if let Some(r) = ep.residual {
         if r.dims() != out.dims() || r.cs != out.cs || r.pad_d != out.pad_d || r.pad_hw != out.pad_hw {
             return Err(KernelError::Shape {
@@ -117,7 +118,7 @@ fn check_residual(out: &Volume, ep: &Epilogue, layer: &str) -> Result<(), Kernel
 }
 
 /// Apply the epilogue to the output row at `row_off` (its `len = w · cs` interior floats are contiguous).
-fn row_epilogue(isa: Isa, out: SyncPtr, len: usize, ep: &Epilogue, row_off: usize) {
+pub(crate) fn row_epilogue(isa: Isa, out: SyncPtr, len: usize, ep: &Epilogue, row_off: usize) {
     if !ep.pre_elu && ep.residual.is_none() {
         return;
     }
@@ -144,6 +145,9 @@ pub struct Conv {
     pub(crate) ci: usize,
     pub(crate) co: usize,
     pub(crate) packed: Packed,
+    /// The same layer by Winograd's F(2×2×2, 3×3×3), which [`Conv::forward`] runs where it is
+    /// faster than the direct kernel.
+    winograd: Option<Box<Winograd3d>>,
 }
 
 /// What a [`Conv`] computes: its weights in PyTorch layout and its geometry.
@@ -172,11 +176,31 @@ pub struct ConvSpec<'a> {
 }
 
 impl Conv {
-    /// The layer of `spec`, its weights packed for `isa`.
+    /// The layer of `spec`, its weights packed for `isa`, run by the fastest kernel for its shape:
+    /// 3×3×3 stride-1 layers of at least [`Conv::WINOGRAD_MIN_CHANNELS`] input and output channels
+    /// by [`Winograd3d`] (the same results to float rounding), the rest by the direct kernel.
     ///
     /// Panics if the weight or bias length disagrees with the shape, or the kernel has more than
     /// 27 taps (the callers build specs from shapes they have checked).
     pub fn new(isa: Isa, spec: ConvSpec) -> Self {
+        let mut conv = Self::new_direct(isa, spec);
+        if spec.ci >= Self::WINOGRAD_MIN_CHANNELS && spec.co >= Self::WINOGRAD_MIN_CHANNELS {
+            // Both kernels must write the one output layout the callers allocate.
+            conv.winograd = Winograd3d::new(isa, spec).filter(|w| w.out_cs() == conv.out_cs()).map(Box::new);
+        }
+        conv
+    }
+
+    /// Below this many input or output channels the direct kernel is at least as fast as
+    /// Winograd's (`cargo bench -p stereodnn-kernels -- conv3d`, AVX2: at 16 → 16 Winograd takes
+    /// 0.9–1.5× the direct time, at 32 → 32 about 0.5–0.65×, at 64 → 64 0.3–0.5×): its transforms
+    /// cost per channel, its savings per channel pair.
+    pub const WINOGRAD_MIN_CHANNELS: usize = 32;
+
+    /// The layer of `spec` by the direct kernel only (for comparisons; [`Conv::new`] picks).
+    ///
+    /// Panics as [`Conv::new`].
+    pub fn new_direct(isa: Isa, spec: ConvSpec) -> Self {
         let ConvSpec { name, weight, bias, co, ci, kernel: [kd, kh, kw], stride_d, stride_hw, pad_d, pad_hw } =
             spec;
         assert_eq!(weight.len(), co * ci * kd * kh * kw, "{name}: weight length");
@@ -191,7 +215,29 @@ impl Conv {
             isa.tile_for(co).1
         };
         let packed = Packed::new(isa, nr, ntaps, ci, co, bias, |t, i, o| weight[(o * ci + i) * ntaps + t]);
-        Conv { name: name.to_string(), kd, kh, kw, stride_d, stride_hw, pad_d, pad_hw, ci, co, packed }
+        Conv {
+            name: name.to_string(),
+            kd,
+            kh,
+            kw,
+            stride_d,
+            stride_hw,
+            pad_d,
+            pad_hw,
+            ci,
+            co,
+            packed,
+            winograd: None,
+        }
+    }
+
+    /// Which kernel [`Conv::forward`] runs: `"winograd"` or `"direct"`.
+    pub fn algorithm(&self) -> &'static str {
+        if self.winograd.is_some() {
+            "winograd"
+        } else {
+            "direct"
+        }
     }
 
     /// Output grid `(d, h, w)` for an input grid.
@@ -220,9 +266,9 @@ impl Conv {
         (a * b * c) as u64 * (self.ci * self.co * self.kd * self.kh * self.kw) as u64
     }
 
-    /// Bytes of the packed weights.
+    /// Bytes of the packed weights (both kernels' where both are kept).
     pub fn weight_bytes(&self) -> usize {
-        self.packed.bytes()
+        self.packed.bytes() + self.winograd.as_ref().map_or(0, |w| w.weight_bytes())
     }
 
     /// A zero output volume for `input` with padding `(pad_d, pad_hw)`.
@@ -248,6 +294,9 @@ impl Conv {
                 ),
                 got: format!("input {:?}, output {:?}", input.dims(), out.dims()),
             });
+        }
+        if let Some(w) = &self.winograd {
+            return w.forward(input, out, ep);
         }
         let origin = (-(self.pad_d as isize), -(self.pad_hw as isize), -(self.pad_hw as isize));
         self.forward_window(input, out, ep, origin)
@@ -763,26 +812,27 @@ mod tests {
         let b = rand_vec(co, seed + 2);
         let res_dims = ((d - 1) / stride + 1, (h - 1) / stride + 1, (w - 1) / stride + 1);
         let res = rand_vec(co * res_dims.0 * res_dims.1 * res_dims.2, seed + 3);
-        let conv = Conv::new(
-            isa,
-            ConvSpec {
-                name: "t",
-                weight: &wt,
-                bias: &b,
-                co,
-                ci,
-                kernel: [3, 3, 3],
-                stride_d: stride,
-                stride_hw: stride,
-                pad_d: 1,
-                pad_hw: 1,
-            },
-        );
+        let spec = ConvSpec {
+            name: "t",
+            weight: &wt,
+            bias: &b,
+            co,
+            ci,
+            kernel: [3, 3, 3],
+            stride_d: stride,
+            stride_hw: stride,
+            pad_d: 1,
+            pad_hw: 1,
+        };
         let input = Volume::from_planar(&x, (d, h, w, ci), round_up(ci, 16), 1, 1);
-        let (od, oh, ow) = conv.out_dims(d, h, w);
+        let direct = Conv::new_direct(isa, spec);
+        let (od, oh, ow) = direct.out_dims(d, h, w);
         assert_eq!((od, oh, ow), res_dims);
-        let resv = Volume::from_planar(&res, (od, oh, ow, co), conv.out_cs(), 1, 1);
-        for (pre, with_res) in [(true, false), (false, false), (true, true), (false, true)] {
+        let resv = Volume::from_planar(&res, (od, oh, ow, co), direct.out_cs(), 1, 1);
+        let cases = [(true, false), (false, false), (true, true), (false, true)];
+        for (conv, (pre, with_res)) in
+            [direct, Conv::new(isa, spec)].iter().flat_map(|c| cases.iter().map(move |&case| (c, case)))
+        {
             let mut out = conv.alloc_out(&input, 1, 1);
             let ep = Epilogue { pre_elu: pre, residual: if with_res { Some(&resv) } else { None } };
             conv.forward(&input, &mut out, ep).unwrap();
@@ -791,7 +841,8 @@ mod tests {
             let err = max_abs_diff(&out.to_planar(), &want);
             assert!(
                 err < 1e-4,
-                "{isa:?} conv3d {ci}->{co} {d}x{h}x{w} s{stride} pre={pre} res={with_res}: {err}"
+                "{isa:?} conv3d ({}) {ci}->{co} {d}x{h}x{w} s{stride} pre={pre} res={with_res}: {err}",
+                conv.algorithm()
             );
             assert!(out.border_is_zero(), "border written");
         }
@@ -807,6 +858,33 @@ mod tests {
             conv3d_case(isa, (32, 16), (4, 6, 27), 2, 5);
             conv3d_case(isa, (1, 32), (3, 3, 30), 1, 6);
         }
+    }
+
+    #[test]
+    fn new_runs_winograd_on_wide_3x3x3_stride_1_layers_only() {
+        let isa = Isa::detect();
+        let pick = |ci: usize, co: usize, k: [usize; 3], s: usize| {
+            let (wt, b) = (vec![0.5; co * ci * k.iter().product::<usize>()], vec![0.0; co]);
+            let spec = ConvSpec {
+                name: "t",
+                weight: &wt,
+                bias: &b,
+                co,
+                ci,
+                kernel: k,
+                stride_d: s,
+                stride_hw: s,
+                pad_d: k[0] / 2,
+                pad_hw: 1,
+            };
+            Conv::new(isa, spec).algorithm()
+        };
+        assert_eq!(pick(32, 32, [3, 3, 3], 1), "winograd");
+        assert_eq!(pick(64, 128, [3, 3, 3], 1), "winograd");
+        assert_eq!(pick(16, 16, [3, 3, 3], 1), "direct");
+        assert_eq!(pick(16, 32, [3, 3, 3], 1), "direct");
+        assert_eq!(pick(32, 32, [3, 3, 3], 2), "direct");
+        assert_eq!(pick(32, 32, [1, 3, 3], 1), "direct");
     }
 
     #[test]

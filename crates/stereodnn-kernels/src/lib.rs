@@ -13,6 +13,8 @@
 //!   weight gradient, for the training step's custom ops.
 //! - [`wgrad`]: weight gradients of any (transposed) convolution, the vector kernel where it
 //!   applies and blocked GEMMs elsewhere.
+//! - [`winograd`]: the 3×3×3 stride-1 convolution by Winograd's F(2×2×2, 3×3×3), 3.4× fewer
+//!   multiplications than the direct kernel, the same results to float rounding.
 //! - [`reference`]: naive, obviously-correct versions (f64 sums) that the tests check each kernel
 //!   against, and deterministic test inputs.
 #![deny(missing_docs)]
@@ -25,6 +27,7 @@ pub mod simd;
 mod soft_argmax;
 pub mod volume;
 pub mod wgrad;
+pub mod winograd;
 
 #[cfg(test)]
 pub(crate) mod testutil;

@@ -21,6 +21,7 @@ use stereodnn_kernels::conv::{Conv, Epilogue, Strided, SyncPtr};
 use stereodnn_kernels::first_layer::{correlation_volume, FusedScratch};
 pub use stereodnn_kernels::soft_argmax;
 use stereodnn_kernels::volume::{round_up, Volume, VolumeShape};
+use stereodnn_kernels::winograd::Winograd3d;
 use stereodnn_kernels::Isa;
 use stereodnn_refine::Estimate;
 
@@ -238,7 +239,12 @@ pub fn estimate_peak_bytes(
     let net = Network::zeros(preset, max_disp, Isa::detect())?;
     let plan = Plan::new(&net, height, width)?;
     let io = 2 * 3 * height * width + 2 * height * width;
-    Ok(((plan.floats(&net) + io) * 4 + net.weight_bytes()) as u64)
+    Ok(((plan.floats(&net) + io) * 4 + net.weight_bytes() + transient_bytes()) as u64)
+}
+
+/// The kernels' per-call buffers beyond the workspace: each rayon worker's Winograd blocks.
+pub(crate) fn transient_bytes() -> usize {
+    rayon::current_num_threads() * Winograd3d::SCRATCH_BYTES_PER_THREAD
 }
 
 /// A network plus the workspace of the last input size.

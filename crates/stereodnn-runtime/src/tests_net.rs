@@ -378,7 +378,9 @@ fn bad_inputs_are_reported_and_memory_is_estimated() {
     engine.prepare(13, 21).unwrap();
     let est = estimate_peak_bytes(Preset::Tiny, 8, 13, 21).unwrap();
     let ws = engine.workspace_bytes() as u64;
-    assert!(ws > 0 && ws <= est && est < ws + 4 * 1024 * 1024, "workspace {ws} vs estimate {est}");
+    // Beyond the workspace: the packed weights, the kernels' per-call buffers and the images.
+    let extra = (engine.network().weight_bytes() + crate::engine::transient_bytes()) as u64;
+    assert!(ws > 0 && ws <= est && est < ws + extra + (1 << 20), "workspace {ws} vs estimate {est}");
     // The paper's largest row stays within a few GB.
     let big = estimate_peak_bytes(Preset::Baseline, 136, 321, 1025).unwrap();
     assert!(big < 4 << 30, "{big}");
