@@ -57,7 +57,7 @@ pub enum PredictError {
     /// A refinement pools the mirrored pair's estimate, which a left-only network cannot give.
     #[error(
         "model {label} is a {preset} network, trained for the left view only: it gives no estimate \
-         from the mirrored pair (--refine mirror-median, the default); use --refine median"
+         from the mirrored pair (--refine mirror-median); use --refine median (the default)"
     )]
     NoRightView {
         /// The model's label.

@@ -3,7 +3,7 @@
 
 use crate::PredictError;
 use stereodnn_core::{DisparityMap, ImageRgb};
-use stereodnn_refine::{Estimate, SegmentPlanes, WeightedMedian};
+use stereodnn_refine::{Estimate, OutOfViewFill, SegmentPlanes, WeightedMedian};
 
 /// A refinement of the network's left disparity, engine-independent.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -14,13 +14,21 @@ pub struct Refinement {
     pub mirrored_pair: bool,
     /// The plane fits over plain segments that follow the filter, if any.
     pub planes: Option<SegmentPlanes>,
+    /// The fill of the left border's out-of-view strip, last, if any.
+    pub border: Option<OutOfViewFill>,
 }
 
 impl Refinement {
-    /// The default of the commands (`mirror-median`): the median pooled from the network's
-    /// estimate and the mirrored pair's, votes weighted by confidence, then the plane fits.
-    pub const DEFAULT: Self =
-        Self { filter: WeightedMedian::DEFAULT, mirrored_pair: true, planes: Some(SegmentPlanes::DEFAULT) };
+    /// The default of the commands (`median`): the median over the network's estimate, the
+    /// plane fits, then the out-of-view fill. Chosen by accuracy per second on the six real
+    /// validation pairs (docs/RESULTS.md): pooling the mirrored pair's estimate runs the network
+    /// twice for 0.1–0.4 points of mean D1.
+    pub const DEFAULT: Self = Self {
+        filter: WeightedMedian::DEFAULT_UNWEIGHTED,
+        mirrored_pair: false,
+        planes: Some(SegmentPlanes::DEFAULT),
+        border: Some(OutOfViewFill::DEFAULT),
+    };
 
     /// Whether the filter weighs votes by the network's confidence (so the estimates need it).
     pub fn uses_confidence(&self) -> bool {
@@ -41,9 +49,13 @@ impl Refinement {
         } else {
             self.filter.apply_votes(&[raw.vote()], left)?
         };
-        match &self.planes {
-            Some(planes) => Ok(planes.apply(&filtered, left)?),
-            None => Ok(filtered),
+        let planed = match &self.planes {
+            Some(planes) => planes.apply(&filtered, left)?,
+            None => filtered,
+        };
+        match &self.border {
+            Some(fill) => Ok(fill.apply(&planed)?),
+            None => Ok(planed),
         }
     }
 
@@ -61,6 +73,9 @@ impl std::fmt::Display for Refinement {
         }
         if let Some(planes) = &self.planes {
             write!(f, ", then {planes}")?;
+        }
+        if let Some(fill) = &self.border {
+            write!(f, ", then {fill}")?;
         }
         Ok(())
     }

@@ -5,10 +5,13 @@
 //!   the network's confidence there.
 //! - [`SegmentPlanes`]: robust plane fits over the left image's plain colour regions, applied after
 //!   the median.
+//! - [`OutOfViewFill`]: the left border's strip whose match lies outside the right image, filled
+//!   from the first matched pixels of each row.
 //! - [`Estimate`]: a map with its confidence, what an engine hands over; [`Estimate::mirrored`]
 //!   brings an estimate of the mirrored pair back to the original image.
 #![deny(missing_docs)]
 
+pub mod border;
 pub mod estimate;
 pub mod median;
 pub mod planes;
@@ -16,6 +19,7 @@ pub mod planes;
 #[cfg(test)]
 pub(crate) mod testutil;
 
+pub use border::OutOfViewFill;
 pub use estimate::{Estimate, Vote};
 pub use median::WeightedMedian;
 pub use planes::SegmentPlanes;

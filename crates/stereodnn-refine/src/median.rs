@@ -41,12 +41,15 @@ impl WeightedMedian {
     /// Exponent of the confidence in a vote's weight: of 0, 4, 8 and 16 on the synthetic sets,
     /// 8 and 16 gain a little more D1 but lose more EPE; 0 is colour only.
     pub const DEFAULT_CONFIDENCE_EXPONENT: f32 = 4.0;
-    /// The filter the commands use unless told otherwise.
+    /// The filter the commands pool two estimates with unless told otherwise.
     pub const DEFAULT: Self = Self {
         radius_px: Self::DEFAULT_RADIUS_PX,
         sigma_color_levels: Self::DEFAULT_SIGMA_COLOR_LEVELS,
         confidence_exponent: Self::DEFAULT_CONFIDENCE_EXPONENT,
     };
+    /// The filter the commands run over one estimate unless told otherwise: colour weights only
+    /// (the confidences decide between two estimates; over one they change little).
+    pub const DEFAULT_UNWEIGHTED: Self = Self { confidence_exponent: 0.0, ..Self::DEFAULT };
 
     /// A filter of half-width `radius_px` (≥ 1) and colour scale `sigma_color_levels` (> 0, in
     /// 8-bit levels), with colour weights only ([`WeightedMedian::with_confidence_exponent`] adds

@@ -5,7 +5,7 @@
 use anyhow::{bail, Result};
 use stereodnn_core::Readout;
 pub use stereodnn_predict::{auto_max_disp, ModelSource, Predictor, Refinement};
-use stereodnn_refine::{SegmentPlanes, WeightedMedian};
+use stereodnn_refine::{OutOfViewFill, SegmentPlanes, WeightedMedian};
 
 /// Which implementation runs the network.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
@@ -61,13 +61,13 @@ pub enum RefineKind {
     /// The weighted median of `median`, its votes pooled from two estimates: the network's, and
     /// a second from the mirrored pair (both images mirrored left-right and swapped; the network's
     /// right view of it mirrored back), each vote also weighted by the network's confidence there
-    /// (the probability mass of the readout's window, to the 4th power). The network runs twice;
-    /// D1-all about 0.3 points lower on the synthetic sets than `median`. Needs a network trained
-    /// with a right view (all presets but single-tower).
+    /// (the probability mass of the readout's window, to the 4th power). The network runs twice,
+    /// for 0.1–0.4 points of mean D1 on the real validation pairs. Needs a network trained with a
+    /// right view (all presets but single-tower).
     MirrorMedian,
-    /// A weighted median over the window of --refine-radius-px, each neighbour weighted by its
-    /// colour's likeness to the centre pixel's (--refine-sigma-color): depth edges move onto
-    /// colour edges, and no value between two surfaces is made up.
+    /// The default: a weighted median over the window of --refine-radius-px, each neighbour
+    /// weighted by its colour's likeness to the centre pixel's (--refine-sigma-color): depth edges
+    /// move onto colour edges, and no value between two surfaces is made up.
     Median,
     /// The network's disparity as it comes (as the paper reports it, and the ONNX graph gives it).
     None,
@@ -77,7 +77,7 @@ pub enum RefineKind {
 #[derive(clap::Args, Debug, Clone, Copy)]
 pub struct RefineArgs {
     /// Post-filter of the network's disparity, guided by the left image.
-    #[arg(long, value_enum, default_value_t = RefineKind::MirrorMedian)]
+    #[arg(long, value_enum, default_value_t = RefineKind::Median)]
     pub refine: RefineKind,
     /// Half-width of the median's window in pixels at network resolution; default 5.
     #[arg(long)]
@@ -92,6 +92,12 @@ pub struct RefineArgs {
     /// to match inside a surface without texture.
     #[arg(long)]
     pub no_planes: bool,
+    /// Leave the left border's out-of-view strip as the network guessed it: by default, a left
+    /// pixel whose match would lie left of the right image (disparity > its column) takes, row by
+    /// row, the disparity of the first run of 16 matched pixels to its right, as classical
+    /// pipelines fill their invalid border.
+    #[arg(long)]
+    pub no_border_fill: bool,
 }
 
 impl RefineArgs {
@@ -102,8 +108,12 @@ impl RefineArgs {
             RefineKind::MirrorMedian => true,
             RefineKind::Median => false,
             RefineKind::None => {
-                if self.refine_radius_px.is_some() || self.refine_sigma_color.is_some() || self.no_planes {
-                    bail!("--refine-radius-px, --refine-sigma-color and --no-planes apply to --refine median and mirror-median only (given with --refine none)")
+                if self.refine_radius_px.is_some()
+                    || self.refine_sigma_color.is_some()
+                    || self.no_planes
+                    || self.no_border_fill
+                {
+                    bail!("--refine-radius-px, --refine-sigma-color, --no-planes and --no-border-fill apply to --refine median and mirror-median only (given with --refine none)")
                 }
                 return Ok(None);
             }
@@ -120,7 +130,8 @@ impl RefineArgs {
             filter
         };
         let planes = (!self.no_planes).then_some(SegmentPlanes::DEFAULT);
-        Ok(Some(Refinement { filter, mirrored_pair, planes }))
+        let border = (!self.no_border_fill).then_some(OutOfViewFill::DEFAULT);
+        Ok(Some(Refinement { filter, mirrored_pair, planes, border }))
     }
 }
 

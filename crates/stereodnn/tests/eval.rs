@@ -268,23 +268,28 @@ fn the_readout_and_the_refinement_reach_both_engines_and_eval() {
         run_ok(&[&args[..], extra, &["--out", s(&out)]].concat());
         stereodnn_io::pfm::read_pfm(&out.join("disparity.pfm")).unwrap().values_px().to_vec()
     };
-    let peak = infer("peak", &[]);
+    // The mirrored pair pooled (`mirror-median`), without the border fill, for the library check below.
+    let peak = infer("peak", &["--refine", "mirror-median", "--no-border-fill"]);
+    let default = infer("default", &[]);
     // `median` is the weighted median of the network's own map, guided by the left image.
     let raw = infer("raw", &["--refine", "none"]);
-    let single = infer("median", &["--refine", "median"]);
+    let single = infer("median", &["--refine", "median", "--no-border-fill"]);
     let guide = stereodnn_io::read_image(&left).unwrap();
     let raw_map = DisparityMap::from_dense(96, 48, raw.clone()).unwrap();
     let filter = stereodnn_refine::WeightedMedian::DEFAULT;
     // Both are followed by the plane fits over plain segments unless --no-planes.
     let planes = stereodnn_refine::SegmentPlanes::DEFAULT;
     let refined = filter.apply(&raw_map, &guide).unwrap();
-    let unplaned = infer("median-no-planes", &["--refine", "median", "--no-planes"]);
+    let unplaned = infer("median-no-planes", &["--refine", "median", "--no-planes", "--no-border-fill"]);
     assert_eq!(refined.values_px(), &unplaned[..], "infer's median is not the library's");
     let planed = planes.apply(&refined, &guide).unwrap();
     assert_eq!(planed.values_px(), &single[..], "infer's median and planes are not the library's");
+    // The default is `median` with the out-of-view fill of the left border last.
+    let filled = stereodnn_refine::OutOfViewFill::DEFAULT.apply(&planed).unwrap();
+    assert_eq!(filled.values_px(), &default[..], "infer's default is not the library's median, planes, fill");
     assert!(raw != single, "the refinement changed nothing");
-    // The default pools the mirrored pair's estimate into the same filter, each vote weighted by
-    // the network's confidence.
+    // `mirror-median` pools the mirrored pair's estimate into the same filter, each vote weighted
+    // by the network's confidence.
     let readout = stereodnn_core::Readout::Peak { radius_px: stereodnn_core::Readout::DEFAULT_RADIUS_PX };
     let net = stereodnn_runtime::Network::load(&model, None).unwrap().with_readout(readout);
     let mut engine = stereodnn_runtime::Engine::new(net);
@@ -299,13 +304,24 @@ fn the_readout_and_the_refinement_reach_both_engines_and_eval() {
     let colour_only = filter.apply_pooled(&[&first.disparity, &second.disparity], &guide).unwrap();
     let colour_only = planes.apply(&colour_only, &guide).unwrap();
     assert!(colour_only.values_px() != &peak[..], "the confidences changed nothing");
-    let narrow = infer("narrow", &["--refine-radius-px", "1", "--refine-sigma-color", "5"]);
+    let narrow = infer(
+        "narrow",
+        &[
+            "--refine",
+            "mirror-median",
+            "--no-border-fill",
+            "--refine-radius-px",
+            "1",
+            "--refine-sigma-color",
+            "5",
+        ],
+    );
     assert!(narrow != peak, "--refine-radius-px / --refine-sigma-color are ignored");
     let full = infer("full", &["--readout", "full"]);
     // The median keeps the taps' whole values; the plane fits would not.
     let argmax = infer("argmax", &["--peak-radius-px", "0", "--no-planes"]);
     let gap = |a: &[f32], b: &[f32]| a.iter().zip(b).map(|(x, y)| (x - y).abs()).fold(0.0, f32::max);
-    assert!(gap(&peak, &full) > 0.1, "the default (peak) readout equals the full one");
+    assert!(gap(&default, &full) > 0.1, "the default (peak) readout equals the full one");
     assert!(argmax.iter().all(|d| d.fract() == 0.0), "radius 0 is the plain argmax");
     // The Burn model reads out alike. Only the full readout without refinement is close
     // everywhere: the peak readout may flip where two disparities nearly tie, and the weighted
@@ -326,11 +342,11 @@ fn the_readout_and_the_refinement_reach_both_engines_and_eval() {
     let full_median = median_gap(&full, &full_burn);
     assert!(full_median < 1e-3, "full: runtime and Burn differ, median {full_median}");
     let peak_burn = infer("peak-burn", &["--engine", "burn"]);
-    let peak_median = median_gap(&peak, &peak_burn);
+    let peak_median = median_gap(&default, &peak_burn);
     assert!(peak_median < 1e-3, "peak: runtime and Burn differ, median {peak_median}");
     // eval scores what infer writes, readout included.
     let out = dir.path().join("eval");
-    for (readout, want) in [("full", &full), ("peak", &peak)] {
+    for (readout, want) in [("full", &full), ("peak", &default)] {
         let args = ["eval", "--dataset", "synthetic", "--root", s(&synth), "--model", s(&model)];
         let opts = ["--max-disp", "16", "--readout", readout, "--save-pred", "--quiet", "--out", s(&out)];
         let table = run_ok(&[&args[..], &opts].concat());

@@ -488,8 +488,8 @@ fn infer_refuses_bad_weights() {
         refused(&format!("ml-argmax D=100000 ({engine})"), &o, &needles, Some(&out));
     }
 
-    // A single-tower network has no trained right view: the default refinement (which needs one)
-    // is refused with the way out, on both engines, and `--refine median` runs.
+    // A single-tower network has no trained right view: `--refine mirror-median` (which needs one)
+    // is refused with the way out, on both engines, and the default (`median`) runs.
     let single =
         stereodnn_model::StereoNetConfig::preset(stereodnn_model::Preset::SingleTower, 16).init(&device);
     let single_path = d.join("single.safetensors");
@@ -504,15 +504,15 @@ fn infer_refuses_bad_weights() {
         let (l, r) = (fx("left.png"), fx("right.png"));
         let args =
             ["infer", "--left", p(&l), "--right", p(&r), "--model", p(&single_path), "--engine", engine];
-        let o = run(&[&args[..], &["--out", p(&out)]].concat());
+        let o = run(&[&args[..], &["--refine", "mirror-median", "--out", p(&out)]].concat());
         refused(
             &format!("single-tower, mirror-median ({engine})"),
             &o,
             &["single-tower", "--refine median"],
             Some(&out),
         );
-        let o = run(&[&args[..], &["--refine", "median", "--out", p(&out)]].concat());
-        worked(&format!("single-tower, median ({engine})"), &o);
+        let o = run(&[&args[..], &["--out", p(&out)]].concat());
+        worked(&format!("single-tower, default median ({engine})"), &o);
     }
 
     let out = d.join("out-missing");

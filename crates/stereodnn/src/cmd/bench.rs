@@ -37,7 +37,7 @@ pub struct Args {
     /// Time training steps instead: tiny and small at 512×256×64 and 256×128×64, or the preset of
     /// --model, and --width/--height/--max-disp where given (with the full readout, training's
     /// default: --readout is refused here).
-    #[arg(long, conflicts_with_all = ["readout", "peak_radius_px", "refine", "refine_radius_px", "refine_sigma_color", "no_planes"])]
+    #[arg(long, conflicts_with_all = ["readout", "peak_radius_px", "refine", "refine_radius_px", "refine_sigma_color", "no_planes", "no_border_fill"])]
     pub train: bool,
     /// One JSON object per row on stdout.
     #[arg(long)]

@@ -87,6 +87,8 @@ pub fn run(args: Args) -> Result<()> {
                 "sigma_color_levels": m.filter.sigma_color_levels(),
                 "mirrored_pair": m.mirrored_pair,
                 "confidence_exponent": m.filter.confidence_exponent(),
+                "planes": m.planes.is_some(),
+                "border_fill_run_px": m.border.map(|b| b.run_px()),
             })),
             "scale": args.scale,
             "network_ms": result.network_ms,
