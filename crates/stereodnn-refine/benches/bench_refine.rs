@@ -43,5 +43,39 @@ fn bench_refine(c: &mut Criterion) {
     group.finish();
 }
 
-criterion_group!(benches, bench_refine);
+/// The weighted median at the product's size, 740×500, with the default filter: one map with its
+/// confidence (`--refine median`) and two pooled maps with theirs (`mirror-median`, the default).
+/// The guide is on the 8-bit grid, as a decoded PNG or JPEG is.
+fn bench_median_740x500(c: &mut Criterion) {
+    let (w, h) = (740, 500);
+    let noise = values(w * h * 3, 11);
+    let step = |x: usize, y: usize| ((x / 60 + y / 45) % 3) as f32;
+    let map = |seed: u32| {
+        let jitter = values(w * h, seed);
+        let d: Vec<f32> =
+            (0..w * h).map(|i| 10.0 + 20.0 * step(i % w, i / w) + 0.02 * (i % w) as f32 + jitter[i]).collect();
+        stereodnn_core::DisparityMap::from_dense(w, h, d).unwrap()
+    };
+    let confidence = |seed: u32| -> Vec<f32> { values(w * h, seed).iter().map(|v| 0.5 + 0.9 * v).collect() };
+    let guide: Vec<f32> = (0..3 * w * h)
+        .map(|i| ((0.2 + 0.25 * step(i % w, (i / w) % h) + 0.03 * noise[i]) * 255.0).round() / 255.0)
+        .collect();
+    let guide = stereodnn_core::ImageRgb::from_planar(w, h, guide).unwrap();
+    let (first, second) = (map(3), map(5));
+    let (c1, c2) = (confidence(13), confidence(17));
+    let one = [stereodnn_refine::Vote { disparity: &first, confidence: Some(&c1) }];
+    let two = [one[0], stereodnn_refine::Vote { disparity: &second, confidence: Some(&c2) }];
+    let filter = stereodnn_refine::WeightedMedian::DEFAULT;
+    let mut group = c.benchmark_group("refine");
+    group.sample_size(10);
+    group.throughput(Throughput::Elements((w * h) as u64));
+    for (name, votes) in [("one_map_confidence", &one[..]), ("two_maps_confidence", &two[..])] {
+        group.bench_with_input(BenchmarkId::new("weighted_median_740x500", name), votes, |b, v| {
+            b.iter(|| filter.apply_votes(v, &guide).unwrap())
+        });
+    }
+    group.finish();
+}
+
+criterion_group!(benches, bench_refine, bench_median_740x500);
 criterion_main!(benches);
