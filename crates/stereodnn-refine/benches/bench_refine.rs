@@ -52,8 +52,9 @@ fn bench_median_740x500(c: &mut Criterion) {
     let step = |x: usize, y: usize| ((x / 60 + y / 45) % 3) as f32;
     let map = |seed: u32| {
         let jitter = values(w * h, seed);
-        let d: Vec<f32> =
-            (0..w * h).map(|i| 10.0 + 20.0 * step(i % w, i / w) + 0.02 * (i % w) as f32 + jitter[i]).collect();
+        let d: Vec<f32> = (0..w * h)
+            .map(|i| 10.0 + 20.0 * step(i % w, i / w) + 0.02 * (i % w) as f32 + jitter[i])
+            .collect();
         stereodnn_core::DisparityMap::from_dense(w, h, d).unwrap()
     };
     let confidence = |seed: u32| -> Vec<f32> { values(w * h, seed).iter().map(|v| 0.5 + 0.9 * v).collect() };
