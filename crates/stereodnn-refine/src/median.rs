@@ -15,9 +15,10 @@
 //! Cost: `(2r + 1)²` taps per pixel, each a colour weight (vectorised, no `exp` call) and a step
 //! of the walk that finds the median in the window's taps, which are kept in value order as the
 //! window slides along a row (a column of `2r + 1` taps per map leaves and one enters, merged in
-//! one pass); rows run on the rayon pool. About 0.75 µs per pixel and core at the default radius
-//! with one map, 1.5 µs with two. The result is the definition's to float rounding: a value differs
-//! only where the weight below it is within rounding of half the total (a tie).
+//! one pass); rows run on the rayon pool. About 0.7 µs per pixel and core at the default radius
+//! with one map, 1.2 µs with two (AVX2; the colour weights take a third longer on SSE2 alone). The
+//! result is the definition's to float rounding: a value differs only where the weight below it
+//! is within rounding of half the total (a tie).
 
 use rayon::prelude::*;
 use stereodnn_core::{DisparityMap, ImageRgb};
@@ -121,6 +122,17 @@ impl WeightedMedian {
     /// raised to the filter's exponent: where the network was unsure (occlusions, plain regions,
     /// the side of an edge it blurred) the surer neighbours and the other estimate outvote it.
     pub fn apply_votes(&self, votes: &[Vote], guide: &ImageRgb) -> Result<DisparityMap, RefineError> {
+        self.apply_votes_with(votes, guide, colour_weights_for_this_cpu())
+    }
+
+    /// [`WeightedMedian::apply_votes`] with the window's colour weights computed by
+    /// `colour_weights` (the tests pick each form).
+    fn apply_votes_with(
+        &self,
+        votes: &[Vote],
+        guide: &ImageRgb,
+        colour_weights: ColourWeights,
+    ) -> Result<DisparityMap, RefineError> {
         let Some(first) = votes.first() else {
             return Err(RefineError::BadSetting("weighted median: no disparity map to filter".into()));
         };
@@ -182,7 +194,16 @@ impl WeightedMedian {
                 sources.len()
             )));
         }
-        let inputs = Inputs { sources: &sources, planes, valid: &valid, w, h, r, neg_inv_two_sigma_sq };
+        let inputs = Inputs {
+            sources: &sources,
+            planes,
+            valid: &valid,
+            w,
+            h,
+            r,
+            neg_inv_two_sigma_sq,
+            colour_weights,
+        };
         let mut out = vec![0.0f32; w * h];
         out.par_chunks_mut(w).enumerate().for_each_init(
             || RowScratch::new(&inputs),
@@ -210,17 +231,19 @@ struct Inputs<'a> {
     r: usize,
     /// `−1 / 2σ²`, σ in the guide's unit.
     neg_inv_two_sigma_sq: f32,
+    colour_weights: ColourWeights,
 }
 
 /// One tap of a window, ordered by value: the disparity's bits mapped to an unsigned key of the
 /// same order in the high half, and in the low half `id`, the tap's slot
 /// `(X · (2r + 1) + dy) · maps + map` in the row's strip (`X` the column in the image padded by `r`
-/// on each side, `dy` the row in the window). Integer keys make the merge's choice a `min`, with no
-/// branch, and `u64::MAX` a sentinel past the end of a run.
+/// on each side, `dy` the row in the window). Integer keys make the merge's choice a `min` or a
+/// `max`, with no branch, and 0 and `u64::MAX` sentinels before and past the end of a run.
 type Entry = u64;
 
-/// `value` with tap slot `id`. Every key lies strictly between the sentinels 0 and `u32::MAX`
-/// (a NaN, which no valid disparity should be, is made the positive quiet NaN, above +∞).
+/// `value` with tap slot `id`. Every entry lies strictly between the sentinels: its key is neither
+/// 0 nor `u32::MAX` (a NaN, which no valid disparity should be, is made the positive quiet NaN,
+/// above +∞).
 fn entry(value: f32, id: u32) -> Entry {
     let bits = if value.is_nan() { f32::NAN.to_bits() } else { value.to_bits() };
     // Negative floats order in reverse of their bits: flip them all; set the sign of the others.
@@ -228,11 +251,13 @@ fn entry(value: f32, id: u32) -> Entry {
     u64::from(key) << 32 | u64::from(id)
 }
 
+/// The disparity of entry `e`, bit for bit.
 fn entry_value(e: Entry) -> f32 {
     let key = (e >> 32) as u32;
     f32::from_bits(if key >> 31 == 1 { key & !(1 << 31) } else { !key })
 }
 
+/// The tap slot of entry `e`.
 fn entry_id(e: Entry) -> u32 {
     e as u32
 }
@@ -250,8 +275,8 @@ struct RowScratch {
     /// The colour weight of each window tap, then its weight per map (the factor's layout).
     colour_weight: Vec<f32>,
     weight: Vec<f32>,
-    /// The window's valid taps in value order, the buffer the next one is merged into, and the
-    /// taps of the column that enters.
+    /// The window's valid taps in value order, the buffer the next window's are merged into, the
+    /// taps of the column that enters (sorted, between sentinels) and the merge's scratch.
     sorted: Vec<Entry>,
     merged: Vec<Entry>,
     incoming: Vec<Entry>,
@@ -281,7 +306,7 @@ impl RowScratch {
     /// window's sorted taps (linear in the window, as is the walk of the sorted taps up to the
     /// median); and the strip, `(2r + 1)` slots per pixel, once per row.
     fn filter_row(&mut self, inputs: &Inputs, y: usize, row: &mut [f32]) {
-        let &Inputs { sources, planes, valid, w, h, r, neg_inv_two_sigma_sq } = inputs;
+        let &Inputs { sources, planes, valid, w, h, r, neg_inv_two_sigma_sq, .. } = inputs;
         let k = 2 * r + 1;
         let (n, maps) = (k * k, sources.len());
         // Padded column or window row to image index: edge replication.
@@ -331,22 +356,22 @@ impl RowScratch {
             }
             let window = x * k..x * k + n;
             let centre = [planes[0][y * w + x], planes[1][y * w + x], planes[2][y * w + x]];
-            colour_weights(
+            (inputs.colour_weights)(
                 [&self.colour[0][window.clone()], &self.colour[1][window.clone()], &self.colour[2][window]],
                 centre,
                 neg_inv_two_sigma_sq,
                 &mut self.colour_weight,
             );
             let factor = &self.factor[x * k * maps..(x * k + n) * maps];
-            if maps == 1 {
-                for ((wt, &cw), &f) in self.weight.iter_mut().zip(&self.colour_weight).zip(factor) {
-                    *wt = cw * f;
-                }
-            } else {
-                let per_tap = self.weight.chunks_exact_mut(maps).zip(factor.chunks_exact(maps));
-                for ((wts, fs), &cw) in per_tap.zip(&self.colour_weight) {
-                    for (wt, &f) in wts.iter_mut().zip(fs) {
-                        *wt = cw * f;
+            match maps {
+                1 => times_factors::<1>(&self.colour_weight, factor, &mut self.weight),
+                2 => times_factors::<2>(&self.colour_weight, factor, &mut self.weight),
+                _ => {
+                    let per_tap = self.weight.chunks_exact_mut(maps).zip(factor.chunks_exact(maps));
+                    for ((wts, fs), &cw) in per_tap.zip(&self.colour_weight) {
+                        for (wt, &f) in wts.iter_mut().zip(fs) {
+                            *wt = cw * f;
+                        }
                     }
                 }
             }
@@ -355,9 +380,44 @@ impl RowScratch {
     }
 }
 
+/// `weight[tap · M + map] = colour_weight[tap] · factor[tap · M + map]` for `M` maps: with `M`
+/// known the compiler unrolls the maps and vectorises (the generic loop it does not).
+fn times_factors<const M: usize>(colour_weight: &[f32], factor: &[f32], weight: &mut [f32]) {
+    let (weight, factor) = (weight.as_chunks_mut::<M>().0, factor.as_chunks::<M>().0);
+    for ((wts, fs), &cw) in weight.iter_mut().zip(factor).zip(colour_weight) {
+        for (wt, &f) in wts.iter_mut().zip(fs) {
+            *wt = cw * f;
+        }
+    }
+}
+
+/// A window's colour weights: `(colour[channel][tap], centre, −1 / 2σ², out)`.
+type ColourWeights = fn([&[f32]; 3], [f32; 3], f32, &mut [f32]);
+
+/// [`colour_weights`] in the widest form the CPU runs, chosen once per filtering. The forms give
+/// the same bits: the same operations in the same order, only more lanes at a time (Rust never
+/// fuses a multiply and an add on its own).
+fn colour_weights_for_this_cpu() -> ColourWeights {
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx2") {
+        // SAFETY: the CPU has AVX2, the one feature `colour_weights_avx2` is compiled for.
+        return |colour, centre, scale, out| unsafe { colour_weights_avx2(colour, centre, scale, out) };
+    }
+    colour_weights
+}
+
+/// [`colour_weights`] compiled for AVX2: 8 taps a step rather than 4 (the colour weights are the
+/// largest part of the filter's time with one map).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+fn colour_weights_avx2(colour: [&[f32]; 3], centre: [f32; 3], neg_inv_two_sigma_sq: f32, out: &mut [f32]) {
+    colour_weights(colour, centre, neg_inv_two_sigma_sq, out)
+}
+
 /// `exp(−‖c − centre‖² / 2σ²)` of each tap's colour `c` (`colour[channel][tap]`) into `out`, the
 /// squared distance summed in the order of the definition and the exponential by
-/// [`exp_nonpositive`]: vectorised, 4 taps a step (SSE2, every x86-64).
+/// [`exp_nonpositive`]: vectorised, 4 taps a step with SSE2 (every x86-64).
+#[inline(always)]
 fn colour_weights(colour: [&[f32]; 3], centre: [f32; 3], neg_inv_two_sigma_sq: f32, out: &mut [f32]) {
     let [cr, cg, cb] = colour;
     for (i, cw) in out.iter_mut().enumerate() {
@@ -815,6 +875,44 @@ mod tests {
         for x in [-87.6, -100.0, -1e30, f32::NEG_INFINITY] {
             assert_eq!(exp_nonpositive(x), 0.0, "{x}");
         }
+    }
+
+    #[test]
+    fn the_colour_weight_forms_agree_to_the_bit() {
+        let mut rng = Lcg(5);
+        let detected = colour_weights_for_this_cpu();
+        for case in 0..500 {
+            let n = 1 + rng.below(130) as usize;
+            let colour: [Vec<f32>; 3] = std::array::from_fn(|_| (0..n).map(|_| rng.unit()).collect());
+            let centre = [rng.unit(), rng.unit(), rng.unit()];
+            let sigma = (1.0 + 80.0 * rng.unit()) / 255.0;
+            let scale = -1.0 / (2.0 * sigma * sigma);
+            let slices = [&colour[0][..], &colour[1][..], &colour[2][..]];
+            let (mut portable, mut widest) = (vec![0.0; n], vec![0.0; n]);
+            colour_weights(slices, centre, scale, &mut portable);
+            detected(slices, centre, scale, &mut widest);
+            let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+            assert_eq!(bits(&portable), bits(&widest), "case {case}");
+            #[cfg(target_arch = "x86_64")]
+            if std::arch::is_x86_feature_detected!("avx2") {
+                let mut avx2 = vec![0.0; n];
+                // SAFETY: the CPU has AVX2.
+                unsafe { colour_weights_avx2(slices, centre, scale, &mut avx2) };
+                assert_eq!(bits(&portable), bits(&avx2), "case {case}");
+            }
+        }
+        // And the whole filter, pooled maps with confidences, either way.
+        let (img, maps) = random_case(2);
+        let conf: Vec<f32> = (0..img.width() * img.height()).map(|i| (i % 10) as f32 / 10.0).collect();
+        let votes = [
+            Vote { disparity: &maps[0], confidence: Some(&conf) },
+            Vote { disparity: &maps[1], confidence: None },
+        ];
+        let filter = WeightedMedian::DEFAULT;
+        assert_eq!(
+            filter.apply_votes_with(&votes, &img, colour_weights).unwrap(),
+            filter.apply_votes_with(&votes, &img, detected).unwrap()
+        );
     }
 
     #[test]
