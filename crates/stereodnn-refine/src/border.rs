@@ -91,7 +91,7 @@ mod tests {
     #[test]
     fn a_guess_inside_the_strip_takes_the_first_matched_disparity() {
         // A surface at 20 px: columns 0 … 19 have no match; the network guessed 35 and 3 there.
-        let d = map(40, 2, |x, _| {
+        let d = map(40, 2, |x, y| {
             if x < 20 {
                 if x % 7 == 0 {
                     3.0
@@ -99,7 +99,7 @@ mod tests {
                     35.0
                 }
             } else {
-                20.0 + 0.01 * x as f32
+                20.0 - 0.5 * y as f32
             }
         });
         let out = OutOfViewFill::new(4).unwrap().apply(&d).unwrap();
