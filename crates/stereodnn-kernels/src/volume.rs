@@ -64,7 +64,7 @@ impl Volume {
     pub fn zeros(shape: VolumeShape) -> Self {
         assert!(shape.cs >= shape.c, "volume of {} channels stored in {}", shape.c, shape.cs);
         let VolumeShape { d, h, w, c, cs, pad_d, pad_hw } = shape;
-        Volume { d, h, w, c, cs, pad_d, pad_hw, data: vec![0.0; shape.stored_len()] }
+        Volume { d, h, w, c, cs, pad_d, pad_hw, data: zeroed(shape.stored_len()) }
     }
 
     /// A volume of `shape` in `buffer`'s memory, for an output that a kernel overwrites: the
@@ -245,6 +245,37 @@ pub fn round_up(n: usize, m: usize) -> usize {
     n.div_ceil(m) * m
 }
 
+/// `len` zero floats; a buffer of several MB is backed by transparent huge pages where the
+/// kernel offers them on request (Linux `madvise` mode, the common default): a 640×480 pair at
+/// D = 128 touches about 2 GB of fresh activations, whose 4 KB page faults alone cost a few
+/// hundred ms, and the 3D kernels' strided reads miss the TLB less on 2 MB pages.
+pub fn zeroed(len: usize) -> Vec<f32> {
+    let v = vec![0.0f32; len];
+    advise_huge_pages(&v);
+    v
+}
+
+/// Ask for huge pages over the 2 MB-aligned interior of `buf` (no effect elsewhere, or when
+/// refused: the advice never changes the contents).
+fn advise_huge_pages(buf: &[f32]) {
+    #[cfg(target_os = "linux")]
+    {
+        const HUGE: usize = 2 << 20;
+        let (start, end) = (buf.as_ptr() as usize, buf.as_ptr() as usize + std::mem::size_of_val(buf));
+        let (lo, hi) = (start.next_multiple_of(HUGE), end / HUGE * HUGE);
+        if hi >= lo + 2 * HUGE {
+            // SAFETY: [lo, hi) lies inside `buf`'s allocation, which outlives the call;
+            // MADV_HUGEPAGE only changes how the kernel backs the pages, never their contents,
+            // and a refusal (an error return) leaves the mapping as it was.
+            unsafe {
+                libc::madvise(lo as *mut libc::c_void, hi - lo, libc::MADV_HUGEPAGE);
+            }
+        }
+    }
+    #[cfg(not(target_os = "linux"))]
+    let _ = buf;
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -281,6 +312,15 @@ mod tests {
             assert!(v.border_is_zero());
             v.mirror_w();
             assert_eq!(v.data, original.data);
+        }
+    }
+
+    #[test]
+    fn zeroed_buffers_are_zero_small_and_large() {
+        for len in [0, 1, 1000, 3 << 20] {
+            let v = zeroed(len);
+            assert_eq!(v.len(), len);
+            assert!(v.iter().all(|&x| x == 0.0));
         }
     }
 }

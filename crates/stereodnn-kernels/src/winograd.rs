@@ -37,8 +37,10 @@ use crate::KernelError;
 const T: usize = 4;
 /// Transform points of a 3D tile.
 const POINTS: usize = T * T * T;
-/// Bytes of one block's `V` and `M` that [`Winograd3d::forward`] aims for.
-const BLOCK_BYTES: usize = 2 << 20;
+/// Bytes of one block's `V` and `M` that [`Winograd3d::forward`] aims for: within L2 with the
+/// passes' row buffers (of 256 KB, 512 KB, 1 MB and 2 MB, 512 KB was the fastest on AVX2 at 32
+/// channels, level with 256 KB; 64 channels did not mind).
+const BLOCK_BYTES: usize = 512 << 10;
 
 /// `G` of F(2, 3): the taps' transform.
 const G: [[f64; 3]; T] = [[1.0, 0.0, 0.0], [0.5, 0.5, 0.5], [0.5, -0.5, 0.5], [0.0, 0.0, 1.0]];
@@ -354,9 +356,11 @@ fn split4_ref(buf: &[f32], step: usize, base: usize, len: usize) -> [&[f32]; T] 
 /// d1 − d3)`; outputs past the inputs' `n` floats (inputs past the padding) are zeros.
 #[inline(always)]
 fn bt_lines(d: [&[f32]; T], out: &mut [&mut [f32]; T], n: usize) {
-    let [o0, o1, o2, o3] = out;
     let (d0, d1, d2, d3) = (&d[0][..n], &d[1][..n], &d[2][..n], &d[3][..n]);
-    let (o0, o1, o2, o3) = (&mut o0[..], &mut o1[..], &mut o2[..], &mut o3[..]);
+    let [o0, o1, o2, o3] = out;
+    // Every slice exactly `n` long: the loop runs without bounds checks, vectorized.
+    let ((o0, t0), (o1, t1), (o2, t2), (o3, t3)) =
+        (o0.split_at_mut(n), o1.split_at_mut(n), o2.split_at_mut(n), o3.split_at_mut(n));
     for i in 0..n {
         let (x0, x1, x2, x3) = (d0[i], d1[i], d2[i], d3[i]);
         o0[i] = x0 - x2;
@@ -364,8 +368,8 @@ fn bt_lines(d: [&[f32]; T], out: &mut [&mut [f32]; T], n: usize) {
         o2[i] = x2 - x1;
         o3[i] = x1 - x3;
     }
-    for o in [o0, o1, o2, o3] {
-        o[n..].fill(0.0);
+    for t in [t0, t1, t2, t3] {
+        t.fill(0.0);
     }
 }
 

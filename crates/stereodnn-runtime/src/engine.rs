@@ -207,7 +207,7 @@ impl Workspace {
             ml_in: plan.ml_in.map(alloc),
             ml_h: plan.ml_hidden.map(|s| [alloc(s), alloc(s)]),
             ml_out: plan.ml_out.map(alloc),
-            cost: vec![0.0; plan.cost_len],
+            cost: stereodnn_kernels::volume::zeroed(plan.cost_len),
             disparity: vec![0.0; plan.height * plan.width],
             mass: vec![0.0; plan.mass_len],
             plan,
