@@ -1,30 +1,39 @@
-//! The 3×3×3, stride-1, padding-1 convolution by Winograd's minimal filtering F(2×2×2, 3×3×3)
-//! (Lavin & Gray, *Fast Algorithms for Convolutional Neural Networks*, CVPR 2016, extended to three
-//! axes): each 2×2×2 block of outputs is computed from its 4×4×4 block of inputs with 64
-//! multiplications per channel pair where the direct kernel spends 8 · 27 = 216, a 3.4× saving.
+//! The 3×3×3, stride-1, padding-1 convolution by Winograd's minimal filtering (Lavin & Gray,
+//! *Fast Algorithms for Convolutional Neural Networks*, CVPR 2016), F(2, 3) along depth and
+//! F(4, 3) along height and width: each 2×4×4 block of outputs comes from its 4×6×6 block of
+//! inputs with 144 multiplications per channel pair where the direct kernel spends 32 · 27 = 864,
+//! a 6× saving (F(2, 3) on all three axes would save 3.4×).
 //!
-//! Per axis, with input `d0..d3` and taps `g0..g2` (a correlation, like every layer here),
-//! `y0 = d0 g0 + d1 g1 + d2 g2` and `y1 = d1 g0 + d2 g1 + d3 g2` are
-//! `Aᵀ[(G g) ⊙ (Bᵀ d)]` with
+//! Per axis, with inputs `d0 … d(m+1)` and taps `g0 … g2` (a correlation, like every layer here),
+//! the `m` outputs `y_i = d_i g0 + d(i+1) g1 + d(i+2) g2` are `Aᵀ[(G g) ⊙ (Bᵀ d)]`. F(2, 3):
 //! ```text
 //!      ⎡1  0 −1  0⎤       ⎡ 1    0    0 ⎤
 //! Bᵀ = ⎢0  1  1  0⎥   G = ⎢ ½    ½    ½ ⎥   Aᵀ = ⎡1 1  1  0⎤
 //!      ⎢0 −1  1  0⎥       ⎢ ½   −½    ½ ⎥        ⎣0 1 −1 −1⎦
 //!      ⎣0  1  0 −1⎦       ⎣ 0    0    1 ⎦
 //! ```
-//! and in 3D the three 1D transforms are applied along d, h and w in turn. The weights are
-//! transformed once ([`Winograd3d::new`], in f64); per block of output tiles the forward pass
-//! - transforms each tile's inputs (`Bᵀ` along the three axes: additions only) into
-//!   `V[ξ][tile][ci]` for the 64 transform points ξ,
-//! - runs 64 small GEMMs `M[ξ] = V[ξ] · U[ξ]` on the same register-blocked micro-kernel as the
+//! F(4, 3), points 0, ±1, ±2, ∞:
+//! ```text
+//!      ⎡4  0 −5  0  1  0⎤       ⎡ 1/4    0     0  ⎤
+//!      ⎢0 −4 −4  1  1  0⎥       ⎢−1/6  −1/6  −1/6 ⎥        ⎡1 1  1 1  1 0⎤
+//! Bᵀ = ⎢0  4 −4 −1  1  0⎥   G = ⎢−1/6   1/6  −1/6 ⎥   Aᵀ = ⎢0 1 −1 2 −2 0⎥
+//!      ⎢0 −2 −1  2  1  0⎥       ⎢1/24  1/12   1/6 ⎥        ⎢0 1  1 4  4 0⎥
+//!      ⎢0  2 −1 −2  1  0⎥       ⎢1/24 −1/12   1/6 ⎥        ⎣0 1 −1 8 −8 1⎦
+//!      ⎣0  4  0 −5  0  1⎦       ⎣  0     0     1  ⎦
+//! ```
+//! In 3D the 1D transforms are applied along d, h and w in turn. The weights are transformed once
+//! ([`Winograd3d::new`], in f64); per block of output tiles the forward pass
+//! - transforms the tiles' inputs (`Bᵀ` along the three axes, the first two over whole rows) into
+//!   `V[ξ][tile][ci]` for the 144 transform points ξ,
+//! - runs 144 small GEMMs `M[ξ] = V[ξ] · U[ξ]` on the same register-blocked micro-kernel as the
 //!   direct convolutions ([`crate::simd`]),
 //! - transforms `M` back (`Aᵀ` along the three axes), adds the bias, writes the interior outputs
 //!   and runs the epilogue (ELU / residual) on the rows it wrote while they are in cache.
 //!
-//! A block is a run of tiles along w of one tile row `(2·td, 2·th)`, sized so that its `V` and `M`
-//! stay within a couple of MB (the L2/L3 working set) while each `U[ξ]` is reused over the whole run.
-//! The points 0, ±1 of F(2, 3) add no rounding beyond a few ulps per axis: the result equals the
-//! direct convolution to float rounding (checked against the naive reference below).
+//! A block is a run of tiles along w of one tile row `(2·td, 4·th)`, sized so that its `V` and `M`
+//! stay in L2 while each `U[ξ]` is reused over the whole run. F(4, 3)'s points ±2 scale some terms
+//! by up to 8 per axis: the result differs from the direct convolution by a few times its own
+//! rounding (about 1e-5 of the output's scale; checked against the naive f64 reference below).
 
 use rayon::prelude::*;
 
@@ -33,17 +42,28 @@ use crate::simd::{self, with_isa, Isa, RowJob, MAX_MR};
 use crate::volume::{round_up, Volume};
 use crate::KernelError;
 
-/// Transform points per axis (`m + r − 1` for F(m = 2, r = 3)).
-const T: usize = 4;
+/// Transform points along depth (`m + r − 1` for F(m = 2, r = 3)) and outputs per tile.
+const TZ: usize = 4;
+const MZ: usize = 2;
+/// Transform points along height and width (F(4, 3)) and outputs per tile along each.
+const TY: usize = 6;
+const MY: usize = 4;
 /// Transform points of a 3D tile.
-const POINTS: usize = T * T * T;
-/// Bytes of one block's `V` and `M` that [`Winograd3d::forward`] aims for: within L2 with the
-/// passes' row buffers (of 256 KB, 512 KB, 1 MB and 2 MB, 512 KB was the fastest on AVX2 at 32
-/// channels, level with 256 KB; 64 channels did not mind).
-const BLOCK_BYTES: usize = 512 << 10;
+const POINTS: usize = TZ * TY * TY;
+/// Bytes of one block's `V` and `M` that [`Winograd3d::forward`] aims for (of 512 KB, 1 MB and
+/// 2 MB on AVX2, 2 MB was the fastest at 32 and 64 channels: longer runs reuse each `U[ξ]` more).
+const BLOCK_BYTES: usize = 2 << 20;
 
-/// `G` of F(2, 3): the taps' transform.
-const G: [[f64; 3]; T] = [[1.0, 0.0, 0.0], [0.5, 0.5, 0.5], [0.5, -0.5, 0.5], [0.0, 0.0, 1.0]];
+/// `G` of F(2, 3) and of F(4, 3): the taps' transforms.
+const G2: [[f64; 3]; TZ] = [[1.0, 0.0, 0.0], [0.5, 0.5, 0.5], [0.5, -0.5, 0.5], [0.0, 0.0, 1.0]];
+const G4: [[f64; 3]; TY] = [
+    [0.25, 0.0, 0.0],
+    [-1.0 / 6.0, -1.0 / 6.0, -1.0 / 6.0],
+    [-1.0 / 6.0, 1.0 / 6.0, -1.0 / 6.0],
+    [1.0 / 24.0, 1.0 / 12.0, 1.0 / 6.0],
+    [1.0 / 24.0, -1.0 / 12.0, 1.0 / 6.0],
+    [0.0, 0.0, 1.0],
+];
 
 /// A 3×3×3 convolution, stride 1, zero padding 1, by F(2×2×2, 3×3×3), with the contract of
 /// [`crate::conv::Conv::forward`] (same weights, same output layout, border left zero).
@@ -128,10 +148,10 @@ impl Winograd3d {
     }
 
     /// Multiplications of the transformed GEMMs for a `d × h × w` grid (the direct kernel's
-    /// [`crate::conv::Conv::macs`] counts 27 per output and channel pair; this counts 8, plus the
-    /// tiles' overhang at odd sizes).
+    /// [`crate::conv::Conv::macs`] counts 27 per output and channel pair; this counts 4.5, plus the
+    /// tiles' overhang where the grid is not a multiple of 2 × 4 × 4).
     pub fn gemm_macs(&self, d: usize, h: usize, w: usize) -> u64 {
-        (d.div_ceil(2) * h.div_ceil(2) * w.div_ceil(2) * POINTS) as u64 * (self.ci * self.co) as u64
+        (d.div_ceil(MZ) * h.div_ceil(MY) * w.div_ceil(MY) * POINTS) as u64 * (self.ci * self.co) as u64
     }
 
     /// `out = epilogue(conv(input) + bias)`, the grid of `out` that of `input` (stride 1,
@@ -158,7 +178,7 @@ impl Winograd3d {
             });
         }
         check_residual(out, &ep, &self.name)?;
-        let (td, th, tw) = (out.d.div_ceil(2), out.h.div_ceil(2), out.w.div_ceil(2));
+        let (td, th, tw) = (out.d.div_ceil(MZ), out.h.div_ceil(MY), out.w.div_ceil(MY));
         let cs_in = input.cs;
         let mr = self.isa.mr_for(self.nr);
         // Tiles per block: V and M of the block within BLOCK_BYTES, a whole number of
@@ -187,17 +207,17 @@ impl Winograd3d {
                 let (tz, ty) = (row / th, row % th);
                 let t0 = chunk * nt_max;
                 let nt = nt_max.min(tw - t0);
-                // The block's inputs: z ∈ 2tz−1 … 2tz+2, y likewise, x ∈ 2t0−1 … 2(t0+nt);
-                // positions past the padding (odd sizes) read as zeros.
-                let (z0, y0, x0) = (2 * tz as isize - 1, 2 * ty as isize - 1, 2 * t0 as isize - 1);
-                let nx = 2 * nt + 2;
+                // The block's inputs: z ∈ 2tz−1 … 2tz+2, y ∈ 4ty−1 … 4ty+4, x ∈ 4t0−1 …
+                // 4(t0+nt); positions past the padding (sizes not a multiple of the tile) are zeros.
+                let (z0, y0, x0) = ((MZ * tz) as isize - 1, (MY * ty) as isize - 1, (MY * t0) as isize - 1);
+                let nx = MY * nt + 2;
                 let inside = ((lim.2 - x0).clamp(0, nx as isize)) as usize;
                 let line = nx * cs_in;
                 with_isa(isa, || {
-                    // Bᵀ along z, straight from the input rows: Z[ξz][yy][x].
-                    for yy in 0..T {
+                    // Bᵀ (F(2, 3)) along z, straight from the input rows: Z[ξz][yy][x].
+                    for yy in 0..TY {
                         let iy = y0 + yy as isize;
-                        let rows: [&[f32]; T] = std::array::from_fn(|k| {
+                        let rows: [&[f32]; TZ] = std::array::from_fn(|k| {
                             let iz = z0 + k as isize;
                             if iz >= lim.0 || iy >= lim.1 {
                                 &s.zeros[..inside * cs_in]
@@ -206,23 +226,23 @@ impl Winograd3d {
                                 &data[start..start + inside * cs_in]
                             }
                         });
-                        let mut outs = split4(&mut s.z, T * line, yy * line, line);
-                        bt_lines(rows, &mut outs, inside * cs_in);
+                        let mut outs = split_mut::<TZ>(&mut s.z, TY * line, yy * line, line);
+                        bt2(rows, &mut outs, inside * cs_in);
                     }
-                    // Bᵀ along y: Y[ξz][ξy][x].
-                    for xz in 0..T {
-                        let rows = split4_ref(&s.z, line, xz * T * line, line);
-                        let mut outs = split4(&mut s.y, line, xz * T * line, line);
-                        bt_lines(rows, &mut outs, line);
+                    // Bᵀ (F(4, 3)) along y: Y[ξz][ξy][x].
+                    for xz in 0..TZ {
+                        let rows = split_ref::<TY>(&s.z, line, xz * TY * line, line);
+                        let mut outs = split_mut::<TY>(&mut s.y, line, xz * TY * line, line);
+                        bt4(rows, &mut outs, line);
                     }
-                    // Bᵀ along x, tile by tile, into V[ξ][tile][ci].
-                    for zy in 0..T * T {
+                    // Bᵀ (F(4, 3)) along x, tile by tile, into V[ξ][tile][ci].
+                    for zy in 0..TZ * TY {
                         let l = &s.y[zy * line..(zy + 1) * line];
                         for t in 0..nt {
-                            let d = &l[2 * t * cs_in..(2 * t + 4) * cs_in];
-                            let rows: [&[f32]; T] = std::array::from_fn(|k| &d[k * cs_in..(k + 1) * cs_in]);
-                            let mut outs = split4(&mut s.v, nt * cs_in, (zy * T * nt + t) * cs_in, cs_in);
-                            bt_lines(rows, &mut outs, cs_in);
+                            let rows = split_ref::<TY>(l, cs_in, MY * t * cs_in, cs_in);
+                            let mut outs =
+                                split_mut::<TY>(&mut s.v, nt * cs_in, (zy * TY * nt + t) * cs_in, cs_in);
+                            bt4(rows, &mut outs, cs_in);
                         }
                     }
                 });
@@ -249,36 +269,36 @@ impl Winograd3d {
                     unsafe { simd::run_row(isa, self.nr, &job) };
                 }
                 let cp = self.co_pad;
-                let oline = 2 * nt * cp;
-                let (ox0, ox1) = (2 * t0, (2 * (t0 + nt)).min(ow));
+                let oline = MY * nt * cp;
+                let (ox0, ox1) = (MY * t0, (MY * (t0 + nt)).min(ow));
                 with_isa(isa, || {
-                    // Aᵀ along x, tile by tile: R1[ξz][ξy][x].
-                    for zy in 0..T * T {
+                    // Aᵀ (F(4, 3)) along x, tile by tile: R1[ξz][ξy][x].
+                    for zy in 0..TZ * TY {
                         for t in 0..nt {
-                            let rows = split4_ref(&s.m, nt * cp, (zy * T * nt + t) * cp, cp);
-                            let dst = &mut s.r1[zy * oline + 2 * t * cp..zy * oline + (2 * t + 2) * cp];
-                            let (a, b) = dst.split_at_mut(cp);
-                            at_lines(rows, [a, b], cp);
+                            let rows = split_ref::<TY>(&s.m, nt * cp, (zy * TY * nt + t) * cp, cp);
+                            let outs = split_mut::<MY>(&mut s.r1, cp, zy * oline + MY * t * cp, cp);
+                            at4(rows, outs, cp);
                         }
                     }
-                    // Aᵀ along y: R2[ξz][y][x].
-                    for xz in 0..T {
-                        let rows = split4_ref(&s.r1, oline, xz * T * oline, oline);
-                        let dst = &mut s.r2[xz * 2 * oline..(xz + 1) * 2 * oline];
-                        let (a, b) = dst.split_at_mut(oline);
-                        at_lines(rows, [a, b], oline);
+                    // Aᵀ (F(4, 3)) along y: R2[ξz][y][x].
+                    for xz in 0..TZ {
+                        let rows = split_ref::<TY>(&s.r1, oline, xz * TY * oline, oline);
+                        let outs = split_mut::<MY>(&mut s.r2, oline, xz * MY * oline, oline);
+                        at4(rows, outs, oline);
                     }
-                    // Aᵀ along z plus the bias, into the output rows (z, y) of this tile row.
+                    // Aᵀ (F(2, 3)) along z plus the bias, into the output rows (z, y) of this
+                    // tile row.
                     let n = (ox1 - ox0) * cp;
-                    for yo in 0..2 {
-                        let rows = split4_ref(&s.r2, 2 * oline, yo * oline, oline);
-                        let (a, b) = s.r1[..2 * oline].split_at_mut(oline);
-                        at_lines(rows, [a, b], n);
-                        for (zo, r) in [a, b].into_iter().enumerate() {
-                            let (z, y) = (2 * tz + zo, 2 * ty + yo);
+                    for yo in 0..MY {
+                        let rows = split_ref::<TZ>(&s.r2, MY * oline, yo * oline, oline);
+                        let outs = split_mut::<MZ>(&mut s.r1, oline, 0, oline);
+                        at2(rows, outs, n);
+                        for zo in 0..MZ {
+                            let (z, y) = (MZ * tz + zo, MY * ty + yo);
                             if z >= od || y >= oh {
                                 continue;
                             }
+                            let r = &s.r1[zo * oline..zo * oline + n];
                             let off = out_geom.offset(z as isize, y as isize, ox0 as isize);
                             // SAFETY: positions ox0 … ox1 of output row (z, y) are interior and
                             // belong to this task's tiles only (tasks split the tile grid).
@@ -289,9 +309,9 @@ impl Winograd3d {
                         }
                     }
                 });
-                // The epilogue over the (up to) 2 × 2 output row segments this task wrote.
-                for z in 2 * tz..(2 * tz + 2).min(od) {
-                    for y in 2 * ty..(2 * ty + 2).min(oh) {
+                // The epilogue over the (up to) 2 × 4 output row segments this task wrote.
+                for z in MZ * tz..(MZ * tz + MZ).min(od) {
+                    for y in MY * ty..(MY * ty + MY).min(oh) {
                         let off = out_geom.offset(z as isize, y as isize, ox0 as isize);
                         row_epilogue(isa, out_ptr, (ox1 - ox0) * ocs, ep, off);
                     }
@@ -323,39 +343,41 @@ struct Scratch {
 impl Scratch {
     fn new(nt_max: usize, cs_in: usize, co_pad: usize, mr: usize) -> Self {
         debug_assert!(mr <= MAX_MR);
-        let line = (2 * nt_max + 2) * cs_in;
-        let oline = 2 * nt_max * co_pad;
+        let line = (MY * nt_max + 2) * cs_in;
+        let oline = MY * nt_max * co_pad;
         Scratch {
-            z: vec![0.0; T * T * line],
-            y: vec![0.0; T * T * line],
+            z: vec![0.0; TZ * TY * line],
+            y: vec![0.0; TZ * TY * line],
             v: vec![0.0; (POINTS * nt_max + MAX_MR) * cs_in],
             m: vec![0.0; POINTS * nt_max * co_pad],
-            r1: vec![0.0; T * T * oline],
-            r2: vec![0.0; T * 2 * oline],
+            r1: vec![0.0; TZ * TY * oline],
+            r2: vec![0.0; TZ * MY * oline],
             zeros: vec![0.0; line],
         }
     }
 }
 
-/// Four disjoint `len`-float windows of `buf` at `base + j·step`, `j = 0 … 3` (`step ≥ len`).
-fn split4(buf: &mut [f32], step: usize, base: usize, len: usize) -> [&mut [f32]; T] {
+/// `N` disjoint `len`-float windows of `buf` at `base + j·step`, `j = 0 … N−1` (`step ≥ len`).
+fn split_mut<const N: usize>(buf: &mut [f32], step: usize, base: usize, len: usize) -> [&mut [f32]; N] {
     debug_assert!(step >= len);
-    let (_, rest) = buf.split_at_mut(base);
-    let (a, rest) = rest.split_at_mut(step);
-    let (b, rest) = rest.split_at_mut(step);
-    let (c, d) = rest.split_at_mut(step);
-    [&mut a[..len], &mut b[..len], &mut c[..len], &mut d[..len]]
+    let mut rest = &mut buf[base..];
+    std::array::from_fn(|j| {
+        let taken = std::mem::take(&mut rest);
+        let (head, tail) = taken.split_at_mut(if j + 1 < N { step } else { len });
+        rest = tail;
+        &mut head[..len]
+    })
 }
 
-/// The read-only [`split4`].
-fn split4_ref(buf: &[f32], step: usize, base: usize, len: usize) -> [&[f32]; T] {
+/// The read-only [`split_mut`].
+fn split_ref<const N: usize>(buf: &[f32], step: usize, base: usize, len: usize) -> [&[f32]; N] {
     std::array::from_fn(|j| &buf[base + j * step..base + j * step + len])
 }
 
-/// `Bᵀ` elementwise over four input lines into four output lines: `(d0 − d2, d1 + d2, d2 − d1,
-/// d1 − d3)`; outputs past the inputs' `n` floats (inputs past the padding) are zeros.
+/// F(2, 3)'s `Bᵀ` elementwise over four input lines into four output lines; outputs past the
+/// inputs' `n` floats (inputs past the padding) are zeros.
 #[inline(always)]
-fn bt_lines(d: [&[f32]; T], out: &mut [&mut [f32]; T], n: usize) {
+fn bt2(d: [&[f32]; TZ], out: &mut [&mut [f32]; TZ], n: usize) {
     let (d0, d1, d2, d3) = (&d[0][..n], &d[1][..n], &d[2][..n], &d[3][..n]);
     let [o0, o1, o2, o3] = out;
     // Every slice exactly `n` long: the loop runs without bounds checks, vectorized.
@@ -373,10 +395,28 @@ fn bt_lines(d: [&[f32]; T], out: &mut [&mut [f32]; T], n: usize) {
     }
 }
 
-/// `Aᵀ` elementwise over four lines into two: `(m0 + m1 + m2, m1 − m2 − m3)`, the first `n` floats.
+/// F(4, 3)'s `Bᵀ` elementwise over six lines of `n` floats into six.
 #[inline(always)]
-fn at_lines(m: [&[f32]; T], out: [&mut [f32]; 2], n: usize) {
-    let (m0, m1, m2, m3) = (&m[0][..n], &m[1][..n], &m[2][..n], &m[3][..n]);
+fn bt4(d: [&[f32]; TY], out: &mut [&mut [f32]; TY], n: usize) {
+    let [d0, d1, d2, d3, d4, d5] = d.map(|l| &l[..n]);
+    let [o0, o1, o2, o3, o4, o5] = out;
+    let (o0, o1, o2, o3, o4, o5) =
+        (&mut o0[..n], &mut o1[..n], &mut o2[..n], &mut o3[..n], &mut o4[..n], &mut o5[..n]);
+    for i in 0..n {
+        let (x0, x1, x2, x3, x4, x5) = (d0[i], d1[i], d2[i], d3[i], d4[i], d5[i]);
+        o0[i] = 4.0 * x0 - 5.0 * x2 + x4;
+        o1[i] = -4.0 * (x1 + x2) + x3 + x4;
+        o2[i] = 4.0 * (x1 - x2) - x3 + x4;
+        o3[i] = 2.0 * (x3 - x1) - x2 + x4;
+        o4[i] = 2.0 * (x1 - x3) - x2 + x4;
+        o5[i] = 4.0 * x1 - 5.0 * x3 + x5;
+    }
+}
+
+/// F(2, 3)'s `Aᵀ` elementwise over four lines into two, the first `n` floats.
+#[inline(always)]
+fn at2(m: [&[f32]; TZ], out: [&mut [f32]; MZ], n: usize) {
+    let [m0, m1, m2, m3] = m.map(|l| &l[..n]);
     let [a, b] = out;
     let (a, b) = (&mut a[..n], &mut b[..n]);
     for i in 0..n {
@@ -386,13 +426,29 @@ fn at_lines(m: [&[f32]; T], out: [&mut [f32]; 2], n: usize) {
     }
 }
 
-/// `U = G g Gᵀ` along the three axes of one channel pair's 3×3×3 taps `g[kd][kh][kw]`: 64 values
-/// `[ξd][ξh][ξw]`.
+/// F(4, 3)'s `Aᵀ` elementwise over six lines into four, the first `n` floats.
+#[inline(always)]
+fn at4(m: [&[f32]; TY], out: [&mut [f32]; MY], n: usize) {
+    let [m0, m1, m2, m3, m4, m5] = m.map(|l| &l[..n]);
+    let [a, b, c, e] = out;
+    let (a, b, c, e) = (&mut a[..n], &mut b[..n], &mut c[..n], &mut e[..n]);
+    for i in 0..n {
+        let (x0, x1, x2, x3, x4, x5) = (m0[i], m1[i], m2[i], m3[i], m4[i], m5[i]);
+        let (p12, d12, p34, d34) = (x1 + x2, x1 - x2, x3 + x4, x3 - x4);
+        a[i] = x0 + p12 + p34;
+        b[i] = d12 + 2.0 * d34;
+        c[i] = p12 + 4.0 * p34;
+        e[i] = d12 + 8.0 * d34 + x5;
+    }
+}
+
+/// `U = G g Gᵀ` along the three axes of one channel pair's 3×3×3 taps `g[kd][kh][kw]` (F(2, 3)
+/// along d, F(4, 3) along h and w): 144 values `[ξd][ξh][ξw]`.
 fn transform_taps(g: &[f64; 27]) -> [f64; POINTS] {
     let mut out = [0.0; POINTS];
-    for (a, ga) in G.iter().enumerate() {
-        for (b, gb) in G.iter().enumerate() {
-            for (c, gc) in G.iter().enumerate() {
+    for (a, ga) in G2.iter().enumerate() {
+        for (b, gb) in G4.iter().enumerate() {
+            for (c, gc) in G4.iter().enumerate() {
                 let mut s = 0.0;
                 for kd in 0..3 {
                     for kh in 0..3 {
@@ -401,7 +457,7 @@ fn transform_taps(g: &[f64; 27]) -> [f64; POINTS] {
                         }
                     }
                 }
-                out[(a * T + b) * T + c] = s;
+                out[(a * TY + b) * TY + c] = s;
             }
         }
     }
@@ -445,7 +501,14 @@ mod tests {
             reference::epilogue(&mut want, pre, if with_res { Some(&res) } else { None });
             let err = max_abs_diff(&out.to_planar(), &want);
             // Sums of 27·ci products of values in [−1, 1]: the direct kernel's bound.
-            assert!(err < 1e-4, "{isa:?} winograd {ci}->{co} {d}x{h}x{w} pre={pre} res={with_res}: {err}");
+            // F(4, 3)'s points ±2 scale terms by up to 8 per axis before they cancel: the error
+            // grows with the output's scale (√(27·ci)·⅓ for these inputs) as a sum's rounding does,
+            // a few times the direct kernel's (measured: at most 6.3e-6 of the scale).
+            let scale = (27.0 * ci as f32).sqrt();
+            assert!(
+                err < 1e-5 * scale,
+                "{isa:?} winograd {ci}->{co} {d}x{h}x{w} pre={pre} res={with_res}: {err}"
+            );
             assert!(out.border_is_zero(), "border written");
         }
     }
@@ -522,19 +585,35 @@ mod tests {
     }
 
     #[test]
-    fn the_tap_transform_reproduces_a_1d_correlation() {
-        // F(2, 3) along one axis: Aᵀ[(G g) ⊙ (Bᵀ d)] = (d0 g0 + d1 g1 + d2 g2, d1 g0 + d2 g1 + d3 g2).
-        let (g, d) = ([0.3, -1.2, 0.7], [[1.5f32], [-0.5], [2.0], [0.25]]);
-        let gg: Vec<f32> = G.iter().map(|r| (r[0] * g[0] + r[1] * g[1] + r[2] * g[2]) as f32).collect();
-        let mut v = [[0.0f32]; 4];
+    fn the_1d_transforms_reproduce_a_correlation() {
+        // Aᵀ[(G g) ⊙ (Bᵀ d)] = (Σ_k d(i+k) g_k)_i, for F(2, 3) and F(4, 3).
+        let g = [0.3, -1.2, 0.7];
+        let d: Vec<[f32; 1]> = [1.5f32, -0.5, 2.0, 0.25, -1.75, 0.6].iter().map(|&x| [x]).collect();
+        let want = |i: usize| (0..3).map(|k| d[i + k][0] as f64 * g[k]).sum::<f64>();
+        let gg = |rows: &[[f64; 3]]| -> Vec<f32> {
+            rows.iter().map(|r| (r[0] * g[0] + r[1] * g[1] + r[2] * g[2]) as f32).collect()
+        };
+        // F(2, 3)
+        let mut v = [[0.0f32]; TZ];
         let [a, b, c, e] = &mut v;
-        bt_lines([&d[0], &d[1], &d[2], &d[3]], &mut [a, b, c, e], 1);
-        let m: Vec<[f32; 1]> = v.iter().zip(&gg).map(|(x, y)| [x[0] * y]).collect();
-        let (mut y0, mut y1) = ([0.0f32], [0.0f32]);
-        at_lines([&m[0], &m[1], &m[2], &m[3]], [&mut y0, &mut y1], 1);
-        let dv = |i: usize| d[i][0] as f64;
-        let want0 = dv(0) * g[0] + dv(1) * g[1] + dv(2) * g[2];
-        let want1 = dv(1) * g[0] + dv(2) * g[1] + dv(3) * g[2];
-        assert!((y0[0] as f64 - want0).abs() < 1e-6 && (y1[0] as f64 - want1).abs() < 1e-6);
+        bt2(std::array::from_fn(|k| &d[k][..]), &mut [a, b, c, e], 1);
+        let m: Vec<[f32; 1]> = v.iter().zip(gg(&G2)).map(|(x, y)| [x[0] * y]).collect();
+        let mut y = [[0.0f32]; MZ];
+        let [y0, y1] = &mut y;
+        at2(std::array::from_fn(|k| &m[k][..]), [y0, y1], 1);
+        for (i, yi) in y.iter().enumerate() {
+            assert!((yi[0] as f64 - want(i)).abs() < 1e-6, "F(2, 3) output {i}: {y:?}");
+        }
+        // F(4, 3)
+        let mut v = [[0.0f32]; TY];
+        let [a, b, c, e, f, h] = &mut v;
+        bt4(std::array::from_fn(|k| &d[k][..]), &mut [a, b, c, e, f, h], 1);
+        let m: Vec<[f32; 1]> = v.iter().zip(gg(&G4)).map(|(x, y)| [x[0] * y]).collect();
+        let mut y = [[0.0f32]; MY];
+        let [y0, y1, y2, y3] = &mut y;
+        at4(std::array::from_fn(|k| &m[k][..]), [y0, y1, y2, y3], 1);
+        for (i, yi) in y.iter().enumerate() {
+            assert!((yi[0] as f64 - want(i)).abs() < 1e-5, "F(4, 3) output {i}: {y:?}");
+        }
     }
 }
