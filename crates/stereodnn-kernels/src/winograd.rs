@@ -200,9 +200,9 @@ impl Winograd3d {
         let ep = &ep;
         let isa = self.isa;
         let data = &input.data;
-        (0..tasks).into_par_iter().for_each_init(
-            || Scratch::new(nt_max, cs_in, self.co_pad, mr),
-            |s, task| {
+        (0..tasks).into_par_iter().for_each(|task| {
+            SCRATCH.with_borrow_mut(|s| {
+                s.fit(nt_max, cs_in, self.co_pad);
                 let (row, chunk) = (task / chunks, task % chunks);
                 let (tz, ty) = (row / th, row % th);
                 let t0 = chunk * nt_max;
@@ -316,13 +316,22 @@ impl Winograd3d {
                         row_epilogue(isa, out_ptr, (ox1 - ox0) * ocs, ep, off);
                     }
                 }
-            },
-        );
+            })
+        });
         Ok(())
     }
 }
 
-/// One rayon worker's buffers for a block of `nt_max` tiles.
+thread_local! {
+    /// Each worker's buffers, kept between calls: a layer's blocks would otherwise allocate and
+    /// zero a few MB per rayon split, which costs as much as a small layer's arithmetic.
+    static SCRATCH: std::cell::RefCell<Scratch> = std::cell::RefCell::new(Scratch::default());
+}
+
+/// One rayon worker's buffers for a block of up to `nt_max` tiles (contents are stale between
+/// blocks: every pass writes what the next one reads, and rows the micro-kernel reads past a
+/// block's last tile only feed outputs it discards).
+#[derive(Default)]
 struct Scratch {
     /// Inputs after `Bᵀ` along z: `[ξz][y][x][cs_in]`.
     z: Vec<f32>,
@@ -336,24 +345,27 @@ struct Scratch {
     r1: Vec<f32>,
     /// After `Aᵀ` along y: `[ξz][y][x][co_pad]`.
     r2: Vec<f32>,
-    /// A row of zeros standing in for input rows past the padding.
+    /// A row of zeros standing in for input rows past the padding (never written).
     zeros: Vec<f32>,
 }
 
 impl Scratch {
-    fn new(nt_max: usize, cs_in: usize, co_pad: usize, mr: usize) -> Self {
-        debug_assert!(mr <= MAX_MR);
+    /// Grow the buffers (never shrink them) to what a block of `nt_max` tiles needs.
+    fn fit(&mut self, nt_max: usize, cs_in: usize, co_pad: usize) {
         let line = (MY * nt_max + 2) * cs_in;
         let oline = MY * nt_max * co_pad;
-        Scratch {
-            z: vec![0.0; TZ * TY * line],
-            y: vec![0.0; TZ * TY * line],
-            v: vec![0.0; (POINTS * nt_max + MAX_MR) * cs_in],
-            m: vec![0.0; POINTS * nt_max * co_pad],
-            r1: vec![0.0; TZ * TY * oline],
-            r2: vec![0.0; TZ * MY * oline],
-            zeros: vec![0.0; line],
-        }
+        let grow = |v: &mut Vec<f32>, len: usize| {
+            if v.len() < len {
+                v.resize(len, 0.0);
+            }
+        };
+        grow(&mut self.z, TZ * TY * line);
+        grow(&mut self.y, TZ * TY * line);
+        grow(&mut self.v, (POINTS * nt_max + MAX_MR) * cs_in);
+        grow(&mut self.m, POINTS * nt_max * co_pad);
+        grow(&mut self.r1, TZ * TY * oline);
+        grow(&mut self.r2, TZ * MY * oline);
+        grow(&mut self.zeros, line);
     }
 }
 
