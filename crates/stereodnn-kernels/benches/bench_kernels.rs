@@ -91,29 +91,6 @@ fn bench_conv3d(c: &mut Criterion) {
     ] {
         let conv_w = values(co * ci * 27, 5);
         let b = values(co, 6);
-        let conv = Conv::new_direct(
-            isa,
-            ConvSpec {
-                name: "c",
-                weight: &conv_w,
-                bias: &b,
-                co,
-                ci,
-                kernel: [3, 3, 3],
-                stride_d: s,
-                stride_hw: s,
-                pad_d: 1,
-                pad_hw: 1,
-            },
-        );
-        let x = values(ci * d * h * w, 7);
-        let input = Volume::from_planar(&x, (d, h, w, ci), ci, 1, 1);
-        let mut out = conv.alloc_out(&input, 1, 1);
-        g.throughput(Throughput::Elements(2 * conv.macs(d, h, w)));
-        let id = format!("{d}x{h}x{w} {ci}->{co} s{s}");
-        g.bench_function(BenchmarkId::new("direct", &id), |bch| {
-            bch.iter(|| conv.forward(&input, &mut out, Epilogue::ELU).unwrap())
-        });
         let spec = ConvSpec {
             name: "c",
             weight: &conv_w,
@@ -126,6 +103,15 @@ fn bench_conv3d(c: &mut Criterion) {
             pad_d: 1,
             pad_hw: 1,
         };
+        let conv = Conv::new_direct(isa, spec);
+        let x = values(ci * d * h * w, 7);
+        let input = Volume::from_planar(&x, (d, h, w, ci), ci, 1, 1);
+        let mut out = conv.alloc_out(&input, 1, 1);
+        g.throughput(Throughput::Elements(2 * conv.macs(d, h, w)));
+        let id = format!("{d}x{h}x{w} {ci}->{co} s{s}");
+        g.bench_function(BenchmarkId::new("direct", &id), |bch| {
+            bch.iter(|| conv.forward(&input, &mut out, Epilogue::ELU).unwrap())
+        });
         if let Some(wino) = Winograd3d::new(isa, spec) {
             g.bench_function(BenchmarkId::new("winograd", &id), |bch| {
                 bch.iter(|| wino.forward(&input, &mut out, Epilogue::ELU).unwrap())

@@ -798,7 +798,7 @@ unsafe fn gather_row(
 mod tests {
     use super::*;
     use crate::reference;
-    use crate::testutil::{max_abs_diff, rand_vec};
+    use crate::testutil::{conv3_spec, max_abs_diff, rand_vec};
 
     fn conv3d_case(
         isa: Isa,
@@ -812,18 +812,7 @@ mod tests {
         let b = rand_vec(co, seed + 2);
         let res_dims = ((d - 1) / stride + 1, (h - 1) / stride + 1, (w - 1) / stride + 1);
         let res = rand_vec(co * res_dims.0 * res_dims.1 * res_dims.2, seed + 3);
-        let spec = ConvSpec {
-            name: "t",
-            weight: &wt,
-            bias: &b,
-            co,
-            ci,
-            kernel: [3, 3, 3],
-            stride_d: stride,
-            stride_hw: stride,
-            pad_d: 1,
-            pad_hw: 1,
-        };
+        let spec = conv3_spec(&wt, &b, (ci, co), stride);
         let input = Volume::from_planar(&x, (d, h, w, ci), round_up(ci, 16), 1, 1);
         let direct = Conv::new_direct(isa, spec);
         let (od, oh, ow) = direct.out_dims(d, h, w);

@@ -481,27 +481,16 @@ mod tests {
     use super::*;
     use crate::conv::Conv;
     use crate::reference;
-    use crate::testutil::{max_abs_diff, rand_vec};
+    use crate::testutil::{conv3_spec, max_abs_diff, rand_vec};
 
     fn case(isa: Isa, (ci, co): (usize, usize), (d, h, w): (usize, usize, usize), seed: u64) {
         let x = rand_vec(ci * d * h * w, seed);
         let wt = rand_vec(co * ci * 27, seed + 1);
         let b = rand_vec(co, seed + 2);
         let res = rand_vec(co * d * h * w, seed + 3);
-        let spec = ConvSpec {
-            name: "t",
-            weight: &wt,
-            bias: &b,
-            co,
-            ci,
-            kernel: [3, 3, 3],
-            stride_d: 1,
-            stride_hw: 1,
-            pad_d: 1,
-            pad_hw: 1,
-        };
+        let spec = conv3_spec(&wt, &b, (ci, co), 1);
         let layer = Winograd3d::new(isa, spec).expect("a 3×3×3 stride-1 layer");
-        let direct = Conv::new(isa, spec);
+        let direct = Conv::new_direct(isa, spec);
         assert_eq!(layer.out_cs(), direct.out_cs());
         let input = Volume::from_planar(&x, (d, h, w, ci), round_up(ci, 16), 1, 1);
         let resv = Volume::from_planar(&res, (d, h, w, co), layer.out_cs(), 1, 1);
@@ -547,26 +536,17 @@ mod tests {
         let x = rand_vec(ci * d * h * w, 11);
         let wt = rand_vec(co * ci * 27, 12);
         let b = rand_vec(co, 13);
-        let spec = ConvSpec {
-            name: "t",
-            weight: &wt,
-            bias: &b,
-            co,
-            ci,
-            kernel: [3, 3, 3],
-            stride_d: 1,
-            stride_hw: 1,
-            pad_d: 1,
-            pad_hw: 1,
-        };
-        let direct = Conv::new(isa, spec);
+        let spec = conv3_spec(&wt, &b, (ci, co), 1);
+        let direct = Conv::new_direct(isa, spec);
         let layer = Winograd3d::new(isa, spec).unwrap();
         let input = Volume::from_planar(&x, (d, h, w, ci), ci, 1, 1);
         let (mut a, mut b2) = (direct.alloc_out(&input, 1, 1), direct.alloc_out(&input, 1, 1));
         direct.forward(&input, &mut a, Epilogue::ELU).unwrap();
         layer.forward(&input, &mut b2, Epilogue::ELU).unwrap();
         let err = max_abs_diff(&a.to_planar(), &b2.to_planar());
-        assert!(err < 2e-4, "winograd against direct: {err}");
+        // The bound of `case` (the scale of a sum of 27 · 128 products): about 4.8e-6 of it here.
+        let scale = (27.0 * ci as f32).sqrt();
+        assert!(err < 1e-5 * scale, "winograd against direct: {err}");
         assert!(b2.border_is_zero());
     }
 
