@@ -22,7 +22,7 @@ impl Refinement {
     /// The default of the commands (`median`): the median over the network's estimate, the
     /// plane fits, then the out-of-view fill. Chosen by accuracy per second on the six real
     /// validation pairs (docs/RESULTS.md): pooling the mirrored pair's estimate runs the network
-    /// twice for 0.1–0.4 points of mean D1.
+    /// twice for 0.18 points of mean D1 (3.39 → 3.21 %).
     pub const DEFAULT: Self = Self {
         filter: WeightedMedian::DEFAULT_UNWEIGHTED,
         mirrored_pair: false,

@@ -62,7 +62,7 @@ pub enum RefineKind {
     /// a second from the mirrored pair (both images mirrored left-right and swapped; the network's
     /// right view of it mirrored back), each vote also weighted by the network's confidence there
     /// (the probability mass of the readout's window, to the 4th power). The network runs twice,
-    /// for 0.1–0.4 points of mean D1 on the real validation pairs. Needs a network trained with a
+    /// for 0.18 points of mean D1 on the six real validation pairs. Needs a network trained with a
     /// right view (all presets but single-tower).
     MirrorMedian,
     /// The default: a weighted median over the window of --refine-radius-px, each neighbour
