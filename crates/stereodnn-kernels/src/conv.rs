@@ -875,7 +875,8 @@ mod tests {
         assert_eq!(pick(16, 16, [3, 3, 3], 1), "winograd");
         assert_eq!(pick(8, 32, [3, 3, 3], 1), "direct");
         assert_eq!(pick(32, 32, [3, 3, 3], 2), "direct");
-        assert_eq!(pick(32, 32, [1, 3, 3], 1), "direct");
+        assert_eq!(pick(32, 32, [1, 3, 3], 1), "winograd");
+        assert_eq!(pick(32, 32, [1, 5, 5], 1), "direct");
     }
 
     #[test]

@@ -73,6 +73,8 @@ pub struct Winograd3d {
     isa: Isa,
     ci: usize,
     co: usize,
+    /// Kernel depth: 3 (F(2, 3) along depth) or 1 (a 2D convolution: no transform along depth).
+    kd: usize,
     /// Output channel block of the micro-kernel (its packing width).
     nr: usize,
     co_pad: usize,
@@ -85,29 +87,36 @@ pub struct Winograd3d {
 }
 
 impl Winograd3d {
-    /// The layer of `spec` if it is a 3×3×3 convolution of stride 1 and padding 1 on every axis
-    /// (the only shape this algorithm computes), else `None`.
+    /// The layer of `spec` if it is a 3×3×3 convolution of stride 1 and padding 1 on every axis, or
+    /// a 2D 3×3 one (kernel `[1, 3, 3]`, stride 1, padding 1 in the plane, none along depth; F(4, 3)
+    /// along height and width only), else `None`.
     ///
     /// Panics if the weight or bias length disagrees with the shape (as [`crate::conv::Conv::new`]).
     pub fn new(isa: Isa, spec: ConvSpec) -> Option<Self> {
         let ConvSpec { name, weight, bias, co, ci, kernel, stride_d, stride_hw, pad_d, pad_hw } = spec;
-        if kernel != [3, 3, 3] || (stride_d, stride_hw, pad_d, pad_hw) != (1, 1, 1, 1) {
-            return None;
-        }
-        assert_eq!(weight.len(), co * ci * 27, "{name}: weight length");
+        let kd = match (kernel, stride_d, stride_hw, pad_d, pad_hw) {
+            ([3, 3, 3], 1, 1, 1, 1) => 3,
+            ([1, 3, 3], 1, 1, 0, 1) => 1,
+            _ => return None,
+        };
+        let taps = kd * 9;
+        assert_eq!(weight.len(), co * ci * taps, "{name}: weight length");
         assert_eq!(bias.len(), co, "{name}: bias length");
         let nr = isa.tile_for(co).1;
         let co_pad = round_up(co, nr);
         let blocks = co_pad / nr;
         let per_point = blocks * ci * nr;
-        let mut u = vec![0.0f32; POINTS * per_point];
+        let points = points(kd);
+        let mut u = vec![0.0f32; points * per_point];
         let mut g = [0.0f64; 27];
         for o in 0..co {
             for i in 0..ci {
-                for (t, x) in g.iter_mut().enumerate() {
-                    *x = weight[(o * ci + i) * 27 + t] as f64;
+                // A 2D kernel is the middle plane of a 3D one (the other two zero).
+                let first = if kd == 3 { 0 } else { 9 };
+                for (t, x) in g[first..first + taps].iter_mut().enumerate() {
+                    *x = weight[(o * ci + i) * taps + t] as f64;
                 }
-                for (xi, &value) in transform_taps(&g).iter().enumerate() {
+                for (xi, &value) in transform_taps(&g, kd).iter().take(points).enumerate() {
                     let (b, j) = (o / nr, o % nr);
                     u[xi * per_point + (b * ci + i) * nr + j] = value as f32;
                 }
@@ -120,6 +129,7 @@ impl Winograd3d {
             isa,
             ci,
             co,
+            kd,
             nr,
             co_pad,
             u,
@@ -151,7 +161,9 @@ impl Winograd3d {
     /// [`crate::conv::Conv::macs`] counts 27 per output and channel pair; this counts 4.5, plus the
     /// tiles' overhang where the grid is not a multiple of 2 × 4 × 4).
     pub fn gemm_macs(&self, d: usize, h: usize, w: usize) -> u64 {
-        (d.div_ceil(MZ) * h.div_ceil(MY) * w.div_ceil(MY) * POINTS) as u64 * (self.ci * self.co) as u64
+        let mz = if self.kd == 3 { MZ } else { 1 };
+        (d.div_ceil(mz) * h.div_ceil(MY) * w.div_ceil(MY) * points(self.kd)) as u64
+            * (self.ci * self.co) as u64
     }
 
     /// `out = epilogue(conv(input) + bias)`, the grid of `out` that of `input` (stride 1,
@@ -162,7 +174,7 @@ impl Winograd3d {
             || out.c != self.co
             || out.cs != self.co_pad
             || (out.d, out.h, out.w) != (input.d, input.h, input.w)
-            || input.pad_d < 1
+            || input.pad_d < self.kd / 2
             || input.pad_hw < 1
             || out.d == 0
             || out.h == 0
@@ -178,12 +190,15 @@ impl Winograd3d {
             });
         }
         check_residual(out, &ep, &self.name)?;
-        let (td, th, tw) = (out.d.div_ceil(MZ), out.h.div_ceil(MY), out.w.div_ceil(MY));
+        // Transform points and outputs of a tile along depth.
+        let (tz_n, mz) = if self.kd == 3 { (TZ, MZ) } else { (1, 1) };
+        let points = points(self.kd);
+        let (td, th, tw) = (out.d.div_ceil(mz), out.h.div_ceil(MY), out.w.div_ceil(MY));
         let cs_in = input.cs;
         let mr = self.isa.mr_for(self.nr);
         // Tiles per block: V and M of the block within BLOCK_BYTES, a whole number of
         // micro-kernel tiles where the row allows, then the row split evenly.
-        let per_tile_bytes = POINTS * (cs_in + self.co_pad) * 4;
+        let per_tile_bytes = points * (cs_in + self.co_pad) * 4;
         let cap = (BLOCK_BYTES / per_tile_bytes / mr * mr).max(mr);
         let chunks = tw.div_ceil(cap);
         let nt_max = tw.div_ceil(chunks);
@@ -209,7 +224,8 @@ impl Winograd3d {
                 let nt = nt_max.min(tw - t0);
                 // The block's inputs: z ∈ 2tz−1 … 2tz+2, y ∈ 4ty−1 … 4ty+4, x ∈ 4t0−1 …
                 // 4(t0+nt); positions past the padding (sizes not a multiple of the tile) are zeros.
-                let (z0, y0, x0) = ((MZ * tz) as isize - 1, (MY * ty) as isize - 1, (MY * t0) as isize - 1);
+                let z0 = (mz * tz) as isize - (self.kd / 2) as isize;
+                let (y0, x0) = ((MY * ty) as isize - 1, (MY * t0) as isize - 1);
                 let nx = MY * nt + 2;
                 let inside = ((lim.2 - x0).clamp(0, nx as isize)) as usize;
                 let line = nx * cs_in;
@@ -217,7 +233,7 @@ impl Winograd3d {
                     // Bᵀ (F(2, 3)) along z, straight from the input rows: Z[ξz][yy][x].
                     for yy in 0..TY {
                         let iy = y0 + yy as isize;
-                        let rows: [&[f32]; TZ] = std::array::from_fn(|k| {
+                        let row_at = |k: usize| -> &[f32] {
                             let iz = z0 + k as isize;
                             if iz >= lim.0 || iy >= lim.1 {
                                 &s.zeros[..inside * cs_in]
@@ -225,18 +241,26 @@ impl Winograd3d {
                                 let start = in_geom.offset(iz, iy, x0);
                                 &data[start..start + inside * cs_in]
                             }
-                        });
-                        let mut outs = split_mut::<TZ>(&mut s.z, TY * line, yy * line, line);
-                        bt2(rows, &mut outs, inside * cs_in);
+                        };
+                        if self.kd == 3 {
+                            let rows: [&[f32]; TZ] = std::array::from_fn(row_at);
+                            let mut outs = split_mut::<TZ>(&mut s.z, TY * line, yy * line, line);
+                            bt2(rows, &mut outs, inside * cs_in);
+                        } else {
+                            // One plane: the depth transform is the identity.
+                            let dst = &mut s.z[yy * line..(yy + 1) * line];
+                            dst[..inside * cs_in].copy_from_slice(row_at(0));
+                            dst[inside * cs_in..].fill(0.0);
+                        }
                     }
                     // Bᵀ (F(4, 3)) along y: Y[ξz][ξy][x].
-                    for xz in 0..TZ {
+                    for xz in 0..tz_n {
                         let rows = split_ref::<TY>(&s.z, line, xz * TY * line, line);
                         let mut outs = split_mut::<TY>(&mut s.y, line, xz * TY * line, line);
                         bt4(rows, &mut outs, line);
                     }
                     // Bᵀ (F(4, 3)) along x, tile by tile, into V[ξ][tile][ci].
-                    for zy in 0..TZ * TY {
+                    for zy in 0..tz_n * TY {
                         let l = &s.y[zy * line..(zy + 1) * line];
                         for t in 0..nt {
                             let rows = split_ref::<TY>(l, cs_in, MY * t * cs_in, cs_in);
@@ -246,9 +270,9 @@ impl Winograd3d {
                         }
                     }
                 });
-                let per_point = self.u.len() / POINTS;
+                let per_point = self.u.len() / points;
                 let taps = [0isize];
-                for xi in 0..POINTS {
+                for xi in 0..points {
                     let job = RowJob {
                         a: s.v[xi * nt * cs_in..].as_ptr(),
                         a_rs: cs_in,
@@ -273,7 +297,7 @@ impl Winograd3d {
                 let (ox0, ox1) = (MY * t0, (MY * (t0 + nt)).min(ow));
                 with_isa(isa, || {
                     // Aᵀ (F(4, 3)) along x, tile by tile: R1[ξz][ξy][x].
-                    for zy in 0..TZ * TY {
+                    for zy in 0..tz_n * TY {
                         for t in 0..nt {
                             let rows = split_ref::<TY>(&s.m, nt * cp, (zy * TY * nt + t) * cp, cp);
                             let outs = split_mut::<MY>(&mut s.r1, cp, zy * oline + MY * t * cp, cp);
@@ -281,7 +305,7 @@ impl Winograd3d {
                         }
                     }
                     // Aᵀ (F(4, 3)) along y: R2[ξz][y][x].
-                    for xz in 0..TZ {
+                    for xz in 0..tz_n {
                         let rows = split_ref::<TY>(&s.r1, oline, xz * TY * oline, oline);
                         let outs = split_mut::<MY>(&mut s.r2, oline, xz * MY * oline, oline);
                         at4(rows, outs, oline);
@@ -290,11 +314,16 @@ impl Winograd3d {
                     // tile row.
                     let n = (ox1 - ox0) * cp;
                     for yo in 0..MY {
-                        let rows = split_ref::<TZ>(&s.r2, MY * oline, yo * oline, oline);
-                        let outs = split_mut::<MZ>(&mut s.r1, oline, 0, oline);
-                        at2(rows, outs, n);
-                        for zo in 0..MZ {
-                            let (z, y) = (MZ * tz + zo, MY * ty + yo);
+                        if self.kd == 3 {
+                            let rows = split_ref::<TZ>(&s.r2, MY * oline, yo * oline, oline);
+                            let outs = split_mut::<MZ>(&mut s.r1, oline, 0, oline);
+                            at2(rows, outs, n);
+                        } else {
+                            // One plane: the depth transform is the identity.
+                            s.r1[..n].copy_from_slice(&s.r2[yo * oline..yo * oline + n]);
+                        }
+                        for zo in 0..mz {
+                            let (z, y) = (mz * tz + zo, MY * ty + yo);
                             if z >= od || y >= oh {
                                 continue;
                             }
@@ -310,7 +339,7 @@ impl Winograd3d {
                     }
                 });
                 // The epilogue over the (up to) 2 × 4 output row segments this task wrote.
-                for z in MZ * tz..(MZ * tz + MZ).min(od) {
+                for z in mz * tz..(mz * tz + mz).min(od) {
                     for y in MY * ty..(MY * ty + MY).min(oh) {
                         let off = out_geom.offset(z as isize, y as isize, ox0 as isize);
                         row_epilogue(isa, out_ptr, (ox1 - ox0) * ocs, ep, off);
@@ -454,11 +483,25 @@ fn at4(m: [&[f32]; TY], out: [&mut [f32]; MY], n: usize) {
     }
 }
 
-/// `U = G g Gᵀ` along the three axes of one channel pair's 3×3×3 taps `g[kd][kh][kw]` (F(2, 3)
-/// along d, F(4, 3) along h and w): 144 values `[ξd][ξh][ξw]`.
-fn transform_taps(g: &[f64; 27]) -> [f64; POINTS] {
+/// Transform points of a tile for kernel depth `kd` (3: F(2, 3) × F(4, 3) × F(4, 3); 1: the plane's
+/// F(4, 3) × F(4, 3)).
+fn points(kd: usize) -> usize {
+    if kd == 3 {
+        POINTS
+    } else {
+        TY * TY
+    }
+}
+
+/// `U = G g Gᵀ` along the axes of one channel pair's taps `g[kd][kh][kw]` (F(2, 3) along d for
+/// `kd = 3`, F(4, 3) along h and w): `[ξd][ξh][ξw]`, the first [`points`]`(kd)` values. For
+/// `kd = 1` the taps are `g`'s middle plane and depth has the single point ξd = 0.
+fn transform_taps(g: &[f64; 27], kd: usize) -> [f64; POINTS] {
     let mut out = [0.0; POINTS];
-    for (a, ga) in G2.iter().enumerate() {
+    // Depth: F(2, 3)'s G, or the identity on the middle plane.
+    const ONE: [[f64; 3]; 1] = [[0.0, 1.0, 0.0]];
+    let gz: &[[f64; 3]] = if kd == 3 { &G2 } else { &ONE };
+    for (a, ga) in gz.iter().enumerate() {
         for (b, gb) in G4.iter().enumerate() {
             for (c, gc) in G4.iter().enumerate() {
                 let mut s = 0.0;
@@ -525,6 +568,41 @@ mod tests {
             case(isa, (32, 8), (2, 2, 2), 4);
             case(isa, (1, 3), (1, 1, 1), 5);
             case(isa, (64, 32), (3, 6, 11), 6);
+        }
+    }
+
+    #[test]
+    fn the_2d_form_matches_the_reference() {
+        for isa in Isa::available() {
+            for &(ci, co, h, w) in &[(16, 16, 5, 9), (32, 32, 13, 21), (20, 40, 4, 30), (32, 8, 1, 1)] {
+                let x = rand_vec(ci * h * w, 21);
+                let wt = rand_vec(co * ci * 9, 22);
+                let b = rand_vec(co, 23);
+                let spec = ConvSpec {
+                    name: "t",
+                    weight: &wt,
+                    bias: &b,
+                    co,
+                    ci,
+                    kernel: [1, 3, 3],
+                    stride_d: 1,
+                    stride_hw: 1,
+                    pad_d: 0,
+                    pad_hw: 1,
+                };
+                let layer = Winograd3d::new(isa, spec).expect("a 3×3 stride-1 2D layer");
+                let input = Volume::from_planar(&x, (1, h, w, ci), round_up(ci, 16), 0, 1);
+                let mut out =
+                    Volume::from_planar(&vec![0.0; co * h * w], (1, h, w, co), layer.out_cs(), 0, 1);
+                layer.forward(&input, &mut out, Epilogue::ELU).unwrap();
+                let window = reference::Window { k: 3, stride: 1, pad: 1 };
+                let mut want = reference::conv2d(&x, (ci, h, w), &wt, co, &b, window);
+                reference::epilogue(&mut want, true, None);
+                let err = max_abs_diff(&out.to_planar(), &want);
+                let scale = (9.0 * ci as f32).sqrt();
+                assert!(err < 1e-5 * scale, "{isa:?} 2D winograd {ci}->{co} {h}x{w}: {err}");
+                assert!(out.border_is_zero(), "border written");
+            }
         }
     }
 
