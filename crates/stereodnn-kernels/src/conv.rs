@@ -177,8 +177,9 @@ pub struct ConvSpec<'a> {
 
 impl Conv {
     /// The layer of `spec`, its weights packed for `isa`, run by the fastest kernel for its shape:
-    /// 3×3×3 stride-1 layers of at least [`Conv::WINOGRAD_MIN_CHANNELS`] input and output channels
-    /// by [`Winograd3d`] (the same results to float rounding), the rest by the direct kernel.
+    /// 3×3×3 and 2D 3×3 stride-1 layers of at least [`Conv::WINOGRAD_MIN_CHANNELS`] input and
+    /// output channels by [`Winograd3d`] (equal within 1e-5 of the output's scale), the rest by the
+    /// direct kernel.
     ///
     /// Panics if the weight or bias length disagrees with the shape, or the kernel has more than
     /// 27 taps (the callers build specs from shapes they have checked).

@@ -2,7 +2,9 @@
 //! *Fast Algorithms for Convolutional Neural Networks*, CVPR 2016), F(2, 3) along depth and
 //! F(4, 3) along height and width: each 2×4×4 block of outputs comes from its 4×6×6 block of
 //! inputs with 144 multiplications per channel pair where the direct kernel spends 32 · 27 = 864,
-//! a 6× saving (F(2, 3) on all three axes would save 3.4×).
+//! a 6× saving (F(2, 3) on all three axes would save 3.4×). A 2D 3×3 convolution (kernel
+//! `[1, 3, 3]`) is the same with no transform along depth: 36 multiplications per 4×4 outputs
+//! instead of 144.
 //!
 //! Per axis, with inputs `d0 … d(m+1)` and taps `g0 … g2` (a correlation, like every layer here),
 //! the `m` outputs `y_i = d_i g0 + d(i+1) g1 + d(i+2) g2` are `Aᵀ[(G g) ⊙ (Bᵀ d)]`. F(2, 3):
@@ -65,8 +67,9 @@ const G4: [[f64; 3]; TY] = [
     [0.0, 0.0, 1.0],
 ];
 
-/// A 3×3×3 convolution, stride 1, zero padding 1, by F(2×2×2, 3×3×3), with the contract of
-/// [`crate::conv::Conv::forward`] (same weights, same output layout, border left zero).
+/// A 3×3×3 convolution (stride 1, zero padding 1) by F(2, 3) × F(4, 3) × F(4, 3), or a 2D 3×3 one
+/// by F(4, 3) × F(4, 3), with the contract of [`crate::conv::Conv::forward`] (same weights, same
+/// output layout, border left zero).
 #[derive(Clone, Debug)]
 pub struct Winograd3d {
     name: String,
