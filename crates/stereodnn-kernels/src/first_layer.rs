@@ -89,7 +89,8 @@ impl FusedConcatConv {
         let zero = vec![0.0; co];
         let mk = |kd: usize, ch0: usize, kx: std::ops::Range<usize>, tag: &str| {
             let kw = kx.len();
-            Conv::new(
+            // Run through `forward_window` only, which is the direct kernel: no Winograd weights.
+            Conv::new_direct(
                 isa,
                 ConvSpec {
                     name: &format!("{name}.{tag}{kd}"),

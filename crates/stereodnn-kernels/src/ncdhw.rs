@@ -626,41 +626,21 @@ mod tests {
         let xd = [2, 8, 4, 6, 10];
         let x = values(xd.iter().product(), 11);
         let w = values(8 * 8 * 27, 12);
-        let (want_conv, _) = conv(
-            isa,
-            &x,
-            xd,
-            &BatchConv {
-                weight: &w,
-                weight_dims: [8, 8, 3, 3, 3],
-                bias: None,
-                stride_d: 1,
-                stride_hw: 1,
-                pad_d: 1,
-                pad_hw: 1,
-                elu: false,
-            },
-        )
-        .unwrap();
+        let spec = BatchConv {
+            weight: &w,
+            weight_dims: [8, 8, 3, 3, 3],
+            bias: None,
+            stride_d: 1,
+            stride_hw: 1,
+            pad_d: 1,
+            pad_hw: 1,
+            elu: false,
+        };
+        let (want_conv, _) = conv(isa, &x, xd, &spec).unwrap();
         let (want_deconv, _) = deconv2x(isa, &x, xd, &w, 8, None, false).unwrap();
         for _ in 0..2 {
             SPARE_OUTPUT.with(|s| s.replace(vec![f32::NAN; 1 << 16]));
-            let (got, _) = conv(
-                isa,
-                &x,
-                xd,
-                &BatchConv {
-                    weight: &w,
-                    weight_dims: [8, 8, 3, 3, 3],
-                    bias: None,
-                    stride_d: 1,
-                    stride_hw: 1,
-                    pad_d: 1,
-                    pad_hw: 1,
-                    elu: false,
-                },
-            )
-            .unwrap();
+            let (got, _) = conv(isa, &x, xd, &spec).unwrap();
             assert_eq!(got, want_conv);
             SPARE_OUTPUT.with(|s| s.replace(vec![f32::NAN; 1 << 16]));
             let (got, _) = deconv2x(isa, &x, xd, &w, 8, None, false).unwrap();

@@ -150,23 +150,9 @@ impl Winograd3d {
         self.co_pad
     }
 
-    /// Output channels.
-    pub fn co(&self) -> usize {
-        self.co
-    }
-
     /// Bytes of the transformed weights.
     pub fn weight_bytes(&self) -> usize {
         (self.u.len() + 2 * self.bias.len()) * 4
-    }
-
-    /// Multiplications of the transformed GEMMs for a `d × h × w` grid (the direct kernel's
-    /// [`crate::conv::Conv::macs`] counts 27 per output and channel pair; this counts 4.5, plus the
-    /// tiles' overhang where the grid is not a multiple of 2 × 4 × 4).
-    pub fn gemm_macs(&self, d: usize, h: usize, w: usize) -> u64 {
-        let mz = if self.kd == 3 { MZ } else { 1 };
-        (d.div_ceil(mz) * h.div_ceil(MY) * w.div_ceil(MY) * points(self.kd)) as u64
-            * (self.ci * self.co) as u64
     }
 
     /// `out = epilogue(conv(input) + bias)`, the grid of `out` that of `input` (stride 1,

@@ -5,7 +5,7 @@
 use anyhow::{bail, Result};
 use stereodnn_core::Readout;
 pub use stereodnn_predict::{auto_max_disp, ModelSource, Predictor, Refinement};
-use stereodnn_refine::{OutOfViewFill, SegmentPlanes, WeightedMedian};
+use stereodnn_refine::WeightedMedian;
 
 /// Which implementation runs the network.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
@@ -118,19 +118,22 @@ impl RefineArgs {
                 return Ok(None);
             }
         };
+        // Start from the library's default and change only what the options say, so the CLI's
+        // default is `Refinement::DEFAULT` by construction.
+        let default = Refinement::DEFAULT;
         let filter = WeightedMedian::new(
-            self.refine_radius_px.unwrap_or(WeightedMedian::DEFAULT_RADIUS_PX),
-            self.refine_sigma_color.unwrap_or(WeightedMedian::DEFAULT_SIGMA_COLOR_LEVELS),
+            self.refine_radius_px.unwrap_or(default.filter.radius_px()),
+            self.refine_sigma_color.unwrap_or(default.filter.sigma_color_levels()),
         )?;
         // The confidences decide between the two estimates; over the single map they were measured
         // to change little, so `median` stays the filter it was.
         let filter = if mirrored_pair {
             filter.with_confidence_exponent(WeightedMedian::DEFAULT_CONFIDENCE_EXPONENT)?
         } else {
-            filter
+            filter.with_confidence_exponent(default.filter.confidence_exponent())?
         };
-        let planes = (!self.no_planes).then_some(SegmentPlanes::DEFAULT);
-        let border = (!self.no_border_fill).then_some(OutOfViewFill::DEFAULT);
+        let planes = if self.no_planes { None } else { default.planes };
+        let border = if self.no_border_fill { None } else { default.border };
         Ok(Some(Refinement { filter, mirrored_pair, planes, border }))
     }
 }
