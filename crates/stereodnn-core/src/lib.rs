@@ -21,6 +21,7 @@ pub mod network;
 pub mod preset;
 pub mod process;
 mod readout;
+pub mod report;
 pub mod table5;
 pub mod weights_format;
 
@@ -32,3 +33,4 @@ pub use max_disparity::MaxDisparity;
 pub use network::{Architecture, LayerTable, FEATURES};
 pub use preset::Preset;
 pub use readout::Readout;
+pub use report::error_line;

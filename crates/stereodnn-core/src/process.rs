@@ -41,3 +41,11 @@ mod tests {
         assert!(process_cpu_s().unwrap() >= 0.0);
     }
 }
+
+/// Memory the system can give this process now (`MemAvailable` of `/proc/meminfo`), in bytes.
+pub fn available_memory_bytes() -> Option<u64> {
+    let text = std::fs::read_to_string("/proc/meminfo").ok()?;
+    let line = text.lines().find(|l| l.starts_with("MemAvailable:"))?;
+    let kib: u64 = line.split_whitespace().nth(1)?.parse().ok()?;
+    Some(kib * 1024)
+}

@@ -122,7 +122,13 @@ fn decode_reader<R: std::io::BufRead + std::io::Seek>(
 /// Reads a PNG (8 or 16 bit) or JPEG as RGB in `[0, 1]`; grey images are promoted to three
 /// equal channels, alpha is dropped.
 pub fn read_image(path: &Path) -> Result<ImageRgb, IoError> {
-    let img = decode(path)?;
+    rgb_from_dynamic(path, decode(path)?)
+}
+
+/// A decoded image as [`read_image`] gives it (RGB in `[0, 1]`, grey promoted, alpha dropped), for
+/// callers that hold pixels already (the Python package's arrays): the same conversion, to the bit.
+/// `path` only names the image in messages.
+pub fn rgb_from_dynamic(path: &Path, img: image::DynamicImage) -> Result<ImageRgb, IoError> {
     let (w, h) = (img.width() as usize, img.height() as usize);
     let rgb = img.into_rgb32f();
     let n = w * h;

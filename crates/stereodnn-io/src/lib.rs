@@ -18,5 +18,5 @@ pub mod progress;
 
 pub use disparity::{read_disparity, read_disparity_with_format, DisparityFormat, DisparityHint};
 pub use error::IoError;
-pub use image_io::{read_image, read_stereo_pair, write_rgb_png};
+pub use image_io::{read_image, read_stereo_pair, rgb_from_dynamic, write_rgb_png};
 pub use kitti_png::{read_kitti_disparity, write_kitti_disparity};

@@ -26,5 +26,5 @@ mod refinement;
 
 pub use error::PredictError;
 pub use model::{EmbeddedModel, ModelSource, EMBEDDED};
-pub use predictor::{auto_max_disp, DisparityEngine, Predictor};
+pub use predictor::{auto_max_disp, max_disp_for_width, DisparityEngine, Predictor};
 pub use refinement::Refinement;

@@ -179,6 +179,28 @@ impl Predictor {
         refine.apply(&raw, left, || self.engine.estimate(left, right, true, confident))
     }
 
+    /// [`Self::predict`]'s map with the network's confidence per pixel (row-major, in `[0, 1]`:
+    /// the readout window's softmax mass; `None` for ML-argmax networks, which have none), from one
+    /// network run. The map is the one `predict` gives, to the bit.
+    pub fn predict_with_confidence(
+        &mut self,
+        left: &ImageRgb,
+        right: &ImageRgb,
+    ) -> Result<(DisparityMap, Option<Vec<f32>>), PredictError> {
+        let raw = self.engine.estimate(left, right, false, true)?;
+        let Some(refine) = self.refine else {
+            return Ok((raw.disparity, raw.confidence));
+        };
+        // The refinement sees the confidence only when it weighs votes by it, as in `predict`.
+        let confident = refine.uses_confidence();
+        let vote = Estimate {
+            disparity: raw.disparity,
+            confidence: if confident { raw.confidence.clone() } else { None },
+        };
+        let map = refine.apply(&vote, left, || self.engine.estimate(left, right, true, confident))?;
+        Ok((map, raw.confidence))
+    }
+
     /// The network's own estimate before any refinement (see [`DisparityEngine::estimate`]).
     pub fn estimate(
         &mut self,
@@ -196,6 +218,12 @@ impl Predictor {
 /// [16, 256].
 pub fn auto_max_disp(width_px: usize) -> usize {
     (width_px / 5).div_ceil(16).clamp(1, 16) * 16
+}
+
+/// The maximum disparity the commands run a soft-argmax network at for an image `width_px` wide
+/// (at network resolution) when none is given: [`auto_max_disp`], kept even and within the width.
+pub fn max_disp_for_width(width_px: usize) -> usize {
+    auto_max_disp(width_px).min(width_px / 2 * 2).max(2)
 }
 
 #[cfg(test)]
@@ -239,5 +267,40 @@ mod tests {
         let expected =
             Refinement::DEFAULT.apply(&est, &left, || engine.estimate(&left, &right, true, true)).unwrap();
         assert_eq!(refined.values_px(), expected.values_px());
+    }
+
+    #[test]
+    fn predict_with_confidence_gives_predicts_map() {
+        let source = ModelSource::resolve(Some("tiny-synth-v6")).unwrap();
+        let texture = |x: usize, y: usize| (((x * 5 + y * 11) % 13) as f32) / 12.0;
+        let image = |shift: usize| {
+            let mut img = ImageRgb::filled(48, 24, [0.3; 3]).unwrap();
+            for y in 0..24 {
+                for x in 0..48 {
+                    img.set(2, x, y, texture((x + shift).min(47), y));
+                }
+            }
+            img
+        };
+        let (left, right) = (image(0), image(2));
+        let mirrored = Refinement { mirrored_pair: true, ..Refinement::DEFAULT };
+        for refine in [None, Some(Refinement::DEFAULT), Some(mirrored)] {
+            let mut p =
+                Predictor::runtime(&source, Some(16), Readout::DEFAULT).unwrap().with_refine(refine).unwrap();
+            let plain = p.predict(&left, &right).unwrap();
+            let (map, confidence) = p.predict_with_confidence(&left, &right).unwrap();
+            assert_eq!(map, plain, "{refine:?}");
+            let confidence = confidence.expect("a soft-argmax network has a confidence");
+            assert_eq!(confidence.len(), 48 * 24);
+            assert!(confidence.iter().all(|c| (0.0..=1.0 + 1e-6).contains(c)), "{refine:?}");
+        }
+    }
+
+    #[test]
+    fn the_commands_max_disparity_stays_even_and_inside_the_image() {
+        assert_eq!(max_disp_for_width(320), 64);
+        assert_eq!(max_disp_for_width(41), 16);
+        assert_eq!(max_disp_for_width(13), 12);
+        assert_eq!(max_disp_for_width(1), 2);
     }
 }
