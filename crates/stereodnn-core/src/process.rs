@@ -25,6 +25,14 @@ pub fn process_cpu_s() -> Option<f64> {
     Some(ticks / 100.0)
 }
 
+/// Memory the system can give this process now (`MemAvailable` of `/proc/meminfo`), in bytes.
+pub fn available_memory_bytes() -> Option<u64> {
+    let text = std::fs::read_to_string("/proc/meminfo").ok()?;
+    let line = text.lines().find(|l| l.starts_with("MemAvailable:"))?;
+    let kib: u64 = line.split_whitespace().nth(1)?.parse().ok()?;
+    Some(kib * 1024)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -40,12 +48,4 @@ mod tests {
         assert!(std::hint::black_box(big)[12345] == 1);
         assert!(process_cpu_s().unwrap() >= 0.0);
     }
-}
-
-/// Memory the system can give this process now (`MemAvailable` of `/proc/meminfo`), in bytes.
-pub fn available_memory_bytes() -> Option<u64> {
-    let text = std::fs::read_to_string("/proc/meminfo").ok()?;
-    let line = text.lines().find(|l| l.starts_with("MemAvailable:"))?;
-    let kib: u64 = line.split_whitespace().nth(1)?.parse().ok()?;
-    Some(kib * 1024)
 }

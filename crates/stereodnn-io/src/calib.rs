@@ -1,6 +1,9 @@
 //! Calibration files: KITTI (raw `calib_cam_to_cam.txt` / `calib_velo_to_cam.txt`, KITTI 2015
 //! per-frame `calib_cam_to_cam/000000.txt`, and the odometry/object style `P2:` / `R0_rect:` /
-//! `Tr_velo_to_cam:` keys) and Middlebury 2014 `calib.txt`.
+//! `Tr_velo_to_cam:` keys), Middlebury 2014 `calib.txt`, and rectified-rig JSON: the
+//! `rectification.json` that `stereodnn infer --stereo-calib` writes (`focal_px`, `baseline_m`,
+//! `cx_px`, `cy_px`, `doffs_px`) and the stereodemo / OAK-D export (`fx`, `baseline_meters`,
+//! `cx0`, `cx1`, `cy`).
 //!
 //! Each yields a [`StereoCalibration`] (focal length in px, principal point, baseline in metres,
 //! `doffs`). For KITTI the stereo pair is cameras 02 (left colour) and 03 (right colour):
@@ -238,22 +241,66 @@ pub fn parse_middlebury_calib(path: &Path, text: &str) -> Result<MiddleburyCalib
     Ok(MiddleburyCalib { path: path.to_path_buf(), cam0, cam1, doffs_px, baseline_mm, size, ndisp })
 }
 
-/// Reads any supported calibration file, recognised by its content: a Middlebury `calib.txt`
-/// (has `cam0=`) or a KITTI cam-to-cam file (has `P_rect_02:` or `P2:`).
+/// A rectified rig written as a JSON object: `stereodnn`'s own `rectification.json`
+/// (`focal_px`, `baseline_m`, `cx_px`, `cy_px`, optional `doffs_px`) or the stereodemo export of
+/// OAK-D and RealSense cameras (`fx`, `baseline_meters`, `cx0`, `cy`, optional `cx1`, giving
+/// `doffs_px = cx1 − cx0`). Other keys are ignored.
+pub fn parse_json_calibration(path: &Path, text: &str) -> Result<StereoCalibration, IoError> {
+    let value: serde_json::Value =
+        serde_json::from_str(text).map_err(|e| IoError::format(path, format!("not valid JSON: {e}")))?;
+    let object =
+        value.as_object().ok_or_else(|| IoError::format(path, "a JSON calibration must be an object"))?;
+    let number = |key: &str| -> Result<Option<f64>, IoError> {
+        match object.get(key) {
+            None | Some(serde_json::Value::Null) => Ok(None),
+            Some(v) => v
+                .as_f64()
+                .map(Some)
+                .ok_or_else(|| IoError::format(path, format!("{key}: expected a number, found {v}"))),
+        }
+    };
+    let required =
+        |key: &str| number(key)?.ok_or_else(|| IoError::format(path, format!("missing key {key}")));
+    let calib = if object.contains_key("focal_px") {
+        StereoCalibration::new(
+            required("focal_px")?,
+            required("cx_px")?,
+            required("cy_px")?,
+            required("baseline_m")?,
+            number("doffs_px")?.unwrap_or(0.0),
+        )
+    } else if object.contains_key("fx") {
+        let cx0 = required("cx0")?;
+        let doffs_px = number("cx1")?.map_or(0.0, |cx1| cx1 - cx0);
+        StereoCalibration::new(required("fx")?, cx0, required("cy")?, required("baseline_meters")?, doffs_px)
+    } else {
+        return Err(IoError::format(
+            path,
+            "JSON calibration without focal_px (stereodnn rectification.json) or fx (stereodemo)",
+        ));
+    };
+    calib.map_err(|e| IoError::core(path, e))
+}
+
+/// Reads any supported calibration file, recognised by its content: a JSON object (see
+/// [`parse_json_calibration`]), a Middlebury `calib.txt` (has `cam0=`) or a KITTI cam-to-cam file
+/// (has `P_rect_02:` or `P2:`).
 pub fn read_stereo_calibration(path: &Path) -> Result<StereoCalibration, IoError> {
     parse_stereo_calibration(path, &read_text(path)?)
 }
 
 /// [`read_stereo_calibration`] of text in memory (`path` only names it in messages).
 pub fn parse_stereo_calibration(path: &Path, text: &str) -> Result<StereoCalibration, IoError> {
-    if text.contains("cam0=") || text.contains("cam0 =") {
+    if text.trim_start().starts_with('{') {
+        parse_json_calibration(path, text)
+    } else if text.contains("cam0=") || text.contains("cam0 =") {
         parse_middlebury_calib(path, text)?.stereo_calibration()
     } else if text.contains("P_rect_02") || text.lines().any(|l| l.trim_start().starts_with("P2:")) {
         kitti_stereo_calibration(&parse_kitti_cam_to_cam(path, text)?)
     } else {
         Err(IoError::format(
             path,
-            "not a known calibration file (expected Middlebury calib.txt with cam0= or KITTI calib_cam_to_cam with P_rect_02:)",
+            "not a known calibration file (expected a JSON rig, Middlebury calib.txt with cam0= or KITTI calib_cam_to_cam with P_rect_02:)",
         ))
     }
 }
@@ -367,6 +414,41 @@ dymax=1.516
         let no_doffs = MIDDLEBURY.replace("doffs=131.111\n", "");
         let m = parse_middlebury_calib(Path::new("calib.txt"), &no_doffs).unwrap();
         assert!((m.doffs_px - 131.111).abs() < 1e-9);
+    }
+
+    /// The calibration the OAK-D pairs of stereodemo ship with (`stereodemo_calibration.json`).
+    const STEREODEMO: &str = r#"{
+    "width": 640, "height": 480, "baseline_meters": 0.075,
+    "fx": 451.0344543457031, "fy": 451.0344543457031,
+    "cx0": 299.03839111328125, "cx1": 301.5, "cy": 255.16502380371094,
+    "depth_range": [1.0, 5.0]
+}"#;
+
+    #[test]
+    fn json_rigs_stereodemo_and_our_own() {
+        let p = Path::new("calib.json");
+        let c = parse_stereo_calibration(p, STEREODEMO).unwrap();
+        assert_eq!(c.focal_px, 451.0344543457031);
+        assert_eq!((c.cx_px, c.cy_px), (299.03839111328125, 255.16502380371094));
+        assert_eq!(c.baseline_m, 0.075);
+        assert!((c.doffs_px - (301.5 - 299.03839111328125)).abs() < 1e-12);
+        // stereodnn's rectification.json, with keys it does not need.
+        let own = r#"{"focal_px": 700.5, "baseline_m": 0.12, "width": 640, "height": 480,
+            "cx_px": 320.25, "cy_px": 240.5, "doffs_px": 0, "method": "bouguet", "R1": [[1,0,0],[0,1,0],[0,0,1]]}"#;
+        let c = parse_stereo_calibration(p, own).unwrap();
+        assert_eq!(
+            (c.focal_px, c.baseline_m, c.cx_px, c.cy_px, c.doffs_px),
+            (700.5, 0.12, 320.25, 240.5, 0.0)
+        );
+        // Each failure names the file and the key.
+        let err = |text: &str| parse_stereo_calibration(p, text).unwrap_err().to_string();
+        assert!(err(&STEREODEMO.replace("\"baseline_meters\": 0.075,", ""))
+            .contains("calib.json: missing key baseline_meters"));
+        assert!(err(&STEREODEMO.replace("0.075", "\"a\"")).contains("baseline_meters: expected a number"));
+        assert!(err(&STEREODEMO.replace("0.075", "0")).contains("baseline must be > 0"));
+        assert!(err("{\"width\": 3}").contains("without focal_px"));
+        assert!(err("{\"fx\": ").contains("not valid JSON"));
+        assert!(err("[1, 2]").contains("calib.json: not a known calibration file"));
     }
 
     #[test]

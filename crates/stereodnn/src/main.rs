@@ -27,6 +27,8 @@ enum Command {
     Demo(cmd::demo::Args),
     /// Evaluate models on a dataset with the official metrics.
     Eval(cmd::eval::Args),
+    /// Rectify a raw pair from a calibrated stereo camera (OpenCV or ROS calibration files).
+    Rectify(cmd::rectify::Args),
     /// Score one predicted disparity file against a ground-truth file.
     Score(cmd::score::Args),
     /// Render a disparity file with the KITTI or the paper's colour map.
@@ -91,24 +93,6 @@ fn clap_first_line(rendered: &str) -> String {
     }
 }
 
-/// `err` and its causes on one line, `a: b: c`, skipping a cause whose text the line already
-/// holds (many library errors print their source in their own message).
-fn one_line(err: &anyhow::Error) -> String {
-    let mut line = String::new();
-    for cause in err.chain() {
-        let text = cause.to_string().replace('\n', " ");
-        let text = text.trim();
-        if text.is_empty() || line.contains(text) {
-            continue;
-        }
-        if !line.is_empty() {
-            line.push_str(": ");
-        }
-        line.push_str(text);
-    }
-    line
-}
-
 /// Rust ignores SIGPIPE, so a closed pipe (`stereodnn info | head -1`) turns the next `println!`
 /// into a panic. Command-line tools are expected to end quietly instead, as the default action does.
 fn default_sigpipe() {
@@ -129,6 +113,7 @@ fn main() -> ExitCode {
         Command::Infer(a) => cmd::infer::run(a),
         Command::Demo(a) => cmd::demo::run(a),
         Command::Eval(a) => cmd::eval::run(a),
+        Command::Rectify(a) => cmd::rectify::run(a),
         Command::Score(a) => cmd::score::run(a),
         Command::Colorize(a) => cmd::colorize::run(a),
         #[cfg(feature = "burn")]
@@ -149,7 +134,7 @@ fn main() -> ExitCode {
         Err(err) => {
             // One line with the whole cause chain: scripts grep it, people read it. (A panic is a
             // bug, never an answer to bad input; see docs/ROBUSTNESS.md.)
-            eprintln!("stereodnn: error: {}", one_line(&err));
+            eprintln!("stereodnn: error: {}", stereodnn_core::error_line(err.as_ref()));
             ExitCode::from(2)
         }
     }
@@ -158,15 +143,6 @@ fn main() -> ExitCode {
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    #[test]
-    fn one_line_drops_causes_already_in_the_message() {
-        let io = std::io::Error::new(std::io::ErrorKind::NotFound, "No such file");
-        let err = anyhow::Error::new(io).context("x.txt: No such file").context("reading the calibration");
-        assert_eq!(one_line(&err), "reading the calibration: x.txt: No such file");
-        let err = anyhow::anyhow!("first\nsecond").context("outer");
-        assert_eq!(one_line(&err), "outer: first second");
-    }
 
     #[test]
     fn clap_errors_become_one_line() {

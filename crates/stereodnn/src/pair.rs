@@ -2,7 +2,7 @@
 //! made before the network runs (scale, memory, output folder), the predictor with its max
 //! disparity picked for the image, and the standard output files.
 
-use crate::predict::{auto_max_disp, EngineKind, ModelSource, Predictor};
+use crate::predict::{max_disp_for_width, EngineKind, ModelSource, Predictor};
 use anyhow::{bail, Context, Result};
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -16,14 +16,6 @@ pub struct PairResult {
     pub left: ImageRgb,
     /// Network time in milliseconds, with the refinement when there is one (excluding I/O).
     pub network_ms: f64,
-}
-
-/// Memory the system can give us now (`MemAvailable`), in bytes.
-pub fn available_memory_bytes() -> Option<u64> {
-    let text = std::fs::read_to_string("/proc/meminfo").ok()?;
-    let line = text.lines().find(|l| l.starts_with("MemAvailable:"))?;
-    let kib: u64 = line.split_whitespace().nth(1)?.parse().ok()?;
-    Some(kib * 1024)
 }
 
 /// Bytes as a short human number (MiB below 1 GiB, GiB above).
@@ -57,7 +49,7 @@ pub fn check_memory(
         stereodnn_runtime::estimate_peak_bytes(predictor.preset(), predictor.max_disp(), height, width)?;
     let (limit, what) = match limit_gib {
         Some(g) => ((g * (1u64 << 30) as f64) as u64, "--mem-limit-gib"),
-        None => match available_memory_bytes() {
+        None => match stereodnn_core::process::available_memory_bytes() {
             Some(b) => (b, "available memory"),
             None => return Ok(()),
         },
@@ -102,10 +94,22 @@ pub fn infer_pair(
 ) -> Result<PairResult> {
     let pair = stereodnn_io::read_stereo_pair(left_path, right_path)?;
     let (left, right) = pair.into_parts();
+    infer_images(predictor, left, right, &left_path.display().to_string(), scale, mem_limit_gib)
+}
+
+/// [`infer_pair`] on images already in memory (e.g. rectified); `what` names the pair in errors.
+pub fn infer_images(
+    predictor: &mut Predictor,
+    left: ImageRgb,
+    right: ImageRgb,
+    what: &str,
+    scale: f64,
+    mem_limit_gib: Option<f64>,
+) -> Result<PairResult> {
     let scaled = |img: &ImageRgb| stereodnn_data::augment::scale_image(img, scale);
     let (small_l, small_r) = (scaled(&left)?, scaled(&right)?);
     check_max_disp(predictor.max_disp(), small_l.width())
-        .with_context(|| format!("{}: {}×{} px", left_path.display(), left.width(), left.height()))?;
+        .with_context(|| format!("{what}: {}×{} px", left.width(), left.height()))?;
     check_memory(predictor, small_l.height(), small_l.width(), mem_limit_gib)?;
     let t0 = Instant::now();
     let disp_small = predictor.predict(&small_l, &small_r)?;
@@ -140,6 +144,18 @@ pub fn write_outputs(
     colour_max_px: f32,
     colormap: stereodnn_viz::Colormap,
     calib: Option<&StereoCalibration>,
+) -> Result<Vec<PathBuf>> {
+    write_outputs_with(dir, result, colour_max_px, colormap, calib, Vec::new())
+}
+
+/// [`write_outputs`] plus `extra` files (name, bytes), written in the same all-or-nothing set.
+pub fn write_outputs_with(
+    dir: &Path,
+    result: &PairResult,
+    colour_max_px: f32,
+    colormap: stereodnn_viz::Colormap,
+    calib: Option<&StereoCalibration>,
+    extra: Vec<(&str, Vec<u8>)>,
 ) -> Result<Vec<PathBuf>> {
     let d = &result.disparity;
     let (w, h) = (d.width(), d.height());
@@ -176,6 +192,13 @@ pub fn write_outputs(
         let view = stereodnn_viz::render_topdown(&cloud, None, &stereodnn_viz::TopDownConfig::default());
         files.push(("topdown.png", encode_png(&view.rgb, view.width, view.height, "topdown.png")?));
     }
+    files.extend(extra);
+    write_all_or_nothing(dir, files)
+}
+
+/// Writes each (name, bytes) into `dir` (created) atomically; on a failure removes what this call
+/// wrote, so no partial set is left.
+pub fn write_all_or_nothing(dir: &Path, files: Vec<(&str, Vec<u8>)>) -> Result<Vec<PathBuf>> {
     std::fs::create_dir_all(dir).with_context(|| format!("creating output folder {}", dir.display()))?;
     let mut written: Vec<PathBuf> = Vec::new();
     for (name, bytes) in files {
@@ -205,7 +228,7 @@ pub fn load_predictor(
     if max_disp.is_some() || !probe.max_disp_is_free() {
         return Ok(probe);
     }
-    let auto = auto_max_disp(width_at_network).min(width_at_network / 2 * 2).max(2);
+    let auto = max_disp_for_width(width_at_network);
     if auto == probe.max_disp() {
         eprintln!("stereodnn: max disparity {auto} px (picked for a width of {width_at_network} px)");
         return Ok(probe);
@@ -217,4 +240,51 @@ pub fn load_predictor(
     );
     drop(probe);
     crate::predict::load(&source, engine, Some(auto), readout)
+}
+
+/// Reads `--stereo-calib` (one OpenCV file, or two ROS `camera_info` files: left, right) and
+/// says what it gives.
+pub fn load_stereo_calib(paths: &[PathBuf]) -> Result<stereodnn_calib::CalibratedRig> {
+    let rig = stereodnn_calib::CalibratedRig::read(paths)?;
+    // Depth needs a horizontal rig with the right camera on the right: refuse others up front.
+    let calib = rig.stereo_calibration()?;
+    let size = rig.size();
+    eprintln!(
+        "stereodnn: rectifying {}×{} px pairs: focal length {:.2} px, baseline {:.4} m ({})",
+        size.width_px, size.height_px, calib.focal_px, calib.baseline_m, rig.method
+    );
+    Ok(rig)
+}
+
+/// Reads a raw pair, checks both images against the calibration's size and rectifies them.
+pub fn read_rectified_pair(
+    rig: &stereodnn_calib::CalibratedRig,
+    rectifier: &stereodnn_calib::StereoRectifier,
+    left_path: &Path,
+    right_path: &Path,
+) -> Result<(ImageRgb, ImageRgb)> {
+    let left = stereodnn_io::read_image(left_path)?;
+    let right = stereodnn_io::read_image(right_path)?;
+    for (path, img) in [(left_path, &left), (right_path, &right)] {
+        rig.check_image_size(&path.display().to_string(), img.width(), img.height())?;
+    }
+    Ok(rectifier.rectify(&left, &right))
+}
+
+/// An RGB image as PNG bytes.
+pub fn encode_rgb_png(img: &ImageRgb, what: &str) -> Result<Vec<u8>> {
+    let mut bytes = Vec::new();
+    let enc = image::codecs::png::PngEncoder::new(&mut bytes);
+    let (w, h) = (img.width() as u32, img.height() as u32);
+    image::ImageEncoder::write_image(enc, &img.to_interleaved_u8(), w, h, image::ExtendedColorType::Rgb8)
+        .with_context(|| format!("encoding {what}"))?;
+    Ok(bytes)
+}
+
+/// `rectification.json`: the rectified rig (focal length, baseline, size, principal point) and
+/// R1, R2, P1, P2, Q.
+pub fn encode_rectification_json(rig: &stereodnn_calib::CalibratedRig) -> Result<Vec<u8>> {
+    let mut bytes = serde_json::to_vec_pretty(&rig.summary()).context("encoding rectification.json")?;
+    bytes.push(b'\n');
+    Ok(bytes)
 }

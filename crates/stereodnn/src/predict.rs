@@ -4,7 +4,7 @@
 
 use anyhow::{bail, Result};
 use stereodnn_core::Readout;
-pub use stereodnn_predict::{auto_max_disp, ModelSource, Predictor, Refinement};
+pub use stereodnn_predict::{max_disp_for_width, ModelSource, Predictor, Refinement};
 use stereodnn_refine::WeightedMedian;
 
 /// Which implementation runs the network.

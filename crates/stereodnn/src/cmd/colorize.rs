@@ -82,7 +82,7 @@ pub struct Args {
     /// Principal point y in pixels (default: the image centre).
     #[arg(long, conflicts_with = "calib")]
     pub cy_px: Option<f64>,
-    /// Calibration file: Middlebury calib.txt or KITTI calib_cam_to_cam.txt.
+    /// Calibration file: Middlebury calib.txt, KITTI calib_cam_to_cam.txt, or a JSON rig.
     #[arg(long)]
     pub calib: Option<PathBuf>,
 }

@@ -1,6 +1,10 @@
-//! `stereodnn infer`: disparity, depth, point cloud and top-down view of rectified pairs.
+//! `stereodnn infer`: disparity, depth, point cloud and top-down view of rectified pairs, or of
+//! raw pairs rectified first with `--stereo-calib`.
 
-use crate::pair::{check_mem_limit, check_out_dir, check_scale, infer_pair, load_predictor, write_outputs};
+use crate::pair::{
+    check_mem_limit, check_out_dir, check_scale, encode_rectification_json, encode_rgb_png, infer_images,
+    infer_pair, load_predictor, load_stereo_calib, read_rectified_pair, write_outputs, write_outputs_with,
+};
 use crate::predict::{EngineKind, ReadoutArgs, RefineArgs, Refinement};
 use anyhow::{bail, Context, Result};
 use std::path::{Path, PathBuf};
@@ -26,9 +30,16 @@ pub struct Args {
     /// Output folder (created if missing).
     #[arg(long, default_value = "stereodnn-out")]
     pub out: PathBuf,
-    /// Calibration file: KITTI calib_cam_to_cam.txt (raw or 2015 per-frame) or Middlebury calib.txt.
+    /// Calibration of a rectified rig: KITTI calib_cam_to_cam.txt (raw or 2015 per-frame), Middlebury
+    /// calib.txt, or JSON (our rectification.json, or stereodemo's fx/baseline_meters/cx0/cy).
     #[arg(long, conflicts_with_all = ["focal_px", "baseline_m"])]
     pub calib: Option<PathBuf>,
+    /// Unrectified pairs: the stereo calibration of the camera, one OpenCV FileStorage file (YAML
+    /// or JSON: K1 D1 K2 D2 R T, image size; T in metres) or two ROS camera_info files (left,
+    /// right). The pairs are rectified (OpenCV's stereoRectify, alpha 0) before the network; the
+    /// outputs are in the rectified left frame, with rectification.json and left_rectified.png.
+    #[arg(long, num_args = 1..=2, value_name = "FILE", conflicts_with_all = ["calib", "focal_px", "baseline_m"])]
+    pub stereo_calib: Option<Vec<PathBuf>>,
     /// Focal length in pixels at the input resolution (with --baseline-m).
     #[arg(long, requires = "baseline_m")]
     pub focal_px: Option<f64>,
@@ -155,15 +166,36 @@ fn image_dimensions(path: &Path) -> Result<(usize, usize)> {
     Ok((w as usize, h as usize))
 }
 
+/// One raw pair: read, checked against the calibration's size, rectified, through the network.
+fn rectified_job(
+    predictor: &mut crate::predict::Predictor,
+    rig: &stereodnn_calib::CalibratedRig,
+    rectifier: &stereodnn_calib::StereoRectifier,
+    job: &Job,
+    args: &Args,
+) -> Result<crate::pair::PairResult> {
+    let (left, right) = read_rectified_pair(rig, rectifier, &job.left, &job.right)?;
+    let what = format!("{} (rectified)", job.left.display());
+    infer_images(predictor, left, right, &what, args.scale, args.mem_limit_gib)
+}
+
 /// Runs the subcommand.
 pub fn run(args: Args) -> Result<()> {
     check_scale(args.scale)?;
     check_mem_limit(args.mem_limit_gib)?;
     check_out_dir(&args.out)?;
     let jobs = jobs(&args)?;
+    // The calibration is read (and refused) before the images and the network.
+    let stereo_rig = args.stereo_calib.as_deref().map(load_stereo_calib).transpose()?;
     // The first pair's size picks the max disparity (and the default principal point) for all.
     let (w0, h0) = image_dimensions(&jobs[0].left)?;
-    let calib = calibration(&args, w0, h0)?;
+    let (calib, rectify) = match &stereo_rig {
+        Some(rig) => {
+            rig.check_image_size(&jobs[0].left.display().to_string(), w0, h0)?;
+            (Some(rig.stereo_calibration()?), Some((rig, rig.rectifier()?, encode_rectification_json(rig)?)))
+        }
+        None => (calibration(&args, w0, h0)?, None),
+    };
     let (net_width, _) = stereodnn_data::augment::scaled_size(w0, h0, args.scale);
     let refine = args.refine.refine()?;
     let mut predictor = load_predictor(
@@ -190,11 +222,35 @@ pub fn run(args: Args) -> Result<()> {
     let t_all = Instant::now();
     let mut network_ms = Vec::with_capacity(jobs.len());
     for job in &jobs {
-        let result = infer_pair(&mut predictor, &job.left, &job.right, args.scale, args.mem_limit_gib);
+        let result = match &rectify {
+            Some((rig, rectifier, json)) => {
+                rectified_job(&mut predictor, rig, rectifier, job, &args).map(|r| (r, Some(json)))
+            }
+            None => infer_pair(&mut predictor, &job.left, &job.right, args.scale, args.mem_limit_gib)
+                .map(|r| (r, None)),
+        };
         // Name the pair only in folder mode: a single pair's errors already name its files.
-        let result =
+        let (result, json) =
             if jobs.len() > 1 { result.with_context(|| format!("pair {}", job.name))? } else { result? };
-        write_outputs(&job.out_dir, &result, colour_max_px, args.colormap.into(), calib.as_ref())?;
+        match json {
+            Some(json) => {
+                let extra = vec![
+                    ("rectification.json", json.clone()),
+                    ("left_rectified.png", encode_rgb_png(&result.left, "left_rectified.png")?),
+                ];
+                write_outputs_with(
+                    &job.out_dir,
+                    &result,
+                    colour_max_px,
+                    args.colormap.into(),
+                    calib.as_ref(),
+                    extra,
+                )?
+            }
+            None => {
+                write_outputs(&job.out_dir, &result, colour_max_px, args.colormap.into(), calib.as_ref())?
+            }
+        };
         network_ms.push(result.network_ms);
         if let Some(b) = &bar {
             b.inc(1);

@@ -13,6 +13,7 @@ pub mod export_onnx;
 pub mod infer;
 #[cfg(feature = "burn")]
 pub mod info;
+pub mod rectify;
 pub mod score;
 pub mod synth;
 #[cfg(feature = "burn")]
