@@ -314,6 +314,35 @@ impl Shape {
         }
     }
 
+    /// A sphere `(centre, radius)` around the surface, `None` for unbounded surfaces (the shadow
+    /// rays' cheap rejection test).
+    pub fn bounding_sphere(&self) -> Option<(V3, f32)> {
+        let corners = self.bounding_corners()?;
+        let centre = corners.iter().fold(V3::default(), |a, c| a + *c) * (1.0 / corners.len() as f32);
+        let radius = corners.iter().map(|c| (*c - centre).norm()).fold(0.0, f32::max);
+        Some((centre, radius))
+    }
+
+    /// The same surface turned by `r` about the camera centre (the origin): a scene built in a
+    /// level frame (a room, a street) seen by a tilted camera.
+    pub fn rotated(&self, r: Frame) -> Shape {
+        let turn = |f: &Frame| Frame { axes: f.axes.map(|a| r.to_world(a)) };
+        match self {
+            Shape::Plane { origin, frame, outline } => {
+                Shape::Plane { origin: r.to_world(*origin), frame: turn(frame), outline: outline.clone() }
+            }
+            Shape::Cuboid { centre, frame, half } => {
+                Shape::Cuboid { centre: r.to_world(*centre), frame: turn(frame), half: *half }
+            }
+            Shape::Cylinder { base, frame, radius, height } => Shape::Cylinder {
+                base: r.to_world(*base),
+                frame: turn(frame),
+                radius: *radius,
+                height: *height,
+            },
+        }
+    }
+
     /// The same surface scaled by `k` about the camera centre (the origin): its image in the
     /// left camera does not change, every depth is multiplied by `k`.
     pub fn scaled_about_origin(&self, k: f32) -> Shape {

@@ -16,9 +16,14 @@
 
 mod dots;
 mod geometry;
+mod kinds;
 mod render;
 mod scene;
+mod shading;
 mod texture;
+
+pub use kinds::SceneKinds;
+pub use shading::Shading;
 
 use crate::batch::derive_seed;
 use crate::{DataError, StereoDataset, StereoSample};
@@ -114,6 +119,13 @@ pub struct SynthConfig {
     pub noise_sigma_max: f32,
     /// The simulated LIDAR.
     pub lidar: LidarConfig,
+    // Scene kinds and shading (tracker issue 37); their defaults keep the earlier stream.
+    /// Indoor rooms, streets and close-ups beside the scenes above, drawn per pair.
+    #[serde(default)]
+    pub kinds: SceneKinds,
+    /// Cast shadows and specular highlights.
+    #[serde(default)]
+    pub shading: Shading,
 }
 
 impl Default for SynthConfig {
@@ -137,6 +149,8 @@ impl Default for SynthConfig {
             bias_jitter: 0.02,
             noise_sigma_max: 0.01,
             lidar: LidarConfig::default(),
+            kinds: SceneKinds::default(),
+            shading: Shading::default(),
         }
     }
 }
@@ -221,6 +235,7 @@ impl SynthConfig {
                 });
             }
         }
+        self.kinds.validate()?;
         if !(self.lidar.density > 0.0 && self.lidar.density < 1.0) || self.lidar.beams == 0 {
             return Err(DataError::config(
                 "LIDAR",
@@ -297,11 +312,14 @@ pub fn generate(cfg: &SynthConfig, seed: u64, index: u64) -> Result<StereoSample
     cfg.validate()?;
     let cam = scene::Camera::from_config(cfg);
     let mut rng = ChaCha8Rng::seed_from_u64(pair_seed(seed, index));
-    let sc = scene::build_scene(cfg, &cam, &mut rng);
+    let mut sc = scene::build_scene(cfg, &cam, &mut rng);
+    let mut look_rng = ChaCha8Rng::seed_from_u64(pair_seed(seed, index) ^ 0x4C4F_4F4B); // "LOOK"
+    shading::dress(&mut sc, &cfg.shading, &mut look_rng);
+    let light = shading::LightModel::new(&sc, cfg.shading);
     let left_view = render::View::new(&sc, &cam, 0.0);
     let right_view = render::View::new(&sc, &cam, cam.baseline_m);
-    let left = render::render_view(&sc, &cam, &left_view, cfg.supersample);
-    let right = render::render_view(&sc, &cam, &right_view, cfg.supersample);
+    let left = render::render_view(&sc, &cam, &left_view, cfg.supersample, &light);
+    let right = render::render_view(&sc, &cam, &right_view, cfg.supersample, &light);
     let noc = render::visible_in_other(&sc, &cam, &left.depth_m, 0.0, &right_view);
     let (w, h) = (cfg.width, cfg.height);
     let fb = cam.fb();

@@ -3,6 +3,7 @@
 
 use super::geometry::{v3, SurfaceHit, V3};
 use super::scene::{Camera, Scene};
+use super::shading::LightModel;
 use super::LidarConfig;
 use rand::Rng;
 use rand_chacha::ChaCha8Rng;
@@ -89,8 +90,17 @@ pub(crate) struct ViewImage {
     pub object: Vec<u16>,
 }
 
+/// Radiance along the ray `dir` from the camera at `(origin_x, 0, 0)` that hit `obj` at `hit`.
 #[inline]
-fn shade(scene: &Scene, cam: &Camera, obj: u16, hit: &SurfaceHit, dir: V3) -> V3 {
+fn shade(
+    scene: &Scene,
+    cam: &Camera,
+    light: &LightModel,
+    obj: u16,
+    hit: &SurfaceHit,
+    origin_x: f32,
+    dir: V3,
+) -> V3 {
     let o = &scene.objects[obj as usize];
     let dn = dir.norm();
     let cos_view = (hit.normal.dot(dir) / dn).abs().max(0.2);
@@ -98,15 +108,26 @@ fn shade(scene: &Scene, cam: &Camera, obj: u16, hit: &SurfaceHit, dir: V3) -> V3
     let footprint_m = hit.t * dn / (cam.focal_px * cos_view);
     let albedo = o.material.albedo(hit.s, hit.q, hit.face, footprint_m);
     let l = &scene.lighting;
-    let k = l.ambient + l.diffuse * hit.normal.dot(l.direction).abs();
-    v3(albedo.x.clamp(0.0, 1.0), albedo.y.clamp(0.0, 1.0), albedo.z.clamp(0.0, 1.0)).hadamard(l.colour) * k
+    let base =
+        v3(albedo.x.clamp(0.0, 1.0), albedo.y.clamp(0.0, 1.0), albedo.z.clamp(0.0, 1.0)).hadamard(l.colour);
+    if light.is_plain() {
+        let k = l.ambient + l.diffuse * hit.normal.dot(l.direction).abs();
+        return base * k;
+    }
+    light.shade(scene, obj, hit, v3(origin_x, 0.0, 0.0) + dir * hit.t, dir, base)
 }
 
 /// Renders one camera, anti-aliased adaptively: a pixel whose centre ray hits the same surface
 /// (object and face) as the centre rays of its four neighbours is shaded once at its centre
 /// (textures are band-limited, so one sample is alias-free there); every other pixel — edges,
 /// thin structures — is the box-filtered mean of `ss × ss` rays.
-pub(crate) fn render_view(scene: &Scene, cam: &Camera, view: &View, ss: usize) -> ViewImage {
+pub(crate) fn render_view(
+    scene: &Scene,
+    cam: &Camera,
+    view: &View,
+    ss: usize,
+    light: &LightModel,
+) -> ViewImage {
     let (w, h) = (cam.width, cam.height);
     let n = w * h;
     let mut radiance = vec![0.0f32; 3 * n];
@@ -137,7 +158,9 @@ pub(crate) fn render_view(scene: &Scene, cam: &Camera, view: &View, ss: usize) -
                 && (y == 0 || same(p - w))
                 && (y + 1 == h || same(p + w));
             let colour = match (interior, hits[p]) {
-                (true, Some(hit)) => shade(scene, cam, object[p], &hit, cam.ray(x as f32, y as f32)),
+                (true, Some(hit)) => {
+                    shade(scene, cam, light, object[p], &hit, view.origin_x, cam.ray(x as f32, y as f32))
+                }
                 (true, None) => V3::default(),
                 (false, _) => {
                     let mut acc = V3::default();
@@ -145,7 +168,7 @@ pub(crate) fn render_view(scene: &Scene, cam: &Camera, view: &View, ss: usize) -
                         for ox in &offsets {
                             let (u, v) = (x as f32 + ox, y as f32 + oy);
                             if let Some((obj, hit)) = view.cast(scene, cam, u, v) {
-                                acc = acc + shade(scene, cam, obj, &hit, cam.ray(u, v));
+                                acc = acc + shade(scene, cam, light, obj, &hit, view.origin_x, cam.ray(u, v));
                             }
                         }
                     }

@@ -2,8 +2,9 @@
 //! ground with a far backdrop) and many objects at random depths.
 
 use super::geometry::{v3, Frame, Outline, Shape, V3};
+use super::shading::Gloss;
 use super::texture::{photos, Material, Pattern};
-use super::SynthConfig;
+use super::{kinds, SynthConfig};
 use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 use std::f32::consts::PI;
@@ -59,16 +60,32 @@ pub(crate) struct Object {
     pub shape: Shape,
     pub material: Material,
     pub label: u8,
+    /// Specular highlights (used with `Shading::specular`); `None` leaves the choice to
+    /// [`super::shading::dress`].
+    pub gloss: Option<Gloss>,
 }
 
-/// Lighting: ambient plus one directional light, Lambertian and two-sided (the same radiance
-/// from both cameras, so the views agree photometrically).
+impl Object {
+    /// A surface whose glossiness is left to [`super::shading::dress`].
+    pub fn new(shape: Shape, material: Material, label: u8) -> Self {
+        Self { shape, material, label, gloss: None }
+    }
+}
+
+/// Lighting: ambient plus one light, Lambertian and two-sided unless shadows are cast (the same
+/// radiance from both cameras, so the views agree photometrically, unless highlights are on).
 #[derive(Debug, Clone, Copy)]
 pub(crate) struct Lighting {
+    /// Toward the light (a directional light; a point light's direction from the scene's middle).
     pub direction: V3,
     pub ambient: f32,
     pub diffuse: f32,
     pub colour: V3,
+    /// A point light's position (indoor rooms), `None` for a directional light.
+    pub position: Option<V3>,
+    /// The light's size for soft shadows: angular radius (rad) of a directional light, radius
+    /// (m) of a point light; 0 until [`super::shading::dress`] picks one.
+    pub size: f32,
 }
 
 /// A scene: background surfaces first (label 0), then objects.
@@ -78,11 +95,11 @@ pub(crate) struct Scene {
     pub lighting: Lighting,
 }
 
-fn log_uniform(rng: &mut ChaCha8Rng, lo: f32, hi: f32) -> f32 {
+pub(super) fn log_uniform(rng: &mut ChaCha8Rng, lo: f32, hi: f32) -> f32 {
     (rng.gen_range(lo.ln()..hi.ln())).exp()
 }
 
-fn random_colour(rng: &mut ChaCha8Rng) -> V3 {
+pub(super) fn random_colour(rng: &mut ChaCha8Rng) -> V3 {
     if rng.gen_bool(0.25) {
         let g = rng.gen_range(0.1..0.9);
         v3(g, g, g) + v3(rng.gen_range(-0.04..0.04), rng.gen_range(-0.04..0.04), rng.gen_range(-0.04..0.04))
@@ -92,7 +109,7 @@ fn random_colour(rng: &mut ChaCha8Rng) -> V3 {
 }
 
 /// A random material for a surface about `size_m` across.
-fn random_material(rng: &mut ChaCha8Rng, cfg: &SynthConfig, size_m: f32) -> Material {
+pub(super) fn random_material(rng: &mut ChaCha8Rng, cfg: &SynthConfig, size_m: f32) -> Material {
     let palette = [random_colour(rng), random_colour(rng), random_colour(rng)];
     let angle = rng.gen_range(0.0..PI);
     let seed = rng.gen::<u32>();
@@ -119,7 +136,7 @@ fn random_material(rng: &mut ChaCha8Rng, cfg: &SynthConfig, size_m: f32) -> Mate
 
 /// A plane from its disparity `d(u, v) = α + β (u − cx) + γ (v − cy)` (px): the plane
 /// `n · P = 1` with `n = (β f, γ f, α) / (f B)`.
-fn plane_from_disparity(cam: &Camera, alpha: f32, beta: f32, gamma: f32) -> Shape {
+pub(super) fn plane_from_disparity(cam: &Camera, alpha: f32, beta: f32, gamma: f32) -> Shape {
     let n = v3(beta * cam.focal_px, gamma * cam.focal_px, alpha) * (1.0 / cam.fb());
     let len = n.norm();
     let normal = n * (1.0 / len);
@@ -130,7 +147,13 @@ fn plane_from_disparity(cam: &Camera, alpha: f32, beta: f32, gamma: f32) -> Shap
 }
 
 /// A slanted background plane filling the view, disparity between `d_min` and `d_max`.
-fn slanted_background(cam: &Camera, rng: &mut ChaCha8Rng, d_min: f32, d_max: f32, margin_px: f32) -> Shape {
+pub(super) fn slanted_background(
+    cam: &Camera,
+    rng: &mut ChaCha8Rng,
+    d_min: f32,
+    d_max: f32,
+    margin_px: f32,
+) -> Shape {
     let (w, h) = (cam.width as f32, cam.height as f32);
     let (u0, u1, v0, v1) = (-0.5 - cam.cx_px, w - 0.5 - cam.cx_px, -0.5 - cam.cy_px, h - 0.5 - cam.cy_px);
     for _ in 0..32 {
@@ -154,7 +177,7 @@ fn slanted_background(cam: &Camera, rng: &mut ChaCha8Rng, d_min: f32, d_max: f32
 
 /// Turns a cylinder about its axis so that the seam of its texture coordinates (the angle's
 /// branch cut, opposite `frame.axes[0]`) faces away from the cameras.
-fn seam_away_from_camera(shape: Shape) -> Shape {
+pub(super) fn seam_away_from_camera(shape: Shape) -> Shape {
     match shape {
         Shape::Cylinder { base, frame, radius, height } => {
             let axis = frame.axes[2];
@@ -188,8 +211,51 @@ fn blade_shape(rng: &mut ChaCha8Rng, centre: V3, px_to_m: f32, width_px: f32) ->
     Shape::Plane { origin: centre, frame, outline }
 }
 
+/// A rectangle, ellipse, triangle or star about `a` × `b` (half sizes, metres).
+pub(super) fn random_outline(rng: &mut ChaCha8Rng, a: f32, b: f32) -> Outline {
+    match rng.gen_range(0..4) {
+        0 => Outline::Rect { hw: a, hh: b },
+        1 => Outline::Ellipse { a, b },
+        2 => {
+            let p = [(-a, -b), (a, rng.gen_range(-b..b)), (rng.gen_range(-a..a), b)];
+            // Counter-clockwise in (s, q).
+            let area = (p[1].0 - p[0].0) * (p[2].1 - p[0].1) - (p[1].1 - p[0].1) * (p[2].0 - p[0].0);
+            Outline::Triangle { p: if area >= 0.0 { p } else { [p[0], p[2], p[1]] } }
+        }
+        _ => Outline::Star {
+            r0: 0.7 * a,
+            amp: rng.gen_range(0.15..0.4),
+            k: rng.gen_range(3..8) as f32,
+            phase: rng.gen_range(0.0..2.0 * PI),
+        },
+    }
+}
+
+/// Ambient plus a directional light from above and mostly behind the cameras, slightly tinted.
+pub(super) fn random_lighting(rng: &mut ChaCha8Rng) -> Lighting {
+    let direction =
+        v3(rng.gen_range(-1.0..1.0), rng.gen_range(-1.0..0.3), rng.gen_range(-1.0..-0.2)).normalized();
+    let tint = 0.08;
+    Lighting {
+        direction,
+        ambient: rng.gen_range(0.3..0.55),
+        diffuse: rng.gen_range(0.35..0.75),
+        colour: v3(
+            1.0 + rng.gen_range(-tint..tint),
+            1.0 + rng.gen_range(-tint..tint),
+            1.0 + rng.gen_range(-tint..tint),
+        ),
+        position: None,
+        size: 0.0,
+    }
+}
+
 /// Builds a random scene for one pair.
 pub(crate) fn build_scene(cfg: &SynthConfig, cam: &Camera, rng: &mut ChaCha8Rng) -> Scene {
+    // Drawn only when a kind is enabled, so that configurations without them keep their streams.
+    if let Some(kind) = cfg.kinds.draw(rng) {
+        return kinds::build_scene(kind, cfg, cam, rng);
+    }
     let mut objects = Vec::new();
     let fb = cam.fb();
     let d_limit = cfg.max_disp * 0.97;
@@ -216,27 +282,27 @@ pub(crate) fn build_scene(cfg: &SynthConfig, cam: &Camera, rng: &mut ChaCha8Rng)
             material.offset = (0.0, 0.0);
         }
         let lateral = rng.gen_range(-1.5..1.5);
-        objects.push(Object {
-            shape: Shape::Plane { origin: v3(lateral, ground_h, 0.0), frame, outline: Outline::Infinite },
+        objects.push(Object::new(
+            Shape::Plane { origin: v3(lateral, ground_h, 0.0), frame, outline: Outline::Infinite },
             material,
-            label: 0,
-        });
+            0,
+        ));
         // Backdrop: a far, nearly fronto-parallel plane (buildings, trees, sky).
         let d_back = log_uniform(rng, 1.0, 2.5);
         let yaw = rng.gen_range(-0.3..0.3);
         let back = plane_from_disparity(cam, d_back, yaw * d_back / cam.width as f32, 0.0);
         let size = fb / d_back;
-        objects.push(Object { shape: back, material: random_material(rng, cfg, size * 0.3), label: 0 });
+        objects.push(Object::new(back, random_material(rng, cfg, size * 0.3), 0));
     } else if near {
         let (d_min, d_max) = ((cfg.max_disp * 0.12).max(1.0), (cfg.max_disp * 0.45).max(3.0).min(d_limit));
         let shape = slanted_background(cam, rng, d_min, d_max, cfg.max_disp);
         let size = fb / d_max * 2.0;
-        objects.push(Object { shape, material: random_material(rng, cfg, size), label: 0 });
+        objects.push(Object::new(shape, random_material(rng, cfg, size), 0));
     } else {
         let d_max = (cfg.max_disp * 0.25).max(3.0).min(d_limit);
         let shape = slanted_background(cam, rng, 1.0, d_max, cfg.max_disp);
         let size = fb / d_max * 2.0;
-        objects.push(Object { shape, material: random_material(rng, cfg, size), label: 0 });
+        objects.push(Object::new(shape, random_material(rng, cfg, size), 0));
     }
     // Near scenes: objects between the background and the cameras.
     let d_objects_min = if near { cfg.max_disp * 0.15 } else { 1.5_f32.min(d_limit * 0.5) };
@@ -267,24 +333,7 @@ pub(crate) fn build_scene(cfg: &SynthConfig, cam: &Camera, rng: &mut ChaCha8Rng)
                     rng.gen_range(0.0..2.0 * PI),
                 );
                 let (a, b) = (0.5 * size_m, 0.5 * size_m * rng.gen_range(0.3..1.0));
-                let outline = match rng.gen_range(0..4) {
-                    0 => Outline::Rect { hw: a, hh: b },
-                    1 => Outline::Ellipse { a, b },
-                    2 => {
-                        let p = [(-a, -b), (a, rng.gen_range(-b..b)), (rng.gen_range(-a..a), b)];
-                        // Counter-clockwise in (s, q).
-                        let area =
-                            (p[1].0 - p[0].0) * (p[2].1 - p[0].1) - (p[1].1 - p[0].1) * (p[2].0 - p[0].0);
-                        Outline::Triangle { p: if area >= 0.0 { p } else { [p[0], p[2], p[1]] } }
-                    }
-                    _ => Outline::Star {
-                        r0: 0.7 * a,
-                        amp: rng.gen_range(0.15..0.4),
-                        k: rng.gen_range(3..8) as f32,
-                        phase: rng.gen_range(0.0..2.0 * PI),
-                    },
-                };
-                Shape::Plane { origin: centre, frame, outline }
+                Shape::Plane { origin: centre, frame, outline: random_outline(rng, a, b) }
             } else if kind < 70 {
                 let half = v3(
                     0.5 * size_m * rng.gen_range(0.3..1.0),
@@ -350,22 +399,9 @@ pub(crate) fn build_scene(cfg: &SynthConfig, cam: &Camera, rng: &mut ChaCha8Rng)
         let shape = if min_z < z_min { shape.scaled_about_origin(z_min / min_z * 1.001) } else { shape };
         let shape = seam_away_from_camera(shape);
         let material = random_material(rng, cfg, size_m);
-        objects.push(Object { shape, material, label: label.min(255) as u8 });
+        objects.push(Object::new(shape, material, label.min(255) as u8));
         label += 1;
     }
 
-    let direction =
-        v3(rng.gen_range(-1.0..1.0), rng.gen_range(-1.0..0.3), rng.gen_range(-1.0..-0.2)).normalized();
-    let tint = 0.08;
-    let lighting = Lighting {
-        direction,
-        ambient: rng.gen_range(0.3..0.55),
-        diffuse: rng.gen_range(0.35..0.75),
-        colour: v3(
-            1.0 + rng.gen_range(-tint..tint),
-            1.0 + rng.gen_range(-tint..tint),
-            1.0 + rng.gen_range(-tint..tint),
-        ),
-    };
-    Scene { objects, lighting }
+    Scene { objects, lighting: random_lighting(rng) }
 }

@@ -190,3 +190,282 @@ fn blade_probability_zero_keeps_the_default_stream() {
     assert_eq!(a, b);
     assert!(SynthConfig { blade_probability: 1.5, ..small() }.validate().is_err());
 }
+
+/// FNV-1a over every byte a pair holds (images, dense truth of both views, LIDAR, masks).
+fn fingerprint(s: &StereoSample) -> u64 {
+    let mut h: u64 = 0xCBF2_9CE4_8422_2325;
+    let mut eat = |bytes: &[u8]| {
+        for b in bytes {
+            h = (h ^ u64::from(*b)).wrapping_mul(0x0100_0000_01B3);
+        }
+    };
+    for img in [&s.left, &s.right] {
+        for v in img.data() {
+            eat(&v.to_le_bytes());
+        }
+    }
+    for d in [&s.disp_left, &s.disp_right, &s.lidar_left, &s.lidar_right].into_iter().flatten() {
+        for (v, ok) in d.values_px().iter().zip(d.valid()) {
+            eat(&v.to_le_bytes());
+            eat(&[u8::from(*ok)]);
+        }
+    }
+    eat(&s.noc_mask.as_ref().unwrap().iter().map(|v| u8::from(*v)).collect::<Vec<u8>>());
+    eat(s.obj_map.as_ref().unwrap());
+    h
+}
+
+/// The default settings render the same bytes as before the scene kinds and shading switches
+/// (issue 37) existed: fingerprints recorded from the generator of commit a547620. The libm
+/// behind `ln`, `exp` and `sin` may round differently on other platforms, hence the gate.
+#[test]
+#[cfg(all(target_os = "linux", target_arch = "x86_64"))]
+fn default_settings_keep_the_recorded_stream() {
+    let cfg = SynthConfig { width: 96, height: 48, max_disp: 24.0, ..SynthConfig::default() };
+    let got: Vec<u64> = (0..4).map(|i| fingerprint(&generate(&cfg, 9, i).unwrap())).collect();
+    eprintln!("fingerprints {got:#018x?}");
+    assert_eq!(
+        got,
+        [0x7830_b475_0f90_0007, 0x9011_bdb8_c97d_2469, 0xeeb1_badb_1ef0_51a2, 0x6b6c_3541_3269_e2ad]
+    );
+}
+
+// ── Scene kinds and shading (tracker issue 37) ──────────────────────────────────────────────
+
+fn kinds(indoor: f32, street: f32, closeup: f32) -> SceneKinds {
+    SceneKinds { indoor_probability: indoor, street_probability: street, closeup_probability: closeup }
+}
+
+#[test]
+fn scene_kinds_and_shading_are_validated_and_default_when_absent() {
+    assert!(SynthConfig { kinds: kinds(0.5, 0.3, 0.2), ..small() }.validate().is_ok());
+    assert!(SynthConfig { kinds: kinds(0.5, 0.3, 0.3), ..small() }.validate().is_err());
+    assert!(SynthConfig { kinds: kinds(-0.1, 0.0, 0.0), ..small() }.validate().is_err());
+    assert!(SynthConfig { kinds: kinds(0.0, f32::NAN, 0.0), ..small() }.validate().is_err());
+    // Settings written before the switches existed read as the switches off.
+    let mut json = serde_json::to_value(small()).unwrap();
+    let object = json.as_object_mut().unwrap();
+    object.remove("kinds");
+    object.remove("shading");
+    let read: SynthConfig = serde_json::from_value(json).unwrap();
+    assert_eq!(read, small());
+}
+
+/// The left view of pair `index` as the generator renders it, with the scene behind it.
+fn left_view(cfg: &SynthConfig, seed: u64, index: u64) -> (scene::Scene, render::ViewImage) {
+    let cam = scene::Camera::from_config(cfg);
+    let mut rng = ChaCha8Rng::seed_from_u64(pair_seed(seed, index));
+    let sc = scene::build_scene(cfg, &cam, &mut rng);
+    let view = render::View::new(&sc, &cam, 0.0);
+    let img =
+        render::render_view(&sc, &cam, &view, cfg.supersample, &shading::LightModel::new(&sc, cfg.shading));
+    (sc, img)
+}
+
+/// Mean absolute difference of the grey radiance to the right and lower neighbours, over the
+/// pixels of `keep` whose neighbours hit the same object (texture, not edges).
+fn texture_energy(img: &render::ViewImage, w: usize, h: usize, keep: impl Fn(u16) -> bool) -> (f32, usize) {
+    let n = w * h;
+    let grey = |p: usize| (img.radiance[p] + img.radiance[n + p] + img.radiance[2 * n + p]) / 3.0;
+    let (mut sum, mut count) = (0.0f32, 0usize);
+    for y in 0..h - 1 {
+        for x in 0..w - 1 {
+            let p = y * w + x;
+            let o = img.object[p];
+            if o == u16::MAX || !keep(o) || img.object[p + 1] != o || img.object[p + w] != o {
+                continue;
+            }
+            sum += (grey(p + 1) - grey(p)).abs() + (grey(p + w) - grey(p)).abs();
+            count += 1;
+        }
+    }
+    (sum / count.max(1) as f32, count)
+}
+
+#[test]
+fn indoor_rooms_are_large_plain_planes_with_floor_and_ceiling() {
+    let base = SynthConfig { width: 160, height: 96, max_disp: 32.0, ..SynthConfig::default() }.clean();
+    let indoor = SynthConfig { kinds: kinds(1.0, 0.0, 0.0), ..base.clone() };
+    let n = 160 * 96;
+    let (mut room_fraction, mut room_texture, mut default_texture) = (0.0, 0.0, 0.0);
+    let k = 4;
+    for i in 0..k {
+        let (_, img) = left_view(&indoor, 8, i);
+        let on = |o: usize| img.object.iter().filter(|v| usize::from(**v) == o).count() as f32 / n as f32;
+        assert!(
+            on(kinds::ROOM_FLOOR) > 0.01 && on(kinds::ROOM_CEILING) > 0.01,
+            "pair {i}: floor or ceiling missing"
+        );
+        room_fraction += (0..kinds::ROOM_PLANES).map(on).sum::<f32>() / k as f32;
+        room_texture += texture_energy(&img, 160, 96, |o| usize::from(o) < kinds::ROOM_PLANES).0 / k as f32;
+        // The default scenes' backgrounds, for comparison.
+        let (sc, img) = left_view(&base, 8, i);
+        default_texture +=
+            texture_energy(&img, 160, 96, |o| sc.objects[usize::from(o)].label == 0).0 / k as f32;
+    }
+    assert!(room_fraction > 0.4, "room planes cover {room_fraction}");
+    assert!(
+        room_texture < 0.01 && room_texture < 0.4 * default_texture,
+        "texture: room {room_texture}, default {default_texture}"
+    );
+    // Furniture stands in the room (objects with labels) and everything stays in range.
+    let s = generate(&indoor, 8, 0).unwrap();
+    assert!(s.obj_map.as_ref().unwrap().iter().any(|l| *l > 0));
+    assert!(s.disp_left.as_ref().unwrap().max_valid().unwrap() < indoor.max_disp);
+}
+
+#[test]
+fn streets_have_a_road_plane_growing_toward_the_bottom_with_markings() {
+    let cfg = SynthConfig {
+        width: 256,
+        height: 128,
+        max_disp: 64.0,
+        kinds: kinds(0.0, 1.0, 0.0),
+        ..SynthConfig::default()
+    }
+    .clean();
+    let (w, h) = (256usize, 128usize);
+    let (mut marked, mut road, mut fitted) = (0usize, 0usize, 0usize);
+    for i in 0..4 {
+        let s = generate(&cfg, 12, i).unwrap();
+        let (d, obj) = (s.disp_left.as_ref().unwrap(), s.obj_map.as_ref().unwrap());
+        let ground = |x: usize, y: usize| obj[y * w + x] == 0;
+        // Least squares d = a + b·u + c·v over the bottom rows' middle (the road ahead).
+        let mut rows: Vec<([f64; 3], f64)> = Vec::new();
+        for y in (h * 85 / 100)..h {
+            for x in (w * 2 / 5)..(w * 3 / 5) {
+                if ground(x, y) {
+                    rows.push(([1.0, x as f64, y as f64], f64::from(d.get(x, y).unwrap())));
+                }
+            }
+        }
+        if rows.len() < 100 {
+            continue; // a car close ahead hides the road
+        }
+        let (mut ata, mut atb) = ([[0.0f64; 3]; 3], [0.0f64; 3]);
+        for (r, v) in &rows {
+            for a in 0..3 {
+                atb[a] += r[a] * v;
+                for b in 0..3 {
+                    ata[a][b] += r[a] * r[b];
+                }
+            }
+        }
+        let coef = solve3(ata, atb);
+        // Ground disparity grows by baseline / camera height per row (0.54 / 1.65 ≈ 0.33 px).
+        assert!((0.25..0.4).contains(&coef[2]), "pair {i}: disparity grows by {} px per row", coef[2]);
+        fitted += 1;
+        // Over the lower rows of the whole width: pixels on that plane, and bright paint among them.
+        let mut greys = Vec::new();
+        for y in (h * 75 / 100)..h {
+            for x in 0..w {
+                let plane = coef[0] + coef[1] * x as f64 + coef[2] * y as f64;
+                if ground(x, y) && (f64::from(d.get(x, y).unwrap()) - plane).abs() < 0.3 {
+                    let g = (0..3).map(|c| s.left.get(c, x, y)).sum::<f32>() / 3.0;
+                    greys.push(g);
+                }
+            }
+        }
+        let mut sorted = greys.clone();
+        sorted.sort_by(f32::total_cmp);
+        let median = sorted[sorted.len() / 2];
+        road += greys.len();
+        marked += greys.iter().filter(|g| **g > median + 0.2).count();
+    }
+    assert!(fitted >= 2, "the road was hidden in {} of 4 pairs", 4 - fitted);
+    assert!(marked as f32 > 0.005 * road as f32, "{marked} marking pixels of {road} road pixels");
+}
+
+/// `x` of `a x = b` (Cramer's rule).
+fn solve3(a: [[f64; 3]; 3], b: [f64; 3]) -> [f64; 3] {
+    let det = |m: [[f64; 3]; 3]| {
+        m[0][0] * (m[1][1] * m[2][2] - m[1][2] * m[2][1]) - m[0][1] * (m[1][0] * m[2][2] - m[1][2] * m[2][0])
+            + m[0][2] * (m[1][0] * m[2][1] - m[1][1] * m[2][0])
+    };
+    let d = det(a);
+    let mut x = [0.0; 3];
+    for (k, xk) in x.iter_mut().enumerate() {
+        let mut m = a;
+        for r in 0..3 {
+            m[r][k] = b[r];
+        }
+        *xk = det(m) / d;
+    }
+    x
+}
+
+#[test]
+fn closeups_sit_at_large_disparities_and_are_cut_by_the_border() {
+    let cfg = SynthConfig { kinds: kinds(0.0, 0.0, 1.0), ..small() };
+    let median = median_disparity(&cfg, 6);
+    assert!(median > 0.6 * cfg.max_disp, "median disparity {median} of {}", cfg.max_disp);
+    let mut cut = 0;
+    for i in 0..6 {
+        let s = generate(&cfg, 4, i).unwrap();
+        let obj = s.obj_map.as_ref().unwrap();
+        let (w, h) = (s.width(), s.height());
+        let mut labels: Vec<u8> = (0..w)
+            .flat_map(|x| [obj[x], obj[(h - 1) * w + x]])
+            .chain((0..h).flat_map(|y| [obj[y * w], obj[y * w + w - 1]]))
+            .filter(|l| *l > 0)
+            .collect();
+        labels.sort_unstable();
+        labels.dedup();
+        cut += labels.len();
+    }
+    assert!(cut >= 6, "{cut} objects cut by the border in 6 pairs");
+}
+
+#[test]
+fn large_disparities_reach_the_top_of_the_range_in_every_kind() {
+    let d_max = 192.0;
+    let base = SynthConfig { width: 768, height: 384, max_disp: d_max, ..SynthConfig::default() }.clean();
+    let mut histogram = [0usize; 8];
+    for (name, kinds) in [
+        ("default", kinds(0.0, 0.0, 0.0)),
+        ("indoor", kinds(1.0, 0.0, 0.0)),
+        ("street", kinds(0.0, 1.0, 0.0)),
+        ("close-up", kinds(0.0, 0.0, 1.0)),
+    ] {
+        let cfg = SynthConfig { kinds, ..base.clone() };
+        let mut top = 0.0f32;
+        for i in 0..2 {
+            let s = generate(&cfg, 30, i).unwrap();
+            let d = s.disp_left.as_ref().unwrap();
+            for v in d.values_px() {
+                histogram[((v / d_max * 8.0) as usize).min(7)] += 1;
+            }
+            top = top.max(d.max_valid().unwrap());
+            assert!(s.disp_right.as_ref().unwrap().max_valid().unwrap() < d_max);
+            let (mae, _) = warp_mae(&s, &s.noc_mask.clone().unwrap());
+            assert!(mae < 2.5, "{name} pair {i}: warp MAE {mae:.2} grey levels");
+        }
+        eprintln!("{name}: largest disparity {top:.1} px");
+        assert!(top < d_max && top > 0.45 * d_max, "{name}: largest disparity {top} px of {d_max}");
+    }
+    let total: usize = histogram.iter().sum();
+    eprintln!("disparity histogram (eighths of {d_max} px): {histogram:?}");
+    // Every eighth of the upper half holds some of the pixels.
+    for (k, count) in histogram.iter().enumerate().skip(4) {
+        assert!(*count as f32 > 0.003 * total as f32, "eighth {k}: {count} of {total} px");
+    }
+}
+
+#[test]
+fn kinds_and_shading_are_deterministic_and_shading_keeps_the_geometry() {
+    let all = SynthConfig {
+        kinds: kinds(0.3, 0.3, 0.3),
+        shading: Shading { shadows: true, specular: true },
+        ..small()
+    };
+    for i in 0..4 {
+        let a = generate(&all, 17, i).unwrap();
+        assert_eq!(a, generate(&all, 17, i).unwrap(), "pair {i}");
+        a.validate().unwrap();
+        // The shading switches draw from a generator of their own: same scene, other light.
+        let flat = generate(&SynthConfig { shading: Shading::default(), ..all.clone() }, 17, i).unwrap();
+        assert_eq!(a.disp_left, flat.disp_left);
+        assert_eq!(a.obj_map, flat.obj_map);
+        assert_ne!(a.left, flat.left);
+    }
+}

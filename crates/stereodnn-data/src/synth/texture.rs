@@ -197,6 +197,22 @@ pub(crate) enum Pattern {
     Photo { index: usize, texels_per_m: f32 },
     /// Asphalt with dashed lane markings (road scenes; coordinates `(x, z)` on the ground).
     Road,
+    /// A street's asphalt in ground coordinates `(s, q)` (across from the road's centre, along;
+    /// no rotation or offset): solid edge lines 0.3 m inside both curbs, dashed lines (3 m of
+    /// every 9 m) between the `lanes` lanes, the middle one solid when `solid_centre`. Lengths
+    /// are street metres: `freq` is 1 per street metre (1/m unless the street was scaled).
+    Lanes { half_width_m: f32, lanes: u32, solid_centre: bool },
+    /// A façade in wall coordinates `(s, q)` (along, down) plus `offset`: wall of colour 0 with a
+    /// grid of windows (colour 1, each window's brightness varied) of `window_m` inside
+    /// `period_m`; street metres as for [`Pattern::Lanes`].
+    Facade { period_m: (f32, f32), window_m: (f32, f32) },
+}
+
+/// Coverage of `[lo, hi]` by a pixel `width` wide centred at `x` (a box-filtered band).
+#[inline]
+fn band(x: f32, lo: f32, hi: f32, width: f32) -> f32 {
+    let w = width.max(1e-4);
+    ((x + 0.5 * w).min(hi) - (x - 0.5 * w).max(lo)).max(0.0) / w
 }
 
 /// A texture: a pattern, a palette and a placement in surface coordinates.
@@ -230,6 +246,18 @@ fn gradient(p: &[V3; 3], t: f32) -> V3 {
 }
 
 impl Material {
+    /// The same look on its surface scaled by `k` about the camera (surface coordinates in
+    /// metres grow by `k`).
+    pub fn scaled(&self, k: f32) -> Material {
+        let mut m = self.clone();
+        m.freq /= k;
+        m.offset = (m.offset.0 * k, m.offset.1 * k);
+        if let Pattern::Photo { index, texels_per_m } = m.pattern {
+            m.pattern = Pattern::Photo { index, texels_per_m: texels_per_m / k };
+        }
+        m
+    }
+
     /// Albedo (linear RGB in `[0, 1]`) at surface coordinates `(s, q)` metres, for a pixel of
     /// `footprint_m` metres on the surface; `face` decorrelates the faces of a box.
     pub fn albedo(&self, s: f32, q: f32, face: u8, footprint_m: f32) -> V3 {
@@ -278,6 +306,36 @@ impl Material {
                 let paint = (across * along).clamp(0.0, 1.0) * 0.55;
                 let tint = self.palette[0] * 0.15;
                 v3(asphalt, asphalt, asphalt) + v3(paint, paint, paint) + tint
+            }
+            Pattern::Lanes { half_width_m, lanes, solid_centre } => {
+                let (s, q, fp) = (s * self.freq, q * self.freq, fp * self.freq);
+                let asphalt = 0.2 + 0.16 * fbm(s, q, 1.5, 6, seed, fp);
+                let line_m = 0.15;
+                let edge = half_width_m - 0.3;
+                let mut paint = band(s, edge - line_m, edge, fp) + band(s, -edge, -edge + line_m, fp);
+                let lane_m = 2.0 * half_width_m / lanes.max(1) as f32;
+                let dashes = filtered_square(q / 9.0, 1.0 / 3.0, (fp / 9.0).max(0.002));
+                for k in 1..lanes {
+                    let c = -half_width_m + k as f32 * lane_m;
+                    let solid = solid_centre && 2 * k == lanes;
+                    paint +=
+                        band(s, c - 0.5 * line_m, c + 0.5 * line_m, fp) * if solid { 1.0 } else { dashes };
+                }
+                let paint = paint.clamp(0.0, 1.0) * (0.8 - asphalt);
+                v3(asphalt, asphalt, asphalt) + v3(paint, paint, paint) + self.palette[0] * 0.1
+            }
+            Pattern::Facade { period_m, window_m } => {
+                let (ps, pq) = period_m;
+                let (ws, wq) = window_m;
+                let (x, y) = ((s + self.offset.0) * self.freq, (q + self.offset.1) * self.freq);
+                let fp = fp * self.freq;
+                let win =
+                    filtered_square(x / ps, ws / ps, fp / ps) * filtered_square(y / pq, wq / pq, fp / pq);
+                // Lights, blinds and reflections differ from window to window.
+                let lit = 0.5 + hash2(fast_floor(x / ps) as i32, fast_floor(y / pq) as i32, seed);
+                let grain = fbm(x, y, 1.0, 4, seed, fp) - 0.5;
+                let wall = self.palette[0] + v3(grain, grain, grain) * 0.12;
+                lerp3(wall, self.palette[1] * lit, win)
             }
         }
     }

@@ -4,7 +4,9 @@
 
 use anyhow::{bail, Context, Result};
 use std::path::PathBuf;
-use stereodnn_data::synth::{write_dataset, write_random_dots, RandomDotsConfig, SynthConfig};
+use stereodnn_data::synth::{
+    write_dataset, write_random_dots, RandomDotsConfig, SceneKinds, Shading, SynthConfig,
+};
 
 /// Arguments of `stereodnn synth`.
 #[derive(clap::Args, Debug)]
@@ -41,6 +43,27 @@ pub struct Args {
     /// angle, as Middlebury Aloe's leaves.
     #[arg(long, default_value_t = 0.0)]
     pub blade_fraction: f32,
+    // Scene kinds and shading (tracker issue 37).
+    /// Fraction of indoor rooms in [0, 1]: plain walls, floor and ceiling, furniture with thin
+    /// legs (black and white surfaces), a lamp under the ceiling. The kinds' fractions sum to at
+    /// most 1; the rest are the default scenes.
+    #[arg(long, default_value_t = 0.0)]
+    pub indoor_fraction: f32,
+    /// Fraction of KITTI-like streets in [0, 1]: road with lane markings, curbs, façades, cars
+    /// with glossy windows, poles and signs, camera 1.55–1.75 m above the road.
+    #[arg(long, default_value_t = 0.0)]
+    pub street_fraction: f32,
+    /// Fraction of close-ups in [0, 1]: a background at 45–85 % of --max-disp, objects and
+    /// slanted planes at 55–95 %, often cut by the image border.
+    #[arg(long, default_value_t = 0.0)]
+    pub closeup_fraction: f32,
+    /// Cast soft shadows (a shadowed surface keeps the ambient light; diffuse becomes one-sided).
+    #[arg(long)]
+    pub shadows: bool,
+    /// Specular highlights on glossy surfaces (car windows and paint, furniture, some objects);
+    /// they differ between the two views.
+    #[arg(long)]
+    pub specular: bool,
     /// Render photometrically ideal pairs: no gain/bias mismatch between cameras, no noise.
     #[arg(long)]
     pub clean: bool,
@@ -74,6 +97,12 @@ pub fn run(args: Args) -> Result<()> {
         supersample: args.supersample,
         near_probability: args.near_fraction,
         blade_probability: args.blade_fraction,
+        kinds: SceneKinds {
+            indoor_probability: args.indoor_fraction,
+            street_probability: args.street_fraction,
+            closeup_probability: args.closeup_fraction,
+        },
+        shading: Shading { shadows: args.shadows, specular: args.specular },
         ..SynthConfig::default()
     };
     config.lidar.density = args.lidar_density;
