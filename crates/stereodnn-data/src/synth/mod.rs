@@ -18,6 +18,7 @@ mod dots;
 mod geometry;
 mod render;
 mod scene;
+mod sensor;
 mod texture;
 
 use crate::batch::derive_seed;
@@ -114,6 +115,9 @@ pub struct SynthConfig {
     pub noise_sigma_max: f32,
     /// The simulated LIDAR.
     pub lidar: LidarConfig,
+    /// Camera and sensor effects after rendering (all off by default: pairs as earlier versions).
+    #[serde(default, skip_serializing_if = "SensorConfig::is_default")]
+    pub sensor: SensorConfig,
 }
 
 impl Default for SynthConfig {
@@ -137,6 +141,7 @@ impl Default for SynthConfig {
             bias_jitter: 0.02,
             noise_sigma_max: 0.01,
             lidar: LidarConfig::default(),
+            sensor: SensorConfig::default(),
         }
     }
 }
@@ -227,7 +232,7 @@ impl SynthConfig {
                 format!("density {} must be in (0, 1) with at least one beam", self.lidar.density),
             ));
         }
-        Ok(())
+        self.sensor.validate(self.width, self.height)
     }
 
     /// The rig's calibration (the right camera is `baseline_m` to the right, `doffs = 0`).
@@ -321,9 +326,18 @@ pub fn generate(cfg: &SynthConfig, seed: u64, index: u64) -> Result<StereoSample
     let (gain_l, bias_l) = camera_response(&mut rng, cfg);
     let (gain_r, bias_r) = camera_response(&mut rng, cfg);
     let sigma = if cfg.noise_sigma_max > 0.0 { rng.gen_range(0.0..cfg.noise_sigma_max) } else { 0.0 };
-    let mut noise_rng = ChaCha8Rng::seed_from_u64(pair_seed(seed, index) ^ 0x004E_4F49_5345);
-    let left_img = camera_image(&left.radiance, w, h, gain_l, bias_l, sigma, &mut noise_rng)?;
-    let right_img = camera_image(&right.radiance, w, h, gain_r, bias_r, sigma, &mut noise_rng)?;
+    let (left_img, right_img) = if cfg.sensor.is_off() {
+        let mut noise_rng = ChaCha8Rng::seed_from_u64(pair_seed(seed, index) ^ 0x004E_4F49_5345);
+        let left_img = camera_image(&left.radiance, w, h, gain_l, bias_l, sigma, &mut noise_rng)?;
+        let right_img = camera_image(&right.radiance, w, h, gain_r, bias_r, sigma, &mut noise_rng)?;
+        (left_img, right_img)
+    } else {
+        let response = |gain, bias| sensor::Response { gain, bias, noise_sigma: sigma };
+        let radiance = [left.radiance.as_slice(), right.radiance.as_slice()];
+        let responses = [response(gain_l, bias_l), response(gain_r, bias_r)];
+        let [l, r] = sensor::camera_pair(&cfg.sensor, pair_seed(seed, index), radiance, w, h, responses)?;
+        (l, r)
+    };
     Ok(StereoSample {
         name: format!("{index:06}_10"),
         left: left_img,
@@ -380,6 +394,7 @@ pub use dots::{
     render_random_dots, write_random_dots, RandomDotsConfig, RandomDotsManifest, RANDOM_DOTS_FORMAT,
     RANDOM_DOTS_MANIFEST_FILE,
 };
+pub use sensor::{SensorConfig, CAMERA_MISMATCH, DISPLAY_GAMMA};
 pub use writer::{write_dataset, SynthManifest};
 
 #[cfg(test)]
