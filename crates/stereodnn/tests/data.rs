@@ -93,3 +93,60 @@ fn synth_refuses_bad_settings_with_exit_code_2() {
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(err.starts_with("stereodnn: error:") && err.contains("4×4"), "{err}");
 }
+
+#[test]
+fn synth_sensor_flags_change_the_images_and_keep_the_truth() {
+    let dir = tempfile::tempdir().unwrap();
+    let (plain, real, one) = (dir.path().join("plain"), dir.path().join("real"), dir.path().join("one"));
+    assert!(synth(&plain, &["--count", "2", "--seed", "3"]).status.success());
+    let o =
+        synth(&real, &["--count", "2", "--seed", "3", "--sensor", "realistic", "--jpeg-quality", "80..90"]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    // A flag without a value switches its effect on at the realistic setting.
+    let o = synth(&one, &["--count", "1", "--seed", "3", "--vertical-misalign-px", "--grey-fraction", "1"]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let read = |root: &Path, f: &str| std::fs::read(root.join("training").join(f)).unwrap();
+    for f in ["image_2/000001_10.png", "image_3/000001_10.png"] {
+        assert_ne!(read(&plain, f), read(&real, f), "{f}");
+    }
+    for f in ["disp_occ_0/000001_10.png", "disp_noc_0/000001_10.png", "lidar_left/000001_10.png"] {
+        assert_eq!(read(&plain, f), read(&real, f), "{f}");
+    }
+    let manifest = |root: &Path| -> serde_json::Value {
+        serde_json::from_str(&std::fs::read_to_string(root.join("synth.json")).unwrap()).unwrap()
+    };
+    assert!(manifest(&plain)["config"].get("sensor").is_none(), "no sensor section while it is off");
+    let sensor = &manifest(&real)["config"]["sensor"];
+    assert_eq!(
+        (sensor["jpeg_quality"][0].as_u64(), sensor["grey_probability"].as_f64()),
+        (Some(80), Some(0.3))
+    );
+    let sensor = &manifest(&one)["config"]["sensor"];
+    assert_eq!(sensor["vertical_misalign_max_px"].as_f64(), Some(0.3));
+    assert_eq!(
+        (sensor["grey_probability"].as_f64(), sensor["jpeg_probability"].as_f64()),
+        (Some(1.0), Some(0.0))
+    );
+    let grey = image::open(one.join("training/image_2/000000_10.png")).unwrap().to_rgb8();
+    assert!(grey.pixels().all(|p| p[0] == p[1] && p[1] == p[2]));
+}
+
+#[test]
+fn synth_refuses_bad_sensor_settings_with_one_line_and_exit_code_2() {
+    let dir = tempfile::tempdir().unwrap();
+    for (flag, value, says) in [
+        ("--grey-fraction", "1.5", "grey probability"),
+        ("--jpeg-quality", "95..90", "JPEG quality"),
+        ("--full-well-e", "10..abc", "not a number"),
+        ("--vertical-misalign-px", "9", "vertical misalignment"),
+        ("--motion-blur-px", "-1", "motion blur"),
+    ] {
+        let o = synth(&dir.path().join("x"), &["--count", "1", flag, value]);
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(2), "{flag} {value}: {err}");
+        assert!(
+            err.starts_with("stereodnn: error:") && err.contains(says) && err.lines().count() == 1,
+            "{err}"
+        );
+    }
+}

@@ -4,7 +4,16 @@
 
 use anyhow::{bail, Context, Result};
 use std::path::PathBuf;
-use stereodnn_data::synth::{write_dataset, write_random_dots, RandomDotsConfig, SynthConfig};
+use stereodnn_data::synth::{write_dataset, write_random_dots, RandomDotsConfig, SensorConfig, SynthConfig};
+
+/// A starting point for the camera and sensor effects.
+#[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
+pub enum SensorPreset {
+    /// No sensor effects: the pairs of earlier versions, byte for byte.
+    Off,
+    /// Every effect on at moderate settings (the "alone" value of each flag below).
+    Realistic,
+}
 
 /// Arguments of `stereodnn synth`.
 #[derive(clap::Args, Debug)]
@@ -44,6 +53,51 @@ pub struct Args {
     /// Render photometrically ideal pairs: no gain/bias mismatch between cameras, no noise.
     #[arg(long)]
     pub clean: bool,
+    /// Camera and sensor effects after rendering, drawn per pair: `off` (default) or `realistic`
+    /// (every effect below at its "alone" value). The flags below switch single effects on (a
+    /// flag without a value takes its "alone" value) or off (0) on top of it.
+    #[arg(long, value_enum, default_value_t = SensorPreset::Off, help_heading = "Sensor effects")]
+    pub sensor: SensorPreset,
+    /// Fraction of grey pairs, 0–1: both views from a mono sensor (Rec. 601 weights, three equal
+    /// channels), as the OAK-D's cameras. Alone: 0.3.
+    #[arg(long, value_name = "F", num_args = 0..=1, help_heading = "Sensor effects")]
+    pub grey_fraction: Option<Option<f32>>,
+    /// Tone curve: each camera's exponent log-uniform in [1/(1+G), 1+G] × the display gamma
+    /// (G = 0.25: 0.8–1.25), G in 0–1. Alone: 0.25.
+    #[arg(long, value_name = "G", num_args = 0..=1, help_heading = "Sensor effects")]
+    pub gamma_jitter: Option<Option<f32>>,
+    /// White balance: red and blue gains 1 ± J per pair (a colour cast both views share), each
+    /// camera's gains a further ±3 % apart, J in 0–0.5. Alone: 0.1.
+    #[arg(long, value_name = "J", num_args = 0..=1, help_heading = "Sensor effects")]
+    pub white_balance: Option<Option<f32>>,
+    /// Vignetting: up to this fraction of the light lost at the corners (cos⁴ law; per pair
+    /// 0–A, the cameras ±10 % apart), A in 0–0.95. Alone: 0.3.
+    #[arg(long, value_name = "A", num_args = 0..=1, help_heading = "Sensor effects")]
+    pub vignetting: Option<Option<f32>>,
+    /// Shot noise: photo-electrons at full scale, per pair log-uniform in LO..HI (1–1000000;
+    /// fewer is noisier; 0..0 = off); replaces the Gaussian noise. Alone: 1000..10000.
+    #[arg(long, value_name = "LO..HI", num_args = 0..=1, value_parser = parse_range::<f32>, help_heading = "Sensor effects")]
+    pub full_well_e: Option<Option<[f32; 2]>>,
+    /// Read noise added to the shot noise, electrons (σ), 0–1000. Default 3.
+    #[arg(long, value_name = "E", help_heading = "Sensor effects")]
+    pub read_noise_e: Option<f32>,
+    /// Defocus: Gaussian blur σ per pair up to S px (the cameras ±10 % apart), S in 0–8. Alone: 1.
+    #[arg(long, value_name = "S", num_args = 0..=1, help_heading = "Sensor effects")]
+    pub defocus_sigma_px: Option<Option<f32>>,
+    /// Motion blur: a linear kernel per pair up to L px long at a random angle, the same for
+    /// both views (the rig moved), L in 0–32. Alone: 3.
+    #[arg(long, value_name = "L", num_args = 0..=1, help_heading = "Sensor effects")]
+    pub motion_blur_px: Option<Option<f32>>,
+    /// Fraction of pairs re-encoded as JPEG (both views alike), 0–1. Alone: 0.5.
+    #[arg(long, value_name = "F", num_args = 0..=1, help_heading = "Sensor effects")]
+    pub jpeg_fraction: Option<Option<f32>>,
+    /// JPEG quality per pair, uniform in LO..HI (or one value Q), 1–100. Default 70..95.
+    #[arg(long, value_name = "LO..HI", value_parser = parse_range::<u8>, help_heading = "Sensor effects")]
+    pub jpeg_quality: Option<[u8; 2]>,
+    /// Vertical misrectification: the right view shifted down by a uniform ±P px (bilinear; the
+    /// truth stays horizontal disparity), P in 0–4. Alone: 0.3.
+    #[arg(long, value_name = "P", num_args = 0..=1, help_heading = "Sensor effects")]
+    pub vertical_misalign_px: Option<Option<f32>>,
     /// Worker threads (0 = four per core: writing is bound by the fsync of every file).
     #[arg(long, default_value_t = 0)]
     pub threads: usize,
@@ -62,6 +116,47 @@ pub struct Args {
     pub soft_dots: bool,
 }
 
+/// `LO..HI`, or one value `V` for `V..V`; the order is checked with the other settings.
+fn parse_range<T: std::str::FromStr + Copy>(s: &str) -> Result<[T; 2], String> {
+    let value = |v: &str| v.trim().parse::<T>().map_err(|_| format!("{v:?} is not a number (want LO..HI)"));
+    match s.split_once("..") {
+        Some((lo, hi)) => Ok([value(lo)?, value(hi)?]),
+        None => value(s).map(|v| [v, v]),
+    }
+}
+
+/// The sensor settings of the preset with the single-effect flags applied.
+fn sensor_config(args: &Args) -> SensorConfig {
+    let alone = SensorConfig::realistic();
+    let mut s = match args.sensor {
+        SensorPreset::Off => SensorConfig::off(),
+        SensorPreset::Realistic => alone.clone(),
+    };
+    let set = |field: &mut f32, flag: Option<Option<f32>>, alone: f32| {
+        if let Some(v) = flag {
+            *field = v.unwrap_or(alone);
+        }
+    };
+    set(&mut s.grey_probability, args.grey_fraction, alone.grey_probability);
+    set(&mut s.gamma_jitter, args.gamma_jitter, alone.gamma_jitter);
+    set(&mut s.white_balance_jitter, args.white_balance, alone.white_balance_jitter);
+    set(&mut s.vignetting_max, args.vignetting, alone.vignetting_max);
+    set(&mut s.defocus_sigma_max_px, args.defocus_sigma_px, alone.defocus_sigma_max_px);
+    set(&mut s.motion_blur_max_px, args.motion_blur_px, alone.motion_blur_max_px);
+    set(&mut s.jpeg_probability, args.jpeg_fraction, alone.jpeg_probability);
+    set(&mut s.vertical_misalign_max_px, args.vertical_misalign_px, alone.vertical_misalign_max_px);
+    if let Some(range) = args.full_well_e {
+        s.full_well_e = range.unwrap_or(alone.full_well_e);
+    }
+    if let Some(e) = args.read_noise_e {
+        s.read_noise_e = e;
+    }
+    if let Some(q) = args.jpeg_quality {
+        s.jpeg_quality = q;
+    }
+    s
+}
+
 /// Runs the subcommand.
 pub fn run(args: Args) -> Result<()> {
     if args.count == 0 {
@@ -74,6 +169,7 @@ pub fn run(args: Args) -> Result<()> {
         supersample: args.supersample,
         near_probability: args.near_fraction,
         blade_probability: args.blade_fraction,
+        sensor: sensor_config(&args),
         ..SynthConfig::default()
     };
     config.lidar.density = args.lidar_density;
