@@ -28,10 +28,11 @@ use std::f32::consts::PI;
 #[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
 #[serde(default)]
 pub struct SceneKinds {
-    /// An indoor room seen from inside: back and side walls, floor and ceiling as large planes
-    /// of little texture (plain colours, faint noise, a few posters), furniture (tables, chairs
-    /// with thin legs, shelves, cabinets, lamps; often black or white) at near-to-middle depths,
-    /// a lamp under the ceiling; camera height and tilt vary a little.
+    /// An indoor room seen from inside: back and side walls and ceiling as large planes of
+    /// little texture (plain colours, faint noise, a few posters), a floor plain, tiled, of
+    /// parquet or a photograph, each plane kept in view whatever the camera's tilt; furniture
+    /// (tables, chairs with thin legs, shelves, cabinets, lamps; often black or white) at
+    /// near-to-middle depths, a lamp under the ceiling; camera height and tilt vary a little.
     pub indoor_probability: f32,
     /// A street with KITTI's geometry (camera 1.55–1.75 m above the road, the config's focal
     /// length): lanes with dashed and solid markings, sidewalks with curbs, façades with window
@@ -51,6 +52,12 @@ pub(crate) enum Kind {
 }
 
 impl SceneKinds {
+    /// Whether every kind is off (manifests leave the default out, as earlier versions wrote
+    /// them).
+    pub fn is_default(&self) -> bool {
+        *self == Self::default()
+    }
+
     /// Checks that each probability is in `[0, 1]` and that they sum to at most 1.
     pub fn validate(&self) -> Result<(), DataError> {
         let all = [
@@ -156,7 +163,20 @@ impl<'a> Builder<'a> {
     /// its largest disparity stays below the fit limit. Call before [`Builder::object`].
     fn structure(&mut self, parts: Vec<Part>) {
         let turned: Vec<Shape> = parts.iter().map(|p| p.0.rotated(self.turn)).collect();
-        self.scale = (sampled_max_disparity(self.cam, &turned) / self.fit_px).max(1.0);
+        // Scaling about the left camera divides its disparities by the scale, but moves the
+        // structure relative to the right camera (a wall beside it comes into its view, nearer):
+        // scale again until both views fit. As the scale grows the right camera's offset becomes
+        // negligible, so a few rounds do.
+        let mut scale = 1.0f32;
+        for _ in 0..12 {
+            let scaled: Vec<Shape> = turned.iter().map(|s| s.scaled_about_origin(scale)).collect();
+            let d_px = sampled_max_disparity(self.cam, &scaled);
+            if d_px <= self.fit_px {
+                break;
+            }
+            scale *= 1.01 * d_px / self.fit_px;
+        }
+        self.scale = scale;
         for ((_, material, gloss), shape) in parts.into_iter().zip(turned) {
             let (shape, material) = (shape.scaled_about_origin(self.scale), material.scaled(self.scale));
             self.objects.push(Object { shape, material, label: 0, gloss });
@@ -242,6 +262,17 @@ fn plain(rng: &mut ChaCha8Rng, colour: V3, contrast: f32, size_m: f32) -> Materi
         rot: (angle.cos(), angle.sin()),
         offset: (rng.gen_range(-50.0..50.0), rng.gen_range(-50.0..50.0)),
         seed: rng.gen(),
+    }
+}
+
+/// Uniform in `[lo, hi)`, or `lo` where the range is empty (a room too narrow for the margins
+/// asked, at extreme image shapes), where `gen_range` would panic.
+fn uniform(rng: &mut ChaCha8Rng, lo: f32, hi: f32) -> f32 {
+    let u: f32 = rng.gen_range(0.0..1.0);
+    if hi > lo {
+        lo + (hi - lo) * u
+    } else {
+        lo
     }
 }
 
@@ -409,14 +440,43 @@ fn indoor(cfg: &SynthConfig, cam: &Camera, rng: &mut ChaCha8Rng) -> Scene {
     let back_m = near_m * log_uniform(rng, 3.5, 14.0);
     let tan_x = 0.5 * cam.width as f32 / f;
     let (tan_up, tan_down) = ((cam.cy_px + 0.5) / f, (cam.height as f32 - 0.5 - cam.cy_px) / f);
-    let left_m = back_m * tan_x * rng.gen_range(0.3..0.95);
-    let right_m = back_m * tan_x * rng.gen_range(0.3..0.95);
-    let floor_m = back_m * tan_down * rng.gen_range(0.3..0.75);
-    let ceiling_m = back_m * tan_up * rng.gen_range(0.35..0.8);
-    // Room metres: a 2.6 m high room.
-    let unit_m = (floor_m + ceiling_m) / 2.6;
+    let mut left_m = back_m * tan_x * rng.gen_range(0.3..0.95);
+    let mut right_m = back_m * tan_x * rng.gen_range(0.3..0.95);
+    let mut floor_m = back_m * tan_down * rng.gen_range(0.3..0.75);
+    let mut ceiling_m = back_m * tan_up * rng.gen_range(0.35..0.8);
     let turn =
         Frame::from_euler(rng.gen_range(-0.3..0.3), rng.gen_range(-0.12..0.12), rng.gen_range(-0.04..0.04));
+    // The camera's turn can swing a side wall, the floor or the ceiling out of view: narrow the
+    // room toward the view's centre until the middle of each edge where a plane meets the back
+    // wall lies in the image, 8 % of its size inside (15 % for the floor, which furniture hides
+    // in part); the plane then shows between that edge and the border. At the default focal
+    // length the back wall's centre is in view for any turn drawn above, so this ends; at a much
+    // longer one it may not, and the room stays as the last round left it.
+    let (w, h) = (cam.width as f32, cam.height as f32);
+    let (mu, mv) = (0.08 * w, 0.08 * h);
+    let in_view = |p: V3, keep: &dyn Fn(f32, f32) -> bool| {
+        cam.project(turn.to_world(p), 0.0).is_some_and(|(u, v)| keep(u, v))
+    };
+    for _ in 0..16 {
+        let ceiling_ok = in_view(v3(0.0, -ceiling_m, back_m), &|u, v| v >= mv && (0.0..w).contains(&u));
+        let floor_ok = in_view(v3(0.0, floor_m, back_m), &|u, v| v <= 0.85 * h && (0.0..w).contains(&u));
+        let left_ok = in_view(v3(-left_m, 0.0, back_m), &|u, v| u >= mu && (0.0..h).contains(&v));
+        let right_ok = in_view(v3(right_m, 0.0, back_m), &|u, v| u <= w - mu && (0.0..h).contains(&v));
+        if ceiling_ok && floor_ok && left_ok && right_ok {
+            break;
+        }
+        let narrow = |ok: bool, extent: &mut f32| {
+            if !ok {
+                *extent *= 0.85;
+            }
+        };
+        narrow(ceiling_ok, &mut ceiling_m);
+        narrow(floor_ok, &mut floor_m);
+        narrow(left_ok, &mut left_m);
+        narrow(right_ok, &mut right_m);
+    }
+    // Room metres: a 2.6 m high room.
+    let unit_m = (floor_m + ceiling_m) / 2.6;
     let mut b = Builder::new(cfg, cam, turn);
 
     let (x, y, z) = (v3(1.0, 0.0, 0.0), v3(0.0, 1.0, 0.0), v3(0.0, 0.0, 1.0));
@@ -480,17 +540,15 @@ fn indoor(cfg: &SynthConfig, cam: &Camera, rng: &mut ChaCha8Rng) -> Scene {
     // Posters and framed photographs a centimetre in front of the walls.
     for _ in 0..rng.gen_range(0..=3) {
         let (hw, hh) = (unit_m * rng.gen_range(0.25..0.6), unit_m * rng.gen_range(0.2..0.5));
-        let height = rng.gen_range(
-            -ceiling_m + hh + 0.2 * unit_m..(floor_m - hh - 0.8 * unit_m).max(-ceiling_m + hh + 0.3 * unit_m),
-        );
+        let height = uniform(rng, -ceiling_m + hh + 0.2 * unit_m, floor_m - hh - 0.8 * unit_m);
         let gap = 0.01 * unit_m;
         let shape = match rng.gen_range(0..3) {
             0 => {
-                let across = rng.gen_range(-left_m + hw..(right_m - hw).max(-left_m + hw + 1e-3));
+                let across = uniform(rng, -left_m + hw, right_m - hw);
                 plane(v3(across, height, back_m - gap), [x, y, z])
             }
             side => {
-                let along = rng.gen_range(0.3 * back_m..(back_m - hw).max(0.3 * back_m + 1e-3));
+                let along = uniform(rng, 0.3 * back_m, back_m - hw);
                 let wall_x = if side == 1 { -left_m + gap } else { right_m - gap };
                 plane(v3(wall_x, height, along), [z, y, x])
             }
@@ -512,7 +570,7 @@ fn indoor(cfg: &SynthConfig, cam: &Camera, rng: &mut ChaCha8Rng) -> Scene {
         // Near-to-middle depths; a few tries for pieces that would come too near.
         for _ in 0..3 {
             let depth = log_uniform(rng, 0.12 * back_m, 0.85 * back_m);
-            let across = rng.gen_range(-left_m + 0.3 * unit_m..right_m - 0.3 * unit_m);
+            let across = uniform(rng, -left_m + 0.3 * unit_m, right_m - 0.3 * unit_m);
             let yaw = if rng.gen_bool(0.6) {
                 rng.gen_range(0..4) as f32 * 0.5 * PI + rng.gen_range(-0.05..0.05)
             } else {

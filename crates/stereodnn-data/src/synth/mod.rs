@@ -11,6 +11,13 @@
 //! the right camera; the LIDAR follows the 64-beam pattern of a Velodyne HDL-64E seen from each
 //! camera centre.
 //!
+//! Switches beside the default scenes (issue 37), each off by default so that the default
+//! stream of pairs stays the same to the bit: scene kinds ([`SceneKinds`]: indoor rooms,
+//! KITTI-like streets, close-ups), shading ([`Shading`]: cast soft shadows, specular highlights
+//! that differ between the views), a spread of texture scales
+//! ([`SynthConfig::texture_scale_octaves`]) and a camera model after rendering
+//! ([`SensorConfig`]).
+//!
 //! Everything is a pure function of `(config, seed, index)`: pair `i` draws from a generator
 //! seeded by `(seed, i)`, so pairs can be made in any order and in parallel.
 
@@ -120,13 +127,21 @@ pub struct SynthConfig {
     pub noise_sigma_max: f32,
     /// The simulated LIDAR.
     pub lidar: LidarConfig,
-    // Scene kinds and shading (tracker issue 37); their defaults keep the earlier stream.
+    // Scene kinds, shading and texture scales (tracker issue 37): their defaults keep the
+    // earlier stream of pairs and the earlier manifests byte for byte.
     /// Indoor rooms, streets and close-ups beside the scenes above, drawn per pair.
-    #[serde(default)]
+    #[serde(default, skip_serializing_if = "SceneKinds::is_default")]
     pub kinds: SceneKinds,
     /// Cast shadows and specular highlights.
-    #[serde(default)]
+    #[serde(default, skip_serializing_if = "Shading::is_default")]
     pub shading: Shading,
+    /// Spread of texture scales, octaves: each surface's procedural or photographic texture is
+    /// made `2^u` times finer, `u` uniform in `[−o, o]` per surface, so that one object size
+    /// meets textures from nearly plain to finer than a pixel (where they fade to their mean).
+    /// Metric patterns (lane markings, façades) keep their sizes. 0 (the default) is off; at
+    /// most [`MAX_TEXTURE_SCALE_OCTAVES`].
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub texture_scale_octaves: f32,
     /// Camera and sensor effects after rendering (all off by default: pairs as earlier versions).
     #[serde(default, skip_serializing_if = "SensorConfig::is_default")]
     pub sensor: SensorConfig,
@@ -155,6 +170,7 @@ impl Default for SynthConfig {
             lidar: LidarConfig::default(),
             kinds: SceneKinds::default(),
             shading: Shading::default(),
+            texture_scale_octaves: 0.0,
             sensor: SensorConfig::default(),
         }
     }
@@ -241,6 +257,12 @@ impl SynthConfig {
             }
         }
         self.kinds.validate()?;
+        if !(0.0..=MAX_TEXTURE_SCALE_OCTAVES).contains(&self.texture_scale_octaves) {
+            return Err(DataError::config(
+                "texture scales",
+                format!("{} octaves is not in [0, {MAX_TEXTURE_SCALE_OCTAVES}]", self.texture_scale_octaves),
+            ));
+        }
         if !(self.lidar.density > 0.0 && self.lidar.density < 1.0) || self.lidar.beams == 0 {
             return Err(DataError::config(
                 "LIDAR",
@@ -266,6 +288,18 @@ impl SynthConfig {
 }
 
 const TAG_PAIR: u64 = 0x5359_4E54; // "SYNT"
+/// Seeds the draws of the shading switches (glossiness, light size), apart from the scene's.
+const TAG_LOOK: u64 = 0x4C4F_4F4B; // "LOOK"
+/// Seeds the draws of the texture scales, apart from the scene's and the shading's.
+const TAG_TEXTURE_SCALE: u64 = 0x5458_5343; // "TXSC"
+
+/// Largest [`SynthConfig::texture_scale_octaves`]: ±6 octaves already span plain surfaces to
+/// sub-pixel grain on any object the scenes hold.
+pub const MAX_TEXTURE_SCALE_OCTAVES: f32 = 6.0;
+
+fn is_zero(v: &f32) -> bool {
+    *v == 0.0
+}
 
 /// The generator seed of pair `index` of a dataset made with `seed`.
 pub fn pair_seed(seed: u64, index: u64) -> u64 {
@@ -308,6 +342,32 @@ fn camera_response(rng: &mut ChaCha8Rng, cfg: &SynthConfig) -> ([f32; 3], f32) {
     (gain, bias)
 }
 
+/// The scene of pair `index` with the texture scales and shading of `cfg`, and the light that
+/// renders it. `rng` is the pair's generator (left where the scene's draws end: the camera
+/// responses follow); every switch draws from a generator of its own, so that turning one on
+/// leaves the geometry and the other switches' draws as they were.
+fn dressed_scene(
+    cfg: &SynthConfig,
+    cam: &scene::Camera,
+    seed: u64,
+    index: u64,
+    rng: &mut ChaCha8Rng,
+) -> (scene::Scene, shading::LightModel) {
+    let mut sc = scene::build_scene(cfg, cam, rng);
+    if cfg.texture_scale_octaves > 0.0 {
+        let mut scale_rng = ChaCha8Rng::seed_from_u64(pair_seed(seed, index) ^ TAG_TEXTURE_SCALE);
+        let o = cfg.texture_scale_octaves;
+        for object in &mut sc.objects {
+            let octaves: f32 = scale_rng.gen_range(-o..=o);
+            object.material = object.material.with_texture_scale(octaves.exp2());
+        }
+    }
+    let mut look_rng = ChaCha8Rng::seed_from_u64(pair_seed(seed, index) ^ TAG_LOOK);
+    shading::dress(&mut sc, &cfg.shading, &mut look_rng);
+    let light = shading::LightModel::new(&sc, cfg.shading);
+    (sc, light)
+}
+
 /// Renders pair `index` of the dataset made with `seed`.
 ///
 /// The sample has both images, dense disparity of both views (every pixel valid), the noc mask,
@@ -317,10 +377,7 @@ pub fn generate(cfg: &SynthConfig, seed: u64, index: u64) -> Result<StereoSample
     cfg.validate()?;
     let cam = scene::Camera::from_config(cfg);
     let mut rng = ChaCha8Rng::seed_from_u64(pair_seed(seed, index));
-    let mut sc = scene::build_scene(cfg, &cam, &mut rng);
-    let mut look_rng = ChaCha8Rng::seed_from_u64(pair_seed(seed, index) ^ 0x4C4F_4F4B); // "LOOK"
-    shading::dress(&mut sc, &cfg.shading, &mut look_rng);
-    let light = shading::LightModel::new(&sc, cfg.shading);
+    let (sc, light) = dressed_scene(cfg, &cam, seed, index, &mut rng);
     let left_view = render::View::new(&sc, &cam, 0.0);
     let right_view = render::View::new(&sc, &cam, cam.baseline_m);
     let left = render::render_view(&sc, &cam, &left_view, cfg.supersample, &light);

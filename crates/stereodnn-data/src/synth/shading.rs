@@ -28,6 +28,12 @@ impl Shading {
     pub fn any(&self) -> bool {
         self.shadows || self.specular
     }
+
+    /// Whether both switches are off (manifests leave the default out, as earlier versions
+    /// wrote them).
+    pub fn is_default(&self) -> bool {
+        *self == Self::default()
+    }
 }
 
 /// Specular response of a surface: `strength · (n·h)^exponent`, white (dielectric) highlights.

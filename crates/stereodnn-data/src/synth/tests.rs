@@ -249,37 +249,79 @@ fn scene_kinds_and_shading_are_validated_and_default_when_absent() {
     object.remove("shading");
     let read: SynthConfig = serde_json::from_value(json).unwrap();
     assert_eq!(read, small());
+    // Manifests of default settings are written as before the switches existed...
+    let written = serde_json::to_value(SynthConfig::default()).unwrap();
+    for key in ["kinds", "shading", "texture_scale_octaves", "sensor"] {
+        assert!(written.get(key).is_none(), "a default config writes {key:?}");
+    }
+    // ...and settings with them on read back as written.
+    let on = SynthConfig {
+        kinds: kinds(0.2, 0.3, 0.1),
+        shading: Shading { shadows: true, specular: false },
+        texture_scale_octaves: 2.5,
+        ..small()
+    };
+    let read: SynthConfig = serde_json::from_str(&serde_json::to_string(&on).unwrap()).unwrap();
+    assert_eq!(read, on);
 }
 
 /// The left view of pair `index` as the generator renders it, with the scene behind it.
 fn left_view(cfg: &SynthConfig, seed: u64, index: u64) -> (scene::Scene, render::ViewImage) {
     let cam = scene::Camera::from_config(cfg);
     let mut rng = ChaCha8Rng::seed_from_u64(pair_seed(seed, index));
-    let sc = scene::build_scene(cfg, &cam, &mut rng);
+    let (sc, light) = dressed_scene(cfg, &cam, seed, index, &mut rng);
     let view = render::View::new(&sc, &cam, 0.0);
-    let img =
-        render::render_view(&sc, &cam, &view, cfg.supersample, &shading::LightModel::new(&sc, cfg.shading));
+    let img = render::render_view(&sc, &cam, &view, cfg.supersample, &light);
     (sc, img)
 }
 
-/// Mean absolute difference of the grey radiance to the right and lower neighbours, over the
-/// pixels of `keep` whose neighbours hit the same object (texture, not edges).
+/// Local contrast of the surfaces of `keep`: the mean, over 7 × 7 windows (every 4 px) that lie
+/// on one surface, of the grey radiance's standard deviation in the window; the number of such
+/// windows beside it. Texture, not edges between surfaces.
 fn texture_energy(img: &render::ViewImage, w: usize, h: usize, keep: impl Fn(u16) -> bool) -> (f32, usize) {
     let n = w * h;
     let grey = |p: usize| (img.radiance[p] + img.radiance[n + p] + img.radiance[2 * n + p]) / 3.0;
     let (mut sum, mut count) = (0.0f32, 0usize);
-    for y in 0..h - 1 {
-        for x in 0..w - 1 {
-            let p = y * w + x;
-            let o = img.object[p];
-            if o == u16::MAX || !keep(o) || img.object[p + 1] != o || img.object[p + w] != o {
+    for y0 in (0..h.saturating_sub(6)).step_by(4) {
+        for x0 in (0..w.saturating_sub(6)).step_by(4) {
+            let o = img.object[y0 * w + x0];
+            let window: Vec<usize> =
+                (y0..y0 + 7).flat_map(|y| (x0..x0 + 7).map(move |x| y * w + x)).collect();
+            if o == u16::MAX || !keep(o) || window.iter().any(|p| img.object[*p] != o) {
                 continue;
             }
-            sum += (grey(p + 1) - grey(p)).abs() + (grey(p + w) - grey(p)).abs();
+            let mean = window.iter().map(|p| grey(*p)).sum::<f32>() / 49.0;
+            let var = window.iter().map(|p| (grey(*p) - mean).powi(2)).sum::<f32>() / 49.0;
+            sum += var.sqrt();
             count += 1;
         }
     }
     (sum / count.max(1) as f32, count)
+}
+
+/// The left view of pair `index` lit by a uniform white ambient light alone: its radiance is
+/// the surfaces' albedo (texture without shading).
+fn albedo_view(cfg: &SynthConfig, seed: u64, index: u64) -> (scene::Scene, render::ViewImage) {
+    let cam = scene::Camera::from_config(cfg);
+    let mut rng = ChaCha8Rng::seed_from_u64(pair_seed(seed, index));
+    let (mut sc, _) = dressed_scene(cfg, &cam, seed, index, &mut rng);
+    sc.lighting = scene::Lighting {
+        direction: geometry::v3(0.0, -1.0, 0.0),
+        ambient: 1.0,
+        diffuse: 0.0,
+        colour: geometry::v3(1.0, 1.0, 1.0),
+        position: None,
+        size: 0.0,
+    };
+    let view = render::View::new(&sc, &cam, 0.0);
+    let img = render::render_view(
+        &sc,
+        &cam,
+        &view,
+        cfg.supersample,
+        &shading::LightModel::new(&sc, Shading::default()),
+    );
+    (sc, img)
 }
 
 #[test]
@@ -288,24 +330,29 @@ fn indoor_rooms_are_large_plain_planes_with_floor_and_ceiling() {
     let indoor = SynthConfig { kinds: kinds(1.0, 0.0, 0.0), ..base.clone() };
     let n = 160 * 96;
     let (mut room_fraction, mut room_texture, mut default_texture) = (0.0, 0.0, 0.0);
-    let k = 4;
+    let k = 8;
+    // Walls and ceiling (the floor may be parquet, tiles or a photograph).
+    let plain = |o: u16| usize::from(o) < kinds::ROOM_PLANES && usize::from(o) != kinds::ROOM_FLOOR;
+    let mut enclosed = 0u64;
     for i in 0..k {
         let (_, img) = left_view(&indoor, 8, i);
         let on = |o: usize| img.object.iter().filter(|v| usize::from(**v) == o).count() as f32 / n as f32;
-        assert!(
-            on(kinds::ROOM_FLOOR) > 0.01 && on(kinds::ROOM_CEILING) > 0.01,
-            "pair {i}: floor or ceiling missing"
-        );
+        eprintln!("pair {i}: floor {:.3}, ceiling {:.3}", on(kinds::ROOM_FLOOR), on(kinds::ROOM_CEILING));
+        enclosed += u64::from(on(kinds::ROOM_FLOOR) > 0.01 && on(kinds::ROOM_CEILING) > 0.01);
         room_fraction += (0..kinds::ROOM_PLANES).map(on).sum::<f32>() / k as f32;
-        room_texture += texture_energy(&img, 160, 96, |o| usize::from(o) < kinds::ROOM_PLANES).0 / k as f32;
-        // The default scenes' backgrounds, for comparison.
-        let (sc, img) = left_view(&base, 8, i);
-        default_texture +=
-            texture_energy(&img, 160, 96, |o| sc.objects[usize::from(o)].label == 0).0 / k as f32;
+        room_texture += texture_energy(&albedo_view(&indoor, 8, i).1, 160, 96, plain).0 / k as f32;
+        // The default scenes' surfaces, for comparison.
+        default_texture += texture_energy(&albedo_view(&base, 8, i).1, 160, 96, |_| true).0 / k as f32;
     }
+    eprintln!(
+        "room planes cover {room_fraction:.2}; contrast {room_texture:.4}, default {default_texture:.4}"
+    );
+    // Furniture near the camera may hide the floor now and then.
+    assert!(enclosed + 1 >= k, "floor and ceiling in only {enclosed} of {k} pairs");
     assert!(room_fraction > 0.4, "room planes cover {room_fraction}");
+    // Less than a grey level of local contrast, and a fraction of the default scenes'.
     assert!(
-        room_texture < 0.01 && room_texture < 0.4 * default_texture,
+        room_texture < 1.0 / 255.0 && room_texture < 0.5 * default_texture,
         "texture: room {room_texture}, default {default_texture}"
     );
     // Furniture stands in the room (objects with labels) and everything stays in range.
@@ -352,8 +399,21 @@ fn streets_have_a_road_plane_growing_toward_the_bottom_with_markings() {
             }
         }
         let coef = solve3(ata, atb);
-        // Ground disparity grows by baseline / camera height per row (0.54 / 1.65 ≈ 0.33 px).
+        // Ground disparity grows by baseline / camera height per row (0.54 / 1.65 ≈ 0.33 px)...
         assert!((0.25..0.4).contains(&coef[2]), "pair {i}: disparity grows by {} px per row", coef[2]);
+        // ...and linearly: the truth of a plane is a plane in (u, v, d), to float precision.
+        let rms =
+            (rows.iter().map(|(r, v)| (coef[0] + coef[1] * r[1] + coef[2] * r[2] - v).powi(2)).sum::<f64>()
+                / rows.len() as f64)
+                .sqrt();
+        assert!(rms < 0.01, "pair {i}: the road's disparity is {rms} px (RMS) off a plane");
+        // It grows row by row down the image: the fit's mean disparity per row increases.
+        let row_mean = |y: usize| {
+            let v: Vec<f64> = rows.iter().filter(|(r, _)| r[2] as usize == y).map(|(_, v)| *v).collect();
+            (!v.is_empty()).then(|| v.iter().sum::<f64>() / v.len() as f64)
+        };
+        let means: Vec<f64> = ((h * 85 / 100)..h).filter_map(row_mean).collect();
+        assert!(means.windows(2).all(|m| m[1] > m[0]), "pair {i}: row means {means:?}");
         fitted += 1;
         // Over the lower rows of the whole width: pixels on that plane, and bright paint among them.
         let mut greys = Vec::new();
@@ -418,9 +478,13 @@ fn closeups_sit_at_large_disparities_and_are_cut_by_the_border() {
 
 #[test]
 fn large_disparities_reach_the_top_of_the_range_in_every_kind() {
+    // Issue 37: disparities up to 192 at widths up to 768.
     let d_max = 192.0;
     let base = SynthConfig { width: 768, height: 384, max_disp: d_max, ..SynthConfig::default() }.clean();
+    base.validate().unwrap();
+    assert!(SynthConfig { width: 768, height: 768, max_disp: 256.0, ..base.clone() }.validate().is_ok());
     let mut histogram = [0usize; 8];
+    let mut top_all = 0.0f32;
     for (name, kinds) in [
         ("default", kinds(0.0, 0.0, 0.0)),
         ("indoor", kinds(1.0, 0.0, 0.0)),
@@ -429,7 +493,8 @@ fn large_disparities_reach_the_top_of_the_range_in_every_kind() {
     ] {
         let cfg = SynthConfig { kinds, ..base.clone() };
         let mut top = 0.0f32;
-        for i in 0..2 {
+        // Streets reach the top only with a car close ahead (half of them), hence six pairs.
+        for i in 0..6 {
             let s = generate(&cfg, 30, i).unwrap();
             let d = s.disp_left.as_ref().unwrap();
             for v in d.values_px() {
@@ -441,8 +506,10 @@ fn large_disparities_reach_the_top_of_the_range_in_every_kind() {
             assert!(mae < 2.5, "{name} pair {i}: warp MAE {mae:.2} grey levels");
         }
         eprintln!("{name}: largest disparity {top:.1} px");
-        assert!(top < d_max && top > 0.45 * d_max, "{name}: largest disparity {top} px of {d_max}");
+        assert!(top < d_max && top > 0.6 * d_max, "{name}: largest disparity {top} px of {d_max}");
+        top_all = top_all.max(top);
     }
+    assert!(top_all > 150.0, "largest disparity {top_all} px");
     let total: usize = histogram.iter().sum();
     eprintln!("disparity histogram (eighths of {d_max} px): {histogram:?}");
     // Every eighth of the upper half holds some of the pixels.
@@ -467,5 +534,199 @@ fn kinds_and_shading_are_deterministic_and_shading_keeps_the_geometry() {
         assert_eq!(a.disp_left, flat.disp_left);
         assert_eq!(a.obj_map, flat.obj_map);
         assert_ne!(a.left, flat.left);
+    }
+}
+
+#[test]
+fn shadows_only_darken_and_highlights_only_brighten_generated_scenes() {
+    let base = SynthConfig { width: 160, height: 96, max_disp: 32.0, ..SynthConfig::default() }.clean();
+    let n = 160 * 96;
+    let (mut pixels, mut shadowed, mut highlighted) = (0usize, 0usize, 0usize);
+    for (name, kinds) in [
+        ("default", kinds(0.0, 0.0, 0.0)),
+        ("indoor", kinds(1.0, 0.0, 0.0)),
+        ("street", kinds(0.0, 1.0, 0.0)),
+    ] {
+        let off = SynthConfig { kinds, ..base.clone() };
+        let with = |shadows, specular| SynthConfig { shading: Shading { shadows, specular }, ..off.clone() };
+        for i in 0..3 {
+            let (_, plain) = left_view(&off, 6, i);
+            let (_, shadows) = left_view(&with(true, false), 6, i);
+            let (_, specular) = left_view(&with(false, true), 6, i);
+            assert_eq!(plain.object, shadows.object, "{name} pair {i}: shadows moved the geometry");
+            for p in 0..n {
+                let grey =
+                    |img: &render::ViewImage| (0..3).map(|c| img.radiance[c * n + p]).sum::<f32>() / 3.0;
+                let (g0, gs, gh) = (grey(&plain), grey(&shadows), grey(&specular));
+                assert!(gs <= g0 + 1e-5, "{name} pair {i} pixel {p}: shadows brightened {g0} to {gs}");
+                assert!(gh >= g0 - 1e-5, "{name} pair {i} pixel {p}: highlights darkened {g0} to {gh}");
+                shadowed += usize::from(gs < 0.85 * g0);
+                highlighted += usize::from(gh > g0 + 0.05);
+            }
+            pixels += n;
+        }
+    }
+    let (s, h) = (shadowed as f32 / pixels as f32, highlighted as f32 / pixels as f32);
+    eprintln!("shadowed {:.2} %, highlighted {:.2} % of the pixels", 100.0 * s, 100.0 * h);
+    assert!(s > 0.02, "only {:.2} % of the pixels are in shadow", 100.0 * s);
+    assert!(h > 0.002, "only {:.2} % of the pixels carry a highlight", 100.0 * h);
+}
+
+#[test]
+fn highlights_differ_between_the_views_of_generated_pairs() {
+    // A Lambertian surface point has one brightness in both views (clean pairs match after
+    // warping with the truth). A highlight moves over the surface with the viewpoint: what it
+    // adds to a left pixel differs from what it adds to the same scene point in the right view.
+    let off = SynthConfig {
+        width: 192,
+        height: 96,
+        max_disp: 32.0,
+        kinds: kinds(0.3, 0.4, 0.0),
+        ..SynthConfig::default()
+    }
+    .clean();
+    let on = SynthConfig { shading: Shading { shadows: false, specular: true }, ..off.clone() };
+    let (w, h) = (192, 96);
+    let grey = |img: &ImageRgb, x: usize, y: usize| (0..3).map(|c| img.get(c, x, y)).sum::<f32>() / 3.0;
+    let (mut added_left, mut mismatch, mut pixels, mut far_apart) = (0.0f64, 0.0f64, 0usize, 0usize);
+    for i in 0..8 {
+        let (a, b) = (generate(&off, 3, i).unwrap(), generate(&on, 3, i).unwrap());
+        assert_eq!(a.disp_left, b.disp_left);
+        let (d, noc) = (a.disp_left.as_ref().unwrap(), a.noc_mask.as_ref().unwrap());
+        // The highlight of the right view at `x − d`, linearly between the two nearest pixels.
+        let added_right = |x: f32, y: usize| {
+            let x0 = x.floor();
+            let t = x - x0;
+            let at = |x: usize| grey(&b.right, x, y) - grey(&a.right, x, y);
+            let x0 = x0 as usize;
+            at(x0) * (1.0 - t) + at((x0 + 1).min(w - 1)) * t
+        };
+        for y in 0..h {
+            for x in 0..w {
+                let xr = x as f32 - d.get(x, y).unwrap();
+                let added = grey(&b.left, x, y) - grey(&a.left, x, y);
+                // Left pixels with a highlight of 3 grey levels or more, seen from the right.
+                if !noc[y * w + x] || xr < 0.0 || added < 3.0 / 255.0 {
+                    continue;
+                }
+                let apart = (added - added_right(xr, y)).abs();
+                added_left += f64::from(added);
+                mismatch += f64::from(apart);
+                far_apart += usize::from(apart > 8.0 / 255.0);
+                pixels += 1;
+            }
+        }
+    }
+    let (added, mismatch) = (255.0 * added_left / pixels as f64, 255.0 * mismatch / pixels as f64);
+    let far = far_apart as f64 / pixels as f64;
+    eprintln!(
+        "{pixels} highlight pixels: {added:.2} grey levels added, {mismatch:.2} apart in the views, \
+         {:.1} % more than 8 apart",
+        100.0 * far
+    );
+    assert!(pixels > 200, "only {pixels} highlight pixels in 8 pairs");
+    // The cameras see a point from directions a few degrees apart: broad sheens change little,
+    // sharp glints (glass, paint) a lot.
+    assert!(
+        mismatch > 1.0 && mismatch > 0.05 * added,
+        "highlights of {added:.2} grey levels differ by {mismatch:.2}"
+    );
+    assert!(
+        far > 0.01,
+        "only {:.1} % of the highlight pixels differ by more than 8 grey levels",
+        100.0 * far
+    );
+}
+
+#[test]
+fn texture_scales_spread_by_the_configured_octaves_and_keep_the_geometry() {
+    use super::texture::Pattern;
+    let off = SynthConfig { kinds: kinds(0.25, 0.25, 0.25), ..small() };
+    let octaves = 3.0f32;
+    let on = SynthConfig { texture_scale_octaves: octaves, ..off.clone() };
+    let cam = scene::Camera::from_config(&off);
+    let build = |cfg: &SynthConfig, i: u64| {
+        let mut rng = ChaCha8Rng::seed_from_u64(pair_seed(2, i));
+        dressed_scene(cfg, &cam, 2, i, &mut rng).0
+    };
+    let (mut lo, mut hi, mut metric) = (f32::INFINITY, 0.0f32, 0usize);
+    let bound = octaves.exp2() * 1.0001;
+    for i in 0..8 {
+        let (a, b) = (build(&off, i), build(&on, i));
+        assert_eq!(a.objects.len(), b.objects.len());
+        for (x, y) in a.objects.iter().zip(&b.objects) {
+            assert_eq!((&x.shape, x.label), (&y.shape, y.label));
+            let factor = y.material.freq / x.material.freq;
+            match (&x.material.pattern, &y.material.pattern) {
+                (Pattern::Road | Pattern::Lanes { .. } | Pattern::Facade { .. }, _) => {
+                    assert_eq!(x.material, y.material, "a metric pattern was rescaled");
+                    metric += 1;
+                    continue;
+                }
+                (Pattern::Photo { texels_per_m: t0, .. }, Pattern::Photo { texels_per_m: t1, .. }) => {
+                    assert!((t1 / t0 / factor - 1.0).abs() < 1e-4, "a photo's texels and noise disagree");
+                }
+                (p, q) => assert_eq!(std::mem::discriminant(p), std::mem::discriminant(q)),
+            }
+            assert!((1.0 / bound..=bound).contains(&factor), "factor {factor}");
+            (lo, hi) = (lo.min(factor), hi.max(factor));
+        }
+        // The pair: the same truth, other images.
+        let (sa, sb) = (generate(&off, 2, i).unwrap(), generate(&on, 2, i).unwrap());
+        assert_eq!((&sa.disp_left, &sa.obj_map), (&sb.disp_left, &sb.obj_map));
+        assert_ne!(sa.left, sb.left);
+    }
+    // The factors fill most of the ±3 octaves, and streets' metric patterns were met.
+    assert!(lo < 0.25 && hi > 4.0, "texture scale factors {lo}..{hi}");
+    assert!(metric > 0);
+    for bad in [-0.5, MAX_TEXTURE_SCALE_OCTAVES + 0.5, f32::NAN] {
+        assert!(SynthConfig { texture_scale_octaves: bad, ..small() }.validate().is_err(), "{bad}");
+    }
+}
+
+#[test]
+fn photo_probability_puts_photographs_on_the_surfaces() {
+    use super::texture::Pattern;
+    let cam = scene::Camera::from_config(&small());
+    let photos = |p: f32| {
+        let cfg = SynthConfig { photo_probability: p, road_probability: 0.0, ..small() };
+        let (mut with_photo, mut all) = (0usize, 0usize);
+        for i in 0..4 {
+            let mut rng = ChaCha8Rng::seed_from_u64(pair_seed(7, i));
+            for o in scene::build_scene(&cfg, &cam, &mut rng).objects {
+                with_photo += usize::from(matches!(o.material.pattern, Pattern::Photo { .. }));
+                all += 1;
+            }
+        }
+        with_photo as f32 / all as f32
+    };
+    assert_eq!(photos(0.0), 0.0);
+    assert_eq!(photos(1.0), 1.0);
+    let default = photos(SynthConfig::default().photo_probability);
+    assert!((0.15..0.45).contains(&default), "photo fraction {default} at the default 0.3");
+}
+
+#[test]
+fn scene_kinds_stay_in_range_at_extreme_image_shapes() {
+    // Settings validate accepts must render, whatever the image's shape and disparity range.
+    for (w, h, d) in [(8, 8, 4.0), (16, 256, 8.0), (512, 8, 64.0), (64, 32, 200.0), (96, 48, 4.0)] {
+        for kinds in [kinds(1.0, 0.0, 0.0), kinds(0.0, 1.0, 0.0), kinds(0.0, 0.0, 1.0)] {
+            let cfg = SynthConfig {
+                width: w,
+                height: h,
+                max_disp: d,
+                kinds,
+                shading: Shading { shadows: true, specular: true },
+                texture_scale_octaves: 2.0,
+                ..SynthConfig::default()
+            };
+            for i in 0..3 {
+                let s = generate(&cfg, 1, i).unwrap();
+                for disp in [&s.disp_left, &s.disp_right] {
+                    let top = disp.as_ref().unwrap().max_valid().unwrap();
+                    assert!(top < d, "{w}×{h}, D = {d}, {kinds:?} pair {i}: disparity {top}");
+                }
+            }
+        }
     }
 }

@@ -258,6 +258,25 @@ impl Material {
         m
     }
 
+    /// The same look with its texture `factor` times finer (factor > 1) or coarser, for the
+    /// texture-scale switch. Metric patterns (road and lane markings, façades) keep their
+    /// sizes: a lane line or a window has one width in the world.
+    pub fn with_texture_scale(&self, factor: f32) -> Material {
+        let mut m = self.clone();
+        match m.pattern {
+            Pattern::Road | Pattern::Lanes { .. } | Pattern::Facade { .. } => return m,
+            Pattern::Photo { index, texels_per_m } => {
+                m.pattern = Pattern::Photo { index, texels_per_m: texels_per_m * factor };
+            }
+            Pattern::Noise { .. }
+            | Pattern::Stripes { .. }
+            | Pattern::Checker { .. }
+            | Pattern::Blobs { .. } => {}
+        }
+        m.freq *= factor;
+        m
+    }
+
     /// Albedo (linear RGB in `[0, 1]`) at surface coordinates `(s, q)` metres, for a pixel of
     /// `footprint_m` metres on the surface; `face` decorrelates the faces of a box.
     pub fn albedo(&self, s: f32, q: f32, face: u8, footprint_m: f32) -> V3 {

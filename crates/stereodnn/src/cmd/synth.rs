@@ -73,6 +73,15 @@ pub struct Args {
     /// they differ between the two views.
     #[arg(long)]
     pub specular: bool,
+    /// Fraction of surfaces textured with a photograph (grey, tinted) instead of a procedural
+    /// pattern, in [0, 1]. Default: the generator's (0.3).
+    #[arg(long, value_name = "F")]
+    pub photo_fraction: Option<f32>,
+    /// Spread of texture scales in octaves, 0–6: each surface's texture is made 2^u times finer,
+    /// u uniform in [−O, O], from nearly plain to finer than a pixel; lane markings and façades
+    /// keep their sizes. 0 is off.
+    #[arg(long, value_name = "O", default_value_t = 0.0)]
+    pub texture_scale_octaves: f32,
     /// Render photometrically ideal pairs: no gain/bias mismatch between cameras, no noise.
     #[arg(long)]
     pub clean: bool,
@@ -198,10 +207,14 @@ pub fn run(args: Args) -> Result<()> {
             closeup_probability: args.closeup_fraction,
         },
         shading: Shading { shadows: args.shadows, specular: args.specular },
+        texture_scale_octaves: args.texture_scale_octaves,
         sensor: sensor_config(&args),
         ..SynthConfig::default()
     };
     config.lidar.density = args.lidar_density;
+    if let Some(p) = args.photo_fraction {
+        config.photo_probability = p;
+    }
     if args.clean {
         config = config.clean();
     }
