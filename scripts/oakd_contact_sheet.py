@@ -8,7 +8,10 @@ and scale; SGBM's holes are black. Their photometric error, which needs no truth
 
     bash scripts/onnx_venv.sh && .venv/bin/pip install opencv-python-headless
     .venv/bin/python scripts/oakd_contact_sheet.py --out docs/images/oakd_contact_sheet.jpg --thumb-width 240 \
-        [--bin target/release/stereodnn] [--model M] [--max-disp 64] [-- extra infer flags]
+        [--bin target/release/stereodnn] [--model M] [--before-model M0] [--max-disp 64] [-- extra infer flags]
+
+With `--before-model` the sheet gets a column for that model too (left | before | ours | SGBM),
+which shows what a new model changed.
 """
 
 import argparse
@@ -29,6 +32,7 @@ def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--bin", default=os.path.join(REPO, "target", "release", "stereodnn"))
     ap.add_argument("--model", default=None)
+    ap.add_argument("--before-model", default=None, help="an earlier model, drawn in a column before ours")
     ap.add_argument("--max-disp", type=int, default=64, help="px; the pairs' disparities are 7–34 px")
     ap.add_argument("--out", required=True)
     ap.add_argument("--thumb-width", type=int, default=320)
@@ -43,18 +47,22 @@ def main():
         for left in lefts:
             name = os.path.basename(left)[: -len("_left.png")]
             right = left.replace("_left.png", "_right.png")
-            out = os.path.join(tmp, name)
-            cmd = [a.bin, "infer", "--left", left, "--right", right, "--max-disp", str(a.max_disp),
-                   "--out", out] + (["--model", a.model] if a.model else []) + a.infer_args
-            subprocess.run(cmd, check=True, capture_output=True, text=True)
+            estimates = []
+            models = ([("before", a.before_model)] if a.before_model else []) + [("ours", a.model)]
+            for tag, model in models:
+                out = os.path.join(tmp, f"{name}-{tag}")
+                cmd = [a.bin, "infer", "--left", left, "--right", right, "--max-disp", str(a.max_disp),
+                       "--out", out] + (["--model", model] if model else []) + a.infer_args
+                subprocess.run(cmd, check=True, capture_output=True, text=True)
+                estimates.append(os.path.join(out, "disparity.png"))
             sgbm_png = os.path.join(tmp, name + "-sgbm.png")
             l8 = cv2.imread(left, cv2.IMREAD_COLOR)
             r8 = cv2.imread(right, cv2.IMREAD_COLOR)
             d = sgbm(l8, r8, a.max_disp, 5)
             cv2.imwrite(sgbm_png, np.where(d > 0, np.maximum(np.round(d * 256.0), 1), 0).astype(np.uint16))
             colours = []
-            for src, dst in [(os.path.join(out, "disparity.png"), os.path.join(tmp, name + "-ours-c.png")),
-                             (sgbm_png, os.path.join(tmp, name + "-sgbm-c.png"))]:
+            for k, src in enumerate(estimates + [sgbm_png]):
+                dst = os.path.join(tmp, f"{name}-{k}-c.png")
                 subprocess.run([a.bin, "colorize", "--disp", src, "--out", dst, "--max-disp", str(a.max_disp)],
                                check=True, capture_output=True, text=True)
                 colours.append(cv2.imread(dst, cv2.IMREAD_COLOR))
@@ -65,7 +73,8 @@ def main():
             rows.append(row)
             print(f"{name}: done", file=sys.stderr)
     header = np.full((26, rows[0].shape[1], 3), 255, np.uint8)
-    for k, label in enumerate(["left", "ours", "OpenCV SGBM"]):
+    labels = ["left"] + (["before"] if a.before_model else []) + ["ours", "OpenCV SGBM"]
+    for k, label in enumerate(labels):
         cv2.putText(header, label, (k * a.thumb_width + 6, 19), cv2.FONT_HERSHEY_SIMPLEX, 0.6, (0, 0, 0), 1,
                     cv2.LINE_AA)
     sheet = np.concatenate([header] + rows, axis=0)

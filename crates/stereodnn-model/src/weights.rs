@@ -215,8 +215,10 @@ pub const KEY_TRAIN_SEED: &str = "stereodnn.train.seed";
 /// that tensor over `paths` (accumulated in f64, so the order of the files does not matter).
 ///
 /// Averaging the last checkpoints of a run (Polyak averaging) smooths out the noise of its last
-/// steps. Each file is checked as [`load`] checks it, and all must hold the same network (preset,
-/// D, cost volume); the error names the first file that differs. Returns the bytes of the mean
+/// steps; averaging a fine-tuned model with its base (a "model soup") keeps part of each. Each
+/// file is checked as [`load`] checks it, and all must hold the same network (preset and cost
+/// volume); the error names the first file that differs. The weights do not depend on D, so files
+/// trained at different D average too: the mean records the largest. Returns the bytes of the mean
 /// (a valid weights file, checked by reading it back) and its metadata, with
 /// [`KEY_AVERAGE_COUNT`] and, where known, [`KEY_AVERAGE_STEPS`].
 pub fn average(paths: &[PathBuf], device: &Device) -> Result<(Vec<u8>, WeightsMeta), ModelError> {
@@ -231,7 +233,7 @@ pub fn average(paths: &[PathBuf], device: &Device) -> Result<(Vec<u8>, WeightsMe
     };
     let describe = |m: &WeightsMeta| {
         let volume = m.cost_volume.map(|k| format!(" ({} volume)", k.name())).unwrap_or_default();
-        format!("{} D={}{volume}", m.preset, m.max_disp)
+        format!("{}{volume}", m.preset)
     };
     let (mut meta, tensors, step) = read(first_path)?;
     let mut steps: Vec<String> = step.into_iter().collect();
@@ -239,8 +241,7 @@ pub fn average(paths: &[PathBuf], device: &Device) -> Result<(Vec<u8>, WeightsMe
         tensors.into_iter().map(|(n, s, v)| (n, s, v.into_iter().map(f64::from).collect())).collect();
     for path in rest {
         let (other, tensors, step) = read(path)?;
-        if (other.preset, other.max_disp, other.cost_volume) != (meta.preset, meta.max_disp, meta.cost_volume)
-        {
+        if (other.preset, other.cost_volume) != (meta.preset, meta.cost_volume) {
             return Err(ModelError::Average {
                 reason: format!(
                     "{} holds {}, {} holds {}: only files of one network can be averaged",
@@ -252,6 +253,7 @@ pub fn average(paths: &[PathBuf], device: &Device) -> Result<(Vec<u8>, WeightsMe
             });
         }
         steps.extend(step);
+        meta.max_disp = meta.max_disp.max(other.max_disp);
         // Same network, so the same names in the same module order.
         for ((_, _, sum), (_, _, values)) in sums.iter_mut().zip(tensors) {
             for (acc, v) in sum.iter_mut().zip(values) {
@@ -686,12 +688,16 @@ mod tests {
             path
         };
         let a = save_preset("a.safetensors", Preset::Tiny, 8);
+        // Another D is the same network: the mean records the larger D.
         let other_d = save_preset("b.safetensors", Preset::Tiny, 12);
-        let err = average(&[a.clone(), other_d.clone()], &device).unwrap_err();
+        let (_, meta) = average(&[a.clone(), other_d.clone()], &device).unwrap();
+        assert_eq!((meta.preset, meta.max_disp), (Preset::Tiny, 12));
+        let other_net = save_preset("c.safetensors", Preset::Small, 8);
+        let err = average(&[a.clone(), other_net], &device).unwrap_err();
         assert!(matches!(err, ModelError::Average { .. }), "{err}");
         let text = err.to_string();
         assert!(
-            text.contains("b.safetensors holds tiny D=12") && text.contains("a.safetensors holds tiny D=8"),
+            text.contains("c.safetensors holds small") && text.contains("a.safetensors holds tiny"),
             "{text}"
         );
         assert!(matches!(average(&[], &device), Err(ModelError::Average { .. })));
