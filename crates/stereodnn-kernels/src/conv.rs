@@ -303,6 +303,37 @@ impl Conv {
         self.forward_window(input, out, ep, origin)
     }
 
+    /// Output planes `planes` of this layer over a large volume, from a slab of it (`volume`
+    /// module docs): `input` holds the large volume's planes `in_first .. in_first + input.d`, its
+    /// depth padding their neighbours, and every plane the outputs read must lie in it; the planes
+    /// are written into `out`, the whole output volume (its grid in the plane that of
+    /// [`Conv::out_dims`]), and only they. Bit-identical to those planes of [`Conv::forward`] over
+    /// the large volume.
+    ///
+    /// For the layers [`Conv::forward`] runs by the direct kernel only (every output plane is its
+    /// own sum there; Winograd's tiles pair planes): an error for the others.
+    pub fn forward_planes(
+        &self,
+        input: &Volume,
+        in_first: isize,
+        out: &mut Volume,
+        planes: std::ops::Range<usize>,
+        ep: Epilogue,
+    ) -> Result<(), KernelError> {
+        let o = |n: usize, k: usize| (n + 2 * self.pad_hw).checked_sub(k).map(|v| v / self.stride_hw + 1);
+        let (oh, ow) = (o(input.h, self.kh).unwrap_or(0), o(input.w, self.kw).unwrap_or(0));
+        if self.winograd.is_some() || (out.h, out.w) != (oh, ow) || planes.is_empty() || planes.end > out.d {
+            return Err(KernelError::Shape {
+                what: format!("{}: output planes", self.name),
+                expected: format!("a direct layer, planes within the output's, grid {oh}x{ow}"),
+                got: format!("{}, planes {planes:?} of output {:?}", self.algorithm(), out.dims()),
+            });
+        }
+        let first_read = (planes.start * self.stride_d) as isize - self.pad_d as isize - in_first;
+        let origin = (first_read, -(self.pad_hw as isize), -(self.pad_hw as isize));
+        self.forward_window_planes(input, out, ep, origin, planes)
+    }
+
     /// The general form: output `(od, oy, ox)` at tap `(a, b, c)` reads input
     /// `origin + (od·sd + a, oy·s + b, ox·s + c)`; the output grid is `out`'s. Reads outside the
     /// input's grid must fall into its zero padding.
@@ -313,6 +344,19 @@ impl Conv {
         ep: Epilogue,
         origin: (isize, isize, isize),
     ) -> Result<(), KernelError> {
+        self.forward_window_planes(input, out, ep, origin, 0..out.d)
+    }
+
+    /// [`Conv::forward_window`] for output planes `planes` of `out` only, output plane `od`
+    /// reading input plane `origin.0 + (od − planes.start)·sd + a` at tap `a`.
+    fn forward_window_planes(
+        &self,
+        input: &Volume,
+        out: &mut Volume,
+        ep: Epilogue,
+        origin: (isize, isize, isize),
+        planes: std::ops::Range<usize>,
+    ) -> Result<(), KernelError> {
         let fits = |o: isize, n_out: usize, s: usize, k: usize, n_in: usize, pad: usize| {
             o >= -(pad as isize) && o + (((n_out - 1) * s + k - 1) as isize) < (n_in + pad) as isize
         };
@@ -322,7 +366,9 @@ impl Conv {
             || out.d == 0
             || out.h == 0
             || out.w == 0
-            || !fits(origin.0, out.d, self.stride_d, self.kd, input.d, input.pad_d)
+            || planes.is_empty()
+            || planes.end > out.d
+            || !fits(origin.0, planes.len(), self.stride_d, self.kd, input.d, input.pad_d)
             || !fits(origin.1, out.h, self.stride_hw, self.kh, input.h, input.pad_hw)
             || !fits(origin.2, out.w, self.stride_hw, self.kw, input.w, input.pad_hw)
         {
@@ -361,18 +407,19 @@ impl Conv {
         let kw3 = self.kw == 3 && self.stride_hw == 1;
         let ig = input.geom();
         let (sd, shw) = (self.stride_d as isize, self.stride_hw as isize);
+        // `od` counts from the first output plane of the run.
         let base = move |od: usize, oy: usize| {
             ig.offset(origin.0 + od as isize * sd, origin.1 + oy as isize * shw, origin.2)
         };
         // Soundness: the furthest read of the last row must stay inside the input allocation.
         let mr = self.packed.isa.mr_for(self.packed.nr);
-        let last = base(out.d - 1, out.h - 1)
+        let last = base(planes.len() - 1, out.h - 1)
             + (round_up(out.w, mr) - 1) * a_rs
             + *taps.last().unwrap_or(&0) as usize
             + self.ci;
         assert!(last <= input.data.len(), "{}: tile reads past the input", self.name);
         let (oh, ow, ocs) = (out.h, out.w, out.cs);
-        let rows = out.d * oh;
+        let rows = planes.len() * oh;
         let row_len = ow * ocs;
         let og = out.geom();
         let out_ptr = SyncPtr(out.data.as_mut_ptr());
@@ -380,7 +427,7 @@ impl Conv {
         let p = &self.packed;
         (0..rows).into_par_iter().for_each(|r| {
             let (od, oy) = (r / oh, r % oh);
-            let out_off = og.offset(od as isize, oy as isize, 0);
+            let out_off = og.offset((planes.start + od) as isize, oy as isize, 0);
             let job = RowJob {
                 a: (in_ptr as *const f32).wrapping_add(base(od, oy)),
                 a_rs,
@@ -493,20 +540,48 @@ impl Deconv3d {
 
     /// `out = epilogue(deconv(input) + bias)`; `out` has grid `2d × 2h × 2w`.
     pub fn forward(&self, input: &Volume, out: &mut Volume, ep: Epilogue) -> Result<(), KernelError> {
+        if (out.d, out.h, out.w) != (2 * input.d, 2 * input.h, 2 * input.w) {
+            return Err(self.shape_error(input, out));
+        }
+        check_residual(out, &ep, &self.name)?;
+        self.run(input, out, 0, Target::Output(ep))
+    }
+
+    /// The decoder step over a slab (`volume` module docs) of its skip connection, in place:
+    /// `inout` holds the skip's planes `first .. first + inout.d` (of the output grid, `2d × 2h ×
+    /// 2w`), and they become `ELU(ELU(deconv(input) + bias) + skip)`, bit for bit what
+    /// [`Deconv3d::forward`] writes there with `Epilogue { pre_elu: true, residual: skip }`. Each
+    /// row is computed aside and then combined with its skip row, so no second volume is needed.
+    pub fn forward_planes_skip(
+        &self,
+        input: &Volume,
+        inout: &mut Volume,
+        first: usize,
+    ) -> Result<(), KernelError> {
+        if (inout.h, inout.w) != (2 * input.h, 2 * input.w) || first + inout.d > 2 * input.d {
+            return Err(self.shape_error(input, inout));
+        }
+        self.run(input, inout, first, Target::SkipInPlace)
+    }
+
+    fn shape_error(&self, input: &Volume, out: &Volume) -> KernelError {
+        KernelError::Shape {
+            what: format!("{}: input/output", self.name),
+            expected: format!("input c={}, output 2x grid with c={}", self.ci, self.co),
+            got: format!("input {:?}, output {:?}", input.dims(), out.dims()),
+        }
+    }
+
+    /// Output planes `first .. first + out.d` of the output grid into `out`'s planes `0 .. out.d`.
+    fn run(&self, input: &Volume, out: &mut Volume, first: usize, target: Target) -> Result<(), KernelError> {
         if input.c != self.ci
-            || (out.d, out.h, out.w) != (2 * input.d, 2 * input.h, 2 * input.w)
             || out.c != self.co
             || out.cs != self.out_cs()
             || input.pad_hw < 1
             || input.pad_d < 1
         {
-            return Err(KernelError::Shape {
-                what: format!("{}: input/output", self.name),
-                expected: format!("input c={}, output 2x grid with c={}", self.ci, self.co),
-                got: format!("input {:?}, output {:?}", input.dims(), out.dims()),
-            });
+            return Err(self.shape_error(input, out));
         }
-        check_residual(out, &ep, &self.name)?;
         let (ps, rs, cs) = (input.plane_stride() as isize, input.row_stride() as isize, input.cs as isize);
         let mut taps = [([0isize; 8], 0usize); 8];
         for (c, t) in taps.iter_mut().enumerate() {
@@ -532,32 +607,68 @@ impl Deconv3d {
         let out_ptr = SyncPtr(out.data.as_mut_ptr());
         let in_ptr = input.data.as_ptr() as usize;
         (0..rows).into_par_iter().for_each(|r| {
-            let (od, oy) = (r / oh, r % oh);
+            // `od` is the output plane of the whole grid, `r / oh` its place in `out`.
+            let (local, oy) = (r / oh, r % oh);
+            let od = first + local;
             let a =
                 (in_ptr as *const f32).wrapping_add(input.offset((od / 2) as isize, (oy / 2) as isize, 0));
-            for px in 0..2 {
-                let class = ((od & 1) * 2 + (oy & 1)) * 2 + px;
-                let p = &self.classes[class];
-                let job = RowJob {
-                    a,
-                    a_rs: input.cs,
-                    taps: &taps[class].0[..taps[class].1],
-                    k: self.ci,
-                    w: p.data.as_ptr(),
-                    bias: p.bias.as_ptr(),
-                    blocks: p.blocks(),
-                    c: out_ptr.get().wrapping_add(out_off(od, oy, px)),
-                    c_rs: 2 * ocs,
-                    n: input.w,
-                    kw3: false,
-                };
-                // SAFETY: reads checked above, writes go to output row r only.
-                unsafe { simd::run_row(isa, p.nr, &job) };
+            let row = |c: *mut f32| {
+                for px in 0..2 {
+                    let class = ((od & 1) * 2 + (oy & 1)) * 2 + px;
+                    let p = &self.classes[class];
+                    let job = RowJob {
+                        a,
+                        a_rs: input.cs,
+                        taps: &taps[class].0[..taps[class].1],
+                        k: self.ci,
+                        w: p.data.as_ptr(),
+                        bias: p.bias.as_ptr(),
+                        blocks: p.blocks(),
+                        c: c.wrapping_add(px * ocs),
+                        c_rs: 2 * ocs,
+                        n: input.w,
+                        kw3: false,
+                    };
+                    // SAFETY: reads checked above; `c` is a row of `2 · input.w` positions of `ocs`
+                    // floats that this task alone writes (output row r, or its own row buffer).
+                    unsafe { simd::run_row(isa, p.nr, &job) };
+                }
+            };
+            match target {
+                Target::Output(ep) => {
+                    row(out_ptr.get().wrapping_add(out_off(local, oy, 0)));
+                    row_epilogue(isa, out_ptr, row_len, &ep, out_off(local, oy, 0));
+                }
+                Target::SkipInPlace => DECONV_ROW.with_borrow_mut(|buf| {
+                    if buf.len() < row_len {
+                        buf.resize(row_len, 0.0);
+                    }
+                    let buf = &mut buf[..row_len];
+                    row(buf.as_mut_ptr());
+                    // SAFETY: output row r belongs to this task only.
+                    let skip = unsafe {
+                        std::slice::from_raw_parts_mut(out_ptr.get().add(out_off(local, oy, 0)), row_len)
+                    };
+                    simd::epilogue(isa, buf, Some(skip), true);
+                    skip.copy_from_slice(buf);
+                }),
             }
-            row_epilogue(isa, out_ptr, row_len, &ep, out_off(od, oy, 0));
         });
         Ok(())
     }
+}
+
+/// Where [`Deconv3d::run`] puts a row: into the output, then its epilogue; or aside, then
+/// combined with the skip row it replaces.
+#[derive(Clone, Copy)]
+enum Target<'a> {
+    Output(Epilogue<'a>),
+    SkipInPlace,
+}
+
+thread_local! {
+    /// Each worker's row buffer for [`Deconv3d::forward_planes_skip`], kept between calls.
+    static DECONV_ROW: std::cell::RefCell<Vec<f32>> = const { std::cell::RefCell::new(Vec::new()) };
 }
 
 /// The upsampler: transposed 3D convolution `ci → 1` (stride 2, padding 1, output padding 1) written
@@ -617,16 +728,13 @@ impl Upsampler {
         self.scratch_shape(d, h, w).stored_len()
     }
 
-    fn scratch_shape(&self, d: usize, _h: usize, w: usize) -> VolumeShape {
+    /// Shape of [`Upsampler::alloc_scratch`]'s volume.
+    pub fn scratch_shape(&self, d: usize, _h: usize, w: usize) -> VolumeShape {
         VolumeShape { d: 1, h: 4 * d, w, c: 27, cs: self.packed.co_pad, pad_d: 0, pad_hw: 1 }
     }
 
     /// Compute outputs `(od, oy, ox)` for `od < crop.0, oy < crop.1, ox < crop.2` (each ≤ 2× input)
-    /// into `target` at `dst`.
-    ///
-    /// One task per input plane `jd` (output planes `2jd`, `2jd + 1`) sweeps the rows `jy`, keeping
-    /// the P rows of planes `jd`, `jd + 1` at rows `jy`, `jy + 1` (four rows, in L2) and emitting the
-    /// output rows `2jy`, `2jy + 1` of both planes.
+    /// into `target` at `dst`: [`Upsampler::forward_planes`] over every plane of `input`.
     pub fn forward(
         &self,
         input: &Volume,
@@ -635,26 +743,67 @@ impl Upsampler {
         target: &mut [f32],
         dst: Strided,
     ) -> Result<(), KernelError> {
+        let planes = UpsamplerPlanes { first: 0, total: input.d, jd: 0..crop.0.div_ceil(2) };
+        self.forward_planes(input, &planes, scratch, crop, target, dst)
+    }
+
+    /// The outputs of the input planes `planes.jd` only (output planes `2jd`, `2jd + 1`, those
+    /// below `crop.0`; none at all is no error), of an input volume of `planes.total` planes of which `input` is a slab
+    /// (`volume` module docs) starting at plane `planes.first`: plane `jd` reads input planes `jd`
+    /// and `jd + 1`, which must lie in the slab or its depth padding unless they are past the
+    /// volume's end (zeros). Crop, target and `dst` are those of the whole volume's
+    /// [`Upsampler::forward`], whose outputs these are, bit for bit.
+    ///
+    /// One task per input plane `jd` and band of rows sweeps the rows `jy`, keeping the P rows of
+    /// planes `jd`, `jd + 1` at rows `jy`, `jy + 1` (four rows, in L2) and emitting the output
+    /// rows `2jy`, `2jy + 1` of both planes. A band starts by computing its first two P rows
+    /// itself; there are as many bands as the scratch's rows allow (four per task) and as make a
+    /// few tasks per thread, one when the planes alone do.
+    pub fn forward_planes(
+        &self,
+        input: &Volume,
+        planes: &UpsamplerPlanes,
+        scratch: &mut Volume,
+        crop: (usize, usize, usize),
+        target: &mut [f32],
+        dst: Strided,
+    ) -> Result<(), KernelError> {
         let (cd, ch, cw) = crop;
+        let UpsamplerPlanes { first, total, .. } = *planes;
+        // The planes that have outputs inside the crop.
+        let jds = planes.jd.start..planes.jd.end.min(cd.div_ceil(2));
+        let n_jd = jds.len();
+        if n_jd == 0 {
+            return Ok(()); // no output plane of these inside the crop
+        }
+        // The slab's planes that are read (the last one only if inside the volume).
+        let (lo, hi) =
+            (jds.start as isize - first as isize, jds.end.min(total.max(1) - 1) as isize - first as isize);
         if input.c != self.ci
             || cd == 0
             || ch == 0
             || cw == 0
-            || cd > 2 * input.d
+            || cd > 2 * total
             || ch > 2 * input.h
             || cw > 2 * input.w
+            || lo < -(input.pad_d as isize)
+            || hi >= (input.d + input.pad_d) as isize
             || scratch.w != input.w
-            || scratch.h < 4 * cd.div_ceil(2)
+            || scratch.h < 4 * n_jd
             || scratch.cs != self.packed.co_pad
             || scratch.pad_hw < 1
         {
             return Err(KernelError::Shape {
                 what: format!("{}: input/crop", self.name),
-                expected: format!("input c={}, crop within 2x input", self.ci),
+                expected: format!(
+                    "input c={}, crop within 2x input, planes {:?} read from the slab at {first}",
+                    self.ci, planes.jd
+                ),
                 got: format!("input {:?}, crop {:?}", input.dims(), crop),
             });
         }
-        let max_index = dst.base + (cd - 1) * dst.sd + (ch - 1) * dst.sy + (cw - 1) * dst.sx;
+        let od_end = (2 * jds.end).min(cd);
+        let max_index = dst.base + (od_end - 1) * dst.sd + (ch - 1) * dst.sy + (cw - 1) * dst.sx;
         if max_index >= target.len() {
             return Err(KernelError::Shape {
                 what: format!("{}: target", self.name),
@@ -665,10 +814,14 @@ impl Upsampler {
         let p = &self.packed;
         let pcs = p.co_pad;
         let mr = p.isa.tile_for(27).0;
-        let last =
-            input.offset(input.d as isize - 1, input.h as isize - 1, 0) + round_up(input.w, mr) * input.cs;
+        let last = input.offset(hi, input.h as isize - 1, 0) + round_up(input.w, mr) * input.cs;
         assert!(last <= input.data.len(), "{}: tile reads past the input", self.name);
-        let (id, ih, iw) = (input.d, input.h, input.w);
+        let (ih, iw) = (input.h, input.w);
+        // Row pairs `jy`, split in bands.
+        let pairs = ch.div_ceil(2);
+        let max_bands = (scratch.h / 4 / n_jd).min(pairs);
+        let bands = (4 * rayon::current_num_threads()).div_ceil(n_jd).clamp(1, max_bands);
+        let per_band = pairs.div_ceil(bands);
         let target_ptr = SyncPtr(target.as_mut_ptr());
         let sg = scratch.geom();
         let s_ptr = SyncPtr(scratch.data.as_mut_ptr());
@@ -678,18 +831,24 @@ impl Upsampler {
         let isa = p.isa;
         let bias = self.bias;
         let row_floats = (iw + 2) * pcs;
-        (0..cd.div_ceil(2)).into_par_iter().for_each(|jd| {
-            // Slot (pd, parity of jy) → scratch row 4·jd + 2·pd + parity.
-            let slot = |pd: usize, jy: usize| sg.offset(0, (4 * jd + 2 * pd + (jy & 1)) as isize, 0);
+        (0..n_jd * bands).into_par_iter().for_each(|task| {
+            let (jd, band) = (jds.start + task / bands, task % bands);
+            let (jy0, jy1) = (band * per_band, ((band + 1) * per_band).min(pairs));
+            if jy0 >= jy1 {
+                return;
+            }
+            // Slot (pd, parity of jy) → scratch row 4·task + 2·pd + parity.
+            let slot = |pd: usize, jy: usize| sg.offset(0, (4 * task + 2 * pd + (jy & 1)) as isize, 0);
             let compute = |pd: usize, jy: usize| {
                 let o = slot(pd, jy);
-                if jd + pd >= id || jy >= ih {
+                if jd + pd >= total || jy >= ih {
                     // SAFETY: the slot row (with its padding) belongs to this task.
                     unsafe { std::ptr::write_bytes(s_ptr.get().add(o - pcs), 0, row_floats) };
                     return;
                 }
+                let plane = (jd + pd) as isize - first as isize;
                 let job = RowJob {
-                    a: (in_ptr as *const f32).wrapping_add(input.offset((jd + pd) as isize, jy as isize, 0)),
+                    a: (in_ptr as *const f32).wrapping_add(input.offset(plane, jy as isize, 0)),
                     a_rs: input.cs,
                     taps: &taps,
                     k: self.ci,
@@ -705,11 +864,11 @@ impl Upsampler {
                 unsafe { simd::run_row(isa, p.nr, &job) };
             };
             for pd in 0..2 {
-                compute(pd, 0);
-                compute(pd, 1);
+                compute(pd, jy0);
+                compute(pd, jy0 + 1);
             }
-            for jy in 0..ch.div_ceil(2) {
-                if jy > 0 {
+            for jy in jy0..jy1 {
+                if jy > jy0 {
                     for pd in 0..2 {
                         compute(pd, jy + 1);
                     }
@@ -734,8 +893,9 @@ impl Upsampler {
                         }
                         let row = target_ptr.get().wrapping_add(dst.base + od * dst.sd + oy * dst.sy);
                         let p_rows = PRows { ptr: s_ptr.get(), len: s_len, pcs };
-                        // SAFETY: output rows (od, oy) belong to this task (od ∈ {2jd, 2jd+1}); indices
-                        // were checked against `max_index`; slot reads stay inside the scratch.
+                        // SAFETY: output rows (od, oy) belong to this task (od ∈ {2jd, 2jd+1}, oy in
+                        // its band); indices were checked against `max_index`; slot reads stay
+                        // inside the scratch.
                         unsafe { gather_row(p_rows, &srcs[..n], cw, bias, (row, dst.sx)) };
                     }
                 }
@@ -743,6 +903,17 @@ impl Upsampler {
         });
         Ok(())
     }
+}
+
+/// Which planes an [`Upsampler::forward_planes`] call reads and computes.
+#[derive(Clone, Debug)]
+pub struct UpsamplerPlanes {
+    /// The input volume's plane that is the slab's interior plane 0.
+    pub first: usize,
+    /// Planes of the whole input volume.
+    pub total: usize,
+    /// The input planes whose outputs are computed (of the whole volume).
+    pub jd: std::ops::Range<usize>,
 }
 
 /// The upsampler's scratch of P rows: `len` floats from `ptr`, `pcs` floats per position.
@@ -971,6 +1142,115 @@ mod tests {
                     }
                 }
                 assert!(err < 1e-4, "{isa:?} upsampler ci={ci} {d}x{h}x{w}: {err}");
+            }
+        }
+    }
+
+    /// A random volume `(d, h, w, c)` with padding 1, channel stride `cs`.
+    fn rand_volume((d, h, w, c): (usize, usize, usize, usize), cs: usize, seed: u64) -> Volume {
+        Volume::from_planar(&rand_vec(c * d * h * w, seed), (d, h, w, c), cs, 1, 1)
+    }
+
+    #[test]
+    fn slabs_give_the_whole_volumes_planes_bit_for_bit() {
+        use crate::testutil::{plane_bits, slab_of};
+        for isa in Isa::available() {
+            // Both kernels; an even and an odd number of planes (a short last slab).
+            for (ci, co, planes) in [(16, 32, 8), (32, 32, 7), (5, 16, 6)] {
+                let (h, w) = (5, 11);
+                let (wt, b) = (rand_vec(co * ci * 27, 71), rand_vec(co, 72));
+                let conv = Conv::new(isa, conv3_spec(&wt, &b, (ci, co), 1));
+                let x = rand_volume((planes, h, w, ci), round_up(ci, 16), 73);
+                let mut full = conv.alloc_out(&x, 1, 1);
+                conv.forward(&x, &mut full, Epilogue::ELU).unwrap();
+                // Slabs start at even planes (Winograd's tiles pair planes 2t, 2t + 1).
+                for k in [2, 4] {
+                    for p0 in (0..planes).step_by(k) {
+                        let n = k.min(planes - p0);
+                        let slab = slab_of(&x, p0 as isize, n);
+                        let mut out = conv.alloc_out(&slab, 1, 1);
+                        conv.forward(&slab, &mut out, Epilogue::ELU).unwrap();
+                        let (a, g) = (0..n as isize, p0 as isize..(p0 + n) as isize);
+                        assert_eq!(
+                            plane_bits(&out, a),
+                            plane_bits(&full, g),
+                            "{isa:?} {} {ci}->{co} P{planes} slab {p0}+{n}",
+                            conv.algorithm()
+                        );
+                    }
+                }
+            }
+            // A stride-2 layer's output planes from slabs of its input, into the whole output.
+            let (ci, co, planes, h, w) = (16, 32, 8, 6, 9);
+            let (wt, b) = (rand_vec(co * ci * 27, 74), rand_vec(co, 75));
+            let conv = Conv::new(isa, conv3_spec(&wt, &b, (ci, co), 2));
+            let x = rand_volume((planes, h, w, ci), round_up(ci, 16), 76);
+            let mut full = conv.alloc_out(&x, 1, 1);
+            conv.forward(&x, &mut full, Epilogue::ELU).unwrap();
+            let mut out = conv.alloc_out(&x, 1, 1);
+            for p0 in (0..planes).step_by(4) {
+                let slab = slab_of(&x, p0 as isize, 4);
+                conv.forward_planes(&slab, p0 as isize, &mut out, p0 / 2..p0 / 2 + 2, Epilogue::ELU).unwrap();
+            }
+            assert_eq!(out.data(), full.data(), "{isa:?} stride-2 planes");
+            let wide = Conv::new(isa, conv3_spec(&wt, &b, (ci, co), 1));
+            assert!(wide.forward_planes(&x, 0, &mut full, 0..1, Epilogue::ELU).is_err(), "Winograd");
+        }
+    }
+
+    #[test]
+    fn the_in_place_decoder_step_equals_deconv_with_skip() {
+        use crate::testutil::{plane_bits, slab_of};
+        for isa in Isa::available() {
+            for &(ci, co, d, h, w) in &[(32, 16, 3, 2, 7), (64, 32, 2, 3, 5)] {
+                let dc = Deconv3d::new(isa, "t", (ci, co), &rand_vec(ci * co * 27, 81), &rand_vec(co, 82));
+                let input = rand_volume((d, h, w, ci), round_up(ci, 16), 83);
+                let skip = rand_volume((2 * d, 2 * h, 2 * w, co), dc.out_cs(), 84);
+                let mut full = dc.alloc_out(&input);
+                dc.forward(&input, &mut full, Epilogue { pre_elu: true, residual: Some(&skip) }).unwrap();
+                for (p0, n) in [(0, 2 * d), (1, 3), (2 * d - 2, 2)] {
+                    let mut slab = slab_of(&skip, p0 as isize, n);
+                    dc.forward_planes_skip(&input, &mut slab, p0).unwrap();
+                    let (a, g) = (0..n as isize, p0 as isize..(p0 + n) as isize);
+                    assert_eq!(plane_bits(&slab, a), plane_bits(&full, g), "{isa:?} {ci}->{co} {p0}+{n}");
+                }
+                let mut slab = slab_of(&skip, 0, 2);
+                assert!(dc.forward_planes_skip(&input, &mut slab, 2 * d - 1).is_err());
+            }
+        }
+    }
+
+    #[test]
+    fn upsampler_plane_windows_equal_the_whole_pass() {
+        use crate::testutil::slab_of;
+        for isa in Isa::available() {
+            // Crops of every plane and of fewer; the windows of the engine's level-0 decoder (the
+            // planes below each slab's last, the last slab to the end) and, with few planes a
+            // call, bands of rows.
+            for &(ci, d, h, w, crop) in &[(32, 8, 5, 6, (16, 10, 12)), (16, 6, 4, 5, (11, 7, 9))] {
+                let up = Upsampler::new(isa, "t", ci, &rand_vec(ci * 27, 91), &[0.2]);
+                let input = rand_volume((d, h, w, ci), round_up(ci, 16), 92);
+                let (cd, ch, cw) = crop;
+                let dst = Strided { base: 3, sd: ch * cw, sy: cw, sx: 1 };
+                let mut scratch = up.alloc_scratch(d, h, w);
+                let mut want = vec![f32::NAN; 3 + cd * ch * cw];
+                up.forward(&input, &mut scratch, crop, &mut want, dst).unwrap();
+                for k in [2, 4] {
+                    let mut got = vec![f32::NAN; want.len()];
+                    for p0 in (0..d).step_by(k) {
+                        let n = k.min(d - p0);
+                        let slab = slab_of(&input, p0 as isize, n);
+                        let end = if p0 + n == d { d } else { p0 + n - 1 };
+                        let planes = UpsamplerPlanes { first: p0, total: d, jd: p0.saturating_sub(1)..end };
+                        up.forward_planes(&slab, &planes, &mut scratch, crop, &mut got, dst).unwrap();
+                    }
+                    let same = got.iter().zip(&want).all(|(a, b)| a.to_bits() == b.to_bits());
+                    assert!(same, "{isa:?} ci={ci} {d}x{h}x{w} slabs of {k}");
+                }
+                // A plane the slab does not hold is refused.
+                let slab = slab_of(&input, 2, 2);
+                let planes = UpsamplerPlanes { first: 2, total: d, jd: 0..3 };
+                assert!(up.forward_planes(&slab, &planes, &mut scratch, crop, &mut want, dst).is_err());
             }
         }
     }

@@ -167,6 +167,8 @@ impl FusedConcatConv {
 
     /// `out = ELU(conv3d(concat volume of planes out.d) + bias)`. `fl`, `fr`: 2D feature maps
     /// (`d = 1`, `f` channels, padding ≥ 2); `out`: `P × h × w × co`, channel stride [`Self::out_cs`].
+    /// The same as [`FusedConcatConv::prepare`] then [`FusedConcatConv::write_planes`] of all `P`
+    /// planes.
     pub fn forward(
         &self,
         fl: &Volume,
@@ -174,20 +176,26 @@ impl FusedConcatConv {
         scratch: &mut FusedScratch,
         out: &mut Volume,
     ) -> Result<(), KernelError> {
+        self.prepare(fl, fr, scratch)?;
+        self.write_planes(scratch, out.d, 0, out)
+    }
+
+    /// The 2D maps every output plane is summed from (the `L` sums and the `R` maps), into
+    /// `scratch`: once per pair of feature maps, for any number of [`FusedConcatConv::write_planes`]
+    /// calls. `fl`, `fr`: 2D feature maps (`d = 1`, `f` channels, padding ≥ 2).
+    pub fn prepare(&self, fl: &Volume, fr: &Volume, scratch: &mut FusedScratch) -> Result<(), KernelError> {
         let (h, w) = (fl.h, fl.w);
         if fl.dims() != fr.dims()
             || fl.d != 1
             || fl.c != self.f
             || fr.pad_hw < 2
             || fl.pad_hw < 1
-            || (out.h, out.w, out.c, out.cs) != (h, w, self.co, self.out_cs())
-            || out.d == 0
             || scratch.l.dims() != (1, h, w, self.co)
         {
             return Err(KernelError::Shape {
-                what: format!("{}: features/output", self.name),
-                expected: format!("two [1, h, w, {}] maps (pad ≥ 2), output [P, h, w, {}]", self.f, self.co),
-                got: format!("{:?} / {:?} -> {:?}", fl.dims(), fr.dims(), out.dims()),
+                what: format!("{}: features", self.name),
+                expected: format!("two [1, h, w, {}] maps (pad ≥ 2) of the scratch's size", self.f),
+                got: format!("{:?} / {:?}, scratch {:?}", fl.dims(), fr.dims(), scratch.l.dims()),
             });
         }
         let isa = self.isa;
@@ -210,26 +218,55 @@ impl FusedConcatConv {
             self.right2[kd].forward_window(fr, &mut scratch.r[kd], Epilogue::NONE, (0, -1, 0))?;
             simd::add_into(isa, &mut scratch.r[kd].data, &scratch.r01[kd].data);
         }
-        let planes = out.d;
+        Ok(())
+    }
+
+    /// Planes `first .. first + out.d` of the layer's output over a volume of `planes` planes
+    /// (`first` may be negative and the run may pass the end: planes outside `0 .. planes` are
+    /// written as zeros, as the zero padding of the whole output), into `out`'s interior, from the
+    /// maps of the last [`FusedConcatConv::prepare`]. Each plane is exactly the one
+    /// [`FusedConcatConv::forward`] writes (the same sums in the same order), so a slab's planes
+    /// and halo (`volume` module docs) can be written with `out` widened by `Volume::set_pad_d(0)`.
+    pub fn write_planes(
+        &self,
+        scratch: &FusedScratch,
+        planes: usize,
+        first: isize,
+        out: &mut Volume,
+    ) -> Result<(), KernelError> {
+        let (h, w) = (scratch.l.h, scratch.l.w);
+        if (out.h, out.w, out.c, out.cs) != (h, w, self.co, self.out_cs()) || out.d == 0 || planes == 0 {
+            return Err(KernelError::Shape {
+                what: format!("{}: output", self.name),
+                expected: format!("[P, {h}, {w}, {}] of channel stride {}", self.co, self.out_cs()),
+                got: format!("{:?} of channel stride {}", out.dims(), out.cs),
+            });
+        }
+        let isa = self.isa;
+        let n = out.d;
         let cs = out.cs;
         let og = out.geom();
         let out_ptr = SyncPtr(out.data.as_mut_ptr());
-        let s = &*scratch;
+        let s = scratch;
         // y-major so the R rows of one y stay in cache across all planes.
-        (0..h * planes).into_par_iter().for_each(|r| {
-            let (y, d) = (r / planes, r % planes);
+        (0..h * n).into_par_iter().for_each(|r| {
+            let (y, local) = (r / n, r % n);
+            // SAFETY: row (local, y) of `out` is written by this task only.
+            let row = unsafe {
+                std::slice::from_raw_parts_mut(
+                    out_ptr.get().add(og.offset(local as isize, y as isize, 0)),
+                    w * cs,
+                )
+            };
+            let Some(d) = usize::try_from(first + local as isize).ok().filter(|&d| d < planes) else {
+                row.fill(0.0);
+                return;
+            };
             let kind = match (d == 0, d + 1 == planes) {
                 (false, false) => 0,
                 (true, false) => 1,
                 (false, true) => 2,
                 (true, true) => 3,
-            };
-            // SAFETY: row (d, y) of `out` is written by this task only.
-            let row = unsafe {
-                std::slice::from_raw_parts_mut(
-                    out_ptr.get().add(og.offset(d as isize, y as isize, 0)),
-                    w * cs,
-                )
             };
             let lrow = &s.lsum[kind].data[s.lsum[kind].offset(0, y as isize, 0)..][..w * cs];
             row.copy_from_slice(lrow);
@@ -269,6 +306,19 @@ fn fill_bias(v: &mut Volume, bias: &[f32]) {
 /// `Σ_c f_L(c, y, x) · f_R(c, y, x − j)`, 0 where `x < j`. Every interior value is written, the
 /// zeros too: the right view mirrors the volume in place, so what the last frame left is not zero.
 pub fn correlation_volume(fl: &Volume, fr: &Volume, out: &mut Volume) -> Result<(), KernelError> {
+    correlation_planes(fl, fr, out.d, 0, out)
+}
+
+/// Planes `first .. first + out.d` of the correlation volume of `planes` planes
+/// ([`correlation_volume`]) into `out`'s interior; planes outside `0 .. planes` are written as
+/// zeros (the volume's zero padding), so a slab and its halo can be written in one call.
+pub fn correlation_planes(
+    fl: &Volume,
+    fr: &Volume,
+    planes: usize,
+    first: isize,
+    out: &mut Volume,
+) -> Result<(), KernelError> {
     let (h, w, c) = (fl.h, fl.w, fl.c);
     if fl.dims() != fr.dims() || fl.d != 1 || (out.h, out.w, out.c) != (h, w, 1) || out.d == 0 {
         return Err(KernelError::Shape {
@@ -277,19 +327,21 @@ pub fn correlation_volume(fl: &Volume, fr: &Volume, out: &mut Volume) -> Result<
             got: format!("{:?} / {:?} -> {:?}", fl.dims(), fr.dims(), out.dims()),
         });
     }
-    let planes = out.d;
+    let n = out.d;
     let og = out.geom();
     let ocs = out.cs;
     let out_ptr = SyncPtr(out.data.as_mut_ptr());
     let isa = Isa::detect();
-    (0..h * planes).into_par_iter().for_each(|r| {
-        let (y, j) = (r / planes, r % planes);
+    (0..h * n).into_par_iter().for_each(|r| {
+        let (y, local) = (r / n, r % n);
         let lrow = fl.offset(0, y as isize, 0);
         let rrow = fr.offset(0, y as isize, 0);
-        let base = og.offset(j as isize, y as isize, 0);
+        let base = og.offset(local as isize, y as isize, 0);
+        // Outside the volume every value is a zero of its padding (`j = w` zeroes the whole row).
+        let j = usize::try_from(first + local as isize).ok().filter(|&j| j < planes).unwrap_or(w);
         simd::with_isa(isa, || {
             for x in 0..j.min(w) {
-                // SAFETY: row (j, y) of `out` is written by this task only.
+                // SAFETY: row (local, y) of `out` is written by this task only.
                 unsafe { *out_ptr.get().add(base + x * ocs) = 0.0 };
             }
             for x in j..w {
@@ -299,7 +351,7 @@ pub fn correlation_volume(fl: &Volume, fr: &Volume, out: &mut Volume) -> Result<
                 for (p, q) in a.iter().zip(b) {
                     s += p * q;
                 }
-                // SAFETY: row (j, y) of `out` is written by this task only.
+                // SAFETY: row (local, y) of `out` is written by this task only.
                 unsafe { *out_ptr.get().add(base + x * ocs) = s };
             }
         });
@@ -352,6 +404,47 @@ mod tests {
                 let err = max_abs_diff(&out.to_planar(), &want);
                 assert!(err < 2e-4, "{isa:?} f{f} co{co} {h}x{w} P{planes}: {err}");
                 assert!(out.border_is_zero());
+            }
+        }
+    }
+
+    #[test]
+    fn plane_windows_are_the_whole_layers_planes_bit_for_bit() {
+        use crate::testutil::plane_bits;
+        for isa in Isa::available() {
+            let (f, co, h, w, planes) = (8, 32, 5, 9, 7);
+            let fl = rand_vec(f * h * w, 35);
+            let fr = rand_vec(f * h * w, 36);
+            let layer =
+                FusedConcatConv::new(isa, "first", f, co, &rand_vec(co * 2 * f * 27, 37), &rand_vec(co, 38));
+            let vl = Volume::from_planar(&fl, (1, h, w, f), round_up(f, 16), 0, 2);
+            let vr = Volume::from_planar(&fr, (1, h, w, f), round_up(f, 16), 0, 2);
+            let mut scratch = layer.alloc_scratch(h, w);
+            let shape = |d, pad_d| VolumeShape { d, h, w, c: co, cs: layer.out_cs(), pad_d, pad_hw: 1 };
+            let mut full = Volume::zeros(shape(planes, 1));
+            layer.forward(&vl, &vr, &mut scratch, &mut full).unwrap();
+            let mut corr_full =
+                Volume::zeros(VolumeShape { d: planes, h, w, c: 1, cs: 1, pad_d: 1, pad_hw: 1 });
+            correlation_volume(&vl, &vr, &mut corr_full).unwrap();
+            // Runs with a halo before the start, past the end, inside, and the whole volume and more.
+            for (first, n) in [(-1, 3), (5, 4), (2, 3), (-1, planes + 2), (0, 1)] {
+                // Stale values must be overwritten, the zeros of the padding included.
+                let mut out = Volume::zeros(shape(n, 0));
+                out.data_mut().iter_mut().for_each(|v| *v = 7.0);
+                layer.write_planes(&scratch, planes, first, &mut out).unwrap();
+                let mut corr = Volume::zeros(VolumeShape { d: n, h, w, c: 1, cs: 1, pad_d: 0, pad_hw: 1 });
+                corr.data_mut().iter_mut().for_each(|v| *v = 7.0);
+                correlation_planes(&vl, &vr, planes, first, &mut corr).unwrap();
+                for l in 0..n as isize {
+                    let g = first + l;
+                    let (want, want_corr) = if (0..planes as isize).contains(&g) {
+                        (plane_bits(&full, g..g + 1), plane_bits(&corr_full, g..g + 1))
+                    } else {
+                        (vec![0; h * w * co], vec![0; h * w])
+                    };
+                    assert_eq!(plane_bits(&out, l..l + 1), want, "{isa:?} run ({first}, {n}), plane {g}");
+                    assert_eq!(plane_bits(&corr, l..l + 1), want_corr, "{isa:?} correlation plane {g}");
+                }
             }
         }
     }

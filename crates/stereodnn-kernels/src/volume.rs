@@ -6,6 +6,15 @@
 //! kernels, so a 3×3×3 convolution with padding 1 reads its zero padding straight from memory and a tap
 //! is just a pointer offset. The allocation carries `slack` extra zeros at the end because kernel
 //! tiles may read a few positions past the end of the last row.
+//!
+//! # Slabs
+//! A volume too large to hold can be run through some layers a run of planes at a time. A *slab*
+//! of such a volume is a `Volume` whose interior holds the planes `first .. first + d` of it and
+//! whose depth padding holds its neighbouring planes `first − 1` and `first + d` (zeros past the
+//! large volume's ends) instead of zeros: a convolution that reads its depth padding from memory
+//! then computes exactly the large volume's output planes of the slab. [`Volume::set_pad_d`]
+//! regroups the same memory as `d + 2` interior planes and no depth padding, so one kernel call can
+//! write the slab's planes and its halo together.
 
 use rayon::prelude::*;
 
@@ -65,6 +74,94 @@ impl Volume {
         assert!(shape.cs >= shape.c, "volume of {} channels stored in {}", shape.c, shape.cs);
         let VolumeShape { d, h, w, c, cs, pad_d, pad_hw } = shape;
         Volume { d, h, w, c, cs, pad_d, pad_hw, data: zeroed(shape.stored_len()) }
+    }
+
+    /// A zero volume of `shape` whose buffer holds at least `len` floats, so that
+    /// [`Volume::relayout`] can later lay it out as any shape of up to `len` stored floats (a
+    /// buffer that several activations share in turn).
+    pub fn zeros_with_len(shape: VolumeShape, len: usize) -> Self {
+        assert!(shape.cs >= shape.c, "volume of {} channels stored in {}", shape.c, shape.cs);
+        let VolumeShape { d, h, w, c, cs, pad_d, pad_hw } = shape;
+        Volume { d, h, w, c, cs, pad_d, pad_hw, data: zeroed(len.max(shape.stored_len())) }
+    }
+
+    /// Lay this volume's buffer out as `shape`, for an output that a kernel is about to overwrite:
+    /// the buffer is kept (it must hold `shape.stored_len()` floats; any floats past that stay as
+    /// they are and are never read), the new layout's border, padded channels and slack are zeroed,
+    /// and its interior holds whatever the buffer held (stale but initialised floats). Costs about
+    /// the border's size, plus one pass over the interior when `shape.cs > shape.c`.
+    ///
+    /// Panics if the buffer is too short or `shape.cs < shape.c`.
+    pub fn relayout(&mut self, shape: VolumeShape) {
+        assert!(shape.cs >= shape.c, "volume of {} channels stored in {}", shape.c, shape.cs);
+        let len = shape.stored_len();
+        assert!(len <= self.data.len(), "relayout to {len} floats in a buffer of {}", self.data.len());
+        let VolumeShape { d, h, w, c, cs, pad_d, pad_hw } = shape;
+        (self.d, self.h, self.w, self.c, self.cs, self.pad_d, self.pad_hw) = (d, h, w, c, cs, pad_d, pad_hw);
+        let (plane, row) = (self.plane_stride(), self.row_stride());
+        let planes = d + 2 * pad_d;
+        let data = &mut self.data[..len];
+        let (body, slack) = data.split_at_mut(planes * plane);
+        slack.fill(0.0);
+        body.par_chunks_mut(plane).enumerate().for_each(|(z, p)| {
+            if z < pad_d || z >= pad_d + d {
+                p.fill(0.0);
+                return;
+            }
+            for (y, r) in p.chunks_mut(row).enumerate() {
+                if y < pad_hw || y >= pad_hw + h {
+                    r.fill(0.0);
+                    continue;
+                }
+                r[..pad_hw * cs].fill(0.0);
+                r[(pad_hw + w) * cs..].fill(0.0);
+                if c < cs {
+                    for position in r[pad_hw * cs..(pad_hw + w) * cs].chunks_mut(cs) {
+                        position[c..].fill(0.0);
+                    }
+                }
+            }
+        });
+    }
+
+    /// Regroup the stored planes with `pad_d` planes of depth padding: the `d + 2·pad_d` stored
+    /// planes stay where they are, those that were padding become interior planes or the reverse
+    /// (`d` changes by twice the difference). Nothing is written: a slab (module docs) widened to
+    /// `pad_d = 0` exposes its halo planes as interior ones for a kernel to write, and narrowed
+    /// back it is a slab again.
+    ///
+    /// Panics if fewer than one interior plane would remain.
+    pub fn set_pad_d(&mut self, pad_d: usize) {
+        let stored = self.d + 2 * self.pad_d;
+        assert!(stored > 2 * pad_d, "{stored} planes cannot keep {pad_d} padding planes on each side");
+        self.d = stored - 2 * pad_d;
+        self.pad_d = pad_d;
+    }
+
+    /// Copy stored plane `from` onto stored plane `to` (interior indices; the padding planes are
+    /// −1 … −pad_d and d … d + pad_d − 1), borders included.
+    pub fn copy_plane(&mut self, from: isize, to: isize) {
+        let plane = self.plane_stride();
+        let (a, b) = (self.stored_plane(from) * plane, self.stored_plane(to) * plane);
+        self.data.copy_within(a..a + plane, b);
+    }
+
+    /// Zero stored plane `z` (an interior index as in [`Volume::copy_plane`]), borders included.
+    pub fn zero_plane(&mut self, z: isize) {
+        let plane = self.plane_stride();
+        let a = self.stored_plane(z) * plane;
+        self.data[a..a + plane].fill(0.0);
+    }
+
+    /// Index among the stored planes of interior plane `z` (which may lie in the padding).
+    fn stored_plane(&self, z: isize) -> usize {
+        let s = z + self.pad_d as isize;
+        assert!(
+            s >= 0 && (s as usize) < self.d + 2 * self.pad_d,
+            "plane {z} outside the {} stored planes",
+            self.d + 2 * self.pad_d
+        );
+        s as usize
     }
 
     /// A volume of `shape` in `buffer`'s memory, for an output that a kernel overwrites: the
@@ -200,10 +297,11 @@ impl Volume {
         self.data.len() * 4
     }
 
-    /// Whether every padding position (border, padded channels, slack) is still zero (tests).
+    /// Whether every padding position (border, padded channels, slack) is still zero (tests; a
+    /// buffer longer than the layout's is checked over the layout's floats).
     #[cfg(test)]
     pub(crate) fn border_is_zero(&self) -> bool {
-        let mut inside = vec![false; self.data.len()];
+        let mut inside = vec![false; self.shape().stored_len()];
         for z in 0..self.d {
             for y in 0..self.h {
                 for x in 0..self.w {
@@ -313,6 +411,51 @@ mod tests {
             v.mirror_w();
             assert_eq!(v.data, original.data);
         }
+    }
+
+    #[test]
+    fn relayout_zeroes_the_new_border_and_keeps_the_interior() {
+        let big = VolumeShape { d: 3, h: 4, w: 5, c: 16, cs: 16, pad_d: 1, pad_hw: 1 };
+        let mut v = Volume::zeros(big);
+        v.data.iter_mut().enumerate().for_each(|(i, x)| *x = i as f32 + 1.0);
+        // Fewer channels than stored (the padded ones zeroed too), a wider border, one plane less.
+        let small = VolumeShape { d: 2, h: 3, w: 2, c: 5, cs: 8, pad_d: 1, pad_hw: 2 };
+        v.relayout(small);
+        assert_eq!(v.shape(), small);
+        assert!(v.border_is_zero());
+        let tail = small.stored_len();
+        assert_eq!(v.data[tail], tail as f32 + 1.0, "floats past the layout are left alone");
+        let o = v.offset(1, 2, 1);
+        assert_eq!(v.get(1, 2, 1, 4), (o + 4) as f32 + 1.0, "interior kept");
+        v.relayout(big);
+        assert!(v.border_is_zero());
+        let mut w = Volume::zeros_with_len(small, big.stored_len());
+        assert_eq!(w.data.len(), big.stored_len());
+        w.relayout(big);
+        assert!(w.data.iter().all(|&x| x == 0.0));
+    }
+
+    #[test]
+    fn slabs_regroup_and_copy_planes() {
+        let mut v = Volume::zeros(VolumeShape { d: 2, h: 2, w: 3, c: 4, cs: 4, pad_d: 1, pad_hw: 1 });
+        let plane = v.plane_stride();
+        v.set_pad_d(0);
+        assert_eq!((v.d, v.pad_d), (4, 0));
+        for z in 0..4 {
+            for y in 0..2 {
+                for x in 0..3 {
+                    v.set(z, y, x, 1, (10 * z + y) as f32);
+                }
+            }
+        }
+        v.set_pad_d(1);
+        assert_eq!((v.d, v.pad_d), (2, 1));
+        assert_eq!(v.data[v.offset(-1, 1, 2) + 1], 1.0, "the first stored plane is the front halo");
+        assert_eq!(v.get(1, 0, 0, 1), 20.0);
+        v.copy_plane(1, -1);
+        assert_eq!(v.data[..plane], v.data[2 * plane..3 * plane]);
+        v.zero_plane(2);
+        assert!(v.data[3 * plane..4 * plane].iter().all(|&x| x == 0.0));
     }
 
     #[test]
