@@ -1,33 +1,48 @@
 //! Running a [`Network`] on image pairs with a reusable workspace.
 //!
-//! The [`Engine`] keeps one workspace for the last input size: every activation buffer of the
-//! network is allocated once (zeroed borders included) and reused, so a stream of frames of one size
-//! allocates nothing after the first. Buffers (padded size `Hp × Wp`, features `h × w = Hp/2 × Wp/2`,
-//! `P` planes, widths `w_s`, per stage `s` the grid `P/2^s × h/2^s × w/2^s`):
+//! The [`Engine`] keeps one workspace for the last input size, allocated once (zeroed borders
+//! included) and reused, so a stream of frames of one size allocates nothing after the first.
+//! Sizes (padded input `Hp × Wp`, features `h × w = Hp/2 × Wp/2`, `P` half-resolution planes,
+//! level `s` the grid `P/2^s × h/2^s × w/2^s`):
 //! - two padded input images, three feature temporaries, the left and right feature maps;
-//! - the fused first layer's 2D maps (or the one-channel correlation volume);
-//! - per stage `a_s` (conv_a output, later the decoder output) and `b_s` (conv_b output = skip),
-//!   `x_s` for s ≥ 1 (conv_c output of stage s − 1), the two middle buffers;
-//! - the upsampler's P scratch (a few planes), the cost (`D × H × W`, or the channels-last
-//!   `Hp × Wp × D` volume of the ML-argmax and its two ping-pong buffers) and the disparity.
+//! - the fused first layer's 2D maps (or, for correlation, a slab of the one-channel volume);
+//! - per level `s ≥ 1` its input `x_{s−1}` (conv_c's output of level `s − 1`), the encoder's
+//!   conv_a and conv_b outputs (`b_s` is the skip) and the decoder's output `u_s`; the two middle
+//!   buffers;
+//! - the upsampler's P scratch (a few rows per plane), the cost (`D × H × W`, or the
+//!   channels-last `Hp × Wp × D` volume of the ML-argmax and its hidden maps) and the disparity.
 //!
+//! # Memory
+//! Level 0 is never held whole (with 32 channels it is 0.66 GB a volume at 640 × 480, D = 128,
+//! where its two volumes were 1.3 GB of the 2.2 GB peak): it is run in slabs of a few planes
+//! (`stereodnn_kernels::volume` docs), twice. The encoder pass
+//! streams each slab of the first layer's output through conv_b into conv_c, which writes its
+//! planes of `x_0`; the decoder pass computes the same slabs again (bit-identical: the same
+//! kernels on the same planes) for the skip `b_0`, adds the transposed conv of `u_1` into them in
+//! place, and feeds each to the upsampler, which writes its planes of the cost. That costs
+//! conv_b and the first layer's plane sums of level 0 twice, and saves both level-0 volumes.
+//!
+//! Every other activation is a role of a liveness-based arena (`arena.rs`): buffers
+//! whose live steps do not meet share memory, e.g. `x_0`, then `b_1`, then the cost in one
+//! buffer, and level 2's volumes in the slabs'. The small preset at 640 × 480, D = 128 holds
+//! 0.69 GB of activations (two level-1 volumes, two slabs, the fused layer's maps).
 //! The 4D cost volume of the concat presets is never built.
 
 use rayon::prelude::*;
 pub use stereodnn_core::View;
 use stereodnn_core::{DisparityMap, ImageRgb};
 
-use stereodnn_kernels::conv::{Conv, Epilogue, Strided, SyncPtr};
-use stereodnn_kernels::first_layer::{correlation_volume, FusedScratch};
+use stereodnn_kernels::conv::{Conv, Epilogue, Strided, SyncPtr, UpsamplerPlanes};
+use stereodnn_kernels::first_layer::{correlation_planes, FusedScratch};
 pub use stereodnn_kernels::soft_argmax;
 use stereodnn_kernels::volume::{round_up, Volume, VolumeShape};
 use stereodnn_kernels::winograd::Winograd3d;
 use stereodnn_kernels::Isa;
 use stereodnn_refine::Estimate;
 
+use crate::arena::{Arena, ArenaPlan, Layout, Role};
 use crate::error::RuntimeError;
 use crate::net::{First, Network, Preset, Tower};
-use stereodnn_core::network::{CostVolumeKind, LayerKind};
 
 /// Shape of one volume buffer: `(d, h, w, c, cs, pad_d, pad_hw)`.
 type Shape = (usize, usize, usize, usize, usize, usize, usize);
@@ -36,41 +51,128 @@ fn shape(s: Shape) -> VolumeShape {
     VolumeShape { d: s.0, h: s.1, w: s.2, c: s.3, cs: s.4, pad_d: s.5, pad_hw: s.6 }
 }
 
-fn alloc(s: Shape) -> Volume {
-    Volume::zeros(shape(s))
+/// Most planes of one level-0 slab. Each slab's first-layer planes carry a halo plane on either
+/// side (computed again by the neighbouring slab: 25 % more plane sums at 8 planes), and a pass
+/// holds two slabs (the first layer's planes and conv_b's): 8 planes, with halos 10, are 0.1 GB
+/// a slab at 640 × 480 with 32 channels.
+const SLAB_PLANES: usize = 8;
+
+/// Planes of the level-0 slabs for `planes` planes: the largest even divisor of `planes` up to
+/// [`SLAB_PLANES`]. Even, because Winograd's depth tiles pair planes `2t, 2t + 1` (a slab must
+/// start at an even plane to sum exactly as the whole volume does) and so does conv_c's stride 2;
+/// a divisor, so every slab has the same shape. With `S ≥ 1` stages `P` is a multiple of 2.
+fn slab_planes(planes: usize, most: usize) -> usize {
+    (1..=most / 2).rev().map(|k| 2 * k).find(|&k| planes.is_multiple_of(k)).unwrap_or(planes)
 }
 
-fn len(s: Shape) -> usize {
-    shape(s).stored_len()
+/// Arena roles of the encoder-decoder's levels `s ≥ 1`.
+#[derive(Clone, Copy, Debug)]
+struct LevelRoles {
+    /// conv_a's output (encoder).
+    a: usize,
+    /// conv_b's output, the decoder's skip.
+    b: usize,
+    /// The decoder's output at this level.
+    u: usize,
 }
 
-/// Every buffer shape of one inference, in one place for allocation and for the memory estimate.
+/// Arena roles of level 0 when it runs in slabs (`S ≥ 1`), per pass (encoder, decoder).
+#[derive(Clone, Copy, Debug)]
+struct SlabRoles {
+    /// The first layer's planes of the slab and its halo.
+    a: [usize; 2],
+    /// conv_b's planes of the slab, its front padding holding the plane before; in the decoder
+    /// they become the decoder's output in place.
+    b: [usize; 2],
+}
+
+/// The arena roles of one inference.
+#[derive(Clone, Debug)]
+struct Roles {
+    img: [usize; 2],
+    t: [usize; 3],
+    feat: [usize; 2],
+    /// The correlation planes the first layer's slab reads, per pass (correlation presets).
+    corr: [Option<usize>; 2],
+    slabs: Option<SlabRoles>,
+    /// `x[s]`: conv_c's output of level s, level s + 1's input.
+    x: Vec<usize>,
+    /// Levels 1 … S − 1 (index s − 1).
+    levels: Vec<LevelRoles>,
+    mid: [usize; 2],
+    up_scratch: usize,
+    /// The soft-argmax cost, flat `[D][H][W]`.
+    cost: Option<usize>,
+    /// ML-argmax: its input, the four hidden maps, its output.
+    ml: Option<[usize; 6]>,
+}
+
+/// The steps of one inference, in order, that the arena's roles are live at: load, towers,
+/// level 0's encoder pass (S = 0: the first layer into mid_a), conv_a, conv_b, conv_c of each
+/// level s ≥ 1, mid_a, mid_b, the decoder of each level s ≥ 1 from the coarsest, level 0's
+/// decoder pass (upsampler included), the readout (ML-argmax: one step per conv).
+#[derive(Clone, Copy, Debug)]
+struct Steps {
+    stages: usize,
+}
+
+impl Steps {
+    const LOAD: usize = 0;
+    const TOWERS: usize = 1;
+    const ENC0: usize = 2;
+
+    /// conv_a, conv_b, conv_c (`k` = 0, 1, 2) of level `s ≥ 1`.
+    fn conv(self, s: usize, k: usize) -> usize {
+        3 * s + k
+    }
+
+    fn mid_a(self) -> usize {
+        if self.stages == 0 {
+            Self::ENC0
+        } else {
+            self.conv(self.stages, 0)
+        }
+    }
+
+    fn mid_b(self) -> usize {
+        self.mid_a() + 1
+    }
+
+    /// The decoder of level `s ≥ 1`.
+    fn up(self, s: usize) -> usize {
+        self.mid_b() + (self.stages - s)
+    }
+
+    fn dec0(self) -> usize {
+        self.mid_b() + self.stages.max(1)
+    }
+
+    /// The readout's first step (the ML-argmax's conv `i` is `readout() + i`).
+    fn readout(self) -> usize {
+        self.dec0() + 1
+    }
+}
+
+/// Every buffer shape of one inference and the arena that holds them, in one place for
+/// allocation and for the memory estimate.
 struct Plan {
     height: usize,
     width: usize,
     hp: usize,
     wp: usize,
-    h: usize,
-    w: usize,
     planes: usize,
-    image: Shape,
-    feature: Shape,
-    corr: Option<Shape>,
-    a: Vec<Shape>,
-    b: Vec<Shape>,
-    x: Vec<Shape>,
-    mid: Shape,
-    ml_in: Option<Shape>,
-    ml_hidden: Option<Shape>,
-    ml_out: Option<Shape>,
-    /// Floats of the soft-argmax cost `D × H × W` (0 for ML-argmax).
-    cost_len: usize,
-    /// Floats of the readout window's mass, `H × W` (0 for ML-argmax, which has no readout).
-    mass_len: usize,
+    /// Planes of one level-0 slab (`S ≥ 1`).
+    slab: usize,
+    steps: Steps,
+    roles: Roles,
+    arena: ArenaPlan,
+    /// Floats of each rayon worker's row buffer of the in-place decoder step at level 0.
+    deconv_row: usize,
 }
 
 impl Plan {
-    fn new(net: &Network, height: usize, width: usize) -> Result<Plan, RuntimeError> {
+    /// The plan for `height × width` inputs, level 0 in slabs of at most `most_slab` planes.
+    fn new(net: &Network, height: usize, width: usize, most_slab: usize) -> Result<Plan, RuntimeError> {
         if height == 0 || width == 0 {
             return Err(RuntimeError::BadSize(format!("{width}x{height}: images must not be empty")));
         }
@@ -79,150 +181,163 @@ impl Plan {
         let (hp, wp) = stereodnn_core::preset::padded_size(s_count, height, width);
         let (h, w) = (hp / 2, wp / 2);
         let planes = stereodnn_core::preset::volume_planes(s_count, net.max_disp());
+        // Level 0 in slabs of `slab` planes; without stages the middle convs run at level 0 and
+        // it is held whole (one "slab" of every plane).
+        let slab = if s_count == 0 { planes } else { slab_planes(planes, most_slab) };
         // Channels of stage s's level (the last entry: the coarsest, the middle convs').
         let widths: Vec<usize> =
             t.down.iter().map(|s| s.conv_b.channels_out).chain([t.mid[1].channels_out]).collect();
         let f = t.features.conv1.channels_out;
-        let image = (1, hp, wp, t.features.conv1.channels_in, 3, 0, 2);
-        let feature = (1, h, w, f, net.conv1.out_cs(), 0, 2);
-        let correlation = t.cost_volume.kind == LayerKind::CostVolume(CostVolumeKind::Correlation);
-        let corr = correlation.then_some((planes, h, w, 1, 1, 1, 1));
         let first_cs = match &net.first {
             First::Concat { conv, .. } => conv.out_cs(),
             First::Correlation(c) => c.out_cs(),
         };
         let grid = |s: usize| (planes >> s, h >> s, w >> s);
-        let mut a = Vec::new();
-        let mut b = Vec::new();
-        let mut x = Vec::new();
-        for (s, st) in net.down.iter().enumerate() {
-            let (d_, h_, w_) = grid(s);
-            let cs = if s == 0 { first_cs } else { st.conv_b.out_cs() };
-            a.push((d_, h_, w_, widths[s], cs, 1, 1));
-            b.push((d_, h_, w_, widths[s], st.conv_b.out_cs(), 1, 1));
-            let (d2, h2, w2) = grid(s + 1);
-            x.push((d2, h2, w2, widths[s + 1], st.conv_c.out_cs(), 1, 1));
-        }
-        let (dm, hm, wm) = grid(s_count);
-        let mid = (dm, hm, wm, widths[s_count], net.mid_b.out_cs(), 1, 1);
         let d = net.max_disp();
-        let (ml_in, ml_hidden, ml_out, cost_len, mass_len) = if !net.aggregator.is_empty() {
-            let hidden = net.aggregator[0].out_cs();
-            (
-                Some((1, hp, wp, d, round_up(d, 16), 0, 1)),
-                Some((1, hp, wp, d, hidden, 0, 1)),
-                Some((1, hp, wp, 1, net.aggregator[4].out_cs(), 0, 1)),
-                0,
-                0,
-            )
-        } else {
-            (None, None, None, d * height * width, height * width)
+        let correlation = matches!(net.first, First::Correlation(_));
+
+        let steps = Steps { stages: s_count };
+        let (load, towers, enc0) = (Steps::LOAD, Steps::TOWERS, Steps::ENC0);
+        let conv_step = |s: usize, k: usize| steps.conv(s, k);
+        let (mid_a_step, mid_b_step) = (steps.mid_a(), steps.mid_b());
+        let up_step = |s: usize| steps.up(s);
+        let (dec0, readout) = (steps.dec0(), steps.readout());
+
+        let mut roles = Vec::new();
+        let mut role = |layout: Layout, first: usize, last: usize| {
+            roles.push(Role { layout, first, last });
+            roles.len() - 1
         };
+        let vol = |s: Shape| Layout::Volume(shape(s));
+        let image = vol((1, hp, wp, t.features.conv1.channels_in, 3, 0, 2));
+        let feature = vol((1, h, w, f, net.conv1.out_cs(), 0, 2));
+        let img = [role(image, load, towers), role(image, load, towers)];
+        let tmp =
+            [role(feature, towers, towers), role(feature, towers, towers), role(feature, towers, towers)];
+        // Concat presets read the features once, into the fused layer's 2D maps.
+        let feat_last = if correlation { dec0 } else { enc0 };
+        let feat = [role(feature, towers, feat_last), role(feature, towers, feat_last)];
+        // A slab of the correlation volume: planes p0 − 2 … p0 + K + 1 for the first layer's
+        // planes p0 − 1 … p0 + K (K + 2 interior planes and their halo).
+        let corr_slab = vol((slab + 2, h, w, 1, 1, 1, 1));
+        let corr = if !correlation {
+            [None, None]
+        } else if s_count == 0 {
+            [Some(role(corr_slab, enc0, enc0)), None]
+        } else {
+            [Some(role(corr_slab, enc0, enc0)), Some(role(corr_slab, dec0, dec0))]
+        };
+        let mut x = Vec::new();
+        let mut levels = Vec::new();
+        let mut slabs = None;
+        let mid_shape =
+            |cs: usize| vol((grid(s_count).0, grid(s_count).1, grid(s_count).2, widths[s_count], cs, 1, 1));
+        let mid = if s_count == 0 {
+            [
+                role(mid_shape(net.mid_b.out_cs()), enc0, mid_b_step),
+                role(mid_shape(net.mid_b.out_cs()), mid_b_step, dec0),
+            ]
+        } else {
+            let conv_b0 = &net.down[0].conv_b;
+            let a0 = vol((slab, h, w, widths[0], first_cs, 1, 1));
+            let b0 = vol((slab, h, w, widths[0], conv_b0.out_cs(), 1, 1));
+            slabs = Some(SlabRoles {
+                a: [role(a0, enc0, enc0), role(a0, dec0, dec0)],
+                b: [role(b0, enc0, enc0), role(b0, dec0, dec0)],
+            });
+            for (s, st) in net.down.iter().enumerate() {
+                let (d2, h2, w2) = grid(s + 1);
+                let written = if s == 0 { enc0 } else { conv_step(s, 2) };
+                let read = if s + 1 == s_count { mid_a_step } else { conv_step(s + 1, 0) };
+                x.push(role(vol((d2, h2, w2, widths[s + 1], st.conv_c.out_cs(), 1, 1)), written, read));
+                if s > 0 {
+                    let (d_, h_, w_) = grid(s);
+                    let level = vol((d_, h_, w_, widths[s], st.conv_b.out_cs(), 1, 1));
+                    let u_read = if s == 1 { dec0 } else { up_step(s - 1) };
+                    levels.push(LevelRoles {
+                        a: role(level, conv_step(s, 0), conv_step(s, 1)),
+                        b: role(level, conv_step(s, 1), up_step(s)),
+                        u: role(level, up_step(s), u_read),
+                    });
+                }
+            }
+            let mid_b_read = if s_count >= 2 { up_step(s_count - 1) } else { dec0 };
+            [
+                role(mid_shape(net.mid_b.out_cs()), mid_a_step, mid_b_step),
+                role(mid_shape(net.mid_b.out_cs()), mid_b_step, mid_b_read),
+            ]
+        };
+        let up_scratch = role(Layout::Volume(net.upsampler.scratch_shape(planes, h, w)), dec0, dec0);
+        let (cost, ml) = if net.aggregator.is_empty() {
+            (Some(role(Layout::Flat(d * height * width), dec0, readout)), None)
+        } else {
+            let hidden = vol((1, hp, wp, d, net.aggregator[0].out_cs(), 0, 1));
+            let ml_in = role(vol((1, hp, wp, d, round_up(d, 16), 0, 1)), dec0, readout);
+            let g = [0, 1, 2, 3].map(|i| role(hidden, readout + i, readout + i + 1));
+            let out = role(vol((1, hp, wp, 1, net.aggregator[4].out_cs(), 0, 1)), readout + 4, readout + 4);
+            (None, Some([ml_in, g[0], g[1], g[2], g[3], out]))
+        };
+        let roles_ids = Roles { img, t: tmp, feat, corr, slabs, x, levels, mid, up_scratch, cost, ml };
+        let deconv_row = if s_count == 0 { 0 } else { w * net.up[0].out_cs() };
         Ok(Plan {
             height,
             width,
             hp,
             wp,
-            h,
-            w,
             planes,
-            image,
-            feature,
-            corr,
-            a,
-            b,
-            x,
-            mid,
-            ml_in,
-            ml_hidden,
-            ml_out,
-            cost_len,
-            mass_len,
+            slab,
+            steps,
+            roles: roles_ids,
+            arena: ArenaPlan::new(roles),
+            deconv_row,
         })
     }
 
-    /// Floats of every buffer together.
+    /// Floats of every buffer together (the rayon workers' row buffers included).
     fn floats(&self, net: &Network) -> usize {
-        let mut n = 2 * len(self.image) + 5 * len(self.feature);
-        n += match &net.first {
-            First::Concat { conv, .. } => conv.scratch_len(self.h, self.w),
+        let (h, w) = (self.hp / 2, self.wp / 2);
+        let fused = match &net.first {
+            First::Concat { conv, .. } => conv.scratch_len(h, w),
             First::Correlation(_) => 0,
         };
-        n += self.corr.map_or(0, len);
-        n += self.a.iter().chain(&self.b).chain(&self.x).map(|s| len(*s)).sum::<usize>();
-        n += 2 * len(self.mid);
-        n += net.upsampler.scratch_len(self.planes, self.h, self.w);
-        n += self.ml_in.map_or(0, len) + 2 * self.ml_hidden.map_or(0, len) + self.ml_out.map_or(0, len);
-        n + self.cost_len + self.height * self.width + self.mass_len
+        let mass_len = if net.aggregator.is_empty() { self.height * self.width } else { 0 };
+        self.arena.floats()
+            + fused
+            + self.height * self.width
+            + mass_len
+            + rayon::current_num_threads() * self.deconv_row
     }
 }
 
 /// All buffers of one input size.
 struct Workspace {
     plan: Plan,
-    img_l: Volume,
-    img_r: Volume,
-    /// Tower temporaries.
-    t: [Volume; 3],
-    fl: Volume,
-    fr: Volume,
+    arena: Arena,
     fused: Option<FusedScratch>,
-    corr: Option<Volume>,
-    a: Vec<Volume>,
-    b: Vec<Volume>,
-    x: Vec<Volume>,
-    mid_a: Volume,
-    mid_b: Volume,
-    up_scratch: Volume,
-    ml_in: Option<Volume>,
-    ml_h: Option<[Volume; 2]>,
-    ml_out: Option<Volume>,
-    cost: Vec<f32>,
     disparity: Vec<f32>,
     /// The readout window's probability mass per pixel, from the soft-argmax pass.
     mass: Vec<f32>,
 }
 
 impl Workspace {
-    fn new(net: &Network, height: usize, width: usize) -> Result<Workspace, RuntimeError> {
-        let plan = Plan::new(net, height, width)?;
+    fn new(net: &Network, height: usize, width: usize, most_slab: usize) -> Result<Workspace, RuntimeError> {
+        let plan = Plan::new(net, height, width, most_slab)?;
         let fused = match &net.first {
-            First::Concat { conv, .. } => Some(conv.alloc_scratch(plan.h, plan.w)),
+            First::Concat { conv, .. } => Some(conv.alloc_scratch(plan.hp / 2, plan.wp / 2)),
             First::Correlation(_) => None,
         };
+        let mass_len = if net.aggregator.is_empty() { height * width } else { 0 };
         Ok(Workspace {
-            img_l: alloc(plan.image),
-            img_r: alloc(plan.image),
-            t: [alloc(plan.feature), alloc(plan.feature), alloc(plan.feature)],
-            fl: alloc(plan.feature),
-            fr: alloc(plan.feature),
+            arena: Arena::new(plan.arena.clone()),
             fused,
-            corr: plan.corr.map(alloc),
-            a: plan.a.iter().map(|s| alloc(*s)).collect(),
-            b: plan.b.iter().map(|s| alloc(*s)).collect(),
-            x: plan.x.iter().map(|s| alloc(*s)).collect(),
-            mid_a: alloc(plan.mid),
-            mid_b: alloc(plan.mid),
-            up_scratch: net.upsampler.alloc_scratch(plan.planes, plan.h, plan.w),
-            ml_in: plan.ml_in.map(alloc),
-            ml_h: plan.ml_hidden.map(|s| [alloc(s), alloc(s)]),
-            ml_out: plan.ml_out.map(alloc),
-            cost: stereodnn_kernels::volume::zeroed(plan.cost_len),
-            disparity: vec![0.0; plan.height * plan.width],
-            mass: vec![0.0; plan.mass_len],
+            disparity: vec![0.0; height * width],
+            mass: vec![0.0; mass_len],
             plan,
         })
     }
 
     fn bytes(&self) -> usize {
-        let mut n = self.img_l.bytes() + self.img_r.bytes() + self.fl.bytes() + self.fr.bytes();
-        n += self.t.iter().map(Volume::bytes).sum::<usize>();
-        n += self.corr.as_ref().map_or(0, Volume::bytes);
-        n += self.a.iter().chain(&self.b).chain(&self.x).map(Volume::bytes).sum::<usize>();
-        n += self.mid_a.bytes() + self.mid_b.bytes() + self.up_scratch.bytes();
-        n += self.ml_in.as_ref().map_or(0, Volume::bytes) + self.ml_out.as_ref().map_or(0, Volume::bytes);
-        n += self.ml_h.as_ref().map_or(0, |v| v[0].bytes() + v[1].bytes());
-        n += (self.cost.len() + self.disparity.len() + self.mass.len()) * 4;
+        let n = self.arena.bytes() + (self.disparity.len() + self.mass.len()) * 4;
         n + self.fused.as_ref().map_or(0, FusedScratch::bytes)
     }
 }
@@ -237,7 +352,7 @@ pub fn estimate_peak_bytes(
     width: usize,
 ) -> Result<u64, RuntimeError> {
     let net = Network::zeros(preset, max_disp, Isa::detect())?;
-    let plan = Plan::new(&net, height, width)?;
+    let plan = Plan::new(&net, height, width, SLAB_PLANES)?;
     let io = 2 * 3 * height * width + 2 * height * width;
     Ok(((plan.floats(&net) + io) * 4 + net.weight_bytes() + transient_bytes()) as u64)
 }
@@ -251,12 +366,14 @@ pub(crate) fn transient_bytes() -> usize {
 pub struct Engine {
     net: Network,
     ws: Option<Workspace>,
+    /// Most planes of a level-0 slab ([`SLAB_PLANES`]; tests lower it to run many slabs).
+    most_slab: usize,
 }
 
 impl Engine {
     /// Wrap a loaded network.
     pub fn new(net: Network) -> Engine {
-        Engine { net, ws: None }
+        Engine { net, ws: None, most_slab: SLAB_PLANES }
     }
 
     /// Load a weights file (see [`Network::load`]).
@@ -274,9 +391,23 @@ impl Engine {
         let same = self.ws.as_ref().is_some_and(|w| (w.plan.height, w.plan.width) == (height, width));
         if !same {
             self.ws = None; // free the old one first
-            self.ws = Some(Workspace::new(&self.net, height, width)?);
+            self.ws = Some(Workspace::new(&self.net, height, width, self.most_slab)?);
         }
         Ok(())
+    }
+
+    /// Run level 0 in slabs of at most `planes` planes (even; tests: many slabs at small sizes).
+    #[cfg(test)]
+    pub(crate) fn set_most_slab_planes(&mut self, planes: usize) {
+        assert!(planes >= 2 && planes.is_multiple_of(2), "slabs of {planes} planes");
+        self.most_slab = planes;
+        self.ws = None;
+    }
+
+    /// Planes of the current workspace's level-0 slabs (tests).
+    #[cfg(test)]
+    pub(crate) fn slab_planes(&self) -> Option<usize> {
+        self.ws.as_ref().map(|w| w.plan.slab)
     }
 
     /// Bytes of the current workspace (0 before the first inference).
@@ -385,7 +516,7 @@ impl Engine {
 
 /// Copy a planar `[3][H][W]` image into the padded channels-last input, replicating the last row and
 /// column into the padding up to `Hp × Wp`.
-fn load_image(src: &[f32], height: usize, width: usize, dst: &mut Volume) {
+pub(crate) fn load_image(src: &[f32], height: usize, width: usize, dst: &mut Volume) {
     let VolumeShape { h: hp, w: wp, .. } = dst.shape();
     let g = dst.geom();
     let ptr = SyncPtr(dst.data_mut().as_mut_ptr());
@@ -402,7 +533,12 @@ fn load_image(src: &[f32], height: usize, width: usize, dst: &mut Volume) {
     });
 }
 
-fn tower(net: &Network, img: &Volume, t: &mut [Volume; 3], out: &mut Volume) -> Result<(), RuntimeError> {
+pub(crate) fn tower(
+    net: &Network,
+    img: &Volume,
+    t: [&mut Volume; 3],
+    out: &mut Volume,
+) -> Result<(), RuntimeError> {
     let [t0, t1, t2] = t;
     match &net.tower {
         Tower::Residual { blocks, conv_out } => {
@@ -458,6 +594,89 @@ impl Profile {
     }
 }
 
+fn mismatch() -> RuntimeError {
+    RuntimeError::BadSize("workspace does not match the network".into())
+}
+
+/// The first 3D layer's output planes `p0 − 1 … p0 + a.d` (`planes` in all; zeros outside) into
+/// the volume of role `a`: the interior of a slab starting at plane `p0` and its halo.
+///
+/// The right view's volume, plane j = [f_R(x), f_L(x + j)] (zero where x + j ≥ w), is the
+/// left-view volume of the mirrored maps with the roles swapped (mirrored f_R as the reference),
+/// mirrored back. Its first conv is then the mirror of the x-reversed kernel's output over that
+/// volume (stride 1, padding 1 on both sides): the fused left-view kernels serve unchanged, and
+/// the layers after it need no change at all. The features are mirrored already.
+#[allow(clippy::too_many_arguments)]
+fn first_layer_planes(
+    net: &Network,
+    view: View,
+    fused: Option<&FusedScratch>,
+    arena: &mut Arena,
+    roles: &Roles,
+    (a, corr): (usize, Option<usize>),
+    p0: usize,
+    planes: usize,
+) -> Result<(), RuntimeError> {
+    let first = p0 as isize - 1;
+    match (&net.first, fused, corr) {
+        (First::Concat { conv, mirrored }, Some(scratch), _) => {
+            let out = arena.one(a);
+            out.set_pad_d(0);
+            let layer = if view == View::Left { conv } else { mirrored };
+            let written = layer.write_planes(scratch, planes, first, out);
+            if view == View::Right {
+                out.mirror_w();
+            }
+            out.set_pad_d(1);
+            written?;
+        }
+        (First::Correlation(c), _, Some(corr)) => {
+            let [fl, fr, vol, out] = arena.get([roles.feat[0], roles.feat[1], corr, a]);
+            let (reference, other) = if view == View::Left { (fl, fr) } else { (fr, fl) };
+            // The correlation planes p0 − 2 … p0 + K + 1 for output planes p0 − 1 … p0 + K: the
+            // conv reads them as a slab of K + 2 planes. One input channel: the direct kernel,
+            // whose planes are each their own sum, so a run starting at an odd plane is exact too.
+            debug_assert_eq!(c.algorithm(), "direct");
+            vol.set_pad_d(0);
+            let built = correlation_planes(reference, other, planes, first - 1, vol);
+            if view == View::Right {
+                vol.mirror_w();
+            }
+            vol.set_pad_d(1);
+            built?;
+            out.set_pad_d(0);
+            let conv = c.forward(vol, out, Epilogue::ELU);
+            // Outside the volume the planes are its zero padding, not ELU(bias).
+            for l in 0..out.shape().d as isize {
+                if !(0..planes as isize).contains(&(first + l)) {
+                    out.zero_plane(l);
+                }
+            }
+            out.set_pad_d(1);
+            conv?;
+        }
+        _ => return Err(mismatch()),
+    }
+    Ok(())
+}
+
+/// Where the upsampler writes: the soft-argmax cost `[D][H][W]`, or the ML-argmax's channels-last
+/// input volume; its crop and strides.
+fn upsampler_target<'a>(
+    plan: &Plan,
+    d: usize,
+    v: &'a mut Volume,
+    flat: bool,
+) -> (&'a mut [f32], Strided, (usize, usize, usize)) {
+    if flat {
+        let (h, w) = (plan.height, plan.width);
+        (&mut v.data_mut()[..d * h * w], Strided { base: 0, sd: h * w, sy: w, sx: 1 }, (d, h, w))
+    } else {
+        let dst = Strided { base: v.offset(0, 0, 0), sd: 1, sy: v.row_stride(), sx: v.shape().cs };
+        (v.data_mut(), dst, (d, plan.hp, plan.wp))
+    }
+}
+
 fn run(
     net: &Network,
     ws: &mut Workspace,
@@ -466,105 +685,147 @@ fn run(
     view: View,
 ) -> Result<(), RuntimeError> {
     let mut prof = Profile::new();
-    let (height, width) = (ws.plan.height, ws.plan.width);
-    load_image(left, height, width, &mut ws.img_l);
-    load_image(right, height, width, &mut ws.img_r);
-    prof.step("load images");
-    tower(net, &ws.img_l, &mut ws.t, &mut ws.fl)?;
-    tower(net, &ws.img_r, &mut ws.t, &mut ws.fr)?;
-    prof.step("feature towers");
-    let s_count = net.down.len();
-    // First 3D layer → a_0 (or mid_a when S = 0).
+    let Workspace { plan, arena, fused, disparity, mass } = ws;
+    let (r, steps) = (&plan.roles, plan.steps);
+    let (height, width) = (plan.height, plan.width);
+    arena.at(Steps::LOAD);
     {
-        let dst = if s_count == 0 { &mut ws.mid_a } else { &mut ws.a[0] };
-        let (first, fused, corr) = (&net.first, ws.fused.as_mut(), ws.corr.as_mut());
+        let [il, ir] = arena.get(r.img);
+        load_image(left, height, width, il);
+        load_image(right, height, width, ir);
+    }
+    prof.step("load images");
+    arena.at(Steps::TOWERS);
+    for i in 0..2 {
+        let [img, t0, t1, t2, out] = arena.get([r.img[i], r.t[0], r.t[1], r.t[2], r.feat[i]]);
+        tower(net, img, [t0, t1, t2], out)?;
+    }
+    if view == View::Right {
+        let [fl, fr] = arena.get(r.feat);
+        fl.mirror_w();
+        fr.mirror_w();
+    }
+    if let (First::Concat { conv, mirrored }, Some(scratch)) = (&net.first, fused.as_mut()) {
+        let [fl, fr] = arena.get(r.feat);
         match view {
-            View::Left => match (first, fused, corr) {
-                (First::Concat { conv, .. }, Some(scratch), _) => {
-                    conv.forward(&ws.fl, &ws.fr, scratch, dst)?
-                }
-                (First::Correlation(c), _, Some(vol)) => {
-                    correlation_volume(&ws.fl, &ws.fr, vol)?;
-                    conv3(c, vol, dst)?;
-                }
-                _ => return Err(RuntimeError::BadSize("workspace does not match the network".into())),
-            },
-            // The right view's volume, plane j = [f_R(x), f_L(x + j)] (zero where x + j ≥ w), is the
-            // left-view volume of the mirrored maps with the roles swapped (mirrored f_R as the
-            // reference), mirrored back. Its first conv is then the mirror of the x-reversed
-            // kernel's output over that volume (stride 1, padding 1 on both sides): the fused
-            // left-view kernels serve unchanged, and the layers after it need no change at all.
-            View::Right => {
-                ws.fl.mirror_w();
-                ws.fr.mirror_w();
-                match (first, fused, corr) {
-                    (First::Concat { mirrored, .. }, Some(scratch), _) => {
-                        mirrored.forward(&ws.fr, &ws.fl, scratch, dst)?;
-                        dst.mirror_w();
-                    }
-                    (First::Correlation(c), _, Some(vol)) => {
-                        correlation_volume(&ws.fr, &ws.fl, vol)?;
-                        vol.mirror_w();
-                        conv3(c, vol, dst)?;
-                    }
-                    _ => return Err(RuntimeError::BadSize("workspace does not match the network".into())),
-                }
-            }
+            View::Left => conv.prepare(fl, fr, scratch)?,
+            View::Right => mirrored.prepare(fr, fl, scratch)?,
         }
     }
-    prof.step("first 3D layer");
-    for (s, st) in net.down.iter().enumerate() {
-        if let Some(a) = &st.conv_a {
-            conv3(a, &ws.x[s - 1], &mut ws.a[s])?;
+    prof.step("feature towers");
+    arena.at(Steps::ENC0);
+    let fused = fused.as_ref();
+    let (s_count, planes, k) = (net.down.len(), plan.planes, plan.slab);
+    let d = net.max_disp();
+    let (target_role, flat) = match (r.cost, r.ml) {
+        (Some(c), _) => (c, true),
+        (None, Some(ml)) => (ml[0], false),
+        _ => return Err(mismatch()),
+    };
+    if let Some(slabs) = r.slabs {
+        // Level 0's encoder pass: slab by slab, the first layer's planes (and halo) → conv_b →
+        // conv_c's planes of x_0. conv_c reads the plane before each slab: the b slab's front
+        // padding holds it (zero before the first).
+        let conv_b = &net.down[0].conv_b;
+        let conv_c = &net.down[0].conv_c;
+        arena.one(slabs.b[0]).zero_plane(-1);
+        for p0 in (0..planes).step_by(k) {
+            first_layer_planes(net, view, fused, arena, r, (slabs.a[0], r.corr[0]), p0, planes)?;
+            let [a0, b0, x0] = arena.get([slabs.a[0], slabs.b[0], r.x[0]]);
+            conv3(conv_b, a0, b0)?;
+            conv_c.forward_planes(b0, p0 as isize, x0, p0 / 2..(p0 + k) / 2, Epilogue::ELU)?;
+            b0.copy_plane(k as isize - 1, -1);
+        }
+        prof.step("level 0 (encoder pass)");
+        for s in 1..s_count {
+            let (st, l) = (&net.down[s], r.levels[s - 1]);
+            let conv_a = st.conv_a.as_ref().ok_or_else(mismatch)?;
+            arena.at(steps.conv(s, 0));
+            let [x, a] = arena.get([r.x[s - 1], l.a]);
+            conv3(conv_a, x, a)?;
             prof.step("down conv_a");
+            arena.at(steps.conv(s, 1));
+            let [a, b] = arena.get([l.a, l.b]);
+            conv3(&st.conv_b, a, b)?;
+            prof.step("down conv_b");
+            arena.at(steps.conv(s, 2));
+            let [b, x] = arena.get([l.b, r.x[s]]);
+            conv3(&st.conv_c, b, x)?;
+            prof.step("down conv_c");
         }
-        conv3(&st.conv_b, &ws.a[s], &mut ws.b[s])?;
-        prof.step("down conv_b");
-        conv3(&st.conv_c, &ws.b[s], &mut ws.x[s])?;
-        prof.step("down conv_c");
+        arena.at(steps.mid_a());
+        let [x, m] = arena.get([r.x[s_count - 1], r.mid[0]]);
+        conv3(net.mid_a.as_ref().ok_or_else(mismatch)?, x, m)?;
+    } else {
+        // No stages: the first layer's whole output into mid_a.
+        first_layer_planes(net, view, fused, arena, r, (r.mid[0], r.corr[0]), 0, planes)?;
+        prof.step("first 3D layer");
     }
-    if let Some(m) = &net.mid_a {
-        conv3(m, &ws.x[s_count - 1], &mut ws.mid_a)?;
-    }
-    conv3(&net.mid_b, &ws.mid_a, &mut ws.mid_b)?;
+    arena.at(steps.mid_b());
+    let [ma, mb] = arena.get(r.mid);
+    conv3(&net.mid_b, ma, mb)?;
     prof.step("mid");
-    // Decoder: a_s = ELU(ELU(deconv(u_{s+1})) + b_s).
-    for s in (0..s_count).rev() {
-        let (lo, hi) = ws.a.split_at_mut(s + 1);
-        let input = if s + 1 == s_count { &ws.mid_b } else { &hi[0] };
-        net.up[s].forward(input, &mut lo[s], Epilogue { pre_elu: true, residual: Some(&ws.b[s]) })?;
+    // Decoder: u_s = ELU(ELU(deconv(u_{s+1})) + b_s).
+    for s in (1..s_count).rev() {
+        let l = r.levels[s - 1];
+        let input = if s + 1 == s_count { r.mid[1] } else { r.levels[s].u };
+        arena.at(steps.up(s));
+        let [input, out, skip] = arena.get([input, l.u, l.b]);
+        net.up[s].forward(input, out, Epilogue { pre_elu: true, residual: Some(skip) })?;
         prof.step("up deconv");
     }
-    let u = if s_count == 0 { &ws.mid_b } else { &ws.a[0] };
-    let d = net.max_disp();
-    if !net.aggregator.is_empty() {
-        let (Some(ml_in), Some([h0, h1]), Some(ml_out)) =
-            (ws.ml_in.as_mut(), ws.ml_h.as_mut(), ws.ml_out.as_mut())
-        else {
-            return Err(RuntimeError::BadSize("workspace does not match the network".into()));
-        };
-        let (hp, wp) = (ws.plan.hp, ws.plan.wp);
-        let dst =
-            Strided { base: ml_in.offset(0, 0, 0), sd: 1, sy: ml_in.row_stride(), sx: ml_in.shape().cs };
-        net.upsampler.forward(u, &mut ws.up_scratch, (d, hp, wp), ml_in.data_mut(), dst)?;
+    arena.at(steps.dec0());
+    if let Some(slabs) = r.slabs {
+        // Level 0's decoder pass: each slab's first-layer planes → conv_b (the skip b_0) → the
+        // deconv of u_1 added in place (u_0) → the upsampler. The upsampler's plane j reads u_0's
+        // planes j and j + 1, so each slab emits the planes before its last (its front padding
+        // holds the previous slab's last plane), and the last slab the rest.
+        let conv_b = &net.down[0].conv_b;
+        let u1 = if s_count == 1 { r.mid[1] } else { r.levels[0].u };
+        arena.one(slabs.b[1]).zero_plane(-1);
+        for p0 in (0..planes).step_by(k) {
+            if p0 > d.div_ceil(2) {
+                break; // the rest of u_0 is read by no output plane below D (the planes past D/2)
+            }
+            first_layer_planes(net, view, fused, arena, r, (slabs.a[1], r.corr[1]), p0, planes)?;
+            let [a0, b0, u1, scratch, target] =
+                arena.get([slabs.a[1], slabs.b[1], u1, r.up_scratch, target_role]);
+            conv3(conv_b, a0, b0)?;
+            net.up[0].forward_planes_skip(u1, b0, p0)?;
+            let end = if p0 + k == planes { planes } else { p0 + k - 1 };
+            let jd = UpsamplerPlanes { first: p0, total: planes, jd: p0.saturating_sub(1)..end };
+            let (target, dst, crop) = upsampler_target(plan, d, target, flat);
+            net.upsampler.forward_planes(b0, &jd, scratch, crop, target, dst)?;
+            b0.copy_plane(k as isize - 1, -1);
+        }
+        prof.step("level 0 (decoder pass)");
+    } else {
+        let [u, scratch, target] = arena.get([r.mid[1], r.up_scratch, target_role]);
+        let (target, dst, crop) = upsampler_target(plan, d, target, flat);
+        net.upsampler.forward(u, scratch, crop, target, dst)?;
+        prof.step("upsampler");
+    }
+    if let Some([ml_in, g0, g1, g2, g3, ml_out]) = r.ml {
         let ag = &net.aggregator;
-        conv3(&ag[0], ml_in, h0)?;
-        conv3(&ag[1], h0, h1)?;
-        conv3(&ag[2], h1, h0)?;
-        conv3(&ag[3], h0, h1)?;
-        ag[4].forward(h1, ml_out, Epilogue::NONE)?;
+        for (i, (input, out)) in [(ml_in, g0), (g0, g1), (g1, g2), (g2, g3)].into_iter().enumerate() {
+            arena.at(steps.readout() + i);
+            let [input, out] = arena.get([input, out]);
+            conv3(&ag[i], input, out)?;
+        }
+        arena.at(steps.readout() + 4);
+        let [h, out] = arena.get([g3, ml_out]);
+        ag[4].forward(h, out, Epilogue::NONE)?;
         let scale = d as f32;
         for y in 0..height {
             for x in 0..width {
-                let v = ml_out.get(0, y, x, 0);
-                ws.disparity[y * width + x] = scale / (1.0 + (-v).exp());
+                let v = out.get(0, y, x, 0);
+                disparity[y * width + x] = scale / (1.0 + (-v).exp());
             }
         }
     } else {
-        let dst = Strided { base: 0, sd: height * width, sy: width, sx: 1 };
-        net.upsampler.forward(u, &mut ws.up_scratch, (d, height, width), &mut ws.cost, dst)?;
-        prof.step("upsampler");
-        soft_argmax(net.isa, net.readout, &ws.cost, (d, height, width), &mut ws.disparity, &mut ws.mass);
+        arena.at(steps.readout());
+        let cost = arena.flat(target_role);
+        soft_argmax(net.isa, net.readout, cost, (d, height, width), disparity, mass);
         prof.step("soft argmax");
     }
     Ok(())

@@ -28,19 +28,23 @@
 //! 2. Feature towers ([`stereodnn_kernels::conv::Conv`], 2D), for the left and the right image.
 //! 3. The first 3D convolution straight from the two feature maps
 //!    ([`stereodnn_kernels::first_layer`]): the 4D concat volume is never built. Correlation
-//!    presets build their one-channel volume directly.
+//!    presets build their one-channel volume directly, a few planes at a time.
 //! 4. 3D encoder-decoder ([`stereodnn_kernels::conv::Conv`], [`stereodnn_kernels::conv::Deconv3d`]
-//!    with fused ELU / skip-add-ELU).
+//!    with fused ELU / skip-add-ELU). Its full-size level (the first layer's output and conv_b's
+//!    skip) runs in slabs of a few planes, once for the encoder and again for the decoder, and
+//!    is never held whole ([`engine`] docs, "Memory").
 //! 5. Upsampler ([`stereodnn_kernels::conv::Upsampler`]) written cropped into the cost, then soft
 //!    argmax ([`engine::soft_argmax`], over all planes as the paper and training do, or around the
 //!    peak: [`Network::with_readout`]; the same pass gives the window's probability mass, the
 //!    confidence that `stereodnn_refine::WeightedMedian::apply_votes` can weigh by) or the
 //!    ML-argmax convolutions; disparity cropped to the input size.
 //!
-//! Every buffer is allocated once per input size and reused ([`Engine`]);
-//! [`estimate_peak_bytes`] predicts the memory of a request without allocating it.
+//! Every buffer is allocated once per input size and reused ([`Engine`]), buffers that are never
+//! live together sharing memory (a liveness-based arena); [`estimate_peak_bytes`] predicts the
+//! memory of a request without allocating it.
 #![deny(missing_docs)]
 
+mod arena;
 pub mod bench;
 pub mod engine;
 pub mod error;
@@ -48,6 +52,8 @@ pub mod net;
 
 #[cfg(test)]
 mod tests_net;
+#[cfg(test)]
+mod tests_stream;
 #[cfg(test)]
 pub(crate) mod testutil;
 

@@ -204,7 +204,7 @@ fn reference_forward(
     (out, clear)
 }
 
-fn image(width: usize, height: usize, seed: u64) -> ImageRgb {
+pub(crate) fn image(width: usize, height: usize, seed: u64) -> ImageRgb {
     let v: Vec<f32> = rand_vec(3 * width * height, seed).into_iter().map(|x| 0.5 + 0.5 * x).collect();
     ImageRgb::from_planar(width, height, v).unwrap()
 }
