@@ -310,8 +310,10 @@ impl Conv {
     /// [`Conv::out_dims`]), and only they. Bit-identical to those planes of [`Conv::forward`] over
     /// the large volume.
     ///
-    /// For the layers [`Conv::forward`] runs by the direct kernel only (every output plane is its
-    /// own sum there; Winograd's tiles pair planes): an error for the others.
+    /// Layers [`Conv::forward`] runs by Winograd's kernel, whose tiles pair planes `2t, 2t + 1`,
+    /// take only a slab starting at an even plane and compute exactly its planes
+    /// (`planes == in_first .. in_first + input.d`); direct layers (each output plane its own
+    /// sum) any run of planes.
     pub fn forward_planes(
         &self,
         input: &Volume,
@@ -322,12 +324,28 @@ impl Conv {
     ) -> Result<(), KernelError> {
         let o = |n: usize, k: usize| (n + 2 * self.pad_hw).checked_sub(k).map(|v| v / self.stride_hw + 1);
         let (oh, ow) = (o(input.h, self.kh).unwrap_or(0), o(input.w, self.kw).unwrap_or(0));
-        if self.winograd.is_some() || (out.h, out.w) != (oh, ow) || planes.is_empty() || planes.end > out.d {
+        let slab_planes =
+            in_first >= 0 && in_first % 2 == 0 && planes == (in_first as usize..in_first as usize + input.d);
+        if (self.winograd.is_some() && !slab_planes)
+            || (out.h, out.w) != (oh, ow)
+            || planes.is_empty()
+            || planes.end > out.d
+        {
             return Err(KernelError::Shape {
                 what: format!("{}: output planes", self.name),
-                expected: format!("a direct layer, planes within the output's, grid {oh}x{ow}"),
-                got: format!("{}, planes {planes:?} of output {:?}", self.algorithm(), out.dims()),
+                expected: format!(
+                    "planes within the output's (Winograd: the slab's, from an even plane), grid {oh}x{ow}"
+                ),
+                got: format!(
+                    "{}, planes {planes:?} of output {:?} from a slab of {} at {in_first}",
+                    self.algorithm(),
+                    out.dims(),
+                    input.d
+                ),
             });
+        }
+        if let Some(w) = &self.winograd {
+            return w.forward_into(input, out, planes.start, ep);
         }
         let first_read = (planes.start * self.stride_d) as isize - self.pad_d as isize - in_first;
         let origin = (first_read, -(self.pad_hw as isize), -(self.pad_hw as isize));
@@ -1193,8 +1211,29 @@ mod tests {
                 conv.forward_planes(&slab, p0 as isize, &mut out, p0 / 2..p0 / 2 + 2, Epilogue::ELU).unwrap();
             }
             assert_eq!(out.data(), full.data(), "{isa:?} stride-2 planes");
-            let wide = Conv::new(isa, conv3_spec(&wt, &b, (ci, co), 1));
-            assert!(wide.forward_planes(&x, 0, &mut full, 0..1, Epilogue::ELU).is_err(), "Winograd");
+            // Stride-1 layers (both kernels) from slabs into the whole output: what the engine
+            // keeps of level 0's skip.
+            for (ci, co) in [(16, 32), (5, 16)] {
+                let (wt, b) = (rand_vec(co * ci * 27, 77), rand_vec(co, 78));
+                let conv = Conv::new(isa, conv3_spec(&wt, &b, (ci, co), 1));
+                let x = rand_volume((planes, h, w, ci), round_up(ci, 16), 79);
+                let mut full = conv.alloc_out(&x, 1, 1);
+                conv.forward(&x, &mut full, Epilogue::ELU).unwrap();
+                let mut out = conv.alloc_out(&x, 1, 1);
+                for p0 in (0..planes).step_by(2) {
+                    let slab = slab_of(&x, p0 as isize, 2);
+                    conv.forward_planes(&slab, p0 as isize, &mut out, p0..p0 + 2, Epilogue::ELU).unwrap();
+                }
+                assert_eq!(out.data(), full.data(), "{isa:?} {} {ci}->{co} into the whole", conv.algorithm());
+                if conv.algorithm() == "winograd" {
+                    // Winograd computes a slab's planes only, from an even plane.
+                    let slab = slab_of(&x, 1, 2);
+                    assert!(conv.forward_planes(&slab, 1, &mut out, 1..3, Epilogue::ELU).is_err());
+                    let slab = slab_of(&x, 2, 2);
+                    assert!(conv.forward_planes(&slab, 2, &mut out, 2..3, Epilogue::ELU).is_err());
+                    assert!(conv.forward_planes(&slab, 2, &mut out, 7..9, Epilogue::ELU).is_err());
+                }
+            }
         }
     }
 

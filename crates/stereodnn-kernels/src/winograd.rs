@@ -155,34 +155,55 @@ impl Winograd3d {
         (self.u.len() + 2 * self.bias.len()) * 4
     }
 
+    fn shape_error(&self, input: &Volume, out: &Volume) -> KernelError {
+        KernelError::Shape {
+            what: format!("{}: input/output", self.name),
+            expected: format!(
+                "input c={} (padding ≥ 1), output of the same grid, c={} cs={}",
+                self.ci, self.co, self.co_pad
+            ),
+            got: format!("input {:?}, output {:?} cs={}", input.dims(), out.dims(), out.cs),
+        }
+    }
+
     /// `out = epilogue(conv(input) + bias)`, the grid of `out` that of `input` (stride 1,
     /// padding 1): `input` has `ci` channels and zero padding ≥ 1, `out` has `co` channels and
     /// channel stride [`Winograd3d::out_cs`]; its border stays untouched (zero).
     pub fn forward(&self, input: &Volume, out: &mut Volume, ep: Epilogue) -> Result<(), KernelError> {
+        if out.d != input.d {
+            return Err(self.shape_error(input, out));
+        }
+        self.forward_into(input, out, 0, ep)
+    }
+
+    /// [`Winograd3d::forward`] of `input`'s planes into `out`'s planes `first .. first + input.d`
+    /// (the other planes untouched), `out` having `input`'s height and width: a slab's outputs
+    /// (`volume` module docs) written into the whole output.
+    pub(crate) fn forward_into(
+        &self,
+        input: &Volume,
+        out: &mut Volume,
+        first: usize,
+        ep: Epilogue,
+    ) -> Result<(), KernelError> {
         if input.c != self.ci
             || out.c != self.co
             || out.cs != self.co_pad
-            || (out.d, out.h, out.w) != (input.d, input.h, input.w)
+            || (out.h, out.w) != (input.h, input.w)
+            || first + input.d > out.d
             || input.pad_d < self.kd / 2
             || input.pad_hw < 1
             || out.d == 0
             || out.h == 0
             || out.w == 0
         {
-            return Err(KernelError::Shape {
-                what: format!("{}: input/output", self.name),
-                expected: format!(
-                    "input c={} (padding ≥ 1), output of the same grid, c={} cs={}",
-                    self.ci, self.co, self.co_pad
-                ),
-                got: format!("input {:?}, output {:?} cs={}", input.dims(), out.dims(), out.cs),
-            });
+            return Err(self.shape_error(input, out));
         }
         check_residual(out, &ep, &self.name)?;
         // Transform points and outputs of a tile along depth.
         let (tz_n, mz) = if self.kd == 3 { (TZ, MZ) } else { (1, 1) };
         let points = points(self.kd);
-        let (td, th, tw) = (out.d.div_ceil(mz), out.h.div_ceil(MY), out.w.div_ceil(MY));
+        let (td, th, tw) = (input.d.div_ceil(mz), out.h.div_ceil(MY), out.w.div_ceil(MY));
         let cs_in = input.cs;
         let mr = self.isa.mr_for(self.nr);
         // Tiles per block: V and M of the block within BLOCK_BYTES, a whole number of
@@ -195,7 +216,8 @@ impl Winograd3d {
         let in_geom = input.geom();
         let out_geom = out.geom();
         let out_ptr = SyncPtr(out.data.as_mut_ptr());
-        let (od, oh, ow, ocs) = (out.d, out.h, out.w, out.cs);
+        // `od` output planes of the tile grid, written from plane `first` of `out` on.
+        let (od, oh, ow, ocs) = (input.d, out.h, out.w, out.cs);
         let lim = (
             (input.d + input.pad_d) as isize,
             (input.h + input.pad_hw) as isize,
@@ -317,7 +339,7 @@ impl Winograd3d {
                                 continue;
                             }
                             let r = &s.r1[zo * oline..zo * oline + n];
-                            let off = out_geom.offset(z as isize, y as isize, ox0 as isize);
+                            let off = out_geom.offset((first + z) as isize, y as isize, ox0 as isize);
                             // SAFETY: positions ox0 … ox1 of output row (z, y) are interior and
                             // belong to this task's tiles only (tasks split the tile grid).
                             let dst = unsafe { std::slice::from_raw_parts_mut(out_ptr.get().add(off), n) };
@@ -330,7 +352,7 @@ impl Winograd3d {
                 // The epilogue over the (up to) 2 × 4 output row segments this task wrote.
                 for z in mz * tz..(mz * tz + mz).min(od) {
                     for y in MY * ty..(MY * ty + MY).min(oh) {
-                        let off = out_geom.offset(z as isize, y as isize, ox0 as isize);
+                        let off = out_geom.offset((first + z) as isize, y as isize, ox0 as isize);
                         row_epilogue(isa, out_ptr, (ox1 - ox0) * ocs, ep, off);
                     }
                 }
