@@ -3,7 +3,7 @@
 use crate::{ModelSource, PredictError, Refinement};
 use stereodnn_core::{DisparityMap, ImageRgb, Preset, Readout, View};
 use stereodnn_refine::Estimate;
-use stereodnn_runtime::{Engine, Network, RuntimeError};
+use stereodnn_runtime::{Engine, MemoryPlan, Network, RuntimeError, DEFAULT_MEMORY_BUDGET_BYTES};
 
 /// What runs the network: the pure-Rust runtime ([`Engine`]), or another engine (the binary's
 /// Burn model).
@@ -18,6 +18,15 @@ pub trait DisparityEngine: Send {
         mirrored: bool,
         confident: bool,
     ) -> Result<Estimate, PredictError>;
+
+    /// Plan for at most `bytes` of peak memory, where the engine can trade memory for time (the
+    /// runtime: [`Engine::set_memory_budget`]); others ignore it.
+    fn set_memory_budget(&mut self, _bytes: u64) {}
+
+    /// The memory plan of the last inference, for engines that choose one.
+    fn memory_plan(&self) -> Option<MemoryPlan> {
+        None
+    }
 }
 
 impl DisparityEngine for Engine {
@@ -35,6 +44,14 @@ impl DisparityEngine for Engine {
             (true, false) => plain(self.infer_mirrored(left, right)?),
             (true, true) => self.infer_mirrored_with_confidence(left, right)?,
         })
+    }
+
+    fn set_memory_budget(&mut self, bytes: u64) {
+        Engine::set_memory_budget(self, bytes);
+    }
+
+    fn memory_plan(&self) -> Option<MemoryPlan> {
+        Engine::memory_plan(self)
     }
 }
 
@@ -62,6 +79,7 @@ pub struct Predictor {
     trained_max_disp_px: usize,
     readout: Readout,
     refine: Option<Refinement>,
+    memory_budget: u64,
     label: String,
     name: String,
 }
@@ -113,6 +131,7 @@ impl Predictor {
             trained_max_disp_px,
             readout,
             refine: None,
+            memory_budget: DEFAULT_MEMORY_BUDGET_BYTES,
             label: source.label(),
             name: source.name(),
         }
@@ -157,6 +176,27 @@ impl Predictor {
         }
         self.refine = refine;
         Ok(self)
+    }
+
+    /// This predictor planning for at most `bytes` of peak memory (default
+    /// [`DEFAULT_MEMORY_BUDGET_BYTES`]): the runtime keeps the full-size 3D level's skip whole,
+    /// computing it once, when its estimate fits, and recomputes it otherwise
+    /// ([`stereodnn_runtime::plan_memory`]); the outputs are the same either way.
+    pub fn with_memory_budget(mut self, bytes: u64) -> Self {
+        self.memory_budget = bytes;
+        self.engine.set_memory_budget(bytes);
+        self
+    }
+
+    /// The memory budget the engine plans for.
+    pub fn memory_budget(&self) -> u64 {
+        self.memory_budget
+    }
+
+    /// The memory plan of the last prediction (`None` before the first, or for engines without
+    /// one).
+    pub fn memory_plan(&self) -> Option<MemoryPlan> {
+        self.engine.memory_plan()
     }
 
     /// The model in one line for messages (name, and where its card is for a bundled model).
@@ -294,6 +334,29 @@ mod tests {
             assert_eq!(confidence.len(), 48 * 24);
             assert!(confidence.iter().all(|c| (0.0..=1.0 + 1e-6).contains(c)), "{refine:?}");
         }
+    }
+
+    #[test]
+    fn the_memory_budget_picks_the_plan_not_the_map() {
+        let source = ModelSource::resolve(Some("tiny-synth-v6")).unwrap();
+        let mut img = ImageRgb::filled(64, 32, [0.5; 3]).unwrap();
+        for y in 0..32 {
+            for x in 0..64 {
+                img.set(1, x, y, (((x * 7 + y * 3) % 11) as f32) / 10.0);
+            }
+        }
+        let shifted = img.mirrored();
+        let mut maps = Vec::new();
+        for budget in [0, u64::MAX] {
+            let mut p =
+                Predictor::runtime(&source, Some(16), Readout::DEFAULT).unwrap().with_memory_budget(budget);
+            assert_eq!((p.memory_budget(), p.memory_plan()), (budget, None));
+            maps.push(p.predict(&img, &shifted).unwrap());
+            let plan = p.memory_plan().unwrap();
+            assert_eq!(plan.budget_bytes, budget);
+            assert_eq!(plan.computes_level0_once(), budget == u64::MAX, "{plan:?}");
+        }
+        assert_eq!(maps[0], maps[1]);
     }
 
     #[test]

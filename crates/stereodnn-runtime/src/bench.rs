@@ -33,8 +33,10 @@ pub struct InferenceTiming {
     pub effective_gflops: f64,
     /// Bytes of the engine's workspace.
     pub workspace_bytes: u64,
-    /// [`estimate_peak_bytes`] for this request.
+    /// [`estimate_peak_bytes`] for this request, in the plan the engine ran.
     pub estimated_peak_bytes: u64,
+    /// The plan the engine ran ([`crate::MemoryPlan`]).
+    pub memory_plan: Option<crate::MemoryPlan>,
     /// Peak resident memory of the process during the timed runs (Linux `VmHWM` after resetting it;
     /// `None` where unavailable). Includes everything else the process holds.
     pub peak_rss_bytes: Option<u64>,
@@ -89,7 +91,11 @@ pub fn time_inference(
         macs,
         effective_gflops: 2.0 * macs as f64 / (median_ms * 1e-3) / 1e9,
         workspace_bytes: engine.workspace_bytes() as u64,
-        estimated_peak_bytes: estimate_peak_bytes(net.preset(), net.max_disp(), height, width)?,
+        memory_plan: engine.memory_plan(),
+        estimated_peak_bytes: match engine.memory_plan() {
+            Some(plan) => plan.peak_bytes,
+            None => estimate_peak_bytes(net.preset(), net.max_disp(), height, width)?,
+        },
         peak_rss_bytes: peak,
         isa: net.isa(),
         threads: rayon::current_num_threads(),

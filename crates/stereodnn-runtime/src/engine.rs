@@ -13,19 +13,26 @@
 //!   channels-last `Hp × Wp × D` volume of the ML-argmax and its hidden maps) and the disparity.
 //!
 //! # Memory
-//! Level 0 is never held whole (with 32 channels it is 0.66 GB a volume at 640 × 480, D = 128,
-//! where its two volumes were 1.3 GB of the 2.2 GB peak): it is run in slabs of a few planes
-//! (`stereodnn_kernels::volume` docs), twice. The encoder pass
-//! streams each slab of the first layer's output through conv_b into conv_c, which writes its
-//! planes of `x_0`; the decoder pass computes the same slabs again (bit-identical: the same
-//! kernels on the same planes) for the skip `b_0`, adds the transposed conv of `u_1` into them in
-//! place, and feeds each to the upsampler, which writes its planes of the cost. That costs
-//! conv_b and the first layer's plane sums of level 0 twice, and saves both level-0 volumes.
+//! Level 0's first-layer output is never held whole (with 32 channels a level-0 volume is 0.66 GB
+//! at 640 × 480, D = 128, where its two volumes were 1.3 GB of the 2.2 GB peak): level 0 runs in
+//! slabs of a few planes (`stereodnn_kernels::volume` docs). The encoder pass streams each slab of
+//! the first layer's output through conv_b into conv_c, which writes its planes of `x_0`; the
+//! decoder pass adds the transposed conv of `u_1` into the skip `b_0` (conv_b's output) in place
+//! and feeds it to the upsampler, which writes its planes of the cost.
+//!
+//! How much of `b_0` is held between the passes is chosen per input size against a memory budget
+//! ([`MemoryPlan`], [`plan_memory`]; default [`DEFAULT_MEMORY_BUDGET_BYTES`]): the planes kept
+//! (`0 .. kept`, whole slabs) are written by conv_b straight into one held volume and computed
+//! once; the decoder pass computes the slabs past them again (bit-identical: the same kernels on
+//! the same planes), costing conv_b and the first layer's plane sums twice over those planes. All
+//! kept is the fastest plan (about the unsliced engine's arithmetic; the decoder pass then needs
+//! no slabs of its own), none the least memory; the output is the same bits either way.
 //!
 //! Every other activation is a role of a liveness-based arena (`arena.rs`): buffers
 //! whose live steps do not meet share memory, e.g. `x_0`, then `b_1`, then the cost in one
 //! buffer, and level 2's volumes in the slabs'. The small preset at 640 × 480, D = 128 holds
-//! 0.69 GB of activations (two level-1 volumes, two slabs, the fused layer's maps).
+//! 0.69 GB of activations keeping none of `b_0` (two level-1 volumes, two slabs, the fused
+//! layer's maps), about 1.25 GB keeping it all.
 //! The 4D cost volume of the concat presets is never built.
 
 use rayon::prelude::*;
@@ -76,14 +83,18 @@ struct LevelRoles {
     u: usize,
 }
 
-/// Arena roles of level 0 when it runs in slabs (`S ≥ 1`), per pass (encoder, decoder).
+/// Arena roles of level 0 when it runs in slabs (`S ≥ 1`), per pass (encoder, decoder); a pass
+/// without slabs of its own (all its planes in the kept skip) has none.
 #[derive(Clone, Copy, Debug)]
 struct SlabRoles {
     /// The first layer's planes of the slab and its halo.
-    a: [usize; 2],
+    a: [Option<usize>; 2],
     /// conv_b's planes of the slab, its front padding holding the plane before; in the decoder
     /// they become the decoder's output in place.
-    b: [usize; 2],
+    b: [Option<usize>; 2],
+    /// conv_b's output planes `0 .. kept` (the skip `b_0`), written by the encoder pass and read
+    /// by the decoder's, which turns them into `u_0` in place.
+    kept: Option<usize>,
 }
 
 /// The arena roles of one inference.
@@ -163,6 +174,12 @@ struct Plan {
     planes: usize,
     /// Planes of one level-0 slab (`S ≥ 1`).
     slab: usize,
+    /// Level-0 planes the decoder pass reads, `0 .. read` (a multiple of the slab; the planes
+    /// past D/2 have no output below D).
+    read: usize,
+    /// Planes of the skip `b_0` kept from the encoder pass, `0 .. kept` (a multiple of the slab,
+    /// at most `read`): the decoder pass recomputes the slabs of `kept .. read` only.
+    kept: usize,
     steps: Steps,
     roles: Roles,
     arena: ArenaPlan,
@@ -170,9 +187,50 @@ struct Plan {
     deconv_row: usize,
 }
 
+/// Level-0 planes the decoder pass reads: the slabs of `slab` planes that start at or below D/2
+/// (`P` planes in all; without stages, none: level 0 has no decoder pass).
+fn decoder_planes(stages: usize, planes: usize, slab: usize, max_disp: usize) -> usize {
+    if stages == 0 {
+        return 0;
+    }
+    planes.min((max_disp.div_ceil(2) / slab + 1) * slab)
+}
+
 impl Plan {
-    /// The plan for `height × width` inputs, level 0 in slabs of at most `most_slab` planes.
-    fn new(net: &Network, height: usize, width: usize, most_slab: usize) -> Result<Plan, RuntimeError> {
+    /// The plan for `height × width` inputs that keeps the most of level 0's skip (in whole
+    /// slabs) within `budget` bytes ([`Plan::peak_bytes`]); if none that keeps some fits, the
+    /// one keeping none.
+    /// `kept` forces a number of kept planes instead (tests).
+    fn choose(
+        net: &Network,
+        (height, width): (usize, usize),
+        most_slab: usize,
+        budget: u64,
+        kept: Option<usize>,
+    ) -> Result<Plan, RuntimeError> {
+        let least = Plan::new(net, height, width, most_slab, 0)?;
+        if let Some(kept) = kept {
+            return Plan::new(net, height, width, most_slab, kept.min(least.read));
+        }
+        // The most kept planes first: each kept slab spares the decoder pass its recomputation.
+        for kept in (1..=least.read / least.slab.max(1)).rev().map(|n| n * least.slab) {
+            let plan = Plan::new(net, height, width, most_slab, kept)?;
+            if plan.peak_bytes(net) <= budget {
+                return Ok(plan);
+            }
+        }
+        Ok(least)
+    }
+
+    /// The plan for `height × width` inputs, level 0 in slabs of at most `most_slab` planes, its
+    /// skip's planes `0 .. kept` kept (rounded down to whole slabs, at most the planes read).
+    fn new(
+        net: &Network,
+        height: usize,
+        width: usize,
+        most_slab: usize,
+        kept: usize,
+    ) -> Result<Plan, RuntimeError> {
         if height == 0 || width == 0 {
             return Err(RuntimeError::BadSize(format!("{width}x{height}: images must not be empty")));
         }
@@ -184,6 +242,11 @@ impl Plan {
         // Level 0 in slabs of `slab` planes; without stages the middle convs run at level 0 and
         // it is held whole (one "slab" of every plane).
         let slab = if s_count == 0 { planes } else { slab_planes(planes, most_slab) };
+        let read = decoder_planes(s_count, planes, slab, net.max_disp());
+        let kept = kept.min(read) / slab * slab;
+        // Which passes run slabs of their own: the encoder's past the kept planes, the decoder's
+        // unless the kept planes are all it reads.
+        let (enc_slabs, dec_slabs) = (kept < planes, kept < read);
         // Channels of stage s's level (the last entry: the coarsest, the middle convs').
         let widths: Vec<usize> =
             t.down.iter().map(|s| s.conv_b.channels_out).chain([t.mid[1].channels_out]).collect();
@@ -225,7 +288,7 @@ impl Plan {
         } else if s_count == 0 {
             [Some(role(corr_slab, enc0, enc0)), None]
         } else {
-            [Some(role(corr_slab, enc0, enc0)), Some(role(corr_slab, dec0, dec0))]
+            [Some(role(corr_slab, enc0, enc0)), dec_slabs.then(|| role(corr_slab, dec0, dec0))]
         };
         let mut x = Vec::new();
         let mut levels = Vec::new();
@@ -241,9 +304,12 @@ impl Plan {
             let conv_b0 = &net.down[0].conv_b;
             let a0 = vol((slab, h, w, widths[0], first_cs, 1, 1));
             let b0 = vol((slab, h, w, widths[0], conv_b0.out_cs(), 1, 1));
+            let held = vol((kept, h, w, widths[0], conv_b0.out_cs(), 1, 1));
             slabs = Some(SlabRoles {
-                a: [role(a0, enc0, enc0), role(a0, dec0, dec0)],
-                b: [role(b0, enc0, enc0), role(b0, dec0, dec0)],
+                // The encoder pass always runs the first layer in slabs.
+                a: [Some(role(a0, enc0, enc0)), dec_slabs.then(|| role(a0, dec0, dec0))],
+                b: [enc_slabs.then(|| role(b0, enc0, enc0)), dec_slabs.then(|| role(b0, dec0, dec0))],
+                kept: (kept > 0).then(|| role(held, enc0, dec0)),
             });
             for (s, st) in net.down.iter().enumerate() {
                 let (d2, h2, w2) = grid(s + 1);
@@ -286,6 +352,8 @@ impl Plan {
             wp,
             planes,
             slab,
+            read,
+            kept,
             steps,
             roles: roles_ids,
             arena: ArenaPlan::new(roles),
@@ -307,11 +375,30 @@ impl Plan {
             + mass_len
             + rayon::current_num_threads() * self.deconv_row
     }
+
+    /// Estimated peak bytes of one inference ([`estimate_peak_bytes`]): the workspace, the
+    /// images' own copies (input pair, disparity map), the packed weights and the kernels'
+    /// per-call buffers.
+    fn peak_bytes(&self, net: &Network) -> u64 {
+        let io = 2 * 3 * self.height * self.width + 2 * self.height * self.width;
+        ((self.floats(net) + io) * 4 + net.weight_bytes() + transient_bytes()) as u64
+    }
+
+    fn memory_plan(&self, net: &Network, budget: u64) -> MemoryPlan {
+        MemoryPlan {
+            skip_planes_kept: self.kept,
+            skip_planes_read: self.read,
+            peak_bytes: self.peak_bytes(net),
+            budget_bytes: budget,
+        }
+    }
 }
 
 /// All buffers of one input size.
 struct Workspace {
     plan: Plan,
+    /// The plan's memory, as [`plan_memory`] reports it.
+    memory: MemoryPlan,
     arena: Arena,
     fused: Option<FusedScratch>,
     disparity: Vec<f32>,
@@ -320,20 +407,21 @@ struct Workspace {
 }
 
 impl Workspace {
-    fn new(net: &Network, height: usize, width: usize, most_slab: usize) -> Result<Workspace, RuntimeError> {
-        let plan = Plan::new(net, height, width, most_slab)?;
+    fn new(net: &Network, plan: Plan, budget: u64) -> Workspace {
+        let (height, width) = (plan.height, plan.width);
         let fused = match &net.first {
             First::Concat { conv, .. } => Some(conv.alloc_scratch(plan.hp / 2, plan.wp / 2)),
             First::Correlation(_) => None,
         };
         let mass_len = if net.aggregator.is_empty() { height * width } else { 0 };
-        Ok(Workspace {
+        Workspace {
             arena: Arena::new(plan.arena.clone()),
             fused,
             disparity: vec![0.0; height * width],
             mass: vec![0.0; mass_len],
+            memory: plan.memory_plan(net, budget),
             plan,
-        })
+        }
     }
 
     fn bytes(&self) -> usize {
@@ -342,19 +430,102 @@ impl Workspace {
     }
 }
 
+/// The memory budget an [`Engine`] plans for unless told otherwise
+/// ([`Engine::set_memory_budget`]): 1 GB (10⁹ bytes; the peak resident memory of a whole
+/// `stereodnn infer` is the estimate plus about 30 MB).
+pub const DEFAULT_MEMORY_BUDGET_BYTES: u64 = 1_000_000_000;
+
+/// How an inference runs level 0 (the full-size 3D level), chosen per input size against a
+/// memory budget, and its estimated peak memory.
+///
+/// Level 0 always runs in slabs of a few planes. Its skip `b_0` (conv_b's output, 0.66 GB for
+/// the small preset at 640 × 480, D = 128) is needed twice, by the encoder and by the decoder: the
+/// planes of it that are kept from the encoder pass are computed once, the others (whole slabs)
+/// are computed again by the decoder pass (the first 3D layer and conv_b over the same planes:
+/// the same bits). Keeping every plane the decoder reads is the fastest plan; keeping none needs
+/// the least memory. Which plan runs never changes the output.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct MemoryPlan {
+    /// Planes of the skip kept from the encoder pass (`0 ..= skip_planes_read`).
+    pub skip_planes_kept: usize,
+    /// Planes of the skip the decoder reads (0 for networks without an encoder-decoder).
+    pub skip_planes_read: usize,
+    /// Estimated peak bytes of one inference with this plan ([`estimate_peak_bytes`]).
+    pub peak_bytes: u64,
+    /// The budget the plan was chosen under.
+    pub budget_bytes: u64,
+}
+
+impl MemoryPlan {
+    /// Whether level 0 is computed once: every skip plane the decoder reads is kept.
+    pub fn computes_level0_once(&self) -> bool {
+        self.skip_planes_kept == self.skip_planes_read
+    }
+
+    /// Whether the estimated peak is within the budget.
+    pub fn fits(&self) -> bool {
+        self.peak_bytes <= self.budget_bytes
+    }
+}
+
+/// A budget in the unit it was given in: GB for whole GB (the default), else GiB with at most
+/// two decimals (`--mem-limit-gib 1.5`: `1.5 GiB`).
+fn budget_label(bytes: u64) -> String {
+    if bytes > 0 && bytes.is_multiple_of(1_000_000_000) {
+        return format!("{} GB", bytes / 1_000_000_000);
+    }
+    let s = format!("{:.2}", bytes as f64 / (1u64 << 30) as f64);
+    let s = s.trim_end_matches('0').trim_end_matches('.');
+    format!("{s} GiB")
+}
+
+impl std::fmt::Display for MemoryPlan {
+    /// The plan in a phrase, e.g. "level 0 in slabs, its skip recomputed, to stay under 1 GB".
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let (kept, read, budget) =
+            (self.skip_planes_kept, self.skip_planes_read, budget_label(self.budget_bytes));
+        if read == 0 {
+            write!(f, "no level-0 skip")
+        } else if kept == read {
+            write!(f, "level 0's skip kept whole, within the {budget} budget")
+        } else if !self.fits() {
+            write!(f, "level 0 in slabs, its skip recomputed, over the {budget} budget")
+        } else if kept == 0 {
+            write!(f, "level 0 in slabs, its skip recomputed, to stay under {budget}")
+        } else {
+            write!(f, "level 0 in slabs, {kept} of its {read} skip planes kept, to stay under {budget}")
+        }
+    }
+}
+
+/// The plan an [`Engine`] with memory budget `budget_bytes` runs one inference of `preset`
+/// (max disparity `max_disp`) at `height × width` with: the one keeping the most of level 0's
+/// skip within the budget, or the least memory if none fits (then
+/// [`MemoryPlan::fits`] is false: refuse the request if the budget is a hard limit).
+pub fn plan_memory(
+    preset: Preset,
+    max_disp: usize,
+    height: usize,
+    width: usize,
+    budget_bytes: u64,
+) -> Result<MemoryPlan, RuntimeError> {
+    let net = Network::zeros(preset, max_disp, Isa::detect())?;
+    let plan = Plan::choose(&net, (height, width), SLAB_PLANES, budget_bytes, None)?;
+    Ok(plan.memory_plan(&net, budget_bytes))
+}
+
 /// Estimated peak bytes of the runtime for one inference of `preset` (max disparity `max_disp`) at
-/// `height × width`: the workspace plus the packed weights (both exact for this CPU's kernels), plus
-/// the input/output images' own copies. Use it to refuse requests that would not fit in memory.
+/// `height × width` by an engine with the default budget ([`DEFAULT_MEMORY_BUDGET_BYTES`]; any
+/// budget: [`plan_memory`]): the workspace plus the packed weights (both exact for this CPU's
+/// kernels), plus the input/output images' own copies. Use it to refuse requests that would not
+/// fit in memory.
 pub fn estimate_peak_bytes(
     preset: Preset,
     max_disp: usize,
     height: usize,
     width: usize,
 ) -> Result<u64, RuntimeError> {
-    let net = Network::zeros(preset, max_disp, Isa::detect())?;
-    let plan = Plan::new(&net, height, width, SLAB_PLANES)?;
-    let io = 2 * 3 * height * width + 2 * height * width;
-    Ok(((plan.floats(&net) + io) * 4 + net.weight_bytes() + transient_bytes()) as u64)
+    Ok(plan_memory(preset, max_disp, height, width, DEFAULT_MEMORY_BUDGET_BYTES)?.peak_bytes)
 }
 
 /// The kernels' per-call buffers beyond the workspace: each rayon worker's Winograd blocks.
@@ -368,12 +539,16 @@ pub struct Engine {
     ws: Option<Workspace>,
     /// Most planes of a level-0 slab ([`SLAB_PLANES`]; tests lower it to run many slabs).
     most_slab: usize,
+    /// The memory budget the plans are chosen under ([`plan_memory`]).
+    budget: u64,
+    /// Planes of level 0's skip to keep whatever the budget (tests).
+    kept: Option<usize>,
 }
 
 impl Engine {
     /// Wrap a loaded network.
     pub fn new(net: Network) -> Engine {
-        Engine { net, ws: None, most_slab: SLAB_PLANES }
+        Engine { net, ws: None, most_slab: SLAB_PLANES, budget: DEFAULT_MEMORY_BUDGET_BYTES, kept: None }
     }
 
     /// Load a weights file (see [`Network::load`]).
@@ -386,14 +561,52 @@ impl Engine {
         &self.net
     }
 
-    /// Allocate the workspace for `height × width` inputs (done by the first inference otherwise).
+    /// Allocate the workspace for `height × width` inputs (done by the first inference otherwise),
+    /// its plan chosen under the memory budget.
     pub fn prepare(&mut self, height: usize, width: usize) -> Result<(), RuntimeError> {
         let same = self.ws.as_ref().is_some_and(|w| (w.plan.height, w.plan.width) == (height, width));
         if !same {
             self.ws = None; // free the old one first
-            self.ws = Some(Workspace::new(&self.net, height, width, self.most_slab)?);
+            let plan = Plan::choose(&self.net, (height, width), self.most_slab, self.budget, self.kept)?;
+            self.ws = Some(Workspace::new(&self.net, plan, self.budget));
         }
         Ok(())
+    }
+
+    /// Plan for at most `bytes` of peak memory ([`plan_memory`]; default
+    /// [`DEFAULT_MEMORY_BUDGET_BYTES`]): a larger budget lets level 0 be computed once, a
+    /// smaller one recomputes it in part or whole. Over budget even at the least, the engine
+    /// still runs (refusing is the caller's choice). Takes effect at the next input size, or now
+    /// if it changes the current one's plan.
+    pub fn set_memory_budget(&mut self, bytes: u64) {
+        self.budget = bytes;
+        let replan = self.ws.as_ref().is_some_and(|w| {
+            let plan =
+                Plan::choose(&self.net, (w.plan.height, w.plan.width), self.most_slab, bytes, self.kept);
+            plan.map_or(true, |p| p.kept != w.plan.kept)
+        });
+        if replan {
+            self.ws = None;
+        } else if let Some(w) = &mut self.ws {
+            w.memory.budget_bytes = bytes;
+        }
+    }
+
+    /// This engine with [`Engine::set_memory_budget`].
+    pub fn with_memory_budget(mut self, bytes: u64) -> Engine {
+        self.set_memory_budget(bytes);
+        self
+    }
+
+    /// The memory budget plans are chosen under.
+    pub fn memory_budget(&self) -> u64 {
+        self.budget
+    }
+
+    /// The plan of the current workspace (`None` before the first inference or
+    /// [`Engine::prepare`]).
+    pub fn memory_plan(&self) -> Option<MemoryPlan> {
+        self.ws.as_ref().map(|w| w.memory)
     }
 
     /// Run level 0 in slabs of at most `planes` planes (even; tests: many slabs at small sizes).
@@ -401,6 +614,14 @@ impl Engine {
     pub(crate) fn set_most_slab_planes(&mut self, planes: usize) {
         assert!(planes >= 2 && planes.is_multiple_of(2), "slabs of {planes} planes");
         self.most_slab = planes;
+        self.ws = None;
+    }
+
+    /// Keep `planes` planes of level 0's skip (rounded down to whole slabs, at most those the
+    /// decoder reads) whatever the budget; `None`: as the budget allows (tests).
+    #[cfg(test)]
+    pub(crate) fn set_kept_skip_planes(&mut self, planes: Option<usize>) {
+        self.kept = planes;
         self.ws = None;
     }
 
@@ -685,7 +906,7 @@ fn run(
     view: View,
 ) -> Result<(), RuntimeError> {
     let mut prof = Profile::new();
-    let Workspace { plan, arena, fused, disparity, mass } = ws;
+    let Workspace { plan, arena, fused, disparity, mass, .. } = ws;
     let (r, steps) = (&plan.roles, plan.steps);
     let (height, width) = (plan.height, plan.width);
     arena.at(Steps::LOAD);
@@ -722,19 +943,35 @@ fn run(
         (None, Some(ml)) => (ml[0], false),
         _ => return Err(mismatch()),
     };
+    let kept = plan.kept;
     if let Some(slabs) = r.slabs {
         // Level 0's encoder pass: slab by slab, the first layer's planes (and halo) → conv_b →
-        // conv_c's planes of x_0. conv_c reads the plane before each slab: the b slab's front
-        // padding holds it (zero before the first).
+        // conv_c's planes of x_0. conv_b writes the kept planes into the held skip, the others
+        // into the b slab; conv_c reads the plane before each slab: the held skip has it, and
+        // the b slab's front padding (the previous slab's last plane, zero before the first).
         let conv_b = &net.down[0].conv_b;
         let conv_c = &net.down[0].conv_c;
-        arena.one(slabs.b[0]).zero_plane(-1);
+        let a0 = slabs.a[0].ok_or_else(mismatch)?;
         for p0 in (0..planes).step_by(k) {
-            first_layer_planes(net, view, fused, arena, r, (slabs.a[0], r.corr[0]), p0, planes)?;
-            let [a0, b0, x0] = arena.get([slabs.a[0], slabs.b[0], r.x[0]]);
-            conv3(conv_b, a0, b0)?;
-            conv_c.forward_planes(b0, p0 as isize, x0, p0 / 2..(p0 + k) / 2, Epilogue::ELU)?;
-            b0.copy_plane(k as isize - 1, -1);
+            first_layer_planes(net, view, fused, arena, r, (a0, r.corr[0]), p0, planes)?;
+            let x_planes = p0 / 2..(p0 + k) / 2;
+            if p0 < kept {
+                let [a, held, x0] = arena.get([a0, slabs.kept.ok_or_else(mismatch)?, r.x[0]]);
+                conv_b.forward_planes(a, p0 as isize, held, p0..p0 + k, Epilogue::ELU)?;
+                conv_c.forward_planes(held, 0, x0, x_planes, Epilogue::ELU)?;
+                continue;
+            }
+            let b0 = slabs.b[0].ok_or_else(mismatch)?;
+            if p0 == 0 {
+                arena.one(b0).zero_plane(-1);
+            } else if p0 == kept {
+                let [held, b] = arena.get([slabs.kept.ok_or_else(mismatch)?, b0]);
+                b.copy_plane_from(-1, held, kept as isize - 1);
+            }
+            let [a, b, x0] = arena.get([a0, b0, r.x[0]]);
+            conv3(conv_b, a, b)?;
+            conv_c.forward_planes(b, p0 as isize, x0, x_planes, Epilogue::ELU)?;
+            b.copy_plane(k as isize - 1, -1);
         }
         prof.step("level 0 (encoder pass)");
         for s in 1..s_count {
@@ -776,27 +1013,40 @@ fn run(
     }
     arena.at(steps.dec0());
     if let Some(slabs) = r.slabs {
-        // Level 0's decoder pass: each slab's first-layer planes → conv_b (the skip b_0) → the
-        // deconv of u_1 added in place (u_0) → the upsampler. The upsampler's plane j reads u_0's
-        // planes j and j + 1, so each slab emits the planes before its last (its front padding
-        // holds the previous slab's last plane), and the last slab the rest.
+        // Level 0's decoder pass: the skip b_0 (the held planes, then each slab's first-layer
+        // planes → conv_b) → the deconv of u_1 added in place (u_0) → the upsampler. The
+        // upsampler's plane j reads u_0's planes j and j + 1, so each run of planes emits the
+        // planes before its last (a slab's front padding holds the plane before it), and the
+        // last the rest. Planes past `plan.read` are read by no output plane below D.
         let conv_b = &net.down[0].conv_b;
         let u1 = if s_count == 1 { r.mid[1] } else { r.levels[0].u };
-        arena.one(slabs.b[1]).zero_plane(-1);
-        for p0 in (0..planes).step_by(k) {
-            if p0 > d.div_ceil(2) {
-                break; // the rest of u_0 is read by no output plane below D (the planes past D/2)
-            }
-            first_layer_planes(net, view, fused, arena, r, (slabs.a[1], r.corr[1]), p0, planes)?;
-            let [a0, b0, u1, scratch, target] =
-                arena.get([slabs.a[1], slabs.b[1], u1, r.up_scratch, target_role]);
-            conv3(conv_b, a0, b0)?;
-            net.up[0].forward_planes_skip(u1, b0, p0)?;
-            let end = if p0 + k == planes { planes } else { p0 + k - 1 };
-            let jd = UpsamplerPlanes { first: p0, total: planes, jd: p0.saturating_sub(1)..end };
+        let ends = |p0: usize, n: usize| if p0 + n == planes { planes } else { p0 + n - 1 };
+        if let Some(held) = slabs.kept {
+            let [u1, held, scratch, target] = arena.get([u1, held, r.up_scratch, target_role]);
+            net.up[0].forward_planes_skip(u1, held, 0)?;
+            let jd = UpsamplerPlanes { first: 0, total: planes, jd: 0..ends(0, kept) };
             let (target, dst, crop) = upsampler_target(plan, d, target, flat);
-            net.upsampler.forward_planes(b0, &jd, scratch, crop, target, dst)?;
-            b0.copy_plane(k as isize - 1, -1);
+            net.upsampler.forward_planes(held, &jd, scratch, crop, target, dst)?;
+        }
+        if kept < plan.read {
+            let (a0, b0) = (slabs.a[1].ok_or_else(mismatch)?, slabs.b[1].ok_or_else(mismatch)?);
+            match slabs.kept {
+                Some(held) => {
+                    let [held, b] = arena.get([held, b0]);
+                    b.copy_plane_from(-1, held, kept as isize - 1);
+                }
+                None => arena.one(b0).zero_plane(-1),
+            }
+            for p0 in (kept..plan.read).step_by(k) {
+                first_layer_planes(net, view, fused, arena, r, (a0, r.corr[1]), p0, planes)?;
+                let [a, b, u1, scratch, target] = arena.get([a0, b0, u1, r.up_scratch, target_role]);
+                conv3(conv_b, a, b)?;
+                net.up[0].forward_planes_skip(u1, b, p0)?;
+                let jd = UpsamplerPlanes { first: p0, total: planes, jd: p0.saturating_sub(1)..ends(p0, k) };
+                let (target, dst, crop) = upsampler_target(plan, d, target, flat);
+                net.upsampler.forward_planes(b, &jd, scratch, crop, target, dst)?;
+                b.copy_plane(k as isize - 1, -1);
+            }
         }
         prof.step("level 0 (decoder pass)");
     } else {

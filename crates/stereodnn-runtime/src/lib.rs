@@ -30,9 +30,9 @@
 //!    ([`stereodnn_kernels::first_layer`]): the 4D concat volume is never built. Correlation
 //!    presets build their one-channel volume directly, a few planes at a time.
 //! 4. 3D encoder-decoder ([`stereodnn_kernels::conv::Conv`], [`stereodnn_kernels::conv::Deconv3d`]
-//!    with fused ELU / skip-add-ELU). Its full-size level (the first layer's output and conv_b's
-//!    skip) runs in slabs of a few planes, once for the encoder and again for the decoder, and
-//!    is never held whole ([`engine`] docs, "Memory").
+//!    with fused ELU / skip-add-ELU). Its full-size level runs in slabs of a few planes; its skip
+//!    (conv_b's output) is kept for the decoder as far as the memory budget allows and the rest
+//!    recomputed ([`MemoryPlan`]; [`engine`] docs, "Memory").
 //! 5. Upsampler ([`stereodnn_kernels::conv::Upsampler`]) written cropped into the cost, then soft
 //!    argmax ([`engine::soft_argmax`], over all planes as the paper and training do, or around the
 //!    peak: [`Network::with_readout`]; the same pass gives the window's probability mass, the
@@ -40,8 +40,8 @@
 //!    ML-argmax convolutions; disparity cropped to the input size.
 //!
 //! Every buffer is allocated once per input size and reused ([`Engine`]), buffers that are never
-//! live together sharing memory (a liveness-based arena); [`estimate_peak_bytes`] predicts the
-//! memory of a request without allocating it.
+//! live together sharing memory (a liveness-based arena); [`plan_memory`] and
+//! [`estimate_peak_bytes`] predict the plan and memory of a request without allocating it.
 #![deny(missing_docs)]
 
 mod arena;
@@ -57,7 +57,7 @@ mod tests_stream;
 #[cfg(test)]
 pub(crate) mod testutil;
 
-pub use engine::{estimate_peak_bytes, Engine, View};
+pub use engine::{estimate_peak_bytes, plan_memory, Engine, MemoryPlan, View, DEFAULT_MEMORY_BUDGET_BYTES};
 pub use error::RuntimeError;
 pub use net::{Network, Preset, Readout};
 pub use stereodnn_kernels::{Isa, Volume};

@@ -1,7 +1,9 @@
-//! The engine runs level 0 in slabs, twice, and shares buffers through the arena; these tests
-//! check that it computes bit for bit what the whole-volume pipeline computes (every activation
-//! its own buffer, level 0 held whole: the engine as it was before), for every preset, both
-//! views, both readouts and several slab sizes, frame after frame through one workspace.
+//! The engine runs level 0 in slabs, keeping as much of its skip as the memory budget allows and
+//! recomputing the rest, and shares buffers through the arena; these tests check that it
+//! computes bit for bit what the whole-volume pipeline computes (every activation its own buffer,
+//! level 0 held whole: the engine as it was before), for every preset, both views, both
+//! readouts, several slab sizes and every number of kept planes, frame after frame through one
+//! workspace; and that the plan follows the budget.
 
 use stereodnn_core::ImageRgb;
 use stereodnn_kernels::conv::{Epilogue, Strided};
@@ -10,7 +12,7 @@ use stereodnn_kernels::soft_argmax;
 use stereodnn_kernels::volume::{round_up, Volume, VolumeShape};
 use stereodnn_kernels::Isa;
 
-use crate::engine::{load_image, tower, Engine, View};
+use crate::engine::{load_image, plan_memory, tower, Engine, MemoryPlan, View};
 use crate::net::{First, Network, Preset, Readout};
 use crate::tests_net::{image, random_weights, to_safetensors};
 
@@ -140,7 +142,8 @@ fn bits(v: &[f32]) -> Vec<u32> {
     v.iter().map(|x| x.to_bits()).collect()
 }
 
-/// One preset: the engine, level 0 in slabs of every allowed size, against the whole volumes.
+/// One preset: the engine, level 0 in slabs of every allowed size and its skip kept in part,
+/// whole or not at all, against the whole volumes.
 fn streamed_equals_whole(preset: Preset) {
     // P = 12 (S = 2) or 16 (S = 4) planes, more than D/2 needs: the decoder pass stops early.
     let (height, width, max_disp) = if preset.stages() >= 4 { (19, 29, 10) } else { (13, 21, 18) };
@@ -161,17 +164,26 @@ fn streamed_equals_whole(preset: Preset) {
         for most in [2, 4, 8] {
             let mut engine = Engine::new(net.clone());
             engine.set_most_slab_planes(most);
-            // Left, right, left again: what one frame leaves in the shared buffers must not reach
-            // the next.
-            for (i, view) in [View::Left, View::Right, View::Left].into_iter().enumerate() {
-                let got = engine.infer_view(&left, &right, view).unwrap();
-                assert_eq!(
-                    bits(got.values_px()),
-                    want[i % 2],
-                    "{preset} {readout:?} {view:?} (frame {i}), slabs of at most {most} planes"
-                );
-            }
+            engine.prepare(height, width).unwrap();
+            let read = engine.memory_plan().unwrap().skip_planes_read;
             slab_sizes.push(engine.slab_planes());
+            // Every number of kept planes, none to all (the budget's choice among them).
+            let slab = engine.slab_planes().unwrap();
+            for kept in (0..=read).step_by(slab.max(1)) {
+                engine.set_kept_skip_planes(Some(kept));
+                // Left, right, left again: what one frame leaves in the shared buffers must not
+                // reach the next.
+                for (i, view) in [View::Left, View::Right, View::Left].into_iter().enumerate() {
+                    let got = engine.infer_view(&left, &right, view).unwrap();
+                    assert_eq!(
+                        bits(got.values_px()),
+                        want[i % 2],
+                        "{preset} {readout:?} {view:?} (frame {i}), slabs of at most {most} planes, \
+                         {kept} of {read} skip planes kept"
+                    );
+                }
+                assert_eq!(engine.memory_plan().unwrap().skip_planes_kept, kept, "{preset}");
+            }
         }
         if preset.stages() > 0 {
             let expected = if preset.stages() >= 4 { [2, 4, 8] } else { [2, 4, 6] };
@@ -199,4 +211,70 @@ stream_tests! {
     single_tower_streamed_equals_whole_volumes => Preset::SingleTower,
     small_streamed_equals_whole_volumes => Preset::Small,
     tiny_streamed_equals_whole_volumes => Preset::Tiny,
+}
+
+#[test]
+fn the_plan_keeps_as_much_of_the_skip_as_the_budget_allows() {
+    // Small at D = 64, 96 × 160: P = 32 planes in slabs of 8, all read by the decoder.
+    let (preset, max_disp, height, width) = (Preset::Small, 64, 96, 160);
+    let plan = |budget: u64| plan_memory(preset, max_disp, height, width, budget).unwrap();
+    let (least, most) = (plan(0), plan(u64::MAX));
+    assert_eq!((least.skip_planes_kept, least.skip_planes_read), (0, 32));
+    assert!(!least.fits() && !least.computes_level0_once());
+    assert_eq!(most.skip_planes_kept, 32);
+    assert!(most.fits() && most.computes_level0_once());
+    // The whole skip costs at most its own size more (32 planes of 48 × 80 × 32 channels, with
+    // its padding), less what the decoder pass's slabs no longer need.
+    let skip = (34 * 50 * 82 * 32 * 4) as u64;
+    assert!(most.peak_bytes > least.peak_bytes && most.peak_bytes < least.peak_bytes + skip, "{most:?}");
+    // Between the two, the most kept planes whose peak fits; more budget never keeps fewer.
+    let mut last = least;
+    for i in 0..=8 {
+        let budget = least.peak_bytes + (most.peak_bytes - least.peak_bytes) * i / 8;
+        let p = plan(budget);
+        assert!(p.fits(), "{p:?}");
+        assert!(p.skip_planes_kept >= last.skip_planes_kept && p.skip_planes_kept % 8 == 0, "{p:?}");
+        last = p;
+    }
+    // Just under the whole skip, part of it (keeping it all spares the decoder pass its two
+    // slabs, so a plan keeping most of it can need more than keeping all).
+    let part = plan(most.peak_bytes - 1);
+    assert!(0 < part.skip_planes_kept && part.skip_planes_kept < 32 && part.fits(), "{part:?}");
+    assert!(plan(part.peak_bytes - 1).skip_planes_kept < part.skip_planes_kept);
+    assert_eq!(plan(most.peak_bytes).skip_planes_kept, 32);
+    // The engine runs the plan the estimate describes, within its estimate.
+    let net = crate::bench::random_network(preset, max_disp, 5).unwrap();
+    for budget in [0, part.peak_bytes, u64::MAX] {
+        let mut engine = Engine::new(net.clone()).with_memory_budget(budget);
+        engine.prepare(height, width).unwrap();
+        assert_eq!(engine.memory_plan(), Some(plan(budget)), "budget {budget}");
+        assert!(engine.workspace_bytes() as u64 <= plan(budget).peak_bytes);
+    }
+    // A new budget re-plans the current size.
+    let mut engine = Engine::new(net).with_memory_budget(u64::MAX);
+    engine.prepare(height, width).unwrap();
+    engine.set_memory_budget(0);
+    engine.prepare(height, width).unwrap();
+    assert_eq!(engine.memory_plan(), Some(least));
+    engine.set_memory_budget(1);
+    assert_eq!(engine.memory_plan().map(|p| p.budget_bytes), Some(1), "same plan, kept");
+}
+
+#[test]
+fn plans_say_what_they_do() {
+    let plan = |kept: usize, peak: u64, budget: u64| MemoryPlan {
+        skip_planes_kept: kept,
+        skip_planes_read: 64,
+        peak_bytes: peak,
+        budget_bytes: budget,
+    };
+    let (gb, gib) = (1_000_000_000, 1u64 << 30);
+    let says = |kept, peak, budget| plan(kept, peak, budget).to_string();
+    assert_eq!(says(0, 3 * gb / 4, gb), "level 0 in slabs, its skip recomputed, to stay under 1 GB");
+    assert_eq!(says(24, gb - 1, gb), "level 0 in slabs, 24 of its 64 skip planes kept, to stay under 1 GB");
+    assert_eq!(says(64, 3 * gib / 2, 5 * gib / 2), "level 0's skip kept whole, within the 2.5 GiB budget");
+    assert_eq!(
+        says(0, 3 * gib / 2, 3 * gib / 4),
+        "level 0 in slabs, its skip recomputed, over the 0.75 GiB budget"
+    );
 }

@@ -19,7 +19,7 @@ pub struct PairResult {
 }
 
 /// Bytes as a short human number (MiB below 1 GiB, GiB above).
-fn human_bytes(b: u64) -> String {
+pub fn human_bytes(b: u64) -> String {
     let mib = b as f64 / (1u64 << 20) as f64;
     if mib < 1024.0 {
         format!("{mib:.1} MiB")
@@ -38,15 +38,36 @@ pub fn check_mem_limit(limit_gib: Option<f64>) -> Result<()> {
     Ok(())
 }
 
-/// Refuses a request whose estimated peak memory exceeds the limit, naming a way out.
+/// The memory budget the runtime plans for under `--mem-limit-gib` (`limit_gib`): the limit, or
+/// without one [`stereodnn_runtime::DEFAULT_MEMORY_BUDGET_BYTES`] (1 GB), less if less memory is
+/// available. Within it the full-size 3D level's skip is kept whole (computed once); over it, it
+/// is recomputed in slabs.
+pub fn memory_budget(limit_gib: Option<f64>) -> u64 {
+    match limit_gib {
+        Some(g) => (g * (1u64 << 30) as f64) as u64,
+        None => {
+            let available = stereodnn_core::process::available_memory_bytes().unwrap_or(u64::MAX);
+            stereodnn_runtime::DEFAULT_MEMORY_BUDGET_BYTES.min(available)
+        }
+    }
+}
+
+/// Refuses a request whose estimated peak memory, in the plan the predictor's memory budget
+/// picks, exceeds the limit, naming a way out.
 pub fn check_memory(
     predictor: &Predictor,
     height: usize,
     width: usize,
     limit_gib: Option<f64>,
 ) -> Result<()> {
-    let need =
-        stereodnn_runtime::estimate_peak_bytes(predictor.preset(), predictor.max_disp(), height, width)?;
+    let plan = stereodnn_runtime::plan_memory(
+        predictor.preset(),
+        predictor.max_disp(),
+        height,
+        width,
+        predictor.memory_budget(),
+    )?;
+    let need = plan.peak_bytes;
     let (limit, what) = match limit_gib {
         Some(g) => ((g * (1u64 << 30) as f64) as u64, "--mem-limit-gib"),
         None => match stereodnn_core::process::available_memory_bytes() {

@@ -148,7 +148,9 @@ pub fn load(
     readout: Readout,
 ) -> Result<Predictor> {
     match engine {
-        EngineKind::Runtime => Ok(Predictor::runtime(source, max_disp, readout)?),
+        // The default budget, less where less memory is available (`infer --mem-limit-gib` sets it).
+        EngineKind::Runtime => Ok(Predictor::runtime(source, max_disp, readout)?
+            .with_memory_budget(crate::pair::memory_budget(None))),
         #[cfg(feature = "burn")]
         EngineKind::Burn => crate::burn_engine::load(source, max_disp, readout),
         #[cfg(not(feature = "burn"))]

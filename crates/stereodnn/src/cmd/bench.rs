@@ -42,6 +42,11 @@ pub struct Args {
     /// One JSON object per row on stdout.
     #[arg(long)]
     pub json: bool,
+    /// The runtime's memory budget in GiB, as `infer --mem-limit-gib` sets it (default 1 GB, or
+    /// the available memory if less): as much of the full-size 3D level's skip as fits is kept,
+    /// the rest recomputed.
+    #[arg(long)]
+    pub mem_limit_gib: Option<f64>,
     /// The readout timed on every engine (the commands' default unless told).
     #[command(flatten)]
     pub readout: ReadoutArgs,
@@ -288,6 +293,7 @@ pub fn run(args: Args) -> Result<()> {
     if args.repeats == 0 {
         bail!("--repeats must be at least 1");
     }
+    crate::pair::check_mem_limit(args.mem_limit_gib)?;
     #[cfg(feature = "burn")]
     if args.train {
         return run_train(&args);
@@ -326,7 +332,8 @@ pub fn run(args: Args) -> Result<()> {
                 Some(b) => Network::from_bytes(b, None)?,
                 None => random_network(row.preset, row.max_disp)?,
             };
-            let mut engine = Engine::new(net.with_max_disp(row.max_disp)?.with_readout(row.readout));
+            let mut engine = Engine::new(net.with_max_disp(row.max_disp)?.with_readout(row.readout))
+                .with_memory_budget(crate::pair::memory_budget(args.mem_limit_gib));
             let timing =
                 stereodnn_runtime::bench::time_inference(&mut engine, &left, &right, 1, args.repeats)?;
             let refine_ms = match refine {
@@ -365,6 +372,8 @@ pub fn run(args: Args) -> Result<()> {
                 "runtime_gflops": rt.as_ref().map(|t| t.effective_gflops),
                 "runtime_peak_bytes": rt.as_ref().and_then(|t| t.peak_rss_bytes),
                 "runtime_isa": rt.as_ref().map(|t| format!("{:?}", t.isa)),
+                "runtime_memory_plan": rt.as_ref().and_then(|t| t.memory_plan).map(|p| p.to_string()),
+                "runtime_estimated_peak_bytes": rt.as_ref().map(|t| t.estimated_peak_bytes),
                 "refine_ms": refine_ms,
                 "burn_ms": burn.map(|b| b.0),
                 "burn_peak_bytes": burn.and_then(|b| b.1),

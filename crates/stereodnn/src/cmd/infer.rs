@@ -2,8 +2,9 @@
 //! raw pairs rectified first with `--stereo-calib`.
 
 use crate::pair::{
-    check_mem_limit, check_out_dir, check_scale, encode_rectification_json, encode_rgb_png, infer_images,
-    infer_pair, load_predictor, load_stereo_calib, read_rectified_pair, write_outputs, write_outputs_with,
+    check_mem_limit, check_out_dir, check_scale, encode_rectification_json, encode_rgb_png, human_bytes,
+    infer_images, infer_pair, load_predictor, load_stereo_calib, memory_budget, read_rectified_pair,
+    write_outputs, write_outputs_with,
 };
 use crate::predict::{EngineKind, ReadoutArgs, RefineArgs, Refinement};
 use anyhow::{bail, Context, Result};
@@ -63,7 +64,10 @@ pub struct Args {
     /// Colour map of disparity_color.png.
     #[arg(long, value_enum, default_value_t = ColormapArg::Kitti)]
     pub colormap: ColormapArg,
-    /// Refuse requests whose estimated memory exceeds this many GiB (default: available memory).
+    /// Memory limit in GiB: the network keeps as much of its full-size 3D level's skip as fits
+    /// (faster; the rest is recomputed in slabs, the output the same; default budget 1 GB, or the
+    /// available memory if less), and requests that do not fit even recomputing all of it are
+    /// refused (default: over the available memory).
     #[arg(long)]
     pub mem_limit_gib: Option<f64>,
 }
@@ -205,7 +209,8 @@ pub fn run(args: Args) -> Result<()> {
         args.max_disp,
         net_width,
     )?
-    .with_refine(refine)?;
+    .with_refine(refine)?
+    .with_memory_budget(memory_budget(args.mem_limit_gib));
     eprintln!(
         "stereodnn: model {}: {} preset, D = {} px; engine {:?}{}, refinement {}",
         predictor.label(),
@@ -221,6 +226,8 @@ pub fn run(args: Args) -> Result<()> {
     let bar = (jobs.len() > 1).then(|| stereodnn_io::progress::bar(jobs.len() as u64, "infer", true));
     let t_all = Instant::now();
     let mut network_ms = Vec::with_capacity(jobs.len());
+    // What the runtime's memory plan was, once per distinct plan (pairs of one size share one).
+    let mut plans: Vec<String> = Vec::new();
     for job in &jobs {
         let result = match &rectify {
             Some((rig, rectifier, json)) => {
@@ -252,6 +259,12 @@ pub fn run(args: Args) -> Result<()> {
             }
         };
         network_ms.push(result.network_ms);
+        if let Some(plan) = predictor.memory_plan() {
+            let said = format!("{plan}, peak about {}", human_bytes(plan.peak_bytes));
+            if !plans.contains(&said) {
+                plans.push(said);
+            }
+        }
         if let Some(b) = &bar {
             b.inc(1);
         }
@@ -263,12 +276,13 @@ pub fn run(args: Args) -> Result<()> {
     network_ms.sort_by(f64::total_cmp);
     let median = network_ms[network_ms.len() / 2];
     eprintln!(
-        "stereodnn: {} pair(s) in {:.2} s ({:.2} pairs/s; network median {:.0} ms{}) → {}",
+        "stereodnn: {} pair(s) in {:.2} s ({:.2} pairs/s; network median {:.0} ms{}{}) → {}",
         jobs.len(),
         total_s,
         jobs.len() as f64 / total_s,
         median,
         if refine.is_some() { " with the refinement" } else { "" },
+        plans.iter().map(|p| format!("; {p}")).collect::<String>(),
         args.out.display()
     );
     Ok(())
