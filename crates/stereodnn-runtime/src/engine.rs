@@ -1,33 +1,55 @@
 //! Running a [`Network`] on image pairs with a reusable workspace.
 //!
-//! The [`Engine`] keeps one workspace for the last input size: every activation buffer of the
-//! network is allocated once (zeroed borders included) and reused, so a stream of frames of one size
-//! allocates nothing after the first. Buffers (padded size `Hp × Wp`, features `h × w = Hp/2 × Wp/2`,
-//! `P` planes, widths `w_s`, per stage `s` the grid `P/2^s × h/2^s × w/2^s`):
+//! The [`Engine`] keeps one workspace for the last input size, allocated once (zeroed borders
+//! included) and reused, so a stream of frames of one size allocates nothing after the first.
+//! Sizes (padded input `Hp × Wp`, features `h × w = Hp/2 × Wp/2`, `P` half-resolution planes,
+//! level `s` the grid `P/2^s × h/2^s × w/2^s`):
 //! - two padded input images, three feature temporaries, the left and right feature maps;
-//! - the fused first layer's 2D maps (or the one-channel correlation volume);
-//! - per stage `a_s` (conv_a output, later the decoder output) and `b_s` (conv_b output = skip),
-//!   `x_s` for s ≥ 1 (conv_c output of stage s − 1), the two middle buffers;
-//! - the upsampler's P scratch (a few planes), the cost (`D × H × W`, or the channels-last
-//!   `Hp × Wp × D` volume of the ML-argmax and its two ping-pong buffers) and the disparity.
+//! - the fused first layer's 2D maps (or, for correlation, a slab of the one-channel volume);
+//! - per level `s ≥ 1` its input `x_{s−1}` (conv_c's output of level `s − 1`), the encoder's
+//!   conv_a and conv_b outputs (`b_s` is the skip) and the decoder's output `u_s`; the two middle
+//!   buffers;
+//! - the upsampler's P scratch (a few rows per plane), the cost (`D × H × W`, or the
+//!   channels-last `Hp × Wp × D` volume of the ML-argmax and its hidden maps) and the disparity.
 //!
+//! # Memory
+//! Level 0's first-layer output is never held whole (with 32 channels a level-0 volume is 0.66 GB
+//! at 640 × 480, D = 128, where its two volumes were 1.3 GB of the 2.2 GB peak): level 0 runs in
+//! slabs of a few planes (`stereodnn_kernels::volume` docs). The encoder pass streams each slab of
+//! the first layer's output through conv_b into conv_c, which writes its planes of `x_0`; the
+//! decoder pass adds the transposed conv of `u_1` into the skip `b_0` (conv_b's output) in place
+//! and feeds it to the upsampler, which writes its planes of the cost.
+//!
+//! How much of `b_0` is held between the passes is chosen per input size against a memory budget
+//! ([`MemoryPlan`], [`plan_memory`]; default [`DEFAULT_MEMORY_BUDGET_BYTES`]): the planes kept
+//! (`0 .. kept`, whole slabs) are written by conv_b straight into one held volume and computed
+//! once; the decoder pass computes the slabs past them again (bit-identical: the same kernels on
+//! the same planes), costing conv_b and the first layer's plane sums twice over those planes. All
+//! kept is the fastest plan (about the unsliced engine's arithmetic; the decoder pass then needs
+//! no slabs of its own), none the least memory; the output is the same bits either way.
+//!
+//! Every other activation is a role of a liveness-based arena (`arena.rs`): buffers
+//! whose live steps do not meet share memory, e.g. `x_0`, then `b_1`, then the cost in one
+//! buffer, and level 2's volumes in the slabs'. The small preset at 640 × 480, D = 128 holds
+//! 0.69 GB of activations keeping none of `b_0` (two level-1 volumes, two slabs, the fused
+//! layer's maps), about 1.25 GB keeping it all.
 //! The 4D cost volume of the concat presets is never built.
 
 use rayon::prelude::*;
 pub use stereodnn_core::View;
 use stereodnn_core::{DisparityMap, ImageRgb};
 
-use stereodnn_kernels::conv::{Conv, Epilogue, Strided, SyncPtr};
-use stereodnn_kernels::first_layer::{correlation_volume, FusedScratch};
+use stereodnn_kernels::conv::{Conv, Epilogue, Strided, SyncPtr, UpsamplerPlanes};
+use stereodnn_kernels::first_layer::{correlation_planes, FusedScratch};
 pub use stereodnn_kernels::soft_argmax;
 use stereodnn_kernels::volume::{round_up, Volume, VolumeShape};
 use stereodnn_kernels::winograd::Winograd3d;
 use stereodnn_kernels::Isa;
 use stereodnn_refine::Estimate;
 
+use crate::arena::{Arena, ArenaPlan, Layout, Role};
 use crate::error::RuntimeError;
 use crate::net::{First, Network, Preset, Tower};
-use stereodnn_core::network::{CostVolumeKind, LayerKind};
 
 /// Shape of one volume buffer: `(d, h, w, c, cs, pad_d, pad_hw)`.
 type Shape = (usize, usize, usize, usize, usize, usize, usize);
@@ -36,41 +58,179 @@ fn shape(s: Shape) -> VolumeShape {
     VolumeShape { d: s.0, h: s.1, w: s.2, c: s.3, cs: s.4, pad_d: s.5, pad_hw: s.6 }
 }
 
-fn alloc(s: Shape) -> Volume {
-    Volume::zeros(shape(s))
+/// Most planes of one level-0 slab. Each slab's first-layer planes carry a halo plane on either
+/// side (computed again by the neighbouring slab: 25 % more plane sums at 8 planes), and a pass
+/// holds two slabs (the first layer's planes and conv_b's): 8 planes, with halos 10, are 0.1 GB
+/// a slab at 640 × 480 with 32 channels.
+const SLAB_PLANES: usize = 8;
+
+/// Planes of the level-0 slabs for `planes` planes: the largest even divisor of `planes` up to
+/// [`SLAB_PLANES`]. Even, because Winograd's depth tiles pair planes `2t, 2t + 1` (a slab must
+/// start at an even plane to sum exactly as the whole volume does) and so does conv_c's stride 2;
+/// a divisor, so every slab has the same shape. With `S ≥ 1` stages `P` is a multiple of 2.
+fn slab_planes(planes: usize, most: usize) -> usize {
+    (1..=most / 2).rev().map(|k| 2 * k).find(|&k| planes.is_multiple_of(k)).unwrap_or(planes)
 }
 
-fn len(s: Shape) -> usize {
-    shape(s).stored_len()
+/// Arena roles of the encoder-decoder's levels `s ≥ 1`.
+#[derive(Clone, Copy, Debug)]
+struct LevelRoles {
+    /// conv_a's output (encoder).
+    a: usize,
+    /// conv_b's output, the decoder's skip.
+    b: usize,
+    /// The decoder's output at this level.
+    u: usize,
 }
 
-/// Every buffer shape of one inference, in one place for allocation and for the memory estimate.
+/// Arena roles of level 0 when it runs in slabs (`S ≥ 1`), per pass (encoder, decoder); a pass
+/// without slabs of its own (all its planes in the kept skip) has none.
+#[derive(Clone, Copy, Debug)]
+struct SlabRoles {
+    /// The first layer's planes of the slab and its halo.
+    a: [Option<usize>; 2],
+    /// conv_b's planes of the slab, its front padding holding the plane before; in the decoder
+    /// they become the decoder's output in place.
+    b: [Option<usize>; 2],
+    /// conv_b's output planes `0 .. kept` (the skip `b_0`), written by the encoder pass and read
+    /// by the decoder's, which turns them into `u_0` in place.
+    kept: Option<usize>,
+}
+
+/// The arena roles of one inference.
+#[derive(Clone, Debug)]
+struct Roles {
+    img: [usize; 2],
+    t: [usize; 3],
+    feat: [usize; 2],
+    /// The correlation planes the first layer's slab reads, per pass (correlation presets).
+    corr: [Option<usize>; 2],
+    slabs: Option<SlabRoles>,
+    /// `x[s]`: conv_c's output of level s, level s + 1's input.
+    x: Vec<usize>,
+    /// Levels 1 … S − 1 (index s − 1).
+    levels: Vec<LevelRoles>,
+    mid: [usize; 2],
+    up_scratch: usize,
+    /// The soft-argmax cost, flat `[D][H][W]`.
+    cost: Option<usize>,
+    /// ML-argmax: its input, the four hidden maps, its output.
+    ml: Option<[usize; 6]>,
+}
+
+/// The steps of one inference, in order, that the arena's roles are live at: load, towers,
+/// level 0's encoder pass (S = 0: the first layer into mid_a), conv_a, conv_b, conv_c of each
+/// level s ≥ 1, mid_a, mid_b, the decoder of each level s ≥ 1 from the coarsest, level 0's
+/// decoder pass (upsampler included), the readout (ML-argmax: one step per conv).
+#[derive(Clone, Copy, Debug)]
+struct Steps {
+    stages: usize,
+}
+
+impl Steps {
+    const LOAD: usize = 0;
+    const TOWERS: usize = 1;
+    const ENC0: usize = 2;
+
+    /// conv_a, conv_b, conv_c (`k` = 0, 1, 2) of level `s ≥ 1`.
+    fn conv(self, s: usize, k: usize) -> usize {
+        3 * s + k
+    }
+
+    fn mid_a(self) -> usize {
+        if self.stages == 0 {
+            Self::ENC0
+        } else {
+            self.conv(self.stages, 0)
+        }
+    }
+
+    fn mid_b(self) -> usize {
+        self.mid_a() + 1
+    }
+
+    /// The decoder of level `s ≥ 1`.
+    fn up(self, s: usize) -> usize {
+        self.mid_b() + (self.stages - s)
+    }
+
+    fn dec0(self) -> usize {
+        self.mid_b() + self.stages.max(1)
+    }
+
+    /// The readout's first step (the ML-argmax's conv `i` is `readout() + i`).
+    fn readout(self) -> usize {
+        self.dec0() + 1
+    }
+}
+
+/// Every buffer shape of one inference and the arena that holds them, in one place for
+/// allocation and for the memory estimate.
 struct Plan {
     height: usize,
     width: usize,
     hp: usize,
     wp: usize,
-    h: usize,
-    w: usize,
     planes: usize,
-    image: Shape,
-    feature: Shape,
-    corr: Option<Shape>,
-    a: Vec<Shape>,
-    b: Vec<Shape>,
-    x: Vec<Shape>,
-    mid: Shape,
-    ml_in: Option<Shape>,
-    ml_hidden: Option<Shape>,
-    ml_out: Option<Shape>,
-    /// Floats of the soft-argmax cost `D × H × W` (0 for ML-argmax).
-    cost_len: usize,
-    /// Floats of the readout window's mass, `H × W` (0 for ML-argmax, which has no readout).
-    mass_len: usize,
+    /// Planes of one level-0 slab (`S ≥ 1`).
+    slab: usize,
+    /// Level-0 planes the decoder pass reads, `0 .. read` (a multiple of the slab; the planes
+    /// past D/2 have no output below D).
+    read: usize,
+    /// Planes of the skip `b_0` kept from the encoder pass, `0 .. kept` (a multiple of the slab,
+    /// at most `read`): the decoder pass recomputes the slabs of `kept .. read` only.
+    kept: usize,
+    steps: Steps,
+    roles: Roles,
+    arena: ArenaPlan,
+    /// Floats of each rayon worker's row buffer of the in-place decoder step at level 0.
+    deconv_row: usize,
+}
+
+/// Level-0 planes the decoder pass reads: the slabs of `slab` planes that start at or below D/2
+/// (`P` planes in all; without stages, none: level 0 has no decoder pass).
+fn decoder_planes(stages: usize, planes: usize, slab: usize, max_disp: usize) -> usize {
+    if stages == 0 {
+        return 0;
+    }
+    planes.min((max_disp.div_ceil(2) / slab + 1) * slab)
 }
 
 impl Plan {
-    fn new(net: &Network, height: usize, width: usize) -> Result<Plan, RuntimeError> {
+    /// The plan for `height × width` inputs that keeps the most of level 0's skip (in whole
+    /// slabs) within `budget` bytes ([`Plan::peak_bytes`]); if none that keeps some fits, the
+    /// one keeping none.
+    /// `kept` forces a number of kept planes instead (tests).
+    fn choose(
+        net: &Network,
+        (height, width): (usize, usize),
+        most_slab: usize,
+        budget: u64,
+        kept: Option<usize>,
+    ) -> Result<Plan, RuntimeError> {
+        let least = Plan::new(net, height, width, most_slab, 0)?;
+        if let Some(kept) = kept {
+            return Plan::new(net, height, width, most_slab, kept.min(least.read));
+        }
+        // The most kept planes first: each kept slab spares the decoder pass its recomputation.
+        for kept in (1..=least.read / least.slab.max(1)).rev().map(|n| n * least.slab) {
+            let plan = Plan::new(net, height, width, most_slab, kept)?;
+            if plan.peak_bytes(net) <= budget {
+                return Ok(plan);
+            }
+        }
+        Ok(least)
+    }
+
+    /// The plan for `height × width` inputs, level 0 in slabs of at most `most_slab` planes, its
+    /// skip's planes `0 .. kept` kept (rounded down to whole slabs, at most the planes read).
+    fn new(
+        net: &Network,
+        height: usize,
+        width: usize,
+        most_slab: usize,
+        kept: usize,
+    ) -> Result<Plan, RuntimeError> {
         if height == 0 || width == 0 {
             return Err(RuntimeError::BadSize(format!("{width}x{height}: images must not be empty")));
         }
@@ -79,167 +239,293 @@ impl Plan {
         let (hp, wp) = stereodnn_core::preset::padded_size(s_count, height, width);
         let (h, w) = (hp / 2, wp / 2);
         let planes = stereodnn_core::preset::volume_planes(s_count, net.max_disp());
+        // Level 0 in slabs of `slab` planes; without stages the middle convs run at level 0 and
+        // it is held whole (one "slab" of every plane).
+        let slab = if s_count == 0 { planes } else { slab_planes(planes, most_slab) };
+        let read = decoder_planes(s_count, planes, slab, net.max_disp());
+        let kept = kept.min(read) / slab * slab;
+        // Which passes run slabs of their own: the encoder's past the kept planes, the decoder's
+        // unless the kept planes are all it reads.
+        let (enc_slabs, dec_slabs) = (kept < planes, kept < read);
         // Channels of stage s's level (the last entry: the coarsest, the middle convs').
         let widths: Vec<usize> =
             t.down.iter().map(|s| s.conv_b.channels_out).chain([t.mid[1].channels_out]).collect();
         let f = t.features.conv1.channels_out;
-        let image = (1, hp, wp, t.features.conv1.channels_in, 3, 0, 2);
-        let feature = (1, h, w, f, net.conv1.out_cs(), 0, 2);
-        let correlation = t.cost_volume.kind == LayerKind::CostVolume(CostVolumeKind::Correlation);
-        let corr = correlation.then_some((planes, h, w, 1, 1, 1, 1));
         let first_cs = match &net.first {
             First::Concat { conv, .. } => conv.out_cs(),
             First::Correlation(c) => c.out_cs(),
         };
         let grid = |s: usize| (planes >> s, h >> s, w >> s);
-        let mut a = Vec::new();
-        let mut b = Vec::new();
-        let mut x = Vec::new();
-        for (s, st) in net.down.iter().enumerate() {
-            let (d_, h_, w_) = grid(s);
-            let cs = if s == 0 { first_cs } else { st.conv_b.out_cs() };
-            a.push((d_, h_, w_, widths[s], cs, 1, 1));
-            b.push((d_, h_, w_, widths[s], st.conv_b.out_cs(), 1, 1));
-            let (d2, h2, w2) = grid(s + 1);
-            x.push((d2, h2, w2, widths[s + 1], st.conv_c.out_cs(), 1, 1));
-        }
-        let (dm, hm, wm) = grid(s_count);
-        let mid = (dm, hm, wm, widths[s_count], net.mid_b.out_cs(), 1, 1);
         let d = net.max_disp();
-        let (ml_in, ml_hidden, ml_out, cost_len, mass_len) = if !net.aggregator.is_empty() {
-            let hidden = net.aggregator[0].out_cs();
-            (
-                Some((1, hp, wp, d, round_up(d, 16), 0, 1)),
-                Some((1, hp, wp, d, hidden, 0, 1)),
-                Some((1, hp, wp, 1, net.aggregator[4].out_cs(), 0, 1)),
-                0,
-                0,
-            )
-        } else {
-            (None, None, None, d * height * width, height * width)
+        let correlation = matches!(net.first, First::Correlation(_));
+
+        let steps = Steps { stages: s_count };
+        let (load, towers, enc0) = (Steps::LOAD, Steps::TOWERS, Steps::ENC0);
+        let conv_step = |s: usize, k: usize| steps.conv(s, k);
+        let (mid_a_step, mid_b_step) = (steps.mid_a(), steps.mid_b());
+        let up_step = |s: usize| steps.up(s);
+        let (dec0, readout) = (steps.dec0(), steps.readout());
+
+        let mut roles = Vec::new();
+        let mut role = |layout: Layout, first: usize, last: usize| {
+            roles.push(Role { layout, first, last });
+            roles.len() - 1
         };
+        let vol = |s: Shape| Layout::Volume(shape(s));
+        let image = vol((1, hp, wp, t.features.conv1.channels_in, 3, 0, 2));
+        let feature = vol((1, h, w, f, net.conv1.out_cs(), 0, 2));
+        let img = [role(image, load, towers), role(image, load, towers)];
+        let tmp =
+            [role(feature, towers, towers), role(feature, towers, towers), role(feature, towers, towers)];
+        // Concat presets read the features once, into the fused layer's 2D maps.
+        let feat_last = if correlation { dec0 } else { enc0 };
+        let feat = [role(feature, towers, feat_last), role(feature, towers, feat_last)];
+        // A slab of the correlation volume: planes p0 − 2 … p0 + K + 1 for the first layer's
+        // planes p0 − 1 … p0 + K (K + 2 interior planes and their halo).
+        let corr_slab = vol((slab + 2, h, w, 1, 1, 1, 1));
+        let corr = if !correlation {
+            [None, None]
+        } else if s_count == 0 {
+            [Some(role(corr_slab, enc0, enc0)), None]
+        } else {
+            [Some(role(corr_slab, enc0, enc0)), dec_slabs.then(|| role(corr_slab, dec0, dec0))]
+        };
+        let mut x = Vec::new();
+        let mut levels = Vec::new();
+        let mut slabs = None;
+        let mid_shape =
+            |cs: usize| vol((grid(s_count).0, grid(s_count).1, grid(s_count).2, widths[s_count], cs, 1, 1));
+        let mid = if s_count == 0 {
+            [
+                role(mid_shape(net.mid_b.out_cs()), enc0, mid_b_step),
+                role(mid_shape(net.mid_b.out_cs()), mid_b_step, dec0),
+            ]
+        } else {
+            let conv_b0 = &net.down[0].conv_b;
+            let a0 = vol((slab, h, w, widths[0], first_cs, 1, 1));
+            let b0 = vol((slab, h, w, widths[0], conv_b0.out_cs(), 1, 1));
+            let held = vol((kept, h, w, widths[0], conv_b0.out_cs(), 1, 1));
+            slabs = Some(SlabRoles {
+                // The encoder pass always runs the first layer in slabs.
+                a: [Some(role(a0, enc0, enc0)), dec_slabs.then(|| role(a0, dec0, dec0))],
+                b: [enc_slabs.then(|| role(b0, enc0, enc0)), dec_slabs.then(|| role(b0, dec0, dec0))],
+                kept: (kept > 0).then(|| role(held, enc0, dec0)),
+            });
+            for (s, st) in net.down.iter().enumerate() {
+                let (d2, h2, w2) = grid(s + 1);
+                let written = if s == 0 { enc0 } else { conv_step(s, 2) };
+                let read = if s + 1 == s_count { mid_a_step } else { conv_step(s + 1, 0) };
+                x.push(role(vol((d2, h2, w2, widths[s + 1], st.conv_c.out_cs(), 1, 1)), written, read));
+                if s > 0 {
+                    let (d_, h_, w_) = grid(s);
+                    let level = vol((d_, h_, w_, widths[s], st.conv_b.out_cs(), 1, 1));
+                    let u_read = if s == 1 { dec0 } else { up_step(s - 1) };
+                    levels.push(LevelRoles {
+                        a: role(level, conv_step(s, 0), conv_step(s, 1)),
+                        b: role(level, conv_step(s, 1), up_step(s)),
+                        u: role(level, up_step(s), u_read),
+                    });
+                }
+            }
+            let mid_b_read = if s_count >= 2 { up_step(s_count - 1) } else { dec0 };
+            [
+                role(mid_shape(net.mid_b.out_cs()), mid_a_step, mid_b_step),
+                role(mid_shape(net.mid_b.out_cs()), mid_b_step, mid_b_read),
+            ]
+        };
+        let up_scratch = role(Layout::Volume(net.upsampler.scratch_shape(planes, h, w)), dec0, dec0);
+        let (cost, ml) = if net.aggregator.is_empty() {
+            (Some(role(Layout::Flat(d * height * width), dec0, readout)), None)
+        } else {
+            let hidden = vol((1, hp, wp, d, net.aggregator[0].out_cs(), 0, 1));
+            let ml_in = role(vol((1, hp, wp, d, round_up(d, 16), 0, 1)), dec0, readout);
+            let g = [0, 1, 2, 3].map(|i| role(hidden, readout + i, readout + i + 1));
+            let out = role(vol((1, hp, wp, 1, net.aggregator[4].out_cs(), 0, 1)), readout + 4, readout + 4);
+            (None, Some([ml_in, g[0], g[1], g[2], g[3], out]))
+        };
+        let roles_ids = Roles { img, t: tmp, feat, corr, slabs, x, levels, mid, up_scratch, cost, ml };
+        let deconv_row = if s_count == 0 { 0 } else { w * net.up[0].out_cs() };
         Ok(Plan {
             height,
             width,
             hp,
             wp,
-            h,
-            w,
             planes,
-            image,
-            feature,
-            corr,
-            a,
-            b,
-            x,
-            mid,
-            ml_in,
-            ml_hidden,
-            ml_out,
-            cost_len,
-            mass_len,
+            slab,
+            read,
+            kept,
+            steps,
+            roles: roles_ids,
+            arena: ArenaPlan::new(roles),
+            deconv_row,
         })
     }
 
-    /// Floats of every buffer together.
+    /// Floats of every buffer together (the rayon workers' row buffers included).
     fn floats(&self, net: &Network) -> usize {
-        let mut n = 2 * len(self.image) + 5 * len(self.feature);
-        n += match &net.first {
-            First::Concat { conv, .. } => conv.scratch_len(self.h, self.w),
+        let (h, w) = (self.hp / 2, self.wp / 2);
+        let fused = match &net.first {
+            First::Concat { conv, .. } => conv.scratch_len(h, w),
             First::Correlation(_) => 0,
         };
-        n += self.corr.map_or(0, len);
-        n += self.a.iter().chain(&self.b).chain(&self.x).map(|s| len(*s)).sum::<usize>();
-        n += 2 * len(self.mid);
-        n += net.upsampler.scratch_len(self.planes, self.h, self.w);
-        n += self.ml_in.map_or(0, len) + 2 * self.ml_hidden.map_or(0, len) + self.ml_out.map_or(0, len);
-        n + self.cost_len + self.height * self.width + self.mass_len
+        let mass_len = if net.aggregator.is_empty() { self.height * self.width } else { 0 };
+        self.arena.floats()
+            + fused
+            + self.height * self.width
+            + mass_len
+            + rayon::current_num_threads() * self.deconv_row
+    }
+
+    /// Estimated peak bytes of one inference ([`estimate_peak_bytes`]): the workspace, the
+    /// images' own copies (input pair, disparity map), the packed weights and the kernels'
+    /// per-call buffers.
+    fn peak_bytes(&self, net: &Network) -> u64 {
+        let io = 2 * 3 * self.height * self.width + 2 * self.height * self.width;
+        ((self.floats(net) + io) * 4 + net.weight_bytes() + transient_bytes()) as u64
+    }
+
+    fn memory_plan(&self, net: &Network, budget: u64) -> MemoryPlan {
+        MemoryPlan {
+            skip_planes_kept: self.kept,
+            skip_planes_read: self.read,
+            peak_bytes: self.peak_bytes(net),
+            budget_bytes: budget,
+        }
     }
 }
 
 /// All buffers of one input size.
 struct Workspace {
     plan: Plan,
-    img_l: Volume,
-    img_r: Volume,
-    /// Tower temporaries.
-    t: [Volume; 3],
-    fl: Volume,
-    fr: Volume,
+    /// The plan's memory, as [`plan_memory`] reports it.
+    memory: MemoryPlan,
+    arena: Arena,
     fused: Option<FusedScratch>,
-    corr: Option<Volume>,
-    a: Vec<Volume>,
-    b: Vec<Volume>,
-    x: Vec<Volume>,
-    mid_a: Volume,
-    mid_b: Volume,
-    up_scratch: Volume,
-    ml_in: Option<Volume>,
-    ml_h: Option<[Volume; 2]>,
-    ml_out: Option<Volume>,
-    cost: Vec<f32>,
     disparity: Vec<f32>,
     /// The readout window's probability mass per pixel, from the soft-argmax pass.
     mass: Vec<f32>,
 }
 
 impl Workspace {
-    fn new(net: &Network, height: usize, width: usize) -> Result<Workspace, RuntimeError> {
-        let plan = Plan::new(net, height, width)?;
+    fn new(net: &Network, plan: Plan, budget: u64) -> Workspace {
+        let (height, width) = (plan.height, plan.width);
         let fused = match &net.first {
-            First::Concat { conv, .. } => Some(conv.alloc_scratch(plan.h, plan.w)),
+            First::Concat { conv, .. } => Some(conv.alloc_scratch(plan.hp / 2, plan.wp / 2)),
             First::Correlation(_) => None,
         };
-        Ok(Workspace {
-            img_l: alloc(plan.image),
-            img_r: alloc(plan.image),
-            t: [alloc(plan.feature), alloc(plan.feature), alloc(plan.feature)],
-            fl: alloc(plan.feature),
-            fr: alloc(plan.feature),
+        let mass_len = if net.aggregator.is_empty() { height * width } else { 0 };
+        Workspace {
+            arena: Arena::new(plan.arena.clone()),
             fused,
-            corr: plan.corr.map(alloc),
-            a: plan.a.iter().map(|s| alloc(*s)).collect(),
-            b: plan.b.iter().map(|s| alloc(*s)).collect(),
-            x: plan.x.iter().map(|s| alloc(*s)).collect(),
-            mid_a: alloc(plan.mid),
-            mid_b: alloc(plan.mid),
-            up_scratch: net.upsampler.alloc_scratch(plan.planes, plan.h, plan.w),
-            ml_in: plan.ml_in.map(alloc),
-            ml_h: plan.ml_hidden.map(|s| [alloc(s), alloc(s)]),
-            ml_out: plan.ml_out.map(alloc),
-            cost: stereodnn_kernels::volume::zeroed(plan.cost_len),
-            disparity: vec![0.0; plan.height * plan.width],
-            mass: vec![0.0; plan.mass_len],
+            disparity: vec![0.0; height * width],
+            mass: vec![0.0; mass_len],
+            memory: plan.memory_plan(net, budget),
             plan,
-        })
+        }
     }
 
     fn bytes(&self) -> usize {
-        let mut n = self.img_l.bytes() + self.img_r.bytes() + self.fl.bytes() + self.fr.bytes();
-        n += self.t.iter().map(Volume::bytes).sum::<usize>();
-        n += self.corr.as_ref().map_or(0, Volume::bytes);
-        n += self.a.iter().chain(&self.b).chain(&self.x).map(Volume::bytes).sum::<usize>();
-        n += self.mid_a.bytes() + self.mid_b.bytes() + self.up_scratch.bytes();
-        n += self.ml_in.as_ref().map_or(0, Volume::bytes) + self.ml_out.as_ref().map_or(0, Volume::bytes);
-        n += self.ml_h.as_ref().map_or(0, |v| v[0].bytes() + v[1].bytes());
-        n += (self.cost.len() + self.disparity.len() + self.mass.len()) * 4;
+        let n = self.arena.bytes() + (self.disparity.len() + self.mass.len()) * 4;
         n + self.fused.as_ref().map_or(0, FusedScratch::bytes)
     }
 }
 
+/// The memory budget an [`Engine`] plans for unless told otherwise
+/// ([`Engine::set_memory_budget`]): 1 GB (10⁹ bytes; the peak resident memory of a whole
+/// `stereodnn infer` is the estimate plus about 30 MB).
+pub const DEFAULT_MEMORY_BUDGET_BYTES: u64 = 1_000_000_000;
+
+/// How an inference runs level 0 (the full-size 3D level), chosen per input size against a
+/// memory budget, and its estimated peak memory.
+///
+/// Level 0 always runs in slabs of a few planes. Its skip `b_0` (conv_b's output, 0.66 GB for
+/// the small preset at 640 × 480, D = 128) is needed twice, by the encoder and by the decoder: the
+/// planes of it that are kept from the encoder pass are computed once, the others (whole slabs)
+/// are computed again by the decoder pass (the first 3D layer and conv_b over the same planes:
+/// the same bits). Keeping every plane the decoder reads is the fastest plan; keeping none needs
+/// the least memory. Which plan runs never changes the output.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct MemoryPlan {
+    /// Planes of the skip kept from the encoder pass (`0 ..= skip_planes_read`).
+    pub skip_planes_kept: usize,
+    /// Planes of the skip the decoder reads (0 for networks without an encoder-decoder).
+    pub skip_planes_read: usize,
+    /// Estimated peak bytes of one inference with this plan ([`estimate_peak_bytes`]).
+    pub peak_bytes: u64,
+    /// The budget the plan was chosen under.
+    pub budget_bytes: u64,
+}
+
+impl MemoryPlan {
+    /// Whether level 0 is computed once: every skip plane the decoder reads is kept.
+    pub fn computes_level0_once(&self) -> bool {
+        self.skip_planes_kept == self.skip_planes_read
+    }
+
+    /// Whether the estimated peak is within the budget.
+    pub fn fits(&self) -> bool {
+        self.peak_bytes <= self.budget_bytes
+    }
+}
+
+/// A budget in the unit it was given in: GB for whole GB (the default), else GiB with at most
+/// two decimals (`--mem-limit-gib 1.5`: `1.5 GiB`).
+fn budget_label(bytes: u64) -> String {
+    if bytes > 0 && bytes.is_multiple_of(1_000_000_000) {
+        return format!("{} GB", bytes / 1_000_000_000);
+    }
+    let s = format!("{:.2}", bytes as f64 / (1u64 << 30) as f64);
+    let s = s.trim_end_matches('0').trim_end_matches('.');
+    format!("{s} GiB")
+}
+
+impl std::fmt::Display for MemoryPlan {
+    /// The plan in a phrase, e.g. "level 0 in slabs, its skip recomputed, to stay under 1 GB".
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let (kept, read, budget) =
+            (self.skip_planes_kept, self.skip_planes_read, budget_label(self.budget_bytes));
+        if read == 0 {
+            write!(f, "no level-0 skip")
+        } else if kept == read {
+            write!(f, "level 0's skip kept whole, within the {budget} budget")
+        } else if !self.fits() {
+            write!(f, "level 0 in slabs, its skip recomputed, over the {budget} budget")
+        } else if kept == 0 {
+            write!(f, "level 0 in slabs, its skip recomputed, to stay under {budget}")
+        } else {
+            write!(f, "level 0 in slabs, {kept} of its {read} skip planes kept, to stay under {budget}")
+        }
+    }
+}
+
+/// The plan an [`Engine`] with memory budget `budget_bytes` runs one inference of `preset`
+/// (max disparity `max_disp`) at `height × width` with: the one keeping the most of level 0's
+/// skip within the budget, or the least memory if none fits (then
+/// [`MemoryPlan::fits`] is false: refuse the request if the budget is a hard limit).
+pub fn plan_memory(
+    preset: Preset,
+    max_disp: usize,
+    height: usize,
+    width: usize,
+    budget_bytes: u64,
+) -> Result<MemoryPlan, RuntimeError> {
+    let net = Network::zeros(preset, max_disp, Isa::detect())?;
+    let plan = Plan::choose(&net, (height, width), SLAB_PLANES, budget_bytes, None)?;
+    Ok(plan.memory_plan(&net, budget_bytes))
+}
+
 /// Estimated peak bytes of the runtime for one inference of `preset` (max disparity `max_disp`) at
-/// `height × width`: the workspace plus the packed weights (both exact for this CPU's kernels), plus
-/// the input/output images' own copies. Use it to refuse requests that would not fit in memory.
+/// `height × width` by an engine with the default budget ([`DEFAULT_MEMORY_BUDGET_BYTES`]; any
+/// budget: [`plan_memory`]): the workspace plus the packed weights (both exact for this CPU's
+/// kernels), plus the input/output images' own copies. Use it to refuse requests that would not
+/// fit in memory.
 pub fn estimate_peak_bytes(
     preset: Preset,
     max_disp: usize,
     height: usize,
     width: usize,
 ) -> Result<u64, RuntimeError> {
-    let net = Network::zeros(preset, max_disp, Isa::detect())?;
-    let plan = Plan::new(&net, height, width)?;
-    let io = 2 * 3 * height * width + 2 * height * width;
-    Ok(((plan.floats(&net) + io) * 4 + net.weight_bytes() + transient_bytes()) as u64)
+    Ok(plan_memory(preset, max_disp, height, width, DEFAULT_MEMORY_BUDGET_BYTES)?.peak_bytes)
 }
 
 /// The kernels' per-call buffers beyond the workspace: each rayon worker's Winograd blocks.
@@ -251,12 +537,18 @@ pub(crate) fn transient_bytes() -> usize {
 pub struct Engine {
     net: Network,
     ws: Option<Workspace>,
+    /// Most planes of a level-0 slab ([`SLAB_PLANES`]; tests lower it to run many slabs).
+    most_slab: usize,
+    /// The memory budget the plans are chosen under ([`plan_memory`]).
+    budget: u64,
+    /// Planes of level 0's skip to keep whatever the budget (tests).
+    kept: Option<usize>,
 }
 
 impl Engine {
     /// Wrap a loaded network.
     pub fn new(net: Network) -> Engine {
-        Engine { net, ws: None }
+        Engine { net, ws: None, most_slab: SLAB_PLANES, budget: DEFAULT_MEMORY_BUDGET_BYTES, kept: None }
     }
 
     /// Load a weights file (see [`Network::load`]).
@@ -269,14 +561,74 @@ impl Engine {
         &self.net
     }
 
-    /// Allocate the workspace for `height × width` inputs (done by the first inference otherwise).
+    /// Allocate the workspace for `height × width` inputs (done by the first inference otherwise),
+    /// its plan chosen under the memory budget.
     pub fn prepare(&mut self, height: usize, width: usize) -> Result<(), RuntimeError> {
         let same = self.ws.as_ref().is_some_and(|w| (w.plan.height, w.plan.width) == (height, width));
         if !same {
             self.ws = None; // free the old one first
-            self.ws = Some(Workspace::new(&self.net, height, width)?);
+            let plan = Plan::choose(&self.net, (height, width), self.most_slab, self.budget, self.kept)?;
+            self.ws = Some(Workspace::new(&self.net, plan, self.budget));
         }
         Ok(())
+    }
+
+    /// Plan for at most `bytes` of peak memory ([`plan_memory`]; default
+    /// [`DEFAULT_MEMORY_BUDGET_BYTES`]): a larger budget lets level 0 be computed once, a
+    /// smaller one recomputes it in part or whole. Over budget even at the least, the engine
+    /// still runs (refusing is the caller's choice). Takes effect at the next input size, or now
+    /// if it changes the current one's plan.
+    pub fn set_memory_budget(&mut self, bytes: u64) {
+        self.budget = bytes;
+        let replan = self.ws.as_ref().is_some_and(|w| {
+            let plan =
+                Plan::choose(&self.net, (w.plan.height, w.plan.width), self.most_slab, bytes, self.kept);
+            plan.map_or(true, |p| p.kept != w.plan.kept)
+        });
+        if replan {
+            self.ws = None;
+        } else if let Some(w) = &mut self.ws {
+            w.memory.budget_bytes = bytes;
+        }
+    }
+
+    /// This engine with [`Engine::set_memory_budget`].
+    pub fn with_memory_budget(mut self, bytes: u64) -> Engine {
+        self.set_memory_budget(bytes);
+        self
+    }
+
+    /// The memory budget plans are chosen under.
+    pub fn memory_budget(&self) -> u64 {
+        self.budget
+    }
+
+    /// The plan of the current workspace (`None` before the first inference or
+    /// [`Engine::prepare`]).
+    pub fn memory_plan(&self) -> Option<MemoryPlan> {
+        self.ws.as_ref().map(|w| w.memory)
+    }
+
+    /// Run level 0 in slabs of at most `planes` planes (even; tests: many slabs at small sizes).
+    #[cfg(test)]
+    pub(crate) fn set_most_slab_planes(&mut self, planes: usize) {
+        assert!(planes >= 2 && planes.is_multiple_of(2), "slabs of {planes} planes");
+        self.most_slab = planes;
+        self.ws = None;
+    }
+
+    /// Keep `planes` planes of level 0's skip (rounded down to whole slabs, at most those the
+    /// decoder reads) whatever the budget; `None`: as the budget allows (tests).
+    #[cfg(test)]
+    pub(crate) fn set_kept_skip_planes(&mut self, planes: Option<usize>) {
+        self.kept = planes;
+        self.ws = None;
+    }
+
+    /// Planes of the current workspace's level-0 slabs (tests).
+    #[cfg(test)]
+    pub(crate) fn slab_planes(&self) -> Option<usize> {
+        self.ws.as_ref().map(|w| w.plan.slab)
     }
 
     /// Bytes of the current workspace (0 before the first inference).
@@ -385,7 +737,7 @@ impl Engine {
 
 /// Copy a planar `[3][H][W]` image into the padded channels-last input, replicating the last row and
 /// column into the padding up to `Hp × Wp`.
-fn load_image(src: &[f32], height: usize, width: usize, dst: &mut Volume) {
+pub(crate) fn load_image(src: &[f32], height: usize, width: usize, dst: &mut Volume) {
     let VolumeShape { h: hp, w: wp, .. } = dst.shape();
     let g = dst.geom();
     let ptr = SyncPtr(dst.data_mut().as_mut_ptr());
@@ -402,7 +754,12 @@ fn load_image(src: &[f32], height: usize, width: usize, dst: &mut Volume) {
     });
 }
 
-fn tower(net: &Network, img: &Volume, t: &mut [Volume; 3], out: &mut Volume) -> Result<(), RuntimeError> {
+pub(crate) fn tower(
+    net: &Network,
+    img: &Volume,
+    t: [&mut Volume; 3],
+    out: &mut Volume,
+) -> Result<(), RuntimeError> {
     let [t0, t1, t2] = t;
     match &net.tower {
         Tower::Residual { blocks, conv_out } => {
@@ -458,6 +815,89 @@ impl Profile {
     }
 }
 
+fn mismatch() -> RuntimeError {
+    RuntimeError::BadSize("workspace does not match the network".into())
+}
+
+/// The first 3D layer's output planes `p0 − 1 … p0 + a.d` (`planes` in all; zeros outside) into
+/// the volume of role `a`: the interior of a slab starting at plane `p0` and its halo.
+///
+/// The right view's volume, plane j = [f_R(x), f_L(x + j)] (zero where x + j ≥ w), is the
+/// left-view volume of the mirrored maps with the roles swapped (mirrored f_R as the reference),
+/// mirrored back. Its first conv is then the mirror of the x-reversed kernel's output over that
+/// volume (stride 1, padding 1 on both sides): the fused left-view kernels serve unchanged, and
+/// the layers after it need no change at all. The features are mirrored already.
+#[allow(clippy::too_many_arguments)]
+fn first_layer_planes(
+    net: &Network,
+    view: View,
+    fused: Option<&FusedScratch>,
+    arena: &mut Arena,
+    roles: &Roles,
+    (a, corr): (usize, Option<usize>),
+    p0: usize,
+    planes: usize,
+) -> Result<(), RuntimeError> {
+    let first = p0 as isize - 1;
+    match (&net.first, fused, corr) {
+        (First::Concat { conv, mirrored }, Some(scratch), _) => {
+            let out = arena.one(a);
+            out.set_pad_d(0);
+            let layer = if view == View::Left { conv } else { mirrored };
+            let written = layer.write_planes(scratch, planes, first, out);
+            if view == View::Right {
+                out.mirror_w();
+            }
+            out.set_pad_d(1);
+            written?;
+        }
+        (First::Correlation(c), _, Some(corr)) => {
+            let [fl, fr, vol, out] = arena.get([roles.feat[0], roles.feat[1], corr, a]);
+            let (reference, other) = if view == View::Left { (fl, fr) } else { (fr, fl) };
+            // The correlation planes p0 − 2 … p0 + K + 1 for output planes p0 − 1 … p0 + K: the
+            // conv reads them as a slab of K + 2 planes. One input channel: the direct kernel,
+            // whose planes are each their own sum, so a run starting at an odd plane is exact too.
+            debug_assert_eq!(c.algorithm(), "direct");
+            vol.set_pad_d(0);
+            let built = correlation_planes(reference, other, planes, first - 1, vol);
+            if view == View::Right {
+                vol.mirror_w();
+            }
+            vol.set_pad_d(1);
+            built?;
+            out.set_pad_d(0);
+            let conv = c.forward(vol, out, Epilogue::ELU);
+            // Outside the volume the planes are its zero padding, not ELU(bias).
+            for l in 0..out.shape().d as isize {
+                if !(0..planes as isize).contains(&(first + l)) {
+                    out.zero_plane(l);
+                }
+            }
+            out.set_pad_d(1);
+            conv?;
+        }
+        _ => return Err(mismatch()),
+    }
+    Ok(())
+}
+
+/// Where the upsampler writes: the soft-argmax cost `[D][H][W]`, or the ML-argmax's channels-last
+/// input volume; its crop and strides.
+fn upsampler_target<'a>(
+    plan: &Plan,
+    d: usize,
+    v: &'a mut Volume,
+    flat: bool,
+) -> (&'a mut [f32], Strided, (usize, usize, usize)) {
+    if flat {
+        let (h, w) = (plan.height, plan.width);
+        (&mut v.data_mut()[..d * h * w], Strided { base: 0, sd: h * w, sy: w, sx: 1 }, (d, h, w))
+    } else {
+        let dst = Strided { base: v.offset(0, 0, 0), sd: 1, sy: v.row_stride(), sx: v.shape().cs };
+        (v.data_mut(), dst, (d, plan.hp, plan.wp))
+    }
+}
+
 fn run(
     net: &Network,
     ws: &mut Workspace,
@@ -466,105 +906,176 @@ fn run(
     view: View,
 ) -> Result<(), RuntimeError> {
     let mut prof = Profile::new();
-    let (height, width) = (ws.plan.height, ws.plan.width);
-    load_image(left, height, width, &mut ws.img_l);
-    load_image(right, height, width, &mut ws.img_r);
-    prof.step("load images");
-    tower(net, &ws.img_l, &mut ws.t, &mut ws.fl)?;
-    tower(net, &ws.img_r, &mut ws.t, &mut ws.fr)?;
-    prof.step("feature towers");
-    let s_count = net.down.len();
-    // First 3D layer → a_0 (or mid_a when S = 0).
+    let Workspace { plan, arena, fused, disparity, mass, .. } = ws;
+    let (r, steps) = (&plan.roles, plan.steps);
+    let (height, width) = (plan.height, plan.width);
+    arena.at(Steps::LOAD);
     {
-        let dst = if s_count == 0 { &mut ws.mid_a } else { &mut ws.a[0] };
-        let (first, fused, corr) = (&net.first, ws.fused.as_mut(), ws.corr.as_mut());
+        let [il, ir] = arena.get(r.img);
+        load_image(left, height, width, il);
+        load_image(right, height, width, ir);
+    }
+    prof.step("load images");
+    arena.at(Steps::TOWERS);
+    for i in 0..2 {
+        let [img, t0, t1, t2, out] = arena.get([r.img[i], r.t[0], r.t[1], r.t[2], r.feat[i]]);
+        tower(net, img, [t0, t1, t2], out)?;
+    }
+    if view == View::Right {
+        let [fl, fr] = arena.get(r.feat);
+        fl.mirror_w();
+        fr.mirror_w();
+    }
+    if let (First::Concat { conv, mirrored }, Some(scratch)) = (&net.first, fused.as_mut()) {
+        let [fl, fr] = arena.get(r.feat);
         match view {
-            View::Left => match (first, fused, corr) {
-                (First::Concat { conv, .. }, Some(scratch), _) => {
-                    conv.forward(&ws.fl, &ws.fr, scratch, dst)?
-                }
-                (First::Correlation(c), _, Some(vol)) => {
-                    correlation_volume(&ws.fl, &ws.fr, vol)?;
-                    conv3(c, vol, dst)?;
-                }
-                _ => return Err(RuntimeError::BadSize("workspace does not match the network".into())),
-            },
-            // The right view's volume, plane j = [f_R(x), f_L(x + j)] (zero where x + j ≥ w), is the
-            // left-view volume of the mirrored maps with the roles swapped (mirrored f_R as the
-            // reference), mirrored back. Its first conv is then the mirror of the x-reversed
-            // kernel's output over that volume (stride 1, padding 1 on both sides): the fused
-            // left-view kernels serve unchanged, and the layers after it need no change at all.
-            View::Right => {
-                ws.fl.mirror_w();
-                ws.fr.mirror_w();
-                match (first, fused, corr) {
-                    (First::Concat { mirrored, .. }, Some(scratch), _) => {
-                        mirrored.forward(&ws.fr, &ws.fl, scratch, dst)?;
-                        dst.mirror_w();
-                    }
-                    (First::Correlation(c), _, Some(vol)) => {
-                        correlation_volume(&ws.fr, &ws.fl, vol)?;
-                        vol.mirror_w();
-                        conv3(c, vol, dst)?;
-                    }
-                    _ => return Err(RuntimeError::BadSize("workspace does not match the network".into())),
-                }
+            View::Left => conv.prepare(fl, fr, scratch)?,
+            View::Right => mirrored.prepare(fr, fl, scratch)?,
+        }
+    }
+    prof.step("feature towers");
+    arena.at(Steps::ENC0);
+    let fused = fused.as_ref();
+    let (s_count, planes, k) = (net.down.len(), plan.planes, plan.slab);
+    let d = net.max_disp();
+    let (target_role, flat) = match (r.cost, r.ml) {
+        (Some(c), _) => (c, true),
+        (None, Some(ml)) => (ml[0], false),
+        _ => return Err(mismatch()),
+    };
+    let kept = plan.kept;
+    if let Some(slabs) = r.slabs {
+        // Level 0's encoder pass: slab by slab, the first layer's planes (and halo) → conv_b →
+        // conv_c's planes of x_0. conv_b writes the kept planes into the held skip, the others
+        // into the b slab; conv_c reads the plane before each slab: the held skip has it, and
+        // the b slab's front padding (the previous slab's last plane, zero before the first).
+        let conv_b = &net.down[0].conv_b;
+        let conv_c = &net.down[0].conv_c;
+        let a0 = slabs.a[0].ok_or_else(mismatch)?;
+        for p0 in (0..planes).step_by(k) {
+            first_layer_planes(net, view, fused, arena, r, (a0, r.corr[0]), p0, planes)?;
+            let x_planes = p0 / 2..(p0 + k) / 2;
+            if p0 < kept {
+                let [a, held, x0] = arena.get([a0, slabs.kept.ok_or_else(mismatch)?, r.x[0]]);
+                conv_b.forward_planes(a, p0 as isize, held, p0..p0 + k, Epilogue::ELU)?;
+                conv_c.forward_planes(held, 0, x0, x_planes, Epilogue::ELU)?;
+                continue;
             }
+            let b0 = slabs.b[0].ok_or_else(mismatch)?;
+            if p0 == 0 {
+                arena.one(b0).zero_plane(-1);
+            } else if p0 == kept {
+                let [held, b] = arena.get([slabs.kept.ok_or_else(mismatch)?, b0]);
+                b.copy_plane_from(-1, held, kept as isize - 1);
+            }
+            let [a, b, x0] = arena.get([a0, b0, r.x[0]]);
+            conv3(conv_b, a, b)?;
+            conv_c.forward_planes(b, p0 as isize, x0, x_planes, Epilogue::ELU)?;
+            b.copy_plane(k as isize - 1, -1);
         }
-    }
-    prof.step("first 3D layer");
-    for (s, st) in net.down.iter().enumerate() {
-        if let Some(a) = &st.conv_a {
-            conv3(a, &ws.x[s - 1], &mut ws.a[s])?;
+        prof.step("level 0 (encoder pass)");
+        for s in 1..s_count {
+            let (st, l) = (&net.down[s], r.levels[s - 1]);
+            let conv_a = st.conv_a.as_ref().ok_or_else(mismatch)?;
+            arena.at(steps.conv(s, 0));
+            let [x, a] = arena.get([r.x[s - 1], l.a]);
+            conv3(conv_a, x, a)?;
             prof.step("down conv_a");
+            arena.at(steps.conv(s, 1));
+            let [a, b] = arena.get([l.a, l.b]);
+            conv3(&st.conv_b, a, b)?;
+            prof.step("down conv_b");
+            arena.at(steps.conv(s, 2));
+            let [b, x] = arena.get([l.b, r.x[s]]);
+            conv3(&st.conv_c, b, x)?;
+            prof.step("down conv_c");
         }
-        conv3(&st.conv_b, &ws.a[s], &mut ws.b[s])?;
-        prof.step("down conv_b");
-        conv3(&st.conv_c, &ws.b[s], &mut ws.x[s])?;
-        prof.step("down conv_c");
+        arena.at(steps.mid_a());
+        let [x, m] = arena.get([r.x[s_count - 1], r.mid[0]]);
+        conv3(net.mid_a.as_ref().ok_or_else(mismatch)?, x, m)?;
+    } else {
+        // No stages: the first layer's whole output into mid_a.
+        first_layer_planes(net, view, fused, arena, r, (r.mid[0], r.corr[0]), 0, planes)?;
+        prof.step("first 3D layer");
     }
-    if let Some(m) = &net.mid_a {
-        conv3(m, &ws.x[s_count - 1], &mut ws.mid_a)?;
-    }
-    conv3(&net.mid_b, &ws.mid_a, &mut ws.mid_b)?;
+    arena.at(steps.mid_b());
+    let [ma, mb] = arena.get(r.mid);
+    conv3(&net.mid_b, ma, mb)?;
     prof.step("mid");
-    // Decoder: a_s = ELU(ELU(deconv(u_{s+1})) + b_s).
-    for s in (0..s_count).rev() {
-        let (lo, hi) = ws.a.split_at_mut(s + 1);
-        let input = if s + 1 == s_count { &ws.mid_b } else { &hi[0] };
-        net.up[s].forward(input, &mut lo[s], Epilogue { pre_elu: true, residual: Some(&ws.b[s]) })?;
+    // Decoder: u_s = ELU(ELU(deconv(u_{s+1})) + b_s).
+    for s in (1..s_count).rev() {
+        let l = r.levels[s - 1];
+        let input = if s + 1 == s_count { r.mid[1] } else { r.levels[s].u };
+        arena.at(steps.up(s));
+        let [input, out, skip] = arena.get([input, l.u, l.b]);
+        net.up[s].forward(input, out, Epilogue { pre_elu: true, residual: Some(skip) })?;
         prof.step("up deconv");
     }
-    let u = if s_count == 0 { &ws.mid_b } else { &ws.a[0] };
-    let d = net.max_disp();
-    if !net.aggregator.is_empty() {
-        let (Some(ml_in), Some([h0, h1]), Some(ml_out)) =
-            (ws.ml_in.as_mut(), ws.ml_h.as_mut(), ws.ml_out.as_mut())
-        else {
-            return Err(RuntimeError::BadSize("workspace does not match the network".into()));
-        };
-        let (hp, wp) = (ws.plan.hp, ws.plan.wp);
-        let dst =
-            Strided { base: ml_in.offset(0, 0, 0), sd: 1, sy: ml_in.row_stride(), sx: ml_in.shape().cs };
-        net.upsampler.forward(u, &mut ws.up_scratch, (d, hp, wp), ml_in.data_mut(), dst)?;
+    arena.at(steps.dec0());
+    if let Some(slabs) = r.slabs {
+        // Level 0's decoder pass: the skip b_0 (the held planes, then each slab's first-layer
+        // planes → conv_b) → the deconv of u_1 added in place (u_0) → the upsampler. The
+        // upsampler's plane j reads u_0's planes j and j + 1, so each run of planes emits the
+        // planes before its last (a slab's front padding holds the plane before it), and the
+        // last the rest. Planes past `plan.read` are read by no output plane below D.
+        let conv_b = &net.down[0].conv_b;
+        let u1 = if s_count == 1 { r.mid[1] } else { r.levels[0].u };
+        let ends = |p0: usize, n: usize| if p0 + n == planes { planes } else { p0 + n - 1 };
+        if let Some(held) = slabs.kept {
+            let [u1, held, scratch, target] = arena.get([u1, held, r.up_scratch, target_role]);
+            net.up[0].forward_planes_skip(u1, held, 0)?;
+            let jd = UpsamplerPlanes { first: 0, total: planes, jd: 0..ends(0, kept) };
+            let (target, dst, crop) = upsampler_target(plan, d, target, flat);
+            net.upsampler.forward_planes(held, &jd, scratch, crop, target, dst)?;
+        }
+        if kept < plan.read {
+            let (a0, b0) = (slabs.a[1].ok_or_else(mismatch)?, slabs.b[1].ok_or_else(mismatch)?);
+            match slabs.kept {
+                Some(held) => {
+                    let [held, b] = arena.get([held, b0]);
+                    b.copy_plane_from(-1, held, kept as isize - 1);
+                }
+                None => arena.one(b0).zero_plane(-1),
+            }
+            for p0 in (kept..plan.read).step_by(k) {
+                first_layer_planes(net, view, fused, arena, r, (a0, r.corr[1]), p0, planes)?;
+                let [a, b, u1, scratch, target] = arena.get([a0, b0, u1, r.up_scratch, target_role]);
+                conv3(conv_b, a, b)?;
+                net.up[0].forward_planes_skip(u1, b, p0)?;
+                let jd = UpsamplerPlanes { first: p0, total: planes, jd: p0.saturating_sub(1)..ends(p0, k) };
+                let (target, dst, crop) = upsampler_target(plan, d, target, flat);
+                net.upsampler.forward_planes(b, &jd, scratch, crop, target, dst)?;
+                b.copy_plane(k as isize - 1, -1);
+            }
+        }
+        prof.step("level 0 (decoder pass)");
+    } else {
+        let [u, scratch, target] = arena.get([r.mid[1], r.up_scratch, target_role]);
+        let (target, dst, crop) = upsampler_target(plan, d, target, flat);
+        net.upsampler.forward(u, scratch, crop, target, dst)?;
+        prof.step("upsampler");
+    }
+    if let Some([ml_in, g0, g1, g2, g3, ml_out]) = r.ml {
         let ag = &net.aggregator;
-        conv3(&ag[0], ml_in, h0)?;
-        conv3(&ag[1], h0, h1)?;
-        conv3(&ag[2], h1, h0)?;
-        conv3(&ag[3], h0, h1)?;
-        ag[4].forward(h1, ml_out, Epilogue::NONE)?;
+        for (i, (input, out)) in [(ml_in, g0), (g0, g1), (g1, g2), (g2, g3)].into_iter().enumerate() {
+            arena.at(steps.readout() + i);
+            let [input, out] = arena.get([input, out]);
+            conv3(&ag[i], input, out)?;
+        }
+        arena.at(steps.readout() + 4);
+        let [h, out] = arena.get([g3, ml_out]);
+        ag[4].forward(h, out, Epilogue::NONE)?;
         let scale = d as f32;
         for y in 0..height {
             for x in 0..width {
-                let v = ml_out.get(0, y, x, 0);
-                ws.disparity[y * width + x] = scale / (1.0 + (-v).exp());
+                let v = out.get(0, y, x, 0);
+                disparity[y * width + x] = scale / (1.0 + (-v).exp());
             }
         }
     } else {
-        let dst = Strided { base: 0, sd: height * width, sy: width, sx: 1 };
-        net.upsampler.forward(u, &mut ws.up_scratch, (d, height, width), &mut ws.cost, dst)?;
-        prof.step("upsampler");
-        soft_argmax(net.isa, net.readout, &ws.cost, (d, height, width), &mut ws.disparity, &mut ws.mass);
+        arena.at(steps.readout());
+        let cost = arena.flat(target_role);
+        soft_argmax(net.isa, net.readout, cost, (d, height, width), disparity, mass);
         prof.step("soft argmax");
     }
     Ok(())
