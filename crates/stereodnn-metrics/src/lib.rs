@@ -8,6 +8,7 @@
 //! | EPE, bad-1, bad-3 ([`epe`]) | raw | valid gt ∩ valid estimate | mean `|e|`, share of `|e| > N` |
 //! | filled EPE ([`epe`]) | holes filled as for D1 | valid gt | mean `|e|`: comparable between sparse and dense methods |
 //! | photometric ([`photometric`], no truth needed) | raw | 3×3 windows of valid estimates with sources in view | the paper's image term (Eq. 2) of the warped right view |
+//! | left–right inconsistent ([`consistency`], no truth needed) | raw, both views | left pixels whose match is in view | `|d_L(x) − d_R(x − d_L(x))| > 1 px` |
 //!
 //! Each metric is computed for two regions: **all** (every valid ground-truth pixel, KITTI's
 //! "occ"/"All") and **noc** (only pixels of the non-occlusion mask), when a mask is given.
@@ -17,6 +18,7 @@
 //! per-image ratios. Per-image values are kept too ([`Evaluator::images`]).
 #![deny(missing_docs)]
 
+pub mod consistency;
 pub mod epe;
 pub mod kitti;
 pub mod middlebury;
@@ -25,6 +27,7 @@ pub mod photometric;
 use serde::Serialize;
 use stereodnn_core::DisparityMap;
 
+pub use consistency::{lr_consistency_counts, ConsistencyCounts, LR_THRESHOLD_PX};
 pub use epe::EpeCounts;
 pub use kitti::{interpolate_background, is_d1_outlier, D1Counts};
 pub use middlebury::{MiddleburyCounts, MIDDLEBURY_THRESHOLDS_PX};

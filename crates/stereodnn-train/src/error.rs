@@ -13,6 +13,14 @@ pub enum TrainError {
         /// What was wrong.
         reason: String,
     },
+    /// A setting of `adapt` is invalid (named as its command-line option, without the dashes).
+    #[error("--{option}: {reason}")]
+    Option {
+        /// The option, e.g. `max-disp`.
+        option: String,
+        /// What was wrong.
+        reason: String,
+    },
     /// A config file could not be parsed.
     #[error("config file {path}: {reason}")]
     ConfigFile {
@@ -43,6 +51,9 @@ pub enum TrainError {
     /// The model crate failed (building, saving or loading weights).
     #[error("model: {0}")]
     Model(String),
+    /// Checking weights without truth (photometric error, left-right consistency) failed.
+    #[error("validation: {0}")]
+    Validation(String),
     /// Writing an output file failed.
     #[error(transparent)]
     Output(#[from] stereodnn_io::IoError),

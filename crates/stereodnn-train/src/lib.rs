@@ -6,8 +6,11 @@
 //! - [`trainer`]: the loop (progress, JSONL log, validation, plot, best weights).
 //! - [`checkpoint`]: atomic checkpoints that resume exactly.
 //! - [`bench`]: timing of training steps per stage.
+//! - [`adapt`]: fine-tuning a trained network on one camera's pairs without truth, with a
+//!   validation that needs none.
 #![deny(missing_docs)]
 
+pub mod adapt;
 pub mod bench;
 pub mod checkpoint;
 pub mod config;

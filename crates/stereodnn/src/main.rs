@@ -36,6 +36,9 @@ enum Command {
     /// Train a network with the paper's semi-supervised loss.
     #[cfg(feature = "burn")]
     Train(cmd::train::Args),
+    /// Fine-tune a model on your own camera's pairs with the paper's self-supervised loss (no truth).
+    #[cfg(feature = "burn")]
+    Adapt(cmd::adapt::Args),
     /// Write a synthetic stereo dataset with dense truth and simulated LIDAR.
     Synth(cmd::synth::Args),
     /// Weights, multiply-accumulates and memory of the network presets.
@@ -118,6 +121,8 @@ fn main() -> ExitCode {
         Command::Colorize(a) => cmd::colorize::run(a),
         #[cfg(feature = "burn")]
         Command::Train(a) => cmd::train::run(a),
+        #[cfg(feature = "burn")]
+        Command::Adapt(a) => cmd::adapt::run(a),
         Command::Synth(a) => cmd::synth::run(a),
         #[cfg(feature = "burn")]
         Command::Info(a) => cmd::info::run(a),

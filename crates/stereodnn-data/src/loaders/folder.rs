@@ -16,25 +16,18 @@ pub struct PairFolder {
 impl PairFolder {
     /// Lists the pairs at `root`.
     pub fn open(root: &Path) -> Result<Self, DataError> {
-        let mut pairs = Vec::new();
         if root.join("left").is_dir() && root.join("right").is_dir() {
-            for left in list_files(&root.join("left"), is_image)? {
-                let Some(file) = left.file_name() else { continue };
-                let right = root.join("right").join(file);
-                if right.is_file() {
-                    let stem = left.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default();
-                    pairs.push((stem, left, right));
-                }
-            }
-        } else {
-            for left in list_files(root, is_image)? {
-                let Some(file) = left.file_name().and_then(|f| f.to_str()) else { continue };
-                let Some(pos) = file.rfind("_left.") else { continue };
-                let (stem, ext) = (&file[..pos], &file[pos + "_left.".len()..]);
-                let right = root.join(format!("{stem}_right.{ext}"));
-                if right.is_file() {
-                    pairs.push((stem.to_string(), left.clone(), right));
-                }
+            return Self::from_folders(&root.join("left"), &root.join("right"))
+                .map(|f| Self { name: format!("folder:{}", root.display()), ..f });
+        }
+        let mut pairs = Vec::new();
+        for left in list_files(root, is_image)? {
+            let Some(file) = left.file_name().and_then(|f| f.to_str()) else { continue };
+            let Some(pos) = file.rfind("_left.") else { continue };
+            let (stem, ext) = (&file[..pos], &file[pos + "_left.".len()..]);
+            let right = root.join(format!("{stem}_right.{ext}"));
+            if right.is_file() {
+                pairs.push((stem.to_string(), left.clone(), right));
             }
         }
         if pairs.is_empty() {
@@ -45,6 +38,33 @@ impl PairFolder {
             ));
         }
         Ok(Self { name: format!("folder:{}", root.display()), pairs })
+    }
+
+    /// Pairs of a folder of left images and a folder of right images, matched by file name
+    /// (`left/0001.png` with `right/0001.png`), in name order; images without a partner are left out.
+    pub fn from_folders(left_dir: &Path, right_dir: &Path) -> Result<Self, DataError> {
+        let mut pairs = Vec::new();
+        for left in list_files(left_dir, is_image)? {
+            let Some(file) = left.file_name() else { continue };
+            let right = right_dir.join(file);
+            if right.is_file() {
+                let stem = left.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default();
+                pairs.push((stem, left, right));
+            }
+        }
+        if pairs.is_empty() {
+            return Err(DataError::layout(
+                "folders of left and right images",
+                left_dir,
+                format!("no image here has a file of the same name in {}", right_dir.display()),
+            ));
+        }
+        Ok(Self { name: format!("folders:{}+{}", left_dir.display(), right_dir.display()), pairs })
+    }
+
+    /// The pairs: name (the left file's stem), left file, right file.
+    pub fn pairs(&self) -> &[(String, PathBuf, PathBuf)] {
+        &self.pairs
     }
 }
 
@@ -88,6 +108,10 @@ mod tests {
         img(&dir.path().join("right/a.png"));
         img(&dir.path().join("left/b.png"));
         assert_eq!(PairFolder::open(dir.path()).unwrap().len(), 1);
+        let named = PairFolder::from_folders(&dir.path().join("left"), &dir.path().join("right")).unwrap();
+        assert_eq!(named.pairs().len(), 1);
+        assert_eq!(named.pairs()[0].0, "a");
+        assert!(PairFolder::from_folders(&dir.path().join("right"), &dir.path().join("missing")).is_err());
         let empty = tempfile::tempdir().unwrap();
         assert!(PairFolder::open(empty.path()).is_err());
     }

@@ -1,6 +1,8 @@
 //! One module per subcommand; each exposes `Args` (clap) and `run`.
 
 #[cfg(feature = "burn")]
+pub mod adapt;
+#[cfg(feature = "burn")]
 pub mod average;
 pub mod bench;
 pub mod colorize;
