@@ -126,7 +126,7 @@ pub struct AdaptSettings {
 impl AdaptSettings {
     /// The defaults for footage of `width × height` at D = `max_disp` with a budget of
     /// `budget_s` seconds: 384×192 crops (or the frame, if smaller, rounded down to 32 px), Adam
-    /// at 2e-5 after a 10-step warm-up, validation every fifth of the time, two roll-backs.
+    /// at 5e-5 after a 10-step warm-up, validation every fifth of the time, two roll-backs.
     pub fn defaults(width: usize, height: usize, max_disp: usize, budget_s: f64) -> Self {
         let fit =
             |want: usize, have: usize| if have >= want { want } else { (have / 32 * 32).max(have.min(32)) };
@@ -188,7 +188,7 @@ impl AdaptSettings {
 /// to match (see docs/TRAINING.md for the comparison with 256×128).
 pub const DEFAULT_CROP: (usize, usize) = (384, 192);
 /// Default learning rate (see docs/TRAINING.md for the comparison).
-pub const DEFAULT_LR: f64 = 2e-5;
+pub const DEFAULT_LR: f64 = 5e-5;
 
 /// The model adapting starts from.
 #[derive(Clone, Debug)]

@@ -104,6 +104,55 @@ fn adapting_aloe_writes_weights_that_infer_loads_with_their_provenance() {
     assert!(String::from_utf8_lossy(&o.stdout).starts_with("photometric "), "{o:?}");
 }
 
+#[test]
+fn test_time_adapts_on_the_pair_then_infers_it() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("tt");
+    let o = ok(&mut adapt(&out, &["--test-time", "--steps", "2"]));
+    assert!(stderr(&o).contains("inferred with the adapted weights"), "{}", stderr(&o));
+    for f in ["disparity.png", "disparity.pfm", "disparity_color.png", "adapted.safetensors"] {
+        assert!(out.join(f).is_file(), "{f} missing");
+    }
+    assert_eq!(meta(&out.join("adapted.safetensors")).extra[KEY_ADAPT_STEPS_RUN], "2");
+    assert!(!work_dir_for(&out.join("adapted.safetensors")).exists());
+    // The pair it infers only: folders are refused before anything is written.
+    let (l, r) = (dir.path().join("l"), dir.path().join("r"));
+    for (d, shift) in [(&l, 2), (&r, 0)] {
+        std::fs::create_dir_all(d).unwrap();
+        write_png(&d.join("a.png"), 64, 48, shift);
+    }
+    let o = bin()
+        .args(["adapt", "--test-time", "--quiet", "--model", "tiny-synth-v6", "--left"])
+        .arg(&l)
+        .arg("--right")
+        .arg(&r)
+        .arg("--out")
+        .arg(dir.path().join("tt2"))
+        .output()
+        .unwrap();
+    assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
+    assert!(stderr(&o).contains("--test-time"), "{}", stderr(&o));
+    assert!(!dir.path().join("tt2").exists());
+}
+
+#[test]
+fn sparse_depth_named_after_the_left_image_adds_the_lidar_term() {
+    let dir = tempfile::tempdir().unwrap();
+    // Aloe's truth stands in for a depth sensor's disparities: the file is named after `left.png`.
+    let lidar = dir.path().join("lidar");
+    std::fs::create_dir_all(&lidar).unwrap();
+    std::fs::copy(aloe("gt_disp.png"), lidar.join("left.png")).unwrap();
+    let out = dir.path().join("w.safetensors");
+    ok(&mut adapt(&out, &["--steps", "2", "--lidar", lidar.to_str().unwrap()]));
+    assert!(meta(&out).extra[KEY_ADAPT_LOSS].starts_with("lidar+photo"));
+    // A file of another size is refused.
+    write_png(&lidar.join("left.png"), 64, 48, 0);
+    let o = adapt(&dir.path().join("v.safetensors"), &["--steps", "2", "--lidar", lidar.to_str().unwrap()])
+        .output()
+        .unwrap();
+    assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
+}
+
 fn write_png(path: &Path, w: u32, h: u32, shift: u32) {
     let img = image::RgbImage::from_fn(w, h, |x, y| {
         let v = ((x + shift).wrapping_mul(2_654_435_761) ^ y.wrapping_mul(40_503)) >> 7;
@@ -189,8 +238,13 @@ fn bad_inputs_exit_2_with_one_line_and_leave_no_output() {
     wide[3] = "128";
     let o = aloe_run(&out, &wide);
     refused("D over the crop", &o, "crop", t.path(), &keep);
-    let o = aloe_run(&out, &[&tiny[..], &["--crop", "96"]].concat());
-    refused("bad crop", &o, "--crop", t.path(), &keep);
+    let mut crop = tiny.to_vec();
+    crop[5] = "96";
+    let o = aloe_run(&out, &crop);
+    refused("bad crop", &o, "expected WxH", t.path(), &keep);
+    crop[5] = "400x64";
+    let o = aloe_run(&out, &crop);
+    refused("crop over the frame", &o, "larger than the 320×277 frames", t.path(), &keep);
     let o = aloe_run(&out, &[&tiny[..], &["--holdout", "1"]].concat());
     refused("all pairs held back", &o, "--holdout", t.path(), &keep);
     let o = aloe_run(&out, &[&tiny[..], &["--resume"]].concat());

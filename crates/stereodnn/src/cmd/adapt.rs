@@ -1,6 +1,7 @@
 //! `stereodnn adapt`: fine-tunes a trained network on one camera's own rectified pairs with the
 //! paper's self-supervised loss, no truth needed (`stereodnn_train::adapt`), and writes a weights
-//! file `infer --model` loads. `--check` only scores a model on the pairs.
+//! file `infer --model` loads. `--check` only scores a model on the pairs; `--test-time` adapts on
+//! the one pair it is given, then infers it (the online adaptation of MADNet, Tonioni et al. 2019).
 
 use anyhow::{bail, Context, Result};
 use std::path::{Path, PathBuf};
@@ -14,6 +15,10 @@ use stereodnn_train::adapt::{self, AdaptData, AdaptOptions, AdaptSettings, BaseM
 const DEFAULT_MINUTES: f64 = 10.0;
 /// Pairs held back at most by default: each costs two network runs per validation.
 const MAX_DEFAULT_HOLDOUT: usize = 4;
+/// Steps of `--test-time` unless told otherwise (see docs/TRAINING.md for the budget's row).
+const TEST_TIME_STEPS: u64 = 20;
+/// The adapted weights inside the `--test-time` output folder.
+const TEST_TIME_WEIGHTS: &str = "adapted.safetensors";
 
 /// Arguments of `stereodnn adapt`.
 #[derive(clap::Args, Debug)]
@@ -57,7 +62,7 @@ pub struct Args {
     /// Crop size, WxH px [default: 384x192, or the frame where it is smaller].
     #[arg(long, value_name = "WxH")]
     pub crop: Option<String>,
-    /// Adam's learning rate [default: 2e-5].
+    /// Adam's learning rate [default: 5e-5].
     #[arg(long)]
     pub lr: Option<f64>,
     /// Pairs held back for validation, the last ones by name [default: a fifth, 1 to 4; with one
@@ -77,6 +82,11 @@ pub struct Args {
     /// its own output, no truth needed); nothing is trained or written.
     #[arg(long, conflicts_with_all = ["out", "resume", "steps", "minutes", "holdout", "lidar"])]
     pub check: bool,
+    /// Adapt on the one pair given (a small fixed budget: --steps, default 20), then infer it as
+    /// `infer` does: --out is then the output folder, which also gets the weights as
+    /// adapted.safetensors.
+    #[arg(long, conflicts_with_all = ["pairs", "check", "resume", "lidar", "holdout"])]
+    pub test_time: bool,
     /// No progress bar.
     #[arg(long)]
     pub quiet: bool,
@@ -255,6 +265,17 @@ pub fn run(args: Args) -> Result<()> {
         return Ok(());
     }
     let Some(out) = args.out.clone() else { bail!("give --out W.safetensors") };
+    let out_dir = args.test_time.then(|| out.clone());
+    let out = match &out_dir {
+        Some(dir) => {
+            if samples.len() != 1 || args.left.as_ref().is_some_and(|l| l.is_dir()) {
+                bail!("--test-time adapts on the pair it infers: give --left and --right image files");
+            }
+            crate::pair::check_out_dir(dir)?;
+            dir.join(TEST_TIME_WEIGHTS)
+        }
+        None => out,
+    };
     check_out(&out)?;
     if let Some(dir) = &args.lidar {
         attach_lidar(&mut samples, dir, args.calib.as_deref())?;
@@ -279,7 +300,8 @@ pub fn run(args: Args) -> Result<()> {
 
     let budget_s = args.minutes.unwrap_or(DEFAULT_MINUTES) * 60.0;
     let mut settings = AdaptSettings::defaults(width, height, max_disp, budget_s);
-    if let Some(steps) = args.steps {
+    let steps = args.steps.or((args.test_time && args.minutes.is_none()).then_some(TEST_TIME_STEPS));
+    if let Some(steps) = steps {
         settings.steps = Some(steps);
         settings.budget_s = None;
     }
@@ -292,6 +314,14 @@ pub fn run(args: Args) -> Result<()> {
     settings.val_every = args.val_every;
     settings.seed = args.seed;
     settings.validate()?;
+    if settings.crop_width > width || settings.crop_height > height {
+        // A crop larger than the frame would be upsampled, and the disparities with it.
+        bail!(
+            "--crop {}x{}: larger than the {width}×{height} frames",
+            settings.crop_width,
+            settings.crop_height
+        );
+    }
 
     let budget = match settings.steps {
         Some(s) => format!("{s} steps"),
@@ -322,6 +352,9 @@ pub fn run(args: Args) -> Result<()> {
         signal_hook::flag::register(sig, stop.clone()).context("installing the Ctrl-C handler")?;
     }
     let opts = AdaptOptions { out: out.clone(), resume: args.resume, stop, progress: !args.quiet };
+    if let Some(dir) = &out_dir {
+        std::fs::create_dir_all(dir).with_context(|| format!("creating output folder {}", dir.display()))?;
+    }
     let summary = adapt::adapt(&base, &data, &settings, &opts)?;
 
     let (b, k) = (summary.base, summary.best.check);
@@ -357,7 +390,32 @@ pub fn run(args: Args) -> Result<()> {
             summary.end_step,
             out.display()
         );
+    } else if let Some(dir) = &out_dir {
+        infer_adapted(&args, &out, dir, width)?;
     }
+    Ok(())
+}
+
+/// `--test-time`'s second half: the pair through the adapted weights with `infer`'s defaults.
+fn infer_adapted(args: &Args, weights: &Path, dir: &Path, width: usize) -> Result<()> {
+    let (Some(left), Some(right)) = (&args.left, &args.right) else { bail!("give --left and --right") };
+    let spec = weights.to_string_lossy();
+    let mut predictor = crate::pair::load_predictor(
+        Some(&spec),
+        crate::predict::EngineKind::Runtime,
+        stereodnn_core::Readout::DEFAULT,
+        args.max_disp,
+        width,
+    )?
+    .with_refine(Some(stereodnn_predict::Refinement::DEFAULT))?;
+    let result = crate::pair::infer_pair(&mut predictor, left, right, 1.0, None)?;
+    let colour_max_px = predictor.max_disp() as f32;
+    crate::pair::write_outputs(dir, &result, colour_max_px, stereodnn_viz::Colormap::Kitti, None)?;
+    eprintln!(
+        "stereodnn: inferred with the adapted weights in {:.2} s → {}",
+        result.network_ms / 1e3,
+        dir.display()
+    );
     Ok(())
 }
 
