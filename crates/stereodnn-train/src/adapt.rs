@@ -380,20 +380,6 @@ fn run_config(
     lr: f64,
     work: &Path,
 ) -> Result<RunConfig, TrainError> {
-    let folder = |what: &str| DataSource {
-        kind: "folder".into(),
-        path: Some(PathBuf::from(what)),
-        split: None,
-        count: None,
-        width: None,
-        height: None,
-        seed: None,
-        clean: false,
-        holdout: 0.0,
-        cache: None,
-        scale: None,
-        repeat: None,
-    };
     let c = net.config();
     let cfg = RunConfig {
         model: ModelSection {
@@ -406,8 +392,8 @@ fn run_config(
             readout: Readout::Full,
         },
         data: DataSection {
-            train: folder("<adapt: training pairs>"),
-            val: Some(folder("<adapt: validation pairs>")),
+            train: DataSource::folder("<adapt: training pairs>"),
+            val: Some(DataSource::folder("<adapt: validation pairs>")),
             val_max_samples: 16,
             mix: Vec::new(),
         },

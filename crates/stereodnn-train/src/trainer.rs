@@ -863,18 +863,10 @@ out = "{}"
             .unwrap();
         // 8 synthetic pairs + 2 real pairs at half size (48×32, the crop) shown 4 times: 16 a epoch.
         cfg.data.mix.push(crate::config::DataSource {
-            kind: "folder".into(),
-            path: Some(real.path().to_path_buf()),
-            split: None,
-            count: None,
-            width: None,
-            height: None,
-            seed: None,
-            clean: false,
-            holdout: 0.0,
             cache: Some(true),
             scale: Some(0.5),
             repeat: Some(4),
+            ..crate::config::DataSource::folder(real.path())
         });
         cfg.validate().unwrap();
         let (train_set, _) = crate::data::open_datasets(&cfg).unwrap();

@@ -279,6 +279,12 @@ fn ros_camera_info_pairs_are_read_and_their_matrices_used() {
     assert!((json["baseline_m"].as_f64().unwrap() - 0.1).abs() < 1e-9);
 }
 
+/// `infer` of a rectified pair with `--calib CALIB` and the further flags `rest`.
+fn infer_with_calib(left: &Path, right: &Path, calib: &Path, out: &Path, rest: &[&str]) -> Outcome {
+    let args = ["infer", "--left", p(left), "--right", p(right), "--calib", p(calib), "--out", p(out)];
+    run(&[&args[..], rest].concat())
+}
+
 /// The README's own-camera quick start on the bundled OAK-D pair: its rig as an OpenCV file
 /// (`--stereo-calib`, identity rectification) and as stereodemo's JSON (`--calib`, no remap) give
 /// the same focal length and baseline, the same disparity up to the remap's rounding, and depth;
@@ -297,21 +303,7 @@ fn the_bundled_oakd_pair_runs_with_either_calibration_file() {
             .concat());
     assert_eq!(o.code, Some(0), "{}", o.stderr);
     let json_calib = fixture.join("stereodemo_calibration.json");
-    let o = run(&[
-        &[
-            "infer",
-            "--left",
-            p(&left),
-            "--right",
-            p(&right),
-            "--calib",
-            p(&json_calib),
-            "--out",
-            p(&out_json),
-        ][..],
-        &common,
-    ]
-    .concat());
+    let o = infer_with_calib(&left, &right, &json_calib, &out_json, &common);
     assert_eq!(o.code, Some(0), "{}", o.stderr);
     for f in ["disparity.png", "depth.png", "cloud.ply"] {
         assert!(out_cv.join(f).is_file() && out_json.join(f).is_file(), "{f} missing");
@@ -339,20 +331,7 @@ fn the_bundled_oakd_pair_runs_with_either_calibration_file() {
     assert!(median <= 0.01 && p99 <= 0.5, "median {median} px, p99 {p99} px");
 
     // What --stereo-calib wrote is a rig --calib reads: the same depth to the bit.
-    let o = run(&[
-        &[
-            "infer",
-            "--left",
-            p(&left),
-            "--right",
-            p(&right),
-            "--calib",
-            p(&out_cv.join("rectification.json")),
-        ][..],
-        &["--out", p(&out_again)],
-        &common,
-    ]
-    .concat());
+    let o = infer_with_calib(&left, &right, &out_cv.join("rectification.json"), &out_again, &common);
     assert_eq!(o.code, Some(0), "{}", o.stderr);
     assert_eq!(
         std::fs::read(out_again.join("depth.png")).unwrap(),

@@ -197,6 +197,26 @@ pub struct DataSource {
     pub repeat: Option<usize>,
 }
 
+impl DataSource {
+    /// A `folder` source of rectified pairs without truth at `path`, every other setting unset.
+    pub fn folder(path: impl Into<PathBuf>) -> Self {
+        Self {
+            kind: "folder".into(),
+            path: Some(path.into()),
+            split: None,
+            count: None,
+            width: None,
+            height: None,
+            seed: None,
+            clean: false,
+            holdout: 0.0,
+            cache: None,
+            scale: None,
+            repeat: None,
+        }
+    }
+}
+
 /// `[batch]`.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
