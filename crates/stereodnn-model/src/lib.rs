@@ -32,7 +32,7 @@ pub mod weights;
 
 pub use config::{AggregatorKind, CostVolumeKind, FeatureTowerKind, Preset, StereoNetConfig};
 pub use cost_volume::{CostVolume, View};
-pub use device::device_from_name;
+pub use device::{device_from_name, device_label, DEVICE_NAMES};
 pub use error::ModelError;
 pub use features::FeaturePair;
 pub use layers::elu;

@@ -1,4 +1,5 @@
-//! The Burn model (the one training uses) as a [`DisparityEngine`], on the CPU.
+//! The Burn model (the one training uses) as a [`DisparityEngine`], on the CPU (flex) or a GPU
+//! (`--device wgpu|cuda`).
 
 use anyhow::{bail, Context, Result};
 use stereodnn_core::{DisparityMap, ImageRgb, Readout, View};
@@ -13,14 +14,14 @@ struct BurnEngine {
 }
 
 /// `source` on the Burn model; the Burn network's maximum disparity is the file's.
-pub fn load(source: &ModelSource, max_disp: Option<usize>, readout: Readout) -> Result<Predictor> {
+pub fn load(source: &ModelSource, max_disp: Option<usize>, readout: Readout, device: &str) -> Result<Predictor> {
     let label = source.label();
     // The Burn reader allocates each parameter at the shape the metadata implies before comparing
     // it with the file's tensor: an ml-argmax file claiming D = 100000 asks for 360 GB and aborts.
     // The runtime's reader checks names, shapes, dtypes and values without allocating beyond the
     // file's own tensors: let it vet the file.
     Predictor::validate(source)?;
-    let device = stereodnn_model::device_from_name("cpu")?;
+    let device = stereodnn_model::device_from_name(device)?;
     let (net, meta) =
         stereodnn_model::weights::from_bytes(source.bytes(), &device, &source.path_for_errors())
             .with_context(|| format!("loading model {label}"))?;
@@ -57,6 +58,37 @@ impl BurnEngine {
     /// The network's own disparity of `view` of the pair, with its confidence when `confident`
     /// (and the network has one).
     fn view(&self, left: &ImageRgb, right: &ImageRgb, view: View, confident: bool) -> Result<Estimate> {
+        if stereodnn_model::device::is_cpu(&self.device) {
+            return self.view_on_device(left, right, view, confident);
+        }
+        self.guarded(left, || self.view_on_device(left, right, view, confident))
+    }
+
+    /// `run`, with a panic of the GPU backend (an allocation it cannot make, a buffer over the
+    /// adapter's limits) turned into an error that gives the network's memory estimate and what to
+    /// change. Burn's GPU backends report running out of memory by panicking, and no figure of the
+    /// device's free memory is available beforehand, so this boundary is where it can be caught.
+    fn guarded(&self, left: &ImageRgb, run: impl FnOnce() -> Result<Estimate>) -> Result<Estimate> {
+        let cause = match catch_backend_panic(run) {
+            Ok(result) => return result,
+            Err(cause) => cause,
+        };
+        let config = self.net.config();
+        let (w, h) = (left.width(), left.height());
+        let need = config
+            .layer_table()
+            .map(|t| format!("about {:.2} GB", t.peak_inference_bytes(h, w) as f64 / 1e9))
+            .unwrap_or_else(|_| "an unknown amount".into());
+        bail!(
+            "the Burn model on {} failed at {w}×{h}, D = {} ({cause}): one view needs {need} of device \
+             memory (peak activations); run at a smaller size (--scale 0.5), a smaller --max-disp, or on \
+             the CPU (--device cpu, or the runtime without --device)",
+            stereodnn_model::device_label(&self.device),
+            config.max_disp,
+        )
+    }
+
+    fn view_on_device(&self, left: &ImageRgb, right: &ImageRgb, view: View, confident: bool) -> Result<Estimate> {
         let (l, r) = (burn_image(left, &self.device), burn_image(right, &self.device));
         let (out, confidence) = if confident {
             self.net.try_infer_view_with_confidence(l, r, view, self.readout)?
@@ -71,6 +103,24 @@ impl BurnEngine {
     }
 }
 
+/// `run`'s value, or the first line of its panic's message. The panic hook is silenced meanwhile,
+/// so the caller's error is the one line the user sees. For the GPU backends only: they panic where
+/// an allocation fails; flex and our own code return errors.
+pub fn catch_backend_panic<T>(run: impl FnOnce() -> T) -> Result<T, String> {
+    let previous = std::panic::take_hook();
+    std::panic::set_hook(Box::new(|_| {}));
+    let outcome = std::panic::catch_unwind(std::panic::AssertUnwindSafe(run));
+    std::panic::set_hook(previous);
+    outcome.map_err(|payload| {
+        let message = payload
+            .downcast_ref::<String>()
+            .map(String::as_str)
+            .or_else(|| payload.downcast_ref::<&str>().copied())
+            .unwrap_or("a panic without a message");
+        message.lines().next().unwrap_or_default().to_string()
+    })
+}
+
 /// An image as the Burn model's input, `[1, 3, H, W]`.
 fn burn_image(img: &ImageRgb, device: &burn::prelude::Device) -> burn::tensor::Tensor<4> {
     use burn::tensor::{Tensor, TensorData};
@@ -80,4 +130,18 @@ fn burn_image(img: &ImageRgb, device: &burn::prelude::Device) -> burn::tensor::T
 /// The values of one of the Burn model's `[1, 1, H, W]` outputs, row-major.
 fn burn_values(out: burn::tensor::Tensor<4>) -> Result<Vec<f32>> {
     out.into_data().try_to_vec::<f32>().map_err(|e| anyhow::anyhow!("reading the Burn model's output: {e:?}"))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_backend_panic_becomes_its_first_line() {
+        assert_eq!(catch_backend_panic(|| 3), Ok(3));
+        let cause = catch_backend_panic(|| -> u8 { panic!("Out of memory: 9 GB asked\nbacktrace") });
+        assert_eq!(cause, Err("Out of memory: 9 GB asked".to_string()));
+        let cause = catch_backend_panic(|| -> u8 { std::panic::panic_any(7u32) });
+        assert_eq!(cause, Err("a panic without a message".to_string()));
+    }
 }

@@ -2,7 +2,7 @@
 //! made before the network runs (scale, memory, output folder), the predictor with its max
 //! disparity picked for the image, and the standard output files.
 
-use crate::predict::{max_disp_for_width, EngineKind, ModelSource, Predictor};
+use crate::predict::{max_disp_for_width, EngineChoice, ModelSource, Predictor};
 use anyhow::{bail, Context, Result};
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -239,7 +239,7 @@ pub fn write_all_or_nothing(dir: &Path, files: Vec<(&str, Vec<u8>)>) -> Result<V
 /// Resolves the model and the max disparity for an image `width` wide, saying what was picked.
 pub fn load_predictor(
     model: Option<&str>,
-    engine: EngineKind,
+    engine: &EngineChoice,
     readout: Readout,
     max_disp: Option<usize>,
     width_at_network: usize,

@@ -10,10 +10,82 @@ use stereodnn_refine::WeightedMedian;
 /// Which implementation runs the network.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
 pub enum EngineKind {
-    /// The pure-Rust runtime (fast; no training framework).
+    /// The pure-Rust runtime (fast; no training framework; CPU only).
     Runtime,
-    /// The Burn model (the one training uses), on the CPU.
+    /// The Burn model (the one training uses), on the CPU or the device of --device.
     Burn,
+}
+
+/// The engine options that `infer`, `demo` and `eval` share.
+#[derive(clap::Args, Debug, Clone)]
+pub struct EngineArgs {
+    /// Which implementation runs the network (default: the runtime; the Burn model where --device
+    /// names a GPU).
+    #[arg(long, value_enum)]
+    pub engine: Option<EngineKind>,
+    /// Where the Burn model runs: cpu, wgpu (cargo feature `wgpu`), cuda or cuda:N (feature
+    /// `cuda`), or auto (a GPU where the build and the machine have one, else the CPU runtime).
+    #[arg(long)]
+    pub device: Option<String>,
+}
+
+/// The engine a command runs the network on, with the Burn model's device name.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub enum EngineChoice {
+    /// The pure-Rust runtime, on the CPU.
+    Runtime,
+    /// The Burn model on the named device (`cpu`, `wgpu`, `cuda:N`).
+    Burn(String),
+}
+
+impl EngineChoice {
+    /// `runtime`, or `burn on <device>`.
+    pub fn label(&self) -> String {
+        match self {
+            EngineChoice::Runtime => "runtime".into(),
+            EngineChoice::Burn(device) => format!("burn on {device}"),
+        }
+    }
+}
+
+impl EngineArgs {
+    /// The engine and device these options ask for. A GPU with `--engine runtime` is refused (the
+    /// runtime runs on the CPU only); `auto` without a GPU is the runtime (or Burn on the CPU
+    /// under `--engine burn`).
+    pub fn choice(&self) -> Result<EngineChoice> {
+        let device = self.device.as_deref().map(|d| d.trim().to_ascii_lowercase());
+        let device = match device.as_deref() {
+            None => None,
+            Some("auto") => auto_device(),
+            Some(d) if is_cpu_name(d) => Some("cpu".to_string()),
+            Some(d) => Some(d.to_string()),
+        };
+        Ok(match (self.engine, device) {
+            (None | Some(EngineKind::Runtime), None) => EngineChoice::Runtime,
+            (None | Some(EngineKind::Runtime), Some(d)) if d == "cpu" => EngineChoice::Runtime,
+            (None, Some(d)) => EngineChoice::Burn(d),
+            (Some(EngineKind::Runtime), Some(d)) => bail!(
+                "--device {d} runs the Burn model (--engine burn); the runtime (--engine runtime) runs on the CPU only"
+            ),
+            (Some(EngineKind::Burn), d) => EngineChoice::Burn(d.unwrap_or_else(|| "cpu".into())),
+        })
+    }
+}
+
+fn is_cpu_name(d: &str) -> bool {
+    matches!(d, "cpu" | "flex")
+}
+
+/// The GPU `auto` stands for (`None`: there is none, or this build has no Burn).
+#[cfg(feature = "burn")]
+fn auto_device() -> Option<String> {
+    let device = stereodnn_model::device_from_name("auto").ok()?;
+    (!stereodnn_model::device::is_cpu(&device)).then(|| "auto".to_string())
+}
+
+#[cfg(not(feature = "burn"))]
+fn auto_device() -> Option<String> {
+    None
 }
 
 /// How soft-argmax networks read disparity out of their cost, on the command line.
@@ -143,19 +215,44 @@ impl RefineArgs {
 /// `readout`.
 pub fn load(
     source: &ModelSource,
-    engine: EngineKind,
+    engine: &EngineChoice,
     max_disp: Option<usize>,
     readout: Readout,
 ) -> Result<Predictor> {
     match engine {
         // The default budget, less where less memory is available (`infer --mem-limit-gib` sets it).
-        EngineKind::Runtime => Ok(Predictor::runtime(source, max_disp, readout)?
+        EngineChoice::Runtime => Ok(Predictor::runtime(source, max_disp, readout)?
             .with_memory_budget(crate::pair::memory_budget(None))),
         #[cfg(feature = "burn")]
-        EngineKind::Burn => crate::burn_engine::load(source, max_disp, readout),
+        EngineChoice::Burn(device) => crate::burn_engine::load(source, max_disp, readout, device),
         #[cfg(not(feature = "burn"))]
-        EngineKind::Burn => {
-            bail!("--engine burn: this stereodnn was built without the Burn engine (cargo feature `burn`)")
+        EngineChoice::Burn(_) => {
+            bail!("--engine burn and --device: this stereodnn was built without the Burn engine (cargo feature `burn`)")
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn choice(engine: Option<EngineKind>, device: Option<&str>) -> Result<EngineChoice> {
+        EngineArgs { engine, device: device.map(str::to_string) }.choice()
+    }
+
+    #[test]
+    fn engine_and_device_combine() {
+        assert_eq!(choice(None, None).unwrap(), EngineChoice::Runtime);
+        assert_eq!(choice(None, Some("CPU")).unwrap(), EngineChoice::Runtime);
+        assert_eq!(choice(None, Some("wgpu")).unwrap(), EngineChoice::Burn("wgpu".into()));
+        assert_eq!(choice(Some(EngineKind::Burn), None).unwrap(), EngineChoice::Burn("cpu".into()));
+        assert_eq!(choice(Some(EngineKind::Burn), Some("cuda:1")).unwrap(), EngineChoice::Burn("cuda:1".into()));
+        let err = choice(Some(EngineKind::Runtime), Some("wgpu")).unwrap_err().to_string();
+        assert!(err.contains("CPU only"), "{err}");
+        // Without a GPU (or without the features), auto is the CPU.
+        if auto_device().is_none() {
+            assert_eq!(choice(None, Some("auto")).unwrap(), EngineChoice::Runtime);
+            assert_eq!(choice(Some(EngineKind::Burn), Some("auto")).unwrap(), EngineChoice::Burn("cpu".into()));
         }
     }
 }

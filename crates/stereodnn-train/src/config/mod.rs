@@ -48,7 +48,7 @@
 //! [run]
 //! steps = 300
 //! seed = 42
-//! device = "cpu"         # cpu (Burn flex) or cuda (feature `cuda`)
+//! device = "cpu"         # cpu (Burn flex), wgpu (feature `wgpu`), cuda or cuda:N (feature `cuda`), auto
 //! ```
 
 mod extends;
@@ -415,7 +415,7 @@ pub struct RunSection {
     pub steps: u64,
     /// Seed of the weight initialisation and of the data order.
     pub seed: u64,
-    /// `cpu` (Burn flex) or `cuda`.
+    /// `cpu` (Burn flex), `wgpu`, `cuda`, `cuda:N` or `auto` (see `stereodnn_model::device`).
     pub device: String,
     /// Data worker threads (0: batches made in the training thread).
     pub workers: usize,

@@ -115,6 +115,10 @@ fn bad_values_name_the_key() {
             other => panic!("override {o}: expected a config error, got {other:?}"),
         }
     }
+    // Device names are checked by name; whether the build has the device is the trainer's to say.
+    for ok in ["run.device=\"wgpu\"", "run.device=\"cuda:1\"", "run.device=\"auto\""] {
+        assert!(c.with_overrides(&[ok.into()]).is_ok(), "{ok}");
+    }
     assert!(c.with_overrides(&["run.stepz=3".into()]).is_err(), "unknown keys are refused");
     assert!(c.with_overrides(&["nonsense".into()]).is_err());
 }

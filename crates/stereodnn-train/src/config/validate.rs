@@ -114,8 +114,12 @@ impl RunConfig {
         if self.run.keep_checkpoints == 0 {
             return Err(bad("run.keep_checkpoints", "must be at least 1"));
         }
-        if !matches!(self.run.device.as_str(), "cpu" | "cuda") {
-            return Err(bad("run.device", format!("{:?}: expected cpu or cuda", self.run.device)));
+        // The name only: whether this build and machine have that device is the trainer's to say.
+        if !stereodnn_model::device::is_device_name(&self.run.device) {
+            return Err(bad(
+                "run.device",
+                format!("{:?}: expected {}", self.run.device, stereodnn_model::DEVICE_NAMES),
+            ));
         }
         validate_source("data.train", &self.data.train)?;
         for (k, m) in self.data.mix.iter().enumerate() {

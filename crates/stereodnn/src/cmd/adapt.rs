@@ -402,7 +402,7 @@ fn infer_adapted(args: &Args, weights: &Path, dir: &Path, width: usize) -> Resul
     let spec = weights.to_string_lossy();
     let mut predictor = crate::pair::load_predictor(
         Some(&spec),
-        crate::predict::EngineKind::Runtime,
+        &crate::predict::EngineChoice::Runtime,
         stereodnn_core::Readout::DEFAULT,
         args.max_disp,
         width,

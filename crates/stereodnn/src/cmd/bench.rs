@@ -1,6 +1,8 @@
 //! `stereodnn bench`: inference time of the paper's Table 5 rows on the runtime and on the Burn
 //! model (same weights), optionally beside ONNX Runtime, and training-step time (`--train`).
 
+#[cfg(feature = "burn")]
+use crate::predict::EngineChoice;
 use crate::predict::{ModelSource, ReadoutArgs, RefineArgs, Refinement};
 use anyhow::{bail, Result};
 use std::time::Instant;
@@ -28,6 +30,11 @@ pub struct Args {
     #[cfg_attr(feature = "burn", arg(long, value_enum, default_value_t = BenchEngines::Both))]
     #[cfg_attr(not(feature = "burn"), arg(long, value_enum, default_value_t = BenchEngines::Runtime))]
     pub engine: BenchEngines,
+    /// Where the Burn engine (and --train) runs: cpu, wgpu (cargo feature `wgpu`), cuda or cuda:N
+    /// (feature `cuda`), or auto (a GPU where there is one, else the CPU). The runtime and ONNX
+    /// Runtime columns stay on the CPU.
+    #[arg(long, default_value = "cpu")]
+    pub device: String,
     /// Timed runs per row (after one warm-up run).
     #[arg(long, default_value_t = 3)]
     pub repeats: usize,
@@ -159,6 +166,7 @@ fn median(mut v: Vec<f64>) -> f64 {
 
 #[cfg(feature = "burn")]
 fn time_burn(
+    device: &str,
     bytes: &[u8],
     row: &BenchRow,
     left: &ImageRgb,
@@ -167,7 +175,7 @@ fn time_burn(
 ) -> Result<BurnTiming> {
     let source = ModelSource::File("bench".into(), bytes.to_vec());
     let mut p =
-        crate::predict::load(&source, crate::predict::EngineKind::Burn, Some(row.max_disp), row.readout)?;
+        crate::predict::load(&source, &EngineChoice::Burn(device.into()), Some(row.max_disp), row.readout)?;
     stereodnn_core::process::reset_peak_rss();
     p.predict(left, right)?;
     let mut times = Vec::new();
@@ -251,6 +259,7 @@ fn train_rows(args: &Args) -> Result<Vec<TrainRow>> {
 fn run_train(args: &Args) -> Result<()> {
     let rows = train_rows(args)?;
     if !args.json {
+        println!("Device: {}.", device_line(&args.device)?);
         println!(
             "| preset | size | s/step | steps/s | CPU s/step | forward s | backward s | loss s | peak MiB |"
         );
@@ -264,7 +273,7 @@ fn run_train(args: &Args) -> Result<()> {
             height,
             1,
             args.repeats.max(1),
-            "cpu",
+            &args.device,
         )?;
         if args.json {
             println!("{}", serde_json::to_string(&t)?);
@@ -288,6 +297,14 @@ fn run_train(args: &Args) -> Result<()> {
     Ok(())
 }
 
+/// `device` as the Burn engine opens it: its name and the adapter's (an unknown or absent
+/// device is the error here, before any row runs).
+#[cfg(feature = "burn")]
+fn device_line(device: &str) -> Result<String> {
+    let opened = stereodnn_model::device_from_name(device)?;
+    Ok(format!("{device} = {}", stereodnn_model::device_label(&opened)))
+}
+
 /// Runs the subcommand.
 pub fn run(args: Args) -> Result<()> {
     if args.repeats == 0 {
@@ -299,10 +316,10 @@ pub fn run(args: Args) -> Result<()> {
         return run_train(&args);
     }
     #[cfg(not(feature = "burn"))]
-    if args.train || args.vs_onnxruntime || args.engine != BenchEngines::Runtime {
+    if args.train || args.vs_onnxruntime || args.engine != BenchEngines::Runtime || args.device != "cpu" {
         bail!(
-            "--train, --vs-onnxruntime and --engine burn|both need the Burn engine: this stereodnn was built \
-             without it (cargo feature `burn`)"
+            "--train, --vs-onnxruntime, --device and --engine burn|both need the Burn engine: this stereodnn \
+             was built without it (cargo feature `burn`)"
         );
     }
     #[cfg(feature = "burn")]
@@ -317,6 +334,11 @@ pub fn run(args: Args) -> Result<()> {
     let refine = args.refine.refine()?;
     if !args.json {
         println!("Readout: {readout} (ML-argmax has none). Refinement: {}.", Refinement::label(refine));
+        #[cfg(feature = "burn")]
+        if args.engine != BenchEngines::Runtime {
+            // The Burn peak column is the process's resident memory: on a GPU, the host side only.
+            println!("Burn engine on {}.", device_line(&args.device)?);
+        }
         println!(
             "| row | runtime ms | runtime GFLOP/s | runtime peak MiB | refine ms | Burn ms | Burn peak MiB | speed-up | ORT ms | ORT peak MiB | runtime vs ORT |"
         );
@@ -348,7 +370,7 @@ pub fn run(args: Args) -> Result<()> {
         let (burn, ort) = {
             let burn = match &bytes {
                 Some(b) if args.engine != BenchEngines::Runtime => {
-                    Some(time_burn(b, &row, &left, &right, args.repeats)?)
+                    Some(time_burn(&args.device, b, &row, &left, &right, args.repeats)?)
                 }
                 _ => None,
             };

@@ -4,7 +4,7 @@
 //! the demo runs from any folder (see `fixtures/aloe/README.md` for provenance and licence).
 
 use crate::pair::{check_out_dir, check_scale, infer_pair, load_predictor, write_outputs};
-use crate::predict::{EngineKind, ReadoutArgs, RefineArgs, Refinement};
+use crate::predict::{EngineArgs, ReadoutArgs, RefineArgs, Refinement};
 use anyhow::{Context, Result};
 use std::path::PathBuf;
 
@@ -24,9 +24,8 @@ pub struct Args {
     /// Bundled model name or a weights file; default: the embedded default model.
     #[arg(long)]
     pub model: Option<String>,
-    /// Which implementation runs the network.
-    #[arg(long, value_enum, default_value_t = EngineKind::Runtime)]
-    pub engine: EngineKind,
+    #[command(flatten)]
+    pub engine: EngineArgs,
     #[command(flatten)]
     pub readout: ReadoutArgs,
     #[command(flatten)]
@@ -50,7 +49,7 @@ pub fn run(args: Args) -> Result<()> {
     let max_disp = (((DEMO_MAX_DISP as f64 * args.scale) / 2.0).round() as usize * 2).max(2);
     let refine = args.refine.refine()?;
     let mut predictor =
-        load_predictor(args.model.as_deref(), args.engine, args.readout.readout()?, Some(max_disp), 320)?
+        load_predictor(args.model.as_deref(), &args.engine.choice()?, args.readout.readout()?, Some(max_disp), 320)?
             .with_refine(refine)?;
     let input = args.out.join("input");
     std::fs::create_dir_all(&input).with_context(|| format!("creating {}", input.display()))?;

@@ -2,7 +2,7 @@
 //! error maps, and KITTI submissions. The work is done by `stereodnn-eval`; this file picks the
 //! dataset reader, loads the models and prints.
 
-use crate::predict::{EngineKind, ModelSource, Predictor, ReadoutArgs, RefineArgs, Refinement};
+use crate::predict::{EngineArgs, ModelSource, Predictor, ReadoutArgs, RefineArgs, Refinement};
 use anyhow::{bail, Context, Result};
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
@@ -57,9 +57,8 @@ pub struct Args {
     /// Maximum disparity of the network, px at network resolution (default: the model's).
     #[arg(long)]
     pub max_disp: Option<usize>,
-    /// Which implementation runs the network.
-    #[arg(long, value_enum, default_value_t = EngineKind::Runtime)]
-    pub engine: EngineKind,
+    #[command(flatten)]
+    pub engine: EngineArgs,
     #[command(flatten)]
     pub readout: ReadoutArgs,
     #[command(flatten)]
@@ -258,11 +257,12 @@ pub fn run(args: Args) -> Result<()> {
         args.models.iter().map(|m| Some(m.as_str())).collect()
     };
     let (readout, refine) = (args.readout.readout()?, args.refine.refine()?);
+    let engine = args.engine.choice()?;
     let mut predictors = Vec::with_capacity(specs.len());
     for spec in &specs {
         let source = ModelSource::resolve(*spec)?;
         predictors
-            .push(crate::predict::load(&source, args.engine, args.max_disp, readout)?.with_refine(refine)?);
+            .push(crate::predict::load(&source, &engine, args.max_disp, readout)?.with_refine(refine)?);
     }
     let names: Vec<String> = specs.iter().map(|s| model_name(*s)).collect();
     // The readout that applies: none when every model is an ML-argmax one.

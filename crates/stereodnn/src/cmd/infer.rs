@@ -6,7 +6,7 @@ use crate::pair::{
     infer_images, infer_pair, load_predictor, load_stereo_calib, memory_budget, read_rectified_pair,
     write_outputs, write_outputs_with,
 };
-use crate::predict::{EngineKind, ReadoutArgs, RefineArgs, Refinement};
+use crate::predict::{EngineArgs, ReadoutArgs, RefineArgs, Refinement};
 use anyhow::{bail, Context, Result};
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -54,9 +54,8 @@ pub struct Args {
     /// resolution; time grows about as S³).
     #[arg(long, default_value_t = 1.0)]
     pub scale: f64,
-    /// Which implementation runs the network.
-    #[arg(long, value_enum, default_value_t = EngineKind::Runtime)]
-    pub engine: EngineKind,
+    #[command(flatten)]
+    pub engine: EngineArgs,
     #[command(flatten)]
     pub readout: ReadoutArgs,
     #[command(flatten)]
@@ -202,9 +201,10 @@ pub fn run(args: Args) -> Result<()> {
     };
     let (net_width, _) = stereodnn_data::augment::scaled_size(w0, h0, args.scale);
     let refine = args.refine.refine()?;
+    let engine = args.engine.choice()?;
     let mut predictor = load_predictor(
         args.model.as_deref(),
-        args.engine,
+        &engine,
         args.readout.readout()?,
         args.max_disp,
         net_width,
@@ -212,11 +212,11 @@ pub fn run(args: Args) -> Result<()> {
     .with_refine(refine)?
     .with_memory_budget(memory_budget(args.mem_limit_gib));
     eprintln!(
-        "stereodnn: model {}: {} preset, D = {} px; engine {:?}{}, refinement {}",
+        "stereodnn: model {}: {} preset, D = {} px; engine {}{}, refinement {}",
         predictor.label(),
         predictor.preset(),
         predictor.max_disp(),
-        args.engine,
+        engine.label(),
         predictor.readout().map(|r| format!(", {r}")).unwrap_or_default(),
         Refinement::label(refine)
     );

@@ -29,7 +29,8 @@ pub struct Args {
     /// Output directory (= --set run.out=DIR).
     #[arg(long)]
     pub out: Option<PathBuf>,
-    /// `cpu` or `cuda` (= --set run.device=...).
+    /// `cpu`, `wgpu` (cargo feature `wgpu`), `cuda`, `cuda:N` (feature `cuda`) or `auto` (= --set
+    /// run.device=...).
     #[arg(long)]
     pub device: Option<String>,
     /// No progress bar.
@@ -79,7 +80,14 @@ pub fn run(args: Args) -> Result<()> {
         stop,
         progress: if args.quiet { Some(false) } else { None },
     };
-    let summary = train(&config, &opts)?;
+    let summary = if matches!(config.run.device.trim().to_ascii_lowercase().as_str(), "cpu" | "flex") {
+        train(&config, &opts)?
+    } else {
+        match crate::burn_engine::catch_backend_panic(|| train(&config, &opts)) {
+            Ok(summary) => summary?,
+            Err(cause) => bail!("{}", gpu_training_failed(&config, &cause)),
+        }
+    };
     let out = summary.out_dir.display();
     if summary.interrupted {
         eprintln!("stopped at step {}; continue with: stereodnn train --resume {out}", summary.end_step);
@@ -99,6 +107,28 @@ pub fn run(args: Args) -> Result<()> {
         t.step_s, t.data_s, t.forward_s, t.loss_s, t.backward_s, t.optim_s
     );
     Ok(())
+}
+
+/// The error of a training run that the GPU backend aborted (`cause`: its panic), with the
+/// step's memory estimate and what to change.
+fn gpu_training_failed(config: &RunConfig, cause: &str) -> String {
+    let b = &config.batch;
+    let need = config
+        .model
+        .preset
+        .parse::<stereodnn_model::Preset>()
+        .ok()
+        .and_then(|p| stereodnn_model::StereoNetConfig::preset(p, config.model.max_disp).layer_table().ok())
+        // Autodiff keeps every activation of both views, and the backward pass adds gradients of
+        // about the same size: four times one view's activations per sample.
+        .map(|t| format!("about {:.2} GB", 4.0 * b.size as f64 * t.activation_bytes(b.crop_height, b.crop_width) as f64 / 1e9))
+        .unwrap_or_else(|| "an unknown amount".into());
+    format!(
+        "training on run.device = {} failed ({cause}): a step at {}×{}, batch {}, D = {} needs {need} of device \
+         memory; lower batch.crop_width / batch.crop_height, batch.size or model.max_disp, or train on the CPU \
+         (--device cpu)",
+        config.run.device, b.crop_width, b.crop_height, b.size, config.model.max_disp
+    )
 }
 
 /// The run directory a `--resume` path belongs to (the path itself, or above `checkpoints/step-…`).
