@@ -74,14 +74,38 @@ pub fn is_software_adapter(device: &Device) -> bool {
     !is_cpu(device) && device.identity().is_some_and(|id| id.physical.is_none())
 }
 
-/// The wgpu runtime can be initialised once per process: the first call's outcome is kept and
-/// later calls get the same device (or the same error).
+/// The largest single buffer (tensor) `device` can hold, bytes, where the backend states one: on
+/// wgpu the device's storage-binding limit (128 MiB on lavapipe), `None` elsewhere. Burn's wgpu
+/// backend panics on a larger tensor, so callers check their largest one against it first.
+pub fn max_buffer_bytes(device: &Device) -> Option<u64> {
+    #[cfg(feature = "wgpu")]
+    if let Some(Ok((wgpu, limit))) = WGPU.get() {
+        if device.clone().inner() == *wgpu {
+            return Some(*limit);
+        }
+    }
+    let _ = device;
+    None
+}
+
+/// The wgpu device and its largest buffer, bytes (or why there is none). The wgpu runtime can be
+/// initialised once per process: the first call's outcome is kept and later calls get the same
+/// device (or the same error).
+#[cfg(feature = "wgpu")]
+static WGPU: std::sync::OnceLock<Result<(Device, u64), String>> = std::sync::OnceLock::new();
+
 #[cfg(feature = "wgpu")]
 fn wgpu_device(name: &str) -> Result<Device, ModelError> {
-    static WGPU: std::sync::OnceLock<Result<Device, String>> = std::sync::OnceLock::new();
-    WGPU.get_or_init(|| Device::wgpu_options().init().map_err(|e| e.to_string()))
-        .clone()
-        .map_err(|reason| ModelError::UnknownDevice {
+    WGPU.get_or_init(|| {
+        let (device, setup) = Device::wgpu_options().init_with_setup().map_err(|e| e.to_string())?;
+        // What the runtime itself takes as its largest allocation (cubecl-wgpu's max page size).
+        let limits = setup.device.limits();
+        let limit = limits.max_storage_buffer_binding_size.min(limits.max_buffer_size);
+        Ok((device, limit))
+    })
+    .clone()
+    .map(|(device, _)| device)
+    .map_err(|reason| ModelError::UnknownDevice {
             name: name.to_string(),
             reason: format!("no usable wgpu adapter ({reason}); on Linux without a GPU, Mesa's software Vulkan driver (Debian: mesa-vulkan-drivers) provides one"),
         })

@@ -116,7 +116,8 @@ fn three_training_steps_on_wgpu_match_flex() {
     let init = Device::flex();
     init.seed(3);
     let config = StereoNetConfig::preset(Preset::Tiny, max_disp);
-    let bytes = weights::to_bytes(&config.try_init(&init).unwrap(), &WeightsMeta::for_config(&config)).unwrap();
+    let bytes =
+        weights::to_bytes(&config.try_init(&init).unwrap(), &WeightsMeta::for_config(&config)).unwrap();
 
     let losses = |device: Device| -> Vec<f32> {
         let device = device.autodiff();

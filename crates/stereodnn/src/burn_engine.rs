@@ -14,7 +14,12 @@ struct BurnEngine {
 }
 
 /// `source` on the Burn model; the Burn network's maximum disparity is the file's.
-pub fn load(source: &ModelSource, max_disp: Option<usize>, readout: Readout, device: &str) -> Result<Predictor> {
+pub fn load(
+    source: &ModelSource,
+    max_disp: Option<usize>,
+    readout: Readout,
+    device: &str,
+) -> Result<Predictor> {
     let label = source.label();
     // The Burn reader allocates each parameter at the shape the metadata implies before comparing
     // it with the file's tensor: an ml-argmax file claiming D = 100000 asks for 360 GB and aborts.
@@ -61,6 +66,9 @@ impl BurnEngine {
         if stereodnn_model::device::is_cpu(&self.device) {
             return self.view_on_device(left, right, view, confident);
         }
+        let (w, h) = (left.width(), left.height());
+        check_largest_tensor(&self.device, self.net.config(), h, w, 1)
+            .with_context(|| format!("the Burn model at {w}×{h}, D = {}", self.net.config().max_disp))?;
         self.guarded(left, || self.view_on_device(left, right, view, confident))
     }
 
@@ -88,7 +96,13 @@ impl BurnEngine {
         )
     }
 
-    fn view_on_device(&self, left: &ImageRgb, right: &ImageRgb, view: View, confident: bool) -> Result<Estimate> {
+    fn view_on_device(
+        &self,
+        left: &ImageRgb,
+        right: &ImageRgb,
+        view: View,
+        confident: bool,
+    ) -> Result<Estimate> {
         let (l, r) = (burn_image(left, &self.device), burn_image(right, &self.device));
         let (out, confidence) = if confident {
             self.net.try_infer_view_with_confidence(l, r, view, self.readout)?
@@ -101,6 +115,32 @@ impl BurnEngine {
             confidence,
         })
     }
+}
+
+/// Refuses a `batch` of `width × height` inputs whose largest activation of `config` is over the
+/// largest buffer `device` can hold (wgpu states one: 128 MiB on lavapipe), before anything runs.
+pub fn check_largest_tensor(
+    device: &burn::prelude::Device,
+    config: &stereodnn_model::StereoNetConfig,
+    height: usize,
+    width: usize,
+    batch: usize,
+) -> Result<()> {
+    let Some(limit) = stereodnn_model::device::max_buffer_bytes(device) else { return Ok(()) };
+    let costs = config.layer_table()?.layer_costs(height, width);
+    let Some(largest) = costs.iter().max_by_key(|l| l.output_values) else { return Ok(()) };
+    let bytes = 4 * batch as u64 * largest.output_values;
+    if bytes > limit {
+        bail!(
+            "its largest tensor ({}) needs {:.2} GB, over the {:.2} GB that {} holds in one buffer; run at a \
+             smaller size or D, or on the CPU (--device cpu)",
+            largest.name,
+            bytes as f64 / 1e9,
+            limit as f64 / 1e9,
+            stereodnn_model::device_label(device)
+        );
+    }
+    Ok(())
 }
 
 /// `run`'s value, or the first line of its panic's message. The panic hook is silenced meanwhile,

@@ -246,13 +246,19 @@ mod tests {
         assert_eq!(choice(None, Some("CPU")).unwrap(), EngineChoice::Runtime);
         assert_eq!(choice(None, Some("wgpu")).unwrap(), EngineChoice::Burn("wgpu".into()));
         assert_eq!(choice(Some(EngineKind::Burn), None).unwrap(), EngineChoice::Burn("cpu".into()));
-        assert_eq!(choice(Some(EngineKind::Burn), Some("cuda:1")).unwrap(), EngineChoice::Burn("cuda:1".into()));
+        assert_eq!(
+            choice(Some(EngineKind::Burn), Some("cuda:1")).unwrap(),
+            EngineChoice::Burn("cuda:1".into())
+        );
         let err = choice(Some(EngineKind::Runtime), Some("wgpu")).unwrap_err().to_string();
         assert!(err.contains("CPU only"), "{err}");
         // Without a GPU (or without the features), auto is the CPU.
         if auto_device().is_none() {
             assert_eq!(choice(None, Some("auto")).unwrap(), EngineChoice::Runtime);
-            assert_eq!(choice(Some(EngineKind::Burn), Some("auto")).unwrap(), EngineChoice::Burn("cpu".into()));
+            assert_eq!(
+                choice(Some(EngineKind::Burn), Some("auto")).unwrap(),
+                EngineChoice::Burn("cpu".into())
+            );
         }
     }
 }

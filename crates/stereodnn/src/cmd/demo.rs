@@ -48,9 +48,14 @@ pub fn run(args: Args) -> Result<()> {
     // The networks take an even maximum disparity.
     let max_disp = (((DEMO_MAX_DISP as f64 * args.scale) / 2.0).round() as usize * 2).max(2);
     let refine = args.refine.refine()?;
-    let mut predictor =
-        load_predictor(args.model.as_deref(), &args.engine.choice()?, args.readout.readout()?, Some(max_disp), 320)?
-            .with_refine(refine)?;
+    let mut predictor = load_predictor(
+        args.model.as_deref(),
+        &args.engine.choice()?,
+        args.readout.readout()?,
+        Some(max_disp),
+        320,
+    )?
+    .with_refine(refine)?;
     let input = args.out.join("input");
     std::fs::create_dir_all(&input).with_context(|| format!("creating {}", input.display()))?;
     let (left, right, gt) = (input.join("left.png"), input.join("right.png"), input.join("gt_disp.png"));

@@ -202,15 +202,10 @@ pub fn run(args: Args) -> Result<()> {
     let (net_width, _) = stereodnn_data::augment::scaled_size(w0, h0, args.scale);
     let refine = args.refine.refine()?;
     let engine = args.engine.choice()?;
-    let mut predictor = load_predictor(
-        args.model.as_deref(),
-        &engine,
-        args.readout.readout()?,
-        args.max_disp,
-        net_width,
-    )?
-    .with_refine(refine)?
-    .with_memory_budget(memory_budget(args.mem_limit_gib));
+    let mut predictor =
+        load_predictor(args.model.as_deref(), &engine, args.readout.readout()?, args.max_disp, net_width)?
+            .with_refine(refine)?
+            .with_memory_budget(memory_budget(args.mem_limit_gib));
     eprintln!(
         "stereodnn: model {}: {} preset, D = {} px; engine {}{}, refinement {}",
         predictor.label(),

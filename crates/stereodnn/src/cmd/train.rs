@@ -83,6 +83,7 @@ pub fn run(args: Args) -> Result<()> {
     let summary = if matches!(config.run.device.trim().to_ascii_lowercase().as_str(), "cpu" | "flex") {
         train(&config, &opts)?
     } else {
+        check_gpu_step(&config)?;
         match crate::burn_engine::catch_backend_panic(|| train(&config, &opts)) {
             Ok(summary) => summary?,
             Err(cause) => bail!("{}", gpu_training_failed(&config, &cause)),
@@ -109,6 +110,26 @@ pub fn run(args: Args) -> Result<()> {
     Ok(())
 }
 
+/// Refuses a run on a GPU whose step's largest tensor is over the device's largest buffer.
+fn check_gpu_step(config: &RunConfig) -> Result<()> {
+    let Ok(preset) = config.model.preset.parse::<stereodnn_model::Preset>() else { return Ok(()) };
+    let device = stereodnn_model::device_from_name(&config.run.device)?;
+    let b = &config.batch;
+    crate::burn_engine::check_largest_tensor(
+        &device,
+        &stereodnn_model::StereoNetConfig::preset(preset, config.model.max_disp),
+        b.crop_height,
+        b.crop_width,
+        b.size,
+    )
+    .with_context(|| {
+        format!(
+            "training at {}×{}, batch {}, D = {} on run.device = {} (lower batch.crop_width / crop_height, batch.size or model.max_disp)",
+            b.crop_width, b.crop_height, b.size, config.model.max_disp, config.run.device
+        )
+    })
+}
+
 /// The error of a training run that the GPU backend aborted (`cause`: its panic), with the
 /// step's memory estimate and what to change.
 fn gpu_training_failed(config: &RunConfig, cause: &str) -> String {
@@ -121,7 +142,12 @@ fn gpu_training_failed(config: &RunConfig, cause: &str) -> String {
         .and_then(|p| stereodnn_model::StereoNetConfig::preset(p, config.model.max_disp).layer_table().ok())
         // Autodiff keeps every activation of both views, and the backward pass adds gradients of
         // about the same size: four times one view's activations per sample.
-        .map(|t| format!("about {:.2} GB", 4.0 * b.size as f64 * t.activation_bytes(b.crop_height, b.crop_width) as f64 / 1e9))
+        .map(|t| {
+            format!(
+                "about {:.2} GB",
+                4.0 * b.size as f64 * t.activation_bytes(b.crop_height, b.crop_width) as f64 / 1e9
+            )
+        })
         .unwrap_or_else(|| "an unknown amount".into());
     format!(
         "training on run.device = {} failed ({cause}): a step at {}×{}, batch {}, D = {} needs {need} of device \
