@@ -377,6 +377,32 @@ fn infer_memory_guard_names_the_estimate_and_a_way_out() {
     worked("--mem-limit-gib 4", &infer(&l, &r, &out, &["--mem-limit-gib", "4"]));
 }
 
+/// Devices the build or the machine lacks, and a GPU asked of the CPU-only runtime, are refused
+/// in one line (the test binary is built without the `wgpu` and `cuda` features).
+#[test]
+fn infer_refuses_devices_it_cannot_use() {
+    let t = tempfile::tempdir().unwrap();
+    let out = t.path().join("out");
+    let (l, r) = (fx("left.png"), fx("right.png"));
+    if !cfg!(feature = "wgpu") {
+        let o = infer(&l, &r, &out, &["--device", "wgpu"]);
+        refused("--device wgpu", &o, &["\"wgpu\"", "no wgpu support", "`wgpu`"], Some(&out));
+    }
+    if !cfg!(feature = "cuda") {
+        let o = infer(&l, &r, &out, &["--device", "cuda:0"]);
+        refused("--device cuda:0", &o, &["\"cuda:0\"", "no CUDA support"], Some(&out));
+    }
+    let o = infer(&l, &r, &out, &["--device", "tpu"]);
+    refused("--device tpu", &o, &["\"tpu\"", "cpu, wgpu, cuda"], Some(&out));
+    let o = infer(&l, &r, &out, &["--engine", "runtime", "--device", "wgpu"]);
+    refused("--engine runtime --device wgpu", &o, &["--device wgpu", "CPU only"], Some(&out));
+    // The CPU by name is the default runtime; auto without a GPU is too.
+    worked("--device cpu", &infer(&l, &r, &out, &["--device", "cpu"]));
+    if !cfg!(any(feature = "wgpu", feature = "cuda")) {
+        worked("--device auto", &infer(&l, &r, &out, &["--device", "auto"]));
+    }
+}
+
 #[test]
 fn infer_refuses_unwritable_output_folders() {
     let t = tempfile::tempdir().unwrap();
