@@ -381,6 +381,12 @@ pub fn elu(isa: Isa, src: &[f32]) -> Vec<f32> {
     out
 }
 
+/// [`elu`] in place: the same values, into the buffer that held the input.
+pub fn elu_in_place(isa: Isa, values: &mut [f32]) {
+    const CHUNK: usize = 1 << 14;
+    values.par_chunks_mut(CHUNK).for_each(|chunk| crate::simd::epilogue(isa, chunk, None, true));
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -584,6 +590,9 @@ mod tests {
         let got = elu(Isa::detect(), &v);
         assert_eq!(got.len(), v.len());
         assert!(max_err(&got, &want) < 1e-6);
+        let mut in_place = v.clone();
+        elu_in_place(Isa::detect(), &mut in_place);
+        assert!(in_place.iter().zip(&got).all(|(a, b)| a.to_bits() == b.to_bits()), "in place, to the bit");
     }
 
     /// The volume is written into uninitialised memory: border, slack and interior must all be

@@ -424,7 +424,12 @@ impl TrainConvOps for Flex {
     fn train_elu(x: FloatTensor<Self>) -> FloatTensor<Self> {
         timed(Op::TrainElu, || {
             let (shape, device) = (x.shape(), x.device());
-            let x = contiguous(x);
+            let mut x = contiguous(x);
+            // In place when nothing else holds the input (its backward needs only the output).
+            if let Some(values) = x.try_storage_mut::<f32>() {
+                ncdhw::elu_in_place(Isa::detect(), values);
+                return x;
+            }
             let out = ncdhw::elu(Isa::detect(), x.storage::<f32>());
             Self::float_from_data(TensorData::new(out, shape), &device)
         })
@@ -434,7 +439,18 @@ impl TrainConvOps for Flex {
         timed(Op::EluBackward, || {
             let (shape, device) = (grad.shape(), grad.device());
             let y = contiguous(output);
-            let g = contiguous(grad);
+            let mut g = contiguous(grad);
+            // The incoming gradient is consumed here: scale it in place when nothing else holds
+            // it (the usual case), rather than write a fresh tensor of the same size. At D = 192
+            // a full-size level is 400 MB, and first touching new pages made this pass take 17×
+            // its share of D = 64 (docs/PERF_TRAINING.md). Same arithmetic, same bits.
+            if let Some(gs) = g.try_storage_mut::<f32>() {
+                gs.par_iter_mut()
+                    .zip(y.storage::<f32>().par_iter())
+                    .with_min_len(1 << 14)
+                    .for_each(|(g, &y)| *g = if y > 0.0 { *g } else { *g * (y + 1.0) });
+                return g;
+            }
             let out: Vec<f32> = y
                 .storage::<f32>()
                 .par_iter()
