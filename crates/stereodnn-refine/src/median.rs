@@ -12,13 +12,15 @@
 //! Beyond the image the window sees the border pixels repeated (edge replication, as the
 //! runtime pads its inputs), so a pixel near the border keeps more of its own column's vote.
 //!
-//! Cost: `(2r + 1)²` taps per pixel, each a colour weight (vectorised, no `exp` call) and a step
-//! of the walk that finds the median in the window's taps, which are kept in value order as the
-//! window slides along a row (a column of `2r + 1` taps per map leaves and one enters, merged in
-//! one pass); rows run on the rayon pool. About 0.7 µs per pixel and core at the default radius
-//! with one map, 1.2 µs with two (AVX2; the colour weights take a third longer on SSE2 alone). The
-//! result is the definition's to float rounding: a value differs only where the weight below it
-//! is within rounding of half the total (a tie).
+//! Cost: `(2r + 1)²` taps per pixel, each a colour weight (vectorised, no `exp` call), then the
+//! median selected by vector passes over the window's taps, which lie contiguous in a row's
+//! strip: one pass sums the weight up to a key and finds the nearest keys on either side, and the
+//! search starts from the left neighbour's median, which is the median here or a few taps away
+//! in value order (about 1 to 3 passes on the product's maps, more on noisy ones); rows run on
+//! the rayon pool. About 0.16 µs per pixel and core at the default radius with one map and its
+//! confidence, 0.23 µs with two (AVX-512; AVX2 about 1.4× that). The result is the definition's
+//! to float rounding: a value differs only where the weight below it is within rounding of half
+//! the total (a tie).
 
 use rayon::prelude::*;
 use stereodnn_core::{DisparityMap, ImageRgb};
@@ -125,16 +127,16 @@ impl WeightedMedian {
     /// raised to the filter's exponent: where the network was unsure (occlusions, plain regions,
     /// the side of an edge it blurred) the surer neighbours and the other estimate outvote it.
     pub fn apply_votes(&self, votes: &[Vote], guide: &ImageRgb) -> Result<DisparityMap, RefineError> {
-        self.apply_votes_with(votes, guide, colour_weights_for_this_cpu())
+        self.apply_votes_with(votes, guide, row_filter_for_this_cpu())
     }
 
-    /// [`WeightedMedian::apply_votes`] with the window's colour weights computed by
-    /// `colour_weights` (the tests pick each form).
+    /// [`WeightedMedian::apply_votes`] with each row filtered by `row_filter` (the tests pick
+    /// each form).
     fn apply_votes_with(
         &self,
         votes: &[Vote],
         guide: &ImageRgb,
-        colour_weights: ColourWeights,
+        row_filter: RowFilter,
     ) -> Result<DisparityMap, RefineError> {
         let Some(first) = votes.first() else {
             return Err(RefineError::BadSetting("weighted median: no disparity map to filter".into()));
@@ -165,15 +167,24 @@ impl WeightedMedian {
             }
         }
         // Each map's confidence factor, once per pixel rather than per tap; exactly 1 without one,
-        // so that colour-only filtering is unchanged to the bit.
-        let factors: Vec<Option<Vec<f32>>> = votes
-            .iter()
-            .map(|v| {
-                v.confidence
-                    .filter(|_| self.confidence_exponent > 0.0)
-                    .map(|c| c.iter().map(|&q| q.clamp(0.0, 1.0).powf(self.confidence_exponent)).collect())
-            })
-            .collect();
+        // so that colour-only filtering is unchanged to the bit. A NaN confidence casts no vote.
+        let factors: Vec<Option<Vec<f32>>> =
+            votes
+                .iter()
+                .map(|v| {
+                    v.confidence.filter(|_| self.confidence_exponent > 0.0).map(|c| {
+                        c.iter()
+                            .map(|&q| {
+                                if q.is_nan() {
+                                    0.0
+                                } else {
+                                    q.clamp(0.0, 1.0).powf(self.confidence_exponent)
+                                }
+                            })
+                            .collect()
+                    })
+                })
+                .collect();
         // Guide samples are in [0, 1]: the scale goes into the same unit.
         let sigma = self.sigma_color_levels / 255.0;
         let neg_inv_two_sigma_sq = -1.0 / (2.0 * sigma * sigma);
@@ -189,28 +200,11 @@ impl WeightedMedian {
             .collect();
         let valid: Vec<bool> = (0..w * h).map(|p| sources.iter().any(|s| s.valid[p])).collect();
         let r = self.radius_px;
-        let k = 2 * r + 1;
-        // A tap's slot in a row's strip is a `u32` (see `Entry`).
-        if (w + 2 * r).checked_mul(k * sources.len()).is_none_or(|slots| slots > u32::MAX as usize) {
-            return Err(RefineError::BadSize(format!(
-                "weighted median: {w} px wide with {} maps is beyond the filter's row buffer",
-                sources.len()
-            )));
-        }
-        let inputs = Inputs {
-            sources: &sources,
-            planes,
-            valid: &valid,
-            w,
-            h,
-            r,
-            neg_inv_two_sigma_sq,
-            colour_weights,
-        };
+        let inputs = Inputs { sources: &sources, planes, valid: &valid, w, h, r, neg_inv_two_sigma_sq };
         let mut out = vec![0.0f32; w * h];
         out.par_chunks_mut(w).enumerate().for_each_init(
             || RowScratch::new(&inputs),
-            |scratch, (y, row)| scratch.filter_row(&inputs, y, row),
+            |scratch, (y, row)| row_filter(scratch, &inputs, y, row),
         );
         DisparityMap::new(w, h, out, valid).map_err(|e| RefineError::BadSize(e.to_string()))
     }
@@ -234,247 +228,193 @@ struct Inputs<'a> {
     r: usize,
     /// `−1 / 2σ²`, σ in the guide's unit.
     neg_inv_two_sigma_sq: f32,
-    colour_weights: ColourWeights,
 }
 
-/// One tap of a window, ordered by value: the disparity's bits mapped to an unsigned key of the
-/// same order in the high half, and in the low half `id`, the tap's slot
-/// `(X · (2r + 1) + dy) · maps + map` in the row's strip (`X` the column in the image padded by `r`
-/// on each side, `dy` the row in the window). Integer keys make the merge's choice a `min` or a
-/// `max`, with no branch, and 0 and `u64::MAX` sentinels before and past the end of a run.
-type Entry = u64;
+/// Lanes of the passes over a window's taps. Every form sums in this many running sums, in the
+/// same order, whatever the width of the CPU's vectors: the forms give the same bits.
+const LANES: usize = 16;
 
-/// `value` with tap slot `id`. Every entry lies strictly between the sentinels: its key is neither
-/// 0 nor `u32::MAX` (a NaN, which no valid disparity should be, is made the positive quiet NaN,
-/// above +∞).
-fn entry(value: f32, id: u32) -> Entry {
-    let bits = if value.is_nan() { f32::NAN.to_bits() } else { value.to_bits() };
-    // Negative floats order in reverse of their bits: flip them all; set the sign of the others.
-    let key = if bits >> 31 == 1 { !bits } else { bits | 1 << 31 };
-    u64::from(key) << 32 | u64::from(id)
+/// A disparity as an `i32` of the same order (that of [`f32::total_cmp`]): negative floats order
+/// in reverse of their bits, so their 31 low bits are flipped. Integer keys make each comparison
+/// of a pass one vector compare. A NaN, which no valid disparity should be, is made the positive
+/// quiet NaN, so no key is [`NO_TAP_ABOVE`] or [`NO_TAP_BELOW`].
+fn key(value: f32) -> i32 {
+    let bits = if value.is_nan() { f32::NAN.to_bits() } else { value.to_bits() } as i32;
+    bits ^ ((bits >> 31) as u32 >> 1) as i32
 }
 
-/// The disparity of entry `e`, bit for bit.
-fn entry_value(e: Entry) -> f32 {
-    let key = (e >> 32) as u32;
-    f32::from_bits(if key >> 31 == 1 { key & !(1 << 31) } else { !key })
+/// The disparity of `key`, bit for bit (the map is its own inverse).
+fn key_value(key: i32) -> f32 {
+    f32::from_bits((key ^ ((key >> 31) as u32 >> 1) as i32) as u32)
 }
 
-/// The tap slot of entry `e`.
-fn entry_id(e: Entry) -> u32 {
-    e as u32
-}
+/// Above every key: an invalid tap's, and "no tap above" in a pass.
+const NO_TAP_ABOVE: i32 = i32::MAX;
+/// Below every key: "no tap below" in a pass.
+const NO_TAP_BELOW: i32 = i32::MIN;
 
-/// A rayon task's buffers for filtering one row: the window's rows of the guide and of the
-/// confidence factors gathered column-major into a strip, so that each pixel's `(2r + 1)²` taps are
-/// one contiguous run (whose weights the compiler vectorises), and the window's valid taps kept in
-/// value order as the window slides along the row.
+/// A rayon task's buffers for filtering one row: the window's rows of the guide, of each map's
+/// keys and of its confidence factors gathered column-major into a strip, so that each pixel's
+/// `(2r + 1)²` taps are one contiguous run per map, which the passes read as whole vectors.
 struct RowScratch {
-    /// Guide channels over the strip, slot `X · (2r + 1) + dy`.
+    /// Slots per strip: `(w + 2r) · (2r + 1)`, then up to a vector of padding, so that a window
+    /// read as whole vectors stays inside.
+    slots: usize,
+    /// Guide channels over the strip, slot `X · (2r + 1) + dy` (`X` the column in the image
+    /// padded by `r` on each side, `dy` the row in the window).
     colour: [Vec<f32>; 3],
-    /// Each map's vote factor over the strip, slot `(X · (2r + 1) + dy) · maps + map`: its
-    /// confidence factor (1 without one), 0 where the map is invalid.
+    /// Each map's keys over the strip (map `m` at `m · slots`), [`NO_TAP_ABOVE`] where it is
+    /// invalid.
+    keys: Vec<i32>,
+    /// Each map's vote factor over the strip (the keys' layout): its confidence factor (1 without
+    /// one), 0 where the map is invalid.
     factor: Vec<f32>,
-    /// The colour weight of each window tap, then its weight per map (the factor's layout).
+    /// The colour weight of each window tap, then its weight per map (map `m` at `m · padded`):
+    /// the window padded to whole vectors, the padding weighing 0.
     colour_weight: Vec<f32>,
     weight: Vec<f32>,
-    /// The window's valid taps in value order, the buffer the next window's are merged into, the
-    /// taps of the column that enters (sorted, between sentinels) and the merge's scratch.
-    sorted: Vec<Entry>,
-    merged: Vec<Entry>,
-    incoming: Vec<Entry>,
-    kept: Vec<Entry>,
+}
+
+/// `(2r + 1)²` rounded up to whole vectors of [`LANES`].
+fn padded_window(r: usize) -> usize {
+    (2 * r + 1).pow(2).div_ceil(LANES) * LANES
 }
 
 impl RowScratch {
     fn new(inputs: &Inputs) -> Self {
         let (k, maps) = (2 * inputs.r + 1, inputs.sources.len());
-        let slots = (inputs.w + k - 1) * k;
+        let padded = padded_window(inputs.r);
+        let slots = (inputs.w + k - 1) * k + (padded - k * k);
         Self {
+            slots,
             colour: std::array::from_fn(|_| vec![0.0; slots]),
+            keys: vec![NO_TAP_ABOVE; slots * maps],
             factor: vec![0.0; slots * maps],
-            colour_weight: vec![0.0; k * k],
-            weight: vec![0.0; k * k * maps],
-            sorted: Vec::with_capacity(k * k * maps),
-            merged: Vec::with_capacity(k * k * maps),
-            incoming: Vec::with_capacity(k * maps + 2),
-            kept: Vec::with_capacity(k * k * maps + 2),
-        }
-    }
-
-    /// Filters row `y` into `row` (pixels invalid in every map are left as they are).
-    ///
-    /// Cost per pixel: `(2r + 1)²` colour weights (vectorised) and their products with the
-    /// factors, a sort of the entering column's `2r + 1` taps per map and a merge of them into the
-    /// window's sorted taps (linear in the window, as is the walk of the sorted taps up to the
-    /// median); and the strip, `(2r + 1)` slots per pixel, once per row.
-    fn filter_row(&mut self, inputs: &Inputs, y: usize, row: &mut [f32]) {
-        let &Inputs { sources, planes, valid, w, h, r, neg_inv_two_sigma_sq, .. } = inputs;
-        let k = 2 * r + 1;
-        let (n, maps) = (k * k, sources.len());
-        // Padded column or window row to image index: edge replication.
-        let clamp = |v: usize, len: usize| v.saturating_sub(r).min(len - 1);
-        let tap = |column: usize, dy: usize| clamp(y + dy, h) * w + clamp(column, w);
-        for column in 0..w + 2 * r {
-            for dy in 0..k {
-                let (slot, q) = (column * k + dy, tap(column, dy));
-                for (c, plane) in planes.iter().enumerate() {
-                    self.colour[c][slot] = plane[q];
-                }
-                for (m, s) in sources.iter().enumerate() {
-                    self.factor[slot * maps + m] =
-                        if s.valid[q] { s.factor.map_or(1.0, |f| f[q]) } else { 0.0 };
-                }
-            }
-        }
-        // The valid taps of padded column `column`, unsorted, onto `incoming`.
-        let gather = |incoming: &mut Vec<Entry>, column: usize| {
-            for dy in 0..k {
-                let q = tap(column, dy);
-                for (m, s) in sources.iter().enumerate() {
-                    if s.valid[q] {
-                        incoming.push(entry(s.values[q], ((column * k + dy) * maps + m) as u32));
-                    }
-                }
-            }
-        };
-        self.sorted.clear();
-        for column in 0..k - 1 {
-            gather(&mut self.sorted, column);
-        }
-        self.sorted.sort_unstable();
-        for (x, slot) in row.iter_mut().enumerate() {
-            // The window of `x` spans padded columns `x ..= x + 2r`: column `x − 1` leaves, column
-            // `x + 2r` enters.
-            self.incoming.clear();
-            self.incoming.push(0);
-            gather(&mut self.incoming, x + 2 * r);
-            self.incoming[1..].sort_unstable();
-            self.incoming.push(Entry::MAX);
-            let first_id = (x * k * maps) as u32;
-            merge_sliding(&self.sorted, &self.incoming, first_id, &mut self.kept, &mut self.merged);
-            std::mem::swap(&mut self.sorted, &mut self.merged);
-            if !valid[y * w + x] {
-                continue;
-            }
-            let window = x * k..x * k + n;
-            let centre = [planes[0][y * w + x], planes[1][y * w + x], planes[2][y * w + x]];
-            (inputs.colour_weights)(
-                [&self.colour[0][window.clone()], &self.colour[1][window.clone()], &self.colour[2][window]],
-                centre,
-                neg_inv_two_sigma_sq,
-                &mut self.colour_weight,
-            );
-            let factor = &self.factor[x * k * maps..(x * k + n) * maps];
-            match maps {
-                1 => times_factors::<1>(&self.colour_weight, factor, &mut self.weight),
-                2 => times_factors::<2>(&self.colour_weight, factor, &mut self.weight),
-                _ => {
-                    let per_tap = self.weight.chunks_exact_mut(maps).zip(factor.chunks_exact(maps));
-                    for ((wts, fs), &cw) in per_tap.zip(&self.colour_weight) {
-                        for (wt, &f) in wts.iter_mut().zip(fs) {
-                            *wt = cw * f;
-                        }
-                    }
-                }
-            }
-            *slot = walk_to_median(&self.sorted, &self.weight, first_id);
+            colour_weight: vec![0.0; padded],
+            weight: vec![0.0; padded * maps],
         }
     }
 }
 
-/// `weight[tap · M + map] = colour_weight[tap] · factor[tap · M + map]` for `M` maps: with `M`
-/// known the compiler unrolls the maps and vectorises (the generic loop it does not).
-fn times_factors<const M: usize>(colour_weight: &[f32], factor: &[f32], weight: &mut [f32]) {
-    let (weight, factor) = (weight.as_chunks_mut::<M>().0, factor.as_chunks::<M>().0);
-    for ((wts, fs), &cw) in weight.iter_mut().zip(factor).zip(colour_weight) {
-        for (wt, &f) in wts.iter_mut().zip(fs) {
-            *wt = cw * f;
-        }
-    }
-}
+/// Filters row `y` into `row` (pixels invalid in every map are left as they are).
+type RowFilter = fn(&mut RowScratch, &Inputs, usize, &mut [f32]);
 
-/// A window's colour weights: `(colour[channel][tap], centre, −1 / 2σ², out)`.
-type ColourWeights = fn([&[f32]; 3], [f32; 3], f32, &mut [f32]);
-
-/// [`colour_weights`] in the widest form the CPU runs, chosen once per filtering. The forms give
-/// the same bits: the same operations in the same order, only more lanes at a time (Rust never
-/// fuses a multiply and an add on its own).
-fn colour_weights_for_this_cpu() -> ColourWeights {
+/// [`filter_row`] in the widest form the CPU runs, chosen once per filtering.
+fn row_filter_for_this_cpu() -> RowFilter {
     #[cfg(target_arch = "x86_64")]
-    if std::arch::is_x86_feature_detected!("avx2") {
-        // SAFETY: the CPU has AVX2, the one feature `colour_weights_avx2` is compiled for.
-        return |colour, centre, scale, out| unsafe { colour_weights_avx2(colour, centre, scale, out) };
+    {
+        if std::arch::is_x86_feature_detected!("avx512f") {
+            // SAFETY: the CPU has AVX-512F, the one feature `filter_row_avx512` is compiled for.
+            return |scratch, inputs, y, row| unsafe { filter_row_avx512(scratch, inputs, y, row) };
+        }
+        if std::arch::is_x86_feature_detected!("avx2") {
+            // SAFETY: the CPU has AVX2, the one feature `filter_row_avx2` is compiled for.
+            return |scratch, inputs, y, row| unsafe { filter_row_avx2(scratch, inputs, y, row) };
+        }
     }
-    colour_weights
+    filter_row
 }
 
-/// [`colour_weights`] compiled for AVX2: 8 taps a step rather than 4 (the colour weights are the
-/// largest part of the filter's time with one map).
+/// [`filter_row`] compiled for AVX2: 8 lanes a vector rather than SSE2's 4.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
-fn colour_weights_avx2(colour: [&[f32]; 3], centre: [f32; 3], neg_inv_two_sigma_sq: f32, out: &mut [f32]) {
-    colour_weights(colour, centre, neg_inv_two_sigma_sq, out)
+fn filter_row_avx2(scratch: &mut RowScratch, inputs: &Inputs, y: usize, row: &mut [f32]) {
+    filter_row(scratch, inputs, y, row)
+}
+
+/// [`filter_row`] compiled for AVX-512: 16 lanes, one vector per step of a pass.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+fn filter_row_avx512(scratch: &mut RowScratch, inputs: &Inputs, y: usize, row: &mut [f32]) {
+    filter_row(scratch, inputs, y, row)
+}
+
+/// Filters row `y` into `row` (pixels invalid in every map are left as they are).
+///
+/// Cost per pixel: `(2r + 1)²` colour weights and their products with each map's factors, then
+/// the selection of the median by passes over the window's taps ([`select_median`]), starting
+/// from the left neighbour's median, which is usually the median here too or next to it in value
+/// order; and the strip, `(2r + 1)` slots per pixel and map, once per row. The forms differ only
+/// in the width of the vectors the compiler uses (Rust never fuses a multiply and an add on its
+/// own), so they give the same bits.
+#[inline(always)]
+fn filter_row(scratch: &mut RowScratch, inputs: &Inputs, y: usize, row: &mut [f32]) {
+    let &Inputs { sources, planes, valid, w, h, r, neg_inv_two_sigma_sq } = inputs;
+    let k = 2 * r + 1;
+    let (n, padded, slots) = (k * k, padded_window(r), scratch.slots);
+    // Padded column or window row to image index: edge replication.
+    let clamp = |v: usize, len: usize| v.saturating_sub(r).min(len - 1);
+    // Row by row of the window, so that the image is read along its rows: each row padded by
+    // its border pixels (edge replication) and written down the slots of its `dy`.
+    let columns = || std::iter::repeat_n(0, r).chain(0..w).chain(std::iter::repeat_n(w - 1, r));
+    for dy in 0..k {
+        let line = clamp(y + dy, h) * w..(clamp(y + dy, h) + 1) * w;
+        for (c, plane) in planes.iter().enumerate() {
+            let src = &plane[line.clone()];
+            for (dst, x) in scratch.colour[c][dy..].iter_mut().step_by(k).zip(columns()) {
+                *dst = src[x];
+            }
+        }
+        for (m, s) in sources.iter().enumerate() {
+            let (values, valid) = (&s.values[line.clone()], &s.valid[line.clone()]);
+            let factor = s.factor.map(|f| &f[line.clone()]);
+            let keys = scratch.keys[m * slots + dy..].iter_mut().step_by(k);
+            let factors = scratch.factor[m * slots + dy..].iter_mut().step_by(k);
+            for ((key_slot, factor_slot), x) in keys.zip(factors).zip(columns()) {
+                (*key_slot, *factor_slot) = if valid[x] {
+                    (key(values[x]), factor.map_or(1.0, |f| f[x]))
+                } else {
+                    (NO_TAP_ABOVE, 0.0)
+                };
+            }
+        }
+    }
+    let mut pivot = None;
+    for (x, out) in row.iter_mut().enumerate() {
+        let p = y * w + x;
+        if !valid[p] {
+            continue;
+        }
+        // The window of `x` spans padded columns `x ..= x + 2r`, slots `x · k ..`.
+        let window = x * k..x * k + padded;
+        let centre = [planes[0][p], planes[1][p], planes[2][p]];
+        let colour = &scratch.colour;
+        colour_weights(
+            [&colour[0][window.clone()], &colour[1][window.clone()], &colour[2][window.clone()]],
+            centre,
+            neg_inv_two_sigma_sq,
+            &mut scratch.colour_weight,
+        );
+        // The padding belongs to the next columns: it must not vote.
+        scratch.colour_weight[n..].fill(0.0);
+        for (m, weight) in scratch.weight.chunks_exact_mut(padded).enumerate() {
+            let factor = &scratch.factor[m * slots..][window.clone()];
+            for ((wt, &cw), &f) in weight.iter_mut().zip(&scratch.colour_weight).zip(factor) {
+                *wt = cw * f;
+            }
+        }
+        let taps = Taps { keys: &scratch.keys, start: x * k, stride: slots, len: n, weight: &scratch.weight };
+        // The first median of the row starts from the centre's own value.
+        let start =
+            pivot.unwrap_or_else(|| sources.iter().find(|s| s.valid[p]).map_or(0, |s| key(s.values[p])));
+        let median = select_median(&taps, start);
+        *out = key_value(median);
+        pivot = Some(median);
+    }
 }
 
 /// `exp(−‖c − centre‖² / 2σ²)` of each tap's colour `c` (`colour[channel][tap]`) into `out`, the
 /// squared distance summed in the order of the definition and the exponential by
-/// [`exp_nonpositive`]: vectorised, 4 taps a step with SSE2 (every x86-64).
+/// [`exp_nonpositive`]: vectorised, 4 taps a step with SSE2 (every x86-64), 8 with AVX2, 16 with
+/// AVX-512.
 #[inline(always)]
 fn colour_weights(colour: [&[f32]; 3], centre: [f32; 3], neg_inv_two_sigma_sq: f32, out: &mut [f32]) {
-    let [cr, cg, cb] = colour;
-    for (i, cw) in out.iter_mut().enumerate() {
-        let (dr, dg, db) = (cr[i] - centre[0], cg[i] - centre[1], cb[i] - centre[2]);
-        let dist_sq = dr * dr + dg * dg + db * db;
-        *cw = exp_nonpositive(dist_sq * neg_inv_two_sigma_sq);
-    }
-}
-
-/// `merged` = the taps of `sorted` with an id from `first_id` on, and `incoming`, in order (both
-/// inputs are sorted, `incoming` is bracketed by the sentinels 0 and `u64::MAX`). Linear, and without
-/// branches on the values: which taps leave and where the entering ones fall are as good as random,
-/// and a mispredicted branch per tap would cost more than the move. Its two halves are merged
-/// from both ends at once, the smallest taps upwards and the largest downwards: each step waits on
-/// the load its choice indexes, and two independent chains hide half of that wait. `kept` is
-/// scratch.
-fn merge_sliding(
-    sorted: &[Entry],
-    incoming: &[Entry],
-    first_id: u32,
-    kept: &mut Vec<Entry>,
-    merged: &mut Vec<Entry>,
-) {
-    // `kept[1..=n]` the taps that stay, bracketed like `incoming`.
-    kept.clear();
-    kept.resize(sorted.len() + 2, 0);
-    let mut n = 0;
-    for &e in sorted {
-        kept[n + 1] = e;
-        n += usize::from(entry_id(e) >= first_id);
-    }
-    kept[n + 1] = Entry::MAX;
-    let m = incoming.len() - 2;
-    let total = n + m;
-    merged.clear();
-    merged.resize(total, Entry::MAX);
-    let (low, high) = merged.split_at_mut(total.div_ceil(2));
-    // Front chain at `kept[i]`, `incoming[j]`; back chain at `kept[bi]`, `incoming[bj]`. Keys are
-    // unique (they hold the id), and past its end each run shows a sentinel that loses to every
-    // tap, so neither chain takes one, nor a tap the other takes.
-    let (mut i, mut j, mut bi, mut bj) = (1, 1, n, m);
-    let mut back = high.iter_mut().rev();
-    for out in low.iter_mut() {
-        let (a, b) = (kept[i], incoming[j]);
-        let take_kept = a < b;
-        *out = a.min(b);
-        i += usize::from(take_kept);
-        j += usize::from(!take_kept);
-        if let Some(out) = back.next() {
-            let (a, b) = (kept[bi], incoming[bj]);
-            let take_kept = a > b;
-            *out = a.max(b);
-            bi -= usize::from(take_kept);
-            bj -= usize::from(!take_kept);
+    let [cr, cg, cb] = colour.map(|c| c.as_chunks::<LANES>().0);
+    for (((cw, r), g), b) in out.as_chunks_mut::<LANES>().0.iter_mut().zip(cr).zip(cg).zip(cb) {
+        for l in 0..LANES {
+            let (dr, dg, db) = (r[l] - centre[0], g[l] - centre[1], b[l] - centre[2]);
+            let dist_sq = dr * dr + dg * dg + db * db;
+            cw[l] = exp_nonpositive(dist_sq * neg_inv_two_sigma_sq);
         }
     }
 }
@@ -482,7 +422,7 @@ fn merge_sliding(
 /// `e^x` for `x ≤ 0`, within 2 ulp of [`f32::exp`] where that is a normal number, and 0 where it is
 /// not (`x` < −87.5; such a weight is 10⁻³⁸ of the centre's). Unlike the libm call it is inlined,
 /// so the loop of a window's colour weights vectorises, and it has no slow path for underflow.
-/// Cost: about 15 vector operations per 4 or 8 taps.
+/// Cost: about 15 vector operations per 4, 8 or 16 taps.
 #[inline(always)]
 fn exp_nonpositive(x: f32) -> f32 {
     // e^x = 2^n · e^f with n = round(x / ln 2) and f = x − n ln 2 in [−ln 2 / 2, ln 2 / 2]; ln 2 in
@@ -499,7 +439,8 @@ fn exp_nonpositive(x: f32) -> f32 {
     let p = 1.0
         + f * (1.0
             + f * (1.0 / 2.0
-                + f * (1.0 / 6.0 + f * (1.0 / 24.0 + f * (1.0 / 120.0 + f * (1.0 / 720.0 + f / 5040.0))))));
+                + f * (1.0 / 6.0
+                    + f * (1.0 / 24.0 + f * (1.0 / 120.0 + f * (1.0 / 720.0 + f * (1.0 / 5040.0)))))));
     // 2^n from its exponent bits: n ≥ −126 for x ≥ −87.5, a normal number. The integer n is in the
     // low bits of `shifted` (whose exponent is that of 2²³): read there rather than by a float to
     // integer conversion, whose saturation the compiler does not vectorise. Below −87.5 the bits
@@ -513,48 +454,122 @@ fn exp_nonpositive(x: f32) -> f32 {
     }
 }
 
-/// The smallest value of `sorted` (the window's valid taps in value order) whose cumulative
-/// weight reaches half the total, tap `e` weighing `weight[e.id − first_id]`. The total is summed
-/// over `weight`, which is 0 at the invalid taps. `sorted` is not empty (the centre is a tap).
-fn walk_to_median(sorted: &[Entry], weight: &[f32], first_id: u32) -> f32 {
-    // Eight running sums rather than one: the adds vectorise instead of waiting on each other.
-    let mut lanes = [0.0f32; 8];
-    let mut chunks = weight.chunks_exact(8);
-    for chunk in &mut chunks {
-        for (lane, &wt) in lanes.iter_mut().zip(chunk) {
-            *lane += wt;
-        }
+/// A window's taps: map `m`'s keys at `keys[m · stride + start ..]`, its weights at
+/// `weight[m · padded ..]`, `padded` the window's `len` taps rounded up to whole vectors (the
+/// keys there are anything, the weights 0).
+struct Taps<'a> {
+    keys: &'a [i32],
+    start: usize,
+    stride: usize,
+    len: usize,
+    weight: &'a [f32],
+}
+
+impl Taps<'_> {
+    /// Map `m`'s keys and weights, vector by vector.
+    #[inline(always)]
+    fn map(&self, m: usize) -> (&[[i32; LANES]], &[[f32; LANES]]) {
+        let padded = self.len.div_ceil(LANES) * LANES;
+        let keys = &self.keys[m * self.stride + self.start..][..padded];
+        let weight = &self.weight[m * padded..][..padded];
+        (keys.as_chunks::<LANES>().0, weight.as_chunks::<LANES>().0)
     }
-    let total = lanes.iter().sum::<f32>() + chunks.remainder().iter().sum::<f32>();
-    let half = total / 2.0;
-    let tap_weight = |e: Entry| weight[(entry_id(e) - first_id) as usize];
-    // Four taps a step: their sum does not wait on the running one, which then gains one add per
-    // four taps; the step that reaches half is walked tap by tap.
-    let mut cumulative = 0.0;
-    let mut blocks = sorted.chunks_exact(4);
-    for block in &mut blocks {
-        let sum =
-            (tap_weight(block[0]) + tap_weight(block[1])) + (tap_weight(block[2]) + tap_weight(block[3]));
-        if cumulative + sum >= half {
-            for &e in block {
-                cumulative += tap_weight(e);
-                if cumulative >= half {
-                    return entry_value(e);
-                }
+
+    fn maps(&self) -> usize {
+        self.weight.len() / (self.len.div_ceil(LANES) * LANES)
+    }
+}
+
+/// The sum of `lanes`, halving: a fixed order, so a pass's sum is the same in every form.
+#[inline(always)]
+fn sum_lanes(mut lanes: [f32; LANES]) -> f32 {
+    let mut width = LANES / 2;
+    while width > 0 {
+        for i in 0..width {
+            lanes[i] += lanes[i + width];
+        }
+        width /= 2;
+    }
+    lanes[0]
+}
+
+/// One pass over the taps against key `c`: the weight below `c` and the weight up to it, and
+/// the nearest keys above and below `c` of taps that weigh (> 0). Lane `l` of each sum adds
+/// tap `l` of every vector, map by map, in the same order whatever `c`: so each sum grows with
+/// `c` (rounding is monotone, the weights are ≥ 0), a tap of weight 0 changes none, and the
+/// weight up to the largest key is the total to the bit. The search's steps agree with each
+/// other.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct Pass {
+    below: f32,
+    through: f32,
+    next_above: i32,
+    next_below: i32,
+}
+
+#[inline(always)]
+fn pass(taps: &Taps, c: i32) -> Pass {
+    let (mut below, mut through) = ([0.0f32; LANES], [0.0f32; LANES]);
+    let (mut next_above, mut next_below) = ([NO_TAP_ABOVE; LANES], [NO_TAP_BELOW; LANES]);
+    for m in 0..taps.maps() {
+        let (keys, weights) = taps.map(m);
+        for (keys, weights) in keys.iter().zip(weights) {
+            for l in 0..LANES {
+                let (key, wt) = (keys[l], weights[l]);
+                below[l] += if key < c { wt } else { 0.0 };
+                through[l] += if key <= c { wt } else { 0.0 };
+                next_above[l] = next_above[l].min(if key > c && wt > 0.0 { key } else { NO_TAP_ABOVE });
+                next_below[l] = next_below[l].max(if key < c && wt > 0.0 { key } else { NO_TAP_BELOW });
             }
-            // Rounding: summed one by one the block fell short; the next block goes on from here.
-        } else {
-            cumulative += sum;
         }
     }
-    for &e in blocks.remainder() {
-        cumulative += tap_weight(e);
-        if cumulative >= half {
-            return entry_value(e);
+    Pass {
+        below: sum_lanes(below),
+        through: sum_lanes(through),
+        next_above: next_above.into_iter().min().unwrap_or(NO_TAP_ABOVE),
+        next_below: next_below.into_iter().max().unwrap_or(NO_TAP_BELOW),
+    }
+}
+
+/// The key of the window's weighted median: the smallest key whose weight up to it reaches half
+/// the total, found by passes over the taps from key `start`, each one tap of positive weight
+/// further in value order; or, where the total is 0 (every confidence 0), the smallest valid
+/// key, as the definition's walk gives. The window has a valid tap.
+///
+/// Only taps of positive weight can be the median (a tap of weight 0 reaches half only where
+/// the one before it does), so each step moves to the next of them in the direction of the
+/// median: upwards until the weight up to a key reaches half (the weight below it is the weight
+/// up to the one before), downwards until the weight below a key falls short of half.
+#[inline(always)]
+fn select_median(taps: &Taps, start: i32) -> i32 {
+    let half = pass(taps, NO_TAP_ABOVE).through / 2.0;
+    // Also where a weight is NaN (a NaN confidence factor is made 0, so none should be).
+    if half.is_nan() || half <= 0.0 {
+        return smallest_valid_key(taps);
+    }
+    let mut at = pass(taps, start);
+    let mut c = start;
+    if at.through < half {
+        while at.through < half && at.next_above != NO_TAP_ABOVE {
+            c = at.next_above;
+            at = pass(taps, c);
+        }
+    } else {
+        while at.below >= half && at.next_below != NO_TAP_BELOW {
+            c = at.next_below;
+            at = pass(taps, c);
         }
     }
-    // Rounding can leave the running sum a hair below half the total: the largest value.
-    sorted.last().map_or(f32::NAN, |&e| entry_value(e))
+    c
+}
+
+/// The smallest valid key of the window (the median where every tap weighs 0).
+fn smallest_valid_key(taps: &Taps) -> i32 {
+    (0..taps.maps())
+        .flat_map(|m| &taps.keys[m * taps.stride + taps.start..][..taps.len])
+        .copied()
+        .min()
+        .unwrap_or(NO_TAP_ABOVE)
 }
 
 impl std::fmt::Display for WeightedMedian {
@@ -772,90 +787,65 @@ mod tests {
     }
 
     #[test]
-    fn the_walk_equals_a_sorted_walk_with_ties() {
-        // Integer weights keep every partial sum exact, so the two must agree bit for bit. The
-        // weights sit at `id − first_id`, with zeros between them as at invalid taps.
+    fn the_selection_equals_a_sorted_walk_with_ties() {
+        // Integer weights keep every partial sum exact, so the two must agree bit for bit. One to
+        // three maps, zeros among the weights (and some windows of zeros alone: the smallest valid
+        // key), invalid taps, junk keys in the padding, and starts at a tap, between taps and
+        // beyond them all.
         let mut rng = Lcg(99);
-        for case in 0..2000 {
-            let len = 1 + rng.below(250) as usize;
+        for case in 0..4000 {
+            let maps = 1 + rng.below(3) as usize;
+            let len = 1 + rng.below(130) as usize;
+            let padded = len.div_ceil(LANES) * LANES;
             let levels = 1 + rng.below(if case % 2 == 0 { 4 } else { 1000 });
-            let first_id = rng.below(1000);
-            let taps: Vec<(f32, f32)> =
-                (0..len).map(|_| (rng.below(levels) as f32 * 0.5 - 3.0, rng.below(6) as f32)).collect();
-            let mut weight = vec![0.0; 2 * len];
-            let mut sorted: Vec<Entry> = taps
-                .iter()
-                .enumerate()
-                .map(|(i, &(value, wt))| {
-                    weight[2 * i] = wt;
-                    entry(value, first_id + 2 * i as u32)
-                })
-                .collect();
-            sorted.sort_unstable();
-            let mut by_value = taps.clone();
-            by_value.sort_by(|a, b| a.0.total_cmp(&b.0));
-            let half = by_value.iter().map(|t| t.1).sum::<f32>() / 2.0;
+            let all_zero = case % 17 == 0;
+            let (start, stride) = (rng.below(40) as usize, padded + 40 + rng.below(9) as usize);
+            let mut keys = vec![NO_TAP_ABOVE; maps * stride];
+            let mut weight = vec![0.0f32; maps * padded];
+            let mut taps = Vec::new();
+            for m in 0..maps {
+                for i in 0..padded {
+                    let value = rng.below(levels) as f32 * 0.5 - 3.0;
+                    let slot = m * stride + start + i;
+                    if i >= len {
+                        keys[slot] = if rng.below(2) == 0 { key(value) } else { NO_TAP_ABOVE };
+                    } else if rng.below(8) != 0 || (m, i) == (0, 0) {
+                        let wt = if all_zero { 0.0 } else { rng.below(6) as f32 };
+                        keys[slot] = key(value);
+                        weight[m * padded + i] = wt;
+                        taps.push((value, wt));
+                    }
+                }
+            }
+            taps.sort_by(|a, b| a.0.total_cmp(&b.0));
+            let half = taps.iter().map(|t| t.1).sum::<f32>() / 2.0;
             let mut acc = 0.0;
-            let want = by_value.iter().find(|t| {
+            let want = taps.iter().find(|t| {
                 acc += t.1;
                 acc >= half
             });
-            assert_eq!(
-                walk_to_median(&sorted, &weight, first_id),
-                want.unwrap().0,
-                "case {case}: {by_value:?}"
-            );
+            let window = Taps { keys: &keys, start, stride, len, weight: &weight };
+            let from = match rng.below(3) {
+                0 => key(taps[rng.below(taps.len() as u32) as usize].0),
+                1 => key(rng.below(2 * levels) as f32 * 0.25 - 4.0),
+                _ => key([f32::NEG_INFINITY, f32::INFINITY][rng.below(2) as usize]),
+            };
+            let got = key_value(select_median(&window, from));
+            assert_eq!(got, want.unwrap().0, "case {case}, from {}: {taps:?}", key_value(from));
         }
     }
 
     #[test]
-    fn entries_order_as_their_values() {
+    fn keys_order_as_their_values() {
         let values = [f32::NEG_INFINITY, -3.5, -1e-30, -0.0, 0.0, 1e-30, 2.0, 7.25, f32::INFINITY, f32::NAN];
-        let entries: Vec<Entry> = values.iter().map(|&v| entry(v, 7)).collect();
-        assert!(entries.windows(2).all(|p| 0 < p[0] && p[0] < p[1] && p[1] < Entry::MAX));
-        for (&v, &e) in values.iter().zip(&entries) {
-            assert!(entry_value(e).to_bits() == v.to_bits() || v.is_nan() && entry_value(e).is_nan());
-            assert_eq!(entry_id(e), 7);
+        let keys: Vec<i32> = values.iter().map(|&v| key(v)).collect();
+        assert!(keys.windows(2).all(|p| NO_TAP_BELOW < p[0] && p[0] < p[1] && p[1] < NO_TAP_ABOVE));
+        for (&v, &k) in values.iter().zip(&keys) {
+            assert!(key_value(k).to_bits() == v.to_bits() || v.is_nan() && key_value(k).is_nan());
         }
         // Every NaN is the one quiet NaN, so no key reaches a sentinel's.
-        assert_eq!(entry(f32::from_bits(0xFFFF_FFFF), 3), entry(f32::NAN, 3));
-    }
-
-    #[test]
-    fn the_sliding_merge_equals_a_filter_and_a_sort() {
-        let mut rng = Lcg(7);
-        let (mut kept, mut merged) = (Vec::new(), Vec::new());
-        for case in 0..3000 {
-            let levels = 1 + rng.below(if case % 3 == 0 { 3 } else { 500 });
-            let len = rng.below(260) as usize;
-            let mut ids: Vec<u32> = (0..len as u32 + 40).collect();
-            // Unique ids, as the slots are.
-            for i in (1..ids.len()).rev() {
-                ids.swap(i, rng.below(i as u32 + 1) as usize);
-            }
-            let mut sorted: Vec<Entry> =
-                ids[..len].iter().map(|&id| entry(rng.below(levels) as f32 - 20.0, id)).collect();
-            sorted.sort_unstable();
-            let m = rng.below(25) as usize;
-            let mut incoming: Vec<Entry> = ids[len..]
-                .iter()
-                .take(m)
-                .map(|&id| entry(rng.below(levels) as f32 - 20.0, 1000 + id))
-                .collect();
-            incoming.sort_unstable();
-            let first_id = rng.below(len as u32 + 1);
-            let mut want: Vec<Entry> = sorted
-                .iter()
-                .copied()
-                .filter(|&e| entry_id(e) >= first_id)
-                .chain(incoming.iter().copied())
-                .collect();
-            want.sort_unstable();
-            let bracketed: Vec<Entry> =
-                std::iter::once(0).chain(incoming.iter().copied()).chain([Entry::MAX]).collect();
-            merge_sliding(&sorted, &bracketed, first_id, &mut kept, &mut merged);
-            assert_eq!(merged, want, "case {case}");
-        }
+        assert_eq!(key(f32::from_bits(0xFFFF_FFFF)), key(f32::NAN));
+        assert_eq!(key(f32::from_bits(0x7FFF_FFFF)), key(f32::NAN));
     }
 
     #[test]
@@ -881,41 +871,46 @@ mod tests {
     }
 
     #[test]
-    fn the_colour_weight_forms_agree_to_the_bit() {
+    fn the_row_filter_forms_agree_to_the_bit() {
+        // Radii 1 to 7, one and two maps, with and without confidences, holes, a guide on the
+        // 8-bit grid: the detected form (and AVX2 where it is not the one detected) against the
+        // portable one.
         let mut rng = Lcg(5);
-        let detected = colour_weights_for_this_cpu();
-        for case in 0..500 {
-            let n = 1 + rng.below(130) as usize;
-            let colour: [Vec<f32>; 3] = std::array::from_fn(|_| (0..n).map(|_| rng.unit()).collect());
-            let centre = [rng.unit(), rng.unit(), rng.unit()];
-            let sigma = (1.0 + 80.0 * rng.unit()) / 255.0;
-            let scale = -1.0 / (2.0 * sigma * sigma);
-            let slices = [&colour[0][..], &colour[1][..], &colour[2][..]];
-            let (mut portable, mut widest) = (vec![0.0; n], vec![0.0; n]);
-            colour_weights(slices, centre, scale, &mut portable);
-            detected(slices, centre, scale, &mut widest);
-            let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
-            assert_eq!(bits(&portable), bits(&widest), "case {case}");
+        let detected = row_filter_for_this_cpu();
+        for case in 0..40 {
+            let (w, h) = (1 + rng.below(40) as usize, 1 + rng.below(12) as usize);
+            let mut img = ImageRgb::filled(w, h, [0.0; 3]).unwrap();
+            for v in img.data_mut() {
+                *v = (rng.unit() * 255.0).round() / 255.0;
+            }
+            let maps: Vec<DisparityMap> = (0..1 + case % 2)
+                .map(|_| {
+                    let values: Vec<f32> = (0..w * h).map(|_| rng.below(50) as f32 * 0.37).collect();
+                    let valid: Vec<bool> = (0..w * h).map(|_| rng.below(6) != 0).collect();
+                    DisparityMap::new(w, h, values, valid).unwrap()
+                })
+                .collect();
+            let conf: Vec<f32> = (0..w * h).map(|_| rng.unit()).collect();
+            let votes: Vec<Vote> = maps
+                .iter()
+                .enumerate()
+                .map(|(m, disparity)| Vote {
+                    disparity,
+                    confidence: (m == 0 && case % 3 != 0).then_some(&conf[..]),
+                })
+                .collect();
+            let filter = WeightedMedian::new(1 + case % 7, 5.0 + 50.0 * rng.unit()).unwrap();
+            let filter = filter.with_confidence_exponent(4.0).unwrap();
+            let portable = filter.apply_votes_with(&votes, &img, filter_row).unwrap();
+            let bits = |m: &DisparityMap| m.values_px().iter().map(|v| v.to_bits()).collect::<Vec<_>>();
+            assert_eq!(bits(&portable), bits(&filter.apply_votes_with(&votes, &img, detected).unwrap()));
             #[cfg(target_arch = "x86_64")]
             if std::arch::is_x86_feature_detected!("avx2") {
-                let mut avx2 = vec![0.0; n];
                 // SAFETY: the CPU has AVX2.
-                unsafe { colour_weights_avx2(slices, centre, scale, &mut avx2) };
-                assert_eq!(bits(&portable), bits(&avx2), "case {case}");
+                let avx2: RowFilter = |s, i, y, row| unsafe { filter_row_avx2(s, i, y, row) };
+                assert_eq!(bits(&portable), bits(&filter.apply_votes_with(&votes, &img, avx2).unwrap()));
             }
         }
-        // And the whole filter, pooled maps with confidences, either way.
-        let (img, maps) = random_case(2);
-        let conf: Vec<f32> = (0..img.width() * img.height()).map(|i| (i % 10) as f32 / 10.0).collect();
-        let votes = [
-            Vote { disparity: &maps[0], confidence: Some(&conf) },
-            Vote { disparity: &maps[1], confidence: None },
-        ];
-        let filter = WeightedMedian::DEFAULT;
-        assert_eq!(
-            filter.apply_votes_with(&votes, &img, colour_weights).unwrap(),
-            filter.apply_votes_with(&votes, &img, detected).unwrap()
-        );
     }
 
     #[test]
@@ -929,7 +924,7 @@ mod tests {
         let (mut pixels, mut differing) = (0, 0);
         for case in 0..300 {
             let (w, h) = (1 + rng.below(14) as usize, 1 + rng.below(11) as usize);
-            let r = 1 + rng.below(4) as usize;
+            let r = 1 + rng.below(7) as usize;
             let sigma = 5.0 + 55.0 * rng.unit();
             let on_grid = case % 2 == 0;
             let mut img = ImageRgb::filled(w, h, [0.0; 3]).unwrap();
@@ -992,6 +987,30 @@ mod tests {
         // Differences are ties, which rounding decides: frequent here only because the tiny maps
         // replicate their borders into windows of two exactly equal halves (0.5 % of pixels).
         assert!(differing * 100 <= pixels, "{differing} of {pixels} pixels differ from the definition");
+    }
+
+    #[test]
+    fn zero_confidences_give_the_smallest_valid_value_of_the_window() {
+        // Every vote weighs 0: half the total is 0, which the smallest value already reaches. With
+        // one map at 0 and the other not, the other's votes decide alone.
+        let (img, maps) = random_case(2);
+        let refs: Vec<&DisparityMap> = maps.iter().collect();
+        let (n, filter) = (img.width() * img.height(), WeightedMedian::DEFAULT);
+        let (zero, some) = (vec![0.0f32; n], vec![0.7f32; n]);
+        for (c0, c1) in [(&zero, &zero), (&zero, &some)] {
+            let votes = [
+                Vote { disparity: refs[0], confidence: Some(c0) },
+                Vote { disparity: refs[1], confidence: Some(c1) },
+            ];
+            let got = filter.apply_votes(&votes, &img).unwrap();
+            let conf = [Some(c0.clone()), Some(c1.clone())];
+            let want = naive_votes(&refs, &conf, 4.0, &img, filter.radius_px(), filter.sigma_color_levels());
+            for y in 0..img.height() {
+                for x in 0..img.width() {
+                    assert_eq!(got.get(x, y), want[y * img.width() + x], "pixel ({x}, {y})");
+                }
+            }
+        }
     }
 
     #[test]
