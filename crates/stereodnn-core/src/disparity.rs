@@ -123,6 +123,14 @@ impl DisparityMap {
         out
     }
 
+    /// The map's first `width` columns (`width` ≤ the map's; the whole map otherwise).
+    pub fn first_columns(&self, width: usize) -> DisparityMap {
+        let width = width.clamp(1, self.width);
+        let take = |v: &[f32]| v.chunks_exact(self.width).flat_map(|r| &r[..width]).copied().collect();
+        let valid = self.valid.chunks_exact(self.width).flat_map(|r| &r[..width]).copied().collect();
+        DisparityMap { width, height: self.height, disparity_px: take(&self.disparity_px), valid }
+    }
+
     /// Number of valid pixels.
     pub fn valid_count(&self) -> usize {
         self.valid.iter().filter(|v| **v).count()
@@ -170,6 +178,23 @@ mod tests {
         assert_eq!(m.get(2, 0), None);
         assert_eq!(m.values_px(), &[1.0, 0.0, 0.0]);
         assert_eq!(m.valid_count(), 1);
+    }
+
+    #[test]
+    fn first_columns_keeps_the_left_part_of_each_row() {
+        let m = DisparityMap::new(
+            3,
+            2,
+            vec![1.0, 2.0, 3.0, 4.0, 5.0, 6.0],
+            vec![true, false, true, true, true, false],
+        )
+        .unwrap();
+        let f = m.first_columns(2);
+        assert_eq!((f.width(), f.height()), (2, 2));
+        assert_eq!(f.values_px(), &[1.0, 0.0, 4.0, 5.0]);
+        assert_eq!(f.valid(), &[true, false, true, true]);
+        assert_eq!(m.first_columns(3), m);
+        assert_eq!(m.first_columns(9), m);
     }
 
     #[test]

@@ -111,6 +111,17 @@ impl ImageRgb {
         ImageRgb { width: self.width, height: self.height, data }
     }
 
+    /// The image with its last column repeated `extra_px` times on the right (edge replication).
+    pub fn extended_right(&self, extra_px: usize) -> ImageRgb {
+        let w = self.width + extra_px;
+        let mut data = Vec::with_capacity(3 * self.height * w);
+        for row in self.data.chunks_exact(self.width) {
+            data.extend_from_slice(row);
+            data.extend(std::iter::repeat_n(row[self.width - 1], extra_px));
+        }
+        ImageRgb { width: w, height: self.height, data }
+    }
+
     /// Luma (ITU-R BT.601 weights), `[H, W]`.
     pub fn luma(&self) -> Vec<f32> {
         let (r, g, b) = (self.plane(0), self.plane(1), self.plane(2));
@@ -189,6 +200,22 @@ mod tests {
         assert_eq!(img.get(0, 1, 0), 30.0 / 255.0);
         assert_eq!(img.get(2, 2, 1), 170.0 / 255.0);
         assert_eq!(img.to_interleaved_u8(), rgb);
+    }
+
+    #[test]
+    fn extended_right_repeats_the_last_column_of_each_row_and_channel() {
+        let rgb: Vec<u8> = (0..2 * 3 * 3).map(|v| (v * 10) as u8).collect();
+        let img = ImageRgb::from_interleaved_u8(3, 2, &rgb).unwrap();
+        let e = img.extended_right(2);
+        assert_eq!((e.width(), e.height()), (5, 2));
+        for c in 0..3 {
+            for y in 0..2 {
+                for x in 0..5 {
+                    assert_eq!(e.get(c, x, y), img.get(c, x.min(2), y), "c {c} x {x} y {y}");
+                }
+            }
+        }
+        assert_eq!(img.extended_right(0), img);
     }
 
     #[test]

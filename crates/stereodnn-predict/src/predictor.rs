@@ -80,6 +80,7 @@ pub struct Predictor {
     readout: Readout,
     refine: Option<Refinement>,
     memory_budget: u64,
+    right_context_px: usize,
     label: String,
     name: String,
 }
@@ -132,6 +133,7 @@ impl Predictor {
             readout,
             refine: None,
             memory_budget: DEFAULT_MEMORY_BUDGET_BYTES,
+            right_context_px: Self::DEFAULT_RIGHT_CONTEXT_PX,
             label: source.label(),
             name: source.name(),
         }
@@ -209,14 +211,48 @@ impl Predictor {
         &self.name
     }
 
+    /// Columns of edge-replicated image the network sees beyond the right border unless told
+    /// otherwise (`with_right_context`). Its convolutions pad with zeros, which beside the last
+    /// columns reads as a surface the scene does not have; replicated columns push that edge out
+    /// of the map (docs/RESULTS.md measures it).
+    pub const DEFAULT_RIGHT_CONTEXT_PX: usize = 0;
+
+    /// The same predictor with `px` columns of context beyond the right border (0: none).
+    pub fn with_right_context(mut self, px: usize) -> Self {
+        self.right_context_px = px;
+        self
+    }
+
+    /// Columns of context beyond the right border.
+    pub fn right_context_px(&self) -> usize {
+        self.right_context_px
+    }
+
+    /// The engine's estimate of the pair extended by the right-border context, cut back to the
+    /// pair's width.
+    fn run(
+        &mut self,
+        left: &ImageRgb,
+        right: &ImageRgb,
+        mirrored: bool,
+        confident: bool,
+    ) -> Result<Estimate, PredictError> {
+        let px = self.right_context_px;
+        if px == 0 {
+            return self.engine.estimate(left, right, mirrored, confident);
+        }
+        let (l, r) = (left.extended_right(px), right.extended_right(px));
+        Ok(self.engine.estimate(&l, &r, mirrored, confident)?.first_columns(left.width()))
+    }
+
     /// Left disparity of a rectified pair (same size), in pixels, refined.
     pub fn predict(&mut self, left: &ImageRgb, right: &ImageRgb) -> Result<DisparityMap, PredictError> {
         let Some(refine) = self.refine else {
-            return Ok(self.engine.estimate(left, right, false, false)?.disparity);
+            return Ok(self.run(left, right, false, false)?.disparity);
         };
         let confident = refine.uses_confidence();
-        let raw = self.engine.estimate(left, right, false, confident)?;
-        refine.apply(&raw, left, || self.engine.estimate(left, right, true, confident))
+        let raw = self.run(left, right, false, confident)?;
+        refine.apply(&raw, left, || self.run(left, right, true, confident))
     }
 
     /// [`Self::predict`]'s map with the network's confidence per pixel (row-major, in `[0, 1]`:
@@ -227,7 +263,7 @@ impl Predictor {
         left: &ImageRgb,
         right: &ImageRgb,
     ) -> Result<(DisparityMap, Option<Vec<f32>>), PredictError> {
-        let raw = self.engine.estimate(left, right, false, true)?;
+        let raw = self.run(left, right, false, true)?;
         let Some(refine) = self.refine else {
             return Ok((raw.disparity, raw.confidence));
         };
@@ -237,7 +273,7 @@ impl Predictor {
             disparity: raw.disparity,
             confidence: if confident { raw.confidence.clone() } else { None },
         };
-        let map = refine.apply(&vote, left, || self.engine.estimate(left, right, true, confident))?;
+        let map = refine.apply(&vote, left, || self.run(left, right, true, confident))?;
         Ok((map, raw.confidence))
     }
 
@@ -249,7 +285,7 @@ impl Predictor {
         mirrored: bool,
         confident: bool,
     ) -> Result<Estimate, PredictError> {
-        self.engine.estimate(left, right, mirrored, confident)
+        self.run(left, right, mirrored, confident)
     }
 }
 
@@ -307,6 +343,33 @@ mod tests {
         let expected =
             Refinement::DEFAULT.apply(&est, &left, || engine.estimate(&left, &right, true, true)).unwrap();
         assert_eq!(refined.values_px(), expected.values_px());
+    }
+
+    #[test]
+    fn right_context_runs_the_extended_pair_and_keeps_the_pairs_width() {
+        let source = ModelSource::resolve(Some("tiny-synth-v6")).unwrap();
+        let texture = |x: usize, y: usize| (((x * 7 + y * 13) % 17) as f32) / 16.0;
+        let image = |shift: usize| {
+            let mut img = ImageRgb::filled(52, 32, [0.5; 3]).unwrap();
+            for y in 0..32 {
+                for x in 0..52 {
+                    img.set(1, x, y, texture((x + shift).min(51), y));
+                }
+            }
+            img
+        };
+        let (left, right) = (image(0), image(2));
+        let mut plain = Predictor::runtime(&source, Some(16), Readout::DEFAULT).unwrap();
+        let mut p = Predictor::runtime(&source, Some(16), Readout::DEFAULT).unwrap().with_right_context(12);
+        assert_eq!(p.right_context_px(), 12);
+        let map = p.predict(&left, &right).unwrap();
+        assert_eq!((map.width(), map.height()), (52, 32));
+        let wide = plain.predict(&left.extended_right(12), &right.extended_right(12)).unwrap();
+        assert_eq!(map, wide.first_columns(52));
+        assert_ne!(map, plain.predict(&left, &right).unwrap(), "the context changed nothing");
+        let (with_conf, conf) = p.predict_with_confidence(&left, &right).unwrap();
+        assert_eq!(with_conf, map);
+        assert_eq!(conf.map(|c| c.len()), Some(52 * 32));
     }
 
     #[test]

@@ -31,6 +31,16 @@ impl Estimate {
         Vote { disparity: &self.disparity, confidence: self.confidence.as_deref() }
     }
 
+    /// The estimate of the first `width` columns (the image before a right-border extension).
+    pub fn first_columns(self, width: usize) -> Estimate {
+        let full = self.disparity.width();
+        let disparity = self.disparity.first_columns(width);
+        let kept = disparity.width();
+        let confidence =
+            self.confidence.map(|c| c.chunks_exact(full).flat_map(|r| &r[..kept]).copied().collect());
+        Estimate { disparity, confidence }
+    }
+
     /// The estimate mirrored left-right, its confidence with it: how an estimate of the mirrored
     /// pair is brought back to the original image.
     pub fn mirrored(mut self) -> Estimate {

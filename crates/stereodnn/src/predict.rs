@@ -98,9 +98,18 @@ pub struct RefineArgs {
     /// pipelines fill their invalid border.
     #[arg(long)]
     pub no_border_fill: bool,
+    /// Columns of each image's last column repeated beyond its right border for the network (0:
+    /// none), so that its convolutions' zero padding lies outside the map; default 0.
+    #[arg(long)]
+    pub right_context_px: Option<usize>,
 }
 
 impl RefineArgs {
+    /// The right-border context these options ask for, px.
+    pub fn right_context_px(&self) -> usize {
+        self.right_context_px.unwrap_or(Predictor::DEFAULT_RIGHT_CONTEXT_PX)
+    }
+
     /// The refinement these options ask for (`None`: none); settings given with `--refine none`
     /// are refused rather than ignored.
     pub fn refine(&self) -> Result<Option<Refinement>> {

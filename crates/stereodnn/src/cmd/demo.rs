@@ -51,7 +51,8 @@ pub fn run(args: Args) -> Result<()> {
     let refine = args.refine.refine()?;
     let mut predictor =
         load_predictor(args.model.as_deref(), args.engine, args.readout.readout()?, Some(max_disp), 320)?
-            .with_refine(refine)?;
+            .with_refine(refine)?
+            .with_right_context(args.refine.right_context_px());
     let input = args.out.join("input");
     std::fs::create_dir_all(&input).with_context(|| format!("creating {}", input.display()))?;
     let (left, right, gt) = (input.join("left.png"), input.join("right.png"), input.join("gt_disp.png"));

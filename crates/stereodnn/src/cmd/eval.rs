@@ -261,8 +261,11 @@ pub fn run(args: Args) -> Result<()> {
     let mut predictors = Vec::with_capacity(specs.len());
     for spec in &specs {
         let source = ModelSource::resolve(*spec)?;
-        predictors
-            .push(crate::predict::load(&source, args.engine, args.max_disp, readout)?.with_refine(refine)?);
+        predictors.push(
+            crate::predict::load(&source, args.engine, args.max_disp, readout)?
+                .with_refine(refine)?
+                .with_right_context(args.refine.right_context_px()),
+        );
     }
     let names: Vec<String> = specs.iter().map(|s| model_name(*s)).collect();
     // The readout that applies: none when every model is an ML-argmax one.

@@ -210,6 +210,7 @@ pub fn run(args: Args) -> Result<()> {
         net_width,
     )?
     .with_refine(refine)?
+    .with_right_context(args.refine.right_context_px())
     .with_memory_budget(memory_budget(args.mem_limit_gib));
     eprintln!(
         "stereodnn: model {}: {} preset, D = {} px; engine {:?}{}, refinement {}",
