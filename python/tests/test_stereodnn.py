@@ -138,9 +138,9 @@ def test_missing_and_corrupt_weights_raise(tmp_path):
 
 def test_model_properties():
     m = stereodnn.Model()
-    assert (m.name, m.preset, m.max_disparity) == ("small-synth-v22", "small", 64)
+    assert (m.name, m.preset, m.max_disparity) == ("small-cameras-v23", "small", 128)
     assert stereodnn.Model("tiny-synth-v6").preset == "tiny"
-    assert set(stereodnn.bundled_models()) >= {"small-synth-v22", "tiny-synth-v6"}
+    assert set(stereodnn.bundled_models()) >= {"small-cameras-v23", "small-synth-v22", "tiny-synth-v6"}
 
 
 def test_depth_point_cloud_and_files_round_trip(aloe, tmp_path):

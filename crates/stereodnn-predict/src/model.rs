@@ -16,6 +16,11 @@ pub struct EmbeddedModel {
 /// The trained models bundled in this build, default first (`models/README.md` lists them).
 pub const EMBEDDED: &[EmbeddedModel] = &[
     EmbeddedModel {
+        name: "small-cameras-v23",
+        card: "models/small-cameras-v23/README.md",
+        bytes: include_bytes!("../../../models/small-cameras-v23/weights.safetensors"),
+    },
+    EmbeddedModel {
         name: "small-synth-v22",
         card: "models/small-synth-v22/README.md",
         bytes: include_bytes!("../../../models/small-synth-v22/weights.safetensors"),
