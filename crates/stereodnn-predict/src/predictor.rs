@@ -306,6 +306,25 @@ pub fn max_disp_for_width(width_px: usize) -> usize {
 mod tests {
     use super::*;
 
+    /// A `width × height` image of grey `background` whose `channel` is `texture` shifted left by
+    /// `shift` px (the right view of a pair at disparity `shift`), the last column repeated.
+    fn textured(
+        width: usize,
+        height: usize,
+        background: f32,
+        channel: usize,
+        shift: usize,
+        texture: impl Fn(usize, usize) -> f32,
+    ) -> ImageRgb {
+        let mut img = ImageRgb::filled(width, height, [background; 3]).unwrap();
+        for y in 0..height {
+            for x in 0..width {
+                img.set(channel, x, y, texture((x + shift).min(width - 1), y));
+            }
+        }
+        img
+    }
+
     #[test]
     fn auto_max_disp_is_a_fifth_of_the_width() {
         assert_eq!(auto_max_disp(320), 64);
@@ -349,16 +368,7 @@ mod tests {
     fn right_context_runs_the_extended_pair_and_keeps_the_pairs_width() {
         let source = ModelSource::resolve(Some("tiny-synth-v6")).unwrap();
         let texture = |x: usize, y: usize| (((x * 7 + y * 13) % 17) as f32) / 16.0;
-        let image = |shift: usize| {
-            let mut img = ImageRgb::filled(52, 32, [0.5; 3]).unwrap();
-            for y in 0..32 {
-                for x in 0..52 {
-                    img.set(1, x, y, texture((x + shift).min(51), y));
-                }
-            }
-            img
-        };
-        let (left, right) = (image(0), image(2));
+        let (left, right) = (textured(52, 32, 0.5, 1, 0, texture), textured(52, 32, 0.5, 1, 2, texture));
         let mut plain = Predictor::runtime(&source, Some(16), Readout::DEFAULT).unwrap();
         let mut p = Predictor::runtime(&source, Some(16), Readout::DEFAULT).unwrap().with_right_context(12);
         assert_eq!(p.right_context_px(), 12);
@@ -376,16 +386,7 @@ mod tests {
     fn predict_with_confidence_gives_predicts_map() {
         let source = ModelSource::resolve(Some("tiny-synth-v6")).unwrap();
         let texture = |x: usize, y: usize| (((x * 5 + y * 11) % 13) as f32) / 12.0;
-        let image = |shift: usize| {
-            let mut img = ImageRgb::filled(48, 24, [0.3; 3]).unwrap();
-            for y in 0..24 {
-                for x in 0..48 {
-                    img.set(2, x, y, texture((x + shift).min(47), y));
-                }
-            }
-            img
-        };
-        let (left, right) = (image(0), image(2));
+        let (left, right) = (textured(48, 24, 0.3, 2, 0, texture), textured(48, 24, 0.3, 2, 2, texture));
         let mirrored = Refinement { mirrored_pair: true, ..Refinement::DEFAULT };
         for refine in [None, Some(Refinement::DEFAULT), Some(mirrored)] {
             let mut p =
