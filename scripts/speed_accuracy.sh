@@ -10,7 +10,7 @@ set -euo pipefail
 bin=${1:-target/release/stereodnn}
 echo "| model | refinement | 740×500 s | 1242×375 s | Aloe D1 % | bad-2 % | EPE px |"
 echo "|---|---|---:|---:|---:|---:|---:|"
-for model in small-synth-v22 tiny-synth-v6; do
+for model in small-cameras-v23 small-synth-v22 tiny-synth-v6; do
   for refine in none median mirror-median; do
     seconds() {
       "$bin" bench --model "$model" --height "$1" --width "$2" --max-disp 64 --refine "$refine" --repeats 3 --json 2>/dev/null |
