@@ -55,7 +55,8 @@ pub fn run(args: Args) -> Result<()> {
         Some(max_disp),
         320,
     )?
-    .with_refine(refine)?;
+    .with_refine(refine)?
+    .with_right_context(args.refine.right_context_px());
     let input = args.out.join("input");
     std::fs::create_dir_all(&input).with_context(|| format!("creating {}", input.display()))?;
     let (left, right, gt) = (input.join("left.png"), input.join("right.png"), input.join("gt_disp.png"));
