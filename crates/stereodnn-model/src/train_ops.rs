@@ -448,7 +448,7 @@ impl TrainConvOps for Flex {
                 gs.par_iter_mut()
                     .zip(y.storage::<f32>().par_iter())
                     .with_min_len(1 << 14)
-                    .for_each(|(g, &y)| *g = if y > 0.0 { *g } else { *g * (y + 1.0) });
+                    .for_each(|(g, &y)| *g = elu_grad(*g, y));
                 return g;
             }
             let out: Vec<f32> = y
@@ -456,10 +456,20 @@ impl TrainConvOps for Flex {
                 .par_iter()
                 .zip(g.storage::<f32>().par_iter())
                 .with_min_len(1 << 14)
-                .map(|(&y, &g)| if y > 0.0 { g } else { g * (y + 1.0) })
+                .map(|(&y, &g)| elu_grad(g, y))
                 .collect();
             Self::float_from_data(TensorData::new(out, shape), &device)
         })
+    }
+}
+
+/// The gradient through ELU (α = 1) of `grad`, from the ELU's output `y`: ELU′ is 1 above 0 and
+/// `y + 1` (= eˣ) below.
+fn elu_grad(grad: f32, y: f32) -> f32 {
+    if y > 0.0 {
+        grad
+    } else {
+        grad * (y + 1.0)
     }
 }
 

@@ -80,10 +80,11 @@ pub fn run(args: Args) -> Result<()> {
         stop,
         progress: if args.quiet { Some(false) } else { None },
     };
-    let summary = if matches!(config.run.device.trim().to_ascii_lowercase().as_str(), "cpu" | "flex") {
+    let device = stereodnn_model::device_from_name(&config.run.device)?;
+    let summary = if stereodnn_model::device::is_cpu(&device) {
         train(&config, &opts)?
     } else {
-        check_gpu_step(&config)?;
+        check_gpu_step(&config, &device)?;
         match crate::burn_engine::catch_backend_panic(|| train(&config, &opts)) {
             Ok(summary) => summary?,
             Err(cause) => bail!("{}", gpu_training_failed(&config, &cause)),
@@ -110,13 +111,12 @@ pub fn run(args: Args) -> Result<()> {
     Ok(())
 }
 
-/// Refuses a run on a GPU whose step's largest tensor is over the device's largest buffer.
-fn check_gpu_step(config: &RunConfig) -> Result<()> {
+/// Refuses a run on the GPU `device` whose step's largest tensor is over its largest buffer.
+fn check_gpu_step(config: &RunConfig, device: &burn::prelude::Device) -> Result<()> {
     let Ok(preset) = config.model.preset.parse::<stereodnn_model::Preset>() else { return Ok(()) };
-    let device = stereodnn_model::device_from_name(&config.run.device)?;
     let b = &config.batch;
     crate::burn_engine::check_largest_tensor(
-        &device,
+        device,
         &stereodnn_model::StereoNetConfig::preset(preset, config.model.max_disp),
         b.crop_height,
         b.crop_width,
