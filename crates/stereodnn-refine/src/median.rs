@@ -17,7 +17,8 @@
 //! strip: one pass sums the weight up to a key and finds the nearest keys on either side, and the
 //! search starts from the left neighbour's median, which is the median here or a few taps away
 //! in value order (about 1 to 3 passes on the product's maps, more on noisy ones); rows run on
-//! the rayon pool. About 0.16 µs per pixel and core at the default radius with one map and its
+//! the rayon pool, each task's rows in order, so that the strip is a ring of window rows and a
+//! row writes one new row of it rather than `2r + 1`. About 0.16 µs per pixel and core at the default radius with one map and its
 //! confidence, 0.23 µs with two (AVX-512; AVX2 about 1.4× that). The result is the definition's
 //! to float rounding: a value differs only where the weight below it is within rounding of half
 //! the total (a tie).
@@ -260,8 +261,8 @@ struct RowScratch {
     /// Slots per strip: `(w + 2r) · (2r + 1)`, then up to a vector of padding, so that a window
     /// read as whole vectors stays inside.
     slots: usize,
-    /// Guide channels over the strip, slot `X · (2r + 1) + dy` (`X` the column in the image
-    /// padded by `r` on each side, `dy` the row in the window).
+    /// Guide channels over the strip, slot `X · (2r + 1) + (y + dy) mod (2r + 1)` (`X` the
+    /// column in the image padded by `r` on each side, `dy` the row in the window of row `y`).
     colour: [Vec<f32>; 3],
     /// Each map's keys over the strip (map `m` at `m · slots`), [`NO_TAP_ABOVE`] where it is
     /// invalid.
@@ -273,6 +274,9 @@ struct RowScratch {
     /// the window padded to whole vectors, the padding weighing 0.
     colour_weight: Vec<f32>,
     weight: Vec<f32>,
+    /// The image row whose window the strip holds (rayon hands a task's rows over in order, so
+    /// the next row usually needs one new window row).
+    filled_row: Option<usize>,
 }
 
 /// `(2r + 1)²` rounded up to whole vectors of [`LANES`].
@@ -292,6 +296,7 @@ impl RowScratch {
             factor: vec![0.0; slots * maps],
             colour_weight: vec![0.0; padded],
             weight: vec![0.0; padded * maps],
+            filled_row: None,
         }
     }
 }
@@ -345,21 +350,27 @@ fn filter_row(scratch: &mut RowScratch, inputs: &Inputs, y: usize, row: &mut [f3
     // Padded column or window row to image index: edge replication.
     let clamp = |v: usize, len: usize| v.saturating_sub(r).min(len - 1);
     // Row by row of the window, so that the image is read along its rows: each row padded by
-    // its border pixels (edge replication) and written down the slots of its `dy`.
+    // its border pixels (edge replication) and written down the slots of its ring position
+    // `(y + dy) mod k`. The strip is a ring of the window's rows: after row `y − 1` the rows
+    // `dy < 2r` are already there (each at its position), and only the new bottom row is
+    // written, in the slots the old top row leaves. A window's taps are the same set whatever
+    // the ring's turn; only the order of the sums over them changes, within float rounding.
     let columns = || std::iter::repeat_n(0, r).chain(0..w).chain(std::iter::repeat_n(w - 1, r));
-    for dy in 0..k {
+    let continues = y > 0 && scratch.filled_row == Some(y - 1);
+    for dy in if continues { k - 1..k } else { 0..k } {
         let line = clamp(y + dy, h) * w..(clamp(y + dy, h) + 1) * w;
+        let ring = (y + dy) % k;
         for (c, plane) in planes.iter().enumerate() {
             let src = &plane[line.clone()];
-            for (dst, x) in scratch.colour[c][dy..].iter_mut().step_by(k).zip(columns()) {
+            for (dst, x) in scratch.colour[c][ring..].iter_mut().step_by(k).zip(columns()) {
                 *dst = src[x];
             }
         }
         for (m, s) in sources.iter().enumerate() {
             let (values, valid) = (&s.values[line.clone()], &s.valid[line.clone()]);
             let factor = s.factor.map(|f| &f[line.clone()]);
-            let keys = scratch.keys[m * slots + dy..].iter_mut().step_by(k);
-            let factors = scratch.factor[m * slots + dy..].iter_mut().step_by(k);
+            let keys = scratch.keys[m * slots + ring..].iter_mut().step_by(k);
+            let factors = scratch.factor[m * slots + ring..].iter_mut().step_by(k);
             for ((key_slot, factor_slot), x) in keys.zip(factors).zip(columns()) {
                 (*key_slot, *factor_slot) = if valid[x] {
                     (key(values[x]), factor.map_or(1.0, |f| f[x]))
@@ -369,6 +380,7 @@ fn filter_row(scratch: &mut RowScratch, inputs: &Inputs, y: usize, row: &mut [f3
             }
         }
     }
+    scratch.filled_row = Some(y);
     let mut pivot = None;
     for (x, out) in row.iter_mut().enumerate() {
         let p = y * w + x;
