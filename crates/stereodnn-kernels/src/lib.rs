@@ -11,6 +11,8 @@
 //! - [`soft_argmax()`]: the readout of disparity (and its confidence) from the upsampled cost.
 //! - [`ncdhw`]: the convolutions and ELU on planar batches `[n][c][d][h][w]`, and their vector
 //!   weight gradient, for the training step's custom ops.
+//! - [`upsampler_planar`]: the upsampler (`ci → 1` transposed convolution) and its input gradient
+//!   on planar batches, for the training step.
 //! - [`wgrad`]: weight gradients of any (transposed) convolution, the vector kernel where it
 //!   applies and blocked GEMMs elsewhere.
 //! - [`winograd`]: the 3×3×3 and 3×3 stride-1 convolutions by Winograd's minimal filtering,
@@ -25,6 +27,7 @@ pub mod ncdhw;
 pub mod reference;
 pub mod simd;
 mod soft_argmax;
+pub mod upsampler_planar;
 pub mod volume;
 pub mod wgrad;
 pub mod winograd;

@@ -30,6 +30,7 @@ use burn::tensor::{DType, Shape, TensorData};
 use rayon::prelude::*;
 
 use stereodnn_kernels::ncdhw::{self, BatchConv};
+use stereodnn_kernels::upsampler_planar;
 use stereodnn_kernels::wgrad::{self, ConvGeometry};
 use stereodnn_kernels::Isa;
 
@@ -240,7 +241,11 @@ impl TrainConvOps for Flex {
             let fast = is_deconv2x(&options, &weight).then(|| {
                 let (w, co) = (contiguous(weight.clone()), weight.shape()[1]);
                 let b = contiguous(bias.clone());
-                rt_deconv(x.clone(), w.storage::<f32>(), co, Some(b.storage::<f32>()), elu)
+                if co == 1 {
+                    rt_upsampler(x.clone(), w.storage::<f32>(), b.storage::<f32>()[0], elu)
+                } else {
+                    rt_deconv(x.clone(), w.storage::<f32>(), co, Some(b.storage::<f32>()), elu)
+                }
             });
             fast.flatten().unwrap_or_else(|| {
                 fallback(Op::TrainConvTranspose3d, || {
@@ -306,6 +311,9 @@ impl TrainConvOps for Flex {
             // with the same weight tensor read as [out = its c_in][in = its c_out].
             let fast = is_deconv2x(&options, &weight).then(|| {
                 let (w, wd) = (contiguous(weight.clone()), dims5(&weight));
+                if wd[1] == 1 {
+                    return rt_upsampler_x_grad(grad.clone(), w.storage::<f32>(), wd[0]);
+                }
                 let layer = BatchConv {
                     weight: w.storage::<f32>(),
                     weight_dims: wd,
@@ -536,7 +544,9 @@ fn is_deconv2x(o: &ConvTransposeOptions<3>, weight: &FloatTensor<Flex>) -> bool 
         && o.padding == [1; 3]
         && o.padding_out == [1; 3]
         && (ws[2], ws[3], ws[4]) == (3, 3, 3)
-        && ws[1] >= 8
+        // Vector blocks of output channels, or the one output channel of the upsampler
+        // ([`stereodnn_kernels::upsampler_planar`]).
+        && (ws[1] >= 8 || ws[1] == 1)
 }
 
 /// The kernels' convolution `layer` of a planar flex tensor; `rank = Some(4)` returns
@@ -566,6 +576,30 @@ fn rt_deconv(
     let x = contiguous(x);
     let (out, od) = ncdhw::deconv2x(Isa::detect(), x.storage::<f32>(), xd, weight, co, bias, elu).ok()?;
     Some(Flex::float_from_data(TensorData::new(out, od.to_vec()), &device))
+}
+
+/// The upsampler (`ci → 1` exact-2x transposed convolution) of a planar flex tensor, planar
+/// throughout ([`stereodnn_kernels::upsampler_planar`]).
+fn rt_upsampler(x: FloatTensor<Flex>, weight: &[f32], bias: f32, elu: bool) -> Option<FloatTensor<Flex>> {
+    let (device, xd) = (x.device(), dims5(&x));
+    let x = contiguous(x);
+    let (mut out, od) = upsampler_planar::forward(x.storage::<f32>(), xd, weight, bias).ok()?;
+    if elu {
+        ncdhw::elu_in_place(Isa::detect(), &mut out);
+    }
+    Some(Flex::float_from_data(TensorData::new(out, od.to_vec()), &device))
+}
+
+/// The input gradient of [`rt_upsampler`]: `grad` `[n, 1, 2d, 2h, 2w]` → `[n, ci, d, h, w]`.
+fn rt_upsampler_x_grad(grad: FloatTensor<Flex>, weight: &[f32], ci: usize) -> Option<FloatTensor<Flex>> {
+    let (device, [n, one, d2, h2, w2]) = (grad.device(), dims5(&grad));
+    if one != 1 || d2 % 2 + h2 % 2 + w2 % 2 != 0 {
+        return None;
+    }
+    let xd = [n, ci, d2 / 2, h2 / 2, w2 / 2];
+    let grad = contiguous(grad);
+    let out = upsampler_planar::input_grad(grad.storage::<f32>(), xd, weight).ok()?;
+    Some(Flex::float_from_data(TensorData::new(out, xd.to_vec()), &device))
 }
 
 /// `ELU(t)` where `elu` (the fallback of the fused conv + ELU ops).
@@ -1229,8 +1263,9 @@ mod tests {
     #[test]
     fn deconv3d_equals_the_module_forward_and_backward() {
         let device = Device::flex().autodiff();
-        // 4 → 8: the runtime's 2× kernel and its stride-2 input gradient; 4 → 3: flex.
-        for co in [8, 3] {
+        // 4 → 8: the runtime's 2× kernel and its stride-2 input gradient; 4 → 1: the planar
+        // upsampler kernel and its input gradient; 4 → 3: flex.
+        for co in [8, 1, 3] {
             let deconv = layers::deconv3d(4, co, layers::Gain::HE, &device);
             let x = random([2, 4, 2, 3, 4], 5, &device);
             let b = deconv.bias.clone().expect("bias");

@@ -186,9 +186,12 @@ mod tests {
         let t = train_step_timing(Preset::Tiny, 8, 32, 16, 1, 1, "cpu").unwrap();
         assert!(t.mean.step_s > 0.0 && t.mean.forward_s > 0.0 && t.mean.backward_s > 0.0);
         assert!(t.steps_per_s > 0.0);
-        // The upsampler's transposed conv to one channel is a shape our kernels leave to Burn.
-        let deconv = t.ops.iter().find(|o| o.op == "TrainConvTranspose3d").expect("deconv timed");
-        assert!(deconv.fallback_calls_per_step >= 1.0, "{:?}", t.ops);
+        // Every transposed convolution, the upsampler's to one channel included, and its input
+        // gradient run on our kernels, none on Burn's generic ones.
+        for op in ["TrainConvTranspose3d", "TrainConvTranspose3dXBackward"] {
+            let deconv = t.ops.iter().find(|o| o.op == op).expect("deconv timed");
+            assert_eq!(deconv.fallback_calls_per_step, 0.0, "{op}: {:?}", t.ops);
+        }
         if cfg!(target_os = "linux") {
             assert!(t.cpu_s_per_step.is_some());
             assert!(peak_rss_bytes().unwrap() > 1 << 20);
