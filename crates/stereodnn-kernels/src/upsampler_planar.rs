@@ -151,31 +151,31 @@ fn forward_plane<const B: usize>(
     }
 }
 
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx512f")]
-fn forward_plane_avx512(
-    x: &[f32],
-    dims: [usize; 4],
-    taps: &[[f32; 9]],
-    oz: usize,
-    y_plane: &mut [f32],
-    q: &mut [f32],
-) {
-    forward_plane::<16>(x, dims, taps, oz, y_plane, q)
+/// `$avx512` and `$avx2`: `$generic` compiled for AVX-512F (register blocks of 16 columns) and
+/// for AVX2 (8), the one feature each is compiled for.
+macro_rules! isa_forms {
+    ($generic:ident => $avx512:ident, $avx2:ident ($($arg:ident: $ty:ty),*)) => {
+        #[cfg(target_arch = "x86_64")]
+        #[target_feature(enable = "avx512f")]
+        fn $avx512($($arg: $ty),*) {
+            $generic::<16>($($arg),*)
+        }
+
+        #[cfg(target_arch = "x86_64")]
+        #[target_feature(enable = "avx2")]
+        fn $avx2($($arg: $ty),*) {
+            $generic::<8>($($arg),*)
+        }
+    };
 }
 
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2")]
-fn forward_plane_avx2(
-    x: &[f32],
-    dims: [usize; 4],
-    taps: &[[f32; 9]],
-    oz: usize,
-    y_plane: &mut [f32],
-    q: &mut [f32],
-) {
-    forward_plane::<8>(x, dims, taps, oz, y_plane, q)
-}
+isa_forms!(forward_plane => forward_plane_avx512, forward_plane_avx2 (
+    x: &[f32], dims: [usize; 4], taps: &[[f32; 9]], oz: usize, y_plane: &mut [f32], q: &mut [f32]
+));
+
+isa_forms!(grad_row => grad_row_avx512, grad_row_avx2 (
+    g: &[f32], dims: [usize; 4], weight: &[f32], zy: (usize, usize), gathered: &mut [f32], rows: &mut [f32]
+));
 
 /// `y = bias + deconv(x)`: `x` `[n][ci][d][h][w]`, weight `[ci][1][3][3][3]` (PyTorch's layout of
 /// a transposed convolution), output `[n][1][2d][2h][2w]`.
@@ -265,32 +265,6 @@ fn grad_row<const B: usize>(
             x0 += width;
         }
     }
-}
-
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx512f")]
-fn grad_row_avx512(
-    g: &[f32],
-    dims: [usize; 4],
-    weight: &[f32],
-    zy: (usize, usize),
-    gathered: &mut [f32],
-    rows: &mut [f32],
-) {
-    grad_row::<16>(g, dims, weight, zy, gathered, rows)
-}
-
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2")]
-fn grad_row_avx2(
-    g: &[f32],
-    dims: [usize; 4],
-    weight: &[f32],
-    zy: (usize, usize),
-    gathered: &mut [f32],
-    rows: &mut [f32],
-) {
-    grad_row::<8>(g, dims, weight, zy, gathered, rows)
 }
 
 /// The gradient of [`forward`] with respect to its input: `g` `[n][1][2d][2h][2w]` (the output's
