@@ -33,6 +33,45 @@ pub enum ExperimentError {
     /// A data error.
     #[error("data: {0}")]
     Data(String),
+    /// A real pair that cannot be read or scored.
+    #[error("real pair {pair}: {reason}")]
+    RealPair {
+        /// The pair's name.
+        pair: String,
+        /// What is wrong.
+        reason: String,
+    },
+    /// The SGBM reference file cannot be used.
+    #[error("SGBM reference {path}: {reason}")]
+    Sgbm {
+        /// The file.
+        path: PathBuf,
+        /// What is wrong.
+        reason: String,
+    },
+    /// The output folder holds a run made with other options, which a rerun must not mix in.
+    #[error(
+        "{out} holds an experiment made with other options ({differences}; stored in {out}/{file}): \
+         rerun with those options to continue it, or choose another --out"
+    )]
+    OptionsMismatch {
+        /// The output folder.
+        out: PathBuf,
+        /// The stored options file's name.
+        file: String,
+        /// `key: stored → asked` for each option that differs.
+        differences: String,
+    },
+    /// Stopped by the stop flag (Ctrl-C, SIGTERM); the finished arms and the checkpoint stay.
+    #[error("stopped in arm {arm} at step {step}: rerun the same command to continue ({out})")]
+    Interrupted {
+        /// The arm (with its seed) that was training.
+        arm: String,
+        /// Steps it had done.
+        step: u64,
+        /// The output folder.
+        out: PathBuf,
+    },
     /// Writing an output file failed.
     #[error("cannot write {path}: {reason}")]
     Write {

@@ -8,14 +8,18 @@
 //!
 //! Every arm is trained with the same config apart from the network and the λ preset (same data, crops,
 //! steps, learning rate and seed), then scored (D1-all, EPE of the left disparity against the dense truth,
-//! or LIDAR where there is no dense truth) on the same held-out set. Outputs: `results.json`, `table.md`,
-//! `chart.png` (and `topdown.png` for mono-vs-stereo); each arm's training log and curves are kept under
-//! `runs/<arm>/`.
+//! or LIDAR where there is no dense truth) on the same held-out set, and optionally on real pairs with
+//! truth ([`real`]). With several seeds each arm runs once per seed and the tables give mean ± spread
+//! ([`results::summarize`]). Outputs: `results.json`, `table.md`, `chart.png` (and `topdown.png` for
+//! mono-vs-stereo); each arm's training log, curves and scores are kept under `runs/<arm>/` (one seed)
+//! or `runs/<arm>/seed-<S>/`. A killed run continues where it stopped when rerun ([`run`]).
 #![deny(missing_docs)]
 
 mod error;
 pub mod mono_train;
+pub mod options;
 pub mod paper;
+pub mod real;
 pub mod report;
 pub mod results;
 pub mod run;
@@ -24,6 +28,7 @@ pub mod spec;
 pub mod topdown;
 
 pub use error::ExperimentError;
-pub use results::{ArmResult, ExperimentResults};
-pub use run::run_experiment;
+pub use real::RealPair;
+pub use results::{ArmResult, ArmSummary, ExperimentResults, Spread};
+pub use run::{run_experiment, run_experiment_until};
 pub use spec::{Arm, ArmModel, DataChoice, ExperimentConfig, ExperimentKind};

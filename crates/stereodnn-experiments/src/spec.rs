@@ -1,8 +1,9 @@
 //! What an experiment trains: its arms, and the training config of each arm.
 
+use crate::real::RealPair;
 use crate::ExperimentError;
 use serde::{Deserialize, Serialize};
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use stereodnn_model::Preset;
 use stereodnn_train::loss::LossPreset;
 use stereodnn_train::RunConfig;
@@ -69,7 +70,8 @@ pub enum DataChoice {
         /// Generator seed of the held-out set.
         val_seed: u64,
     },
-    /// A directory a loader reads (`auto` detects the layout); the last `holdout` fraction is held out.
+    /// A directory a loader reads (`auto` detects the layout); the last `holdout` fraction is held out,
+    /// or, with `val_path`, another directory of the same layout is the held-out set.
     Directory {
         /// Root directory.
         path: PathBuf,
@@ -77,8 +79,14 @@ pub enum DataChoice {
         layout: String,
         /// Fraction of the samples kept for validation.
         holdout: f32,
+        /// A separate held-out set (e.g. a `stereodnn synth` folder rendered with another seed).
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        val_path: Option<PathBuf>,
     },
 }
+
+/// Steps between checkpoints of long arms when none is asked for.
+pub const AUTO_CHECKPOINT_STEPS: u64 = 250;
 
 /// Everything an experiment run depends on.
 #[derive(Clone, Debug, PartialEq)]
@@ -93,8 +101,11 @@ pub struct ExperimentConfig {
     pub steps: u64,
     /// Held-out pairs scored.
     pub val_count: usize,
-    /// Seed of the weight initialisation and of the data order (the same for every arm).
+    /// Seed of the weight initialisation and of the data order (the same for every arm); with
+    /// `seeds` > 1, the first of `seed, seed + 1, …`.
     pub seed: u64,
+    /// Runs of every arm, one per seed (`seed, seed + 1, …`); tables give mean ± spread when > 1.
+    pub seeds: usize,
     /// D, px (even).
     pub max_disp: usize,
     /// Training crop width, px.
@@ -117,6 +128,14 @@ pub struct ExperimentConfig {
     pub progress: bool,
     /// Only run the arms whose name contains one of these (empty: all).
     pub only: Vec<String>,
+    /// Steps between the checkpoints a killed run resumes from (0: only the last step's; `None`:
+    /// [`ExperimentConfig::checkpoint_interval`] decides). Does not change results: training
+    /// resumes bit-exactly.
+    pub checkpoint_every: Option<u64>,
+    /// Real pairs with truth each arm's final weights are also scored on (raw network output).
+    pub real_pairs: Vec<RealPair>,
+    /// `scripts/real_validation.py --json` output: OpenCV SGBM's per-pair D1 for the reference row.
+    pub sgbm_json: Option<PathBuf>,
 }
 
 impl ExperimentConfig {
@@ -135,6 +154,7 @@ impl ExperimentConfig {
             steps: 300,
             val_count: 8,
             seed: 42,
+            seeds: 1,
             max_disp: 16,
             crop_width: 64,
             crop_height: 32,
@@ -146,6 +166,35 @@ impl ExperimentConfig {
             keep_weights: false,
             progress: false,
             only: Vec::new(),
+            checkpoint_every: None,
+            real_pairs: Vec::new(),
+            sgbm_json: None,
+        }
+    }
+
+    /// Steps between checkpoints: `checkpoint_every` when given, else every
+    /// [`AUTO_CHECKPOINT_STEPS`] for arms longer than twice that, and only the last step otherwise
+    /// (a short arm loses minutes when killed; its config then stays that of the committed runs).
+    pub fn checkpoint_interval(&self) -> u64 {
+        match self.checkpoint_every {
+            Some(n) => n,
+            None if self.steps > 2 * AUTO_CHECKPOINT_STEPS => AUTO_CHECKPOINT_STEPS,
+            None => 0,
+        }
+    }
+
+    /// The seeds every arm is run with: `seed, seed + 1, …` (`seeds` of them).
+    pub fn seed_list(&self) -> Vec<u64> {
+        (0..self.seeds as u64).map(|k| self.seed.wrapping_add(k)).collect()
+    }
+
+    /// The run directory of `arm` with `seed`, relative to `out`: `runs/<slug>` for a one-seed
+    /// experiment (the layout of the committed runs), `runs/<slug>/seed-<S>` otherwise.
+    pub fn run_dir(&self, arm: &Arm, seed: u64) -> String {
+        if self.seeds <= 1 {
+            format!("runs/{}", arm.slug())
+        } else {
+            format!("runs/{}/seed-{seed}", arm.slug())
         }
     }
 }
@@ -225,11 +274,13 @@ pub fn arms(kind: ExperimentKind, stereo_preset: Preset) -> Vec<Arm> {
     }
 }
 
-/// The training config of one arm: everything but the preset and the loss is shared by all arms.
+/// The training config of one arm run with `seed`: everything but the preset, the loss and the seed
+/// is shared by all arms.
 pub fn run_config(
     cfg: &ExperimentConfig,
     arm: &Arm,
-    out: &std::path::Path,
+    seed: u64,
+    out: &Path,
 ) -> Result<RunConfig, ExperimentError> {
     let preset = match arm.model {
         ArmModel::Stereo(p) => p.to_string(),
@@ -243,18 +294,24 @@ pub fn run_config(
              [data.val]\nkind = \"synthetic\"\ncount = {}\nwidth = {width}\nheight = {height}\nseed = {val_seed}\n",
             cfg.val_count
         ),
-        DataChoice::Directory { path, layout, holdout } => format!(
-            "[data.train]\nkind = {}\npath = {}\nholdout = {holdout}\n",
-            q(layout),
-            q(&path.display().to_string())
-        ),
+        DataChoice::Directory { path, layout, holdout, val_path } => {
+            let mut t = format!(
+                "[data.train]\nkind = {}\npath = {}\nholdout = {holdout}\n",
+                q(layout),
+                q(&path.display().to_string())
+            );
+            if let Some(v) = val_path {
+                t += &format!("\n[data.val]\nkind = {}\npath = {}\n", q(layout), q(&v.display().to_string()));
+            }
+            t
+        }
     };
     let text = format!(
         "[model]\npreset = {}\nmax_disp = {}\n\n[data]\nval_max_samples = {}\n\n{data}\n\
          [batch]\nsize = {}\ncrop_width = {}\ncrop_height = {}\n\n\
          [loss]\npreset = {}\nsupervision = {}\n\n\
          [optim]\nlr = {:e}\nschedule = \"cosine\"\nmin_factor = 0.05\n\n\
-         [run]\nsteps = {}\nseed = {}\ndevice = \"cpu\"\nworkers = 1\nval_every = 0\ncheckpoint_every = 0\n\
+         [run]\nsteps = {}\nseed = {}\ndevice = \"cpu\"\nworkers = 1\nval_every = 0\ncheckpoint_every = {}\n\
          keep_checkpoints = 1\nprogress = {}\nout = {}\n",
         q(&preset),
         cfg.max_disp,
@@ -266,7 +323,8 @@ pub fn run_config(
         q(&cfg.supervision),
         cfg.lr,
         cfg.steps,
-        cfg.seed,
+        seed,
+        cfg.checkpoint_interval(),
         cfg.progress,
         q(&out.display().to_string()),
     );
@@ -299,8 +357,8 @@ mod tests {
     fn arm_configs_differ_only_in_preset_and_loss() {
         let cfg = ExperimentConfig::new(ExperimentKind::Supervision, "/tmp/x".into());
         let out = std::path::Path::new("/tmp/x \"q\"/run");
-        let a = run_config(&cfg, &arms(cfg.kind, cfg.stereo_preset)[1], out).unwrap();
-        let b = run_config(&cfg, &arms(cfg.kind, cfg.stereo_preset)[9], out).unwrap();
+        let a = run_config(&cfg, &arms(cfg.kind, cfg.stereo_preset)[1], cfg.seed, out).unwrap();
+        let b = run_config(&cfg, &arms(cfg.kind, cfg.stereo_preset)[9], cfg.seed, out).unwrap();
         assert_eq!(a.model.preset, "no-bottleneck");
         assert_eq!(b.model.preset, "baseline");
         assert_eq!(a.loss.preset.as_deref(), Some("lidar"));
@@ -310,6 +368,42 @@ mod tests {
         assert_eq!(a.run.out, out);
         let mut bad = cfg.clone();
         bad.max_disp = 15;
-        assert!(run_config(&bad, &arms(cfg.kind, cfg.stereo_preset)[1], out).is_err());
+        assert!(run_config(&bad, &arms(cfg.kind, cfg.stereo_preset)[1], cfg.seed, out).is_err());
+        // Another seed changes the run's seed only; short arms checkpoint at their end only.
+        let c = run_config(&cfg, &arms(cfg.kind, cfg.stereo_preset)[9], 43, out).unwrap();
+        assert_eq!((c.run.seed, b.run.seed), (43, 42));
+        assert_eq!((b.run.checkpoint_every, c.data.clone()), (0, b.data.clone()));
+        let mut long = cfg.clone();
+        long.steps = 2000;
+        assert_eq!(
+            run_config(&long, &arms(cfg.kind, cfg.stereo_preset)[9], 42, out).unwrap().run.checkpoint_every,
+            250
+        );
+    }
+
+    #[test]
+    fn seeds_and_run_directories() {
+        let mut cfg = ExperimentConfig::new(ExperimentKind::Architecture, "/tmp/x".into());
+        let arm = arms(cfg.kind, cfg.stereo_preset)[3];
+        assert_eq!(cfg.seed_list(), [42]);
+        assert_eq!(cfg.run_dir(&arm, 42), "runs/tiny_lidar-photo");
+        cfg.seeds = 3;
+        assert_eq!(cfg.seed_list(), [42, 43, 44]);
+        assert_eq!(cfg.run_dir(&arm, 43), "runs/tiny_lidar-photo/seed-43");
+    }
+
+    #[test]
+    fn a_separate_held_out_folder_becomes_the_validation_source() {
+        let mut cfg = ExperimentConfig::new(ExperimentKind::Architecture, "/tmp/x".into());
+        cfg.data = DataChoice::Directory {
+            path: "data/train".into(),
+            layout: "synth".into(),
+            holdout: 0.0,
+            val_path: Some("data/val".into()),
+        };
+        let rc = run_config(&cfg, &arms(cfg.kind, cfg.stereo_preset)[0], 42, Path::new("/tmp/x/r")).unwrap();
+        let val = rc.data.val.unwrap();
+        assert_eq!((val.kind.as_str(), val.path.as_deref()), ("synth", Some(Path::new("data/val"))));
+        assert_eq!(rc.data.train.path.as_deref(), Some(Path::new("data/train")));
     }
 }
