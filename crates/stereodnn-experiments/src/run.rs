@@ -496,7 +496,7 @@ mod tests {
 
         let cfg = config(&dir.path().join("b"));
         let stop = Arc::new(AtomicBool::new(false));
-        let mut session = |stop_after: &str| {
+        let session = |stop_after: &str| {
             let mut lines = Vec::new();
             stop.store(false, Ordering::SeqCst);
             let r = run_experiment_until(&cfg, &stop, &mut |l| {
