@@ -13,8 +13,9 @@
 # ignored by git).
 #
 # Settings (environment): BIN (default target/release/stereodnn, built when missing), OUT
-# (runs/exp43), DATA (data/exp43), STEPS (2000), SEEDS (3), VAL (32 held-out pairs), NICE (19),
-# EXPERIMENTS ("supervision architecture mono-vs-stereo"). Changing STEPS, SEEDS or VAL for an OUT
+# (runs/exp43), DATA (data/exp43), TRAIN_COUNT (1000 training pairs rendered), STEPS (2000), SEEDS
+# (3), VAL (32 of the 64 rendered held-out pairs), NICE (19), EXPERIMENTS ("supervision architecture
+# mono-vs-stereo"). Changing STEPS, SEEDS or VAL for an OUT
 # that already holds runs is refused by the experiments (another OUT starts afresh).
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -22,6 +23,7 @@ cd "$(dirname "$0")/.."
 BIN=${BIN:-target/release/stereodnn}
 OUT=${OUT:-runs/exp43}
 DATA=${DATA:-data/exp43}
+TRAIN_COUNT=${TRAIN_COUNT:-1000}
 STEPS=${STEPS:-2000}
 SEEDS=${SEEDS:-3}
 VAL=${VAL:-32}
@@ -73,7 +75,7 @@ synth() { # name count seed
         >>"$OUT/synth.log" 2>&1
     touch "$dir/.complete"
 }
-synth train 1000 4300
+synth train "$TRAIN_COUNT" 4300
 synth val 64 9430
 
 # OpenCV's SGBM on the real pairs (Python only): once, when the virtual environment has OpenCV.

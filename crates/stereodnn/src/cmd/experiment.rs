@@ -153,8 +153,8 @@ pub fn run(args: Args) -> Result<()> {
     }
     let mut real_pairs = Vec::new();
     if args.real_validation {
-        let here = std::env::current_dir().context("finding the current directory")?;
-        real_pairs.extend(RealPair::standard_set(&here).context(
+        // Relative to the current directory, as given: the stored options then name no checkout.
+        real_pairs.extend(RealPair::standard_set(std::path::Path::new("")).context(
             "--real-validation reads fixtures/aloe and ../shared/data/middlebury-small: run from the repository root",
         )?);
     }
