@@ -23,7 +23,7 @@ use std::time::Instant;
 use stereodnn_data::BatchLoader;
 use stereodnn_model::mono::{MonoNet, MonoNetConfig};
 use stereodnn_train::checkpoint::{
-    checkpoint_name, find_checkpoint, list_checkpoints, CHECKPOINTS_DIR, LATEST,
+    begin_checkpoint, commit_checkpoint, find_checkpoint, list_checkpoints, CHECKPOINTS_DIR,
 };
 use stereodnn_train::data::{batch_config, batch_tensors, open_datasets, SharedDataset};
 use stereodnn_train::loss::{semi_supervised_loss, LossInputs, LossValues};
@@ -128,13 +128,8 @@ fn save_checkpoint(
     arm: &str,
 ) -> Result<PathBuf, ExperimentError> {
     let root = out.join(CHECKPOINTS_DIR);
-    std::fs::create_dir_all(&root).map_err(io_err(&root))?;
-    let name = checkpoint_name(state.step);
-    let tmp = root.join(format!(".tmp-{name}-{}", std::process::id()));
-    if tmp.exists() {
-        std::fs::remove_dir_all(&tmp).map_err(io_err(&tmp))?;
-    }
-    std::fs::create_dir(&tmp).map_err(io_err(&tmp))?;
+    let ck_err = |e: stereodnn_train::TrainError| ExperimentError::Train { arm: arm.into(), source: e };
+    let (name, tmp) = begin_checkpoint(&root, state.step).map_err(ck_err)?;
     let weights = tmp.join(MONO_WEIGHTS_FILE);
     net.clone().save_file(&weights).map_err(|e| err(arm, format!("saving {}: {e}", weights.display())))?;
     sync_file(&weights)?;
@@ -145,15 +140,7 @@ fn save_checkpoint(
     let json = serde_json::to_vec_pretty(state).map_err(|e| ExperimentError::write(&state_path, e))?;
     stereodnn_io::atomic::write_atomic(&state_path, &json)
         .map_err(|e| ExperimentError::write(&state_path, e))?;
-    let dest = root.join(&name);
-    if dest.exists() {
-        std::fs::remove_dir_all(&dest).map_err(io_err(&dest))?;
-    }
-    std::fs::rename(&tmp, &dest).map_err(io_err(&dest))?;
-    let latest = root.join(LATEST);
-    stereodnn_io::atomic::write_atomic(&latest, format!("{name}\n").as_bytes())
-        .map_err(|e| ExperimentError::write(&latest, e))?;
-    let ck_err = |e: stereodnn_train::TrainError| ExperimentError::Train { arm: arm.into(), source: e };
+    let dest = commit_checkpoint(&root, &name, &tmp).map_err(ck_err)?;
     for (step, dir) in list_checkpoints(&root).map_err(ck_err)? {
         if step != state.step {
             std::fs::remove_dir_all(&dir).map_err(io_err(&dir))?;

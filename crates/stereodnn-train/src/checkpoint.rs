@@ -182,13 +182,7 @@ pub fn save_checkpoint(
     keep: usize,
 ) -> Result<PathBuf, TrainError> {
     let root = run_dir.join(CHECKPOINTS_DIR);
-    std::fs::create_dir_all(&root).map_err(io(&root))?;
-    let name = checkpoint_name(state.step);
-    let tmp = root.join(format!(".tmp-{name}-{}", std::process::id()));
-    if tmp.exists() {
-        std::fs::remove_dir_all(&tmp).map_err(io(&tmp))?;
-    }
-    std::fs::create_dir(&tmp).map_err(io(&tmp))?;
+    let (name, tmp) = begin_checkpoint(&root, state.step)?;
 
     let meta = WeightsMeta::for_config(net.config())
         .with_extra(weights::KEY_TRAIN_STEP, state.step.to_string())
@@ -203,18 +197,40 @@ pub fn save_checkpoint(
     write_synced(&tmp.join("config.toml"), config.to_toml_string()?.as_bytes())?;
     let state_json = serde_json::to_vec_pretty(state).map_err(|e| ck_err(&tmp, e.to_string()))?;
     write_synced(&tmp.join("state.json"), &state_json)?;
-    sync_dir(&tmp)?;
+    let dest = commit_checkpoint(&root, &name, &tmp)?;
+    prune(&root, keep)?;
+    Ok(dest)
+}
 
-    let dest = root.join(&name);
+/// A checkpoint of step `step` begun under `root` (created if missing): its folder name and a
+/// fresh temporary folder to write it in (a leftover of a crashed writer removed). The writer
+/// fills the folder, then [`commit_checkpoint`] puts it in place, so that a checkpoint folder
+/// under its own name is always complete.
+pub fn begin_checkpoint(root: &Path, step: u64) -> Result<(String, PathBuf), TrainError> {
+    std::fs::create_dir_all(root).map_err(io(root))?;
+    let name = checkpoint_name(step);
+    let tmp = root.join(format!(".tmp-{name}-{}", std::process::id()));
+    if tmp.exists() {
+        std::fs::remove_dir_all(&tmp).map_err(io(&tmp))?;
+    }
+    std::fs::create_dir(&tmp).map_err(io(&tmp))?;
+    Ok((name, tmp))
+}
+
+/// The filled temporary folder `tmp` of [`begin_checkpoint`] renamed to `root/name` (replacing a
+/// checkpoint of the same step), synced, and named in `root/latest`. Returns the checkpoint's
+/// folder.
+pub fn commit_checkpoint(root: &Path, name: &str, tmp: &Path) -> Result<PathBuf, TrainError> {
+    sync_dir(tmp)?;
+    let dest = root.join(name);
     if dest.exists() {
         // Same step saved twice (e.g. Ctrl-C right after a periodic save): replace it.
         std::fs::remove_dir_all(&dest).map_err(io(&dest))?;
     }
-    std::fs::rename(&tmp, &dest).map_err(io(&dest))?;
-    sync_dir(&root)?;
+    std::fs::rename(tmp, &dest).map_err(io(&dest))?;
+    sync_dir(root)?;
     stereodnn_io::atomic::write_atomic(&root.join(LATEST), format!("{name}\n").as_bytes())?;
-    sync_dir(&root)?;
-    prune(&root, keep)?;
+    sync_dir(root)?;
     Ok(dest)
 }
 
