@@ -19,6 +19,7 @@ use rayon::prelude::*;
 
 use crate::conv::SyncPtr;
 use crate::ncdhw::Dims5;
+use crate::simd::{Isa, Level};
 use crate::KernelError;
 
 /// Checks `x` against `xd` (`c` channels) and the weight against `[ci][1][3][3][3]`.
@@ -83,30 +84,6 @@ fn tap_products<const T: usize, const B: usize>(
         }
         x0 += width;
     }
-}
-
-/// The widest vectors this CPU runs, chosen once per call: register blocks of 16 columns
-/// with AVX-512 (nine accumulators in nine registers), 8 with AVX2, 4 otherwise.
-#[derive(Clone, Copy)]
-enum Width {
-    #[cfg(target_arch = "x86_64")]
-    Avx512,
-    #[cfg(target_arch = "x86_64")]
-    Avx2,
-    Portable,
-}
-
-fn width_for_this_cpu() -> Width {
-    #[cfg(target_arch = "x86_64")]
-    {
-        if std::arch::is_x86_feature_detected!("avx512f") {
-            return Width::Avx512;
-        }
-        if std::arch::is_x86_feature_detected!("avx2") {
-            return Width::Avx2;
-        }
-    }
-    Width::Portable
 }
 
 /// One output plane `oz` of [`forward`] for one batch item `x` (`[ci][d][h][w]`), added into
@@ -178,28 +155,35 @@ isa_forms!(grad_row => grad_row_avx512, grad_row_avx2 (
 ));
 
 /// `y = bias + deconv(x)`: `x` `[n][ci][d][h][w]`, weight `[ci][1][3][3][3]` (PyTorch's layout of
-/// a transposed convolution), output `[n][1][2d][2h][2w]`.
-pub fn forward(x: &[f32], xd: Dims5, weight: &[f32], bias: f32) -> Result<(Vec<f32>, Dims5), KernelError> {
+/// a transposed convolution), output `[n][1][2d][2h][2w]`, with `isa`'s vectors (register blocks
+/// of 16 columns with AVX-512, 8 with AVX2, 4 portable).
+pub fn forward(
+    isa: Isa,
+    x: &[f32],
+    xd: Dims5,
+    weight: &[f32],
+    bias: f32,
+) -> Result<(Vec<f32>, Dims5), KernelError> {
     let [n, ci, d, h, w] = xd;
     check("upsampler_planar::forward", x.len(), xd, weight, ci)?;
     let taps = per_plane_taps(weight, ci);
     let (od, oh, ow) = (2 * d, 2 * h, 2 * w);
     let item = ci * d * h * w;
-    let width = width_for_this_cpu();
     let mut out = vec![bias; n * od * oh * ow];
     out.par_chunks_mut(oh * ow).enumerate().for_each_init(
         || vec![0.0f32; 9 * w],
         |q, (plane, y_plane)| {
             let (b, oz) = (plane / od, plane % od);
             let (x, dims) = (&x[b * item..(b + 1) * item], [ci, d, h, w]);
-            match width {
-                // SAFETY: the CPU has AVX-512F, the one feature the function is compiled for.
+            match isa.level() {
+                // SAFETY: an `Isa` of this level proves the CPU has AVX-512F, the one feature the
+                // function is compiled for.
                 #[cfg(target_arch = "x86_64")]
-                Width::Avx512 => unsafe { forward_plane_avx512(x, dims, &taps, oz, y_plane, q) },
-                // SAFETY: the CPU has AVX2, the one feature the function is compiled for.
+                Level::Avx512 => unsafe { forward_plane_avx512(x, dims, &taps, oz, y_plane, q) },
+                // SAFETY: as above, for AVX2.
                 #[cfg(target_arch = "x86_64")]
-                Width::Avx2 => unsafe { forward_plane_avx2(x, dims, &taps, oz, y_plane, q) },
-                Width::Portable => forward_plane::<4>(x, dims, &taps, oz, y_plane, q),
+                Level::Avx2 => unsafe { forward_plane_avx2(x, dims, &taps, oz, y_plane, q) },
+                _ => forward_plane::<4>(x, dims, &taps, oz, y_plane, q),
             }
         },
     );
@@ -269,12 +253,11 @@ fn grad_row<const B: usize>(
 
 /// The gradient of [`forward`] with respect to its input: `g` `[n][1][2d][2h][2w]` (the output's
 /// gradient), weight `[ci][1][3][3][3]`; returns `[n][ci][d][h][w]` for `xd = [n, ci, d, h, w]`.
-pub fn input_grad(g: &[f32], xd: Dims5, weight: &[f32]) -> Result<Vec<f32>, KernelError> {
+pub fn input_grad(isa: Isa, g: &[f32], xd: Dims5, weight: &[f32]) -> Result<Vec<f32>, KernelError> {
     let [n, ci, d, h, w] = xd;
     let gd = [n, 1, 2 * d, 2 * h, 2 * w];
     check("upsampler_planar::input_grad", g.len(), gd, weight, ci)?;
     let g_item = 8 * d * h * w;
-    let width = width_for_this_cpu();
     let mut out = vec![0.0f32; n * ci * d * h * w];
     let dst = SyncPtr(out.as_mut_ptr());
     (0..n * d).into_par_iter().for_each_init(
@@ -283,14 +266,15 @@ pub fn input_grad(g: &[f32], xd: Dims5, weight: &[f32]) -> Result<Vec<f32>, Kern
             let (b, z) = (index / d, index % d);
             let (g, dims) = (&g[b * g_item..(b + 1) * g_item], [ci, d, h, w]);
             for y in 0..h {
-                match width {
-                    // SAFETY: the CPU has AVX-512F, the one feature the function is compiled for.
+                match isa.level() {
+                    // SAFETY: an `Isa` of this level proves the CPU has AVX-512F, the one feature
+                    // the function is compiled for.
                     #[cfg(target_arch = "x86_64")]
-                    Width::Avx512 => unsafe { grad_row_avx512(g, dims, weight, (z, y), gathered, rows) },
-                    // SAFETY: the CPU has AVX2, the one feature the function is compiled for.
+                    Level::Avx512 => unsafe { grad_row_avx512(g, dims, weight, (z, y), gathered, rows) },
+                    // SAFETY: as above, for AVX2.
                     #[cfg(target_arch = "x86_64")]
-                    Width::Avx2 => unsafe { grad_row_avx2(g, dims, weight, (z, y), gathered, rows) },
-                    Width::Portable => grad_row::<4>(g, dims, weight, (z, y), gathered, rows),
+                    Level::Avx2 => unsafe { grad_row_avx2(g, dims, weight, (z, y), gathered, rows) },
+                    _ => grad_row::<4>(g, dims, weight, (z, y), gathered, rows),
                 }
                 for c in 0..ci {
                     let at = (((b * ci + c) * d + z) * h + y) * w;
@@ -353,46 +337,54 @@ mod tests {
     const SHAPES: [Dims5; 5] =
         [[1, 1, 1, 1, 1], [1, 3, 2, 3, 5], [2, 16, 3, 4, 7], [1, 5, 1, 6, 1], [1, 9, 4, 1, 17]];
 
+    /// Every shape in every form this CPU runs.
+    fn shapes_and_forms() -> impl Iterator<Item = (usize, Dims5, Isa)> {
+        SHAPES
+            .iter()
+            .enumerate()
+            .flat_map(|(s, &xd)| Isa::available().into_iter().map(move |isa| (s, xd, isa)))
+    }
+
     #[test]
     fn forward_equals_the_reference_deconvolution() {
-        for (s, &xd) in SHAPES.iter().enumerate() {
+        for (s, xd, isa) in shapes_and_forms() {
             let [n, ci, d, h, w] = xd;
             let x = splitmix_values(xd.iter().product(), 10 + s as u64);
             let weight = splitmix_values(ci * 27, 20 + s as u64);
             let bias = 0.25 - s as f32 * 0.1;
-            let (got, od) = forward(&x, xd, &weight, bias).unwrap();
+            let (got, od) = forward(isa, &x, xd, &weight, bias).unwrap();
             assert_eq!(od, [n, 1, 2 * d, 2 * h, 2 * w]);
             let item = ci * d * h * w;
             let want: Vec<f32> = (0..n)
                 .flat_map(|b| reference::deconv3d(&x[b * item..][..item], (ci, d, h, w), &weight, 1, &[bias]))
                 .collect();
-            close(&got, &want, &format!("forward {xd:?}"));
+            close(&got, &want, &format!("forward {isa:?} {xd:?}"));
         }
     }
 
     #[test]
     fn input_grad_equals_its_definition_and_is_the_adjoint() {
-        for (s, &xd) in SHAPES.iter().enumerate() {
+        for (s, xd, isa) in shapes_and_forms() {
             let [n, ci, d, h, w] = xd;
             let g = splitmix_values(n * 8 * d * h * w, 30 + s as u64);
             let weight = splitmix_values(ci * 27, 40 + s as u64);
-            let got = input_grad(&g, xd, &weight).unwrap();
-            close(&got, &naive_input_grad(&g, xd, &weight), &format!("input grad {xd:?}"));
+            let got = input_grad(isa, &g, xd, &weight).unwrap();
+            close(&got, &naive_input_grad(&g, xd, &weight), &format!("input grad {isa:?} {xd:?}"));
             // ⟨deconv(x), g⟩ = ⟨x, deconvᵀ(g)⟩ (no bias).
             let x = splitmix_values(xd.iter().product(), 50 + s as u64);
-            let (y, _) = forward(&x, xd, &weight, 0.0).unwrap();
+            let (y, _) = forward(isa, &x, xd, &weight, 0.0).unwrap();
             let lhs: f64 = y.iter().zip(&g).map(|(a, b)| *a as f64 * *b as f64).sum();
             let rhs: f64 = x.iter().zip(&got).map(|(a, b)| *a as f64 * *b as f64).sum();
-            assert!((lhs - rhs).abs() <= 1e-4 * lhs.abs().max(1.0), "{xd:?}: {lhs} against {rhs}");
+            assert!((lhs - rhs).abs() <= 1e-4 * lhs.abs().max(1.0), "{isa:?} {xd:?}: {lhs} against {rhs}");
         }
     }
 
     #[test]
     fn wrong_sizes_are_errors() {
-        let weight = vec![0.0; 2 * 27];
-        assert!(forward(&[0.0; 7], [1, 2, 1, 1, 4], &weight, 0.0).is_err());
-        assert!(forward(&[0.0; 8], [1, 2, 1, 1, 4], &weight[..27], 0.0).is_err());
-        assert!(input_grad(&[0.0; 63], [1, 2, 1, 1, 4], &weight).is_err());
-        assert!(forward(&[], [1, 2, 0, 1, 4], &weight, 0.0).is_err());
+        let (weight, isa) = (vec![0.0; 2 * 27], Isa::detect());
+        assert!(forward(isa, &[0.0; 7], [1, 2, 1, 1, 4], &weight, 0.0).is_err());
+        assert!(forward(isa, &[0.0; 8], [1, 2, 1, 1, 4], &weight[..27], 0.0).is_err());
+        assert!(input_grad(isa, &[0.0; 63], [1, 2, 1, 1, 4], &weight).is_err());
+        assert!(forward(isa, &[], [1, 2, 0, 1, 4], &weight, 0.0).is_err());
     }
 }

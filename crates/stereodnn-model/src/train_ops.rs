@@ -583,7 +583,8 @@ fn rt_deconv(
 fn rt_upsampler(x: FloatTensor<Flex>, weight: &[f32], bias: f32, elu: bool) -> Option<FloatTensor<Flex>> {
     let (device, xd) = (x.device(), dims5(&x));
     let x = contiguous(x);
-    let (mut out, od) = upsampler_planar::forward(x.storage::<f32>(), xd, weight, bias).ok()?;
+    let (mut out, od) =
+        upsampler_planar::forward(Isa::detect(), x.storage::<f32>(), xd, weight, bias).ok()?;
     if elu {
         ncdhw::elu_in_place(Isa::detect(), &mut out);
     }
@@ -598,7 +599,7 @@ fn rt_upsampler_x_grad(grad: FloatTensor<Flex>, weight: &[f32], ci: usize) -> Op
     }
     let xd = [n, ci, d2 / 2, h2 / 2, w2 / 2];
     let grad = contiguous(grad);
-    let out = upsampler_planar::input_grad(grad.storage::<f32>(), xd, weight).ok()?;
+    let out = upsampler_planar::input_grad(Isa::detect(), grad.storage::<f32>(), xd, weight).ok()?;
     Some(Flex::float_from_data(TensorData::new(out, xd.to_vec()), &device))
 }
 

@@ -18,8 +18,9 @@
 //! search starts from the left neighbour's median, which is the median here or a few taps away
 //! in value order (about 1 to 3 passes on the product's maps, more on noisy ones); rows run on
 //! the rayon pool, each task's rows in order, so that the strip is a ring of window rows and a
-//! row writes one new row of it rather than `2r + 1`. About 0.16 µs per pixel and core at the default radius with one map and its
-//! confidence, 0.23 µs with two (AVX-512; AVX2 about 1.4× that). The result is the definition's
+//! row writes one new row of it rather than `2r + 1`. About 0.16 µs per pixel and core at the
+//! default radius with one map and its confidence, 0.23 µs with two (AVX-512; AVX2 about 1.4×
+//! that), before the ring (which saves 18 % on `bench_refine`'s map). The result is the definition's
 //! to float rounding: a value differs only where the weight below it is within rounding of half
 //! the total (a tie).
 
