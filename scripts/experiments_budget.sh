@@ -14,8 +14,9 @@
 #
 # Settings (environment): BIN (default target/release/stereodnn, built when missing), OUT
 # (runs/exp43), DATA (data/exp43), TRAIN_COUNT (1000 training pairs rendered), STEPS (2000), SEEDS
-# (3), VAL (32 of the 64 rendered held-out pairs), NICE (19), EXPERIMENTS ("supervision architecture
-# mono-vs-stereo"). Changing STEPS, SEEDS or VAL for an OUT
+# (3), VAL (32 of the 64 rendered held-out pairs), NICE (19), EXPERIMENTS ("mono-vs-stereo
+# supervision architecture"), STEREO_PRESET (tiny: the stereo network of mono-vs-stereo; baseline, the
+# paper's, costs 2.4x the step). Changing STEPS, SEEDS or VAL for an OUT
 # that already holds runs is refused by the experiments (another OUT starts afresh).
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -28,7 +29,8 @@ STEPS=${STEPS:-2000}
 SEEDS=${SEEDS:-3}
 VAL=${VAL:-32}
 NICE=${NICE:-19}
-EXPERIMENTS=${EXPERIMENTS:-supervision architecture mono-vs-stereo}
+EXPERIMENTS=${EXPERIMENTS:-mono-vs-stereo supervision architecture}
+STEREO_PRESET=${STEREO_PRESET:-tiny}
 mkdir -p "$OUT" "$DATA"
 
 log() { echo "$(date -u +%Y-%m-%dT%H:%M:%SZ) $*" | tee -a "$OUT/budget.log" >&2; }
@@ -96,9 +98,14 @@ fi
 for exp in $EXPERIMENTS; do
     log "experiment $exp: starting or continuing ($OUT/$exp.log)"
     rc=0
+    # --preset is mono-vs-stereo's stereo network; the other two keep the stored default.
+    preset=baseline
+    if [ "$exp" = mono-vs-stereo ]; then
+        preset=$STEREO_PRESET
+    fi
     run nice -n "$NICE" "$BIN" experiment "$exp" --data "$DATA/train" --val-data "$DATA/val" \
         --layout synth --val "$VAL" --crop 256x128 --max-disp 64 --steps "$STEPS" --seeds "$SEEDS" \
-        --seed 42 --preset baseline --real-validation "${SGBM[@]}" --out "$OUT/$exp" --quiet \
+        --seed 42 --preset "$preset" --real-validation "${SGBM[@]}" --out "$OUT/$exp" --quiet \
         >>"$OUT/$exp.log" 2>&1 || rc=$?
     if [ "$rc" -ne 0 ]; then
         log "experiment $exp: exit $rc, see the end of $OUT/$exp.log; rerun $0 to continue"

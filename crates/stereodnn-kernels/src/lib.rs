@@ -8,6 +8,7 @@
 //!   upsampler, with fused bias, ELU and residual add-then-ELU.
 //! - [`first_layer`]: the first 3D convolution straight from two feature maps (the 4D concat
 //!   volume is never built), and the correlation volume.
+//! - [`half_store`]: activations packed to binary16 between the passes that write and read them.
 //! - [`soft_argmax()`]: the readout of disparity (and its confidence) from the upsampled cost.
 //! - [`ncdhw`]: the convolutions and ELU on planar batches `[n][c][d][h][w]`, and their vector
 //!   weight gradient, for the training step's custom ops.
@@ -23,6 +24,7 @@
 
 pub mod conv;
 pub mod first_layer;
+pub mod half_store;
 pub mod ncdhw;
 pub mod reference;
 pub mod simd;

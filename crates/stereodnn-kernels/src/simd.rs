@@ -57,19 +57,26 @@ impl Isa {
         Isa(Level::Portable)
     }
 
-    /// AVX2 with FMA, if this CPU has both.
+    /// AVX2 with FMA (and F16C, which every such CPU has: [`crate::half_store`]), if this CPU
+    /// has them.
     pub fn avx2() -> Option<Isa> {
         #[cfg(target_arch = "x86_64")]
-        if is_x86_feature_detected!("avx2") && is_x86_feature_detected!("fma") {
+        if is_x86_feature_detected!("avx2")
+            && is_x86_feature_detected!("fma")
+            && is_x86_feature_detected!("f16c")
+        {
             return Some(Isa(Level::Avx2));
         }
         None
     }
 
-    /// AVX-512F with FMA, if this CPU has both.
+    /// AVX-512F with FMA (and F16C), if this CPU has them.
     pub fn avx512() -> Option<Isa> {
         #[cfg(target_arch = "x86_64")]
-        if is_x86_feature_detected!("avx512f") && is_x86_feature_detected!("fma") {
+        if is_x86_feature_detected!("avx512f")
+            && is_x86_feature_detected!("fma")
+            && is_x86_feature_detected!("f16c")
+        {
             return Some(Isa(Level::Avx512));
         }
         None

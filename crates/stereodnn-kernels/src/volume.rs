@@ -161,6 +161,25 @@ impl Volume {
         self.data[b..b + plane].copy_from_slice(&src.data[a..a + plane]);
     }
 
+    /// Stored planes `z .. z + n` (interior indices as in [`Volume::copy_plane`]), borders
+    /// included, as one slice of `n` plane strides.
+    pub fn planes(&self, z: isize, n: usize) -> &[f32] {
+        let (a, plane) = (self.stored_plane(z) * self.plane_stride(), self.plane_stride());
+        if n > 0 {
+            self.stored_plane(z + n as isize - 1);
+        }
+        &self.data[a..a + n * plane]
+    }
+
+    /// [`Volume::planes`], for writing: keep the border and the padded channels zero.
+    pub fn planes_mut(&mut self, z: isize, n: usize) -> &mut [f32] {
+        let (a, plane) = (self.stored_plane(z) * self.plane_stride(), self.plane_stride());
+        if n > 0 {
+            self.stored_plane(z + n as isize - 1);
+        }
+        &mut self.data[a..a + n * plane]
+    }
+
     /// Zero stored plane `z` (an interior index as in [`Volume::copy_plane`]), borders included.
     pub fn zero_plane(&mut self, z: isize) {
         let plane = self.plane_stride();
@@ -402,6 +421,23 @@ mod tests {
         assert!(v.border_is_zero());
         assert_eq!(v.get(1, 2, 4, 2), planar[((2 * 2 + 1) * 3 + 2) * 5 + 4]);
         assert_eq!(v.data[v.offset(-1, -1, -1)], 0.0);
+    }
+
+    #[test]
+    fn planes_are_the_stored_planes_with_their_borders() {
+        let dims = (3, 2, 4, 2);
+        let planar: Vec<f32> = (0..48).map(|i| i as f32 + 1.0).collect();
+        let mut v = Volume::from_planar(&planar, dims, 16, 1, 1);
+        let plane = v.plane_stride();
+        // Interior planes 1 … 2 and the front padding plane −1.
+        assert_eq!(v.planes(1, 2), &v.data[2 * plane..4 * plane]);
+        assert!(v.planes(-1, 1).iter().all(|&x| x == 0.0));
+        assert_eq!(v.planes(0, 1).iter().filter(|&&x| x != 0.0).count(), 2 * 4 * 2);
+        v.planes_mut(2, 1).fill(7.0);
+        assert_eq!(v.get(2, 1, 3, 1), 7.0);
+        // Planar order [c][d][h][w]: channel 1, plane 1, row 1, column 3.
+        assert_eq!(v.get(1, 1, 3, 1), planar[((3 + 1) * 2 + 1) * 4 + 3]);
+        assert!(std::panic::catch_unwind(|| v.clone().planes(2, 3).len()).is_err(), "past the stored planes");
     }
 
     #[test]

@@ -22,11 +22,12 @@
 //!
 //! How much of `b_0` is held between the passes is chosen per input size against a memory budget
 //! ([`MemoryPlan`], [`plan_memory`]; default [`DEFAULT_MEMORY_BUDGET_BYTES`]): the planes kept
-//! (`0 .. kept`, whole slabs) are written by conv_b straight into one held volume and computed
-//! once; the decoder pass computes the slabs past them again (bit-identical: the same kernels on
-//! the same planes), costing conv_b and the first layer's plane sums twice over those planes. All
-//! kept is the fastest plan (about the unsliced engine's arithmetic; the decoder pass then needs
-//! no slabs of its own), none the least memory; the output is the same bits either way.
+//! (`0 .. kept`, whole slabs) are packed to half precision by the encoder pass
+//! ([`stereodnn_kernels::half_store`]: half the memory, 2⁻¹¹ relative rounding) and unpacked
+//! slab by slab by the decoder pass, which computes the slabs past them again (conv_b and the
+//! first layer's plane sums twice over those planes) and rounds them the same way, so every plan
+//! gives the same bits. All kept is the fastest plan, none the least memory. On the six real
+//! validation pairs the rounding changes no D1 and EPE by under 10⁻⁵ px.
 //!
 //! Every other activation is a role of a liveness-based arena (`arena.rs`): buffers
 //! whose live steps do not meet share memory, e.g. `x_0`, then `b_1`, then the cost in one
@@ -41,6 +42,7 @@ use stereodnn_core::{DisparityMap, ImageRgb};
 
 use stereodnn_kernels::conv::{Conv, Epilogue, Strided, SyncPtr, UpsamplerPlanes};
 use stereodnn_kernels::first_layer::{correlation_planes, FusedScratch};
+use stereodnn_kernels::half_store;
 pub use stereodnn_kernels::soft_argmax;
 use stereodnn_kernels::volume::{round_up, Volume, VolumeShape};
 use stereodnn_kernels::winograd::Winograd3d;
@@ -92,8 +94,9 @@ struct SlabRoles {
     /// conv_b's planes of the slab, its front padding holding the plane before; in the decoder
     /// they become the decoder's output in place.
     b: [Option<usize>; 2],
-    /// conv_b's output planes `0 .. kept` (the skip `b_0`), written by the encoder pass and read
-    /// by the decoder's, which turns them into `u_0` in place.
+    /// conv_b's output planes `0 .. kept` (the skip `b_0`) at half precision
+    /// ([`stereodnn_kernels::half_store`], two per float of a flat role), packed by the encoder
+    /// pass and unpacked slab by slab by the decoder's.
     kept: Option<usize>,
 }
 
@@ -196,6 +199,21 @@ fn decoder_planes(stages: usize, planes: usize, slab: usize, max_disp: usize) ->
     planes.min((max_disp.div_ceil(2) / slab + 1) * slab)
 }
 
+/// Floats of a flat role that holds `planes` stored planes (borders included) of a volume of
+/// `slab`'s layout at half precision, two halves a float.
+fn held_floats(planes: usize, slab: VolumeShape) -> usize {
+    let VolumeShape { h, w, cs, pad_hw, .. } = slab;
+    (planes * (h + 2 * pad_hw) * (w + 2 * pad_hw) * cs).div_ceil(2)
+}
+
+/// The halves stored in a flat role's floats ([`held_floats`]).
+fn as_halves(floats: &mut [f32]) -> &mut [u16] {
+    // SAFETY: u16's alignment (2) divides f32's (4) and the new slice covers exactly the same
+    // bytes, borrowed exclusively for the same lifetime; every bit pattern is a valid u16 and a
+    // valid f32, so neither view can observe an invalid value.
+    unsafe { std::slice::from_raw_parts_mut(floats.as_mut_ptr().cast::<u16>(), floats.len() * 2) }
+}
+
 impl Plan {
     /// The plan for `height × width` inputs that keeps the most of level 0's skip (in whole
     /// slabs) within `budget` bytes ([`Plan::peak_bytes`]); if none that keeps some fits, the
@@ -244,9 +262,9 @@ impl Plan {
         let slab = if s_count == 0 { planes } else { slab_planes(planes, most_slab) };
         let read = decoder_planes(s_count, planes, slab, net.max_disp());
         let kept = kept.min(read) / slab * slab;
-        // Which passes run slabs of their own: the encoder's past the kept planes, the decoder's
-        // unless the kept planes are all it reads.
-        let (enc_slabs, dec_slabs) = (kept < planes, kept < read);
+        // Whether the decoder pass computes some slabs again (the first layer's planes and conv_b
+        // of the planes past the kept ones).
+        let recompute = kept < read;
         // Channels of stage s's level (the last entry: the coarsest, the middle convs').
         let widths: Vec<usize> =
             t.down.iter().map(|s| s.conv_b.channels_out).chain([t.mid[1].channels_out]).collect();
@@ -288,7 +306,7 @@ impl Plan {
         } else if s_count == 0 {
             [Some(role(corr_slab, enc0, enc0)), None]
         } else {
-            [Some(role(corr_slab, enc0, enc0)), dec_slabs.then(|| role(corr_slab, dec0, dec0))]
+            [Some(role(corr_slab, enc0, enc0)), recompute.then(|| role(corr_slab, dec0, dec0))]
         };
         let mut x = Vec::new();
         let mut levels = Vec::new();
@@ -304,11 +322,13 @@ impl Plan {
             let conv_b0 = &net.down[0].conv_b;
             let a0 = vol((slab, h, w, widths[0], first_cs, 1, 1));
             let b0 = vol((slab, h, w, widths[0], conv_b0.out_cs(), 1, 1));
-            let held = vol((kept, h, w, widths[0], conv_b0.out_cs(), 1, 1));
+            let held =
+                Layout::Flat(held_floats(kept, shape((slab, h, w, widths[0], conv_b0.out_cs(), 1, 1))));
             slabs = Some(SlabRoles {
-                // The encoder pass always runs the first layer in slabs.
-                a: [Some(role(a0, enc0, enc0)), dec_slabs.then(|| role(a0, dec0, dec0))],
-                b: [enc_slabs.then(|| role(b0, enc0, enc0)), dec_slabs.then(|| role(b0, dec0, dec0))],
+                // Both passes run conv_b's output in slabs; the decoder's first layer only where
+                // it recomputes.
+                a: [Some(role(a0, enc0, enc0)), recompute.then(|| role(a0, dec0, dec0))],
+                b: [Some(role(b0, enc0, enc0)), (read > 0).then(|| role(b0, dec0, dec0))],
                 kept: (kept > 0).then(|| role(held, enc0, dec0)),
             });
             for (s, st) in net.down.iter().enumerate() {
@@ -438,12 +458,13 @@ pub const DEFAULT_MEMORY_BUDGET_BYTES: u64 = 1_000_000_000;
 /// How an inference runs level 0 (the full-size 3D level), chosen per input size against a
 /// memory budget, and its estimated peak memory.
 ///
-/// Level 0 always runs in slabs of a few planes. Its skip `b_0` (conv_b's output, 0.66 GB for
-/// the small preset at 640 × 480, D = 128) is needed twice, by the encoder and by the decoder: the
-/// planes of it that are kept from the encoder pass are computed once, the others (whole slabs)
-/// are computed again by the decoder pass (the first 3D layer and conv_b over the same planes:
-/// the same bits). Keeping every plane the decoder reads is the fastest plan; keeping none needs
-/// the least memory. Which plan runs never changes the output.
+/// Level 0 always runs in slabs of a few planes. Its skip `b_0` (conv_b's output, 0.33 GB at half
+/// precision for the small preset at 640 × 480, D = 128) is needed twice, by the encoder and by
+/// the decoder: the planes of it that are kept from the encoder pass are computed once, the others
+/// (whole slabs) are computed again by the decoder pass (the first 3D layer and conv_b over the
+/// same planes, rounded as the kept ones are: the same bits). Keeping every plane the decoder reads
+/// is the fastest plan; keeping none needs the least memory. Which plan runs never changes the
+/// output.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct MemoryPlan {
     /// Planes of the skip kept from the encoder pass (`0 ..= skip_planes_read`).
@@ -794,23 +815,37 @@ fn conv3(c: &Conv, input: &Volume, out: &mut Volume) -> Result<(), RuntimeError>
     Ok(c.forward(input, out, Epilogue::ELU)?)
 }
 
-/// Per-step wall times, printed to stderr when `STEREODNN_PROFILE` is set (development aid).
+/// Per-step wall times, summed by name over the run (steps inside the slab loops repeat) and
+/// printed to stderr at its end when `STEREODNN_PROFILE` is set (development aid).
 struct Profile {
     on: bool,
     t: std::time::Instant,
+    totals_ms: Vec<(&'static str, f64)>,
 }
 
 impl Profile {
     fn new() -> Profile {
         static ON: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
         let on = *ON.get_or_init(|| std::env::var_os("STEREODNN_PROFILE").is_some());
-        Profile { on, t: std::time::Instant::now() }
+        Profile { on, t: std::time::Instant::now(), totals_ms: Vec::new() }
     }
 
-    fn step(&mut self, name: &str) {
+    fn step(&mut self, name: &'static str) {
         if self.on {
-            eprintln!("  {name:<28} {:8.2} ms", self.t.elapsed().as_secs_f64() * 1e3);
+            let ms = self.t.elapsed().as_secs_f64() * 1e3;
+            match self.totals_ms.iter_mut().find(|(n, _)| *n == name) {
+                Some((_, total)) => *total += ms,
+                None => self.totals_ms.push((name, ms)),
+            }
             self.t = std::time::Instant::now();
+        }
+    }
+}
+
+impl Drop for Profile {
+    fn drop(&mut self) {
+        for (name, ms) in &self.totals_ms {
+            eprintln!("  {name:<28} {ms:8.2} ms");
         }
     }
 }
@@ -946,34 +981,29 @@ fn run(
     let kept = plan.kept;
     if let Some(slabs) = r.slabs {
         // Level 0's encoder pass: slab by slab, the first layer's planes (and halo) → conv_b →
-        // conv_c's planes of x_0. conv_b writes the kept planes into the held skip, the others
-        // into the b slab; conv_c reads the plane before each slab: the held skip has it, and
-        // the b slab's front padding (the previous slab's last plane, zero before the first).
+        // conv_c's planes of x_0. conv_c reads the plane before each slab from the b slab's
+        // front padding (the previous slab's last plane, zero before the first). The kept
+        // planes of conv_b's output are packed to half precision for the decoder pass.
         let conv_b = &net.down[0].conv_b;
         let conv_c = &net.down[0].conv_c;
-        let a0 = slabs.a[0].ok_or_else(mismatch)?;
+        let (a0, b0) = (slabs.a[0].ok_or_else(mismatch)?, slabs.b[0].ok_or_else(mismatch)?);
+        arena.one(b0).zero_plane(-1);
         for p0 in (0..planes).step_by(k) {
             first_layer_planes(net, view, fused, arena, r, (a0, r.corr[0]), p0, planes)?;
-            let x_planes = p0 / 2..(p0 + k) / 2;
-            if p0 < kept {
-                let [a, held, x0] = arena.get([a0, slabs.kept.ok_or_else(mismatch)?, r.x[0]]);
-                conv_b.forward_planes(a, p0 as isize, held, p0..p0 + k, Epilogue::ELU)?;
-                conv_c.forward_planes(held, 0, x0, x_planes, Epilogue::ELU)?;
-                continue;
-            }
-            let b0 = slabs.b[0].ok_or_else(mismatch)?;
-            if p0 == 0 {
-                arena.one(b0).zero_plane(-1);
-            } else if p0 == kept {
-                let [held, b] = arena.get([slabs.kept.ok_or_else(mismatch)?, b0]);
-                b.copy_plane_from(-1, held, kept as isize - 1);
-            }
+            prof.step("enc0 first layer");
             let [a, b, x0] = arena.get([a0, b0, r.x[0]]);
             conv3(conv_b, a, b)?;
-            conv_c.forward_planes(b, p0 as isize, x0, x_planes, Epilogue::ELU)?;
-            b.copy_plane(k as isize - 1, -1);
+            prof.step("enc0 conv_b");
+            conv_c.forward_planes(b, p0 as isize, x0, (p0 / 2)..(p0 + k) / 2, Epilogue::ELU)?;
+            prof.step("enc0 conv_c");
+            if p0 < kept {
+                let [b, held] = arena.get([b0, slabs.kept.ok_or_else(mismatch)?]);
+                let n = b.plane_stride() * k;
+                half_store::pack(net.isa, b.planes(0, k), &mut as_halves(held.data_mut())[p0 / k * n..][..n]);
+                prof.step("enc0 skip packed");
+            }
+            arena.one(b0).copy_plane(k as isize - 1, -1);
         }
-        prof.step("level 0 (encoder pass)");
         for s in 1..s_count {
             let (st, l) = (&net.down[s], r.levels[s - 1]);
             let conv_a = st.conv_a.as_ref().ok_or_else(mismatch)?;
@@ -1013,42 +1043,45 @@ fn run(
     }
     arena.at(steps.dec0());
     if let Some(slabs) = r.slabs {
-        // Level 0's decoder pass: the skip b_0 (the held planes, then each slab's first-layer
-        // planes → conv_b) → the deconv of u_1 added in place (u_0) → the upsampler. The
-        // upsampler's plane j reads u_0's planes j and j + 1, so each run of planes emits the
-        // planes before its last (a slab's front padding holds the plane before it), and the
-        // last the rest. Planes past `plan.read` are read by no output plane below D.
+        // Level 0's decoder pass, slab by slab: the skip b_0 (unpacked from the held planes, or
+        // the first layer's planes → conv_b again, rounded to half precision as the held ones
+        // are: every plan computes the same bits) → the deconv of u_1 added in place (u_0) →
+        // the upsampler. The upsampler's plane j reads u_0's planes j and j + 1, so each slab
+        // emits the planes before its last (its front padding holds the plane before it), and
+        // the last the rest. Planes past `plan.read` are read by no output plane below D.
         let conv_b = &net.down[0].conv_b;
         let u1 = if s_count == 1 { r.mid[1] } else { r.levels[0].u };
         let ends = |p0: usize, n: usize| if p0 + n == planes { planes } else { p0 + n - 1 };
-        if let Some(held) = slabs.kept {
-            let [u1, held, scratch, target] = arena.get([u1, held, r.up_scratch, target_role]);
-            net.up[0].forward_planes_skip(u1, held, 0)?;
-            let jd = UpsamplerPlanes { first: 0, total: planes, jd: 0..ends(0, kept) };
-            let (target, dst, crop) = upsampler_target(plan, d, target, flat);
-            net.upsampler.forward_planes(held, &jd, scratch, crop, target, dst)?;
-        }
-        if kept < plan.read {
-            let (a0, b0) = (slabs.a[1].ok_or_else(mismatch)?, slabs.b[1].ok_or_else(mismatch)?);
-            match slabs.kept {
-                Some(held) => {
-                    let [held, b] = arena.get([held, b0]);
-                    b.copy_plane_from(-1, held, kept as isize - 1);
-                }
-                None => arena.one(b0).zero_plane(-1),
-            }
-            for p0 in (kept..plan.read).step_by(k) {
-                first_layer_planes(net, view, fused, arena, r, (a0, r.corr[1]), p0, planes)?;
-                let [a, b, u1, scratch, target] = arena.get([a0, b0, u1, r.up_scratch, target_role]);
+        let b1 = slabs.b[1].ok_or_else(mismatch)?;
+        arena.one(b1).zero_plane(-1);
+        for p0 in (0..plan.read).step_by(k) {
+            if p0 < kept {
+                let [b, held] = arena.get([b1, slabs.kept.ok_or_else(mismatch)?]);
+                let n = b.plane_stride() * k;
+                half_store::unpack(
+                    net.isa,
+                    &as_halves(held.data_mut())[p0 / k * n..][..n],
+                    b.planes_mut(0, k),
+                );
+                prof.step("dec0 skip unpacked");
+            } else {
+                let a1 = slabs.a[1].ok_or_else(mismatch)?;
+                first_layer_planes(net, view, fused, arena, r, (a1, r.corr[1]), p0, planes)?;
+                prof.step("dec0 first layer again");
+                let [a, b] = arena.get([a1, b1]);
                 conv3(conv_b, a, b)?;
-                net.up[0].forward_planes_skip(u1, b, p0)?;
-                let jd = UpsamplerPlanes { first: p0, total: planes, jd: p0.saturating_sub(1)..ends(p0, k) };
-                let (target, dst, crop) = upsampler_target(plan, d, target, flat);
-                net.upsampler.forward_planes(b, &jd, scratch, crop, target, dst)?;
-                b.copy_plane(k as isize - 1, -1);
+                half_store::round_trip(net.isa, b.planes_mut(0, k));
+                prof.step("dec0 conv_b again");
             }
+            let [b, u1, scratch, target] = arena.get([b1, u1, r.up_scratch, target_role]);
+            net.up[0].forward_planes_skip(u1, b, p0)?;
+            prof.step("dec0 deconv");
+            let jd = UpsamplerPlanes { first: p0, total: planes, jd: p0.saturating_sub(1)..ends(p0, k) };
+            let (target, dst, crop) = upsampler_target(plan, d, target, flat);
+            net.upsampler.forward_planes(b, &jd, scratch, crop, target, dst)?;
+            prof.step("dec0 upsampler");
+            b.copy_plane(k as isize - 1, -1);
         }
-        prof.step("level 0 (decoder pass)");
     } else {
         let [u, scratch, target] = arena.get([r.mid[1], r.up_scratch, target_role]);
         let (target, dst, crop) = upsampler_target(plan, d, target, flat);

@@ -152,6 +152,11 @@ fn reference_forward(
         let b = conv3(&format!("matching.down.{s}.conv_b"), &a, (widths[s], d_, h_, w_), widths[s], 1);
         x = conv3(&format!("matching.down.{s}.conv_c"), &b, (widths[s], d_, h_, w_), widths[s + 1], 2);
         xc = widths[s + 1];
+        let mut b = b;
+        if s == 0 {
+            // The engine holds level 0's skip at half precision between its passes.
+            stereodnn_kernels::half_store::round_trip(Isa::portable(), &mut b);
+        }
         skips.push(b);
     }
     let (d_, h_, w_) = grid(s_count);
@@ -209,6 +214,13 @@ pub(crate) fn image(width: usize, height: usize, seed: u64) -> ImageRgb {
     ImageRgb::from_planar(width, height, v).unwrap()
 }
 
+/// Largest difference from the naive reference, px: 1e-3 before level 0's skip was held at half
+/// precision. The reference rounds that skip too, but from f64 sums, so a few values round to the
+/// neighbouring half (2⁻¹¹ relative), and the random weights' steep costs amplify it (up to
+/// 0.003 px for correlation, whose random soft argmax spans the whole range). A wrong layer or
+/// border moves the output by tenths of a pixel or more.
+const REFERENCE_TOLERANCE_PX: f32 = 5e-3;
+
 /// One preset against the naive reference (one test per preset keeps each test short).
 fn preset_matches_the_naive_reference(preset: Preset) {
     {
@@ -249,7 +261,7 @@ fn preset_matches_the_naive_reference(preset: Preset) {
                 let spread = want.iter().cloned().fold(f32::MIN, f32::max)
                     - want.iter().cloned().fold(f32::MAX, f32::min);
                 assert!(
-                    err < 1e-3,
+                    err < REFERENCE_TOLERANCE_PX,
                     "{preset} {isa:?} {readout:?}: max abs error {err} px (output spread {spread})"
                 );
                 assert!(spread > 0.05, "{preset}: degenerate output, spread {spread}");
@@ -268,7 +280,7 @@ fn preset_matches_the_naive_reference(preset: Preset) {
         let left_view = engine.infer(&left, &right).unwrap();
         let got = engine.infer_view(&left, &right, View::Right).unwrap();
         let err = max_abs_diff(got.values_px(), &want);
-        assert!(err < 1e-3, "{preset} right view: max abs error {err} px");
+        assert!(err < REFERENCE_TOLERANCE_PX, "{preset} right view: max abs error {err} px");
         let gap = max_abs_diff(left_view.values_px(), &want);
         assert!(gap > 0.05, "{preset}: the right view equals the left view (max gap {gap} px)");
         // The mirrored pair's estimate is the right view of the mirrored, swapped pair, mirrored.
@@ -283,7 +295,7 @@ fn preset_matches_the_naive_reference(preset: Preset) {
             );
             let got = engine.infer_mirrored(&left, &right).unwrap().mirrored();
             let err = max_abs_diff(got.values_px(), &want);
-            assert!(err < 1e-3, "{preset} mirrored pair: max abs error {err} px");
+            assert!(err < REFERENCE_TOLERANCE_PX, "{preset} mirrored pair: max abs error {err} px");
         } else {
             let err = engine.infer_mirrored(&left, &right).unwrap_err();
             assert!(err.to_string().contains("no trained right view"), "{err}");

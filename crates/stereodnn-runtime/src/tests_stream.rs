@@ -88,6 +88,10 @@ fn whole_volume_forward(net: &Network, left: &ImageRgb, right: &ImageRgb, view: 
         st.conv_b.forward(&a, &mut b, Epilogue::ELU).unwrap();
         let mut next = level(s + 1, st.conv_c.out_cs());
         st.conv_c.forward(&b, &mut next, Epilogue::ELU).unwrap();
+        if s == 0 {
+            // The engine holds level 0's skip at half precision between its passes.
+            stereodnn_kernels::half_store::round_trip(net.isa, b.data_mut());
+        }
         skips.push(b);
         x = next;
     }
@@ -224,8 +228,8 @@ fn the_plan_keeps_as_much_of_the_skip_as_the_budget_allows() {
     assert_eq!(most.skip_planes_kept, 32);
     assert!(most.fits() && most.computes_level0_once());
     // The whole skip costs at most its own size more (32 planes of 48 × 80 × 32 channels, with
-    // its padding), less what the decoder pass's slabs no longer need.
-    let skip = (34 * 50 * 82 * 32 * 4) as u64;
+    // its border, at half precision), less what the decoder pass's slabs no longer need.
+    let skip = (32 * 50 * 82 * 32 * 2) as u64;
     assert!(most.peak_bytes > least.peak_bytes && most.peak_bytes < least.peak_bytes + skip, "{most:?}");
     // Between the two, the most kept planes whose peak fits; more budget never keeps fewer.
     let mut last = least;

@@ -2,8 +2,9 @@
 //!
 //! For every preset, a randomly initialized Burn network is saved with `stereodnn_model::weights::save`
 //! and loaded by `stereodnn_runtime`; both run the left view on a small pair with odd sizes (so the
-//! padding and cropping rules are exercised) and must agree within 1e-3 px (max abs). A real pair
-//! (fixtures/aloe, downscaled) is checked the same way.
+//! padding and cropping rules are exercised) and must agree within [`TOLERANCE_PX`] (max abs; the
+//! correlation preset [`CORRELATION_TOLERANCE_PX`]). A real pair (fixtures/aloe, downscaled) is
+//! checked the same way.
 
 use std::path::Path;
 
@@ -14,7 +15,15 @@ use stereodnn_model::weights::{save, WeightsMeta};
 use stereodnn_model::{Preset as ModelPreset, StereoNetConfig};
 use stereodnn_runtime::{Engine, Preset, View};
 
-const TOLERANCE_PX: f32 = 1e-3;
+/// Largest difference, px. The runtime holds level 0's skip at half precision (2⁻¹¹ relative,
+/// `stereodnn_kernels::half_store`), which Burn does not; on these random networks that moves the
+/// output by up to 2 · 10⁻³ px (1e-3 px before; on the six real validation pairs with the shipped
+/// weights, under 10⁻⁵ px of EPE and no change of D1). A wrong layer moves it by tenths of a pixel.
+const TOLERANCE_PX: f32 = 5e-3;
+
+/// The randomly initialised correlation network's soft argmax is saturated (its output spans the
+/// whole 0 … D − 1 range) and so steep that the skip's rounding moves it by up to 0.02 px.
+const CORRELATION_TOLERANCE_PX: f32 = 5e-2;
 
 fn to_tensor(img: &ImageRgb, device: &Device) -> Tensor<4> {
     let (w, h) = (img.width(), img.height());
@@ -83,7 +92,9 @@ fn engines_agree(presets: impl Iterator<Item = ModelPreset>, view: View) {
         let left = synthetic(w, h, 0, 1);
         let right = synthetic(w, h, 3, 1);
         let err = compare(preset, 10, &left, &right, dir.path(), view);
-        assert!(err <= TOLERANCE_PX, "{preset} {view:?}: runtime and Burn differ by {err} px");
+        let tolerance =
+            if preset.to_string() == "correlation" { CORRELATION_TOLERANCE_PX } else { TOLERANCE_PX };
+        assert!(err <= tolerance, "{preset} {view:?}: runtime and Burn differ by {err} px");
     }
 }
 
