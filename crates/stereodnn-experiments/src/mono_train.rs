@@ -280,6 +280,7 @@ pub fn train_mono(
             target_left: b.target_left,
             target_right: b.target_right,
             max_disp_px: cfg.model.max_disp as f32,
+            photo_scales: cfg.loss.photo_scales(),
         };
         let terms = semi_supervised_loss(&inputs, &weights);
         let values = terms.values();

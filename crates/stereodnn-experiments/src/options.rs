@@ -42,6 +42,9 @@ pub struct StoredOptions {
     pub stereo_preset: String,
     /// Channels of the mono network.
     pub mono_channels: usize,
+    /// Levels of the photometric pyramid; left out of the file at 1 (the runs before it existed).
+    #[serde(default = "one", skip_serializing_if = "is_one")]
+    pub photo_scales: usize,
     /// The real pairs scored.
     pub real_pairs: Vec<RealPair>,
 }
@@ -63,9 +66,18 @@ impl StoredOptions {
             supervision: cfg.supervision.clone(),
             stereo_preset: cfg.stereo_preset.to_string(),
             mono_channels: cfg.mono_channels,
+            photo_scales: cfg.photo_scales,
             real_pairs: cfg.real_pairs.clone(),
         }
     }
+}
+
+fn one() -> usize {
+    1
+}
+
+fn is_one(n: &usize) -> bool {
+    *n == 1
 }
 
 /// `key: stored → asked` for every top-level option that differs.

@@ -73,6 +73,9 @@ fn budget(cfg: &ExperimentConfig) -> serde_json::Value {
     if cfg.seeds > 1 {
         b["seeds"] = serde_json::json!(cfg.seeds);
     }
+    if cfg.photo_scales > 1 {
+        b["photo_scales"] = serde_json::json!(cfg.photo_scales);
+    }
     if !cfg.real_pairs.is_empty() {
         b["real_pairs"] = serde_json::json!(cfg
             .real_pairs

@@ -122,6 +122,8 @@ pub struct ExperimentConfig {
     pub stereo_preset: Preset,
     /// Channels of the first stage of the mono network.
     pub mono_channels: usize,
+    /// Levels of the photometric term's image pyramid (`loss.photo_scales`; 1, the paper's term).
+    pub photo_scales: usize,
     /// Keep each arm's final weights and checkpoint (otherwise only its log and curves stay).
     pub keep_weights: bool,
     /// Show progress bars.
@@ -163,6 +165,7 @@ impl ExperimentConfig {
             supervision: "lidar".into(),
             stereo_preset: Preset::Baseline,
             mono_channels: 16,
+            photo_scales: 1,
             keep_weights: false,
             progress: false,
             only: Vec::new(),
@@ -309,7 +312,7 @@ pub fn run_config(
     let text = format!(
         "[model]\npreset = {}\nmax_disp = {}\n\n[data]\nval_max_samples = {}\n\n{data}\n\
          [batch]\nsize = {}\ncrop_width = {}\ncrop_height = {}\n\n\
-         [loss]\npreset = {}\nsupervision = {}\n\n\
+         [loss]\npreset = {}\nsupervision = {}\nphoto_scales = {}\n\n\
          [optim]\nlr = {:e}\nschedule = \"cosine\"\nmin_factor = 0.05\n\n\
          [run]\nsteps = {}\nseed = {}\ndevice = \"cpu\"\nworkers = 1\nval_every = 0\ncheckpoint_every = {}\n\
          keep_checkpoints = 1\nprogress = {}\nout = {}\n",
@@ -321,6 +324,7 @@ pub fn run_config(
         cfg.crop_height,
         q(arm.loss.name()),
         q(&cfg.supervision),
+        cfg.photo_scales,
         cfg.lr,
         cfg.steps,
         seed,

@@ -40,6 +40,7 @@ fn main() {
             target_left: batch.target_left.clone(),
             target_right: batch.target_right.clone(),
             max_disp_px: d as f32,
+            photo_scales: 1,
         };
         let terms = semi_supervised_loss(&inputs, &LossPreset::LidarPhoto.weights());
         let _ = terms.values();

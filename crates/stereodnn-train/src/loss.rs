@@ -140,6 +140,8 @@ pub struct LossInputs {
     pub target_right: Option<Supervision>,
     /// Maximum disparity D in pixels: disparities are divided by it in `E_lidar`, `E_lr` and `E_ds`.
     pub max_disp_px: f32,
+    /// Scales of `E_image` ([`photometric_pyramid`]): 1 is the paper's term on the images alone.
+    pub photo_scales: usize,
 }
 
 /// The four terms and the weighted total, each a one-element tensor.
@@ -257,6 +259,46 @@ pub fn photometric(image: Tensor<4>, reconstructed: Tensor<4>) -> Tensor<1> {
     ssim_term.mul_scalar(PHOTO_ALPHA) + l1.mul_scalar(1.0 - PHOTO_ALPHA)
 }
 
+/// One view's photometric term over an image pyramid, the mean of [`photometric`] over `scales`
+/// levels: level 0 the images themselves, level s both images and the disparity box-downsampled
+/// 2^s× (the disparity also divided by 2^s, so it stays in that level's pixels). Levels whose
+/// shorter side would fall below 3 px (SSIM's window) are left out. (Weighing level s by 2^s, so
+/// that a change of d moves every level alike, trained worse: tiny, photo only, 64×32, 300 steps,
+/// D1 25 % against 12 % with three levels.)
+///
+/// Why: the reconstruction's gradient in d is the local image gradient, so an estimate several
+/// pixels from the truth gets no pull toward it from fine texture or from flat surfaces; the
+/// coarse levels move a disparity 2^s px per level pixel (the multi-scale form of MonoDepth,
+/// Godard et al. 2017, whose terms the paper says its own are similar to).
+///
+/// # Shapes
+/// - `image`, `other`: `[B, 3, H, W]`, `disp_px`: `[B, 1, H, W]` → `[1]`;
+///   `warp(other, disp)` reconstructs `image` ([`warp_lr`] or [`warp_rl`]).
+pub fn photometric_pyramid(
+    image: Tensor<4>,
+    other: Tensor<4>,
+    disp_px: Tensor<4>,
+    scales: usize,
+    warp: fn(Tensor<4>, Tensor<4>) -> Tensor<4>,
+) -> Tensor<1> {
+    let half = |t: Tensor<4>| avg_pool2d(t, AvgPoolOptions::new([2, 2]).with_stride([2, 2]));
+    let (mut image, mut other, mut disp) = (image, other, disp_px);
+    let mut sum = photometric(image.clone(), warp(other.clone(), disp.clone()));
+    let mut used = 1;
+    for _ in 1..scales.max(1) {
+        let [_, _, h, w] = image.dims();
+        if h.min(w) / 2 < 3 {
+            break;
+        }
+        image = half(image);
+        other = half(other);
+        disp = half(disp).mul_scalar(0.5);
+        sum = sum + photometric(image.clone(), warp(other.clone(), disp.clone()));
+        used += 1;
+    }
+    sum.div_scalar(used as f32)
+}
+
 /// One view's LIDAR term: mean of `|d − d̄| / D` over the pixels with a target, weighted by the
 /// mask; 0 without any.
 ///
@@ -303,11 +345,12 @@ pub fn semi_supervised_loss(inputs: &LossInputs, weights: &LossWeights) -> LossT
     let right = inputs.right.clone().detach();
 
     // Photometric consistency.
+    let scales = inputs.photo_scales;
     let dl = pick(&inputs.disp_left_px, weights.image);
-    let mut image = photometric(left.clone(), warp_lr(right.clone(), dl));
+    let mut image = photometric_pyramid(left.clone(), right.clone(), dl, scales, warp_lr);
     if let Some(dr) = &inputs.disp_right_px {
         let dr = pick(dr, weights.image);
-        image = image + photometric(right.clone(), warp_rl(left.clone(), dr));
+        image = image + photometric_pyramid(right.clone(), left.clone(), dr, scales, warp_rl);
     }
 
     // LIDAR.
@@ -506,6 +549,73 @@ mod tests {
     }
 
     #[test]
+    fn a_pyramid_of_one_level_is_the_photometric_term() {
+        let device = Device::flex();
+        let shape = [1, 3, 8, 12];
+        let left = tensor(&values(288, 21), shape, &device);
+        let right = tensor(&values(288, 22), shape, &device);
+        let d = tensor(&disparities(96, 23, 4.0), [1, 1, 8, 12], &device);
+        let one = photometric(left.clone(), warp_lr(right.clone(), d.clone())).into_scalar::<f32>();
+        let pyramid = photometric_pyramid(left, right, d, 1, warp_lr).into_scalar::<f32>();
+        assert_eq!(one, pyramid);
+    }
+
+    /// A pair whose right view is the left shifted by `shift` px (`I_l(x) = I_r(x − shift)`):
+    /// blocks 16 px wide whose edges ramp over 8 px, under per-pixel noise (texture that tells
+    /// nothing about a shift of more than a pixel at full size, and averages out when halved).
+    fn shifted_pair(shift: usize, [h, w]: [usize; 2], device: &Device) -> (Tensor<4>, Tensor<4>) {
+        let wide = w + shift;
+        let levels = values(3 * h * wide.div_ceil(16), 31);
+        let noise = values(3 * h * wide, 32);
+        let block = |c: usize, y: usize, x: usize| levels[(c * h + y / 4) * wide.div_ceil(16) + x / 16];
+        let at = |c: usize, y: usize, x: usize| {
+            // Linear ramp from the previous block's level over the first 8 px of each block.
+            let t = ((x % 16) as f32 / 8.0).min(1.0);
+            let prev = if x >= 16 { block(c, y, x - 16) } else { block(c, y, x) };
+            let low = prev + (block(c, y, x) - prev) * t;
+            0.5 * low + 0.5 * noise[(c * h + y) * wide + x]
+        };
+        // left(x) = f(x), right(x) = f(x + shift): then left(x) = right(x − shift).
+        let view = |offset: usize| -> Vec<f32> {
+            (0..3 * h * w).map(|i| at(i / (h * w), (i / w) % h, i % w + offset)).collect()
+        };
+        (tensor(&view(0), [1, 3, h, w], device), tensor(&view(shift), [1, 3, h, w], device))
+    }
+
+    /// The gradient of the pyramid term with `scales` levels, summed over a constant map `d`: the
+    /// direction in which a constant change of d lowers it is `−sign`.
+    fn pull(left: &Tensor<4>, right: &Tensor<4>, d: f32, scales: usize) -> f32 {
+        let [_, _, h, w] = left.dims();
+        let d = Tensor::<4>::full([1, 1, h, w], d, &left.device()).require_grad();
+        let grads = photometric_pyramid(left.clone(), right.clone(), d.clone(), scales, warp_lr).backward();
+        host(d.grad(&grads).unwrap()).iter().sum()
+    }
+
+    #[test]
+    fn coarse_levels_pull_a_far_estimate_toward_the_truth() {
+        let (h, w, shift) = (32, 96, 8);
+        let ad = Device::flex().autodiff();
+        let (left, right) = shifted_pair(shift, [h, w], &ad);
+        let at = |d: f32| {
+            let d = Tensor::<4>::full([1, 1, h, w], d, &ad);
+            photometric_pyramid(left.clone(), right.clone(), d, 1, warp_lr).into_scalar::<f32>()
+        };
+        assert!(at(shift as f32) < 0.5 * at(shift as f32 - 3.0), "the pair is not shifted by {shift} px");
+        // From 2.5 to 6.5 px below and above the truth, the four-level term's gradient (summed
+        // over the map: the direction of a constant change) points toward it; the full-size term
+        // alone points away from it somewhere in that range (here at ±2.5 px).
+        let mut single_wrong = 0;
+        for off in [2.5f32, 3.5, 4.5, 5.5, 6.5] {
+            for (start, toward) in [(shift as f32 - off, 1.0f32), (shift as f32 + off, -1.0)] {
+                let pyramid = pull(&left, &right, start, 4);
+                assert!(pyramid * toward < 0.0, "from d = {start}: four levels pull away ({pyramid})");
+                single_wrong += usize::from(pull(&left, &right, start, 1) * toward > 0.0);
+            }
+        }
+        assert!(single_wrong > 0, "the full-size term alone finds the truth here: the test shows nothing");
+    }
+
+    #[test]
     fn ssim_gradient_matches_finite_differences_in_the_image() {
         let device = Device::flex();
         let shape = [1, 2, 5, 6];
@@ -604,6 +714,7 @@ mod tests {
                 target_left: Some(sup.clone()),
                 target_right: Some(sup),
                 max_disp_px: 8.0,
+                photo_scales: 1,
             }
         };
         let shape = [1, 1, h, w];
@@ -644,6 +755,7 @@ mod tests {
             target_left: None,
             target_right: None,
             max_disp_px: 8.0,
+            photo_scales: 1,
         };
         let terms = semi_supervised_loss(&inputs, &LossPreset::Photo.weights()).values();
         assert!(terms.lr.is_none() && terms.lidar.is_none());

@@ -255,6 +255,7 @@ pub fn train_step(
         target_left: batch.target_left.clone(),
         target_right: batch.target_right.clone(),
         max_disp_px: cfg.model.max_disp as f32,
+        photo_scales: cfg.loss.photo_scales(),
     };
     let terms = semi_supervised_loss(&inputs, &weights);
     let values = terms.values();

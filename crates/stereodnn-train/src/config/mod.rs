@@ -288,6 +288,18 @@ pub struct LossSection {
     /// other image (the border strip), in place of `occluded_weight`. `None`: `occluded_weight`.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub out_of_view_weight: Option<f32>,
+    /// Levels of the photometric term's image pyramid (`loss::photometric_pyramid`, 1 to 6):
+    /// `None` or 1, the paper's term on the full-size images only. Photometric training from
+    /// scratch needs the coarse levels to pull estimates that start many pixels off.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub photo_scales: Option<usize>,
+}
+
+impl LossSection {
+    /// Levels of the photometric term's pyramid (1: the paper's single scale).
+    pub fn photo_scales(&self) -> usize {
+        self.photo_scales.unwrap_or(1)
+    }
 }
 
 impl Default for LossSection {
@@ -303,6 +315,7 @@ impl Default for LossSection {
             without_target_scale: None,
             occluded_weight: None,
             out_of_view_weight: None,
+            photo_scales: None,
         }
     }
 }

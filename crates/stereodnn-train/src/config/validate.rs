@@ -55,6 +55,11 @@ impl RunConfig {
                 ));
             }
         }
+        if let Some(n) = self.loss.photo_scales {
+            if !(1..=6).contains(&n) {
+                return Err(bad("loss.photo_scales", format!("{n}: expected 1 to 6 pyramid levels")));
+            }
+        }
         let o = &self.optim;
         if !(o.lr.is_finite() && o.lr > 0.0) {
             return Err(bad("optim.lr", format!("{} must be positive", o.lr)));

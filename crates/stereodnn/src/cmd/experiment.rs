@@ -83,6 +83,10 @@ pub struct Args {
     /// Channels of the first stage of the mono network.
     #[arg(long, default_value_t = 16)]
     pub mono_channels: usize,
+    /// Levels of the photometric term's image pyramid (1 to 6; 1: the paper's single-scale term,
+    /// which does not leave a random start in a few thousand steps at D = 64).
+    #[arg(long, default_value_t = 1)]
+    pub photo_scales: usize,
     /// Only the arms whose name (`model/loss`) contains one of these (repeatable).
     #[arg(long)]
     pub only: Vec<String>,
@@ -182,6 +186,7 @@ pub fn run(args: Args) -> Result<()> {
     cfg.supervision = args.supervision.clone();
     cfg.stereo_preset = args.preset.parse().map_err(|e| anyhow::anyhow!("--preset: {e}"))?;
     cfg.mono_channels = args.mono_channels;
+    cfg.photo_scales = args.photo_scales;
     cfg.only = args.only.clone();
     cfg.keep_weights = args.keep_weights;
     cfg.progress = !args.quiet && std::io::stderr().is_terminal();
