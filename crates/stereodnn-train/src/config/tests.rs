@@ -73,6 +73,19 @@ fn the_occluded_weight_needs_dense_truth_and_sets_the_target() {
 }
 
 #[test]
+fn photo_scales_default_to_the_papers_one_and_are_bounded() {
+    let c = RunConfig::from_toml_str(EXAMPLE).unwrap();
+    assert_eq!(c.loss.photo_scales(), 1);
+    assert!(!c.to_toml_string().unwrap().contains("photo_scales"), "unset is not written");
+    let four = c.with_overrides(&["loss.photo_scales=4".into()]).unwrap();
+    assert_eq!(four.loss.photo_scales(), 4);
+    assert_eq!(RunConfig::from_toml_str(&four.to_toml_string().unwrap()).unwrap(), four);
+    for bad in ["loss.photo_scales=0", "loss.photo_scales=7"] {
+        assert!(c.with_overrides(&[bad.into()]).is_err(), "{bad} accepted");
+    }
+}
+
+#[test]
 fn overrides_replace_values_and_create_keys() {
     let c = RunConfig::from_toml_str(EXAMPLE).unwrap();
     let c = c
