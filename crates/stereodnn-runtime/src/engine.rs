@@ -33,7 +33,7 @@
 //! whose live steps do not meet share memory, e.g. `x_0`, then `b_1`, then the cost in one
 //! buffer, and level 2's volumes in the slabs'. The small preset at 640 × 480, D = 128 holds
 //! 0.69 GB of activations keeping none of `b_0` (two level-1 volumes, two slabs, the fused
-//! layer's maps), about 1.25 GB keeping it all.
+//! layer's maps); the plan keeping it all at half precision peaks at about 0.96 GB in all.
 //! The 4D cost volume of the concat presets is never built.
 
 use rayon::prelude::*;
