@@ -146,21 +146,6 @@ impl Volume {
         self.data.copy_within(a..a + plane, b);
     }
 
-    /// Copy stored plane `from` of `src` onto stored plane `to` of this volume (indices as in
-    /// [`Volume::copy_plane`]), borders included: e.g. a held volume's plane into a slab's
-    /// padding.
-    ///
-    /// Panics unless both planes have one layout (`h`, `w`, `cs`, `pad_hw`).
-    pub fn copy_plane_from(&mut self, to: isize, src: &Volume, from: isize) {
-        let plane = self.plane_stride();
-        assert!(
-            (src.h, src.w, src.cs, src.pad_hw) == (self.h, self.w, self.cs, self.pad_hw),
-            "copy_plane_from: planes of different layouts"
-        );
-        let (a, b) = (src.stored_plane(from) * plane, self.stored_plane(to) * plane);
-        self.data[b..b + plane].copy_from_slice(&src.data[a..a + plane]);
-    }
-
     /// Stored planes `z .. z + n` (interior indices as in [`Volume::copy_plane`]), borders
     /// included, as one slice of `n` plane strides.
     pub fn planes(&self, z: isize, n: usize) -> &[f32] {
@@ -507,12 +492,6 @@ mod tests {
         assert_eq!(v.data[..plane], v.data[2 * plane..3 * plane]);
         v.zero_plane(2);
         assert!(v.data[3 * plane..4 * plane].iter().all(|&x| x == 0.0));
-        // Between volumes of one plane layout and any depth.
-        let mut held = Volume::zeros(VolumeShape { d: 5, ..v.shape() });
-        held.copy_plane_from(4, &v, 0);
-        assert_eq!(held.data[5 * plane..6 * plane], v.data[plane..2 * plane]);
-        v.copy_plane_from(-1, &held, 4);
-        assert_eq!(v.data[..plane], v.data[plane..2 * plane]);
     }
 
     #[test]
