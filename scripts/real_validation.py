@@ -71,6 +71,15 @@ def score(binary, pred, gt):
     }
 
 
+def summary(rows):
+    """What the selection rule reads of a table's rows (as in --json): the mean D1 of ours and of
+    SGBM over the pairs, the worst pair against SGBM and its ratio."""
+    mean_o = sum(r["ours"]["d1_pct"] for r in rows) / len(rows)
+    mean_b = sum(r["sgbm"]["d1_pct"] for r in rows) / len(rows)
+    worst = max(rows, key=lambda r: r["ours"]["d1_pct"] / r["sgbm"]["d1_pct"])
+    return mean_o, mean_b, worst["pair"], worst["ours"]["d1_pct"] / worst["sgbm"]["d1_pct"]
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--bin", default=os.path.join(REPO, "target", "release", "stereodnn"))
@@ -105,12 +114,9 @@ def main():
               f"| {b['d1_pct']:.2f} ({b['bad2_pct']:.2f}, {b['bad1_pct']:.2f}) | {o['d1_pct'] / b['d1_pct']:.2f} "
               f"| {o['epe_px']:.3f} | {b['epe_px']:.3f} | {r['ours_s']:.2f} |")
     if rows:
-        mean_o = sum(r["ours"]["d1_pct"] for r in rows) / len(rows)
-        mean_b = sum(r["sgbm"]["d1_pct"] for r in rows) / len(rows)
-        worst = max(rows, key=lambda r: r["ours"]["d1_pct"] / r["sgbm"]["d1_pct"])
+        mean_o, mean_b, worst, worst_ratio = summary(rows)
         print(f"| **mean** | | **{mean_o:.2f}** | **{mean_b:.2f}** | **{mean_o / mean_b:.2f}** | | | |")
-        print(f"\nworst pair against SGBM: {worst['pair']} "
-              f"({worst['ours']['d1_pct'] / worst['sgbm']['d1_pct']:.2f}×); "
+        print(f"\nworst pair against SGBM: {worst} ({worst_ratio:.2f}×); "
               f"pairs where ours ≤ SGBM: {sum(r['ours']['d1_pct'] <= r['sgbm']['d1_pct'] for r in rows)} "
               f"of {len(rows)}")
     if a.json:

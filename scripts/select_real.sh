@@ -69,19 +69,19 @@ import os
 import sys
 
 out = sys.argv[1]
+sys.path.insert(0, "scripts")
+from real_validation import summary  # noqa: E402 (the table's own mean and worst pair)
 
 
-def summary(name):
+def scores(name):
     rows = json.load(open(os.path.join(out, name + ".json")))
-    d1 = {r["pair"]: r["ours"]["d1_pct"] for r in rows}
-    ratio = {r["pair"]: r["ours"]["d1_pct"] / max(r["sgbm"]["d1_pct"], 1e-9) for r in rows}
-    worst = max(ratio, key=ratio.get)
-    return {"mean": sum(d1.values()) / len(d1), "worst": worst, "worst_ratio": ratio[worst], "d1": d1,
-            "sgbm_mean": sum(r["sgbm"]["d1_pct"] for r in rows) / len(rows)}
+    mean, sgbm_mean, worst, worst_ratio = summary(rows)
+    return {"mean": mean, "sgbm_mean": sgbm_mean, "worst": worst, "worst_ratio": worst_ratio,
+            "d1": {r["pair"]: r["ours"]["d1_pct"] for r in rows}}
 
 
 names = ["default", "E", "B", "C"]
-s = {n: summary(n) for n in names}
+s = {n: scores(n) for n in names}
 pairs = list(s["default"]["d1"])
 print("| model | " + " | ".join(pairs) + " | mean D1 | worst / SGBM |")
 print("|---|" + "---:|" * (len(pairs) + 2))
