@@ -13,6 +13,7 @@
 
 use rayon::prelude::*;
 
+use crate::half_store;
 use crate::simd::{self, Isa, RowJob};
 use crate::volume::{round_up, Volume, VolumeShape};
 use crate::winograd::Winograd3d;
@@ -582,6 +583,38 @@ impl Deconv3d {
         self.run(input, inout, first, Target::SkipInPlace)
     }
 
+    /// [`Deconv3d::forward_planes_skip`] with the skip held at half precision
+    /// ([`crate::half_store`]): `skip` holds `inout`'s stored planes `0 .. inout.d` in its
+    /// layout (what `inout.planes(0, inout.d)` would hold, borders included). Each row is unpacked
+    /// into `inout` just before its deconv row is added, while both are in cache, so the result is
+    /// bit for bit that of unpacking the whole slab first and then calling `forward_planes_skip`,
+    /// without a pass over the slab for the unpacking. `inout`'s borders are not written (the
+    /// caller keeps them zero).
+    pub fn forward_planes_skip_half(
+        &self,
+        input: &Volume,
+        inout: &mut Volume,
+        first: usize,
+        skip: &[u16],
+    ) -> Result<(), KernelError> {
+        if (inout.h, inout.w) != (2 * input.h, 2 * input.w) || first + inout.d > 2 * input.d {
+            return Err(self.shape_error(input, inout));
+        }
+        if skip.len() != inout.plane_stride() * inout.d {
+            return Err(KernelError::Shape {
+                what: format!("{}: half-precision skip", self.name),
+                expected: format!(
+                    "{} halves ({} planes of {})",
+                    inout.plane_stride() * inout.d,
+                    inout.d,
+                    inout.plane_stride()
+                ),
+                got: format!("{} halves", skip.len()),
+            });
+        }
+        self.run(input, inout, first, Target::SkipHalfInPlace(skip))
+    }
+
     fn shape_error(&self, input: &Volume, out: &Volume) -> KernelError {
         KernelError::Shape {
             what: format!("{}: input/output", self.name),
@@ -618,6 +651,8 @@ impl Deconv3d {
             + self.ci;
         assert!(last <= input.data.len(), "{}: tile reads past the input", self.name);
         let (oh, ocs) = (out.h, out.cs);
+        // Where stored plane 0 starts: a half-precision skip's first element.
+        let half_base = out.pad_d * out.plane_stride();
         let rows = out.d * oh;
         let row_len = out.w * ocs;
         let og = out.geom();
@@ -657,16 +692,19 @@ impl Deconv3d {
                     row(out_ptr.get().wrapping_add(out_off(local, oy, 0)));
                     row_epilogue(isa, out_ptr, row_len, &ep, out_off(local, oy, 0));
                 }
-                Target::SkipInPlace => DECONV_ROW.with_borrow_mut(|buf| {
+                Target::SkipInPlace | Target::SkipHalfInPlace(_) => DECONV_ROW.with_borrow_mut(|buf| {
                     if buf.len() < row_len {
                         buf.resize(row_len, 0.0);
                     }
                     let buf = &mut buf[..row_len];
-                    row(buf.as_mut_ptr());
+                    let at = out_off(local, oy, 0);
                     // SAFETY: output row r belongs to this task only.
-                    let skip = unsafe {
-                        std::slice::from_raw_parts_mut(out_ptr.get().add(out_off(local, oy, 0)), row_len)
-                    };
+                    let skip = unsafe { std::slice::from_raw_parts_mut(out_ptr.get().add(at), row_len) };
+                    if let Target::SkipHalfInPlace(halves) = target {
+                        let h0 = at - half_base;
+                        half_store::unpack(isa, &halves[h0..h0 + row_len], skip);
+                    }
+                    row(buf.as_mut_ptr());
                     simd::epilogue(isa, buf, Some(skip), true);
                     skip.copy_from_slice(buf);
                 }),
@@ -682,6 +720,8 @@ impl Deconv3d {
 enum Target<'a> {
     Output(Epilogue<'a>),
     SkipInPlace,
+    /// The skip's halves, from the output's stored plane 0 on.
+    SkipHalfInPlace(&'a [u16]),
 }
 
 thread_local! {
@@ -1252,6 +1292,20 @@ mod tests {
                     dc.forward_planes_skip(&input, &mut slab, p0).unwrap();
                     let (a, g) = (0..n as isize, p0 as isize..(p0 + n) as isize);
                     assert_eq!(plane_bits(&slab, a), plane_bits(&full, g), "{isa:?} {ci}->{co} {p0}+{n}");
+                    // The skip held at half precision: unpacked row by row inside the step, the
+                    // same bits as unpacked whole first, and nothing of the slab's old values read.
+                    let mut unpacked = slab_of(&skip, p0 as isize, n);
+                    let mut halves = vec![0u16; unpacked.plane_stride() * n];
+                    half_store::pack(isa, unpacked.planes(0, n), &mut halves);
+                    half_store::unpack(isa, &halves, unpacked.planes_mut(0, n));
+                    dc.forward_planes_skip(&input, &mut unpacked, p0).unwrap();
+                    let mut fused = slab_of(&skip, p0 as isize, n);
+                    for z in 0..n as isize {
+                        fused.zero_plane(z);
+                    }
+                    dc.forward_planes_skip_half(&input, &mut fused, p0, &halves).unwrap();
+                    assert_eq!(fused.data(), unpacked.data(), "{isa:?} {ci}->{co} {p0}+{n} half skip");
+                    assert!(dc.forward_planes_skip_half(&input, &mut fused, p0, &halves[1..]).is_err());
                 }
                 let mut slab = slab_of(&skip, 0, 2);
                 assert!(dc.forward_planes_skip(&input, &mut slab, 2 * d - 1).is_err());

@@ -1056,14 +1056,15 @@ fn run(
         arena.one(b1).zero_plane(-1);
         for p0 in (0..plan.read).step_by(k) {
             if p0 < kept {
-                let [b, held] = arena.get([b1, slabs.kept.ok_or_else(mismatch)?]);
+                // The held halves are unpacked row by row inside the deconv, in cache.
+                let [b, held, u1] = arena.get([b1, slabs.kept.ok_or_else(mismatch)?, u1]);
                 let n = b.plane_stride() * k;
-                half_store::unpack(
-                    net.isa,
+                net.up[0].forward_planes_skip_half(
+                    u1,
+                    b,
+                    p0,
                     &as_halves(held.data_mut())[p0 / k * n..][..n],
-                    b.planes_mut(0, k),
-                );
-                prof.step("dec0 skip unpacked");
+                )?;
             } else {
                 let a1 = slabs.a[1].ok_or_else(mismatch)?;
                 first_layer_planes(net, view, fused, arena, r, (a1, r.corr[1]), p0, planes)?;
@@ -1072,10 +1073,11 @@ fn run(
                 conv3(conv_b, a, b)?;
                 half_store::round_trip(net.isa, b.planes_mut(0, k));
                 prof.step("dec0 conv_b again");
+                let [b, u1] = arena.get([b1, u1]);
+                net.up[0].forward_planes_skip(u1, b, p0)?;
             }
-            let [b, u1, scratch, target] = arena.get([b1, u1, r.up_scratch, target_role]);
-            net.up[0].forward_planes_skip(u1, b, p0)?;
             prof.step("dec0 deconv");
+            let [b, scratch, target] = arena.get([b1, r.up_scratch, target_role]);
             let jd = UpsamplerPlanes { first: p0, total: planes, jd: p0.saturating_sub(1)..ends(p0, k) };
             let (target, dst, crop) = upsampler_target(plan, d, target, flat);
             net.upsampler.forward_planes(b, &jd, scratch, crop, target, dst)?;
