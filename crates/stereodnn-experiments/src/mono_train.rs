@@ -235,7 +235,13 @@ pub fn train_mono(
             Some(resumed) => resumed,
             None => {
                 device.seed(cfg.run.seed);
-                let net = mono.try_init(&device).map_err(|e| err(arm, e))?;
+                let mut net = mono.try_init(&device).map_err(|e| err(arm, e))?;
+                if let Some(start) = &cfg.model.init_weights {
+                    // A common start (`ExperimentConfig::starts`): a mono.bpk of the same channels.
+                    net = net
+                        .try_load_file(start)
+                        .map_err(|e| err(arm, format!("start {}: {e}", start.display())))?;
+                }
                 let first_val = score_mono(&net.valid(), val_set.as_ref(), &plain, arm)?;
                 let state = MonoState {
                     format_version: MONO_CHECKPOINT_FORMAT,

@@ -45,6 +45,9 @@ pub struct StoredOptions {
     /// Levels of the photometric pyramid; left out of the file at 1 (the runs before it existed).
     #[serde(default = "one", skip_serializing_if = "is_one")]
     pub photo_scales: usize,
+    /// The start of each network's arms (`mono` or the preset, file); left out of the file when none.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub starts: Vec<(String, String)>,
     /// The real pairs scored.
     pub real_pairs: Vec<RealPair>,
 }
@@ -67,6 +70,7 @@ impl StoredOptions {
             stereo_preset: cfg.stereo_preset.to_string(),
             mono_channels: cfg.mono_channels,
             photo_scales: cfg.photo_scales,
+            starts: cfg.starts.iter().map(|(m, f)| (m.name(), f.display().to_string())).collect(),
             real_pairs: cfg.real_pairs.clone(),
         }
     }

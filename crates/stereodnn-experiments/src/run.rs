@@ -76,6 +76,13 @@ fn budget(cfg: &ExperimentConfig) -> serde_json::Value {
     if cfg.photo_scales > 1 {
         b["photo_scales"] = serde_json::json!(cfg.photo_scales);
     }
+    if !cfg.starts.is_empty() {
+        b["starts"] = serde_json::json!(cfg
+            .starts
+            .iter()
+            .map(|(m, f)| serde_json::json!({"model": m.name(), "weights": f.display().to_string()}))
+            .collect::<Vec<_>>());
+    }
     if !cfg.real_pairs.is_empty() {
         b["real_pairs"] = serde_json::json!(cfg
             .real_pairs
@@ -480,6 +487,44 @@ mod tests {
         c.stereo_preset = Preset::Tiny;
         c.checkpoint_every = Some(1);
         c
+    }
+
+    #[test]
+    fn arms_started_from_weights_begin_where_those_weights_score() {
+        let _one = ONE_RUN_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+        let dir = tempfile::tempdir().unwrap();
+        let config = |out: &Path| {
+            let mut c = tiny_budget(ExperimentKind::MonoVsStereo, out);
+            c.only = vec!["/lidar+photo".into()];
+            c.keep_weights = true;
+            c
+        };
+        let first = run_experiment(&config(&dir.path().join("a")), &mut |_| {}).unwrap();
+        let last = |slug: &str| {
+            stereodnn_train::checkpoint::find_checkpoint(&dir.path().join("a/runs").join(slug)).unwrap()
+        };
+        let mut cfg = config(&dir.path().join("b"));
+        cfg.starts = vec![
+            (ArmModel::Mono, last("mono_lidar-photo").join(crate::mono_train::MONO_WEIGHTS_FILE)),
+            (
+                ArmModel::Stereo(Preset::Tiny),
+                last("tiny_lidar-photo").join(stereodnn_train::checkpoint::WEIGHTS_FILE),
+            ),
+        ];
+        let started = run_experiment(&cfg, &mut |_| {}).unwrap();
+        assert_eq!(started.arms.len(), 2);
+        for (a, b) in first.arms.iter().zip(&started.arms) {
+            // Before training, the started arm scores what the first run's arm ended with.
+            assert_eq!(b.untrained, a.val, "{}", a.name);
+            assert_ne!(b.untrained, a.untrained, "{}", a.name);
+        }
+        let stored = std::fs::read_to_string(cfg.out.join(crate::options::OPTIONS_FILE)).unwrap();
+        assert!(stored.contains("mono.bpk"), "{stored}");
+        // A start that is not a weights file fails the arm, naming it.
+        cfg.out = dir.path().join("c");
+        cfg.starts = vec![(ArmModel::Mono, dir.path().join("a").join(crate::options::OPTIONS_FILE))];
+        let e = run_experiment(&cfg, &mut |_| {}).unwrap_err().to_string();
+        assert!(e.contains("mono/lidar+photo") && e.contains("start"), "{e}");
     }
 
     #[test]

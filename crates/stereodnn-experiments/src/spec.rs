@@ -124,6 +124,12 @@ pub struct ExperimentConfig {
     pub mono_channels: usize,
     /// Levels of the photometric term's image pyramid (`loss.photo_scales`; 1, the paper's term).
     pub photo_scales: usize,
+    /// Weights the arms of a network start from (`[model] init_weights`: a stereo preset's
+    /// safetensors, or the mono network's `mono.bpk`) instead of a random initialisation: at most
+    /// one per network; the others start from random weights. The concat networks do not leave a
+    /// random start at D = 64 within a few thousand steps (docs/EXPERIMENTS.md), so every arm of
+    /// a network shares one short curriculum's end.
+    pub starts: Vec<(ArmModel, PathBuf)>,
     /// Keep each arm's final weights and checkpoint (otherwise only its log and curves stay).
     pub keep_weights: bool,
     /// Show progress bars.
@@ -166,6 +172,7 @@ impl ExperimentConfig {
             stereo_preset: Preset::Baseline,
             mono_channels: 16,
             photo_scales: 1,
+            starts: Vec::new(),
             keep_weights: false,
             progress: false,
             only: Vec::new(),
@@ -209,6 +216,19 @@ pub enum ArmModel {
     Stereo(Preset),
     /// The monocular baseline.
     Mono,
+}
+
+impl std::str::FromStr for ArmModel {
+    type Err = String;
+
+    /// `mono` or a preset's name.
+    fn from_str(s: &str) -> Result<Self, String> {
+        if s == "mono" {
+            Ok(ArmModel::Mono)
+        } else {
+            s.parse::<Preset>().map(ArmModel::Stereo).map_err(|e| format!("{e} (or mono)"))
+        }
+    }
 }
 
 impl ArmModel {
@@ -309,8 +329,11 @@ pub fn run_config(
             t
         }
     };
+    let start = cfg.starts.iter().find(|(m, _)| *m == arm.model).map(|(_, path)| path);
+    let init =
+        start.map_or(String::new(), |path| format!("init_weights = {}\n", q(&path.display().to_string())));
     let text = format!(
-        "[model]\npreset = {}\nmax_disp = {}\n\n[data]\nval_max_samples = {}\n\n{data}\n\
+        "[model]\npreset = {}\nmax_disp = {}\n{init}\n[data]\nval_max_samples = {}\n\n{data}\n\
          [batch]\nsize = {}\ncrop_width = {}\ncrop_height = {}\n\n\
          [loss]\npreset = {}\nsupervision = {}\nphoto_scales = {}\n\n\
          [optim]\nlr = {:e}\nschedule = \"cosine\"\nmin_factor = 0.05\n\n\
@@ -383,6 +406,28 @@ mod tests {
             run_config(&long, &arms(cfg.kind, cfg.stereo_preset)[9], 42, out).unwrap().run.checkpoint_every,
             250
         );
+    }
+
+    #[test]
+    fn a_start_applies_to_its_networks_arms_only() {
+        let mut cfg = ExperimentConfig::new(ExperimentKind::Supervision, "/tmp/x".into());
+        cfg.starts = vec![
+            ("baseline".parse().unwrap(), "runs/start/baseline.safetensors".into()),
+            ("mono".parse().unwrap(), "runs/start/mono.bpk".into()),
+        ];
+        let all = arms(cfg.kind, cfg.stereo_preset);
+        let out = Path::new("/tmp/x/r");
+        for arm in &all {
+            let rc = run_config(&cfg, arm, 42, out).unwrap();
+            let expected = match arm.model {
+                ArmModel::Stereo(Preset::Baseline) => Some(PathBuf::from("runs/start/baseline.safetensors")),
+                ArmModel::Mono => Some(PathBuf::from("runs/start/mono.bpk")),
+                ArmModel::Stereo(_) => None,
+            };
+            assert_eq!(rc.model.init_weights, expected, "{}", arm.name());
+        }
+        assert!(all.iter().any(|a| matches!(a.model, ArmModel::Stereo(p) if p != Preset::Baseline)));
+        assert!("monocular".parse::<ArmModel>().is_err());
     }
 
     #[test]

@@ -9,7 +9,9 @@ use std::io::IsTerminal;
 use std::path::PathBuf;
 use std::sync::atomic::AtomicBool;
 use std::sync::Arc;
-use stereodnn_experiments::{run_experiment_until, DataChoice, ExperimentConfig, ExperimentKind, RealPair};
+use stereodnn_experiments::{
+    run_experiment_until, ArmModel, DataChoice, ExperimentConfig, ExperimentKind, RealPair,
+};
 
 /// Which experiment.
 #[derive(clap::ValueEnum, Clone, Copy, Debug)]
@@ -87,6 +89,12 @@ pub struct Args {
     /// which does not leave a random start in a few thousand steps at D = 64).
     #[arg(long, default_value_t = 1)]
     pub photo_scales: usize,
+    /// Start every arm of a network (a preset, or `mono`) from these weights instead of a random
+    /// initialisation (repeatable, one per network; the others start from random weights): a
+    /// preset's safetensors, the mono network's mono.bpk. E.g. the end of a short D = 16
+    /// curriculum (scripts/experiments_budget.sh).
+    #[arg(long, value_name = "NETWORK=FILE")]
+    pub start: Vec<String>,
     /// Only the arms whose name (`model/loss`) contains one of these (repeatable).
     #[arg(long)]
     pub only: Vec<String>,
@@ -187,6 +195,19 @@ pub fn run(args: Args) -> Result<()> {
     cfg.stereo_preset = args.preset.parse().map_err(|e| anyhow::anyhow!("--preset: {e}"))?;
     cfg.mono_channels = args.mono_channels;
     cfg.photo_scales = args.photo_scales;
+    for s in &args.start {
+        let (model, file) =
+            s.split_once('=').ok_or_else(|| anyhow::anyhow!("--start {s}: expected NETWORK=FILE"))?;
+        let model: ArmModel = model.parse().map_err(|e| anyhow::anyhow!("--start {s}: {e}"))?;
+        if cfg.starts.iter().any(|(m, _)| *m == model) {
+            bail!("--start: {} given twice", model.name());
+        }
+        let file = PathBuf::from(file);
+        if !file.is_file() {
+            bail!("--start {s}: {} is not a file", file.display());
+        }
+        cfg.starts.push((model, file));
+    }
     cfg.only = args.only.clone();
     cfg.keep_weights = args.keep_weights;
     cfg.progress = !args.quiet && std::io::stderr().is_terminal();
