@@ -2,8 +2,10 @@
 # The three experiments of docs/EXPERIMENTS.md at the issue-43 budget ("Plan at the issue-43
 # budget" there): realistic synthetic 384×192 frames, 256×128 crops, D = 64, 2000 steps per arm,
 # three seeds, scored on a separate synthetic held-out set and on the six real validation pairs.
+# Every arm of a network starts from that network's common start (a short D = 16 curriculum, made
+# first, below), since none leaves a random start at D = 64 within 2000 steps.
 #
-#   nohup scripts/experiments_budget.sh > runs/exp43.nohup.log 2>&1 &
+#   nohup scripts/experiments_budget.sh > runs/exp43-started.nohup.log 2>&1 &
 #
 # Resumable: run the same command again after a kill, a reboot or Ctrl-C and it continues. The
 # synthetic folders are rendered once (marked complete when done); each experiment keeps every
@@ -13,7 +15,7 @@
 # ignored by git).
 #
 # Settings (environment): BIN (default target/release/stereodnn, built when missing), OUT
-# (runs/exp43), DATA (data/exp43), TRAIN_COUNT (1000 training pairs rendered), STEPS (2000), SEEDS
+# (runs/exp43-started; runs/exp43 holds the first arms, from random starts), DATA (data/exp43), TRAIN_COUNT (1000 training pairs rendered), STEPS (2000), SEEDS
 # (3), VAL (32 of the 64 rendered held-out pairs), NICE (19), EXPERIMENTS ("mono-vs-stereo
 # supervision architecture"), STEREO_PRESET (tiny: the stereo network of mono-vs-stereo; baseline, the
 # paper's, costs 2.4x the step). Changing STEPS, SEEDS or VAL for an OUT
@@ -22,7 +24,7 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 
 BIN=${BIN:-target/release/stereodnn}
-OUT=${OUT:-runs/exp43}
+OUT=${OUT:-runs/exp43-started}
 DATA=${DATA:-data/exp43}
 TRAIN_COUNT=${TRAIN_COUNT:-1000}
 STEPS=${STEPS:-2000}
@@ -67,18 +69,71 @@ fi
 SCENES=(--width 384 --height 192 --max-disp 63 --near-fraction 0.3 --blade-fraction 0.15
     --indoor-fraction 0.2 --street-fraction 0.3 --closeup-fraction 0.1 --shadows --specular
     --texture-scale-octaves 2 --sensor realistic)
-synth() { # name count seed
-    local dir="$DATA/$1"
+synth() { # name count seed [scene options]: the realistic scenes unless options are given
+    local dir="$DATA/$1" count=$2 seed=$3
+    shift 3
     if [ -f "$dir/.complete" ]; then
         return
     fi
-    log "rendering $dir ($2 pairs, seed $3)"
-    run nice -n "$NICE" "$BIN" synth --out "$dir" --count "$2" --seed "$3" "${SCENES[@]}" --quiet \
+    local opts=("$@")
+    [ ${#opts[@]} -gt 0 ] || opts=("${SCENES[@]}")
+    log "rendering $dir ($count pairs, seed $seed)"
+    run nice -n "$NICE" "$BIN" synth --out "$dir" --count "$count" --seed "$seed" "${opts[@]}" --quiet \
         >>"$OUT/synth.log" 2>&1
     touch "$dir/.complete"
 }
 synth train "$TRAIN_COUNT" 4300
 synth val 64 9430
+
+# The common starts (docs/EXPERIMENTS.md, "Starts"): from random weights the networks do not learn
+# to match at D = 64 within the arms' steps, so every arm of a network begins at the end of the
+# shipped tiny recipe's first three stages, run with that network: random dots at D = 16 with a
+# correlation volume (1500 steps), the network's own cost volume from it (1500), near/far scenes
+# at 96×48, D = 16 (3000), all on dense truth. The mono network gets the third stage's data,
+# loss and steps (random dots carry no monocular cue). Minutes per network on two cores.
+synth start-dots 2000 1 --random-dots --width 96 --height 48
+synth start-train 2000 500 --width 96 --height 48 --max-disp 16 --near-fraction 0.5
+synth start-val 64 9500 --width 96 --height 48 --max-disp 16 --near-fraction 0.5
+stage() { # dir config [--set ...]: one stage, resumed when it has checkpoints, skipped when done
+    local dir=$1 config=$2
+    shift 2
+    if [ -f "$dir/.complete" ]; then
+        return
+    fi
+    log "start stage $dir"
+    if [ -d "$dir/checkpoints" ]; then
+        run nice -n "$NICE" "$BIN" train --resume "$dir" --quiet >>"$OUT/start.log" 2>&1
+    else
+        run nice -n "$NICE" "$BIN" train --config "$config" --out "$dir" "$@" --quiet >>"$OUT/start.log" 2>&1
+    fi
+    touch "$dir/.complete"
+}
+STARTS=()
+start_of() { # preset: leaves its start in STARTS
+    local p=$1 d="$OUT/start/$1" c=configs/curriculum/tiny
+    local on=(--set "model.preset=\"$p\"")
+    stage "$d/1" "$c-1-dots-correlation.toml" "${on[@]}" --set "data.train.path=\"$DATA/start-dots\""
+    local from="$d/1/best.safetensors"
+    if [ "$p" != correlation ]; then
+        stage "$d/2" "$c-2-dots-concat.toml" "${on[@]}" --set "data.train.path=\"$DATA/start-dots\"" \
+            --set "model.init_weights=\"$from\""
+        from="$d/2/best.safetensors"
+    fi
+    stage "$d/3" "$c-3-synth-small.toml" "${on[@]}" --set "model.init_weights=\"$from\"" \
+        --set "data.train.path=\"$DATA/start-train\"" --set "data.val.path=\"$DATA/start-val\""
+    STARTS+=(--start "$p=$d/3/best.safetensors")
+}
+mono_start() {
+    local d="$OUT/start/mono"
+    if [ ! -f "$d/.complete" ]; then
+        log "start of the mono network"
+        run nice -n "$NICE" "$BIN" experiment mono-vs-stereo --only mono/lidar+photo --data "$DATA/start-train" \
+            --val-data "$DATA/start-val" --layout synth --val 16 --crop 96x48 --max-disp 16 --steps 3000 \
+            --lr 1e-4 --supervision dense --seed 7 --keep-weights --quiet --out "$d" >>"$OUT/start.log" 2>&1
+        touch "$d/.complete"
+    fi
+    STARTS+=(--start "mono=$(find "$d/runs" -name mono.bpk | sort | tail -n 1)")
+}
 
 # OpenCV's SGBM on the real pairs (Python only): once, when the virtual environment has OpenCV.
 SGBM=()
@@ -103,9 +158,15 @@ for exp in $EXPERIMENTS; do
     if [ "$exp" = mono-vs-stereo ]; then
         preset=$STEREO_PRESET
     fi
+    STARTS=()
+    case $exp in
+        mono-vs-stereo) mono_start; start_of "$STEREO_PRESET" ;;
+        supervision) mono_start; for p in no-bottleneck correlation baseline; do start_of $p; done ;;
+        architecture) for p in baseline ml-argmax correlation small single-tower no-bottleneck tiny; do start_of $p; done ;;
+    esac
     run nice -n "$NICE" "$BIN" experiment "$exp" --data "$DATA/train" --val-data "$DATA/val" \
         --layout synth --val "$VAL" --crop 256x128 --max-disp 64 --steps "$STEPS" --seeds "$SEEDS" \
-        --seed 42 --preset "$preset" --real-validation "${SGBM[@]}" --out "$OUT/$exp" --quiet \
+        --seed 42 --preset "$preset" --real-validation "${SGBM[@]}" "${STARTS[@]}" --out "$OUT/$exp" --quiet \
         >>"$OUT/$exp.log" 2>&1 || rc=$?
     if [ "$rc" -ne 0 ]; then
         log "experiment $exp: exit $rc, see the end of $OUT/$exp.log; rerun $0 to continue"

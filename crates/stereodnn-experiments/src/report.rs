@@ -51,6 +51,22 @@ fn seeds_line(res: &ExperimentResults, n: usize) -> String {
     )
 }
 
+/// The common starts, when the arms had them (their "untrained" column is then the start's score).
+fn starts_line(res: &ExperimentResults) -> String {
+    let Some(starts) = res.budget["starts"].as_array() else { return String::new() };
+    let list: Vec<String> = starts
+        .iter()
+        .map(|s| {
+            format!("{} from `{}`", s["model"].as_str().unwrap_or("?"), s["weights"].as_str().unwrap_or("?"))
+        })
+        .collect();
+    format!(
+        "Starts: {}; the other networks from random weights. The \"untrained\" column scores each arm's \
+         start.\n\n",
+        list.join(", ")
+    )
+}
+
 fn real_lines(res: &ExperimentResults) -> String {
     let Some(pairs) = res.budget["real_pairs"].as_array() else { return String::new() };
     let list: Vec<String> = pairs
@@ -92,6 +108,7 @@ pub fn table_markdown(res: &ExperimentResults) -> String {
         res.total_s
     );
     s += &seeds_line(res, n);
+    s += &starts_line(res);
     s += &real_lines(res);
     let _ = writeln!(
         s,

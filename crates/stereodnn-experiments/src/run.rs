@@ -520,6 +520,9 @@ mod tests {
         }
         let stored = std::fs::read_to_string(cfg.out.join(crate::options::OPTIONS_FILE)).unwrap();
         assert!(stored.contains("mono.bpk"), "{stored}");
+        let table = crate::report::table_markdown(&started);
+        assert!(table.contains("Starts: mono from `") && table.contains("tiny from `"), "{table}");
+        assert!(!crate::report::table_markdown(&first).contains("Starts:"));
         // A start that is not a weights file fails the arm, naming it.
         cfg.out = dir.path().join("c");
         cfg.starts = vec![(ArmModel::Mono, dir.path().join("a").join(crate::options::OPTIONS_FILE))];
