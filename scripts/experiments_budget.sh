@@ -15,7 +15,8 @@
 # ignored by git).
 #
 # Settings (environment): BIN (default target/release/stereodnn, built when missing), OUT
-# (runs/exp43-started; runs/exp43 holds the first arms, from random starts), DATA (data/exp43), TRAIN_COUNT (1000 training pairs rendered), STEPS (2000), SEEDS
+# (runs/exp43-started; runs/exp43 holds the first arms, from random starts), DATA (data/exp43), TRAIN_COUNT (1000 training pairs rendered), STEPS (2000), LR (1e-4: from a start 1e-3
+# measured worse, docs/EXPERIMENTS.md), SEEDS
 # (3), VAL (32 of the 64 rendered held-out pairs), NICE (19), EXPERIMENTS ("mono-vs-stereo
 # supervision architecture"), STEREO_PRESET (tiny: the stereo network of mono-vs-stereo; baseline, the
 # paper's, costs 2.4x the step). Changing STEPS, SEEDS or VAL for an OUT
@@ -28,6 +29,7 @@ OUT=${OUT:-runs/exp43-started}
 DATA=${DATA:-data/exp43}
 TRAIN_COUNT=${TRAIN_COUNT:-1000}
 STEPS=${STEPS:-2000}
+LR=${LR:-1e-4}
 SEEDS=${SEEDS:-3}
 VAL=${VAL:-32}
 NICE=${NICE:-19}
@@ -165,7 +167,7 @@ for exp in $EXPERIMENTS; do
         architecture) for p in baseline ml-argmax correlation small single-tower no-bottleneck tiny; do start_of $p; done ;;
     esac
     run nice -n "$NICE" "$BIN" experiment "$exp" --data "$DATA/train" --val-data "$DATA/val" \
-        --layout synth --val "$VAL" --crop 256x128 --max-disp 64 --steps "$STEPS" --seeds "$SEEDS" \
+        --layout synth --val "$VAL" --crop 256x128 --max-disp 64 --steps "$STEPS" --lr "$LR" --seeds "$SEEDS" \
         --seed 42 --preset "$preset" --real-validation "${SGBM[@]}" "${STARTS[@]}" --out "$OUT/$exp" --quiet \
         >>"$OUT/$exp.log" 2>&1 || rc=$?
     if [ "$rc" -ne 0 ]; then
