@@ -155,6 +155,17 @@ fn bench_deconv3d(c: &mut Criterion) {
             });
         }
     }
+    // The runtime's level-0 decoder step: one slab of 8 output planes of small at 1025×321×96
+    // (input 24×81×257, 64 → 32 channels), the skip added in place.
+    let (ci, co, (d, h, w)) = (64, 32, (24, 81, 257));
+    let dc = Deconv3d::new(isa, "d", (ci, co), &values(ci * co * 27, 11), &values(co, 12));
+    let input = Volume::from_planar(&values(ci * d * h * w, 13), (d, h, w, ci), ci, 1, 1);
+    let mut slab =
+        Volume::from_planar(&values(co * 8 * 4 * h * w, 14), (8, 2 * h, 2 * w, co), dc.out_cs(), 1, 1);
+    g.throughput(Throughput::Elements(2 * dc.macs(4, h, w)));
+    g.bench_function(BenchmarkId::new("slab", "8 of 48x162x514 64->32"), |bch| {
+        bch.iter(|| dc.forward_planes_skip(&input, &mut slab, 8).unwrap())
+    });
     g.finish();
 }
 
