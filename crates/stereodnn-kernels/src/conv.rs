@@ -577,10 +577,7 @@ impl Deconv3d {
         inout: &mut Volume,
         first: usize,
     ) -> Result<(), KernelError> {
-        if (inout.h, inout.w) != (2 * input.h, 2 * input.w) || first + inout.d > 2 * input.d {
-            return Err(self.shape_error(input, inout));
-        }
-        self.run(input, inout, first, Target::SkipInPlace)
+        self.run_slab(input, inout, first, Target::SkipInPlace)
     }
 
     /// [`Deconv3d::forward_planes_skip`] with the skip held at half precision
@@ -597,9 +594,6 @@ impl Deconv3d {
         first: usize,
         skip: &[u16],
     ) -> Result<(), KernelError> {
-        if (inout.h, inout.w) != (2 * input.h, 2 * input.w) || first + inout.d > 2 * input.d {
-            return Err(self.shape_error(input, inout));
-        }
         if skip.len() != inout.plane_stride() * inout.d {
             return Err(KernelError::Shape {
                 what: format!("{}: half-precision skip", self.name),
@@ -612,7 +606,21 @@ impl Deconv3d {
                 got: format!("{} halves", skip.len()),
             });
         }
-        self.run(input, inout, first, Target::SkipHalfInPlace(skip))
+        self.run_slab(input, inout, first, Target::SkipHalfInPlace(skip))
+    }
+
+    /// [`Deconv3d::run`] over a slab of output planes `first .. first + inout.d`, its grid checked.
+    fn run_slab(
+        &self,
+        input: &Volume,
+        inout: &mut Volume,
+        first: usize,
+        target: Target,
+    ) -> Result<(), KernelError> {
+        if (inout.h, inout.w) != (2 * input.h, 2 * input.w) || first + inout.d > 2 * input.d {
+            return Err(self.shape_error(input, inout));
+        }
+        self.run(input, inout, first, target)
     }
 
     fn shape_error(&self, input: &Volume, out: &Volume) -> KernelError {
