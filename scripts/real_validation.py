@@ -76,8 +76,16 @@ def summary(rows):
     SGBM over the pairs, the worst pair against SGBM and its ratio."""
     mean_o = sum(r["ours"]["d1_pct"] for r in rows) / len(rows)
     mean_b = sum(r["sgbm"]["d1_pct"] for r in rows) / len(rows)
-    worst = max(rows, key=lambda r: r["ours"]["d1_pct"] / r["sgbm"]["d1_pct"])
-    return mean_o, mean_b, worst["pair"], worst["ours"]["d1_pct"] / worst["sgbm"]["d1_pct"]
+    worst = max(rows, key=lambda r: ratio(r["ours"]["d1_pct"], r["sgbm"]["d1_pct"]))
+    return mean_o, mean_b, worst["pair"], ratio(worst["ours"]["d1_pct"], worst["sgbm"]["d1_pct"])
+
+
+def ratio(ours, sgbm):
+    """ours / SGBM, where SGBM without a single outlier counts as beaten by any outlier of ours
+    (an infinite ratio) and tied by none."""
+    if sgbm > 0:
+        return ours / sgbm
+    return float("inf") if ours > 0 else 1.0
 
 
 def main():
@@ -111,11 +119,11 @@ def main():
     for r in rows:
         o, b = r["ours"], r["sgbm"]
         print(f"| {r['pair']} | {r['max_disp']} | {o['d1_pct']:.2f} ({o['bad2_pct']:.2f}, {o['bad1_pct']:.2f}) "
-              f"| {b['d1_pct']:.2f} ({b['bad2_pct']:.2f}, {b['bad1_pct']:.2f}) | {o['d1_pct'] / b['d1_pct']:.2f} "
+              f"| {b['d1_pct']:.2f} ({b['bad2_pct']:.2f}, {b['bad1_pct']:.2f}) | {ratio(o['d1_pct'], b['d1_pct']):.2f} "
               f"| {o['epe_px']:.3f} | {b['epe_px']:.3f} | {r['ours_s']:.2f} |")
     if rows:
         mean_o, mean_b, worst, worst_ratio = summary(rows)
-        print(f"| **mean** | | **{mean_o:.2f}** | **{mean_b:.2f}** | **{mean_o / mean_b:.2f}** | | | |")
+        print(f"| **mean** | | **{mean_o:.2f}** | **{mean_b:.2f}** | **{ratio(mean_o, mean_b):.2f}** | | | |")
         print(f"\nworst pair against SGBM: {worst} ({worst_ratio:.2f}×); "
               f"pairs where ours ≤ SGBM: {sum(r['ours']['d1_pct'] <= r['sgbm']['d1_pct'] for r in rows)} "
               f"of {len(rows)}")

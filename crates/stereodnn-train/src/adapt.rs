@@ -390,6 +390,7 @@ fn run_config(
             cost_volume: Some(c.cost_volume),
             difference_first_conv: false,
             readout: Readout::Full,
+            max_disp_from_truth: None,
         },
         data: DataSection {
             train: DataSource::folder("<adapt: training pairs>"),

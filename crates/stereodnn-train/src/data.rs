@@ -4,6 +4,8 @@ use crate::config::{BatchSection, DataSource, RunConfig, Target};
 use crate::loss::Supervision;
 use crate::TrainError;
 use burn::tensor::{Device, Tensor, TensorData};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
 use std::sync::Arc;
 use stereodnn_data::synth::{SynthConfig, SynthDataset};
 use stereodnn_data::{
@@ -219,10 +221,92 @@ pub fn batch_tensors(b: &TrainBatch, target: Target, device: &Device) -> BatchTe
     }
 }
 
+/// The D a step runs at under `model.max_disp_from_truth = [lo, hi]`: the batch's largest target
+/// disparity (the target `target` trains: LIDAR points or the dense truth, either view) times a
+/// factor drawn from `lo..hi`, rounded up to a multiple of 16 and clamped to `16..=most`; `most`
+/// when the batch has no target pixel. The draw is a function of `(seed, step)`, so a resumed run
+/// repeats it.
+pub fn step_max_disp(
+    b: &TrainBatch,
+    target: Target,
+    [lo, hi]: [f32; 2],
+    most: usize,
+    seed: u64,
+    step: u64,
+) -> usize {
+    const MULTIPLE_PX: usize = 16;
+    let (views, masks) = match target {
+        Target::Lidar => ([&b.lidar_left, &b.lidar_right], [&b.lidar_left_mask, &b.lidar_right_mask]),
+        Target::Dense(_) => ([&b.disp_left, &b.disp_right], [&b.disp_left_mask, &b.disp_right_mask]),
+    };
+    let mut largest_px: Option<f32> = None;
+    for (v, m) in views.iter().zip(masks) {
+        for (&d, _) in v.iter().zip(m.iter()).filter(|(_, &w)| w > 0.0) {
+            if d.is_finite() {
+                largest_px = Some(largest_px.map_or(d, |l| l.max(d)));
+            }
+        }
+    }
+    let Some(largest_px) = largest_px else { return most };
+    let mut rng = ChaCha8Rng::seed_from_u64(seed ^ step.wrapping_mul(0x9E37_79B9_7F4A_7C15));
+    let factor = lo + (hi - lo) * rng.gen::<f32>();
+    let wanted_px = (largest_px.max(0.0) * factor).ceil() as usize;
+    (wanted_px.div_ceil(MULTIPLE_PX) * MULTIPLE_PX).clamp(MULTIPLE_PX, most.max(MULTIPLE_PX)).min(most)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
     use stereodnn_data::{BatchLoader, OcclusionWeights};
+
+    /// A 1×1×4×2 batch whose left truth is `left` (0 = none) and whose right view has none.
+    fn batch_with_truth(left: [f32; 8]) -> TrainBatch {
+        let n = left.len();
+        let mask: Vec<f32> = left.iter().map(|&d| if d > 0.0 { 1.0 } else { 0.0 }).collect();
+        TrainBatch {
+            batch_size: 1,
+            height: 2,
+            width: 4,
+            left: vec![0.5; 3 * n],
+            right: vec![0.5; 3 * n],
+            lidar_left: vec![0.0; n],
+            lidar_left_mask: vec![0.0; n],
+            lidar_right: vec![0.0; n],
+            lidar_right_mask: vec![0.0; n],
+            disp_left: left.to_vec(),
+            disp_left_mask: mask,
+            disp_right: vec![0.0; n],
+            disp_right_mask: vec![0.0; n],
+            names: vec!["test".into()],
+            step: 0,
+        }
+    }
+
+    #[test]
+    fn a_steps_max_disparity_follows_its_largest_target_within_the_range() {
+        let dense = Target::Dense(OcclusionWeights::NONE);
+        // Largest truth 40 px (the 90 px value has no mask bit: it is not truth).
+        let mut b = batch_with_truth([10.0, 40.0, 0.0, 5.0, 0.0, 0.0, 0.0, 0.0]);
+        b.disp_left[2] = 90.0;
+        let ds: Vec<usize> =
+            (0..200).map(|step| step_max_disp(&b, dense, [1.1, 2.0], 192, 7, step)).collect();
+        // 40 × 1.1 = 44 → 48; 40 × 2 = 80: every D a multiple of 16 in 48..=80, and each of them drawn.
+        assert!(ds.iter().all(|d| d % 16 == 0 && (48..=80).contains(d)), "{ds:?}");
+        for d in [48, 64, 80] {
+            assert!(ds.contains(&d), "{d} never drawn: {ds:?}");
+        }
+        // The same (seed, step) gives the same D; the run's D caps it; a batch without a target
+        // pixel runs at the run's D.
+        assert_eq!(step_max_disp(&b, dense, [1.1, 2.0], 192, 7, 5), ds[5]);
+        assert_eq!(step_max_disp(&b, dense, [3.0, 3.0], 96, 7, 0), 96);
+        assert_eq!(step_max_disp(&batch_with_truth([0.0; 8]), dense, [1.1, 2.0], 192, 7, 0), 192);
+        // LIDAR supervision reads the LIDAR points, not the dense truth.
+        let mut l = batch_with_truth([0.0; 8]);
+        l.lidar_right[3] = 20.0;
+        l.lidar_right_mask[3] = 1.0;
+        assert_eq!(step_max_disp(&l, Target::Lidar, [1.0, 1.0], 192, 7, 0), 32);
+        assert_eq!(step_max_disp(&b, Target::Lidar, [1.0, 1.0], 192, 7, 0), 192);
+    }
 
     /// Mean absolute difference between `a(x)` and `b(x + sign · d(x))` over pixels with a target
     /// whose match lies inside the image (nearest pixel, all channels).

@@ -83,6 +83,9 @@ pub enum LogRecord {
         time: StageTimes,
         /// Training wall-clock seconds so far (all sessions).
         elapsed_s: f64,
+        /// The D this step ran at, where `model.max_disp_from_truth` chose it.
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        max_disp: Option<usize>,
     },
     /// A validation after `step` steps.
     Val {
@@ -514,8 +517,21 @@ pub fn train(cfg: &RunConfig, opts: &TrainOptions) -> Result<TrainSummary, Train
         let tensors = batch_tensors(&batch, target, &device);
         let data_s = t0.elapsed().as_secs_f64();
         let lr = cfg.learning_rate(step);
-        let (next, values, mut times) = train_step(net, &mut optim, &tensors, cfg, step, &device)?;
-        net = next;
+        let run_d = cfg.model.max_disp;
+        let step_d = cfg
+            .model
+            .max_disp_from_truth
+            .map(|range| crate::data::step_max_disp(&batch, target, range, run_d, cfg.run.seed, step));
+        let at_d = |net: StereoNet, d: usize| {
+            if net.config().max_disp == d {
+                return Ok(net);
+            }
+            net.with_max_disp(d).map_err(|e| TrainError::Model(e.to_string()))
+        };
+        let (next, values, mut times) =
+            train_step(at_d(net, step_d.unwrap_or(run_d))?, &mut optim, &tensors, cfg, step, &device)?;
+        // Validation, checkpoints and the next step's default see the run's D.
+        net = at_d(next, run_d)?;
         times.data_s = data_s;
         times.step_s += data_s;
         step += 1;
@@ -527,7 +543,7 @@ pub fn train(cfg: &RunConfig, opts: &TrainOptions) -> Result<TrainSummary, Train
             sum.add(&times);
             counted += 1;
         }
-        log.push(LogRecord::Train { step, lr, loss: values, time: times, elapsed_s })?;
+        log.push(LogRecord::Train { step, lr, loss: values, time: times, elapsed_s, max_disp: step_d })?;
         pb.set_position(step);
         pb.set_message(fmt_terms(&values));
         plot_dirty = true;
@@ -776,6 +792,39 @@ out = "{}"
         assert_eq!(steps, vec![4, 5, 6]);
         // A fresh run refuses to write over a directory with checkpoints.
         assert!(matches!(train(&cfg_a, &TrainOptions::default()), Err(TrainError::Config { .. })));
+    }
+
+    #[test]
+    fn steps_run_at_the_d_of_their_truth_and_the_run_keeps_its_own() {
+        let dir = tempfile::tempdir().unwrap();
+        let cfg = tiny_config(dir.path(), 4, 4)
+            .with_overrides(&["model.max_disp=32".into(), "model.max_disp_from_truth=[1.1, 1.5]".into()])
+            .unwrap();
+        let s = train(&cfg, &TrainOptions::default()).unwrap();
+        assert_eq!(s.end_step, 4);
+        let ds: Vec<usize> = read_log(&dir.path().join(LOG_FILE))
+            .iter()
+            .filter_map(|r| {
+                if let LogRecord::Train { max_disp, .. } = r {
+                    Some(max_disp.unwrap())
+                } else {
+                    None
+                }
+            })
+            .collect();
+        assert_eq!(ds.len(), 4);
+        assert!(ds.iter().all(|d| d % 16 == 0 && (16..=32).contains(d)), "{ds:?}");
+        // The checkpoint's network is the run's: D = 32.
+        let ck =
+            dir.path().join("checkpoints").join(checkpoint::checkpoint_name(4)).join("weights.safetensors");
+        let (net, meta) = weights::load(&ck, &Device::flex()).unwrap();
+        assert_eq!((net.config().max_disp, meta.max_disp), (32, 32));
+        // Without the setting no step records a D of its own.
+        let plain = tempfile::tempdir().unwrap();
+        train(&tiny_config(plain.path(), 1, 0), &TrainOptions::default()).unwrap();
+        assert!(read_log(&plain.path().join(LOG_FILE))
+            .iter()
+            .all(|r| !matches!(r, LogRecord::Train { max_disp: Some(_), .. })));
     }
 
     #[test]

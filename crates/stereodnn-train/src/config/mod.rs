@@ -5,6 +5,7 @@
 //! [model]
 //! preset = "tiny"        # baseline, ml-argmax, correlation, no-bottleneck, single-tower, small, tiny
 //! max_disp = 32          # D, px
+//! # max_disp_from_truth = [1.1, 2.0]  # per step: D = largest target disparity × U(1.1, 2.0), ≤ max_disp
 //!
 //! [data.train]
 //! kind = "synthetic"     # synthetic (rendered on the fly), synth, kitti2015, kitti2012, kitti-raw, folder, …
@@ -116,6 +117,16 @@ pub struct ModelSection {
     /// window follows the argmin, so gradients reach only the planes within R of the peak).
     #[serde(default = "full_readout", skip_serializing_if = "is_full_readout")]
     pub readout: Readout,
+    /// `[lo, hi]`: each step whose batch has a target runs at its own D, the batch's largest
+    /// target disparity times a factor drawn from `lo..hi`, rounded up to a multiple of 16 and at
+    /// most `max_disp` (steps without a target, and validation, run at `max_disp`). Users set D a
+    /// little above their scene's range, so the nearest surfaces sit near the top of the volume; a
+    /// network trained only at a D far above its scenes' disparities loses that case (a fine-tune
+    /// at D = 128 on scenes to 64 px cost 2 points of D1 on the D = 64 real pairs in 120 steps,
+    /// the same run at D = 64 none). Unset: every step at `max_disp`. The loss keeps `max_disp` as
+    /// its disparity scale, so only the cost volume changes from step to step.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub max_disp_from_truth: Option<[f32; 2]>,
 }
 
 fn full_readout() -> Readout {

@@ -122,12 +122,21 @@ fn bad_values_name_the_key() {
         ("run.device=tpu", "run.device"),
         ("data.train.kind=kitti2015", "data.train.path"),
         ("data.train.kind=imagenet", "data.train.kind"),
+        ("model.max_disp_from_truth=[0.9, 2.0]", "model.max_disp_from_truth"),
+        ("model.max_disp_from_truth=[2.0, 1.5]", "model.max_disp_from_truth"),
     ] {
         match c.with_overrides(&[o.into()]) {
             Err(TrainError::Config { key: k, .. }) => assert_eq!(k, key, "override {o}"),
             other => panic!("override {o}: expected a config error, got {other:?}"),
         }
     }
+    // A per-step D needs weights that do not depend on D.
+    let per_step = ["model.max_disp_from_truth=[1.1, 2.0]".into()];
+    assert_eq!(c.with_overrides(&per_step).unwrap().model.max_disp_from_truth, Some([1.1, 2.0]));
+    let ml = ["model.preset=\"ml-argmax\"".into(), "model.max_disp_from_truth=[1.1, 2.0]".into()];
+    assert!(
+        matches!(c.with_overrides(&ml), Err(TrainError::Config { key, .. }) if key == "model.max_disp_from_truth")
+    );
     // Device names are checked by name; whether the build has the device is the trainer's to say.
     for ok in ["run.device=\"wgpu\"", "run.device=\"cuda:1\"", "run.device=\"auto\""] {
         assert!(c.with_overrides(&[ok.into()]).is_ok(), "{ok}");

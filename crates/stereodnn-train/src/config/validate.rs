@@ -10,6 +10,27 @@ impl RunConfig {
         if d < 2 || !d.is_multiple_of(2) {
             return Err(bad("model.max_disp", format!("{d} must be an even number of pixels ≥ 2")));
         }
+        if let Some([lo, hi]) = self.model.max_disp_from_truth {
+            let key = "model.max_disp_from_truth";
+            if !(lo.is_finite() && hi.is_finite() && lo >= 1.0 && lo <= hi) {
+                return Err(bad(
+                    key,
+                    format!(
+                        "[{lo}, {hi}] must satisfy 1 ≤ lo ≤ hi (factors on the largest target disparity)"
+                    ),
+                ));
+            }
+            let soft = self.model.preset.parse::<stereodnn_model::Preset>().ok().is_none_or(|p| {
+                stereodnn_model::StereoNetConfig::preset(p, d).aggregator
+                    == stereodnn_model::AggregatorKind::SoftArgmax
+            });
+            if !soft {
+                return Err(bad(
+                    key,
+                    format!("{}: an ML-argmax network has weights for one D only", self.model.preset),
+                ));
+            }
+        }
         let b = &self.batch;
         if b.size == 0 {
             return Err(bad("batch.size", "must be at least 1"));
