@@ -223,9 +223,10 @@ pub fn batch_tensors(b: &TrainBatch, target: Target, device: &Device) -> BatchTe
 
 /// The D a step runs at under `model.max_disp_from_truth = [lo, hi]`: the batch's largest target
 /// disparity (the target `target` trains: LIDAR points or the dense truth, either view) times a
-/// factor drawn from `lo..hi`, rounded up to a multiple of 16 and clamped to `16..=most`; `most`
-/// when the batch has no target pixel. The draw is a function of `(seed, step)`, so a resumed run
-/// repeats it.
+/// factor drawn from `lo..hi`, above it by at least one plane (the readout reaches D − 1), rounded
+/// up to a multiple of 16 and clamped to `16..=most`; `most` when any sample of the batch has no
+/// target pixel (its disparities, unknown, may need all of it). The draw is a function of
+/// `(seed, step)`, so a resumed run repeats it.
 pub fn step_max_disp(
     b: &TrainBatch,
     target: Target,
@@ -239,18 +240,27 @@ pub fn step_max_disp(
         Target::Lidar => ([&b.lidar_left, &b.lidar_right], [&b.lidar_left_mask, &b.lidar_right_mask]),
         Target::Dense(_) => ([&b.disp_left, &b.disp_right], [&b.disp_left_mask, &b.disp_right_mask]),
     };
-    let mut largest_px: Option<f32> = None;
-    for (v, m) in views.iter().zip(masks) {
-        for (&d, _) in v.iter().zip(m.iter()).filter(|(_, &w)| w > 0.0) {
-            if d.is_finite() {
-                largest_px = Some(largest_px.map_or(d, |l| l.max(d)));
+    let per_sample = b.height * b.width;
+    let mut largest_px = 0.0f32;
+    for i in 0..b.batch_size {
+        let sample = i * per_sample..(i + 1) * per_sample;
+        let mut any = false;
+        for (v, m) in views.iter().zip(masks) {
+            for (&d, _) in v[sample.clone()].iter().zip(&m[sample.clone()]).filter(|(_, &w)| w > 0.0) {
+                if d.is_finite() {
+                    any = true;
+                    largest_px = largest_px.max(d);
+                }
             }
         }
+        if !any {
+            return most;
+        }
     }
-    let Some(largest_px) = largest_px else { return most };
     let mut rng = ChaCha8Rng::seed_from_u64(seed ^ step.wrapping_mul(0x9E37_79B9_7F4A_7C15));
     let factor = lo + (hi - lo) * rng.gen::<f32>();
-    let wanted_px = (largest_px.max(0.0) * factor).ceil() as usize;
+    // Clamped before the cast, so a corrupt huge value cannot overflow the rounding.
+    let wanted_px = (largest_px * factor).min(most as f32).floor() as usize + 1;
     (wanted_px.div_ceil(MULTIPLE_PX) * MULTIPLE_PX).clamp(MULTIPLE_PX, most.max(MULTIPLE_PX)).min(most)
 }
 
@@ -300,6 +310,30 @@ mod tests {
         assert_eq!(step_max_disp(&b, dense, [1.1, 2.0], 192, 7, 5), ds[5]);
         assert_eq!(step_max_disp(&b, dense, [3.0, 3.0], 96, 7, 0), 96);
         assert_eq!(step_max_disp(&batch_with_truth([0.0; 8]), dense, [1.1, 2.0], 192, 7, 0), 192);
+        // A factor of 1 still leaves the largest truth below D (48 px truth → 64, not 48); a
+        // huge value is capped by the run's D.
+        let mut e = batch_with_truth([48.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]);
+        assert_eq!(step_max_disp(&e, dense, [1.0, 1.0], 192, 7, 0), 64);
+        e.disp_left[0] = 1e30;
+        assert_eq!(step_max_disp(&e, dense, [1.0, 1.0], 192, 7, 0), 192);
+        // Two samples, the second without truth: the batch runs at the run's D.
+        let mut two = batch_with_truth([10.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]);
+        two.batch_size = 2;
+        for v in [&mut two.disp_left, &mut two.disp_left_mask, &mut two.disp_right, &mut two.disp_right_mask]
+        {
+            let n = v.len();
+            v.extend(std::iter::repeat_n(0.0, n));
+        }
+        for v in
+            [&mut two.lidar_left, &mut two.lidar_left_mask, &mut two.lidar_right, &mut two.lidar_right_mask]
+        {
+            let n = v.len();
+            v.extend(std::iter::repeat_n(0.0, n));
+        }
+        assert_eq!(step_max_disp(&two, dense, [1.0, 1.0], 192, 7, 0), 192);
+        two.disp_right[8 + 3] = 20.0;
+        two.disp_right_mask[8 + 3] = 1.0;
+        assert_eq!(step_max_disp(&two, dense, [1.0, 1.0], 192, 7, 0), 32);
         // LIDAR supervision reads the LIDAR points, not the dense truth.
         let mut l = batch_with_truth([0.0; 8]);
         l.lidar_right[3] = 20.0;

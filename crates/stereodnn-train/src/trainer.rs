@@ -797,8 +797,16 @@ out = "{}"
     #[test]
     fn steps_run_at_the_d_of_their_truth_and_the_run_keeps_its_own() {
         let dir = tempfile::tempdir().unwrap();
+        // Frames rendered at 256×128 for D = 32 and loaded at a quarter: truth below 8 px, so
+        // every step's D is 16, half the run's.
         let cfg = tiny_config(dir.path(), 4, 4)
-            .with_overrides(&["model.max_disp=32".into(), "model.max_disp_from_truth=[1.1, 1.5]".into()])
+            .with_overrides(&[
+                "model.max_disp=32".into(),
+                "model.max_disp_from_truth=[1.0, 1.0]".into(),
+                "data.train.width=256".into(),
+                "data.train.height=128".into(),
+                "data.train.scale=0.25".into(),
+            ])
             .unwrap();
         let s = train(&cfg, &TrainOptions::default()).unwrap();
         assert_eq!(s.end_step, 4);
@@ -812,8 +820,7 @@ out = "{}"
                 }
             })
             .collect();
-        assert_eq!(ds.len(), 4);
-        assert!(ds.iter().all(|d| d % 16 == 0 && (16..=32).contains(d)), "{ds:?}");
+        assert_eq!(ds, vec![16; 4]);
         // The checkpoint's network is the run's: D = 32.
         let ck =
             dir.path().join("checkpoints").join(checkpoint::checkpoint_name(4)).join("weights.safetensors");
