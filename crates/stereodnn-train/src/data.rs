@@ -261,7 +261,7 @@ pub fn step_max_disp(
     let factor = lo + (hi - lo) * rng.gen::<f32>();
     // Clamped before the cast, so a corrupt huge value cannot overflow the rounding.
     let wanted_px = (largest_px * factor).min(most as f32).floor() as usize + 1;
-    (wanted_px.div_ceil(MULTIPLE_PX) * MULTIPLE_PX).clamp(MULTIPLE_PX, most.max(MULTIPLE_PX)).min(most)
+    (wanted_px.div_ceil(MULTIPLE_PX) * MULTIPLE_PX).max(MULTIPLE_PX).min(most)
 }
 
 #[cfg(test)]
