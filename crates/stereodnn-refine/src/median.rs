@@ -18,8 +18,8 @@
 //! search starts from the left neighbour's median, which is the median here or a few taps away
 //! in value order (about 1 to 3 passes on the product's maps, more on noisy ones); rows run on
 //! the rayon pool, each task's rows in order, so that the strip is a ring of window rows and a
-//! row writes one new row of it rather than `2r + 1`. About 0.16 µs per pixel and core at the
-//! default radius with one map and its confidence, 0.23 µs with two (AVX-512; AVX2 about 1.4×
+//! row writes one new row of it rather than `2r + 1`. About 0.16 µs per pixel and core at
+//! radius 5 with one map and its confidence, 0.23 µs with two (AVX-512; AVX2 about 1.4×
 //! that), before the ring (which saves 18 % on `bench_refine`'s map). The result is the definition's
 //! to float rounding: a value differs only where the weight below it is within rounding of half
 //! the total (a tie).
@@ -42,9 +42,10 @@ pub struct WeightedMedian {
 }
 
 impl WeightedMedian {
-    /// Window half-width the commands use: fixed on the synthetic validation set among radii up to 5,
-    /// the largest whose cost stays a tenth of the small network's.
-    pub const DEFAULT_RADIUS_PX: usize = 5;
+    /// Window half-width the commands use. On the six real validation pairs (docs/RESULTS.md) radii
+    /// 2 to 5 give mean D1 within 0.1 points of each other (3.41, 3.37, 3.36, 3.35 %); 2 makes the
+    /// worst pair worse, so by the rule time decides, and 3 has 49 taps where 5 has 121.
+    pub const DEFAULT_RADIUS_PX: usize = 3;
     /// Colour scale the commands use, in 8-bit levels (fixed with the radius).
     pub const DEFAULT_SIGMA_COLOR_LEVELS: f32 = 15.0;
     /// Exponent of the confidence in a vote's weight: of 0, 4, 8 and 16 on the synthetic sets,

@@ -151,7 +151,7 @@ pub struct RefineArgs {
     /// Post-filter of the network's disparity, guided by the left image.
     #[arg(long, value_enum, default_value_t = RefineKind::Median)]
     pub refine: RefineKind,
-    /// Half-width of the median's window in pixels at network resolution; default 5.
+    /// Half-width of the median's window in pixels at network resolution; default 3.
     #[arg(long)]
     pub refine_radius_px: Option<usize>,
     /// Colour difference (RGB distance in 8-bit levels) at which a neighbour's weight falls to

@@ -42,7 +42,7 @@ fn bench_times_the_default_readout_unless_told() {
     let (code, stdout, stderr) = bench(&[]);
     assert_eq!(code, 0, "{stderr}");
     assert!(stdout.starts_with("Readout: soft argmax within ±6 px of the peak"), "{stdout}");
-    assert!(stdout.contains("Refinement: weighted median (radius 5 px"), "{stdout}");
+    assert!(stdout.contains("Refinement: weighted median (radius 3 px"), "{stdout}");
 
     let (code, _, stderr) = bench(&["--readout", "full", "--peak-radius-px", "3"]);
     assert_eq!(code, 2, "a radius with the full readout is refused: {stderr}");

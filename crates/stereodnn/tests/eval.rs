@@ -350,7 +350,7 @@ fn the_readout_and_the_refinement_reach_both_engines_and_eval() {
         let args = ["eval", "--dataset", "synthetic", "--root", s(&synth), "--model", s(&model)];
         let opts = ["--max-disp", "16", "--readout", readout, "--save-pred", "--quiet", "--out", s(&out)];
         let table = run_ok(&[&args[..], &opts].concat());
-        assert!(table.contains("ms/img includes the weighted median (radius 5 px"), "{table}");
+        assert!(table.contains("ms/img includes the weighted median (radius 3 px"), "{table}");
         let pred = stereodnn_io::pfm::read_pfm(&out.join("tiny-random/pred/000000_10.pfm")).unwrap();
         assert_eq!(pred.values_px(), &want[..], "{readout}");
         // metrics.json says how its predictions were made.
@@ -358,7 +358,7 @@ fn the_readout_and_the_refinement_reach_both_engines_and_eval() {
             serde_json::from_str(&std::fs::read_to_string(out.join("metrics.json")).unwrap()).unwrap();
         let inference = &metrics["inference"];
         assert!(
-            inference["refinement"].as_str().unwrap().starts_with("weighted median (radius 5 px"),
+            inference["refinement"].as_str().unwrap().starts_with("weighted median (radius 3 px"),
             "{inference}"
         );
         let want_readout =
