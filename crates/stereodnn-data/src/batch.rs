@@ -231,8 +231,9 @@ pub(crate) fn mix64(mut z: u64) -> u64 {
     z ^ (z >> 31)
 }
 
-/// A seed derived from a base seed and a tuple of indices (order matters).
-pub(crate) fn derive_seed(seed: u64, parts: &[u64]) -> u64 {
+/// A seed derived from a base seed and a tuple of indices (order matters): what every random
+/// choice of a run draws from, so that two choices never share a stream.
+pub fn derive_seed(seed: u64, parts: &[u64]) -> u64 {
     parts.iter().fold(mix64(seed), |acc, p| mix64(acc ^ mix64(*p)))
 }
 

@@ -29,7 +29,8 @@ mod sample;
 pub mod synth;
 
 pub use batch::{
-    augment_sample, epoch_permutation, BatchConfig, BatchIter, BatchLoader, Preprocess, TrainBatch,
+    augment_sample, derive_seed, epoch_permutation, BatchConfig, BatchIter, BatchLoader, Preprocess,
+    TrainBatch,
 };
 pub use error::DataError;
 pub use mix::{MixedDataset, RescaledDataset};

@@ -257,7 +257,8 @@ pub fn step_max_disp(
             return most;
         }
     }
-    let mut rng = ChaCha8Rng::seed_from_u64(seed ^ step.wrapping_mul(0x9E37_79B9_7F4A_7C15));
+    const TAG_STEP_MAX_DISP: u64 = 0x4D41_5844; // "MAXD"
+    let mut rng = ChaCha8Rng::seed_from_u64(stereodnn_data::derive_seed(seed, &[TAG_STEP_MAX_DISP, step]));
     let factor = lo + (hi - lo) * rng.gen::<f32>();
     // Clamped before the cast, so a corrupt huge value cannot overflow the rounding.
     let wanted_px = (largest_px * factor).min(most as f32).floor() as usize + 1;
