@@ -20,7 +20,14 @@
 # (3), VAL (32 of the 64 rendered held-out pairs), NICE (19), EXPERIMENTS ("mono-vs-stereo
 # supervision architecture"), STEREO_PRESET (tiny: the stereo network of mono-vs-stereo; baseline, the
 # paper's, costs 2.4x the step). Changing STEPS, SEEDS or VAL for an OUT
-# that already holds runs is refused by the experiments (another OUT starts afresh).
+# that already holds runs is refused by the experiments (another OUT starts afresh), KEEP
+# (docs/experiments/budget: in the tree).
+#
+# Across machines: runs/ and data/ are not in the tree, so each finished arm × seed's result.json,
+# each experiment's experiment.json and, at its end, its tables and charts are copied into KEEP
+# (every two minutes while an experiment runs, and when it stops); commit KEEP and a run on a
+# fresh checkout restores them first, renders the data and the starts again (deterministic for
+# their seeds) and trains only the arms that are left.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
@@ -35,18 +42,51 @@ VAL=${VAL:-32}
 NICE=${NICE:-19}
 EXPERIMENTS=${EXPERIMENTS:-mono-vs-stereo supervision architecture}
 STEREO_PRESET=${STEREO_PRESET:-tiny}
+KEEP=${KEEP:-docs/experiments/budget}
 mkdir -p "$OUT" "$DATA"
 
 log() { echo "$(date -u +%Y-%m-%dT%H:%M:%SZ) $*" | tee -a "$OUT/budget.log" >&2; }
 
+# What is worth keeping of an experiment's output folder (no weights, no checkpoints, no logs).
+kept_files() { # dir
+    (cd "$1" && find . -type f \( -name result.json -o -name experiment.json -o -name results.json \
+        -o -name table.md -o -name chart.png -o -name topdown.png \) -not -path '*/checkpoints/*' | sort)
+}
+keep_sync() { # experiment: $OUT/$1 → $KEEP/$1
+    local src="$OUT/$1" dst="$KEEP/$1" f
+    [ -d "$src" ] || return 0
+    kept_files "$src" | while read -r f; do
+        if ! cmp -s "$src/$f" "$dst/$f"; then
+            mkdir -p "$dst/$(dirname "$f")"
+            cp "$src/$f" "$dst/$f.part" && mv "$dst/$f.part" "$dst/$f"
+        fi
+    done
+}
+keep_restore() { # experiment: $KEEP/$1 → $OUT/$1, files the output folder lacks
+    local src="$KEEP/$1" dst="$OUT/$1" f
+    [ -d "$src" ] || return 0
+    kept_files "$src" | while read -r f; do
+        if [ ! -e "$dst/$f" ]; then
+            mkdir -p "$dst/$(dirname "$f")"
+            cp "$src/$f" "$dst/$f"
+        fi
+    done
+}
+
 # The child runs in the background so that a signal to this script reaches the trap at once
 # (bash waits for a foreground child before running traps) and is passed on to the child.
 child=""
+syncer=""
+exp=""
 on_signal() {
     if [ -n "$child" ]; then
         log "stopping (pid $child finishes its step and writes a checkpoint)"
         kill -TERM "$child" 2>/dev/null || true
         wait "$child" || true
+    fi
+    if [ -n "$syncer" ]; then
+        kill "$syncer" 2>/dev/null || true
+        keep_sync "$exp"
     fi
     log "stopped; rerun $0 to continue"
     exit 130
@@ -139,11 +179,16 @@ mono_start() {
 
 # OpenCV's SGBM on the real pairs (Python only): once, when the virtual environment has OpenCV.
 SGBM=()
+if [ ! -f "$OUT/sgbm.json" ] && [ -f "$KEEP/sgbm.json" ]; then
+    cp "$KEEP/sgbm.json" "$OUT/sgbm.json"
+fi
 if [ ! -f "$OUT/sgbm.json" ] && .venv/bin/python -c "import cv2" 2>/dev/null; then
     log "SGBM on the real pairs (scripts/real_validation.py)"
     if run .venv/bin/python scripts/real_validation.py --bin "$BIN" --json "$OUT/sgbm.json.part" \
         >>"$OUT/sgbm.log" 2>&1; then
         mv "$OUT/sgbm.json.part" "$OUT/sgbm.json"
+        mkdir -p "$KEEP"
+        cp "$OUT/sgbm.json" "$KEEP/sgbm.json"
     fi
 fi
 if [ -f "$OUT/sgbm.json" ]; then
@@ -166,10 +211,16 @@ for exp in $EXPERIMENTS; do
         supervision) mono_start; for p in no-bottleneck correlation baseline; do start_of $p; done ;;
         architecture) for p in baseline ml-argmax correlation small single-tower no-bottleneck tiny; do start_of $p; done ;;
     esac
+    keep_restore "$exp"
+    (while sleep 120; do keep_sync "$exp"; done) &
+    syncer=$!
     run nice -n "$NICE" "$BIN" experiment "$exp" --data "$DATA/train" --val-data "$DATA/val" \
         --layout synth --val "$VAL" --crop 256x128 --max-disp 64 --steps "$STEPS" --lr "$LR" --seeds "$SEEDS" \
         --seed 42 --preset "$preset" --real-validation "${SGBM[@]}" "${STARTS[@]}" --out "$OUT/$exp" --quiet \
         >>"$OUT/$exp.log" 2>&1 || rc=$?
+    kill "$syncer" 2>/dev/null || true
+    syncer=""
+    keep_sync "$exp"
     if [ "$rc" -ne 0 ]; then
         log "experiment $exp: exit $rc, see the end of $OUT/$exp.log; rerun $0 to continue"
         exit "$rc"
