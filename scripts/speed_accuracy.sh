@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # The README's speed / accuracy table: each shipped model × refinement, time per pair at 740×500
 # and 1242×375 (`stereodnn bench`, network + refinement, median of 3 runs after a warm-up) and the
-# D1 / bad-2 / EPE of the bundled Aloe pair (`stereodnn demo`).
+# D1 / bad-2 / EPE of the bundled Aloe pair (`stereodnn demo`). The runtime engine only: the Burn
+# model of `bench` would run at the file's own D (it refuses another) and adds nothing to a user's time.
 #
 #   cargo build --release -p stereodnn && scripts/speed_accuracy.sh [path/to/stereodnn]
 #
@@ -13,7 +14,7 @@ echo "|---|---|---:|---:|---:|---:|---:|"
 for model in small-cameras-v23 small-synth-v22 tiny-synth-v6; do
   for refine in none median mirror-median; do
     seconds() {
-      "$bin" bench --model "$model" --height "$1" --width "$2" --max-disp 64 --refine "$refine" --repeats 3 --json 2>/dev/null |
+      "$bin" bench --model "$model" --height "$1" --width "$2" --max-disp 64 --refine "$refine" --engine runtime --repeats 3 --json 2>/dev/null |
         python3 -c 'import json,sys; r=json.loads(sys.stdin.readline()); print("%.2f" % ((r["runtime_ms"] + (r["refine_ms"] or 0)) / 1000))'
     }
     a=$(seconds 500 740)
