@@ -7,11 +7,23 @@
 //! where it held most of the errors). Classical pipelines mark these pixels invalid and fill them
 //! from the nearest matched pixel on the same row (SGBM's border, then the KITTI devkit's
 //! background interpolation); this filter does the same for a dense estimate: per row, the strip
-//! ends at the first run of `run_px` consecutive valid pixels that are in view (`x − d ≥ 0`), and
-//! every pixel left of it takes that first in-view pixel's disparity. Requiring a run, not one
-//! pixel, keeps a stray small estimate inside the strip from ending it early.
+//! ends at the first run of `run_px` consecutive valid pixels that are in view (`x − d ≥ 0`) and
+//! mostly seen in the right view (at most half of them hidden, below), and every pixel left of
+//! the run's first seen pixel takes that pixel's disparity. Requiring a run, not one pixel, keeps
+//! a stray small estimate inside the strip from ending it early.
 //!
-//! Cost: one pass over the map.
+//! A pixel is hidden when a nearer surface of the same row of the map lands on its right-image
+//! column (the uniqueness constraint of occlusion reasoning: where two left pixels land on one
+//! right pixel, only the nearer is seen there). Without this test a guess that is too small inside
+//! the strip looks matched: on a close surface at the left border the network may read the strip's
+//! continuation at the background's disparity, which puts it in view, and the strip would end at
+//! once on that guess. Such a guess lands on right-image columns that the close surface's own
+//! pixels, further right, claim with a larger disparity: hidden, so the strip runs on to the close
+//! surface. A run that is only partly hidden still ends the strip: background that is truly seen
+//! for a few columns before a nearer object occludes the rest of it is matched there, and a
+//! stricter test would carry the strip past it onto the object.
+//!
+//! Cost: two passes over each row (the right view's nearest disparity per column, then the scan).
 
 use stereodnn_core::DisparityMap;
 
@@ -25,14 +37,17 @@ pub struct OutOfViewFill {
 }
 
 impl OutOfViewFill {
-    /// In-view pixels in a row that end the strip: of 1, 4, 8 and 16 on the six real validation
+    /// In-view pixels in a run that ends the strip: of 1, 4, 8 and 16 on the six real validation
     /// pairs (scripts/real_validation.py), 16 gave the lowest mean D1 and the lowest worst-pair
     /// ratio to SGBM, 8 within 0.01 points of the mean.
     pub const DEFAULT_RUN_PX: usize = 16;
     /// The fill the commands use unless told otherwise.
     pub const DEFAULT: Self = Self { run_px: Self::DEFAULT_RUN_PX };
+    /// How much nearer (px) a surface landing on the same right-image column must be to hide a
+    /// pixel: one column's rounding, so that a slanted surface does not hide its own neighbours.
+    pub const HIDDEN_MARGIN_PX: f32 = 1.0;
 
-    /// A fill whose strip ends at a run of `run_px` (1 to 256) in-view pixels.
+    /// A fill whose strip ends at a run of `run_px` (1 to 256) in-view, mostly seen pixels.
     pub fn new(run_px: usize) -> Result<Self, RefineError> {
         if !(1..=256).contains(&run_px) {
             return Err(RefineError::BadSetting(format!(
@@ -42,7 +57,7 @@ impl OutOfViewFill {
         Ok(Self { run_px })
     }
 
-    /// In-view pixels that end the strip.
+    /// In-view pixels in a run that ends the strip.
     pub fn run_px(&self) -> usize {
         self.run_px
     }
@@ -54,16 +69,42 @@ impl OutOfViewFill {
         let (w, h) = (disparity.width(), disparity.height());
         let mut values = disparity.values_px().to_vec();
         let mut valid = disparity.valid().to_vec();
+        // Per right-image column of the row: the largest disparity of a valid left pixel that
+        // lands there (rounded to the nearest column).
+        let mut nearest_px = vec![f32::NEG_INFINITY; w];
+        let landing = |x: usize, d: f32| {
+            let xr = (x as f32 - d).round();
+            (xr >= 0.0 && xr < w as f32).then_some(xr as usize)
+        };
         for y in 0..h {
             let row = y * w..(y + 1) * w;
             let (vals, ok) = (&mut values[row.clone()], &mut valid[row]);
-            let mut run = 0;
+            nearest_px.fill(f32::NEG_INFINITY);
+            for x in (0..w).filter(|&x| ok[x] && vals[x].is_finite()) {
+                if let Some(xr) = landing(x, vals[x]) {
+                    nearest_px[xr] = nearest_px[xr].max(vals[x]);
+                }
+            }
+            // `run`: consecutive in-view pixels up to x; `hidden_in_window`: how many of the last
+            // `run_px` of them are hidden.
+            let hidden = |x: usize| {
+                landing(x, vals[x]).is_none_or(|xr| vals[x] + Self::HIDDEN_MARGIN_PX < nearest_px[xr])
+            };
+            let (mut run, mut hidden_in_window) = (0, 0);
             let mut start = None;
             for x in 0..w {
-                let in_view = ok[x] && x as f32 - vals[x] >= 0.0;
-                run = if in_view { run + 1 } else { 0 };
-                if run == self.run_px {
-                    start = Some(x + 1 - self.run_px);
+                if !(ok[x] && x as f32 - vals[x] >= 0.0) {
+                    (run, hidden_in_window) = (0, 0);
+                    continue;
+                }
+                run += 1;
+                hidden_in_window += usize::from(hidden(x));
+                if run > self.run_px {
+                    hidden_in_window -= usize::from(hidden(x - self.run_px));
+                }
+                if run >= self.run_px && hidden_in_window <= self.run_px / 2 {
+                    let window = x + 1 - self.run_px..=x;
+                    start = window.clone().find(|&i| !hidden(i));
                     break;
                 }
             }
@@ -110,6 +151,64 @@ mod tests {
             for x in 20..40 {
                 assert_eq!(out.get(x, y), d.get(x, y));
             }
+        }
+    }
+
+    #[test]
+    fn a_too_small_guess_in_the_strip_is_hidden_by_the_close_surface_and_filled() {
+        // A close surface at 20 px over the whole row: columns 0 … 19 have no match. The network
+        // read columns 5 … 11 at 5 px (in view, a run of 7) and the rest of the strip right. The
+        // 5-px pixels land on right columns 0 … 6, which the surface's own pixels 20 … 26 claim at
+        // 20 px: hidden, so the strip runs on to column 20.
+        let d = map(60, 2, |x, _| if (5..12).contains(&x) { 5.0 } else { 20.0 });
+        let out = OutOfViewFill::new(4).unwrap().apply(&d).unwrap();
+        for y in 0..2 {
+            for x in 0..60 {
+                assert_eq!(out.get(x, y), Some(20.0), "({x}, {y})");
+            }
+        }
+    }
+
+    #[test]
+    fn an_occlusion_right_of_the_strip_leaves_the_strip_where_it_is() {
+        // Background at 10 px, a nearer object at 30 px from column 40; the strip (columns 0 … 9)
+        // holds a guess of 25 px. The background's columns 20 … 39 are hidden by the object (they
+        // land on right columns 10 … 29, which it claims), but columns 10 … 19 are matched and end
+        // the strip there, as without the occlusion test.
+        let d = map(100, 1, |x, _| {
+            if x < 10 {
+                25.0
+            } else if x < 40 {
+                10.0
+            } else {
+                30.0
+            }
+        });
+        let out = OutOfViewFill::new(4).unwrap().apply(&d).unwrap();
+        for x in 0..100 {
+            let want = if x < 40 { 10.0 } else { 30.0 };
+            assert_eq!(out.get(x, 0), Some(want), "x = {x}");
+        }
+    }
+
+    #[test]
+    fn background_seen_for_fewer_columns_than_the_run_still_ends_the_strip() {
+        // As above with the default run of 16: the background is seen on columns 10 … 19 only
+        // (10 < 16) before the object hides it, yet the run 10 … 25 is mostly seen and ends the
+        // strip at 10; carrying the strip on to the object would put 30 px on the background.
+        let d = map(100, 1, |x, _| {
+            if x < 10 {
+                25.0
+            } else if x < 40 {
+                10.0
+            } else {
+                30.0
+            }
+        });
+        let out = OutOfViewFill::DEFAULT.apply(&d).unwrap();
+        for x in 0..100 {
+            let want = if x < 40 { 10.0 } else { 30.0 };
+            assert_eq!(out.get(x, 0), Some(want), "x = {x}");
         }
     }
 
