@@ -8,10 +8,12 @@ and scale; SGBM's holes are black. Their photometric error, which needs no truth
 
     bash scripts/onnx_venv.sh && .venv/bin/pip install opencv-python-headless
     .venv/bin/python scripts/oakd_contact_sheet.py --out docs/images/oakd_contact_sheet.jpg --thumb-width 240 \
-        [--bin target/release/stereodnn] [--model M] [--before-model M0] [--max-disp 64] [-- extra infer flags]
+        [--bin target/release/stereodnn] [--model M] [--before-model M0] [--before-bin B0] [--max-disp 64] \
+        [-- extra infer flags]
 
 With `--before-model` the sheet gets a column for that model too (left | before | ours | SGBM),
-which shows what a new model changed.
+which shows what a new model changed; with `--before-bin` that column is another build's default
+(what a change of the inference code changed), with both that build running that model.
 """
 
 import argparse
@@ -33,6 +35,7 @@ def main():
     ap.add_argument("--bin", default=os.path.join(REPO, "target", "release", "stereodnn"))
     ap.add_argument("--model", default=None)
     ap.add_argument("--before-model", default=None, help="an earlier model, drawn in a column before ours")
+    ap.add_argument("--before-bin", default=None, help="another build, drawn in a column before ours")
     ap.add_argument("--max-disp", type=int, default=64, help="px; the pairs' disparities are 7–34 px")
     ap.add_argument("--out", required=True)
     ap.add_argument("--thumb-width", type=int, default=320)
@@ -48,10 +51,11 @@ def main():
             name = os.path.basename(left)[: -len("_left.png")]
             right = left.replace("_left.png", "_right.png")
             estimates = []
-            models = ([("before", a.before_model)] if a.before_model else []) + [("ours", a.model)]
-            for tag, model in models:
+            before = a.before_model is not None or a.before_bin is not None
+            models = ([("before", a.before_model, a.before_bin or a.bin)] if before else []) + [("ours", a.model, a.bin)]
+            for tag, model, binary in models:
                 out = os.path.join(tmp, f"{name}-{tag}")
-                cmd = [a.bin, "infer", "--left", left, "--right", right, "--max-disp", str(a.max_disp),
+                cmd = [binary, "infer", "--left", left, "--right", right, "--max-disp", str(a.max_disp),
                        "--out", out] + (["--model", model] if model else []) + a.infer_args
                 subprocess.run(cmd, check=True, capture_output=True, text=True)
                 estimates.append(os.path.join(out, "disparity.png"))
@@ -73,7 +77,8 @@ def main():
             rows.append(row)
             print(f"{name}: done", file=sys.stderr)
     header = np.full((26, rows[0].shape[1], 3), 255, np.uint8)
-    labels = ["left"] + (["before"] if a.before_model else []) + ["ours", "OpenCV SGBM"]
+    before = a.before_model is not None or a.before_bin is not None
+    labels = ["left"] + (["before"] if before else []) + ["ours", "OpenCV SGBM"]
     for k, label in enumerate(labels):
         cv2.putText(header, label, (k * a.thumb_width + 6, 19), cv2.FONT_HERSHEY_SIMPLEX, 0.6, (0, 0, 0), 1,
                     cv2.LINE_AA)

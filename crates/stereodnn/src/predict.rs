@@ -166,8 +166,9 @@ pub struct RefineArgs {
     pub no_planes: bool,
     /// Leave the left border's out-of-view strip as the network guessed it: by default, a left
     /// pixel whose match would lie left of the right image (disparity > its column) takes, row by
-    /// row, the disparity of the first run of 16 matched pixels to its right, as classical
-    /// pipelines fill their invalid border.
+    /// row, the disparity of the first run of 16 matched pixels to its right (in view, and mostly
+    /// not hidden in the right view by a nearer surface of the row), as classical pipelines fill
+    /// their invalid border.
     #[arg(long)]
     pub no_border_fill: bool,
     /// Columns of each image's last column repeated beyond its right border for the network (0:
