@@ -119,7 +119,12 @@ fn runtime_confidence_matches_burn() {
     let (h, w) = (13, 23);
     let (left, right) = (synthetic(w, h, 0, 1), synthetic(w, h, 3, 1));
     let readout = stereodnn_core::Readout::Peak { radius_px: 1 };
-    for preset in [ModelPreset::Tiny, ModelPreset::Small, ModelPreset::MlArgmax] {
+    for (k, preset) in [ModelPreset::Tiny, ModelPreset::Small, ModelPreset::MlArgmax].into_iter().enumerate()
+    {
+        // Seeded: a random network's cost can put two disparities within float rounding of each
+        // other at a pixel, where the engines may pick different peaks and so different windows;
+        // unseeded, some runs met such a pixel (small, right view: 0.006 apart).
+        device.seed(101 + k as u64);
         let config = StereoNetConfig::preset(preset, 10);
         let net = config.init(&device);
         let path = dir.path().join(format!("{preset}.safetensors"));
