@@ -119,12 +119,7 @@ fn runtime_confidence_matches_burn() {
     let (h, w) = (13, 23);
     let (left, right) = (synthetic(w, h, 0, 1), synthetic(w, h, 3, 1));
     let readout = stereodnn_core::Readout::Peak { radius_px: 1 };
-    for (k, preset) in [ModelPreset::Tiny, ModelPreset::Small, ModelPreset::MlArgmax].into_iter().enumerate()
-    {
-        // Seeded: a random network's cost can put two disparities within float rounding of each
-        // other at a pixel, where the engines may pick different peaks and so different windows;
-        // unseeded, some runs met such a pixel (small, right view: 0.006 apart).
-        device.seed(101 + k as u64);
+    for preset in [ModelPreset::Tiny, ModelPreset::Small, ModelPreset::MlArgmax] {
         let config = StereoNetConfig::preset(preset, 10);
         let net = config.init(&device);
         let path = dir.path().join(format!("{preset}.safetensors"));
@@ -134,8 +129,9 @@ fn runtime_confidence_matches_burn() {
             stereodnn_runtime::Network::load(&path, Some(runtime_preset)).unwrap().with_readout(readout),
         );
         for view in [View::Left, View::Right] {
-            let ours = engine.infer_view_with_confidence(&left, &right, view).unwrap().confidence;
-            let (_, theirs) = net
+            let ours = engine.infer_view_with_confidence(&left, &right, view).unwrap();
+            let ours_px = ours.disparity.values_px().to_vec();
+            let (theirs_px, theirs) = net
                 .try_infer_view_with_confidence(
                     to_tensor(&left, &device),
                     to_tensor(&right, &device),
@@ -143,11 +139,27 @@ fn runtime_confidence_matches_burn() {
                     readout,
                 )
                 .unwrap();
-            match (ours, theirs) {
+            match (ours.confidence, theirs) {
                 (Some(ours), Some(theirs)) => {
                     let theirs = theirs.into_data().try_into_vec::<f32>().unwrap();
+                    let theirs_px = theirs_px.into_data().try_into_vec::<f32>().unwrap();
                     assert_eq!(ours.len(), theirs.len());
-                    let err = ours.iter().zip(&theirs).map(|(a, b)| (a - b).abs()).fold(0.0, f32::max);
+                    assert_eq!(ours_px.len(), theirs_px.len());
+                    // A random network's cost can hold two disparities within float rounding of
+                    // each other at a pixel, where the engines may pick different peaks and so sum
+                    // different windows (seen in about one run in four: 0.006–0.04 apart). Where
+                    // both read the same disparity, the masses must agree; such ties stay rare.
+                    let same_peak: Vec<bool> =
+                        ours_px.iter().zip(&theirs_px).map(|(a, b)| (a - b).abs() <= 0.25).collect();
+                    let ties = same_peak.iter().filter(|s| !**s).count();
+                    assert!(ties * 100 <= ours.len(), "{preset} {view:?}: {ties} pixels read other peaks");
+                    let err = ours
+                        .iter()
+                        .zip(&theirs)
+                        .zip(&same_peak)
+                        .filter(|(_, s)| **s)
+                        .map(|((a, b), _)| (a - b).abs())
+                        .fold(0.0, f32::max);
                     assert!(err <= 1e-4, "{preset} {view:?}: confidences differ by {err}");
                     // A random network is unsure: the mass is a fraction, not a constant 1.
                     assert!(
