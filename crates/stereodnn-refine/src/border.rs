@@ -173,8 +173,10 @@ mod tests {
     fn an_occlusion_right_of_the_strip_leaves_the_strip_where_it_is() {
         // Background at 10 px, a nearer object at 30 px from column 40; the strip (columns 0 … 9)
         // holds a guess of 25 px. The background's columns 20 … 39 are hidden by the object (they
-        // land on right columns 10 … 29, which it claims), but columns 10 … 19 are matched and end
-        // the strip there, as without the occlusion test.
+        // land on right columns 10 … 29, which it claims), but columns 10 … 19 are seen and end the
+        // strip there, as without the occlusion test. With the default run of 16 the background is
+        // seen on fewer columns than the run (10), yet the run 10 … 25 is mostly seen: carrying the
+        // strip on to the object would put 30 px on the background.
         let d = map(100, 1, |x, _| {
             if x < 10 {
                 25.0
@@ -184,31 +186,12 @@ mod tests {
                 30.0
             }
         });
-        let out = OutOfViewFill::new(4).unwrap().apply(&d).unwrap();
-        for x in 0..100 {
-            let want = if x < 40 { 10.0 } else { 30.0 };
-            assert_eq!(out.get(x, 0), Some(want), "x = {x}");
-        }
-    }
-
-    #[test]
-    fn background_seen_for_fewer_columns_than_the_run_still_ends_the_strip() {
-        // As above with the default run of 16: the background is seen on columns 10 … 19 only
-        // (10 < 16) before the object hides it, yet the run 10 … 25 is mostly seen and ends the
-        // strip at 10; carrying the strip on to the object would put 30 px on the background.
-        let d = map(100, 1, |x, _| {
-            if x < 10 {
-                25.0
-            } else if x < 40 {
-                10.0
-            } else {
-                30.0
+        for fill in [OutOfViewFill::new(4).unwrap(), OutOfViewFill::DEFAULT] {
+            let out = fill.apply(&d).unwrap();
+            for x in 0..100 {
+                let want = if x < 40 { 10.0 } else { 30.0 };
+                assert_eq!(out.get(x, 0), Some(want), "run {} px, x = {x}", fill.run_px());
             }
-        });
-        let out = OutOfViewFill::DEFAULT.apply(&d).unwrap();
-        for x in 0..100 {
-            let want = if x < 40 { 10.0 } else { 30.0 };
-            assert_eq!(out.get(x, 0), Some(want), "x = {x}");
         }
     }
 
