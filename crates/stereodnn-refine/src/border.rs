@@ -103,8 +103,7 @@ impl OutOfViewFill {
                     hidden_in_window -= usize::from(hidden(x - self.run_px));
                 }
                 if run >= self.run_px && hidden_in_window <= self.run_px / 2 {
-                    let window = x + 1 - self.run_px..=x;
-                    start = window.clone().find(|&i| !hidden(i));
+                    start = (x + 1 - self.run_px..=x).find(|&i| !hidden(i));
                     break;
                 }
             }
