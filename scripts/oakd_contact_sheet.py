@@ -41,6 +41,7 @@ def main():
     ap.add_argument("--thumb-width", type=int, default=320)
     ap.add_argument("infer_args", nargs="*")
     a = ap.parse_args()
+    before = a.before_model is not None or a.before_bin is not None
     sys.path.insert(0, os.path.join(REPO, "scripts"))
     from sgbm_baseline import sgbm  # noqa: E402 (the one definition of the baseline)
 
@@ -51,7 +52,6 @@ def main():
             name = os.path.basename(left)[: -len("_left.png")]
             right = left.replace("_left.png", "_right.png")
             estimates = []
-            before = a.before_model is not None or a.before_bin is not None
             models = ([("before", a.before_model, a.before_bin or a.bin)] if before else []) + [("ours", a.model, a.bin)]
             for tag, model, binary in models:
                 out = os.path.join(tmp, f"{name}-{tag}")
@@ -77,7 +77,6 @@ def main():
             rows.append(row)
             print(f"{name}: done", file=sys.stderr)
     header = np.full((26, rows[0].shape[1], 3), 255, np.uint8)
-    before = a.before_model is not None or a.before_bin is not None
     labels = ["left"] + (["before"] if before else []) + ["ours", "OpenCV SGBM"]
     for k, label in enumerate(labels):
         cv2.putText(header, label, (k * a.thumb_width + 6, 19), cv2.FONT_HERSHEY_SIMPLEX, 0.6, (0, 0, 0), 1,
