@@ -72,6 +72,8 @@ impl OutOfViewFill {
         // Per right-image column of the row: the largest disparity of a valid left pixel that
         // lands there (rounded to the nearest column).
         let mut nearest_px = vec![f32::NEG_INFINITY; w];
+        // Per column of the row: whether that pixel is hidden by a nearer one landing on its column.
+        let mut hidden = vec![false; w];
         let landing = |x: usize, d: f32| {
             let xr = (x as f32 - d).round();
             (xr >= 0.0 && xr < w as f32).then_some(xr as usize)
@@ -85,11 +87,11 @@ impl OutOfViewFill {
                     nearest_px[xr] = nearest_px[xr].max(vals[x]);
                 }
             }
+            for (x, h) in hidden.iter_mut().enumerate() {
+                *h = landing(x, vals[x]).is_none_or(|xr| vals[x] + Self::HIDDEN_MARGIN_PX < nearest_px[xr]);
+            }
             // `run`: consecutive in-view pixels up to x; `hidden_in_window`: how many of the last
             // `run_px` of them are hidden.
-            let hidden = |x: usize| {
-                landing(x, vals[x]).is_none_or(|xr| vals[x] + Self::HIDDEN_MARGIN_PX < nearest_px[xr])
-            };
             let (mut run, mut hidden_in_window) = (0, 0);
             let mut start = None;
             for x in 0..w {
@@ -98,12 +100,12 @@ impl OutOfViewFill {
                     continue;
                 }
                 run += 1;
-                hidden_in_window += usize::from(hidden(x));
+                hidden_in_window += usize::from(hidden[x]);
                 if run > self.run_px {
-                    hidden_in_window -= usize::from(hidden(x - self.run_px));
+                    hidden_in_window -= usize::from(hidden[x - self.run_px]);
                 }
                 if run >= self.run_px && hidden_in_window <= self.run_px / 2 {
-                    start = (x + 1 - self.run_px..=x).find(|&i| !hidden(i));
+                    start = (x + 1 - self.run_px..=x).find(|&i| !hidden[i]);
                     break;
                 }
             }
