@@ -1067,7 +1067,9 @@ mod tests {
             reference::epilogue(&mut want, pre, if with_res { Some(&res) } else { None });
             let err = max_abs_diff(&out.to_planar(), &want);
             // Winograd's bound grows with the output's scale (see the winograd module's tests).
-            let tol = if conv.algorithm() == "winograd" { 1e-5 * (27.0 * ci as f32).sqrt() } else { 1e-4 };
+            // F(4, 3) along depth where the planes come in fours: a bound ten times as wide.
+            let wino = if d % 4 == 0 { 1e-4 } else { 1e-5 };
+            let tol = if conv.algorithm() == "winograd" { wino * (27.0 * ci as f32).sqrt() } else { 1e-4 };
             assert!(
                 err < tol,
                 "{isa:?} conv3d ({}) {ci}->{co} {d}x{h}x{w} s{stride} pre={pre} res={with_res}: {err}",
@@ -1184,9 +1186,14 @@ mod tests {
     #[test]
     fn upsampler_matches_reference_with_crop() {
         for isa in Isa::available() {
-            for &(ci, d, h, w, crop) in
-                &[(16, 3, 4, 5, (5, 7, 9)), (32, 6, 3, 7, (12, 6, 14)), (8, 5, 2, 3, (9, 3, 5))]
-            {
+            // Rows up to the whole width and one short of it, some longer than a vector.
+            for &(ci, d, h, w, crop) in &[
+                (16, 3, 4, 5, (5, 7, 9)),
+                (32, 6, 3, 7, (12, 6, 14)),
+                (8, 5, 2, 3, (9, 3, 5)),
+                (16, 2, 3, 37, (4, 6, 74)),
+                (32, 3, 2, 40, (5, 3, 79)),
+            ] {
                 let x = rand_vec(ci * d * h * w, 21);
                 let wt = rand_vec(ci * 27, 22);
                 let b = [0.3f32];
@@ -1221,16 +1228,19 @@ mod tests {
     fn slabs_give_the_whole_volumes_planes_bit_for_bit() {
         use crate::testutil::{plane_bits, slab_of};
         for isa in Isa::available() {
-            // Both kernels; an even and an odd number of planes (a short last slab).
-            for (ci, co, planes) in [(16, 32, 8), (32, 32, 7), (5, 16, 6)] {
+            // Both kernels, both depth transforms; an even and an odd number of planes (a short
+            // last slab).
+            for (ci, co, planes) in [(16, 32, 8), (32, 32, 8), (32, 32, 7), (5, 16, 6)] {
                 let (h, w) = (5, 11);
                 let (wt, b) = (rand_vec(co * ci * 27, 71), rand_vec(co, 72));
                 let conv = Conv::new(isa, conv3_spec(&wt, &b, (ci, co), 1));
                 let x = rand_volume((planes, h, w, ci), round_up(ci, 16), 73);
                 let mut full = conv.alloc_out(&x, 1, 1);
                 conv.forward(&x, &mut full, Epilogue::ELU).unwrap();
-                // Slabs start at even planes (Winograd's tiles pair planes 2t, 2t + 1).
-                for k in [2, 4] {
+                // Slabs start where the whole volume's Winograd depth tiles do: planes in fours
+                // where the volume's come in fours, in pairs otherwise.
+                let slabs: &[usize] = if planes % 4 == 0 { &[4, 8] } else { &[2] };
+                for &k in slabs {
                     for p0 in (0..planes).step_by(k) {
                         let n = k.min(planes - p0);
                         let slab = slab_of(&x, p0 as isize, n);
@@ -1268,9 +1278,9 @@ mod tests {
                 let mut full = conv.alloc_out(&x, 1, 1);
                 conv.forward(&x, &mut full, Epilogue::ELU).unwrap();
                 let mut out = conv.alloc_out(&x, 1, 1);
-                for p0 in (0..planes).step_by(2) {
-                    let slab = slab_of(&x, p0 as isize, 2);
-                    conv.forward_planes(&slab, p0 as isize, &mut out, p0..p0 + 2, Epilogue::ELU).unwrap();
+                for p0 in (0..planes).step_by(4) {
+                    let slab = slab_of(&x, p0 as isize, 4);
+                    conv.forward_planes(&slab, p0 as isize, &mut out, p0..p0 + 4, Epilogue::ELU).unwrap();
                 }
                 assert_eq!(out.data(), full.data(), "{isa:?} {} {ci}->{co} into the whole", conv.algorithm());
                 if conv.algorithm() == "winograd" {

@@ -331,7 +331,6 @@ pub fn correlation_planes(
     let og = out.geom();
     let ocs = out.cs;
     let out_ptr = SyncPtr(out.data.as_mut_ptr());
-    let isa = Isa::detect();
     (0..h * n).into_par_iter().for_each(|r| {
         let (y, local) = (r / n, r % n);
         let lrow = fl.offset(0, y as isize, 0);
@@ -339,22 +338,20 @@ pub fn correlation_planes(
         let base = og.offset(local as isize, y as isize, 0);
         // Outside the volume every value is a zero of its padding (`j = w` zeroes the whole row).
         let j = usize::try_from(first + local as isize).ok().filter(|&j| j < planes).unwrap_or(w);
-        simd::with_isa(isa, || {
-            for x in 0..j.min(w) {
-                // SAFETY: row (local, y) of `out` is written by this task only.
-                unsafe { *out_ptr.get().add(base + x * ocs) = 0.0 };
+        for x in 0..j.min(w) {
+            // SAFETY: row (local, y) of `out` is written by this task only.
+            unsafe { *out_ptr.get().add(base + x * ocs) = 0.0 };
+        }
+        for x in j..w {
+            let a = &fl.data[lrow + x * fl.cs..][..c];
+            let b = &fr.data[rrow + (x - j) * fr.cs..][..c];
+            let mut s = 0.0f32;
+            for (p, q) in a.iter().zip(b) {
+                s += p * q;
             }
-            for x in j..w {
-                let a = &fl.data[lrow + x * fl.cs..][..c];
-                let b = &fr.data[rrow + (x - j) * fr.cs..][..c];
-                let mut s = 0.0f32;
-                for (p, q) in a.iter().zip(b) {
-                    s += p * q;
-                }
-                // SAFETY: row (local, y) of `out` is written by this task only.
-                unsafe { *out_ptr.get().add(base + x * ocs) = s };
-            }
-        });
+            // SAFETY: row (local, y) of `out` is written by this task only.
+            unsafe { *out_ptr.get().add(base + x * ocs) = s };
+        }
     });
     Ok(())
 }

@@ -156,6 +156,8 @@ pub(crate) trait Simd {
     /// `a · b + c`.
     unsafe fn fmadd(a: Self::V, b: Self::V, c: Self::V) -> Self::V;
     unsafe fn add(a: Self::V, b: Self::V) -> Self::V;
+    /// `a − b`.
+    unsafe fn sub(a: Self::V, b: Self::V) -> Self::V;
     unsafe fn mul(a: Self::V, b: Self::V) -> Self::V;
     unsafe fn min(a: Self::V, b: Self::V) -> Self::V;
     unsafe fn max(a: Self::V, b: Self::V) -> Self::V;
@@ -234,6 +236,10 @@ impl Simd for Portable {
         F8(std::array::from_fn(|i| a.0[i] + b.0[i]))
     }
     #[inline(always)]
+    unsafe fn sub(a: F8, b: F8) -> F8 {
+        F8(std::array::from_fn(|i| a.0[i] - b.0[i]))
+    }
+    #[inline(always)]
     unsafe fn mul(a: F8, b: F8) -> F8 {
         F8(std::array::from_fn(|i| a.0[i] * b.0[i]))
     }
@@ -251,11 +257,79 @@ impl Simd for Portable {
     }
     #[inline(always)]
     unsafe fn pow2i(n: F8) -> F8 {
-        F8(std::array::from_fn(|i| f32::from_bits((((n.0[i] as i32) + 127) as u32) << 23)))
+        // SAFETY: the scalar lane needs no instruction set.
+        F8(std::array::from_fn(|i| unsafe { Scalar::pow2i(n.0[i]) }))
     }
     #[inline(always)]
     unsafe fn select_pos(c: F8, a: F8, b: F8) -> F8 {
         F8(std::array::from_fn(|i| if c.0[i] > 0.0 { a.0[i] } else { b.0[i] }))
+    }
+}
+
+/// One lane: the scalar form of the vector code, for channel counts off the vector width.
+#[derive(Clone, Copy)]
+pub(crate) struct Scalar;
+
+impl Simd for Scalar {
+    type V = f32;
+    const LANES: usize = 1;
+    #[inline(always)]
+    unsafe fn zero() -> f32 {
+        0.0
+    }
+    #[inline(always)]
+    unsafe fn splat(x: f32) -> f32 {
+        x
+    }
+    #[inline(always)]
+    unsafe fn load(p: *const f32) -> f32 {
+        // SAFETY: the trait's contract: `p` is valid for reading one float.
+        unsafe { p.read_unaligned() }
+    }
+    #[inline(always)]
+    unsafe fn store(p: *mut f32, v: f32) {
+        // SAFETY: the trait's contract: `p` is valid for writing one float.
+        unsafe { p.write_unaligned(v) }
+    }
+    #[inline(always)]
+    unsafe fn fmadd(a: f32, b: f32, c: f32) -> f32 {
+        c + a * b
+    }
+    #[inline(always)]
+    unsafe fn add(a: f32, b: f32) -> f32 {
+        a + b
+    }
+    #[inline(always)]
+    unsafe fn sub(a: f32, b: f32) -> f32 {
+        a - b
+    }
+    #[inline(always)]
+    unsafe fn mul(a: f32, b: f32) -> f32 {
+        a * b
+    }
+    #[inline(always)]
+    unsafe fn min(a: f32, b: f32) -> f32 {
+        a.min(b)
+    }
+    #[inline(always)]
+    unsafe fn max(a: f32, b: f32) -> f32 {
+        a.max(b)
+    }
+    #[inline(always)]
+    unsafe fn floor(a: f32) -> f32 {
+        a.floor()
+    }
+    #[inline(always)]
+    unsafe fn pow2i(n: f32) -> f32 {
+        f32::from_bits((((n as i32) + 127) as u32) << 23)
+    }
+    #[inline(always)]
+    unsafe fn select_pos(c: f32, a: f32, b: f32) -> f32 {
+        if c > 0.0 {
+            a
+        } else {
+            b
+        }
     }
 }
 
@@ -299,6 +373,11 @@ pub(crate) mod x86 {
         unsafe fn add(a: __m512, b: __m512) -> __m512 {
             // SAFETY: the trait's contract: the caller runs with AVX-512F enabled.
             unsafe { _mm512_add_ps(a, b) }
+        }
+        #[inline(always)]
+        unsafe fn sub(a: __m512, b: __m512) -> __m512 {
+            // SAFETY: the trait's contract: the caller runs with AVX-512F enabled.
+            unsafe { _mm512_sub_ps(a, b) }
         }
         #[inline(always)]
         unsafe fn mul(a: __m512, b: __m512) -> __m512 {
@@ -373,6 +452,11 @@ pub(crate) mod x86 {
         unsafe fn add(a: __m256, b: __m256) -> __m256 {
             // SAFETY: the trait's contract: the caller runs with AVX2 and FMA enabled.
             unsafe { _mm256_add_ps(a, b) }
+        }
+        #[inline(always)]
+        unsafe fn sub(a: __m256, b: __m256) -> __m256 {
+            // SAFETY: the trait's contract: the caller runs with AVX2 and FMA enabled.
+            unsafe { _mm256_sub_ps(a, b) }
         }
         #[inline(always)]
         unsafe fn mul(a: __m256, b: __m256) -> __m256 {
@@ -942,27 +1026,17 @@ pub(crate) fn add_into(isa: Isa, dst: &mut [f32], src: &[f32]) {
     }
 }
 
-/// Apply `f` with the target features of `isa` enabled, so loops inside it are vectorized for `isa`.
-pub(crate) fn with_isa<R>(isa: Isa, f: impl FnOnce() -> R) -> R {
+/// Asks the cache for the line holding `p` (a hint: never faults, whatever the address; a no-op
+/// off x86-64).
+#[inline(always)]
+pub(crate) fn prefetch(p: *const f32) {
     #[cfg(target_arch = "x86_64")]
-    #[target_feature(enable = "avx512f,fma")]
-    unsafe fn a512<R>(f: impl FnOnce() -> R) -> R {
-        f()
-    }
-    #[cfg(target_arch = "x86_64")]
-    #[target_feature(enable = "avx2,fma")]
-    unsafe fn a2<R>(f: impl FnOnce() -> R) -> R {
-        f()
-    }
-    match isa.0 {
-        // SAFETY: `isa` is a detected token: this CPU has AVX-512F and FMA.
-        #[cfg(target_arch = "x86_64")]
-        Level::Avx512 => unsafe { a512(f) },
-        #[cfg(target_arch = "x86_64")]
-        // SAFETY: `isa` is a detected token: this CPU has AVX2 and FMA.
-        Level::Avx2 => unsafe { a2(f) },
-        _ => f(),
-    }
+    // SAFETY: a prefetch reads nothing and cannot fault, at any address; SSE is part of x86-64.
+    unsafe {
+        std::arch::x86_64::_mm_prefetch::<{ std::arch::x86_64::_MM_HINT_T0 }>(p as *const i8)
+    };
+    #[cfg(not(target_arch = "x86_64"))]
+    let _ = p;
 }
 
 #[cfg(test)]

@@ -66,12 +66,15 @@ fn shape(s: Shape) -> VolumeShape {
 /// a slab at 640 × 480 with 32 channels.
 const SLAB_PLANES: usize = 8;
 
-/// Planes of the level-0 slabs for `planes` planes: the largest even divisor of `planes` up to
-/// [`SLAB_PLANES`]. Even, because Winograd's depth tiles pair planes `2t, 2t + 1` (a slab must
-/// start at an even plane to sum exactly as the whole volume does) and so does conv_c's stride 2;
-/// a divisor, so every slab has the same shape. With `S ≥ 1` stages `P` is a multiple of 2.
+/// Planes of the level-0 slabs for `planes` planes. Winograd's depth tiles take a volume's planes
+/// in fours where they come in fours and in pairs otherwise, and conv_c's stride 2 pairs them: a
+/// slab must start where a tile of the whole volume does and hold whole tiles, to sum exactly as
+/// the whole volume does. So: where `planes` is a multiple of 4, the largest divisor of it that
+/// is a multiple of 4 up to `most` (4 at least); else the largest even divisor up to `most`. A
+/// divisor, so every slab has the same shape. With `S ≥ 1` stages `P` is a multiple of 2.
 fn slab_planes(planes: usize, most: usize) -> usize {
-    (1..=most / 2).rev().map(|k| 2 * k).find(|&k| planes.is_multiple_of(k)).unwrap_or(planes)
+    let step = if planes.is_multiple_of(4) { 4 } else { 2 };
+    (1..=most.max(step) / step).rev().map(|k| step * k).find(|&k| planes.is_multiple_of(k)).unwrap_or(planes)
 }
 
 /// Arena roles of the encoder-decoder's levels `s ≥ 1`.
@@ -630,7 +633,8 @@ impl Engine {
         self.ws.as_ref().map(|w| w.memory)
     }
 
-    /// Run level 0 in slabs of at most `planes` planes (even; tests: many slabs at small sizes).
+    /// Run level 0 in slabs of at most `planes` planes (even; at least 4 where the planes come in
+    /// fours, see [`slab_planes`]; tests: many slabs at small sizes).
     #[cfg(test)]
     pub(crate) fn set_most_slab_planes(&mut self, planes: usize) {
         assert!(planes >= 2 && planes.is_multiple_of(2), "slabs of {planes} planes");

@@ -190,7 +190,8 @@ fn streamed_equals_whole(preset: Preset) {
             }
         }
         if preset.stages() > 0 {
-            let expected = if preset.stages() >= 4 { [2, 4, 8] } else { [2, 4, 6] };
+            // Planes in fours: slabs of whole depth tiles of four.
+            let expected = if preset.stages() >= 4 { [4, 4, 8] } else { [4, 4, 4] };
             assert_eq!(slab_sizes, expected.map(Some), "{preset}");
         }
     }
