@@ -62,9 +62,12 @@ const TY: usize = 6;
 const MY: usize = 4;
 /// Most transform points of a tile (F(4, 3) on all three axes).
 const POINTS: usize = TY * TY * TY;
-/// Bytes of one block's `V` and `M` that [`Winograd3d::forward`] aims for (of 512 KB, 1 MB and
-/// 2 MB on AVX2, 2 MB was the fastest at 32 and 64 channels: longer runs reuse each `U[ξ]` more).
-const BLOCK_BYTES: usize = 2 << 20;
+/// Bytes of one block's `V` and `M` that [`Winograd3d::forward`] aims for: at 32 channels and more
+/// that is a block of one micro-kernel tile's rows, whose `V` and `M` stay in L2 while the `U[ξ]`
+/// stream past. On an AMD EPYC with 1 MB of L2 per core, small 513×161×48's level-0 32 → 32
+/// convolution took 31 ms with 256 KB (64 KB to 256 KB alike) against 36–41 ms with 2 MB (AVX2:
+/// 41 against 57 ms), whose blocks spill `V` and `M` to L3.
+const BLOCK_BYTES: usize = 256 << 10;
 
 /// Tiles ahead whose inputs the input transform prefetches.
 const PREFETCH_TILES: usize = 2;
