@@ -178,15 +178,16 @@ pub struct ConvSpec<'a> {
 
 impl Conv {
     /// The layer of `spec`, its weights packed for `isa`, run by the fastest kernel for its shape:
-    /// 3×3×3 and 2D 3×3 stride-1 layers of at least [`Conv::WINOGRAD_MIN_CHANNELS`] input and
-    /// output channels by [`Winograd3d`] (equal within 1e-5 of the output's scale), the rest by the
-    /// direct kernel.
+    /// 3×3×3 stride-1 layers of at least [`Conv::WINOGRAD_MIN_CHANNELS`] input and output
+    /// channels by [`Winograd3d`] (equal within 1e-5 of the output's scale), 2D 3×3 ones too where
+    /// [`Conv::winograd_2d_pays`], the rest by the direct kernel.
     ///
     /// Panics if the weight or bias length disagrees with the shape, or the kernel has more than
     /// 27 taps (the callers build specs from shapes they have checked).
     pub fn new(isa: Isa, spec: ConvSpec) -> Self {
         let mut conv = Self::new_direct(isa, spec);
-        if spec.ci >= Self::WINOGRAD_MIN_CHANNELS && spec.co >= Self::WINOGRAD_MIN_CHANNELS {
+        let wide = spec.ci >= Self::WINOGRAD_MIN_CHANNELS && spec.co >= Self::WINOGRAD_MIN_CHANNELS;
+        if wide && (spec.kernel[0] == 3 || Self::winograd_2d_pays(isa)) {
             // Both kernels must write the one output layout the callers allocate.
             conv.winograd = Winograd3d::new(isa, spec).filter(|w| w.out_cs() == conv.out_cs()).map(Box::new);
         }
@@ -198,6 +199,16 @@ impl Conv {
     /// at 16 → 16, 0.45× at 32 → 32, 0.3× at 64 → 64): its transforms cost per channel, its
     /// savings per channel pair.
     pub const WINOGRAD_MIN_CHANNELS: usize = 16;
+
+    /// Whether a 2D 3×3 layer is faster by Winograd (F(4, 3) × F(4, 3)) than by the direct kernel
+    /// on `isa`: not where the direct kernel has the input-reusing tile (`simd::tile_kw3`, AVX-512),
+    /// which does the feature towers' 32 → 32 convolutions on 84×260 in 1.2 ms against 1.35–1.7 ms
+    /// by Winograd; on AVX2 Winograd's 1.9 ms beat the direct 2.3 ms (an AMD EPYC, the tiny
+    /// tower's layers in `stereodnn bench`). A 3D layer does 3× the taps per transform and
+    /// Winograd wins on both.
+    pub fn winograd_2d_pays(isa: Isa) -> bool {
+        !isa.prefers_kw3_blocks()
+    }
 
     /// The layer of `spec` by the direct kernel only (for comparisons; [`Conv::new`] picks).
     ///
@@ -1093,7 +1104,12 @@ mod tests {
 
     #[test]
     fn new_runs_winograd_on_wide_3x3x3_stride_1_layers_only() {
-        let isa = Isa::detect();
+        for isa in Isa::available() {
+            new_picks_for(isa);
+        }
+    }
+
+    fn new_picks_for(isa: Isa) {
         let pick = |ci: usize, co: usize, k: [usize; 3], s: usize| {
             let (wt, b) = (vec![0.5; co * ci * k.iter().product::<usize>()], vec![0.0; co]);
             let spec = ConvSpec {
@@ -1115,7 +1131,8 @@ mod tests {
         assert_eq!(pick(16, 16, [3, 3, 3], 1), "winograd");
         assert_eq!(pick(8, 32, [3, 3, 3], 1), "direct");
         assert_eq!(pick(32, 32, [3, 3, 3], 2), "direct");
-        assert_eq!(pick(32, 32, [1, 3, 3], 1), "winograd");
+        let two_d = if Conv::winograd_2d_pays(isa) { "winograd" } else { "direct" };
+        assert_eq!(pick(32, 32, [1, 3, 3], 1), two_d, "{isa:?}");
         assert_eq!(pick(32, 32, [1, 5, 5], 1), "direct");
     }
 

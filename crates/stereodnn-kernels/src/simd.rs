@@ -627,8 +627,12 @@ unsafe fn row_generic<S: Simd, const MR: usize, const NV: usize, const RS: usize
     unsafe {
         let nr = NV * S::LANES;
         let per_block = job.taps.len() * job.k * nr;
-        let mut tmp = [0.0f32; 24 * 32];
-        debug_assert!(MR * nr <= tmp.len());
+        // Uninitialised: a zeroed 3 KB array costs a memset per call, and the Winograd GEMMs make
+        // one call per transform point and block. A tile writes all its `MR · nr` floats before
+        // any is read.
+        let mut tmp = std::mem::MaybeUninit::<[f32; 24 * 32]>::uninit();
+        let tmp = tmp.as_mut_ptr() as *mut f32;
+        debug_assert!(MR * nr <= 24 * 32);
         for b in 0..job.blocks {
             let w = job.w.add(b * per_block);
             let bias = job.bias.add(b * nr);
@@ -648,14 +652,14 @@ unsafe fn row_generic<S: Simd, const MR: usize, const NV: usize, const RS: usize
                     }
                 } else {
                     // A partial tile goes through a full-size buffer, then its `m` rows are copied.
-                    let t = Tile { c: tmp.as_mut_ptr(), c_rs: nr, ..t };
+                    let t = Tile { c: tmp, c_rs: nr, ..t };
                     if kw3 {
                         tile_kw3::<S, MR, RS>(t);
                     } else {
                         tile::<S, MR, NV, RS>(t);
                     }
                     for r in 0..m {
-                        std::ptr::copy_nonoverlapping(tmp.as_ptr().add(r * nr), c.add(r * job.c_rs), nr);
+                        std::ptr::copy_nonoverlapping(tmp.add(r * nr), c.add(r * job.c_rs), nr);
                     }
                 }
                 x0 += MR;

@@ -580,15 +580,17 @@ impl TileInput<'_> {
             // After Bᵀ along z and y: [ξz][ξy][x], `l` floats each.
             let b = &mut tile[..POINTS * l];
             for x in 0..TY {
-                // One column: [z][y], zeros past the padding.
+                // One column: [z][y], zeros past the padding. Every element is assigned in the
+                // loop, so the compiler drops the array's zeroing (else a memset per column).
                 let mut col = [zero; TY * TY];
-                if x < nx {
-                    for (zy, r) in rows.iter().enumerate() {
-                        if let Some(off) = r {
+                for (zy, r) in rows.iter().enumerate() {
+                    col[zy] = match r {
+                        Some(off) if x < nx => {
                             let o = off + x * cs + c0;
-                            col[zy] = S::load(self.data[o..o + l].as_ptr());
+                            S::load(self.data[o..o + l].as_ptr())
                         }
-                    }
+                        _ => zero,
+                    };
                 }
                 for y in 0..TY {
                     if self.tz_n == TZ {
@@ -694,10 +696,16 @@ impl TileOutput<'_> {
             for x in 0..nx {
                 // Aᵀ along y: [ξz][y].
                 let mut r = [zero; TY * MY];
-                for z in 0..self.tz_n {
-                    let y = at4::<S>(std::array::from_fn(|k| {
-                        S::load(b[((z * TY + k) * MY + x) * l..][..l].as_ptr())
-                    }));
+                for z in 0..TY {
+                    // The planes past `tz_n` are never read; assigning them too lets the
+                    // compiler drop the array's zeroing.
+                    let y = if z < self.tz_n {
+                        at4::<S>(std::array::from_fn(|k| {
+                            S::load(b[((z * TY + k) * MY + x) * l..][..l].as_ptr())
+                        }))
+                    } else {
+                        [zero; MY]
+                    };
                     r[z * MY..z * MY + MY].copy_from_slice(&y);
                 }
                 for y in 0..MY {
