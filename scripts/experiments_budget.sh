@@ -47,10 +47,12 @@ mkdir -p "$OUT" "$DATA"
 
 log() { echo "$(date -u +%Y-%m-%dT%H:%M:%SZ) $*" | tee -a "$OUT/budget.log" >&2; }
 
-# What is worth keeping of an experiment's output folder (no weights, no checkpoints, no logs).
+# What is worth keeping of an experiment's output folder (no weights, no checkpoints, no logs; the
+# first seed's predictions of the shown pair, from which the top-down picture is drawn).
 kept_files() { # dir
     (cd "$1" && find . -type f \( -name result.json -o -name experiment.json -o -name results.json \
-        -o -name table.md -o -name chart.png -o -name topdown.png \) -not -path '*/checkpoints/*' | sort)
+        -o -name table.md -o -name chart.png -o -name topdown.png -o -name topdown-prediction.npy \) \
+        -not -path '*/checkpoints/*' | sort)
 }
 keep_sync() { # experiment: $OUT/$1 → $KEEP/$1
     local src="$OUT/$1" dst="$KEEP/$1" f

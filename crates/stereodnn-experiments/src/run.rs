@@ -281,7 +281,16 @@ fn run_arm(
         let bytes = std::fs::read(&result_path).map_err(|e| ExperimentError::write(&result_path, e))?;
         let result: ArmResult = serde_json::from_slice(&bytes)
             .map_err(|e| ExperimentError::Data(format!("{}: {e}", result_path.display())))?;
-        let prediction = shown.map(|s| read_prediction(&prediction_path, s)).transpose()?;
+        // A result restored without its prediction (kept from another machine before predictions
+        // were kept) still counts; the top-down picture leaves that arm out.
+        let prediction = match shown {
+            Some(s) if prediction_path.is_file() => Some(read_prediction(&prediction_path, s)?),
+            Some(_) => {
+                log(&format!("{label}: no {rel}/{ARM_TOPDOWN_FILE}, left out of the top-down picture"));
+                None
+            }
+            None => None,
+        };
         log(&format!("{label}: done by an earlier run ({rel}/{ARM_RESULT_FILE}), not retrained"));
         return Ok(ArmOutcome { result, prediction });
     }

@@ -404,7 +404,7 @@ impl Plan {
     /// per-call buffers.
     fn peak_bytes(&self, net: &Network) -> u64 {
         let io = 2 * 3 * self.height * self.width + 2 * self.height * self.width;
-        ((self.floats(net) + io) * 4 + net.weight_bytes() + transient_bytes()) as u64
+        ((self.floats(net) + io) * 4 + net.weight_bytes() + transient_bytes() + PROCESS_BYTES) as u64
     }
 
     fn memory_plan(&self, net: &Network, budget: u64) -> MemoryPlan {
@@ -454,9 +454,15 @@ impl Workspace {
 }
 
 /// The memory budget an [`Engine`] plans for unless told otherwise
-/// ([`Engine::set_memory_budget`]): 1 GB (10⁹ bytes; the peak resident memory of a whole
-/// `stereodnn infer` is the estimate plus about 30 MB).
+/// ([`Engine::set_memory_budget`]): 1 GB (10⁹ bytes), for the peak resident memory of a whole
+/// `stereodnn infer` ([`PROCESS_BYTES`] included in the estimate).
 pub const DEFAULT_MEMORY_BUDGET_BYTES: u64 = 1_000_000_000;
+
+/// What a process running an inference holds beyond the engine's own buffers and weights (the
+/// program, the decoded images, the refinement's maps, thread stacks), counted in every estimate
+/// so that a budget bounds the whole process: `stereodnn infer` measured 33–36 MB above the
+/// estimate without it (640×480 at D = 128 and 740×500 at D = 64, peak RSS by `/usr/bin/time`).
+pub const PROCESS_BYTES: usize = 40_000_000;
 
 /// How an inference runs level 0 (the full-size 3D level), chosen per input size against a
 /// memory budget, and its estimated peak memory.

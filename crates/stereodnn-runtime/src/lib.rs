@@ -57,7 +57,9 @@ mod tests_stream;
 #[cfg(test)]
 pub(crate) mod testutil;
 
-pub use engine::{estimate_peak_bytes, plan_memory, Engine, MemoryPlan, View, DEFAULT_MEMORY_BUDGET_BYTES};
+pub use engine::{
+    estimate_peak_bytes, plan_memory, Engine, MemoryPlan, View, DEFAULT_MEMORY_BUDGET_BYTES, PROCESS_BYTES,
+};
 pub use error::RuntimeError;
 pub use net::{Network, Preset, Readout};
 pub use stereodnn_kernels::{Isa, Volume};

@@ -390,8 +390,11 @@ fn bad_inputs_are_reported_and_memory_is_estimated() {
     engine.prepare(13, 21).unwrap();
     let est = estimate_peak_bytes(Preset::Tiny, 8, 13, 21).unwrap();
     let ws = engine.workspace_bytes() as u64;
-    // Beyond the workspace: the packed weights, the kernels' per-call buffers and the images.
-    let extra = (engine.network().weight_bytes() + crate::engine::transient_bytes()) as u64;
+    // Beyond the workspace: the packed weights, the kernels' per-call buffers, the images and the
+    // rest of the process.
+    let extra = (engine.network().weight_bytes() + crate::engine::transient_bytes()) as u64
+        + crate::engine::PROCESS_BYTES as u64;
+    assert!(est >= ws + crate::engine::PROCESS_BYTES as u64, "the process allowance is counted");
     assert!(ws > 0 && ws <= est && est < ws + extra + (1 << 20), "workspace {ws} vs estimate {est}");
     // The paper's largest row stays within a few GB.
     let big = estimate_peak_bytes(Preset::Baseline, 136, 321, 1025).unwrap();
