@@ -229,41 +229,56 @@ impl Simd for Portable {
     }
     #[inline(always)]
     unsafe fn fmadd(a: F8, b: F8, c: F8) -> F8 {
-        F8(std::array::from_fn(|i| c.0[i] + a.0[i] * b.0[i]))
+        // SAFETY: the scalar lane needs no instruction set.
+        unsafe { F8(std::array::from_fn(|i| Scalar::fmadd(a.0[i], b.0[i], c.0[i]))) }
     }
     #[inline(always)]
     unsafe fn add(a: F8, b: F8) -> F8 {
-        F8(std::array::from_fn(|i| a.0[i] + b.0[i]))
+        // SAFETY: the scalar lane needs no instruction set.
+        unsafe { lanes2(a, b, |x, y| Scalar::add(x, y)) }
     }
     #[inline(always)]
     unsafe fn sub(a: F8, b: F8) -> F8 {
-        F8(std::array::from_fn(|i| a.0[i] - b.0[i]))
+        // SAFETY: the scalar lane needs no instruction set.
+        unsafe { lanes2(a, b, |x, y| Scalar::sub(x, y)) }
     }
     #[inline(always)]
     unsafe fn mul(a: F8, b: F8) -> F8 {
-        F8(std::array::from_fn(|i| a.0[i] * b.0[i]))
+        // SAFETY: the scalar lane needs no instruction set.
+        unsafe { lanes2(a, b, |x, y| Scalar::mul(x, y)) }
     }
     #[inline(always)]
     unsafe fn min(a: F8, b: F8) -> F8 {
-        F8(std::array::from_fn(|i| a.0[i].min(b.0[i])))
+        // SAFETY: the scalar lane needs no instruction set.
+        unsafe { lanes2(a, b, |x, y| Scalar::min(x, y)) }
     }
     #[inline(always)]
     unsafe fn max(a: F8, b: F8) -> F8 {
-        F8(std::array::from_fn(|i| a.0[i].max(b.0[i])))
+        // SAFETY: the scalar lane needs no instruction set.
+        unsafe { lanes2(a, b, |x, y| Scalar::max(x, y)) }
     }
     #[inline(always)]
     unsafe fn floor(a: F8) -> F8 {
-        F8(std::array::from_fn(|i| a.0[i].floor()))
+        // SAFETY: the scalar lane needs no instruction set.
+        unsafe { F8(a.0.map(|x| Scalar::floor(x))) }
     }
     #[inline(always)]
     unsafe fn pow2i(n: F8) -> F8 {
         // SAFETY: the scalar lane needs no instruction set.
-        F8(std::array::from_fn(|i| unsafe { Scalar::pow2i(n.0[i]) }))
+        unsafe { F8(n.0.map(|x| Scalar::pow2i(x))) }
     }
     #[inline(always)]
     unsafe fn select_pos(c: F8, a: F8, b: F8) -> F8 {
-        F8(std::array::from_fn(|i| if c.0[i] > 0.0 { a.0[i] } else { b.0[i] }))
+        // SAFETY: the scalar lane needs no instruction set.
+        unsafe { F8(std::array::from_fn(|i| Scalar::select_pos(c.0[i], a.0[i], b.0[i]))) }
     }
+}
+
+/// `f` lane by lane: the portable vector is eight [`Scalar`] lanes, so each operation is written
+/// once, in `Scalar`.
+#[inline(always)]
+fn lanes2(a: F8, b: F8, f: impl Fn(f32, f32) -> f32) -> F8 {
+    F8(std::array::from_fn(|i| f(a.0[i], b.0[i])))
 }
 
 /// One lane: the scalar form of the vector code, for channel counts off the vector width.
