@@ -751,15 +751,17 @@ thread_local! {
 /// The upsampler: transposed 3D convolution `ci → 1` (stride 2, padding 1, output padding 1) written
 /// straight into a strided single-channel target, cropped to `(d, h, w)` outputs.
 ///
-/// With one output channel a direct kernel would waste the vector width, so it is done as a GEMM with
-/// the 27 taps as output channels, `P[position][tap] = Σ_ci in[position][ci] · w[ci][tap]`, over a few
-/// input planes at a time, followed by a gather `out[2j + p] = Σ_taps P[j + offset][tap]` (+ bias).
+/// With one output channel, vectors run along x: each input row is copied channel-major once
+/// (`t[c][x]`), and each output row is the sum over its parity class's taps, `out[2j] = Σ w·t[j]`,
+/// `out[2j + 1] = Σ (w·t[j] + w'·t[j + 1])` (`simd::upsample_row`).
 #[derive(Clone, Debug)]
 pub struct Upsampler {
     pub(crate) name: String,
+    pub(crate) isa: Isa,
     pub(crate) ci: usize,
     pub(crate) bias: f32,
-    pub(crate) packed: Packed,
+    /// `[kd][ky][kx][ci]`.
+    pub(crate) taps: Vec<f32>,
 }
 
 /// Where the upsampler writes output `(d, y, x)`: `base + d·sd + y·sy + x·sx`.
@@ -780,9 +782,8 @@ impl Upsampler {
     pub fn new(isa: Isa, name: &str, ci: usize, weight: &[f32], bias: &[f32]) -> Self {
         assert_eq!(weight.len(), ci * 27, "{name}: weight length");
         assert_eq!(bias.len(), 1, "{name}: bias length");
-        let zero = [0.0f32; 27];
-        let packed = Packed::new(isa, isa.tile_for(27).1, 1, ci, 27, &zero, |_, i, t| weight[i * 27 + t]);
-        Upsampler { name: name.to_string(), ci, bias: bias[0], packed }
+        let taps = (0..27 * ci).map(|i| weight[(i % ci) * 27 + i / ci]).collect();
+        Upsampler { name: name.to_string(), isa, ci, bias: bias[0], taps }
     }
 
     /// Multiply-accumulates (dense transposed convolution) for an input grid.
@@ -790,12 +791,12 @@ impl Upsampler {
         (d * h * w * self.ci * 27) as u64
     }
 
-    /// Bytes of the packed weights.
+    /// Bytes of the weights.
     pub fn weight_bytes(&self) -> usize {
-        self.packed.bytes()
+        self.taps.len() * 4
     }
 
-    /// Scratch for an input grid `d × h × w`: four rolling P rows per input plane.
+    /// Scratch for an input grid `d × h × w`: four rolling channel-major rows per input plane.
     pub fn alloc_scratch(&self, d: usize, h: usize, w: usize) -> Volume {
         Volume::zeros(self.scratch_shape(d, h, w))
     }
@@ -805,9 +806,10 @@ impl Upsampler {
         self.scratch_shape(d, h, w).stored_len()
     }
 
-    /// Shape of [`Upsampler::alloc_scratch`]'s volume.
+    /// Shape of [`Upsampler::alloc_scratch`]'s volume: `4·d` rows of `ci` channel rows of
+    /// [`row_stride`] floats (a flat buffer; the shape only sizes it).
     pub fn scratch_shape(&self, d: usize, _h: usize, w: usize) -> VolumeShape {
-        VolumeShape { d: 1, h: 4 * d, w, c: 27, cs: self.packed.co_pad, pad_d: 0, pad_hw: 1 }
+        VolumeShape { d: 1, h: 4 * d * self.ci, w: row_stride(w), c: 1, cs: 1, pad_d: 0, pad_hw: 0 }
     }
 
     /// Compute outputs `(od, oy, ox)` for `od < crop.0, oy < crop.1, ox < crop.2` (each ≤ 2× input)
@@ -831,11 +833,11 @@ impl Upsampler {
     /// volume's end (zeros). Crop, target and `dst` are those of the whole volume's
     /// [`Upsampler::forward`], whose outputs these are, bit for bit.
     ///
-    /// One task per input plane `jd` and band of rows sweeps the rows `jy`, keeping the P rows of
-    /// planes `jd`, `jd + 1` at rows `jy`, `jy + 1` (four rows, in L2) and emitting the output
-    /// rows `2jy`, `2jy + 1` of both planes. A band starts by computing its first two P rows
-    /// itself; there are as many bands as the scratch's rows allow (four per task) and as make a
-    /// few tasks per thread, one when the planes alone do.
+    /// One task per group of up to four input planes `jd` and band of rows sweeps the rows `jy`,
+    /// keeping the channel-major copies of its planes and the next at rows `jy`, `jy + 1` (in L2)
+    /// and emitting the output rows `2jy`, `2jy + 1` of planes `2jd`, `2jd + 1`. A band starts by
+    /// copying its first two rows itself; there are as many bands as the scratch allows and as
+    /// make a few tasks per thread.
     pub fn forward_planes(
         &self,
         input: &Volume,
@@ -856,27 +858,30 @@ impl Upsampler {
         // The slab's planes that are read (the last one only if inside the volume).
         let (lo, hi) =
             (jds.start as isize - first as isize, jds.end.min(total.max(1) - 1) as isize - first as isize);
-        if input.c != self.ci
+        let (ih, iw, ci) = (input.h, input.w, self.ci);
+        let rs = row_stride(iw);
+        let slot_floats = ci * rs;
+        if input.c != ci
             || cd == 0
             || ch == 0
             || cw == 0
             || cd > 2 * total
-            || ch > 2 * input.h
-            || cw > 2 * input.w
+            || ch > 2 * ih
+            || cw > 2 * iw
             || lo < -(input.pad_d as isize)
             || hi >= (input.d + input.pad_d) as isize
-            || scratch.w != input.w
-            || scratch.h < 4 * n_jd
-            || scratch.cs != self.packed.co_pad
-            || scratch.pad_hw < 1
+            || scratch.w != rs
+            || scratch.data.len() < 4 * n_jd * slot_floats
         {
             return Err(KernelError::Shape {
                 what: format!("{}: input/crop", self.name),
                 expected: format!(
-                    "input c={}, crop within 2x input, planes {:?} read from the slab at {first}",
-                    self.ci, planes.jd
+                    "input c={ci}, crop within 2x input, planes {:?} read from the slab at {first}, \
+                     scratch of {} rows of {rs}",
+                    planes.jd,
+                    4 * n_jd * ci
                 ),
-                got: format!("input {:?}, crop {:?}", input.dims(), crop),
+                got: format!("input {:?}, crop {:?}, scratch {:?}", input.dims(), crop, scratch.dims()),
             });
         }
         let od_end = (2 * jds.end).min(cd);
@@ -888,98 +893,113 @@ impl Upsampler {
                 got: format!("{}", target.len()),
             });
         }
-        let p = &self.packed;
-        let pcs = p.co_pad;
-        let mr = p.isa.tile_for(27).0;
-        let last = input.offset(hi, input.h as isize - 1, 0) + round_up(input.w, mr) * input.cs;
-        assert!(last <= input.data.len(), "{}: tile reads past the input", self.name);
-        let (ih, iw) = (input.h, input.w);
+        let last = input.offset(hi, ih as isize - 1, 0) + iw * input.cs;
+        assert!(last <= input.data.len(), "{}: reads past the input", self.name);
         // Row pairs `jy`, split in bands.
+        // Tasks: groups of up to four planes `jd` × bands of row pairs `jy`. A task keeps the
+        // channel-major rows `jy`, `jy + 1` of its planes and the next one (each input row is
+        // copied by one group, and again by the group before at its last plane).
         let pairs = ch.div_ceil(2);
-        let max_bands = (scratch.h / 4 / n_jd).min(pairs);
-        let bands = (4 * rayon::current_num_threads()).div_ceil(n_jd).clamp(1, max_bands);
+        let group = n_jd.min(4);
+        let groups = n_jd.div_ceil(group);
+        let task_slots = 2 * (group + 1);
+        let max_bands = (scratch.data.len() / slot_floats / task_slots / groups).min(pairs);
+        if max_bands == 0 {
+            return Err(KernelError::Shape {
+                what: format!("{}: scratch", self.name),
+                expected: format!("at least {} floats", task_slots * groups * slot_floats),
+                got: format!("{}", scratch.data.len()),
+            });
+        }
+        let bands = (4 * rayon::current_num_threads()).div_ceil(groups).clamp(1, max_bands);
         let per_band = pairs.div_ceil(bands);
         let target_ptr = SyncPtr(target.as_mut_ptr());
-        let sg = scratch.geom();
         let s_ptr = SyncPtr(scratch.data.as_mut_ptr());
-        let s_len = scratch.data.len();
         let in_ptr = input.data.as_ptr() as usize;
-        let taps = [0isize];
-        let isa = p.isa;
-        let bias = self.bias;
-        let row_floats = (iw + 2) * pcs;
-        (0..n_jd * bands).into_par_iter().for_each(|task| {
-            let (jd, band) = (jds.start + task / bands, task % bands);
+        let (isa, bias, cs, taps) = (self.isa, self.bias, input.cs, self.taps.as_ptr() as usize);
+        (0..groups * bands).into_par_iter().for_each(|task| {
+            let (g, band) = (task / bands, task % bands);
+            let jd0 = jds.start + g * group;
+            let jd1 = (jd0 + group).min(jds.end);
             let (jy0, jy1) = (band * per_band, ((band + 1) * per_band).min(pairs));
             if jy0 >= jy1 {
                 return;
             }
-            // Slot (pd, parity of jy) → scratch row 4·task + 2·pd + parity.
-            let slot = |pd: usize, jy: usize| sg.offset(0, (4 * task + 2 * pd + (jy & 1)) as isize, 0);
-            let compute = |pd: usize, jy: usize| {
-                let o = slot(pd, jy);
-                if jd + pd >= total || jy >= ih {
-                    // SAFETY: the slot row (with its padding) belongs to this task.
-                    unsafe { std::ptr::write_bytes(s_ptr.get().add(o - pcs), 0, row_floats) };
+            // Slot (plane jd0 + q, parity of jy) → this task's channel-major row.
+            let slot = |q: usize, jy: usize| (task * task_slots + 2 * q + (jy & 1)) * slot_floats;
+            let copy = |q: usize, jy: usize| {
+                // SAFETY: the slot (`slot_floats` from `slot(q, jy)`, q ≤ group, inside the scratch:
+                // `max_bands` above) belongs to this task.
+                let t = unsafe { std::slice::from_raw_parts_mut(s_ptr.get().add(slot(q, jy)), slot_floats) };
+                let pd = jd0 + q;
+                if pd >= total || jy >= ih {
+                    t.fill(0.0);
                     return;
                 }
-                let plane = (jd + pd) as isize - first as isize;
-                let job = RowJob {
-                    a: (in_ptr as *const f32).wrapping_add(input.offset(plane, jy as isize, 0)),
-                    a_rs: input.cs,
-                    taps: &taps,
-                    k: self.ci,
-                    w: p.data.as_ptr(),
-                    bias: p.bias.as_ptr(),
-                    blocks: p.blocks(),
-                    c: s_ptr.get().wrapping_add(o),
-                    c_rs: pcs,
-                    n: iw,
-                    kw3: false,
-                };
-                // SAFETY: reads checked above, writes go to this task's slot row.
-                unsafe { simd::run_row(isa, p.nr, &job) };
+                let plane = pd as isize - first as isize;
+                let src = (in_ptr as *const f32).wrapping_add(input.offset(plane, jy as isize, 0));
+                // SAFETY: positions x < iw of row jy of a plane inside the slab (checked above,
+                // `last`), channels c < ci ≤ cs, into this task's slot of ci rows of rs ≥ iw.
+                unsafe { simd::transpose_rows(isa, src, cs, ci, iw, t.as_mut_ptr(), rs) };
+                for tc in t.chunks_exact_mut(rs) {
+                    tc[iw..].fill(0.0);
+                }
             };
-            for pd in 0..2 {
-                compute(pd, jy0);
-                compute(pd, jy0 + 1);
+            let n_planes = jd1 - jd0 + 1;
+            for q in 0..n_planes {
+                copy(q, jy0);
+                copy(q, jy0 + 1);
             }
             for jy in jy0..jy1 {
                 if jy > jy0 {
-                    for pd in 0..2 {
-                        compute(pd, jy + 1);
+                    for q in 0..n_planes {
+                        copy(q, jy + 1);
                     }
                 }
-                for pd in 0..2 {
-                    let od = 2 * jd + pd;
-                    if od >= cd {
-                        continue;
-                    }
-                    for py in 0..2 {
-                        let oy = 2 * jy + py;
-                        if oy >= ch {
+                for jd in jd0..jd1 {
+                    for pd in 0..2 {
+                        let od = 2 * jd + pd;
+                        if od >= cd {
                             continue;
                         }
-                        let mut srcs = [(0usize, 0usize); 4];
-                        let mut n = 0;
-                        for &(kd, offd) in parity_taps(pd) {
-                            for &(ky, offy) in parity_taps(py) {
-                                srcs[n] = (slot(offd as usize, jy + offy as usize), (kd * 3 + ky) * 3);
-                                n += 1;
+                        for py in 0..2 {
+                            let oy = 2 * jy + py;
+                            if oy >= ch {
+                                continue;
                             }
+                            let mut srcs = [(std::ptr::null::<f32>(), std::ptr::null::<f32>()); 4];
+                            let mut n = 0;
+                            for &(kd, offd) in parity_taps(pd) {
+                                for &(ky, offy) in parity_taps(py) {
+                                    let q = jd - jd0 + offd as usize;
+                                    let t =
+                                        s_ptr.get().wrapping_add(slot(q, jy + offy as usize)) as *const f32;
+                                    let w = (taps as *const f32).wrapping_add((kd * 3 + ky) * 3 * ci);
+                                    srcs[n] = (t, w);
+                                    n += 1;
+                                }
+                            }
+                            let row = target_ptr.get().wrapping_add(dst.base + od * dst.sd + oy * dst.sy);
+                            let job =
+                                simd::UpsampleRow { srcs: &srcs[..n], ci, rs, cw, bias, row, sx: dst.sx };
+                            // SAFETY: output rows (od, oy) belong to this task (od ∈ {2jd, 2jd+1} of
+                            // its planes, oy in its band); indices were checked against `max_index`;
+                            // each source is one of this task's slots (`ci` rows of `rs > cw / 2`
+                            // floats), each `w` three taps.
+                            unsafe { simd::upsample_row(isa, &job) };
                         }
-                        let row = target_ptr.get().wrapping_add(dst.base + od * dst.sd + oy * dst.sy);
-                        let p_rows = PRows { ptr: s_ptr.get(), len: s_len, pcs };
-                        // SAFETY: output rows (od, oy) belong to this task (od ∈ {2jd, 2jd+1}, oy in
-                        // its band); indices were checked against `max_index`; slot reads stay
-                        // inside the scratch.
-                        unsafe { gather_row(p_rows, &srcs[..n], cw, bias, (row, dst.sx)) };
                     }
                 }
             }
         });
         Ok(())
     }
+}
+
+/// Floats per channel row of the upsampler's scratch for inputs `w` wide: room for `t[w] = 0`
+/// (read by the last odd output) and whole vectors.
+fn row_stride(w: usize) -> usize {
+    round_up(w + 1, 16)
 }
 
 /// Which planes an [`Upsampler::forward_planes`] call reads and computes.
@@ -991,56 +1011,6 @@ pub struct UpsamplerPlanes {
     pub total: usize,
     /// The input planes whose outputs are computed (of the whole volume).
     pub jd: std::ops::Range<usize>,
-}
-
-/// The upsampler's scratch of P rows: `len` floats from `ptr`, `pcs` floats per position.
-#[derive(Clone, Copy)]
-struct PRows {
-    ptr: *const f32,
-    len: usize,
-    pcs: usize,
-}
-
-/// One output row of the upsampler from P rows `srcs` = (row offset, first tap of the (kd, ky) pair).
-///
-/// # Safety
-/// `row + ox·sx` for `ox < cw` must be writable by the caller alone; every source row must hold
-/// `cw / 2 + 1` positions of `pcs` floats inside the scratch `p_rows`.
-#[inline(always)]
-unsafe fn gather_row(
-    p_rows: PRows,
-    srcs: &[(usize, usize)],
-    cw: usize,
-    bias: f32,
-    (row, sx): (*mut f32, usize),
-) {
-    // SAFETY: the caller's contract above: every source row read and output position written is
-    // inside its buffer, and the output row is this caller's alone.
-    unsafe {
-        let PRows { ptr: s, len: s_len, pcs } = p_rows;
-        let half = cw / 2;
-        debug_assert!(srcs.iter().all(|&(o, t)| o + (half + 1) * pcs + t + 2 <= s_len));
-        let _ = s_len;
-        for jx in 0..half {
-            let mut even = bias;
-            let mut odd = bias;
-            for &(o, t) in srcs {
-                let here = s.add(o + jx * pcs + t);
-                even += *here.add(1);
-                odd += *here.add(2) + *here.add(pcs);
-            }
-            *row.add(2 * jx * sx) = even;
-            *row.add((2 * jx + 1) * sx) = odd;
-        }
-        if cw % 2 == 1 {
-            let jx = half;
-            let mut even = bias;
-            for &(o, t) in srcs {
-                even += *s.add(o + jx * pcs + t + 1);
-            }
-            *row.add(2 * jx * sx) = even;
-        }
-    }
 }
 
 #[cfg(test)]
@@ -1210,6 +1180,11 @@ mod tests {
                 (8, 5, 2, 3, (9, 3, 5)),
                 (16, 2, 3, 37, (4, 6, 74)),
                 (32, 3, 2, 40, (5, 3, 79)),
+                // Wide enough for the blocks of four vectors, with a vector and a scalar tail.
+                (8, 2, 2, 150, (3, 4, 299)),
+                (16, 2, 3, 144, (4, 6, 288)),
+                // Channels in no whole block of eight (the scalar copy).
+                (5, 2, 2, 21, (4, 4, 41)),
             ] {
                 let x = rand_vec(ci * d * h * w, 21);
                 let wt = rand_vec(ci * 27, 22);
@@ -1218,20 +1193,23 @@ mod tests {
                 let input = Volume::from_planar(&x, (d, h, w, ci), round_up(ci, 16), 1, 1);
                 let mut scratch = up.alloc_scratch(d, h, w);
                 let (cd, ch, cw) = crop;
-                let mut target = vec![f32::NAN; cd * ch * cw];
-                let dst = Strided { base: 0, sd: ch * cw, sy: cw, sx: 1 };
-                up.forward(&input, &mut scratch, crop, &mut target, dst).unwrap();
                 let full = reference::deconv3d(&x, (ci, d, h, w), &wt, 1, &b);
-                let mut err = 0.0f32;
-                for z in 0..cd {
-                    for y in 0..ch {
-                        for xx in 0..cw {
-                            let want = full[(z * 2 * h + y) * 2 * w + xx];
-                            err = err.max((target[(z * ch + y) * cw + xx] - want).abs());
+                // A dense target, and one with the outputs three floats apart (channels-last).
+                for sx in [1, 3] {
+                    let mut target = vec![f32::NAN; cd * ch * cw * sx];
+                    let dst = Strided { base: 0, sd: ch * cw * sx, sy: cw * sx, sx };
+                    up.forward(&input, &mut scratch, crop, &mut target, dst).unwrap();
+                    let mut err = 0.0f32;
+                    for z in 0..cd {
+                        for y in 0..ch {
+                            for xx in 0..cw {
+                                let want = full[(z * 2 * h + y) * 2 * w + xx];
+                                err = err.max((target[((z * ch + y) * cw + xx) * sx] - want).abs());
+                            }
                         }
                     }
+                    assert!(err < 1e-4, "{isa:?} upsampler ci={ci} {d}x{h}x{w} sx={sx}: {err}");
                 }
-                assert!(err < 1e-4, "{isa:?} upsampler ci={ci} {d}x{h}x{w}: {err}");
             }
         }
     }

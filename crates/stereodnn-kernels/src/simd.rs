@@ -166,6 +166,8 @@ pub(crate) trait Simd {
     unsafe fn pow2i(n: Self::V) -> Self::V;
     /// Lane-wise `if c > 0 { a } else { b }`.
     unsafe fn select_pos(c: Self::V, a: Self::V, b: Self::V) -> Self::V;
+    /// Writes `2 · LANES` floats from `p`: `even[0], odd[0], even[1], odd[1], …`.
+    unsafe fn store_interleaved(p: *mut f32, even: Self::V, odd: Self::V);
 }
 
 /// Vector `exp(x)` for `x ≤ 0` (inputs below −87 give ≈ 1e-38 instead of 0), the same arithmetic as
@@ -272,6 +274,15 @@ impl Simd for Portable {
         // SAFETY: the scalar lane needs no instruction set.
         unsafe { F8(std::array::from_fn(|i| Scalar::select_pos(c.0[i], a.0[i], b.0[i]))) }
     }
+    #[inline(always)]
+    unsafe fn store_interleaved(p: *mut f32, even: F8, odd: F8) {
+        // SAFETY: the trait's contract: `p` is valid for writing 16 floats.
+        unsafe {
+            for i in 0..8 {
+                Scalar::store_interleaved(p.add(2 * i), even.0[i], odd.0[i]);
+            }
+        }
+    }
 }
 
 /// `f` lane by lane: the portable vector is eight [`Scalar`] lanes, so each operation is written
@@ -344,6 +355,14 @@ impl Simd for Scalar {
             a
         } else {
             b
+        }
+    }
+    #[inline(always)]
+    unsafe fn store_interleaved(p: *mut f32, even: f32, odd: f32) {
+        // SAFETY: the trait's contract: `p` is valid for writing two floats.
+        unsafe {
+            p.write_unaligned(even);
+            p.add(1).write_unaligned(odd);
         }
     }
 }
@@ -430,6 +449,17 @@ pub(crate) mod x86 {
                 _mm512_mask_blend_ps(m, b, a)
             }
         }
+        #[inline(always)]
+        unsafe fn store_interleaved(p: *mut f32, even: __m512, odd: __m512) {
+            // SAFETY: the trait's contract: the caller runs with AVX-512F enabled and `p` is valid
+            // for writing two vectors.
+            unsafe {
+                let lo = _mm512_setr_epi32(0, 16, 1, 17, 2, 18, 3, 19, 4, 20, 5, 21, 6, 22, 7, 23);
+                let hi = _mm512_setr_epi32(8, 24, 9, 25, 10, 26, 11, 27, 12, 28, 13, 29, 14, 30, 15, 31);
+                _mm512_storeu_ps(p, _mm512_permutex2var_ps(even, lo, odd));
+                _mm512_storeu_ps(p.add(16), _mm512_permutex2var_ps(even, hi, odd));
+            }
+        }
     }
 
     #[derive(Clone, Copy)]
@@ -507,6 +537,18 @@ pub(crate) mod x86 {
             unsafe {
                 let m = _mm256_cmp_ps::<_CMP_GT_OQ>(c, _mm256_setzero_ps());
                 _mm256_blendv_ps(b, a, m)
+            }
+        }
+        #[inline(always)]
+        unsafe fn store_interleaved(p: *mut f32, even: __m256, odd: __m256) {
+            // SAFETY: the trait's contract: the caller runs with AVX2 enabled and `p` is valid for
+            // writing two vectors.
+            unsafe {
+                // Pairs within each 128-bit half: [e0 o0 e1 o1 | e4 o4 e5 o5], [e2 o2 e3 o3 | e6 o6 e7 o7].
+                let lo = _mm256_unpacklo_ps(even, odd);
+                let hi = _mm256_unpackhi_ps(even, odd);
+                _mm256_storeu_ps(p, _mm256_permute2f128_ps::<0x20>(lo, hi));
+                _mm256_storeu_ps(p.add(8), _mm256_permute2f128_ps::<0x31>(lo, hi));
             }
         }
     }
@@ -1042,6 +1084,232 @@ pub(crate) fn add_into(isa: Isa, dst: &mut [f32], src: &[f32]) {
         Level::Avx2 => unsafe { add_avx2(dst, src) },
         // SAFETY: the portable vector needs no instruction set.
         _ => unsafe { add_generic::<Portable>(dst, src) },
+    }
+}
+
+/// One output row of the upsampler (transposed 3×3×3 convolution `ci → 1`, stride 2) from input
+/// rows stored channel-major: for each source `(t, w)` (an input row `t[c·rs + jx]`, `jx ≤ cw / 2`,
+/// and the taps `w[kx·ci + c]` of its `(kd, ky)`),
+/// `out[2jx] = bias + Σ w[1·ci + c]·t[c][jx]` and
+/// `out[2jx + 1] = bias + Σ (w[2·ci + c]·t[c][jx] + w[c]·t[c][jx + 1])`, for `cw` outputs at
+/// `row + ox·sx`.
+///
+/// Vectors run along x, so every lane does useful work with one output channel (the GEMM with the
+/// 27 taps as channels, then a gather, spent more time gathering than multiplying).
+pub(crate) struct UpsampleRow<'a> {
+    pub srcs: &'a [(*const f32, *const f32)],
+    pub ci: usize,
+    pub rs: usize,
+    pub cw: usize,
+    pub bias: f32,
+    pub row: *mut f32,
+    pub sx: usize,
+}
+
+/// Outputs `2jx … 2(jx + LANES) − 1` of a row at `row + ox·sx` from their even and odd halves.
+///
+/// # Safety
+/// `S` enabled; those outputs writable.
+#[inline(always)]
+unsafe fn put_pairs<S: Simd>(row: *mut f32, sx: usize, jx: usize, even: S::V, odd: S::V) {
+    // SAFETY: the caller's contract.
+    unsafe {
+        if sx == 1 {
+            S::store_interleaved(row.add(2 * jx), even, odd);
+        } else {
+            let mut buf = [0.0f32; 32];
+            S::store(buf.as_mut_ptr(), even);
+            S::store(buf.as_mut_ptr().add(16), odd);
+            for i in 0..S::LANES {
+                *row.add(2 * (jx + i) * sx) = buf[i];
+                *row.add((2 * (jx + i) + 1) * sx) = buf[16 + i];
+            }
+        }
+    }
+}
+
+#[inline(always)]
+unsafe fn upsample_row_generic<S: Simd>(job: &UpsampleRow) {
+    const BLOCK: usize = 4;
+    let UpsampleRow { srcs, ci, rs, cw, bias, row, sx } = *job;
+    let half = cw / 2;
+    let l = S::LANES;
+    // SAFETY: the caller's contract ([`upsample_row`]): reads `t[c·rs + j]` for `j ≤ half` and
+    // `w[k·ci + c]`, writes `row + ox·sx` for `ox < cw`.
+    unsafe {
+        let mut jx = 0;
+        while jx + BLOCK * l <= half {
+            let mut e = [S::splat(bias); BLOCK];
+            let mut o = [S::splat(bias); BLOCK];
+            for &(t, w) in srcs {
+                for c in 0..ci {
+                    let (w0, w1, w2) =
+                        (S::splat(*w.add(c)), S::splat(*w.add(ci + c)), S::splat(*w.add(2 * ci + c)));
+                    let tr = t.add(c * rs + jx);
+                    for b in 0..BLOCK {
+                        let a = S::load(tr.add(b * l));
+                        let next = S::load(tr.add(b * l + 1));
+                        e[b] = S::fmadd(w1, a, e[b]);
+                        o[b] = S::fmadd(w0, next, S::fmadd(w2, a, o[b]));
+                    }
+                }
+            }
+            for b in 0..BLOCK {
+                put_pairs::<S>(row, sx, jx + b * l, e[b], o[b]);
+            }
+            jx += BLOCK * l;
+        }
+        while jx + l <= half {
+            let (mut e, mut o) = (S::splat(bias), S::splat(bias));
+            for &(t, w) in srcs {
+                for c in 0..ci {
+                    let tr = t.add(c * rs + jx);
+                    let (a, next) = (S::load(tr), S::load(tr.add(1)));
+                    e = S::fmadd(S::splat(*w.add(ci + c)), a, e);
+                    o = S::fmadd(S::splat(*w.add(c)), next, S::fmadd(S::splat(*w.add(2 * ci + c)), a, o));
+                }
+            }
+            put_pairs::<S>(row, sx, jx, e, o);
+            jx += l;
+        }
+        for jx in jx..cw.div_ceil(2) {
+            let (mut e, mut o) = (bias, bias);
+            for &(t, w) in srcs {
+                for c in 0..ci {
+                    let a = *t.add(c * rs + jx);
+                    e += *w.add(ci + c) * a;
+                    if 2 * jx + 1 < cw {
+                        o += *w.add(2 * ci + c) * a + *w.add(c) * *t.add(c * rs + jx + 1);
+                    }
+                }
+            }
+            *row.add(2 * jx * sx) = e;
+            if 2 * jx + 1 < cw {
+                *row.add((2 * jx + 1) * sx) = o;
+            }
+        }
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f,fma")]
+unsafe fn upsample_row_avx512(job: &UpsampleRow) {
+    // SAFETY: AVX-512F and FMA are enabled in this function; the rest is the caller's contract.
+    unsafe { upsample_row_generic::<x86::Avx512>(job) }
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn upsample_row_avx2(job: &UpsampleRow) {
+    // SAFETY: AVX2 and FMA are enabled in this function; the rest is the caller's contract.
+    unsafe { upsample_row_generic::<x86::Avx2>(job) }
+}
+
+/// [`UpsampleRow`] with the kernels of `isa`.
+///
+/// # Safety
+/// Every source row `t` is readable for `c·rs + j`, `c < ci`, `j ≤ cw / 2` (and `rs > cw / 2`);
+/// every `w` for `3·ci` floats; `row + ox·sx` for `ox < cw` is writable by this caller alone.
+pub(crate) unsafe fn upsample_row(isa: Isa, job: &UpsampleRow) {
+    debug_assert!(job.rs > job.cw / 2);
+    match isa.0 {
+        // SAFETY: `isa` is a detected token: this CPU has AVX-512F and FMA; the rest is the caller's.
+        #[cfg(target_arch = "x86_64")]
+        Level::Avx512 => unsafe { upsample_row_avx512(job) },
+        // SAFETY: `isa` is a detected token: this CPU has AVX2 and FMA; the rest is the caller's.
+        #[cfg(target_arch = "x86_64")]
+        Level::Avx2 => unsafe { upsample_row_avx2(job) },
+        // SAFETY: the portable vector needs no instruction set; the rest is the caller's.
+        _ => unsafe { upsample_row_generic::<Portable>(job) },
+    }
+}
+
+/// `dst[c·rs + x] = src[x·cs + c]` for `x < n`, `c < ci`: channels-last positions to channel-major
+/// rows (the upsampler's input rows).
+///
+/// # Safety
+/// `src` readable for `(n − 1)·cs + ci` floats, `dst` writable for `(ci − 1)·rs + n`, not overlapping.
+pub(crate) unsafe fn transpose_rows(
+    isa: Isa,
+    src: *const f32,
+    cs: usize,
+    ci: usize,
+    n: usize,
+    dst: *mut f32,
+    rs: usize,
+) {
+    // SAFETY: the caller's contract, passed on.
+    unsafe {
+        #[cfg(target_arch = "x86_64")]
+        if isa.0 >= Level::Avx2 && ci.is_multiple_of(8) {
+            transpose_rows_avx2(src, cs, ci, n, dst, rs);
+            return;
+        }
+        let _ = isa;
+        transpose_scalar(src, cs, (0, ci), (0, n), dst, rs);
+    }
+}
+
+/// The scalar [`transpose_rows`] of channels `c.0..c.1` and positions `x.0..x.1`.
+///
+/// # Safety
+/// As [`transpose_rows`] for those channels and positions.
+#[inline(always)]
+unsafe fn transpose_scalar(
+    src: *const f32,
+    cs: usize,
+    c: (usize, usize),
+    x: (usize, usize),
+    dst: *mut f32,
+    rs: usize,
+) {
+    // SAFETY: the caller's contract.
+    unsafe {
+        for xi in x.0..x.1 {
+            for ch in c.0..c.1 {
+                *dst.add(ch * rs + xi) = *src.add(xi * cs + ch);
+            }
+        }
+    }
+}
+
+/// [`transpose_rows`] in 8 × 8 blocks (`ci` a multiple of 8), the positions past the last whole
+/// block one by one.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn transpose_rows_avx2(src: *const f32, cs: usize, ci: usize, n: usize, dst: *mut f32, rs: usize) {
+    use std::arch::x86_64::*;
+    // SAFETY: AVX2 is enabled here; every load is 8 channels of a position x < n (c + 8 ≤ ci),
+    // every store 8 positions x0..x0 + 8 ≤ n of a channel row: the caller's contract.
+    unsafe {
+        let body = n - n % 8;
+        for x0 in (0..body).step_by(8) {
+            for c0 in (0..ci).step_by(8) {
+                let r = |i: usize| _mm256_loadu_ps(src.add((x0 + i) * cs + c0));
+                let (t0, t1) = (_mm256_unpacklo_ps(r(0), r(1)), _mm256_unpackhi_ps(r(0), r(1)));
+                let (t2, t3) = (_mm256_unpacklo_ps(r(2), r(3)), _mm256_unpackhi_ps(r(2), r(3)));
+                let (t4, t5) = (_mm256_unpacklo_ps(r(4), r(5)), _mm256_unpackhi_ps(r(4), r(5)));
+                let (t6, t7) = (_mm256_unpacklo_ps(r(6), r(7)), _mm256_unpackhi_ps(r(6), r(7)));
+                let u0 = _mm256_shuffle_ps::<0x44>(t0, t2);
+                let u1 = _mm256_shuffle_ps::<0xEE>(t0, t2);
+                let u2 = _mm256_shuffle_ps::<0x44>(t1, t3);
+                let u3 = _mm256_shuffle_ps::<0xEE>(t1, t3);
+                let u4 = _mm256_shuffle_ps::<0x44>(t4, t6);
+                let u5 = _mm256_shuffle_ps::<0xEE>(t4, t6);
+                let u6 = _mm256_shuffle_ps::<0x44>(t5, t7);
+                let u7 = _mm256_shuffle_ps::<0xEE>(t5, t7);
+                let d = |j: usize| dst.add((c0 + j) * rs + x0);
+                _mm256_storeu_ps(d(0), _mm256_permute2f128_ps::<0x20>(u0, u4));
+                _mm256_storeu_ps(d(1), _mm256_permute2f128_ps::<0x20>(u1, u5));
+                _mm256_storeu_ps(d(2), _mm256_permute2f128_ps::<0x20>(u2, u6));
+                _mm256_storeu_ps(d(3), _mm256_permute2f128_ps::<0x20>(u3, u7));
+                _mm256_storeu_ps(d(4), _mm256_permute2f128_ps::<0x31>(u0, u4));
+                _mm256_storeu_ps(d(5), _mm256_permute2f128_ps::<0x31>(u1, u5));
+                _mm256_storeu_ps(d(6), _mm256_permute2f128_ps::<0x31>(u2, u6));
+                _mm256_storeu_ps(d(7), _mm256_permute2f128_ps::<0x31>(u3, u7));
+            }
+        }
+        transpose_scalar(src, cs, (0, ci), (body, n), dst, rs);
     }
 }
 
