@@ -895,7 +895,6 @@ impl Upsampler {
         }
         let last = input.offset(hi, ih as isize - 1, 0) + iw * input.cs;
         assert!(last <= input.data.len(), "{}: reads past the input", self.name);
-        // Row pairs `jy`, split in bands.
         // Tasks: groups of up to four planes `jd` × bands of row pairs `jy`. A task keeps the
         // channel-major rows `jy`, `jy + 1` of its planes and the next one (each input row is
         // copied by one group, and again by the group before at its last plane).
