@@ -807,7 +807,7 @@ impl Upsampler {
     }
 
     /// Shape of [`Upsampler::alloc_scratch`]'s volume: `4·d` rows of `ci` channel rows of
-    /// [`row_stride`] floats (a flat buffer; the shape only sizes it).
+    /// `round_up(w + 1, 16)` floats (a flat buffer; the shape only sizes it).
     pub fn scratch_shape(&self, d: usize, _h: usize, w: usize) -> VolumeShape {
         VolumeShape { d: 1, h: 4 * d * self.ci, w: row_stride(w), c: 1, cs: 1, pad_d: 0, pad_hw: 0 }
     }

@@ -18,7 +18,7 @@
 //!   applies and blocked GEMMs elsewhere.
 //! - [`winograd`]: the 3×3×3 and 3×3 stride-1 convolutions by Winograd's minimal filtering,
 //!   F(2, 3) along depth and F(4, 3) in the plane: 6× (3D) and 4× (2D) fewer multiplications.
-//! - [`reference`]: naive, obviously-correct versions (f64 sums) that the tests check each kernel
+//! - [`reference`](mod@reference): naive, obviously-correct versions (f64 sums) that the tests check each kernel
 //!   against, and deterministic test inputs.
 #![deny(missing_docs)]
 

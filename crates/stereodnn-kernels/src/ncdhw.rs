@@ -268,7 +268,7 @@ const WGRAD_GROUPS: usize = 16;
 /// fill its vectors, unequal h/w stride or padding, a fine grid that does not cover the taps).
 ///
 /// Both sides are copied channels-last (the fine side zero-padded), so each tap of each coarse row
-/// is one pass of [`crate::simd::wgrad_rows`] over contiguous positions, with the `[a][b]`
+/// is one pass of the vector kernel `simd::wgrad_rows` over contiguous positions, with the `[a][b]`
 /// accumulators in registers: no im2col patch and no GEMM packing. Rows are cut into a fixed number
 /// of groups summed in a fixed order, so the result does not depend on scheduling.
 pub fn weight_grad(
