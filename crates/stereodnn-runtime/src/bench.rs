@@ -57,8 +57,26 @@ pub fn time_inference(
     warmup: usize,
     repeats: usize,
 ) -> Result<InferenceTiming, RuntimeError> {
+    time_inference_within(engine, left, right, warmup, repeats, 0.0)
+}
+
+/// [`time_inference`] with at least `repeats` timed runs, and more until `budget_s` seconds have
+/// gone by since the first: the median then covers a window of the machine's time as long as
+/// the budget, as ONNX Runtime's column in `stereodnn bench` does (a few runs of a fast row span
+/// a fraction of a second, and on a shared machine such a window can fall in a slow moment).
+pub fn time_inference_within(
+    engine: &mut Engine,
+    left: &ImageRgb,
+    right: &ImageRgb,
+    warmup: usize,
+    repeats: usize,
+    budget_s: f64,
+) -> Result<InferenceTiming, RuntimeError> {
     if repeats == 0 {
         return Err(RuntimeError::BadSize("repeats must be ≥ 1".into()));
+    }
+    if !(budget_s >= 0.0 && budget_s.is_finite()) {
+        return Err(RuntimeError::BadSize(format!("time budget {budget_s} s: want a finite number ≥ 0")));
     }
     let (height, width) = (left.height(), left.width());
     reset_peak_rss();
@@ -66,11 +84,13 @@ pub fn time_inference(
         engine.infer_slice(left, right)?;
     }
     let mut times = Vec::with_capacity(repeats);
-    for _ in 0..repeats {
+    let start = Instant::now();
+    while times.len() < repeats || start.elapsed().as_secs_f64() < budget_s {
         let t = Instant::now();
         engine.infer_slice(left, right)?;
         times.push(t.elapsed().as_secs_f64() * 1e3);
     }
+    let repeats = times.len();
     let peak = peak_rss_bytes();
     times.sort_by(f64::total_cmp);
     let median_ms = if repeats % 2 == 1 {
@@ -151,5 +171,22 @@ mod tests {
         );
         assert!(t.workspace_bytes > 0 && t.workspace_bytes <= t.estimated_peak_bytes);
         assert!(time_random_inference(Preset::Tiny, 8, 16, 24, 0, 0).is_err());
+    }
+
+    #[test]
+    fn a_time_budget_adds_runs_until_it_is_spent() {
+        let mut engine = Engine::new(random_network(Preset::Tiny, 8, 1).unwrap());
+        let (left, right) = (random_image(24, 16, 2).unwrap(), random_image(24, 16, 3).unwrap());
+        let exact = time_inference_within(&mut engine, &left, &right, 1, 2, 0.0).unwrap();
+        assert_eq!(exact.repeats, 2, "no budget: exactly the runs asked for");
+        let start = Instant::now();
+        let t = time_inference_within(&mut engine, &left, &right, 1, 2, 0.3).unwrap();
+        // Each run is well under the budget, so it takes more than the two asked for, and the
+        // loop ends only once the budget is spent.
+        assert!(t.repeats > 2, "{} runs", t.repeats);
+        assert!(start.elapsed().as_secs_f64() >= 0.3);
+        for bad in [-1.0, f64::NAN, f64::INFINITY] {
+            assert!(time_inference_within(&mut engine, &left, &right, 1, 2, bad).is_err(), "{bad}");
+        }
     }
 }

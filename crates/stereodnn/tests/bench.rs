@@ -56,3 +56,17 @@ fn bench_times_the_default_readout_unless_told() {
         assert!(stderr.contains("cannot be used with"), "{stderr}");
     }
 }
+
+#[test]
+fn a_time_budget_keeps_timing_and_a_bad_one_is_refused() {
+    let one = row(&["--engine", "runtime"]);
+    assert_eq!(one["runtime_runs"], 1, "--repeats 1 and no budget: one timed run: {one}");
+    let more = row(&["--engine", "runtime", "--budget-s", "0.5"]);
+    // A 48×24 tiny run takes a few ms: half a second holds many.
+    assert!(more["runtime_runs"].as_u64().is_some_and(|n| n > 1), "{more}");
+    for bad in ["-1", "inf", "NaN"] {
+        let (code, _, stderr) = bench(&["--engine", "runtime", "--budget-s", bad]);
+        assert_eq!(code, 2, "--budget-s {bad}: {stderr}");
+        assert!(stderr.contains("--budget-s"), "{stderr}");
+    }
+}

@@ -41,6 +41,11 @@ pub struct Args {
     /// Also time ONNX Runtime on the exported graph (same weights' preset, same size, 2 threads).
     #[arg(long)]
     pub vs_onnxruntime: bool,
+    /// Seconds of timed runs per row for the runtime and for ONNX Runtime each (at least
+    /// --repeats runs; the median is over all of them), so that both columns sample the machine
+    /// over as long a window [default: 0, or 60 with --vs-onnxruntime].
+    #[arg(long)]
+    pub budget_s: Option<f64>,
     /// Time training steps instead: tiny and small at 512×256×64 and 256×128×64, or the preset of
     /// --model, and --width/--height/--max-disp where given (with the full readout, training's
     /// default: --readout is refused here).
@@ -65,9 +70,9 @@ pub struct Args {
 
 /// The Burn model's median time (ms) and peak memory (bytes) on a row.
 type BurnTiming = (f64, Option<u64>);
-/// ONNX Runtime's median time (ms) and peak memory (MiB) on a row.
+/// ONNX Runtime's median time (ms), peak memory (MiB) and timed runs on a row.
 #[cfg(not(feature = "burn"))]
-type OrtColumn = (f64, f64);
+type OrtColumn = (f64, f64, usize);
 
 /// Which engines a bench times.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
@@ -329,6 +334,10 @@ pub fn run(args: Args) -> Result<()> {
     } else {
         None
     };
+    let budget_s = args.budget_s.unwrap_or(if args.vs_onnxruntime { 60.0 } else { 0.0 });
+    if !(budget_s >= 0.0 && budget_s.is_finite()) {
+        bail!("--budget-s {budget_s}: want a number of seconds ≥ 0");
+    }
     let onnx_dir = std::env::temp_dir().join(format!("stereodnn-bench-{}", std::process::id()));
     let readout = args.readout.readout()?;
     let refine = args.refine.refine()?;
@@ -356,8 +365,14 @@ pub fn run(args: Args) -> Result<()> {
             };
             let mut engine = Engine::new(net.with_max_disp(row.max_disp)?.with_readout(row.readout))
                 .with_memory_budget(crate::pair::memory_budget(args.mem_limit_gib));
-            let timing =
-                stereodnn_runtime::bench::time_inference(&mut engine, &left, &right, 1, args.repeats)?;
+            let timing = stereodnn_runtime::bench::time_inference_within(
+                &mut engine,
+                &left,
+                &right,
+                1,
+                args.repeats,
+                budget_s,
+            )?;
             let refine_ms = match refine {
                 Some(r) => Some(time_refine(r, &mut engine, &left, &right, args.repeats)?),
                 None => None,
@@ -376,8 +391,8 @@ pub fn run(args: Args) -> Result<()> {
             };
             let ort = match &python {
                 Some(py) => {
-                    let o = stereodnn_onnx::bench::time_row(py, &row, &onnx_dir, 2, args.repeats, 120.0)?;
-                    Some((o.median_ms, o.peak_rss_mib))
+                    let o = stereodnn_onnx::bench::time_row(py, &row, &onnx_dir, 2, args.repeats, budget_s)?;
+                    Some((o.median_ms, o.peak_rss_mib, o.runs))
                 }
                 None => None,
             };
@@ -391,6 +406,7 @@ pub fn run(args: Args) -> Result<()> {
                 "weights": weights,
                 "readout": row.readout.to_string(),
                 "runtime_ms": rt.as_ref().map(|t| t.median_ms),
+                "runtime_runs": rt.as_ref().map(|t| t.repeats),
                 "runtime_gflops": rt.as_ref().map(|t| t.effective_gflops),
                 "runtime_peak_bytes": rt.as_ref().and_then(|t| t.peak_rss_bytes),
                 "runtime_isa": rt.as_ref().map(|t| format!("{:?}", t.isa)),
@@ -401,6 +417,7 @@ pub fn run(args: Args) -> Result<()> {
                 "burn_peak_bytes": burn.and_then(|b| b.1),
                 "ort_ms": ort.map(|o| o.0),
                 "ort_peak_mib": ort.map(|o| o.1),
+                "ort_runs": ort.map(|o| o.2),
             });
             println!("{json}");
         } else {
