@@ -122,7 +122,7 @@ def main() -> int:
     ap.add_argument("--workdir", default="runs/onnx", help="where --table5 keeps its .onnx files")
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--min-runs", type=int, default=3)
-    ap.add_argument("--budget-s", type=float, default=10.0, help="timing budget per model (after min runs)")
+    ap.add_argument("--budget-s", type=float, default=10.0, help="seconds of timed runs per model, from the first (at least --min-runs, at most 1000 runs)")
     ap.add_argument("--warmup", type=int, default=1, help="untimed runs before timing (default 1)")
     ap.add_argument("--json", action="store_true", help="print one JSON line per model")
     args = ap.parse_args()

@@ -796,7 +796,8 @@ impl Upsampler {
         self.taps.len() * 4
     }
 
-    /// Scratch for an input grid `d × h × w`: four rolling channel-major rows per input plane.
+    /// Scratch for an input grid `d × h × w`: room for four channel-major rows per input plane
+    /// (tasks take two rows of each of their planes and of the next).
     pub fn alloc_scratch(&self, d: usize, h: usize, w: usize) -> Volume {
         Volume::zeros(self.scratch_shape(d, h, w))
     }
@@ -885,32 +886,58 @@ impl Upsampler {
             });
         }
         let od_end = (2 * jds.end).min(cd);
-        let max_index = dst.base + (od_end - 1) * dst.sd + (ch - 1) * dst.sy + (cw - 1) * dst.sx;
-        if max_index >= target.len() {
-            return Err(KernelError::Shape {
-                what: format!("{}: target", self.name),
-                expected: format!("at least {} floats", max_index + 1),
-                got: format!("{}", target.len()),
-            });
-        }
+        // The outputs' extents and strides: the last index must not wrap, and no two outputs may
+        // share an address (tasks write their rows in parallel): sorted by stride, each axis that
+        // has more than one output steps past the whole extent of the finer ones.
+        let axes = [(od_end, dst.sd), (ch, dst.sy), (cw, dst.sx)];
+        let max_index = axes.iter().try_fold(dst.base, |acc, &(n, stride)| {
+            (n - 1).checked_mul(stride).and_then(|span| acc.checked_add(span))
+        });
+        let mut by_stride: Vec<_> = axes.iter().filter(|a| a.0 > 1).collect();
+        by_stride.sort_by_key(|a| a.1);
+        let mut finer_span = Some(1usize);
+        let distinct = by_stride.iter().all(|&&(n, stride)| {
+            let fits = finer_span.is_some_and(|span| stride >= span);
+            finer_span = stride.checked_mul(n);
+            fits
+        });
+        let max_index = match max_index {
+            Some(m) if m < target.len() && distinct => m,
+            _ => {
+                return Err(KernelError::Shape {
+                    what: format!("{}: target", self.name),
+                    expected: format!(
+                        "strides {:?} that give each output its own index below {}",
+                        (dst.sd, dst.sy, dst.sx),
+                        target.len()
+                    ),
+                    got: format!("outputs {:?} from {}", (od_end, ch, cw), dst.base),
+                });
+            }
+        };
         let last = input.offset(hi, ih as isize - 1, 0) + iw * input.cs;
         assert!(last <= input.data.len(), "{}: reads past the input", self.name);
         // Tasks: groups of up to four planes `jd` × bands of row pairs `jy`. A task keeps the
         // channel-major rows `jy`, `jy + 1` of its planes and the next one (each input row is
-        // copied by one group, and again by the group before at its last plane).
+        // copied by its group, by the group before at that one's last plane, and at a band's
+        // first row by the band before too).
         let pairs = ch.div_ceil(2);
-        let group = n_jd.min(4);
-        let groups = n_jd.div_ceil(group);
+        let slots = scratch.data.len() / slot_floats;
+        let wanted = 4 * rayon::current_num_threads();
+        // The largest group (fewest copies) that still makes `wanted` tasks, or one plane a task
+        // (as many tasks as the scratch allows, at least one per plane: 4·n_jd slots, checked).
+        let split = |group: usize| {
+            let groups = n_jd.div_ceil(group);
+            (group, groups, (slots / (2 * (group + 1)) / groups).min(pairs))
+        };
+        let (group, groups, max_bands) = (2..=n_jd.min(4))
+            .rev()
+            .map(split)
+            .find(|&(_, g, b)| g * b >= wanted.min(n_jd * pairs))
+            .unwrap_or(split(1));
+        debug_assert!(max_bands >= 1);
         let task_slots = 2 * (group + 1);
-        let max_bands = (scratch.data.len() / slot_floats / task_slots / groups).min(pairs);
-        if max_bands == 0 {
-            return Err(KernelError::Shape {
-                what: format!("{}: scratch", self.name),
-                expected: format!("at least {} floats", task_slots * groups * slot_floats),
-                got: format!("{}", scratch.data.len()),
-            });
-        }
-        let bands = (4 * rayon::current_num_threads()).div_ceil(groups).clamp(1, max_bands);
+        let bands = wanted.div_ceil(groups).clamp(1, max_bands);
         let per_band = pairs.div_ceil(bands);
         let target_ptr = SyncPtr(target.as_mut_ptr());
         let s_ptr = SyncPtr(scratch.data.as_mut_ptr());
@@ -1326,13 +1353,41 @@ mod tests {
     }
 
     #[test]
+    fn upsampler_refuses_targets_whose_strides_wrap_or_alias() {
+        for isa in Isa::available() {
+            let up = Upsampler::new(isa, "t", 16, &rand_vec(16 * 27, 5), &[0.0]);
+            let input = rand_volume((5, 1, 2, 16), 16, 6);
+            let mut scratch = up.alloc_scratch(5, 1, 2);
+            let mut target = vec![0.0f32; 64];
+            // 3·sx wraps to 2 below the target's length; every output at one index; rows that
+            // overlap their neighbours; planes that land on rows.
+            let sx_wrap = usize::MAX / 3 + 1;
+            for (crop, dst) in [
+                ((1, 1, 4), Strided { base: 0, sd: 0, sy: 0, sx: sx_wrap }),
+                ((10, 1, 1), Strided { base: 0, sd: 0, sy: 0, sx: 0 }),
+                ((2, 2, 4), Strided { base: 0, sd: 8, sy: 3, sx: 1 }),
+                ((2, 2, 4), Strided { base: 0, sd: 4, sy: 4, sx: 1 }),
+            ] {
+                let err = up.forward(&input, &mut scratch, crop, &mut target, dst);
+                assert!(err.is_err(), "{isa:?} {crop:?} {dst:?}");
+            }
+            // The same crop with strides that keep the outputs apart is accepted.
+            let ok = Strided { base: 0, sd: 8, sy: 4, sx: 1 };
+            up.forward(&input, &mut scratch, (2, 2, 4), &mut target, ok).unwrap();
+        }
+    }
+
+    #[test]
     fn upsampler_plane_windows_equal_the_whole_pass() {
         use crate::testutil::slab_of;
         for isa in Isa::available() {
             // Crops of every plane and of fewer; the windows of the engine's level-0 decoder (the
             // planes below each slab's last, the last slab to the end) and, with few planes a
             // call, bands of rows.
-            for &(ci, d, h, w, crop) in &[(32, 8, 5, 6, (16, 10, 12)), (16, 6, 4, 5, (11, 7, 9))] {
+            // One wide enough for the vector loops (bit for bit there too).
+            for &(ci, d, h, w, crop) in
+                &[(32, 8, 5, 6, (16, 10, 12)), (16, 6, 4, 5, (11, 7, 9)), (16, 6, 3, 70, (12, 5, 139))]
+            {
                 let up = Upsampler::new(isa, "t", ci, &rand_vec(ci * 27, 91), &[0.2]);
                 let input = rand_volume((d, h, w, ci), round_up(ci, 16), 92);
                 let (cd, ch, cw) = crop;

@@ -48,6 +48,9 @@ pub struct InferenceTiming {
 
 use stereodnn_core::process::{peak_rss_bytes, reset_peak_rss};
 
+/// Most timed runs a time budget adds up to ([`time_inference_within`]).
+pub const MAX_BUDGET_RUNS: usize = 1000;
+
 /// Time `repeats` inferences of `engine` on one pair after `warmup` untimed ones (at least one, which
 /// allocates the workspace). Returns the median and the effective GFLOP/s.
 pub fn time_inference(
@@ -61,9 +64,10 @@ pub fn time_inference(
 }
 
 /// [`time_inference`] with at least `repeats` timed runs, and more until `budget_s` seconds have
-/// gone by since the first: the median then covers a window of the machine's time as long as
-/// the budget, as ONNX Runtime's column in `stereodnn bench` does (a few runs of a fast row span
-/// a fraction of a second, and on a shared machine such a window can fall in a slow moment).
+/// gone by since the first (at most [`MAX_BUDGET_RUNS`] in all, as `scripts/bench_ort.py` counts
+/// ONNX Runtime's): the median then covers a window of the machine's time as long as the budget
+/// (a few runs of a fast row span a fraction of a second, and on a shared machine such a window
+/// can fall in a slow moment).
 pub fn time_inference_within(
     engine: &mut Engine,
     left: &ImageRgb,
@@ -85,7 +89,8 @@ pub fn time_inference_within(
     }
     let mut times = Vec::with_capacity(repeats);
     let start = Instant::now();
-    while times.len() < repeats || start.elapsed().as_secs_f64() < budget_s {
+    while times.len() < repeats || (start.elapsed().as_secs_f64() < budget_s && times.len() < MAX_BUDGET_RUNS)
+    {
         let t = Instant::now();
         engine.infer_slice(left, right)?;
         times.push(t.elapsed().as_secs_f64() * 1e3);

@@ -9,7 +9,7 @@
 //! - per level `s ≥ 1` its input `x_{s−1}` (conv_c's output of level `s − 1`), the encoder's
 //!   conv_a and conv_b outputs (`b_s` is the skip) and the decoder's output `u_s`; the two middle
 //!   buffers;
-//! - the upsampler's P scratch (a few rows per plane), the cost (`D × H × W`, or the
+//! - the upsampler's scratch (a few channel-major rows per plane), the cost (`D × H × W`, or the
 //!   channels-last `Hp × Wp × D` volume of the ML-argmax and its hidden maps) and the disparity.
 //!
 //! # Memory

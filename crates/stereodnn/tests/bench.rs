@@ -64,6 +64,9 @@ fn a_time_budget_keeps_timing_and_a_bad_one_is_refused() {
     let more = row(&["--engine", "runtime", "--budget-s", "0.5"]);
     // A 48×24 tiny run takes a few ms: half a second holds many.
     assert!(more["runtime_runs"].as_u64().is_some_and(|n| n > 1), "{more}");
+    let (code, _, stderr) = bench(&["--train", "--budget-s", "1"]);
+    assert_eq!(code, 2, "training steps take no time budget: {stderr}");
+    assert!(stderr.contains("cannot be used with"), "{stderr}");
     for bad in ["-1", "inf", "NaN"] {
         let (code, _, stderr) = bench(&["--engine", "runtime", "--budget-s", bad]);
         assert_eq!(code, 2, "--budget-s {bad}: {stderr}");

@@ -35,16 +35,16 @@ pub struct Args {
     /// Runtime columns stay on the CPU.
     #[arg(long, default_value = "cpu")]
     pub device: String,
-    /// Timed runs per row (after one warm-up run).
+    /// Timed runs per row (after one warm-up run); with --budget-s the least.
     #[arg(long, default_value_t = 3)]
     pub repeats: usize,
     /// Also time ONNX Runtime on the exported graph (same weights' preset, same size, 2 threads).
     #[arg(long)]
     pub vs_onnxruntime: bool,
     /// Seconds of timed runs per row for the runtime and for ONNX Runtime each (at least
-    /// --repeats runs; the median is over all of them), so that both columns sample the machine
-    /// over as long a window [default: 0, or 60 with --vs-onnxruntime].
-    #[arg(long)]
+    /// --repeats runs, at most 1000; the median is over all of them), so that both columns sample
+    /// the machine over as long a window [default: 0, or 60 with --vs-onnxruntime].
+    #[arg(long, conflicts_with = "train")]
     pub budget_s: Option<f64>,
     /// Time training steps instead: tiny and small at 512×256×64 and 256×128×64, or the preset of
     /// --model, and --width/--height/--max-disp where given (with the full readout, training's
@@ -327,6 +327,10 @@ pub fn run(args: Args) -> Result<()> {
              was built without it (cargo feature `burn`)"
         );
     }
+    let budget_s = args.budget_s.unwrap_or(if args.vs_onnxruntime { 60.0 } else { 0.0 });
+    if !(budget_s >= 0.0 && budget_s.is_finite()) {
+        bail!("--budget-s {budget_s}: want a number of seconds ≥ 0");
+    }
     #[cfg(feature = "burn")]
     let python = if args.vs_onnxruntime {
         use anyhow::Context;
@@ -334,10 +338,6 @@ pub fn run(args: Args) -> Result<()> {
     } else {
         None
     };
-    let budget_s = args.budget_s.unwrap_or(if args.vs_onnxruntime { 60.0 } else { 0.0 });
-    if !(budget_s >= 0.0 && budget_s.is_finite()) {
-        bail!("--budget-s {budget_s}: want a number of seconds ≥ 0");
-    }
     let onnx_dir = std::env::temp_dir().join(format!("stereodnn-bench-{}", std::process::id()));
     let readout = args.readout.readout()?;
     let refine = args.refine.refine()?;
