@@ -901,20 +901,17 @@ impl Upsampler {
             finer_span = stride.checked_mul(n);
             fits
         });
-        let max_index = match max_index {
-            Some(m) if m < target.len() && distinct => m,
-            _ => {
-                return Err(KernelError::Shape {
-                    what: format!("{}: target", self.name),
-                    expected: format!(
-                        "strides {:?} that give each output its own index below {}",
-                        (dst.sd, dst.sy, dst.sx),
-                        target.len()
-                    ),
-                    got: format!("outputs {:?} from {}", (od_end, ch, cw), dst.base),
-                });
-            }
-        };
+        if max_index.is_none_or(|m| m >= target.len()) || !distinct {
+            return Err(KernelError::Shape {
+                what: format!("{}: target", self.name),
+                expected: format!(
+                    "strides {:?} that give each output its own index below {}",
+                    (dst.sd, dst.sy, dst.sx),
+                    target.len()
+                ),
+                got: format!("outputs {:?} from {}", (od_end, ch, cw), dst.base),
+            });
+        }
         let last = input.offset(hi, ih as isize - 1, 0) + iw * input.cs;
         assert!(last <= input.data.len(), "{}: reads past the input", self.name);
         // Tasks: groups of up to four planes `jd` × bands of row pairs `jy`. A task keeps the
