@@ -70,10 +70,11 @@ impl Isa {
         None
     }
 
-    /// AVX-512F with FMA (and F16C), if this CPU has them.
+    /// AVX-512F with FMA (and F16C and AVX2, which some of its kernels use), if this CPU has them.
     pub fn avx512() -> Option<Isa> {
         #[cfg(target_arch = "x86_64")]
         if is_x86_feature_detected!("avx512f")
+            && is_x86_feature_detected!("avx2")
             && is_x86_feature_detected!("fma")
             && is_x86_feature_detected!("f16c")
         {
