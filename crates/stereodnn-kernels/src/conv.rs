@@ -893,10 +893,10 @@ impl Upsampler {
         let max_index = axes.iter().try_fold(dst.base, |acc, &(n, stride)| {
             (n - 1).checked_mul(stride).and_then(|span| acc.checked_add(span))
         });
-        let mut by_stride: Vec<_> = axes.iter().filter(|a| a.0 > 1).collect();
+        let mut by_stride = axes;
         by_stride.sort_by_key(|a| a.1);
         let mut finer_span = Some(1usize);
-        let distinct = by_stride.iter().all(|&&(n, stride)| {
+        let distinct = by_stride.iter().filter(|a| a.0 > 1).all(|&(n, stride)| {
             let fits = finer_span.is_some_and(|span| stride >= span);
             finer_span = stride.checked_mul(n);
             fits

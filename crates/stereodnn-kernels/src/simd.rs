@@ -1129,50 +1129,54 @@ unsafe fn put_pairs<S: Simd>(row: *mut f32, sx: usize, jx: usize, even: S::V, od
     }
 }
 
+/// The output pairs `jx … jx + B·LANES − 1` of an [`UpsampleRow`] (`B` vectors of even and of odd
+/// outputs, each weight broadcast once for all of them).
+///
+/// # Safety
+/// `S` enabled; `jx + B·LANES ≤ cw / 2` and the contract of [`upsample_row`].
+#[inline(always)]
+unsafe fn upsample_vectors<S: Simd, const B: usize>(job: &UpsampleRow, jx: usize) {
+    let UpsampleRow { srcs, ci, rs, bias, row, sx, .. } = *job;
+    let l = S::LANES;
+    // SAFETY: the caller's contract: reads `t[c·rs + j]` for `j ≤ jx + B·l ≤ cw / 2`.
+    unsafe {
+        let mut e = [S::splat(bias); B];
+        let mut o = [S::splat(bias); B];
+        for &(t, w) in srcs {
+            for c in 0..ci {
+                let (w0, w1, w2) =
+                    (S::splat(*w.add(c)), S::splat(*w.add(ci + c)), S::splat(*w.add(2 * ci + c)));
+                let tr = t.add(c * rs + jx);
+                for b in 0..B {
+                    let a = S::load(tr.add(b * l));
+                    let next = S::load(tr.add(b * l + 1));
+                    e[b] = S::fmadd(w1, a, e[b]);
+                    o[b] = S::fmadd(w0, next, S::fmadd(w2, a, o[b]));
+                }
+            }
+        }
+        for b in 0..B {
+            put_pairs::<S>(row, sx, jx + b * l, e[b], o[b]);
+        }
+    }
+}
+
 #[inline(always)]
 unsafe fn upsample_row_generic<S: Simd>(job: &UpsampleRow) {
-    const BLOCK: usize = 4;
-    let UpsampleRow { srcs, ci, rs, cw, bias, row, sx } = *job;
-    let half = cw / 2;
-    let l = S::LANES;
+    let (half, l) = (job.cw / 2, S::LANES);
     // SAFETY: the caller's contract ([`upsample_row`]): reads `t[c·rs + j]` for `j ≤ half` and
     // `w[k·ci + c]`, writes `row + ox·sx` for `ox < cw`.
     unsafe {
         let mut jx = 0;
-        while jx + BLOCK * l <= half {
-            let mut e = [S::splat(bias); BLOCK];
-            let mut o = [S::splat(bias); BLOCK];
-            for &(t, w) in srcs {
-                for c in 0..ci {
-                    let (w0, w1, w2) =
-                        (S::splat(*w.add(c)), S::splat(*w.add(ci + c)), S::splat(*w.add(2 * ci + c)));
-                    let tr = t.add(c * rs + jx);
-                    for b in 0..BLOCK {
-                        let a = S::load(tr.add(b * l));
-                        let next = S::load(tr.add(b * l + 1));
-                        e[b] = S::fmadd(w1, a, e[b]);
-                        o[b] = S::fmadd(w0, next, S::fmadd(w2, a, o[b]));
-                    }
-                }
-            }
-            for b in 0..BLOCK {
-                put_pairs::<S>(row, sx, jx + b * l, e[b], o[b]);
-            }
-            jx += BLOCK * l;
+        while jx + 4 * l <= half {
+            upsample_vectors::<S, 4>(job, jx);
+            jx += 4 * l;
         }
         while jx + l <= half {
-            let (mut e, mut o) = (S::splat(bias), S::splat(bias));
-            for &(t, w) in srcs {
-                for c in 0..ci {
-                    let tr = t.add(c * rs + jx);
-                    let (a, next) = (S::load(tr), S::load(tr.add(1)));
-                    e = S::fmadd(S::splat(*w.add(ci + c)), a, e);
-                    o = S::fmadd(S::splat(*w.add(c)), next, S::fmadd(S::splat(*w.add(2 * ci + c)), a, o));
-                }
-            }
-            put_pairs::<S>(row, sx, jx, e, o);
+            upsample_vectors::<S, 1>(job, jx);
             jx += l;
         }
+        let UpsampleRow { srcs, ci, rs, cw, bias, row, sx } = *job;
         for jx in jx..cw.div_ceil(2) {
             let (mut e, mut o) = (bias, bias);
             for &(t, w) in srcs {
