@@ -7,8 +7,8 @@
 //! - two padded input images, three feature temporaries, the left and right feature maps;
 //! - the fused first layer's 2D maps (or, for correlation, a slab of the one-channel volume);
 //! - per level `s ≥ 1` its input `x_{s−1}` (conv_c's output of level `s − 1`), the encoder's
-//!   conv_a and conv_b outputs (`b_s` is the skip) and the decoder's output `u_s`; the two middle
-//!   buffers;
+//!   conv_a and conv_b outputs (`b_s` is the skip, which the decoder's step turns into its output
+//!   `u_s` in place); the two middle buffers;
 //! - the upsampler's scratch (a few channel-major rows per plane), the cost (`D × H × W`, or the
 //!   channels-last `Hp × Wp × D` volume of the ML-argmax and its hidden maps) and the disparity.
 //!
@@ -27,13 +27,15 @@
 //! slab by slab by the decoder pass, which computes the slabs past them again (conv_b and the
 //! first layer's plane sums twice over those planes) and rounds them the same way, so every plan
 //! gives the same bits. All kept is the fastest plan, none the least memory. On the six real
-//! validation pairs the rounding changes no D1 and EPE by under 10⁻⁵ px.
+//! validation pairs the rounding changes no D1 and EPE by under 10⁻⁵ px. The decoder pass writes
+//! the cost's planes of a slab after it has read that slab's held halves, so the cost takes the
+//! held skip's memory where a slab's halves outweigh its cost planes (16 channels and more).
 //!
 //! Every other activation is a role of a liveness-based arena (`arena.rs`): buffers
-//! whose live steps do not meet share memory, e.g. `x_0`, then `b_1`, then the cost in one
-//! buffer, and level 2's volumes in the slabs'. The small preset at 640 × 480, D = 128 holds
-//! 0.69 GB of activations keeping none of `b_0` (two level-1 volumes, two slabs, the fused
-//! layer's maps); the plan keeping it all at half precision peaks at about 0.96 GB in all.
+//! whose live steps do not meet share memory, e.g. `x_0`, then `b_1` in one buffer, and level
+//! 2's volumes in the slabs'. The small preset at 640 × 480, D = 128 keeps all of `b_0` at half
+//! precision within 1 GB (0.95 GB estimated in all; the baseline at 1025 × 321, D = 136 needs
+//! 1.35 GB for that and keeps none of it within 1 GB).
 //! The 4D cost volume of the concat presets is never built.
 
 use rayon::prelude::*;
@@ -82,10 +84,10 @@ fn slab_planes(planes: usize, most: usize) -> usize {
 struct LevelRoles {
     /// conv_a's output (encoder).
     a: usize,
-    /// conv_b's output, the decoder's skip.
+    /// conv_b's output, the decoder's skip, which the decoder's step at this level turns into
+    /// its output `u_s` in place ([`stereodnn_kernels::conv::Deconv3d::forward_planes_skip`]:
+    /// one volume a level instead of two).
     b: usize,
-    /// The decoder's output at this level.
-    u: usize,
 }
 
 /// Arena roles of level 0 when it runs in slabs (`S ≥ 1`), per pass (encoder, decoder); a pass
@@ -118,7 +120,8 @@ struct Roles {
     levels: Vec<LevelRoles>,
     mid: [usize; 2],
     up_scratch: usize,
-    /// The soft-argmax cost, flat `[D][H][W]`.
+    /// The soft-argmax cost, flat `[D][H][W]` at the front of its role: the held skip's role
+    /// where the cost fits behind the decoder's reads ([`cost_fits_behind_reads`]), else its own.
     cost: Option<usize>,
     /// ML-argmax: its input, the four hidden maps, its output.
     ml: Option<[usize; 6]>,
@@ -207,6 +210,20 @@ fn decoder_planes(stages: usize, planes: usize, slab: usize, max_disp: usize) ->
 fn held_floats(planes: usize, slab: VolumeShape) -> usize {
     let VolumeShape { h, w, cs, pad_hw, .. } = slab;
     (planes * (h + 2 * pad_hw) * (w + 2 * pad_hw) * cs).div_ceil(2)
+}
+
+/// Whether the cost (`max_disp` planes of `hw` floats) can be written from the front of the held
+/// skip's role (`kept` planes of `slab`'s layout, [`held_floats`]) without ever overwriting a
+/// held slab the decoder pass has yet to read. Processing slab `j` (planes `p0 = j·K … p0 + K`)
+/// first reads held slab `j`, then writes the cost's disparities below `2·(p0 + K − 1)` (the
+/// upsampler's planes up to `p0 + K − 1`, two disparities each; the last slab of all writes the
+/// rest, and no held slab comes after it); held slab `j + 1` starts at half
+/// `(j + 1)·K·plane_stride`. True where a slab's halves take at least the floats of its cost
+/// (from 16 channels at level 0 the skip's plane is larger than two disparities' planes).
+fn cost_fits_behind_reads(slab: VolumeShape, kept: usize, max_disp: usize, hw: usize) -> bool {
+    let k = slab.d;
+    let halves_per_slab = k * (slab.h + 2 * slab.pad_hw) * (slab.w + 2 * slab.pad_hw) * slab.cs;
+    (1..kept / k).all(|next| (2 * (next * k - 1)).min(max_disp) * hw <= next * halves_per_slab / 2)
 }
 
 /// The halves stored in a flat role's floats ([`held_floats`]).
@@ -298,8 +315,9 @@ impl Plan {
         let img = [role(image, load, towers), role(image, load, towers)];
         let tmp =
             [role(feature, towers, towers), role(feature, towers, towers), role(feature, towers, towers)];
-        // Concat presets read the features once, into the fused layer's 2D maps.
-        let feat_last = if correlation { dec0 } else { enc0 };
+        // Concat presets read the features once, into the fused layer's 2D maps (at the towers'
+        // step).
+        let feat_last = if correlation { dec0 } else { towers };
         let feat = [role(feature, towers, feat_last), role(feature, towers, feat_last)];
         // A slab of the correlation volume: planes p0 − 2 … p0 + K + 1 for the first layer's
         // planes p0 − 1 … p0 + K (K + 2 interior planes and their halo).
@@ -313,7 +331,8 @@ impl Plan {
         };
         let mut x = Vec::new();
         let mut levels = Vec::new();
-        let mut slabs = None;
+        let mut slabs: Option<SlabRoles> = None;
+        let mut cost_in_held = false;
         let mid_shape =
             |cs: usize| vol((grid(s_count).0, grid(s_count).1, grid(s_count).2, widths[s_count], cs, 1, 1));
         let mid = if s_count == 0 {
@@ -325,14 +344,25 @@ impl Plan {
             let conv_b0 = &net.down[0].conv_b;
             let a0 = vol((slab, h, w, widths[0], first_cs, 1, 1));
             let b0 = vol((slab, h, w, widths[0], conv_b0.out_cs(), 1, 1));
-            let held =
-                Layout::Flat(held_floats(kept, shape((slab, h, w, widths[0], conv_b0.out_cs(), 1, 1))));
+            let b0_shape = shape((slab, h, w, widths[0], conv_b0.out_cs(), 1, 1));
+            let mut held_len = held_floats(kept, b0_shape);
+            // The soft-argmax cost shares the held skip's role where there is one: the decoder
+            // pass writes the cost's planes of slab j after it has read held slab j, so the cost
+            // goes where the slabs read already were, one volume of memory instead of two.
+            if kept > 0
+                && net.aggregator.is_empty()
+                && cost_fits_behind_reads(b0_shape, kept, d, height * width)
+            {
+                held_len = held_len.max(d * height * width);
+                cost_in_held = true;
+            }
+            let held = Layout::Flat(held_len);
             slabs = Some(SlabRoles {
                 // Both passes run conv_b's output in slabs; the decoder's first layer only where
                 // it recomputes.
                 a: [Some(role(a0, enc0, enc0)), recompute.then(|| role(a0, dec0, dec0))],
                 b: [Some(role(b0, enc0, enc0)), (read > 0).then(|| role(b0, dec0, dec0))],
-                kept: (kept > 0).then(|| role(held, enc0, dec0)),
+                kept: (kept > 0).then(|| role(held, enc0, if cost_in_held { readout } else { dec0 })),
             });
             for (s, st) in net.down.iter().enumerate() {
                 let (d2, h2, w2) = grid(s + 1);
@@ -345,8 +375,7 @@ impl Plan {
                     let u_read = if s == 1 { dec0 } else { up_step(s - 1) };
                     levels.push(LevelRoles {
                         a: role(level, conv_step(s, 0), conv_step(s, 1)),
-                        b: role(level, conv_step(s, 1), up_step(s)),
-                        u: role(level, up_step(s), u_read),
+                        b: role(level, conv_step(s, 1), u_read),
                     });
                 }
             }
@@ -357,7 +386,9 @@ impl Plan {
             ]
         };
         let up_scratch = role(Layout::Volume(net.upsampler.scratch_shape(planes, h, w)), dec0, dec0);
-        let (cost, ml) = if net.aggregator.is_empty() {
+        let (cost, ml) = if cost_in_held {
+            (slabs.and_then(|s| s.kept), None)
+        } else if net.aggregator.is_empty() {
             (Some(role(Layout::Flat(d * height * width), dec0, readout)), None)
         } else {
             let hidden = vol((1, hp, wp, d, net.aggregator[0].out_cs(), 0, 1));
@@ -367,7 +398,8 @@ impl Plan {
             (None, Some([ml_in, g[0], g[1], g[2], g[3], out]))
         };
         let roles_ids = Roles { img, t: tmp, feat, corr, slabs, x, levels, mid, up_scratch, cost, ml };
-        let deconv_row = if s_count == 0 { 0 } else { w * net.up[0].out_cs() };
+        // The in-place decoder steps' row buffer: the widest level's row.
+        let deconv_row = (0..s_count).map(|s| (w >> s) * net.up[s].out_cs()).max().unwrap_or(0);
         Ok(Plan {
             height,
             width,
@@ -1045,10 +1077,11 @@ fn run(
     // Decoder: u_s = ELU(ELU(deconv(u_{s+1})) + b_s).
     for s in (1..s_count).rev() {
         let l = r.levels[s - 1];
-        let input = if s + 1 == s_count { r.mid[1] } else { r.levels[s].u };
+        let input = if s + 1 == s_count { r.mid[1] } else { r.levels[s].b };
         arena.at(steps.up(s));
-        let [input, out, skip] = arena.get([input, l.u, l.b]);
-        net.up[s].forward(input, out, Epilogue { pre_elu: true, residual: Some(skip) })?;
+        let [input, skip] = arena.get([input, l.b]);
+        // In place: the skip becomes u_s (bit for bit `forward` with this epilogue).
+        net.up[s].forward_planes_skip(input, skip, 0)?;
         prof.step("up deconv");
     }
     arena.at(steps.dec0());
@@ -1060,7 +1093,7 @@ fn run(
         // emits the planes before its last (its front padding holds the plane before it), and
         // the last the rest. Planes past `plan.read` are read by no output plane below D.
         let conv_b = &net.down[0].conv_b;
-        let u1 = if s_count == 1 { r.mid[1] } else { r.levels[0].u };
+        let u1 = if s_count == 1 { r.mid[1] } else { r.levels[0].b };
         let ends = |p0: usize, n: usize| if p0 + n == planes { planes } else { p0 + n - 1 };
         let b1 = slabs.b[1].ok_or_else(mismatch)?;
         arena.one(b1).zero_plane(-1);
@@ -1119,9 +1152,53 @@ fn run(
         }
     } else {
         arena.at(steps.readout());
-        let cost = arena.flat(target_role);
+        let cost = &arena.flat(target_role)[..d * height * width];
         soft_argmax(net.isa, net.readout, cost, (d, height, width), disparity, mass);
         prof.step("soft argmax");
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The decoder pass's order: slab j's held halves are read, then its cost planes written.
+    /// Whether a write lands on a held slab not yet read.
+    fn cost_overwrites_unread(slab: VolumeShape, kept: usize, planes: usize, d: usize, hw: usize) -> bool {
+        let k = slab.d;
+        let halves = k * (slab.h + 2 * slab.pad_hw) * (slab.w + 2 * slab.pad_hw) * slab.cs;
+        (0..planes).step_by(k).any(|p0| {
+            let end = if p0 + k == planes { planes } else { p0 + k - 1 };
+            let written = (2 * p0.saturating_sub(1)).min(d) * hw..(2 * end).min(d) * hw;
+            // The first float that holds a half of the next held slab.
+            let next = p0 / k + 1;
+            next * k < kept && !written.is_empty() && written.end > next * halves / 2
+        })
+    }
+
+    #[test]
+    fn the_cost_shares_the_held_skip_exactly_when_it_never_overwrites_an_unread_slab() {
+        let mut seen = [0, 0];
+        for (k, h, w, cs) in
+            [(4, 3, 5, 8), (8, 6, 11, 8), (4, 7, 9, 16), (2, 5, 5, 4), (8, 20, 30, 32), (4, 2, 3, 1)]
+        {
+            let slab = VolumeShape { d: k, h, w, c: cs, cs, pad_d: 1, pad_hw: 1 };
+            for planes in [k, 2 * k, 5 * k] {
+                for kept in (k..=planes).step_by(k) {
+                    for d in [2, 2 * planes - 1, 2 * planes] {
+                        let hw = (2 * h - 1) * (2 * w);
+                        let fits = cost_fits_behind_reads(slab, kept, d, hw);
+                        assert_eq!(
+                            fits,
+                            !cost_overwrites_unread(slab, kept, planes, d, hw),
+                            "{slab:?} {kept} {d}"
+                        );
+                        seen[usize::from(fits)] += 1;
+                    }
+                }
+            }
+        }
+        assert!(seen[0] > 0 && seen[1] > 0, "{seen:?}");
+    }
 }
