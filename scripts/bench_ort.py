@@ -14,7 +14,9 @@ Usage:
       --readout full`: the paper's readout) if their .onnx files are missing, times each,
       prints a table (and JSON lines with --json).
   bench_ort.py --model a.onnx [--model b.onnx ...]      times given models, prints a table.
-  bench_ort.py --model a.onnx --json                     one JSON line per model (used by Rust).
+  bench_ort.py --model a.onnx --json                     one JSON line per model.
+  bench_ort.py --model a.onnx --serve                    times on requests from stdin (used by Rust:
+      `stereodnn bench --vs-onnxruntime` interleaves these runs with its own).
 """
 import argparse
 import json
@@ -40,58 +42,99 @@ def rss_mib() -> float:
     return pages * os.sysconf("SC_PAGE_SIZE") / 2**20
 
 
+class Session:
+    """One model's ONNX Runtime session, warmed up, and the runs it has timed."""
+
+    def __init__(self, model: str, threads: int, warmup: int = 1):
+        import numpy as np
+        import onnxruntime as ort
+
+        self.model, self.threads, self.warmup, self.version = model, threads, warmup, ort.__version__
+        self.base = rss_mib()
+        so = ort.SessionOptions()
+        so.intra_op_num_threads = threads
+        so.inter_op_num_threads = 1
+        so.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
+        so.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
+        t0 = time.perf_counter()
+        self.sess = ort.InferenceSession(model, sess_options=so, providers=["CPUExecutionProvider"])
+        self.load_ms = (time.perf_counter() - t0) * 1e3
+        rng = np.random.default_rng(0)
+        self.feeds = {i.name: rng.random(i.shape, dtype=np.float32) for i in self.sess.get_inputs()}
+        self.out_name = self.sess.get_outputs()[0].name
+        for _ in range(warmup):  # allocations, kernel selection
+            self.sess.run([self.out_name], self.feeds)
+        self.times, self.cpu_times = [], []
+
+    def time(self, min_runs: int, budget_s: float) -> tuple:
+        """At least `min_runs` timed runs, more while `budget_s` seconds of timing are left (at
+        most 1000 runs over the session's life); returns this call's wall and CPU ms."""
+        times, cpu_times = [], []
+        start = time.perf_counter()
+        while len(self.times) + len(times) < 1000 and (
+            len(times) < min_runs or time.perf_counter() - start < budget_s
+        ):
+            t, c = time.perf_counter(), time.process_time()
+            self.sess.run([self.out_name], self.feeds)
+            times.append((time.perf_counter() - t) * 1e3)
+            cpu_times.append((time.process_time() - c) * 1e3)
+        self.times += times
+        self.cpu_times += cpu_times
+        return times, cpu_times
+
+    def summary(self) -> dict:
+        def median_of(v):
+            v, n = sorted(v), len(v)
+            return v[n // 2] if n % 2 else 0.5 * (v[n // 2 - 1] + v[n // 2])
+
+        shape = self.sess.get_inputs()[0].shape
+        return {
+            "model": self.model,
+            "height": shape[2],
+            "width": shape[3],
+            "median_ms": median_of(self.times),
+            "min_ms": min(self.times),
+            # CPU time of all threads per run: about threads x median_ms on an idle machine; on a
+            # loaded one it shows how much work a run is, whatever the wall time.
+            "median_cpu_ms": median_of(self.cpu_times),
+            "runs": len(self.times),
+            "load_ms": self.load_ms,
+            "peak_rss_mib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,  # KiB on Linux
+            "base_rss_mib": self.base,
+            "threads": self.threads,
+            "warmup": self.warmup,
+            "onnxruntime": self.version,
+        }
+
+
 def time_one(model: str, threads: int, min_runs: int, budget_s: float, warmup: int = 1) -> dict:
-    import numpy as np
-    import onnxruntime as ort
+    session = Session(model, threads, warmup)
+    session.time(min_runs, budget_s)
+    return session.summary()
 
-    base = rss_mib()
-    so = ort.SessionOptions()
-    so.intra_op_num_threads = threads
-    so.inter_op_num_threads = 1
-    so.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
-    so.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
-    t0 = time.perf_counter()
-    sess = ort.InferenceSession(model, sess_options=so, providers=["CPUExecutionProvider"])
-    load_ms = (time.perf_counter() - t0) * 1e3
-    rng = np.random.default_rng(0)
-    feeds = {i.name: rng.random(i.shape, dtype=np.float32) for i in sess.get_inputs()}
-    out_name = sess.get_outputs()[0].name
-    for _ in range(warmup):  # allocations, kernel selection
-        sess.run([out_name], feeds)
-    times, cpu_times = [], []
-    start = time.perf_counter()
-    while len(times) < min_runs or (time.perf_counter() - start < budget_s and len(times) < 1000):
-        t, c = time.perf_counter(), time.process_time()
-        sess.run([out_name], feeds)
-        times.append((time.perf_counter() - t) * 1e3)
-        cpu_times.append((time.process_time() - c) * 1e3)
-    n = len(times)
 
-    def median_of(v):
-        v = sorted(v)
-        return v[n // 2] if n % 2 else 0.5 * (v[n // 2 - 1] + v[n // 2])
-
-    median = median_of(times)
-    times.sort()
-    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024  # KiB on Linux
-    shape = sess.get_inputs()[0].shape
-    return {
-        "model": model,
-        "height": shape[2],
-        "width": shape[3],
-        "median_ms": median,
-        "min_ms": times[0],
-        # CPU time of all threads per run: about threads x median_ms on an idle machine; on a
-        # loaded one it shows how much work a run is, whatever the wall time.
-        "median_cpu_ms": median_of(cpu_times),
-        "runs": n,
-        "load_ms": load_ms,
-        "peak_rss_mib": peak,
-        "base_rss_mib": base,
-        "threads": threads,
-        "warmup": warmup,
-        "onnxruntime": ort.__version__,
-    }
+def serve(model: str, threads: int, warmup: int) -> int:
+    """Times `model` on request, so that a caller can interleave its own runs with these: prints
+    `{"ready": true}` once the session is warm, then answers each line `time MIN_RUNS BUDGET_S`
+    of stdin with `{"times_ms": [...], "cpu_ms": [...]}`, and `done` (or the end of stdin) with
+    the summary of every run (the JSON of --json)."""
+    session = Session(model, threads, warmup)
+    print(json.dumps({"ready": True, "load_ms": session.load_ms}), flush=True)
+    for line in sys.stdin:
+        words = line.split()
+        if words[:1] == ["time"] and len(words) == 3:
+            times, cpu = session.time(int(words[1]), float(words[2]))
+            print(json.dumps({"times_ms": times, "cpu_ms": cpu}), flush=True)
+        elif words == ["done"]:
+            break
+        else:
+            print(f"bench_ort.py: error: unknown request {line.strip()!r}", file=sys.stderr)
+            return 2
+    if not session.times:
+        print("bench_ort.py: error: no runs were asked for", file=sys.stderr)
+        return 2
+    print(json.dumps(session.summary()), flush=True)
+    return 0
 
 
 def child(model: str, args) -> dict:
@@ -125,7 +168,13 @@ def main() -> int:
     ap.add_argument("--budget-s", type=float, default=10.0, help="seconds of timed runs per model, from the first (at least --min-runs, at most 1000 runs)")
     ap.add_argument("--warmup", type=int, default=1, help="untimed runs before timing (default 1)")
     ap.add_argument("--json", action="store_true", help="print one JSON line per model")
+    ap.add_argument("--serve", action="store_true", help="time one --model on requests from stdin (serve())")
     args = ap.parse_args()
+
+    if args.serve:
+        if len(args.model) != 1:
+            ap.error("--serve times one --model")
+        return serve(args.model[0], args.threads, args.warmup)
 
     if args.json and len(args.model) == 1 and not args.table5:
         print(json.dumps(time_one(args.model[0], args.threads, args.min_runs, args.budget_s, args.warmup)))

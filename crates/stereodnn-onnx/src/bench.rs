@@ -2,7 +2,7 @@
 //! `scripts/bench_ort.py --table5`.
 //!
 //! Models are exported with random weights (Burn initialization; the timing does not depend on
-//! the values) and timed in a fresh Python process each ([`crate::ort::bench_model`]).
+//! the values) and timed in a fresh Python process each ([`crate::ort::OrtSession`]).
 
 use std::path::{Path, PathBuf};
 
@@ -10,7 +10,7 @@ use stereodnn_model::{device_from_name, StereoNetConfig};
 
 use crate::error::OnnxError;
 use crate::export::{export_net, ExportSize};
-use crate::ort::{bench_model, OrtTiming};
+use crate::ort::{bench_model, OrtSession, OrtTiming};
 
 pub use stereodnn_core::table5::{BenchRow, TABLE5};
 
@@ -32,6 +32,12 @@ pub fn export_random(row: &BenchRow, dir: &Path) -> Result<PathBuf, OnnxError> {
     Ok(path)
 }
 
+/// Exports `row` (if needed) and starts an ONNX Runtime session timing it with `threads`
+/// intra-op threads ([`OrtSession`]), warm and ready for requests.
+pub fn start_row(python: &Path, row: &BenchRow, dir: &Path, threads: usize) -> Result<OrtSession, OnnxError> {
+    OrtSession::start(python, &export_random(row, dir)?, threads)
+}
+
 /// Exports (if needed) and times `row` in ONNX Runtime with `threads` intra-op threads.
 pub fn time_row(
     python: &Path,
@@ -41,8 +47,7 @@ pub fn time_row(
     min_runs: usize,
     budget_s: f64,
 ) -> Result<OrtTiming, OnnxError> {
-    let model = export_random(row, dir)?;
-    bench_model(python, &model, threads, min_runs, budget_s)
+    bench_model(python, &export_random(row, dir)?, threads, min_runs, budget_s)
 }
 
 #[cfg(test)]

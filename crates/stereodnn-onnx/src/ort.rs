@@ -139,10 +139,107 @@ pub struct OrtTiming {
     pub threads: usize,
 }
 
-/// Times `model` in ONNX Runtime in a fresh Python process (`scripts/bench_ort.py --json`):
-/// `threads` intra-op threads, one inter-op thread, sequential execution, all graph optimizations,
-/// random inputs in [0, 1]; at least `min_runs` timed runs after one warm-up, more while
-/// `budget_s` seconds of timing are not used up.
+/// ONNX Runtime timing `model` on request in its own Python process (`scripts/bench_ort.py
+/// --serve`), so that a caller can interleave these runs with its own and both sample the machine
+/// over the same minutes: `threads` intra-op threads, one inter-op thread, sequential execution,
+/// all graph optimizations, random inputs in [0, 1], one warm-up run before the first request.
+pub struct OrtSession {
+    child: std::process::Child,
+    stdin: std::process::ChildStdin,
+    stdout: std::io::BufReader<std::process::ChildStdout>,
+}
+
+const SERVE: &str = "bench_ort.py --serve";
+
+impl OrtSession {
+    /// Starts the process and waits until its session is loaded and warm.
+    pub fn start(python: &Path, model: &Path, threads: usize) -> Result<OrtSession, OnnxError> {
+        use std::process::Stdio;
+        let mut child = Command::new(python)
+            .arg(script("bench_ort.py")?)
+            .arg("--serve")
+            .arg("--model")
+            .arg(model)
+            .arg("--threads")
+            .arg(threads.to_string())
+            .stdin(Stdio::piped())
+            .stdout(Stdio::piped())
+            .stderr(Stdio::inherit())
+            .spawn()
+            .map_err(|e| runtime_err(SERVE, format!("cannot start: {e}")))?;
+        let (Some(stdin), Some(stdout)) = (child.stdin.take(), child.stdout.take()) else {
+            return Err(runtime_err(SERVE, "no pipes"));
+        };
+        let mut session = OrtSession { child, stdin, stdout: std::io::BufReader::new(stdout) };
+        let ready = session.reply()?;
+        if ready.get("ready").and_then(serde_json::Value::as_bool) != Some(true) {
+            return Err(runtime_err(SERVE, format!("not ready: {ready}")));
+        }
+        Ok(session)
+    }
+
+    /// The next JSON line the process prints.
+    fn reply(&mut self) -> Result<serde_json::Value, OnnxError> {
+        use std::io::BufRead;
+        let mut line = String::new();
+        let n = self.stdout.read_line(&mut line).map_err(|e| runtime_err(SERVE, format!("reading: {e}")))?;
+        if n == 0 {
+            let status = self.child.wait().map_or_else(|e| e.to_string(), |s| s.to_string());
+            return Err(runtime_err(SERVE, format!("exited ({status}) without an answer")));
+        }
+        serde_json::from_str(&line).map_err(|e| runtime_err(SERVE, format!("bad JSON {line:?}: {e}")))
+    }
+
+    fn request(&mut self, line: &str) -> Result<serde_json::Value, OnnxError> {
+        use std::io::Write;
+        writeln!(self.stdin, "{line}")
+            .and_then(|()| self.stdin.flush())
+            .map_err(|e| runtime_err(SERVE, format!("writing: {e}")))?;
+        self.reply()
+    }
+
+    /// At least `min_runs` timed runs, more while `budget_s` seconds of timing are left (at most
+    /// 1000 over the session); returns their wall milliseconds.
+    pub fn time(&mut self, min_runs: usize, budget_s: f64) -> Result<Vec<f64>, OnnxError> {
+        let v = self.request(&format!("time {min_runs} {budget_s}"))?;
+        v.get("times_ms")
+            .and_then(serde_json::Value::as_array)
+            .map(|a| a.iter().filter_map(serde_json::Value::as_f64).collect())
+            .ok_or_else(|| runtime_err(SERVE, format!("no times_ms in {v}")))
+    }
+
+    /// Ends the process; the timing of every run it made.
+    pub fn finish(mut self) -> Result<OrtTiming, OnnxError> {
+        let v = self.request("done")?;
+        let status = self.child.wait().map_err(|e| runtime_err(SERVE, e.to_string()))?;
+        if !status.success() {
+            return Err(runtime_err(SERVE, format!("{status}")));
+        }
+        let num = |k: &str| {
+            v.get(k).and_then(serde_json::Value::as_f64).ok_or_else(|| runtime_err(SERVE, format!("no {k}")))
+        };
+        Ok(OrtTiming {
+            median_ms: num("median_ms")?,
+            min_ms: num("min_ms")?,
+            median_cpu_ms: num("median_cpu_ms")?,
+            runs: num("runs")? as usize,
+            peak_rss_mib: num("peak_rss_mib")?,
+            base_rss_mib: num("base_rss_mib")?,
+            threads: num("threads")? as usize,
+        })
+    }
+}
+
+impl Drop for OrtSession {
+    fn drop(&mut self) {
+        // A session dropped on an error path must not leave its process behind.
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+/// Times `model` in ONNX Runtime in a fresh Python process ([`OrtSession`]): at least `min_runs`
+/// timed runs after one warm-up, more while `budget_s` seconds of timing are not used up.
 pub fn bench_model(
     python: &Path,
     model: &Path,
@@ -150,37 +247,9 @@ pub fn bench_model(
     min_runs: usize,
     budget_s: f64,
 ) -> Result<OrtTiming, OnnxError> {
-    let stdout = run_checked(
-        "scripts/bench_ort.py",
-        Command::new(python)
-            .arg(script("bench_ort.py")?)
-            .arg("--json")
-            .arg("--model")
-            .arg(model)
-            .arg("--threads")
-            .arg(threads.to_string())
-            .arg("--min-runs")
-            .arg(min_runs.to_string())
-            .arg("--budget-s")
-            .arg(budget_s.to_string()),
-    )?;
-    let line = stdout.lines().rev().find(|l| l.trim_start().starts_with('{')).unwrap_or_default();
-    let v: serde_json::Value = serde_json::from_str(line)
-        .map_err(|e| runtime_err("bench_ort.py", format!("bad JSON {line:?}: {e}")))?;
-    let num = |k: &str| {
-        v.get(k)
-            .and_then(serde_json::Value::as_f64)
-            .ok_or_else(|| runtime_err("bench_ort.py", format!("no {k}")))
-    };
-    Ok(OrtTiming {
-        median_ms: num("median_ms")?,
-        min_ms: num("min_ms")?,
-        median_cpu_ms: num("median_cpu_ms")?,
-        runs: num("runs")? as usize,
-        peak_rss_mib: num("peak_rss_mib")?,
-        base_rss_mib: num("base_rss_mib")?,
-        threads: num("threads")? as usize,
-    })
+    let mut session = OrtSession::start(python, model, threads)?;
+    session.time(min_runs, budget_s)?;
+    session.finish()
 }
 
 #[cfg(test)]

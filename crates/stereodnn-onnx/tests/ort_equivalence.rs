@@ -189,3 +189,24 @@ fn remaining_presets_match_burn_in_onnx_runtime() {
         assert!(err <= 1e-3, "{preset}: max |ONNX Runtime - Burn| = {err} px");
     }
 }
+
+#[test]
+fn an_ort_session_times_on_request_and_sums_its_runs() {
+    use stereodnn_onnx::bench::{start_row, BenchRow};
+    let dir = tempfile::tempdir().unwrap();
+    let row =
+        BenchRow { preset: Preset::Tiny, width: 40, height: 24, max_disp: 8, readout: Readout::DEFAULT };
+    let py = python();
+    let mut session = start_row(&py, &row, dir.path(), 2).unwrap();
+    assert_eq!(session.time(2, 0.0).unwrap().len(), 2);
+    let more = session.time(1, 0.2).unwrap();
+    // One run is well under 0.2 s: the slice takes more than the one asked for.
+    assert!(more.len() > 1 && more.iter().all(|&ms| ms > 0.0), "{more:?}");
+    let t = session.finish().unwrap();
+    assert_eq!(t.runs, 2 + more.len());
+    assert!(t.min_ms > 0.0 && t.min_ms <= t.median_ms && t.peak_rss_mib > t.base_rss_mib);
+    // A file that is no model: the start fails with the helper's message, and nothing waits.
+    let bad = dir.path().join("not-a-model.onnx");
+    std::fs::write(&bad, b"not onnx").unwrap();
+    assert!(stereodnn_onnx::ort::OrtSession::start(&py, &bad, 2).is_err());
+}

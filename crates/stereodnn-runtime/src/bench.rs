@@ -79,52 +79,94 @@ pub fn time_inference_within(
     if repeats == 0 {
         return Err(RuntimeError::BadSize("repeats must be ≥ 1".into()));
     }
-    if !(budget_s >= 0.0 && budget_s.is_finite()) {
-        return Err(RuntimeError::BadSize(format!("time budget {budget_s} s: want a finite number ≥ 0")));
+    let mut timer = InferenceTimer::new(engine, left, right, warmup)?;
+    timer.time(repeats, budget_s)?;
+    timer.finish()
+}
+
+/// Timed inferences of one engine on one pair, made in as many calls as the caller likes (to
+/// interleave them with another engine's, so that both sample the machine over the same
+/// minutes), summarized as one [`InferenceTiming`].
+pub struct InferenceTimer<'a> {
+    engine: &'a mut Engine,
+    left: &'a ImageRgb,
+    right: &'a ImageRgb,
+    times_ms: Vec<f64>,
+}
+
+impl<'a> InferenceTimer<'a> {
+    /// Runs `warmup` untimed inferences (at least one, which allocates the workspace) and starts
+    /// the peak-memory reading.
+    pub fn new(
+        engine: &'a mut Engine,
+        left: &'a ImageRgb,
+        right: &'a ImageRgb,
+        warmup: usize,
+    ) -> Result<InferenceTimer<'a>, RuntimeError> {
+        reset_peak_rss();
+        for _ in 0..warmup.max(1) {
+            engine.infer_slice(left, right)?;
+        }
+        Ok(InferenceTimer { engine, left, right, times_ms: Vec::new() })
     }
-    let (height, width) = (left.height(), left.width());
-    reset_peak_rss();
-    for _ in 0..warmup.max(1) {
-        engine.infer_slice(left, right)?;
+
+    /// At least `min_runs` timed runs, more until `budget_s` seconds have gone by since this
+    /// call's first (at most [`MAX_BUDGET_RUNS`] over the timer's life).
+    pub fn time(&mut self, min_runs: usize, budget_s: f64) -> Result<(), RuntimeError> {
+        if !(budget_s >= 0.0 && budget_s.is_finite()) {
+            return Err(RuntimeError::BadSize(format!("time budget {budget_s} s: want a finite number ≥ 0")));
+        }
+        let start = Instant::now();
+        let mut runs = 0;
+        while self.times_ms.len() < MAX_BUDGET_RUNS.max(min_runs)
+            && (runs < min_runs || start.elapsed().as_secs_f64() < budget_s)
+        {
+            let t = Instant::now();
+            self.engine.infer_slice(self.left, self.right)?;
+            self.times_ms.push(t.elapsed().as_secs_f64() * 1e3);
+            runs += 1;
+        }
+        Ok(())
     }
-    let mut times = Vec::with_capacity(repeats);
-    let start = Instant::now();
-    while times.len() < repeats || (start.elapsed().as_secs_f64() < budget_s && times.len() < MAX_BUDGET_RUNS)
-    {
-        let t = Instant::now();
-        engine.infer_slice(left, right)?;
-        times.push(t.elapsed().as_secs_f64() * 1e3);
+
+    /// The median and fastest run of every call so far, the effective GFLOP/s and the memory.
+    pub fn finish(self) -> Result<InferenceTiming, RuntimeError> {
+        let InferenceTimer { engine, left, mut times_ms, .. } = self;
+        let repeats = times_ms.len();
+        if repeats == 0 {
+            return Err(RuntimeError::BadSize("no timed runs".into()));
+        }
+        let (height, width) = (left.height(), left.width());
+        let peak = peak_rss_bytes();
+        times_ms.sort_by(f64::total_cmp);
+        let median_ms = if repeats % 2 == 1 {
+            times_ms[repeats / 2]
+        } else {
+            0.5 * (times_ms[repeats / 2 - 1] + times_ms[repeats / 2])
+        };
+        let net = engine.network();
+        let macs = net.macs(height, width);
+        Ok(InferenceTiming {
+            preset: net.preset(),
+            height,
+            width,
+            max_disp: net.max_disp(),
+            repeats,
+            median_ms,
+            min_ms: times_ms[0],
+            macs,
+            effective_gflops: 2.0 * macs as f64 / (median_ms * 1e-3) / 1e9,
+            workspace_bytes: engine.workspace_bytes() as u64,
+            memory_plan: engine.memory_plan(),
+            estimated_peak_bytes: match engine.memory_plan() {
+                Some(plan) => plan.peak_bytes,
+                None => estimate_peak_bytes(net.preset(), net.max_disp(), height, width)?,
+            },
+            peak_rss_bytes: peak,
+            isa: net.isa(),
+            threads: rayon::current_num_threads(),
+        })
     }
-    let repeats = times.len();
-    let peak = peak_rss_bytes();
-    times.sort_by(f64::total_cmp);
-    let median_ms = if repeats % 2 == 1 {
-        times[repeats / 2]
-    } else {
-        0.5 * (times[repeats / 2 - 1] + times[repeats / 2])
-    };
-    let net = engine.network();
-    let macs = net.macs(height, width);
-    Ok(InferenceTiming {
-        preset: net.preset(),
-        height,
-        width,
-        max_disp: net.max_disp(),
-        repeats,
-        median_ms,
-        min_ms: times[0],
-        macs,
-        effective_gflops: 2.0 * macs as f64 / (median_ms * 1e-3) / 1e9,
-        workspace_bytes: engine.workspace_bytes() as u64,
-        memory_plan: engine.memory_plan(),
-        estimated_peak_bytes: match engine.memory_plan() {
-            Some(plan) => plan.peak_bytes,
-            None => estimate_peak_bytes(net.preset(), net.max_disp(), height, width)?,
-        },
-        peak_rss_bytes: peak,
-        isa: net.isa(),
-        threads: rayon::current_num_threads(),
-    })
 }
 
 /// A network of `preset` with random weights (scaled by fan-in, deterministic in `seed`).
@@ -193,5 +235,19 @@ mod tests {
         for bad in [-1.0, f64::NAN, f64::INFINITY] {
             assert!(time_inference_within(&mut engine, &left, &right, 1, 2, bad).is_err(), "{bad}");
         }
+    }
+
+    #[test]
+    fn a_timer_sums_its_calls() {
+        let mut engine = Engine::new(random_network(Preset::Tiny, 8, 1).unwrap());
+        let (left, right) = (random_image(24, 16, 2).unwrap(), random_image(24, 16, 3).unwrap());
+        let mut timer = InferenceTimer::new(&mut engine, &left, &right, 1).unwrap();
+        timer.time(2, 0.0).unwrap();
+        timer.time(3, 0.0).unwrap();
+        let t = timer.finish().unwrap();
+        assert_eq!(t.repeats, 5);
+        assert!(t.min_ms <= t.median_ms);
+        let timer = InferenceTimer::new(&mut engine, &left, &right, 1).unwrap();
+        assert!(timer.finish().is_err(), "no runs, no timing");
     }
 }

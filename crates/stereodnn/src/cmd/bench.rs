@@ -9,6 +9,7 @@ use std::time::Instant;
 use stereodnn_core::table5::{BenchRow, TABLE5};
 use stereodnn_core::{ImageRgb, Preset, Readout};
 use stereodnn_predict::DisparityEngine;
+use stereodnn_runtime::bench::InferenceTimer;
 use stereodnn_runtime::{Engine, Isa, Network};
 
 /// Arguments of `stereodnn bench`.
@@ -43,7 +44,9 @@ pub struct Args {
     pub vs_onnxruntime: bool,
     /// Seconds of timed runs per row for the runtime and for ONNX Runtime each (at least
     /// --repeats runs, at most 1000; the median is over all of them), so that both columns sample
-    /// the machine over as long a window [default: 0, or 60 with --vs-onnxruntime].
+    /// the machine over as long a window; with --vs-onnxruntime the two engines' runs alternate in
+    /// slices of about 10 s, so both sample the same minutes [default: 0, or 60 with
+    /// --vs-onnxruntime].
     #[arg(long, conflicts_with = "train")]
     pub budget_s: Option<f64>,
     /// Time training steps instead: tiny and small at 512×256×64 and 256×128×64, or the preset of
@@ -310,6 +313,13 @@ fn device_line(device: &str) -> Result<String> {
     Ok(format!("{device} = {}", stereodnn_model::device_label(&opened)))
 }
 
+/// Slices that the runtime's and ONNX Runtime's timed runs alternate in with `--vs-onnxruntime`:
+/// one per 10 s of the budget, at most 6, so that a drift of the machine's speed within the
+/// minute reaches both columns alike (a row whose runs are longer than a slice gets one a slice).
+fn interleaved_slices(budget_s: f64) -> usize {
+    ((budget_s / 10.0).round() as usize).clamp(1, 6)
+}
+
 /// Runs the subcommand.
 pub fn run(args: Args) -> Result<()> {
     if args.repeats == 0 {
@@ -358,6 +368,24 @@ pub fn run(args: Args) -> Result<()> {
         let label = row.label();
         let (bytes, weights) = row_weights(args.model.as_deref(), &row)?;
         let (left, right) = bench_pair(row.width, row.height)?;
+        // ONNX Runtime's session, started (and warm) before the runtime is timed, so that the
+        // two engines' runs can alternate.
+        #[cfg(feature = "burn")]
+        let mut ort_session = match &python {
+            Some(py) => Some(stereodnn_onnx::bench::start_row(py, &row, &onnx_dir, 2)?),
+            None => None,
+        };
+        #[cfg(feature = "burn")]
+        let mut ort_times = |min_runs: usize, budget_s: f64| -> Result<()> {
+            if let Some(session) = ort_session.as_mut() {
+                session.time(min_runs, budget_s)?;
+            }
+            Ok(())
+        };
+        #[cfg(not(feature = "burn"))]
+        let ort_times = |_: usize, _: f64| -> Result<()> { Ok(()) };
+        let slices = if args.vs_onnxruntime { interleaved_slices(budget_s) } else { 1 };
+        let (slice_runs, slice_s) = (args.repeats.div_ceil(slices), budget_s / slices as f64);
         let (rt, refine_ms) = if args.engine != BenchEngines::Burn {
             let net = match &bytes {
                 Some(b) => Network::from_bytes(b, None)?,
@@ -365,20 +393,20 @@ pub fn run(args: Args) -> Result<()> {
             };
             let mut engine = Engine::new(net.with_max_disp(row.max_disp)?.with_readout(row.readout))
                 .with_memory_budget(crate::pair::memory_budget(args.mem_limit_gib));
-            let timing = stereodnn_runtime::bench::time_inference_within(
-                &mut engine,
-                &left,
-                &right,
-                1,
-                args.repeats,
-                budget_s,
-            )?;
+            let mut timer = InferenceTimer::new(&mut engine, &left, &right, 1)?;
+            // With ONNX Runtime, the runtime's runs and its alternate in slices of the budget.
+            for _ in 0..slices {
+                timer.time(slice_runs, slice_s)?;
+                ort_times(slice_runs, slice_s)?;
+            }
+            let timing = timer.finish()?;
             let refine_ms = match refine {
                 Some(r) => Some(time_refine(r, &mut engine, &left, &right, args.repeats)?),
                 None => None,
             };
             (Some(timing), refine_ms)
         } else {
+            ort_times(args.repeats, budget_s)?;
             (None, None)
         };
         #[cfg(feature = "burn")]
@@ -389,9 +417,9 @@ pub fn run(args: Args) -> Result<()> {
                 }
                 _ => None,
             };
-            let ort = match &python {
-                Some(py) => {
-                    let o = stereodnn_onnx::bench::time_row(py, &row, &onnx_dir, 2, args.repeats, budget_s)?;
+            let ort = match ort_session {
+                Some(session) => {
+                    let o = session.finish()?;
                     Some((o.median_ms, o.peak_rss_mib, o.runs))
                 }
                 None => None,
