@@ -26,6 +26,9 @@ import subprocess
 import sys
 import time
 
+# Most timed runs of one --json timing (or of one --serve request, unless it asks for more).
+MAX_RUNS = 1000
+
 # (preset, width, height, max disparity): the rows of the paper's Table 5.
 TABLE5 = [
     ("tiny", 513, 161, 48),
@@ -66,12 +69,12 @@ class Session:
             self.sess.run([self.out_name], self.feeds)
         self.times, self.cpu_times = [], []
 
-    def time(self, min_runs: int, budget_s: float) -> tuple:
+    def time(self, min_runs: int, budget_s: float, max_runs: int = MAX_RUNS) -> tuple:
         """At least `min_runs` timed runs, more while `budget_s` seconds of timing are left (at
-        most 1000 runs over the session's life); returns this call's wall and CPU ms."""
+        most `max_runs` unless `min_runs` asks for more); returns this call's wall and CPU ms."""
         times, cpu_times = [], []
         start = time.perf_counter()
-        while len(self.times) + len(times) < 1000 and (
+        while len(times) < max(min_runs, max_runs) and (
             len(times) < min_runs or time.perf_counter() - start < budget_s
         ):
             t, c = time.perf_counter(), time.process_time()
@@ -115,21 +118,23 @@ def time_one(model: str, threads: int, min_runs: int, budget_s: float, warmup: i
 
 def serve(model: str, threads: int, warmup: int) -> int:
     """Times `model` on request, so that a caller can interleave its own runs with these: prints
-    `{"ready": true}` once the session is warm, then answers each line `time MIN_RUNS BUDGET_S`
-    of stdin with `{"times_ms": [...], "cpu_ms": [...]}`, and `done` (or the end of stdin) with
-    the summary of every run (the JSON of --json)."""
+    `{"ready": true}` once the session is warm, then answers each line `time MIN_RUNS BUDGET_S
+    MAX_RUNS` of stdin with `{"times_ms": [...], "cpu_ms": [...]}`, and `done` with the summary
+    of every run (the JSON of --json). At the end of stdin (the caller gone) it exits quietly."""
     session = Session(model, threads, warmup)
     print(json.dumps({"ready": True, "load_ms": session.load_ms}), flush=True)
     for line in sys.stdin:
         words = line.split()
-        if words[:1] == ["time"] and len(words) == 3:
-            times, cpu = session.time(int(words[1]), float(words[2]))
+        if words[:1] == ["time"] and len(words) == 4:
+            times, cpu = session.time(int(words[1]), float(words[2]), int(words[3]))
             print(json.dumps({"times_ms": times, "cpu_ms": cpu}), flush=True)
         elif words == ["done"]:
             break
         else:
             print(f"bench_ort.py: error: unknown request {line.strip()!r}", file=sys.stderr)
             return 2
+    else:
+        return 0
     if not session.times:
         print("bench_ort.py: error: no runs were asked for", file=sys.stderr)
         return 2

@@ -119,7 +119,7 @@ pub fn run_model(
     result
 }
 
-/// One ONNX Runtime timing of a model (from `scripts/bench_ort.py --json`).
+/// One ONNX Runtime timing of a model (the summary `scripts/bench_ort.py` prints).
 #[derive(Clone, Debug, PartialEq)]
 pub struct OrtTiming {
     /// Median wall time of one `run`, milliseconds.
@@ -149,6 +149,13 @@ pub struct OrtSession {
     stdout: std::io::BufReader<std::process::ChildStdout>,
 }
 
+impl std::fmt::Debug for OrtSession {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "OrtSession(process {})", self.child.id())
+    }
+}
+
+/// What the session's errors name.
 const SERVE: &str = "bench_ort.py --serve";
 
 impl OrtSession {
@@ -168,6 +175,8 @@ impl OrtSession {
             .spawn()
             .map_err(|e| runtime_err(SERVE, format!("cannot start: {e}")))?;
         let (Some(stdin), Some(stdout)) = (child.stdin.take(), child.stdout.take()) else {
+            let _ = child.kill();
+            let _ = child.wait();
             return Err(runtime_err(SERVE, "no pipes"));
         };
         let mut session = OrtSession { child, stdin, stdout: std::io::BufReader::new(stdout) };
@@ -178,34 +187,48 @@ impl OrtSession {
         Ok(session)
     }
 
-    /// The next JSON line the process prints.
+    /// The next JSON line the process prints (lines that are not JSON objects, such as a
+    /// library's notice, are passed over).
     fn reply(&mut self) -> Result<serde_json::Value, OnnxError> {
         use std::io::BufRead;
-        let mut line = String::new();
-        let n = self.stdout.read_line(&mut line).map_err(|e| runtime_err(SERVE, format!("reading: {e}")))?;
-        if n == 0 {
-            let status = self.child.wait().map_or_else(|e| e.to_string(), |s| s.to_string());
-            return Err(runtime_err(SERVE, format!("exited ({status}) without an answer")));
+        loop {
+            let mut line = String::new();
+            let n =
+                self.stdout.read_line(&mut line).map_err(|e| runtime_err(SERVE, format!("reading: {e}")))?;
+            if n == 0 {
+                let status = self.child.wait().map_or_else(|e| e.to_string(), |s| s.to_string());
+                return Err(runtime_err(SERVE, format!("exited ({status}) without an answer")));
+            }
+            if line.trim_start().starts_with('{') {
+                return serde_json::from_str(&line)
+                    .map_err(|e| runtime_err(SERVE, format!("bad JSON {line:?}: {e}")));
+            }
         }
-        serde_json::from_str(&line).map_err(|e| runtime_err(SERVE, format!("bad JSON {line:?}: {e}")))
     }
 
     fn request(&mut self, line: &str) -> Result<serde_json::Value, OnnxError> {
         use std::io::Write;
+        // The CLI leaves SIGPIPE at its default, so writing to a process that has died (the
+        // kernel's out-of-memory killer, say) would end this one without a word: ask first.
+        if let Ok(Some(status)) = self.child.try_wait() {
+            return Err(runtime_err(SERVE, format!("exited ({status}) before the request {line:?}")));
+        }
         writeln!(self.stdin, "{line}")
             .and_then(|()| self.stdin.flush())
             .map_err(|e| runtime_err(SERVE, format!("writing: {e}")))?;
         self.reply()
     }
 
-    /// At least `min_runs` timed runs, more while `budget_s` seconds of timing are left (at most
-    /// 1000 over the session); returns their wall milliseconds.
-    pub fn time(&mut self, min_runs: usize, budget_s: f64) -> Result<Vec<f64>, OnnxError> {
-        let v = self.request(&format!("time {min_runs} {budget_s}"))?;
-        v.get("times_ms")
-            .and_then(serde_json::Value::as_array)
-            .map(|a| a.iter().filter_map(serde_json::Value::as_f64).collect())
-            .ok_or_else(|| runtime_err(SERVE, format!("no times_ms in {v}")))
+    /// At least `min_runs` timed runs, more while `budget_s` seconds of timing are left, at
+    /// most `max_runs` unless `min_runs` asks for more; returns their wall milliseconds.
+    pub fn time(&mut self, min_runs: usize, budget_s: f64, max_runs: usize) -> Result<Vec<f64>, OnnxError> {
+        if !(budget_s >= 0.0 && budget_s.is_finite()) {
+            return Err(runtime_err(SERVE, format!("time budget {budget_s} s: want a finite number ≥ 0")));
+        }
+        let v = self.request(&format!("time {min_runs} {budget_s} {max_runs}"))?;
+        let bad = || runtime_err(SERVE, format!("no list of times in {v}"));
+        let times = v.get("times_ms").and_then(serde_json::Value::as_array).ok_or_else(bad)?;
+        times.iter().map(|t| t.as_f64().ok_or_else(bad)).collect()
     }
 
     /// Ends the process; the timing of every run it made.
@@ -238,8 +261,12 @@ impl Drop for OrtSession {
     }
 }
 
+/// Most timed runs of [`bench_model`] (`MAX_RUNS` of `scripts/bench_ort.py`).
+pub const MAX_RUNS: usize = 1000;
+
 /// Times `model` in ONNX Runtime in a fresh Python process ([`OrtSession`]): at least `min_runs`
-/// timed runs after one warm-up, more while `budget_s` seconds of timing are not used up.
+/// timed runs after one warm-up, more while `budget_s` seconds of timing are not used up (at
+/// most [`MAX_RUNS`] unless `min_runs` asks for more).
 pub fn bench_model(
     python: &Path,
     model: &Path,
@@ -248,7 +275,7 @@ pub fn bench_model(
     budget_s: f64,
 ) -> Result<OrtTiming, OnnxError> {
     let mut session = OrtSession::start(python, model, threads)?;
-    session.time(min_runs, budget_s)?;
+    session.time(min_runs, budget_s, MAX_RUNS)?;
     session.finish()
 }
 

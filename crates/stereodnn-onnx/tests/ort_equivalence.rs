@@ -198,12 +198,15 @@ fn an_ort_session_times_on_request_and_sums_its_runs() {
         BenchRow { preset: Preset::Tiny, width: 40, height: 24, max_disp: 8, readout: Readout::DEFAULT };
     let py = python();
     let mut session = start_row(&py, &row, dir.path(), 2).unwrap();
-    assert_eq!(session.time(2, 0.0).unwrap().len(), 2);
-    let more = session.time(1, 0.2).unwrap();
+    assert_eq!(session.time(2, 0.0, 1000).unwrap().len(), 2);
+    let more = session.time(1, 0.2, 1000).unwrap();
     // One run is well under 0.2 s: the slice takes more than the one asked for.
     assert!(more.len() > 1 && more.iter().all(|&ms| ms > 0.0), "{more:?}");
+    // A request's cap holds whatever the budget.
+    assert_eq!(session.time(1, 0.5, 3).unwrap().len(), 3);
+    assert!(session.time(1, f64::NAN, 3).is_err());
     let t = session.finish().unwrap();
-    assert_eq!(t.runs, 2 + more.len());
+    assert_eq!(t.runs, 2 + more.len() + 3);
     assert!(t.min_ms > 0.0 && t.min_ms <= t.median_ms && t.peak_rss_mib > t.base_rss_mib);
     // A file that is no model: the start fails with the helper's message, and nothing waits.
     let bad = dir.path().join("not-a-model.onnx");

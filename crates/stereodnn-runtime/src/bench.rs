@@ -80,7 +80,7 @@ pub fn time_inference_within(
         return Err(RuntimeError::BadSize("repeats must be ≥ 1".into()));
     }
     let mut timer = InferenceTimer::new(engine, left, right, warmup)?;
-    timer.time(repeats, budget_s)?;
+    timer.time(repeats, budget_s, MAX_BUDGET_RUNS)?;
     timer.finish()
 }
 
@@ -92,6 +92,18 @@ pub struct InferenceTimer<'a> {
     left: &'a ImageRgb,
     right: &'a ImageRgb,
     times_ms: Vec<f64>,
+}
+
+impl std::fmt::Debug for InferenceTimer<'_> {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let (h, w) = (self.left.height(), self.left.width());
+        write!(
+            f,
+            "InferenceTimer({} at {w}x{h}, {} runs)",
+            self.engine.network().preset(),
+            self.times_ms.len()
+        )
+    }
 }
 
 impl<'a> InferenceTimer<'a> {
@@ -111,16 +123,16 @@ impl<'a> InferenceTimer<'a> {
     }
 
     /// At least `min_runs` timed runs, more until `budget_s` seconds have gone by since this
-    /// call's first (at most [`MAX_BUDGET_RUNS`] over the timer's life).
-    pub fn time(&mut self, min_runs: usize, budget_s: f64) -> Result<(), RuntimeError> {
+    /// call's first, at most `max_runs` in this call unless `min_runs` asks for more (a caller
+    /// alternating with another engine gives each call its share of [`MAX_BUDGET_RUNS`], so a
+    /// fast row's first call does not take every run).
+    pub fn time(&mut self, min_runs: usize, budget_s: f64, max_runs: usize) -> Result<(), RuntimeError> {
         if !(budget_s >= 0.0 && budget_s.is_finite()) {
             return Err(RuntimeError::BadSize(format!("time budget {budget_s} s: want a finite number ≥ 0")));
         }
         let start = Instant::now();
         let mut runs = 0;
-        while self.times_ms.len() < MAX_BUDGET_RUNS.max(min_runs)
-            && (runs < min_runs || start.elapsed().as_secs_f64() < budget_s)
-        {
+        while runs < max_runs.max(min_runs) && (runs < min_runs || start.elapsed().as_secs_f64() < budget_s) {
             let t = Instant::now();
             self.engine.infer_slice(self.left, self.right)?;
             self.times_ms.push(t.elapsed().as_secs_f64() * 1e3);
@@ -134,7 +146,7 @@ impl<'a> InferenceTimer<'a> {
         let InferenceTimer { engine, left, mut times_ms, .. } = self;
         let repeats = times_ms.len();
         if repeats == 0 {
-            return Err(RuntimeError::BadSize("no timed runs".into()));
+            return Err(RuntimeError::BadSetting("no timed runs to summarize".into()));
         }
         let (height, width) = (left.height(), left.width());
         let peak = peak_rss_bytes();
@@ -242,10 +254,12 @@ mod tests {
         let mut engine = Engine::new(random_network(Preset::Tiny, 8, 1).unwrap());
         let (left, right) = (random_image(24, 16, 2).unwrap(), random_image(24, 16, 3).unwrap());
         let mut timer = InferenceTimer::new(&mut engine, &left, &right, 1).unwrap();
-        timer.time(2, 0.0).unwrap();
-        timer.time(3, 0.0).unwrap();
+        timer.time(2, 0.0, MAX_BUDGET_RUNS).unwrap();
+        timer.time(3, 0.0, MAX_BUDGET_RUNS).unwrap();
+        // A call's cap: the budget would allow many more runs than these two.
+        timer.time(1, 0.3, 2).unwrap();
         let t = timer.finish().unwrap();
-        assert_eq!(t.repeats, 5);
+        assert_eq!(t.repeats, 7);
         assert!(t.min_ms <= t.median_ms);
         let timer = InferenceTimer::new(&mut engine, &left, &right, 1).unwrap();
         assert!(timer.finish().is_err(), "no runs, no timing");

@@ -101,7 +101,8 @@ struct SlabRoles {
     b: [Option<usize>; 2],
     /// conv_b's output planes `0 .. kept` (the skip `b_0`) at half precision
     /// ([`stereodnn_kernels::half_store`], two per float of a flat role), packed by the encoder
-    /// pass and unpacked slab by slab by the decoder's.
+    /// pass and unpacked slab by slab by the decoder's; the cost then goes where the slabs read
+    /// already were, where it fits behind the reads ([`cost_fits_behind_reads`]).
     kept: Option<usize>,
 }
 
@@ -192,7 +193,8 @@ struct Plan {
     steps: Steps,
     roles: Roles,
     arena: ArenaPlan,
-    /// Floats of each rayon worker's row buffer of the in-place decoder step at level 0.
+    /// Floats of each rayon worker's row buffer of the in-place decoder steps (the widest
+    /// level's row).
     deconv_row: usize,
 }
 
@@ -222,8 +224,25 @@ fn held_floats(planes: usize, slab: VolumeShape) -> usize {
 /// (from 16 channels at level 0 the skip's plane is larger than two disparities' planes).
 fn cost_fits_behind_reads(slab: VolumeShape, kept: usize, max_disp: usize, hw: usize) -> bool {
     let k = slab.d;
-    let halves_per_slab = k * (slab.h + 2 * slab.pad_hw) * (slab.w + 2 * slab.pad_hw) * slab.cs;
-    (1..kept / k).all(|next| (2 * (next * k - 1)).min(max_disp) * hw <= next * halves_per_slab / 2)
+    (1..kept / k).all(|next| {
+        let written = upsampler_planes_of_slab((next - 1) * k, k, usize::MAX).end;
+        (2 * written).min(max_disp) * hw <= held_slab_start(slab, next)
+    })
+}
+
+/// The upsampler planes `j` that the decoder pass emits with the slab of planes `p0 .. p0 + k`
+/// (of `planes`): plane j reads u_0's planes j and j + 1 and writes disparities 2j and 2j + 1, so
+/// a slab emits the planes before its last (its front padding holds the plane before it), the
+/// last slab of all the rest.
+fn upsampler_planes_of_slab(p0: usize, k: usize, planes: usize) -> std::ops::Range<usize> {
+    let end = if p0 + k == planes { planes } else { p0 + k - 1 };
+    p0.saturating_sub(1)..end
+}
+
+/// The first float of a flat role of halves ([`held_floats`], `slab`'s layout) that holds a half of
+/// held slab `j`.
+fn held_slab_start(slab: VolumeShape, j: usize) -> usize {
+    j * slab.d * (slab.h + 2 * slab.pad_hw) * (slab.w + 2 * slab.pad_hw) * slab.cs / 2
 }
 
 /// The halves stored in a flat role's floats ([`held_floats`]).
@@ -234,25 +253,39 @@ fn as_halves(floats: &mut [f32]) -> &mut [u16] {
     unsafe { std::slice::from_raw_parts_mut(floats.as_mut_ptr().cast::<u16>(), floats.len() * 2) }
 }
 
+/// How plans are made beyond the budget: the engine's defaults, which tests change to reach every
+/// path at small sizes.
+#[derive(Clone, Copy, Debug)]
+struct PlanKnobs {
+    /// Most planes of a level-0 slab ([`SLAB_PLANES`]).
+    most_slab: usize,
+    /// Planes of level 0's skip to keep whatever the budget (`None`: as the budget allows).
+    kept: Option<usize>,
+    /// Whether the cost may share the held skip's memory ([`cost_fits_behind_reads`]).
+    share_cost: bool,
+}
+
+impl PlanKnobs {
+    const DEFAULT: PlanKnobs = PlanKnobs { most_slab: SLAB_PLANES, kept: None, share_cost: true };
+}
+
 impl Plan {
     /// The plan for `height × width` inputs that keeps the most of level 0's skip (in whole
     /// slabs) within `budget` bytes ([`Plan::peak_bytes`]); if none that keeps some fits, the
-    /// one keeping none.
-    /// `kept` forces a number of kept planes instead (tests).
+    /// one keeping none. `knobs.kept` forces a number of kept planes instead (tests).
     fn choose(
         net: &Network,
         (height, width): (usize, usize),
-        most_slab: usize,
         budget: u64,
-        kept: Option<usize>,
+        knobs: PlanKnobs,
     ) -> Result<Plan, RuntimeError> {
-        let least = Plan::new(net, height, width, most_slab, 0)?;
-        if let Some(kept) = kept {
-            return Plan::new(net, height, width, most_slab, kept.min(least.read));
+        let least = Plan::new(net, height, width, knobs, 0)?;
+        if let Some(kept) = knobs.kept {
+            return Plan::new(net, height, width, knobs, kept.min(least.read));
         }
         // The most kept planes first: each kept slab spares the decoder pass its recomputation.
         for kept in (1..=least.read / least.slab.max(1)).rev().map(|n| n * least.slab) {
-            let plan = Plan::new(net, height, width, most_slab, kept)?;
+            let plan = Plan::new(net, height, width, knobs, kept)?;
             if plan.peak_bytes(net) <= budget {
                 return Ok(plan);
             }
@@ -260,13 +293,13 @@ impl Plan {
         Ok(least)
     }
 
-    /// The plan for `height × width` inputs, level 0 in slabs of at most `most_slab` planes, its
+    /// The plan for `height × width` inputs, level 0 in slabs of at most `knobs.most_slab` planes, its
     /// skip's planes `0 .. kept` kept (rounded down to whole slabs, at most the planes read).
     fn new(
         net: &Network,
         height: usize,
         width: usize,
-        most_slab: usize,
+        knobs: PlanKnobs,
         kept: usize,
     ) -> Result<Plan, RuntimeError> {
         if height == 0 || width == 0 {
@@ -279,7 +312,7 @@ impl Plan {
         let planes = stereodnn_core::preset::volume_planes(s_count, net.max_disp());
         // Level 0 in slabs of `slab` planes; without stages the middle convs run at level 0 and
         // it is held whole (one "slab" of every plane).
-        let slab = if s_count == 0 { planes } else { slab_planes(planes, most_slab) };
+        let slab = if s_count == 0 { planes } else { slab_planes(planes, knobs.most_slab) };
         let read = decoder_planes(s_count, planes, slab, net.max_disp());
         let kept = kept.min(read) / slab * slab;
         // Whether the decoder pass computes some slabs again (the first layer's planes and conv_b
@@ -316,8 +349,13 @@ impl Plan {
         let tmp =
             [role(feature, towers, towers), role(feature, towers, towers), role(feature, towers, towers)];
         // Concat presets read the features once, into the fused layer's 2D maps (at the towers'
-        // step).
-        let feat_last = if correlation { dec0 } else { towers };
+        // step); correlation presets build their planes from them in each pass that runs the
+        // first layer.
+        let feat_last = match (correlation, recompute) {
+            (true, true) => dec0,
+            (true, false) => enc0,
+            (false, _) => towers,
+        };
         let feat = [role(feature, towers, feat_last), role(feature, towers, feat_last)];
         // A slab of the correlation volume: planes p0 − 2 … p0 + K + 1 for the first layer's
         // planes p0 − 1 … p0 + K (K + 2 interior planes and their halo).
@@ -349,7 +387,8 @@ impl Plan {
             // The soft-argmax cost shares the held skip's role where there is one: the decoder
             // pass writes the cost's planes of slab j after it has read held slab j, so the cost
             // goes where the slabs read already were, one volume of memory instead of two.
-            if kept > 0
+            if knobs.share_cost
+                && kept > 0
                 && net.aggregator.is_empty()
                 && cost_fits_behind_reads(b0_shape, kept, d, height * width)
             {
@@ -572,7 +611,7 @@ pub fn plan_memory(
     budget_bytes: u64,
 ) -> Result<MemoryPlan, RuntimeError> {
     let net = Network::zeros(preset, max_disp, Isa::detect())?;
-    let plan = Plan::choose(&net, (height, width), SLAB_PLANES, budget_bytes, None)?;
+    let plan = Plan::choose(&net, (height, width), budget_bytes, PlanKnobs::DEFAULT)?;
     Ok(plan.memory_plan(&net, budget_bytes))
 }
 
@@ -599,18 +638,16 @@ pub(crate) fn transient_bytes() -> usize {
 pub struct Engine {
     net: Network,
     ws: Option<Workspace>,
-    /// Most planes of a level-0 slab ([`SLAB_PLANES`]; tests lower it to run many slabs).
-    most_slab: usize,
     /// The memory budget the plans are chosen under ([`plan_memory`]).
     budget: u64,
-    /// Planes of level 0's skip to keep whatever the budget (tests).
-    kept: Option<usize>,
+    /// [`PlanKnobs::DEFAULT`] but in tests.
+    knobs: PlanKnobs,
 }
 
 impl Engine {
     /// Wrap a loaded network.
     pub fn new(net: Network) -> Engine {
-        Engine { net, ws: None, most_slab: SLAB_PLANES, budget: DEFAULT_MEMORY_BUDGET_BYTES, kept: None }
+        Engine { net, ws: None, budget: DEFAULT_MEMORY_BUDGET_BYTES, knobs: PlanKnobs::DEFAULT }
     }
 
     /// Load a weights file (see [`Network::load`]).
@@ -629,7 +666,7 @@ impl Engine {
         let same = self.ws.as_ref().is_some_and(|w| (w.plan.height, w.plan.width) == (height, width));
         if !same {
             self.ws = None; // free the old one first
-            let plan = Plan::choose(&self.net, (height, width), self.most_slab, self.budget, self.kept)?;
+            let plan = Plan::choose(&self.net, (height, width), self.budget, self.knobs)?;
             self.ws = Some(Workspace::new(&self.net, plan, self.budget));
         }
         Ok(())
@@ -643,8 +680,7 @@ impl Engine {
     pub fn set_memory_budget(&mut self, bytes: u64) {
         self.budget = bytes;
         let replan = self.ws.as_ref().is_some_and(|w| {
-            let plan =
-                Plan::choose(&self.net, (w.plan.height, w.plan.width), self.most_slab, bytes, self.kept);
+            let plan = Plan::choose(&self.net, (w.plan.height, w.plan.width), bytes, self.knobs);
             plan.map_or(true, |p| p.kept != w.plan.kept)
         });
         if replan {
@@ -676,7 +712,7 @@ impl Engine {
     #[cfg(test)]
     pub(crate) fn set_most_slab_planes(&mut self, planes: usize) {
         assert!(planes >= 2 && planes.is_multiple_of(2), "slabs of {planes} planes");
-        self.most_slab = planes;
+        self.knobs.most_slab = planes;
         self.ws = None;
     }
 
@@ -684,7 +720,15 @@ impl Engine {
     /// decoder reads) whatever the budget; `None`: as the budget allows (tests).
     #[cfg(test)]
     pub(crate) fn set_kept_skip_planes(&mut self, planes: Option<usize>) {
-        self.kept = planes;
+        self.knobs.kept = planes;
+        self.ws = None;
+    }
+
+    /// Let the cost share the held skip's memory where it can (the default), or never (tests:
+    /// the plans with a cost of its own beside a held skip).
+    #[cfg(test)]
+    pub(crate) fn set_cost_sharing(&mut self, share: bool) {
+        self.knobs.share_cost = share;
         self.ws = None;
     }
 
@@ -1094,7 +1138,6 @@ fn run(
         // the last the rest. Planes past `plan.read` are read by no output plane below D.
         let conv_b = &net.down[0].conv_b;
         let u1 = if s_count == 1 { r.mid[1] } else { r.levels[0].b };
-        let ends = |p0: usize, n: usize| if p0 + n == planes { planes } else { p0 + n - 1 };
         let b1 = slabs.b[1].ok_or_else(mismatch)?;
         arena.one(b1).zero_plane(-1);
         for p0 in (0..plan.read).step_by(k) {
@@ -1121,7 +1164,16 @@ fn run(
             }
             prof.step("dec0 deconv");
             let [b, scratch, target] = arena.get([b1, r.up_scratch, target_role]);
-            let jd = UpsamplerPlanes { first: p0, total: planes, jd: p0.saturating_sub(1)..ends(p0, k) };
+            let jd =
+                UpsamplerPlanes { first: p0, total: planes, jd: upsampler_planes_of_slab(p0, k, planes) };
+            // Where the cost shares the held skip's role, these planes' cost must lie before the
+            // next held slab's halves, which are still to be read (`cost_fits_behind_reads`).
+            debug_assert!(
+                r.cost != slabs.kept
+                    || p0 + k >= kept
+                    || (2 * jd.jd.end).min(d) * height * width <= held_slab_start(b.shape(), p0 / k + 1),
+                "cost planes of slab {p0} over a held slab not yet read"
+            );
             let (target, dst, crop) = upsampler_target(plan, d, target, flat);
             net.upsampler.forward_planes(b, &jd, scratch, crop, target, dst)?;
             prof.step("dec0 upsampler");
@@ -1169,8 +1221,9 @@ mod tests {
         let k = slab.d;
         let halves = k * (slab.h + 2 * slab.pad_hw) * (slab.w + 2 * slab.pad_hw) * slab.cs;
         (0..planes).step_by(k).any(|p0| {
-            let end = if p0 + k == planes { planes } else { p0 + k - 1 };
-            let written = (2 * p0.saturating_sub(1)).min(d) * hw..(2 * end).min(d) * hw;
+            // The engine's planes of the slab; the halves' layout written out again here.
+            let jd = upsampler_planes_of_slab(p0, k, planes);
+            let written = (2 * jd.start).min(d) * hw..(2 * jd.end).min(d) * hw;
             // The first float that holds a half of the next held slab.
             let next = p0 / k + 1;
             next * k < kept && !written.is_empty() && written.end > next * halves / 2

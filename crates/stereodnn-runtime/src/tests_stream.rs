@@ -188,6 +188,13 @@ fn streamed_equals_whole(preset: Preset) {
                 }
                 assert_eq!(engine.memory_plan().unwrap().skip_planes_kept, kept, "{preset}");
             }
+            // The whole skip held with a cost of its own (the layout where the cost cannot
+            // share the held skip's memory).
+            engine.set_cost_sharing(false);
+            engine.set_kept_skip_planes(Some(read));
+            let got = engine.infer_view(&left, &right, View::Left).unwrap();
+            assert_eq!(bits(got.values_px()), want[0], "{preset} {readout:?}, cost apart, slabs of {most}");
+            engine.set_cost_sharing(true);
         }
         if preset.stages() > 0 {
             // Planes in fours: slabs of whole depth tiles of four.

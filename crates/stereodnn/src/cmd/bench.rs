@@ -9,7 +9,7 @@ use std::time::Instant;
 use stereodnn_core::table5::{BenchRow, TABLE5};
 use stereodnn_core::{ImageRgb, Preset, Readout};
 use stereodnn_predict::DisparityEngine;
-use stereodnn_runtime::bench::InferenceTimer;
+use stereodnn_runtime::bench::{InferenceTimer, MAX_BUDGET_RUNS};
 use stereodnn_runtime::{Engine, Isa, Network};
 
 /// Arguments of `stereodnn bench`.
@@ -44,9 +44,9 @@ pub struct Args {
     pub vs_onnxruntime: bool,
     /// Seconds of timed runs per row for the runtime and for ONNX Runtime each (at least
     /// --repeats runs, at most 1000; the median is over all of them), so that both columns sample
-    /// the machine over as long a window; with --vs-onnxruntime the two engines' runs alternate in
-    /// slices of about 10 s, so both sample the same minutes [default: 0, or 60 with
-    /// --vs-onnxruntime].
+    /// the machine over as long a window; with --vs-onnxruntime the runtime's and ONNX Runtime's
+    /// runs alternate in slices of about 10 s, so both sample the same minutes (the Burn column
+    /// is timed after them) [default: 0, or 60 with --vs-onnxruntime].
     #[arg(long, conflicts_with = "train")]
     pub budget_s: Option<f64>,
     /// Time training steps instead: tiny and small at 512×256×64 and 256×128×64, or the preset of
@@ -74,8 +74,48 @@ pub struct Args {
 /// The Burn model's median time (ms) and peak memory (bytes) on a row.
 type BurnTiming = (f64, Option<u64>);
 /// ONNX Runtime's median time (ms), peak memory (MiB) and timed runs on a row.
-#[cfg(not(feature = "burn"))]
 type OrtColumn = (f64, f64, usize);
+
+/// ONNX Runtime's column of one row: its session while the row is timed (none without
+/// `--vs-onnxruntime`, or in a build without Burn, which cannot export the graph), then the column.
+#[derive(Debug, Default)]
+struct OrtTimer {
+    #[cfg(feature = "burn")]
+    session: Option<stereodnn_onnx::ort::OrtSession>,
+    column: Option<OrtColumn>,
+}
+
+impl OrtTimer {
+    /// The row's session, exported if need be, when `python` (ONNX Runtime's) is given.
+    #[cfg(feature = "burn")]
+    fn start(python: Option<&std::path::Path>, row: &BenchRow, dir: &std::path::Path) -> Result<OrtTimer> {
+        let session = match python {
+            Some(py) => Some(stereodnn_onnx::bench::start_row(py, row, dir, 2)?),
+            None => None,
+        };
+        Ok(OrtTimer { session, column: None })
+    }
+
+    /// One slice of timed runs `(least runs, seconds, most runs)`, if there is a session.
+    fn time(&mut self, (min_runs, budget_s, max_runs): (usize, f64, usize)) -> Result<()> {
+        #[cfg(feature = "burn")]
+        if let Some(session) = self.session.as_mut() {
+            session.time(min_runs, budget_s, max_runs)?;
+        }
+        let _ = (min_runs, budget_s, max_runs);
+        Ok(())
+    }
+
+    /// Ends the session and keeps its column: median ms, peak MiB, runs.
+    fn finish(&mut self) -> Result<()> {
+        #[cfg(feature = "burn")]
+        if let Some(session) = self.session.take() {
+            let o = session.finish()?;
+            self.column = Some((o.median_ms, o.peak_rss_mib, o.runs));
+        }
+        Ok(())
+    }
+}
 
 /// Which engines a bench times.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
@@ -313,11 +353,16 @@ fn device_line(device: &str) -> Result<String> {
     Ok(format!("{device} = {}", stereodnn_model::device_label(&opened)))
 }
 
+/// Seconds of one slice of timed runs with `--vs-onnxruntime`, and the most slices of a row.
+const SLICE_S: f64 = 10.0;
+const MAX_SLICES: usize = 6;
+
 /// Slices that the runtime's and ONNX Runtime's timed runs alternate in with `--vs-onnxruntime`:
-/// one per 10 s of the budget, at most 6, so that a drift of the machine's speed within the
-/// minute reaches both columns alike (a row whose runs are longer than a slice gets one a slice).
+/// one per [`SLICE_S`] of the budget, at most [`MAX_SLICES`], so that a drift of the machine's
+/// speed within the minute reaches both columns alike (a row whose runs are longer than a slice
+/// gets one a slice).
 fn interleaved_slices(budget_s: f64) -> usize {
-    ((budget_s / 10.0).round() as usize).clamp(1, 6)
+    ((budget_s / SLICE_S).round() as usize).clamp(1, MAX_SLICES)
 }
 
 /// Runs the subcommand.
@@ -364,28 +409,27 @@ pub fn run(args: Args) -> Result<()> {
         println!("|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|");
     }
     let mib = |b: Option<u64>| b.map_or("n/a".to_string(), |b| format!("{:.0}", b as f64 / 1048576.0));
-    for row in rows(&args, readout)? {
+    let rows = rows(&args, readout)?;
+    // Every row's graph is exported before anything is timed: the export's heap would otherwise
+    // count in the runtime's peak memory of the row it ran beside.
+    #[cfg(feature = "burn")]
+    if python.is_some() {
+        for row in &rows {
+            stereodnn_onnx::bench::export_random(row, &onnx_dir)?;
+        }
+    }
+    for row in rows {
         let label = row.label();
         let (bytes, weights) = row_weights(args.model.as_deref(), &row)?;
         let (left, right) = bench_pair(row.width, row.height)?;
         // ONNX Runtime's session, started (and warm) before the runtime is timed, so that the
         // two engines' runs can alternate.
         #[cfg(feature = "burn")]
-        let mut ort_session = match &python {
-            Some(py) => Some(stereodnn_onnx::bench::start_row(py, &row, &onnx_dir, 2)?),
-            None => None,
-        };
-        #[cfg(feature = "burn")]
-        let mut ort_times = |min_runs: usize, budget_s: f64| -> Result<()> {
-            if let Some(session) = ort_session.as_mut() {
-                session.time(min_runs, budget_s)?;
-            }
-            Ok(())
-        };
+        let mut ort = OrtTimer::start(python.as_deref(), &row, &onnx_dir)?;
         #[cfg(not(feature = "burn"))]
-        let ort_times = |_: usize, _: f64| -> Result<()> { Ok(()) };
+        let mut ort = OrtTimer::default();
         let slices = if args.vs_onnxruntime { interleaved_slices(budget_s) } else { 1 };
-        let (slice_runs, slice_s) = (args.repeats.div_ceil(slices), budget_s / slices as f64);
+        let slice = (args.repeats.div_ceil(slices), budget_s / slices as f64, MAX_BUDGET_RUNS / slices);
         let (rt, refine_ms) = if args.engine != BenchEngines::Burn {
             let net = match &bytes {
                 Some(b) => Network::from_bytes(b, None)?,
@@ -394,40 +438,35 @@ pub fn run(args: Args) -> Result<()> {
             let mut engine = Engine::new(net.with_max_disp(row.max_disp)?.with_readout(row.readout))
                 .with_memory_budget(crate::pair::memory_budget(args.mem_limit_gib));
             let mut timer = InferenceTimer::new(&mut engine, &left, &right, 1)?;
-            // With ONNX Runtime, the runtime's runs and its alternate in slices of the budget.
+            // With ONNX Runtime, the runtime's runs and its alternate in slices of the budget,
+            // each slice with its share of the runs' cap.
             for _ in 0..slices {
-                timer.time(slice_runs, slice_s)?;
-                ort_times(slice_runs, slice_s)?;
+                timer.time(slice.0, slice.1, slice.2)?;
+                ort.time(slice)?;
             }
             let timing = timer.finish()?;
+            // ONNX Runtime's process (gigabytes at the large rows) ends before anything else runs.
+            ort.finish()?;
             let refine_ms = match refine {
                 Some(r) => Some(time_refine(r, &mut engine, &left, &right, args.repeats)?),
                 None => None,
             };
             (Some(timing), refine_ms)
         } else {
-            ort_times(args.repeats, budget_s)?;
+            ort.time((args.repeats, budget_s, MAX_BUDGET_RUNS))?;
+            ort.finish()?;
             (None, None)
         };
+        let ort = ort.column;
         #[cfg(feature = "burn")]
-        let (burn, ort) = {
-            let burn = match &bytes {
-                Some(b) if args.engine != BenchEngines::Runtime => {
-                    Some(time_burn(&args.device, b, &row, &left, &right, args.repeats)?)
-                }
-                _ => None,
-            };
-            let ort = match ort_session {
-                Some(session) => {
-                    let o = session.finish()?;
-                    Some((o.median_ms, o.peak_rss_mib, o.runs))
-                }
-                None => None,
-            };
-            (burn, ort)
+        let burn = match &bytes {
+            Some(b) if args.engine != BenchEngines::Runtime => {
+                Some(time_burn(&args.device, b, &row, &left, &right, args.repeats)?)
+            }
+            _ => None,
         };
         #[cfg(not(feature = "burn"))]
-        let (burn, ort): (Option<BurnTiming>, Option<OrtColumn>) = (None, None);
+        let burn: Option<BurnTiming> = None;
         if args.json {
             let json = serde_json::json!({
                 "row": label,
