@@ -210,8 +210,13 @@ fn decoder_planes(stages: usize, planes: usize, slab: usize, max_disp: usize) ->
 /// Floats of a flat role that holds `planes` stored planes (borders included) of a volume of
 /// `slab`'s layout at half precision, two halves a float.
 fn held_floats(planes: usize, slab: VolumeShape) -> usize {
+    (planes * plane_halves(slab)).div_ceil(2)
+}
+
+/// Halves of one stored plane (borders included) of `slab`'s layout.
+fn plane_halves(slab: VolumeShape) -> usize {
     let VolumeShape { h, w, cs, pad_hw, .. } = slab;
-    (planes * (h + 2 * pad_hw) * (w + 2 * pad_hw) * cs).div_ceil(2)
+    (h + 2 * pad_hw) * (w + 2 * pad_hw) * cs
 }
 
 /// Whether the cost (`max_disp` planes of `hw` floats) can be written from the front of the held
@@ -225,6 +230,7 @@ fn held_floats(planes: usize, slab: VolumeShape) -> usize {
 fn cost_fits_behind_reads(slab: VolumeShape, kept: usize, max_disp: usize, hw: usize) -> bool {
     let k = slab.d;
     (1..kept / k).all(|next| {
+        // The slab before a held one is never the last of all (`usize::MAX` planes).
         let written = upsampler_planes_of_slab((next - 1) * k, k, usize::MAX).end;
         (2 * written).min(max_disp) * hw <= held_slab_start(slab, next)
     })
@@ -242,7 +248,7 @@ fn upsampler_planes_of_slab(p0: usize, k: usize, planes: usize) -> std::ops::Ran
 /// The first float of a flat role of halves ([`held_floats`], `slab`'s layout) that holds a half of
 /// held slab `j`.
 fn held_slab_start(slab: VolumeShape, j: usize) -> usize {
-    j * slab.d * (slab.h + 2 * slab.pad_hw) * (slab.w + 2 * slab.pad_hw) * slab.cs / 2
+    j * slab.d * plane_halves(slab) / 2
 }
 
 /// The halves stored in a flat role's floats ([`held_floats`]).

@@ -97,12 +97,12 @@ impl OrtTimer {
     }
 
     /// One slice of timed runs `(least runs, seconds, most runs)`, if there is a session.
+    #[cfg_attr(not(feature = "burn"), allow(unused_variables))]
     fn time(&mut self, (min_runs, budget_s, max_runs): (usize, f64, usize)) -> Result<()> {
         #[cfg(feature = "burn")]
         if let Some(session) = self.session.as_mut() {
             session.time(min_runs, budget_s, max_runs)?;
         }
-        let _ = (min_runs, budget_s, max_runs);
         Ok(())
     }
 
